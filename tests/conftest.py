@@ -1,0 +1,27 @@
+"""Shared test fixtures: the real data in ../shared/fixtures, and components the tests need."""
+
+from __future__ import annotations
+
+import os
+import pathlib
+
+import pytest
+
+REPO = pathlib.Path(__file__).resolve().parent.parent
+FIXTURES = pathlib.Path(os.environ.get("RF_FIXTURES", REPO.parent / "shared" / "fixtures"))
+
+
+def require(component: str, available: bool, how: str) -> None:
+    """Skip when a component is missing on a developer machine; fail in CI (`CI` set)."""
+    if available:
+        return
+    message = f"{component} is missing: {how}"
+    if os.environ.get("CI"):
+        pytest.fail(message)
+    pytest.skip(message)
+
+
+@pytest.fixture(scope="session")
+def fixtures_dir() -> pathlib.Path:
+    require("shared fixtures", FIXTURES.is_dir(), f"expected {FIXTURES} (set RF_FIXTURES)")
+    return FIXTURES
