@@ -1,0 +1,70 @@
+"""Real spherical-harmonics colour of 3DGS, degree 0..3, in torch.
+
+The constants and sign convention are those of the INRIA 3DGS code (`computeColorFromSH`) and
+gsplat's `_torch_impl.py`: colour = 0.5 + Σ_l Σ_m c_lm · Y_lm(d), clamped at 0 (not at 1: the
+final image is clipped when it is encoded), with d the unit direction from the camera centre to
+the Gaussian's mean.
+"""
+
+from __future__ import annotations
+
+import torch
+
+SH_C0 = 0.28209479177387814
+SH_C1 = 0.4886025119029199
+SH_C2 = (1.0925484305920792, -1.0925484305920792, 0.31539156525252005, -1.0925484305920792, 0.5462742152960396)
+SH_C3 = (
+    -0.5900435899266435,
+    2.890611442640554,
+    -0.4570457994644658,
+    0.3731763325901154,
+    -0.4570457994644658,
+    1.445305721320277,
+    -0.5900435899266435,
+)
+
+
+def sh_basis(dirs: torch.Tensor, degree: int) -> torch.Tensor:
+    """(N, 3) unit directions → (N, (degree + 1)²) real SH basis values, INRIA ordering."""
+    if not 0 <= degree <= 3:
+        raise ValueError(f"SH degree must be 0..3, got {degree}")
+    x, y, z = dirs.unbind(-1)  # each (N,)
+    out = [torch.full_like(x, SH_C0)]
+    if degree >= 1:
+        out += [-SH_C1 * y, SH_C1 * z, -SH_C1 * x]
+    if degree >= 2:
+        xx, yy, zz, xy, yz, xz = x * x, y * y, z * z, x * y, y * z, x * z
+        out += [
+            SH_C2[0] * xy,
+            SH_C2[1] * yz,
+            SH_C2[2] * (2.0 * zz - xx - yy),
+            SH_C2[3] * xz,
+            SH_C2[4] * (xx - yy),
+        ]
+    if degree >= 3:
+        out += [
+            SH_C3[0] * y * (3.0 * xx - yy),
+            SH_C3[1] * xy * z,
+            SH_C3[2] * y * (4.0 * zz - xx - yy),
+            SH_C3[3] * z * (2.0 * zz - 3.0 * xx - 3.0 * yy),
+            SH_C3[4] * x * (4.0 * zz - xx - yy),
+            SH_C3[5] * z * (xx - yy),
+            SH_C3[6] * x * (xx - 3.0 * yy),
+        ]
+    return torch.stack(out, dim=-1)
+
+
+def sh_to_rgb(coeffs: torch.Tensor, means: torch.Tensor, camera_position: torch.Tensor) -> torch.Tensor:
+    """View-dependent colour.
+
+    coeffs:          (N, (d + 1)², 3) SH coefficients, coefficient-major, RGB innermost (DC first).
+    means:           (N, 3) Gaussian centres, same frame as `camera_position`.
+    camera_position: (3,) camera centre.
+    Returns (N, 3) RGB, clamped at 0 from below.
+    """
+    degree = round(coeffs.shape[1] ** 0.5) - 1
+    dirs = means - camera_position  # (N, 3)
+    dirs = dirs / dirs.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    basis = sh_basis(dirs, degree)  # (N, K)
+    rgb = torch.einsum("nk,nkc->nc", basis, coeffs)  # (N, 3)
+    return (rgb + 0.5).clamp_min(0.0)

@@ -1,0 +1,99 @@
+"""One composed view: splats, then the live cloud and the robot twin depth-tested against them."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal
+
+import cv2
+import numpy as np
+import torch
+import viser.transforms as vtf
+
+from rf.render.cameras import FollowCameraConfig, RenderCamera
+from rf.render.errors import RenderError
+from rf.render.points import draw_points
+from rf.render.renderer import Renderer
+from rf.render.twin import burger_points
+
+# Splat depth occludes overlays only where the splats are mostly opaque: a faint fringe at the
+# edge of a wall should not swallow the live points seen past it.
+OCCLUDING_ALPHA = 0.5
+
+
+@dataclasses.dataclass
+class RenderInputs:
+    """What the server hands the render endpoint for one request (latest values, not copies).
+
+    renderer:      the registered scene, or None to draw only the overlays over the background.
+    points_world:  (N, 3) float32 latest live cloud, world metres, or None.
+    point_colors:  (N, 3) uint8 colours of `points_world`.
+    T_world_base:  the robot's pose for the twin and the follow view, or None (no twin).
+    follow:        the follow-camera placement (shared with the viewer's follow mode).
+    """
+
+    renderer: Renderer | None
+    points_world: np.ndarray | None = None
+    point_colors: np.ndarray | None = None
+    T_world_base: vtf.SE3 | None = None
+    follow: FollowCameraConfig = dataclasses.field(default_factory=FollowCameraConfig)
+    background_rgb: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    point_radius_px: int = 1
+
+
+@dataclasses.dataclass
+class Frame:
+    """rgb (H, W, 3) uint8; depth (H, W) float32 metres along the optical axis (`inf` = empty)."""
+
+    rgb: np.ndarray
+    depth: np.ndarray
+
+
+def render_view(inputs: RenderInputs, camera: RenderCamera) -> Frame:
+    """Render the scene, the live cloud and the twin from `camera`."""
+    if inputs.renderer is not None:
+        splats = inputs.renderer.render(camera, inputs.background_rgb)
+        rgb = torch.from_numpy(np.clip(splats.rgb, 0.0, 1.0))
+        depth = torch.from_numpy(np.where(splats.alpha >= OCCLUDING_ALPHA, splats.depth, np.inf).astype(np.float32))
+    else:
+        h, w = camera.height, camera.width
+        rgb = torch.tensor(inputs.background_rgb, dtype=torch.float32).expand(h, w, 3).clone()
+        depth = torch.full((h, w), float("inf"))
+    if inputs.points_world is not None:
+        if inputs.point_colors is None:
+            raise RenderError("live points need colours")
+        draw_points(rgb, depth, camera, inputs.points_world, inputs.point_colors, inputs.point_radius_px)
+    if inputs.T_world_base is not None:
+        _draw_twin(rgb, depth, camera, inputs.T_world_base)
+    return Frame(rgb=(rgb.numpy() * 255.0 + 0.5).astype(np.uint8), depth=depth.numpy())
+
+
+def _draw_twin(rgb: torch.Tensor, depth: torch.Tensor, camera: RenderCamera, T_world_base: vtf.SE3) -> None:
+    """The Burger proxy at `T_world_base`, headlight-shaded, discs sized to close its surfaces."""
+    twin = burger_points()
+    M = T_world_base.as_matrix()
+    p_world = twin.points_base @ M[:3, :3].T + M[:3, 3]  # (N, 3)
+    n_world = twin.normals_base @ M[:3, :3].T
+    to_eye = camera.position_world - p_world
+    dist = np.linalg.norm(to_eye, axis=1).clip(1e-6)
+    shade = 0.35 + 0.65 * np.abs(np.sum(n_world * to_eye, axis=1)) / dist  # (N,)
+    colors = np.clip(twin.colors * shade[:, None], 0.0, 1.0).astype(np.float32)
+    z = (p_world - camera.position_world) @ camera.T_world_camera.rotation().as_matrix()[:, 2]
+    radius = np.ceil(0.6 * camera.intrinsics.fx * twin.spacing_m / np.maximum(z, 1e-3)).astype(np.int64)
+    draw_points(rgb, depth, camera, p_world, colors, radius)
+
+
+def encode(frame: Frame, fmt: Literal["png", "jpeg"] = "png", quality: int = 90) -> bytes:
+    """PNG (lossless, deterministic) or JPEG (`quality` 1..100) bytes of the colour image."""
+    bgr = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2BGR)
+    if fmt == "png":
+        ok, buf = cv2.imencode(".png", bgr)
+    elif fmt == "jpeg":
+        if not 1 <= quality <= 100:
+            raise RenderError(f"JPEG quality must be 1..100, got {quality}")
+        ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    else:
+        raise RenderError(f"image format must be png or jpeg, got {fmt!r}")
+    if not ok:
+        raise RenderError(f"could not encode a {frame.rgb.shape} image as {fmt}")
+    return buf.tobytes()
