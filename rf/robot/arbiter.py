@@ -175,6 +175,12 @@ class TeleopArbiter:
         if lease_id is not None:
             self.release_lease(lease_id)
 
+    def holds_lease(self, lease_id: str | None) -> bool:
+        """True while `lease_id` is the live lease (does not refresh it)."""
+        with self._lock:
+            lease = self._leases.current(self._clock())
+            return lease is not None and lease_id is not None and lease.lease_id == lease_id
+
     @property
     def lease_holder(self) -> str | None:
         with self._lock:

@@ -1,0 +1,235 @@
+"""The whole app config: one YAML file composed of each subsystem's own section model.
+
+```yaml
+link:   {type: sim | rosbridge | opencr, ...}   # that link's config model
+robot:  {camera_mount: {...}, start_pose: {...}}
+scene:  {path: ..., T_world_scene: {...}}        # or `maze:` to generate the sim maze as splats
+fusion: {...}                                    # rf.fusion.FusionConfig
+teleop: {...}                                    # rf.robot.TeleopConfig
+viewer: {...}                                    # the viser view (follow camera, point size, ...)
+goals:  {radius_m: 0.12, routes: {name: [{x_m, y_m}, ...]}}
+server: {host: 127.0.0.1, port: 8000, viser_port: 8080, token: null}
+```
+
+`load_config(path)` reads and validates it; every problem comes back as one `ConfigError` naming
+the file and the field. Relative paths are resolved against the config file's folder.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import os
+import pathlib
+from typing import Annotated, Any, Literal, Mapping, Union
+
+import pydantic
+import viser.transforms as vtf
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, SecretStr
+
+from rf.frames import Sim3, camera_mount, se2_to_se3
+from rf.fusion.config import FusionConfig
+from rf.links.opencr import OpencrLinkConfig
+from rf.links.rosbridge import RosbridgeLinkConfig
+from rf.render.cameras import FollowCameraConfig
+from rf.robot.config import TeleopConfig
+from rf.sim.link import SimLinkConfig
+from server.goals import GoalsConfig
+
+
+class ConfigError(ValueError):
+    """The config file is missing, not YAML, or has a field that is wrong (the message says which)."""
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class CameraMountConfig(_Section):
+    """`T_base_camera`: the paper's ZED Mini sits 0.08 m forward and 0.16 m up."""
+
+    forward_m: float = Field(0.08, ge=-2.0, le=2.0)
+    left_m: float = Field(0.0, ge=-2.0, le=2.0)
+    up_m: float = Field(0.16, ge=-2.0, le=2.0)
+    pitch_down_rad: float = Field(0.0, ge=-1.6, le=1.6)
+
+    def T_base_camera(self) -> vtf.SE3:
+        return camera_mount(self.forward_m, self.left_m, self.up_m, self.pitch_down_rad)
+
+
+class StartPoseConfig(_Section):
+    """`T_world_odom`: where the odometry origin (the robot's start) sits in the world."""
+
+    x_m: float = Field(0.0, ge=-1e4, le=1e4)
+    y_m: float = Field(0.0, ge=-1e4, le=1e4)
+    yaw_rad: float = Field(0.0, ge=-7.0, le=7.0)
+
+    def T_world_odom(self) -> vtf.SE3:
+        return se2_to_se3(self.x_m, self.y_m, self.yaw_rad)
+
+
+class RobotConfig(_Section):
+    camera_mount: CameraMountConfig = CameraMountConfig()
+    start_pose: StartPoseConfig = StartPoseConfig()
+
+
+class Sim3Config(_Section):
+    scale: float = Field(1.0, gt=0.0)
+    rotation_wxyz: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    translation: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def to_sim3(self) -> Sim3:
+        return Sim3.from_config(self.model_dump())
+
+
+class MazeSceneConfig(_Section):
+    """Generate the simulator's maze as a 3DGS scene (the default when no file is given)."""
+
+    n_gaussians: int = Field(200_000, ge=1_000, le=3_000_000)
+    seed: int = 0
+
+
+class SceneConfig(_Section):
+    """The facility's 3DGS model: a file (`path`) registered by `T_world_scene`, or the sim maze."""
+
+    path: pathlib.Path | None = None
+    T_world_scene: Sim3Config = Sim3Config()
+    maze: MazeSceneConfig | None = None
+
+    @pydantic.model_validator(mode="after")
+    def _one_source(self) -> "SceneConfig":
+        if self.path is not None and self.maze is not None:
+            raise ValueError("give either scene.path or scene.maze, not both")
+        return self
+
+
+class ViewerConfig(_Section):
+    """The viser 3D view hosted by the server."""
+
+    follow: FollowCameraConfig = FollowCameraConfig()
+    follow_smoothing_s: float = Field(
+        0.15, ge=0.0, le=5.0, description="time constant of the follow camera's exponential smoothing"
+    )
+    camera_rate_hz: float = Field(30.0, ge=1.0, le=120.0, description="twin and follow-camera updates")
+    cloud_rate_hz: float = Field(30.0, ge=1.0, le=120.0, description="most live clouds sent per second")
+    point_size_m: float = Field(0.012, gt=0.0, le=0.2)
+    splat_pack_scale: float = Field(
+        100.0,
+        ge=1.0,
+        le=1e4,
+        description="scene scaled up by this before viser packs covariances as float16 (tiny "
+        "covariances would round to zero) and the node scaled back down by it",
+    )
+    trail_length: int = Field(600, ge=0, le=10_000, description="poses kept in the driven-path trail")
+
+
+LinkConfig = Annotated[
+    Union[SimLinkConfig, RosbridgeLinkConfig, OpencrLinkConfig], Field(discriminator="type")
+]
+
+
+def _is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:  # a host name other than localhost may resolve anywhere
+        return False
+
+
+class ServerConfig(_Section):
+    host: str = "127.0.0.1"
+    port: int = Field(8000, ge=0, le=65535)
+    viser_port: int = Field(8080, ge=0, le=65535)
+    token: SecretStr | None = Field(
+        None, description="required for driving, the lease and e-stop reset beyond loopback; or env RF_TOKEN"
+    )
+    state_rate_hz: float = Field(10.0, ge=1.0, le=60.0, description="telemetry pushes to each console")
+
+    @property
+    def loopback(self) -> bool:
+        return _is_loopback(self.host)
+
+    def resolved_token(self) -> str | None:
+        """The config token, else `RF_TOKEN` from the environment, else None."""
+        if self.token is not None and self.token.get_secret_value():
+            return self.token.get_secret_value()
+        return os.environ.get("RF_TOKEN") or None
+
+
+class AppConfig(_Section):
+    link: LinkConfig
+    robot: RobotConfig = RobotConfig()
+    scene: SceneConfig = SceneConfig()
+    fusion: FusionConfig = FusionConfig()
+    teleop: TeleopConfig = TeleopConfig()
+    viewer: ViewerConfig = ViewerConfig()
+    goals: GoalsConfig = GoalsConfig()
+    server: ServerConfig = ServerConfig()
+
+
+def _deep_merge(base: dict[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
+    merged = dict(base)
+    for key, value in overrides.items():
+        if isinstance(value, Mapping) and isinstance(merged.get(key), dict):
+            merged[key] = _deep_merge(merged[key], value)
+        else:
+            merged[key] = value
+    return merged
+
+
+def _describe(error: pydantic.ValidationError) -> str:
+    lines = []
+    for item in error.errors():
+        where = ".".join(str(p) for p in item["loc"]) or "(top level)"
+        lines.append(f"  {where}: {item['msg']}")
+    return "\n".join(lines)
+
+
+def parse_config(
+    data: Mapping[str, Any], base_dir: pathlib.Path, source: str = "config"
+) -> AppConfig:
+    """Validate a config mapping; relative paths are taken relative to `base_dir`."""
+    try:
+        config = AppConfig.model_validate(data)
+    except pydantic.ValidationError as exc:
+        raise ConfigError(f"{source} is not valid:\n{_describe(exc)}") from None
+    if config.scene.path is not None and not config.scene.path.is_absolute():
+        config.scene.path = (base_dir / config.scene.path).resolve()
+    return config
+
+
+def load_config(path: str | os.PathLike[str], overrides: Mapping[str, Any] | None = None) -> AppConfig:
+    """Read `path` (YAML), deep-merge `overrides` over it, validate, resolve relative paths."""
+    path = pathlib.Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"cannot read config {path}: {exc.strerror}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path} is not valid YAML: {exc}") from None
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path} must hold a mapping of sections, not {type(data).__name__}")
+    if overrides:
+        data = _deep_merge(data, overrides)
+    return parse_config(data, path.resolve().parent, source=str(path))
+
+
+__all__ = [
+    "AppConfig",
+    "CameraMountConfig",
+    "ConfigError",
+    "LinkConfig",
+    "MazeSceneConfig",
+    "RobotConfig",
+    "SceneConfig",
+    "ServerConfig",
+    "StartPoseConfig",
+    "ViewerConfig",
+    "load_config",
+    "parse_config",
+]

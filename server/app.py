@@ -1,0 +1,81 @@
+"""The FastAPI app: control API, teleop websocket, the console page, the viser client.
+
+The console (web/) is served at /, the viser web client (from the installed viser package) at
+/viewer/ — same origin as the console, so the console can see keys pressed while the 3D view has
+focus and tell a focus move into the view from the window losing focus. The viser client connects
+by websocket to the viser server on `server.viser_port`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import pathlib
+
+import viser
+from fastapi import FastAPI, Request
+from fastapi.responses import FileResponse, HTMLResponse
+from fastapi.staticfiles import StaticFiles
+
+from server.auth import AuthPolicy
+from server.routes import api, teleop_ws
+from server.runtime import Runtime
+
+WEB_DIR = pathlib.Path(__file__).resolve().parent.parent / "web"
+VISER_CLIENT = pathlib.Path(viser.__file__).resolve().parent / "client" / "build" / "index.html"
+
+
+def create_app(runtime: Runtime, auth: AuthPolicy, manage_runtime: bool = True) -> FastAPI:
+    """The app around `runtime`; with `manage_runtime` the app's lifespan starts and closes it."""
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app: FastAPI):
+        if manage_runtime:
+            runtime.start()
+        try:
+            yield
+        finally:
+            if manage_runtime:
+                runtime.close()
+
+    app = FastAPI(
+        title="Reality Fusion control API",
+        version="1",
+        description="Drive a robot safely and watch its live camera fused into a 3DGS model of its facility.",
+        lifespan=lifespan,
+    )
+    app.state.runtime = runtime
+    app.state.auth = auth
+    app.include_router(api.router)
+    app.include_router(teleop_ws.router)
+    _mount_render(app, runtime)
+
+    @app.get("/", include_in_schema=False)
+    def console() -> FileResponse:
+        return FileResponse(WEB_DIR / "index.html", headers={"Cache-Control": "no-store"})
+
+    @app.get("/viewer/", include_in_schema=False)
+    def viewer_client() -> HTMLResponse:
+        return HTMLResponse(VISER_CLIENT.read_text(), headers={"Cache-Control": "no-store"})
+
+    @app.get("/api/v1/config/console", tags=["control"])
+    def console_config(request: Request) -> dict:
+        """What the console page needs to know: the viser port and whether driving needs a token."""
+        return {
+            "viser_port": runtime.viewer.port if runtime.viewer and runtime.viewer.server else None,
+            "token_required": auth.required,
+            "max_linear_mps": runtime.config.teleop.max_linear_mps,
+            "max_angular_rps": runtime.config.teleop.max_angular_rps,
+            "watchdog_s": runtime.config.teleop.watchdog_s,
+        }
+
+    app.mount("/static", StaticFiles(directory=WEB_DIR), name="static")
+    return app
+
+
+def _mount_render(app: FastAPI, runtime: Runtime) -> None:
+    """The renderer's routes (server/routes/render.py), when that module is present."""
+    try:
+        from server.routes.render import make_render_router
+    except ImportError:
+        return
+    app.include_router(make_render_router(runtime.render_inputs))

@@ -1,0 +1,115 @@
+"""Goal states of the study's routes: which route is active, which goal is next, what was reached.
+
+A route is an ordered list of goal positions in the world (the paper's T1, T2, T3); the robot
+reaches a goal when its base comes within `radius_m`. Thread-safe: the runtime updates it from the
+odometry thread, the API reads and selects from the event loop.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import math
+import threading
+import time
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from rf.links.base import LinkEvent, Topic
+
+
+class GoalPoint(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    x_m: float = Field(ge=-1e4, le=1e4)
+    y_m: float = Field(ge=-1e4, le=1e4)
+
+
+class GoalsConfig(BaseModel):
+    """`goals:` section: named routes of world goal positions."""
+
+    model_config = ConfigDict(extra="forbid")
+    radius_m: float = Field(0.12, gt=0.0, le=5.0, description="base within this of a goal reaches it")
+    routes: dict[str, list[GoalPoint]] = Field(default_factory=dict)
+
+
+class UnknownRoute(KeyError):
+    """A route name that the config does not define."""
+
+
+@dataclasses.dataclass(frozen=True)
+class GoalStatus:
+    routes: dict[str, list[tuple[float, float]]]
+    active_route: str | None
+    next_index: int | None  # index of the goal to reach next; None when finished or no route
+    reached: int
+    started_s: float | None
+    finished_s: float | None
+    events: list[LinkEvent]
+
+
+class GoalTracker:
+    def __init__(self, config: GoalsConfig) -> None:
+        self.radius_m = config.radius_m
+        self._routes = {name: [(g.x_m, g.y_m) for g in goals] for name, goals in config.routes.items()}
+        self._lock = threading.Lock()
+        self._active: str | None = None
+        self._next = 0
+        self._started_s: float | None = None
+        self._finished_s: float | None = None
+        self._events: collections.deque[LinkEvent] = collections.deque(maxlen=50)
+        self.changed: Topic[GoalStatus] = Topic("goals.changed")
+
+    def _emit(self, kind: str, message: str, **data: object) -> None:
+        self._events.append(LinkEvent(time.time(), kind, message, dict(data)))
+
+    def select(self, route: str | None) -> GoalStatus:
+        """Start `route` from its first goal (None clears it)."""
+        with self._lock:
+            if route is not None and route not in self._routes:
+                raise UnknownRoute(f"no route {route!r}; known: {sorted(self._routes)}")
+            self._active, self._next = route, 0
+            self._started_s = time.time() if route else None
+            self._finished_s = None
+            if route:
+                self._emit("route_started", f"route {route} started", route=route)
+            status = self._status()
+        self.changed.publish(status)
+        return status
+
+    def update(self, x_m: float, y_m: float) -> None:
+        """Feed the base position (world); emits an event per goal reached."""
+        with self._lock:
+            if self._active is None:
+                return
+            goals = self._routes[self._active]
+            if self._next >= len(goals):
+                return
+            gx, gy = goals[self._next]
+            if math.hypot(x_m - gx, y_m - gy) > self.radius_m:
+                return
+            self._emit("goal_reached", f"goal T{self._next + 1} of {self._active} reached",
+                       route=self._active, index=self._next)
+            self._next += 1
+            if self._next == len(goals):
+                self._finished_s = time.time()
+                elapsed_s = self._finished_s - (self._started_s or self._finished_s)
+                self._emit("route_finished", f"route {self._active} finished in {elapsed_s:.1f} s",
+                           route=self._active, elapsed_s=elapsed_s)
+            status = self._status()
+        self.changed.publish(status)
+
+    def _status(self) -> GoalStatus:
+        goals = self._routes.get(self._active or "", [])
+        return GoalStatus(
+            routes={k: list(v) for k, v in self._routes.items()},
+            active_route=self._active,
+            next_index=self._next if self._active and self._next < len(goals) else None,
+            reached=self._next if self._active else 0,
+            started_s=self._started_s,
+            finished_s=self._finished_s,
+            events=list(self._events),
+        )
+
+    def status(self) -> GoalStatus:
+        with self._lock:
+            return self._status()

@@ -1,0 +1,145 @@
+"""Typed request and response bodies of the control API (OpenAPI at /docs).
+
+Requests forbid unknown fields and refuse NaN and infinities: a malformed request is a 422 with a
+message and changes nothing. Limits that depend on the config (speed caps, command lifetime) are
+checked by the arbiter and answered 422 the same way — never clamped into motion.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class _Request(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
+
+
+class DriveRequest(_Request):
+    lease_id: str = Field(min_length=1, max_length=64)
+    linear_mps: float = Field(description="forward speed, m/s (+ forward); within the cap")
+    angular_rps: float = Field(description="yaw rate, rad/s (+ counter-clockwise); within the cap")
+    lifetime_s: float = Field(0.3, gt=0.0, description="how long the command holds; at most the config's cap")
+
+
+class LeaseAcquireRequest(_Request):
+    holder: str = Field("operator", min_length=1, max_length=64, pattern=r"^[\w .@:-]+$")
+
+
+class LeaseReleaseRequest(_Request):
+    lease_id: str = Field(min_length=1, max_length=64)
+
+
+class LeaseResponse(BaseModel):
+    lease_id: str
+    holder: str
+    timeout_s: float
+
+
+class EStopRequest(_Request):
+    reason: str = Field("operator", max_length=200)
+
+
+class CapsRequest(_Request):
+    max_linear_mps: float = Field(ge=0.0)
+    max_angular_rps: float = Field(ge=0.0)
+
+
+class CameraModeRequest(_Request):
+    mode: Literal["follow", "free"]
+    client_id: int | None = Field(None, ge=0, description="a viser client id …")
+    console_tag: str | None = Field(
+        None, min_length=8, max_length=64, description="… or the tag the console page gave its view"
+    )
+
+
+class ViewRequest(_Request):
+    layers: dict[Literal["splats", "live", "twin", "goals", "trail", "grid"], bool] = Field(default_factory=dict)
+    point_size_m: float | None = Field(None, gt=0.0, le=0.2)
+
+
+class GoalSelectRequest(_Request):
+    route: str | None = Field(description="a route name from GET goals, or null to clear")
+
+
+class Pose2D(BaseModel):
+    x_m: float
+    y_m: float
+    yaw_rad: float
+
+
+class FrameStats(BaseModel):
+    frames_fused: int
+    frames_dropped: int
+    rate_hz: float | None
+    age_s: float | None = Field(description="now − capture time of the newest live cloud")
+    points: int | None
+    processing_ms: float | None
+
+
+class State(BaseModel):
+    stamp_s: float
+    pose_world: Pose2D | None
+    linear_mps: float | None = Field(description="measured (odometry)")
+    angular_rps: float | None
+    commanded_linear_mps: float
+    commanded_angular_rps: float
+    command_reason: str
+    link_state: str
+    link_detail: str
+    link_reconnects: int
+    battery_v: float | None
+    battery_percentage: float | None
+    lease_holder: str | None
+    estop: bool
+    estop_reason: str
+    max_linear_mps: float
+    max_angular_rps: float
+    frames: FrameStats
+    viewers: int
+    layers: dict[str, bool]
+    point_size_m: float
+
+
+class GoalEvent(BaseModel):
+    stamp_s: float
+    kind: str
+    message: str
+
+
+class GoalsResponse(BaseModel):
+    routes: dict[str, list[tuple[float, float]]]
+    active_route: str | None
+    next_index: int | None
+    reached: int
+    started_s: float | None
+    finished_s: float | None
+    events: list[GoalEvent]
+
+
+class Ok(BaseModel):
+    ok: bool = True
+    detail: str = ""
+
+
+class JoystickMessage(_Request):
+    """One joystick sample on /api/v1/teleop (up to 60 Hz)."""
+
+    type: Literal["joy"]
+    seq: int = Field(ge=0)
+    client_time_ms: float
+    linear: float = Field(ge=-1.0, le=1.0, description="forward axis, +1 full forward")
+    angular: float = Field(ge=-1.0, le=1.0, description="turn axis, +1 full counter-clockwise (left)")
+    deadman: bool
+
+
+class AcquireMessage(_Request):
+    type: Literal["acquire"]
+    holder: str = Field("console", min_length=1, max_length=64, pattern=r"^[\w .@:-]+$")
+
+
+class SimpleMessage(_Request):
+    type: Literal["release", "stop", "estop", "ping"]
+    seq: int | None = Field(None, ge=0)
+    client_time_ms: float | None = None

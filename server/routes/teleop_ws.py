@@ -1,0 +1,139 @@
+"""/api/v1/teleop: joystick stream in (≤ 60 Hz, acked by seq), telemetry stream out.
+
+Client → server (JSON):
+  {"type": "acquire", "holder": "console"}                      → {"type": "lease", ...} | error
+  {"type": "joy", "seq", "client_time_ms", "linear", "angular", "deadman"}  → {"type": "ack", ...}
+  {"type": "release" | "stop" | "estop" | "ping", "seq"?, "client_time_ms"?}
+Server → client: {"type": "state", ...} at `server.state_rate_hz`; {"type": "error", ...}.
+
+Anyone may watch; driving needs the token beyond loopback (`?token=`). The connection holds at
+most one lease; when it closes, the lease is released and the robot stopped.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import time
+
+import pydantic
+from fastapi import APIRouter, WebSocket, WebSocketDisconnect
+
+from rf.robot import CommandRejected, EStopLatched, LeaseError, LinkUnavailable
+from server.auth import websocket_authorised
+from server.models import AcquireMessage, JoystickMessage, SimpleMessage
+from server.runtime import Runtime
+from server.state import build_state
+
+log = logging.getLogger(__name__)
+router = APIRouter()
+_MESSAGES = {"joy": JoystickMessage, "acquire": AcquireMessage}
+REFUSALS = (CommandRejected, EStopLatched, LeaseError, LinkUnavailable)
+
+
+def _first_error(exc: pydantic.ValidationError) -> str:
+    item = exc.errors()[0]
+    where = ".".join(str(p) for p in item["loc"])
+    return f"{where}: {item['msg']}" if where else item["msg"]
+
+
+class _Session:
+    def __init__(self, websocket: WebSocket, runtime: Runtime) -> None:
+        self.ws = websocket
+        self.runtime = runtime
+        self.lease_id: str | None = None
+        self.authorised = websocket_authorised(websocket)
+        self._send_lock = asyncio.Lock()
+
+    async def send(self, message: dict) -> None:
+        async with self._send_lock:
+            await self.ws.send_text(json.dumps(message))
+
+    async def state_loop(self) -> None:
+        period_s = 1.0 / self.runtime.config.server.state_rate_hz
+        try:
+            while True:
+                state = build_state(self.runtime).model_dump()
+                state["type"] = "state"
+                state["you_hold_lease"] = self.runtime.arbiter.holds_lease(self.lease_id)
+                await self.send(state)
+                await asyncio.sleep(period_s)
+        except (WebSocketDisconnect, RuntimeError, asyncio.CancelledError):
+            return  # the connection is gone; the receive loop cleans up
+
+    def _drive_allowed(self) -> str | None:
+        return None if self.authorised else "a valid ?token= is required to drive from this address"
+
+    async def handle(self, text: str, received_s: float) -> None:
+        arbiter = self.runtime.arbiter
+        try:
+            raw = json.loads(text)
+        except json.JSONDecodeError as exc:
+            await self.send({"type": "error", "error": f"not JSON: {exc.msg}"})
+            return
+        kind = raw.get("type") if isinstance(raw, dict) else None
+        model = _MESSAGES.get(kind, SimpleMessage)
+        try:
+            message = model.model_validate(raw)
+        except pydantic.ValidationError as exc:
+            await self.send({"type": "error", "seq": raw.get("seq") if isinstance(raw, dict) else None,
+                             "error": _first_error(exc)})
+            return
+        if isinstance(message, JoystickMessage):
+            reply = {"type": "ack", "seq": message.seq, "client_time_ms": message.client_time_ms, "ok": True}
+            refusal = self._drive_allowed()
+            if refusal is None:
+                try:
+                    arbiter.set_joystick(self.lease_id, message.linear, message.angular, message.deadman,
+                                         seq=message.seq, received_s=received_s)
+                except REFUSALS as exc:
+                    refusal = str(exc)
+            if refusal is not None:
+                reply.update(ok=False, error=refusal)
+            await self.send(reply)
+        elif isinstance(message, AcquireMessage):
+            refusal = self._drive_allowed()
+            if refusal is None:
+                try:
+                    lease = arbiter.acquire_lease(message.holder)
+                    self.lease_id = lease.lease_id
+                    await self.send({"type": "lease", "holder": lease.holder, "ok": True,
+                                     "timeout_s": arbiter.config.lease_timeout_s})
+                    return
+                except LeaseError as exc:
+                    refusal = str(exc)
+            await self.send({"type": "lease", "ok": False, "error": refusal})
+        elif message.type == "release":
+            if self.lease_id is not None:
+                arbiter.release_lease(self.lease_id)
+            self.lease_id = None
+            await self.send({"type": "lease", "ok": False, "released": True})
+        elif message.type == "stop":
+            arbiter.stop()
+        elif message.type == "estop":
+            arbiter.estop("console e-stop")
+        else:  # ping: the round-trip probe that works without a lease
+            await self.send({"type": "pong", "seq": message.seq, "client_time_ms": message.client_time_ms})
+
+    def close(self) -> None:
+        self.runtime.arbiter.client_gone(self.lease_id)
+        self.lease_id = None
+
+
+@router.websocket("/api/v1/teleop")
+async def teleop(websocket: WebSocket) -> None:
+    await websocket.accept()
+    session = _Session(websocket, websocket.app.state.runtime)
+    state_task = asyncio.create_task(session.state_loop())
+    try:
+        while True:
+            text = await websocket.receive_text()
+            await session.handle(text, time.perf_counter())
+    except WebSocketDisconnect:
+        pass
+    except Exception:
+        log.exception("teleop websocket failed")
+    finally:
+        session.close()  # zero and release before anything else
+        state_task.cancel()

@@ -1,0 +1,136 @@
+"""Everything one served robot needs, wired together: link → pose buffer, fusion, arbiter, viewer.
+
+```
+link.odometry ─► PoseBuffer ─► twin / follow camera / state / goals
+link.rgbd, link.points ─► FusionPipeline ─► clouds ─► Viewer (latest wins) and frame telemetry
+inputs ─► TeleopArbiter ─(fixed rate)─► link.send_velocity
+```
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import threading
+import time
+
+import viser.transforms as vtf
+
+from rf.config import AppConfig
+from rf.frames import yaw_of
+from rf.fusion import FusionPipeline, LiveCloud, PoseBuffer, PoseUnavailable
+from rf.links.base import BatteryState, LinkEvent, Odometry, RobotLink
+from rf.robot import TeleopArbiter
+from server.goals import GoalTracker
+from server.scene_source import load_scene_arrays, make_link, routes_for
+from server.viewer.view import Viewer
+
+log = logging.getLogger(__name__)
+
+
+class FrameMeter:
+    """Rate, age and size of the live clouds (thread-safe; fed from the fusion worker)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._arrivals: collections.deque[float] = collections.deque(maxlen=30)
+        self.last: LiveCloud | None = None
+        self.count = 0
+
+    def add(self, cloud: LiveCloud) -> None:
+        with self._lock:
+            self._arrivals.append(time.monotonic())
+            self.last = cloud
+            self.count += 1
+
+    def rate_hz(self) -> float | None:
+        with self._lock:
+            if len(self._arrivals) < 2 or time.monotonic() - self._arrivals[-1] > 2.0:
+                return None
+            return (len(self._arrivals) - 1) / (self._arrivals[-1] - self._arrivals[0])
+
+
+class Runtime:
+    def __init__(self, config: AppConfig, link: RobotLink | None = None, with_viewer: bool = True) -> None:
+        self.config = config
+        self.T_base_camera = config.robot.camera_mount.T_base_camera()
+        self.T_world_odom = config.robot.start_pose.T_world_odom()
+        self.link = link if link is not None else make_link(config, self.T_base_camera)
+        self.poses = PoseBuffer(config.fusion.pose_buffer_s, config.fusion.pose_max_gap_s)
+        self.fusion = FusionPipeline(config.fusion, self.T_base_camera, self.T_world_odom, self.poses)
+        self.arbiter = TeleopArbiter(self.link, config.teleop)
+        self.goals = GoalTracker(routes_for(config))
+        self.frames = FrameMeter()
+        self.battery: BatteryState | None = None
+        self.events: collections.deque[LinkEvent] = collections.deque(maxlen=100)
+        self.viewer: Viewer | None = None
+        if with_viewer:
+            mount = config.robot.camera_mount
+            self.viewer = Viewer(
+                config.viewer, config.server.host, config.server.viser_port, self.pose_now, self.goals,
+                camera_xyz_m=(mount.forward_m, mount.left_m, mount.up_m),
+            )
+        self._unsubscribe: list = []
+        self.scene_load_s: float | None = None
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self) -> None:
+        subs = [
+            self.link.odometry.subscribe(self._on_odometry),
+            self.link.rgbd.subscribe(self.fusion.submit),
+            self.link.points.subscribe(self.fusion.submit),
+            self.link.battery.subscribe(self._on_battery),
+            self.link.events.subscribe(self.events.append),
+            self.fusion.clouds.subscribe(self.frames.add),
+        ]
+        if self.viewer is not None:
+            self.viewer.start()
+            subs.append(self.fusion.clouds.subscribe(self.viewer.submit_cloud))
+            started = time.perf_counter()
+            arrays = load_scene_arrays(self.config)
+            self.scene_load_s = time.perf_counter() - started
+            if arrays is not None:
+                self.viewer.set_scene(arrays.centers, arrays.covariances, arrays.rgbs, arrays.opacities)
+                log.info("scene: %d Gaussians ready in %.1f s", len(arrays), self.scene_load_s)
+        self._unsubscribe = subs
+        self.fusion.start()
+        self.arbiter.start()
+        self.link.start()
+
+    def close(self) -> None:
+        self.arbiter.close()  # zero first
+        for unsubscribe in self._unsubscribe:
+            unsubscribe()
+        self.link.close()
+        self.fusion.close()
+        if self.viewer is not None:
+            self.viewer.close()
+
+    # ------------------------------------------------------------------ listeners
+    def _on_odometry(self, odom: Odometry) -> None:
+        self.poses.add(odom)
+        T_world_base = self.T_world_odom @ odom.T_odom_base
+        x, y = T_world_base.translation()[:2]
+        self.goals.update(float(x), float(y))
+
+    def _on_battery(self, battery: BatteryState) -> None:
+        self.battery = battery
+
+    # ------------------------------------------------------------------ queries
+    def pose_now(self) -> vtf.SE3 | None:
+        """`T_world_base` interpolated to now (the newest sample when now is past it: no extrapolation)."""
+        try:
+            T_odom_base = self.poses.pose_at(time.time())
+        except PoseUnavailable:
+            latest = self.poses.latest()
+            if latest is None:
+                return None
+            T_odom_base = latest.T_odom_base
+        return self.T_world_odom @ T_odom_base
+
+    def pose_2d(self) -> tuple[float, float, float] | None:
+        T = self.pose_now()
+        if T is None:
+            return None
+        x, y = T.translation()[:2]
+        return float(x), float(y), yaw_of(T)

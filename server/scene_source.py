@@ -1,0 +1,66 @@
+"""What the config names, made real: the robot link, the facility's splats, the goal routes."""
+
+from __future__ import annotations
+
+import logging
+
+import viser.transforms as vtf
+
+from rf.config import AppConfig, MazeSceneConfig
+from rf.links.base import RobotLink
+from rf.scene.viser_arrays import ViserSplats, to_viser
+from server.goals import GoalPoint, GoalsConfig
+
+log = logging.getLogger(__name__)
+
+
+def make_link(config: AppConfig, T_base_camera: vtf.SE3) -> RobotLink:
+    """The link the config's `link.type` names."""
+    link = config.link
+    if link.type == "sim":
+        from rf.sim.link import SimLink
+
+        return SimLink(link, T_base_camera)
+    if link.type == "rosbridge":
+        from rf.links.rosbridge import RosbridgeLink
+
+        return RosbridgeLink(link)
+    from rf.links.opencr import OpencrLink
+
+    return OpencrLink(link)
+
+
+def _maze(config: AppConfig):
+    from rf.sim.maze import load_maze
+
+    return load_maze(getattr(config.link, "maze_path", None))
+
+
+def load_scene_arrays(config: AppConfig) -> ViserSplats | None:
+    """The registered scene as viser arrays: the file at `scene.path` moved by `T_world_scene`, or
+    the generated sim maze (the default with the sim link); None when there is no scene."""
+    scene_cfg = config.scene
+    if scene_cfg.path is not None:
+        from rf.scene.io import load_scene
+        from rf.scene.transform import transform_scene
+
+        scene = transform_scene(load_scene(scene_cfg.path, max_sh_degree=0), scene_cfg.T_world_scene.to_sim3())
+        return to_viser(scene)
+    maze_cfg = scene_cfg.maze
+    if maze_cfg is None and config.link.type == "sim":
+        maze_cfg = MazeSceneConfig()
+    if maze_cfg is None:
+        return None
+    from rf.sim.maze_scene import build_maze_scene
+
+    scene = build_maze_scene(_maze(config), maze_cfg.n_gaussians, maze_cfg.seed)
+    return to_viser(scene)
+
+
+def routes_for(config: AppConfig) -> GoalsConfig:
+    """The configured routes, or with the sim link and none configured, the maze's study routes."""
+    if config.goals.routes or config.link.type != "sim":
+        return config.goals
+    maze = _maze(config)
+    routes = {name: [GoalPoint(x_m=g.x_m, y_m=g.y_m) for g in route.goals] for name, route in maze.routes.items()}
+    return GoalsConfig(radius_m=maze.goal_tolerance.position_m, routes=routes)

@@ -1,0 +1,50 @@
+"""The telemetry snapshot (GET /api/v1/state and the websocket state stream)."""
+
+from __future__ import annotations
+
+import time
+
+from server.models import FrameStats, Pose2D, State
+from server.runtime import Runtime
+
+
+def build_state(runtime: Runtime) -> State:
+    now_s = time.time()
+    arbiter = runtime.arbiter.state()
+    link_status = runtime.link.status
+    pose = runtime.pose_2d()
+    latest = runtime.poses.latest()
+    battery = runtime.battery
+    cloud = runtime.frames.last
+    stats = runtime.fusion.stats
+    viewer = runtime.viewer
+    return State(
+        stamp_s=now_s,
+        pose_world=Pose2D(x_m=pose[0], y_m=pose[1], yaw_rad=pose[2]) if pose else None,
+        linear_mps=latest.linear_mps if latest else None,
+        angular_rps=latest.angular_rps if latest else None,
+        commanded_linear_mps=arbiter.command.linear_mps,
+        commanded_angular_rps=arbiter.command.angular_rps,
+        command_reason=arbiter.reason,
+        link_state=link_status.state.value,
+        link_detail=link_status.detail,
+        link_reconnects=link_status.reconnects,
+        battery_v=battery.voltage_v if battery else None,
+        battery_percentage=battery.percentage if battery else None,
+        lease_holder=arbiter.lease_holder,
+        estop=arbiter.estop,
+        estop_reason=arbiter.estop_reason,
+        max_linear_mps=arbiter.max_linear_mps,
+        max_angular_rps=arbiter.max_angular_rps,
+        frames=FrameStats(
+            frames_fused=stats.fused,
+            frames_dropped=sum(stats.dropped.values()),
+            rate_hz=runtime.frames.rate_hz(),
+            age_s=(now_s - cloud.stamp_s) if cloud else None,
+            points=len(cloud) if cloud else None,
+            processing_ms=cloud.processing_s * 1e3 if cloud else None,
+        ),
+        viewers=len(viewer.clients()) if viewer else 0,
+        layers=viewer.layers if viewer else {},
+        point_size_m=viewer.point_size_m if viewer else runtime.config.viewer.point_size_m,
+    )

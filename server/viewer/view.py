@@ -1,0 +1,352 @@
+"""The viser 3D view: registered splats, the live fused cloud, the Burger twin, goals, trail.
+
+One `viser.ViserServer` hosted in the app's process. Per connected client it keeps a camera mode:
+
+- follow: the camera rides behind and above the robot along its heading (`FollowCameraConfig`),
+  exponentially smoothed at `camera_rate_hz`; that client's twin is drawn cut in half (only the
+  part behind the body's centre) so it does not hide the live points ahead;
+- free: viser's own orbit/fly controls; switching to it leaves the camera where it was.
+
+The live cloud is ONE point-cloud node replaced per frame by a sender thread that takes only the
+latest cloud (latest wins, never a queue) at most `cloud_rate_hz` times a second.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import threading
+import time
+from typing import Callable, Literal
+
+import numpy as np
+import viser
+import viser.transforms as vtf
+
+from rf.config import ViewerConfig
+from rf.links.base import Topic
+from rf.render.cameras import FollowCameraConfig
+from server.goals import GoalStatus, GoalTracker
+from server.viewer.twin import BODY_CENTER_X_M, TwinMesh, burger_meshes
+
+log = logging.getLogger(__name__)
+
+CameraMode = Literal["follow", "free"]
+LAYERS = ("splats", "live", "twin", "goals", "trail", "grid")
+
+
+@dataclasses.dataclass(frozen=True)
+class CloudSent:
+    """A live cloud handed to viser (for the latency benchmark and the telemetry)."""
+
+    stamp_s: float  # capture time of the frame it came from
+    handed_s: float  # perf_counter when `add_point_cloud` returned
+    n_points: int
+    payload_bytes: int  # point and colour bytes sent to each client
+
+
+@dataclasses.dataclass
+class _ClientView:
+    client: viser.ClientHandle
+    mode: CameraMode = "free"
+    eye: np.ndarray | None = None  # smoothed follow camera, (3,) world metres
+    target: np.ndarray | None = None
+    twin_cut: bool | None = None  # which twin variant this client shows now
+    twin_handles: list = dataclasses.field(default_factory=list)
+    console_tag: str | None = None
+
+
+class Viewer:
+    def __init__(
+        self,
+        config: ViewerConfig,
+        host: str,
+        port: int,
+        pose_now: Callable[[], vtf.SE3 | None],
+        goals: GoalTracker,
+        camera_xyz_m: tuple[float, float, float],
+    ) -> None:
+        self.config = config
+        self.follow: FollowCameraConfig = config.follow
+        self._host, self._port = host, port
+        self._pose_now = pose_now
+        self._goals = goals
+        self._twin_full = burger_meshes(camera_xyz_m)
+        self._twin_cut = burger_meshes(camera_xyz_m, cut_x_m=BODY_CENTER_X_M)
+        self._lock = threading.Lock()
+        self._clients: dict[int, _ClientView] = {}
+        self._latest_cloud = None
+        self._cloud_ready = threading.Event()
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._layers = {name: True for name in LAYERS}
+        self._point_size_m = config.point_size_m
+        self._trail: list[np.ndarray] = []
+        self.cloud_sent: Topic[CloudSent] = Topic("viewer.cloud_sent")
+        self.server: viser.ViserServer | None = None
+        self._splats = None
+        self._live = None
+        self.gui_hooks: list[Callable[[viser.ViserServer, "Viewer"], None]] = []
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self) -> None:
+        server = viser.ViserServer(host=self._host, port=self._port, label="Reality Fusion", verbose=False)
+        self.server = server
+        server.scene.set_up_direction("+z")
+        server.gui.configure_theme(
+            dark_mode=True, control_layout="collapsible", show_share_button=False, show_logo=False,
+            brand_color=(230, 120, 30),
+        )
+        self._grid = server.scene.add_grid(
+            "/grid", width=8.0, height=8.0, cell_size=0.25, section_size=1.0, plane="xy",
+            cell_color=(70, 72, 80), section_color=(110, 112, 120), position=(0.0, 0.0, -0.002),
+        )
+        self._twin_root = server.scene.add_frame("/twin", show_axes=False)
+        self._goal_handles: list = []
+        self._trail_handle = None
+        self._goals.changed.subscribe(lambda status: self._draw_goals(status))
+        self._draw_goals(self._goals.status())
+        server.on_client_connect(self._on_connect)
+        server.on_client_disconnect(self._on_disconnect)
+        for hook in self.gui_hooks:
+            hook(server, self)
+        for target, name in ((self._camera_loop, "viewer-camera"), (self._cloud_loop, "viewer-cloud")):
+            thread = threading.Thread(target=target, name=name, daemon=True)
+            thread.start()
+            self._threads.append(thread)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._cloud_ready.set()
+        for thread in self._threads:
+            thread.join(timeout=2.0)
+        if self.server is not None:
+            self.server.stop()
+
+    @property
+    def port(self) -> int:
+        assert self.server is not None
+        return self.server.get_port()
+
+    # ------------------------------------------------------------------ scene
+    def set_scene(
+        self,
+        centers: np.ndarray,  # (N, 3) float32 world
+        covariances: np.ndarray,  # (N, 3, 3) float32 world
+        rgbs: np.ndarray,  # (N, 3) float32 in [0, 1]
+        opacities: np.ndarray,  # (N, 1) float32 in [0, 1]
+    ) -> None:
+        """Show the registered splats. viser packs covariances as float16, whose smallest normal
+        value (6e-5 m²) would zero centimetre-sized Gaussians: pack them scaled up by `s` and let
+        the node scale them back down by 1/s."""
+        assert self.server is not None
+        s = self.config.splat_pack_scale
+        self._splats = self.server.scene.add_gaussian_splats(
+            "/scene/splats",
+            centers=(centers * s).astype(np.float32),
+            covariances=(covariances * (s * s)).astype(np.float32),
+            rgbs=rgbs,
+            opacities=opacities,
+            scale=1.0 / s,
+            visible=self._layers["splats"],
+        )
+
+    def submit_cloud(self, cloud) -> None:
+        """Take a `LiveCloud` (points_world (N, 3) float32, colors (N, 3) uint8); latest wins."""
+        self._latest_cloud = cloud
+        self._cloud_ready.set()
+
+    def _cloud_loop(self) -> None:
+        min_period_s = 1.0 / self.config.cloud_rate_hz
+        last_s = 0.0
+        while not self._stop.is_set():
+            if not self._cloud_ready.wait(timeout=0.5):
+                continue
+            wait_s = last_s + min_period_s - time.perf_counter()
+            if wait_s > 0:  # throttle: what arrives meanwhile replaces the waiting cloud
+                self._stop.wait(wait_s)
+            self._cloud_ready.clear()
+            cloud, self._latest_cloud = self._latest_cloud, None
+            if cloud is None or self.server is None:
+                continue
+            last_s = time.perf_counter()
+            try:
+                self._send_cloud(cloud)
+            except Exception:
+                log.exception("sending the live cloud failed")
+
+    def _send_cloud(self, cloud) -> None:
+        points = np.ascontiguousarray(cloud.points_world, dtype=np.float32)  # (N, 3)
+        colors = np.ascontiguousarray(cloud.colors, dtype=np.uint8)  # (N, 3)
+        self._live = self.server.scene.add_point_cloud(
+            "/live",
+            points=points,
+            colors=colors,
+            point_size=self._point_size_m,
+            point_shape="rounded",
+            precision="float16",
+            visible=self._layers["live"],
+        )
+        n = len(points)
+        self.cloud_sent.publish(CloudSent(cloud.stamp_s, time.perf_counter(), n, n * (3 * 2 + 3)))
+
+    # ------------------------------------------------------------------ goals and trail
+    def _draw_goals(self, status: GoalStatus) -> None:
+        if self.server is None:
+            return
+        for handle in self._goal_handles:
+            handle.remove()
+        self._goal_handles = []
+        if status.active_route is None:
+            return
+        for i, (x, y) in enumerate(status.routes[status.active_route]):
+            if status.next_index is None or i < status.next_index:
+                color = (70, 190, 110)  # reached
+            elif i == status.next_index:
+                color = (40, 120, 255)  # the paper's blue goal-state indicator
+            else:
+                color = (120, 130, 150)
+            self._goal_handles.append(
+                self.server.scene.add_cylinder(
+                    f"/goals/T{i + 1}", radius=0.08, height=0.01, color=color, opacity=0.85,
+                    position=(x, y, 0.005), wxyz=(1.0, 0.0, 0.0, 0.0), cast_shadow=False,
+                    visible=self._layers["goals"],
+                )
+            )
+            self._goal_handles.append(
+                self.server.scene.add_label(f"/goals/T{i + 1}/label", f"T{i + 1}", position=(0, 0, 0.12),
+                                            visible=self._layers["goals"])
+            )
+
+    def _update_trail(self, xyz: np.ndarray) -> None:
+        if self.config.trail_length == 0:
+            return
+        if self._trail and np.linalg.norm(self._trail[-1] - xyz) < 0.02:
+            return
+        self._trail.append(xyz.copy())
+        self._trail = self._trail[-self.config.trail_length:]
+        if len(self._trail) < 2:
+            return
+        path = np.asarray(self._trail, dtype=np.float32) + np.array([0, 0, 0.004], np.float32)  # (T, 3)
+        segments = np.stack([path[:-1], path[1:]], axis=1)  # (T-1, 2, 3)
+        self._trail_handle = self.server.scene.add_line_segments(
+            "/trail", segments, colors=(255, 160, 60), thickness=3.0, thickness_units="screen",
+            visible=self._layers["trail"],
+        )
+
+    # ------------------------------------------------------------------ layers and GUI state
+    def set_layer(self, name: str, visible: bool) -> None:
+        if name not in LAYERS:
+            raise KeyError(f"no layer {name!r}; layers: {list(LAYERS)}")
+        self._layers[name] = visible
+        handles = {
+            "splats": [self._splats], "live": [self._live], "grid": [self._grid],
+            "trail": [self._trail_handle], "goals": self._goal_handles,
+        }
+        if name == "twin":
+            self._twin_root.visible = visible
+        for handle in handles.get(name, []):
+            if handle is not None:
+                handle.visible = visible
+
+    @property
+    def layers(self) -> dict[str, bool]:
+        return dict(self._layers)
+
+    @property
+    def point_size_m(self) -> float:
+        return self._point_size_m
+
+    def set_point_size(self, size_m: float) -> None:
+        self._point_size_m = size_m
+        if self._live is not None:
+            self._live.point_size = size_m
+
+    # ------------------------------------------------------------------ clients and cameras
+    def _on_connect(self, client: viser.ClientHandle) -> None:
+        view = _ClientView(client)
+        with self._lock:
+            self._clients[client.client_id] = view
+        client.camera.up_direction = (0.0, 0.0, 1.0)
+        self._show_twin(view, cut=False)
+        # Learn which console page (if any) holds this view: the console writes a tag into
+        # localStorage just before it opens the viser frame; reading it blocks, so off this thread.
+        threading.Thread(target=self._read_console_tag, args=(view,), daemon=True).start()
+
+    def _read_console_tag(self, view: _ClientView) -> None:
+        try:
+            view.console_tag = view.client.local_storage.get_item("rf-console-tag", timeout=5.0)
+        except Exception:  # a plain viser tab has no console tag
+            view.console_tag = None
+
+    def _on_disconnect(self, client: viser.ClientHandle) -> None:
+        with self._lock:
+            self._clients.pop(client.client_id, None)
+
+    def _show_twin(self, view: _ClientView, cut: bool) -> None:
+        if view.twin_cut == cut:
+            return
+        for handle in view.twin_handles:
+            handle.remove()
+        meshes: list[TwinMesh] = self._twin_cut if cut else self._twin_full
+        view.twin_handles = [
+            view.client.scene.add_mesh_simple(
+                f"/twin/{mesh.name}", mesh.vertices, mesh.faces, color=mesh.color, flat_shading=True,
+                cast_shadow=False, receive_shadow=False,
+            )
+            for mesh in meshes
+        ]
+        view.twin_cut = cut
+
+    def clients(self) -> dict[int, _ClientView]:
+        with self._lock:
+            return dict(self._clients)
+
+    def client_ids_for_tag(self, tag: str) -> list[int]:
+        return [cid for cid, view in self.clients().items() if view.console_tag == tag]
+
+    def set_camera_mode(self, client_id: int, mode: CameraMode) -> None:
+        with self._lock:
+            view = self._clients.get(client_id)
+        if view is None:
+            raise KeyError(f"no viewer client {client_id}")
+        if mode == "follow" and view.mode != "follow":
+            view.eye = np.asarray(view.client.camera.position, dtype=np.float64)
+            view.target = np.asarray(view.client.camera.look_at, dtype=np.float64)
+        view.mode = mode
+        self._show_twin(view, cut=(mode == "follow"))
+
+    def camera_mode(self, client_id: int) -> CameraMode:
+        with self._lock:
+            return self._clients[client_id].mode
+
+    def _camera_loop(self) -> None:
+        period_s = 1.0 / self.config.camera_rate_hz
+        tau_s = self.config.follow_smoothing_s
+        alpha = 1.0 if tau_s == 0 else 1.0 - math.exp(-period_s / tau_s)
+        last_trail_s = 0.0
+        while not self._stop.wait(period_s):
+            try:
+                T_world_base = self._pose_now()
+                if T_world_base is None or self.server is None:
+                    continue
+                self._twin_root.wxyz = T_world_base.rotation().wxyz
+                self._twin_root.position = T_world_base.translation()
+                now_s = time.monotonic()
+                if now_s - last_trail_s > 0.2:
+                    last_trail_s = now_s
+                    self._update_trail(np.asarray(T_world_base.translation(), dtype=np.float64))
+                eye, target = self.follow.eye_and_target(T_world_base)
+                for view in self.clients().values():
+                    if view.mode != "follow":
+                        continue
+                    if view.eye is None or view.target is None:
+                        view.eye, view.target = eye, target
+                    view.eye = view.eye + alpha * (eye - view.eye)
+                    view.target = view.target + alpha * (target - view.target)
+                    with view.client.atomic():
+                        view.client.camera.position = view.eye
+                        view.client.camera.look_at = view.target
+            except Exception:  # one bad frame of the view must not end the loop
+                log.exception("viewer camera update failed")
