@@ -40,21 +40,6 @@ class Projected:
         return int(self.ids.shape[0])
 
 
-def quat_scale_to_covariance(quats_wxyz: torch.Tensor, scales: torch.Tensor) -> torch.Tensor:
-    """(N, 4) unit quaternions and (N, 3) standard deviations → (N, 3, 3) Σ = R S Sᵀ Rᵀ."""
-    w, x, y, z = quats_wxyz.unbind(-1)
-    R = torch.stack(
-        [
-            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-        ],
-        dim=-1,
-    ).reshape(-1, 3, 3)  # (N, 3, 3)
-    M = R * scales[:, None, :]  # (N, 3, 3) = R S
-    return M @ M.transpose(1, 2)
-
-
 def project(
     means: torch.Tensor,
     covars: torch.Tensor,

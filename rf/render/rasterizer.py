@@ -21,6 +21,7 @@ are not fully opaque, which is what depth-testing overlays against the scene nee
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import torch
 
@@ -37,7 +38,7 @@ class RasterSettings:
     tile_size: int = 16
     chunk_gaussians: int = 32
     max_chunk_gaussians: int = 512
-    max_chunk_elements: int = 1 << 21  # 8 MiB per float32 temporary of shape (B, K, P)
+    max_chunk_elements: int = 1 << 20  # 4 MiB per float32 temporary of shape (B, K, P)
 
     def __post_init__(self) -> None:
         if self.tile_size < 1 or self.chunk_gaussians < 1 or self.max_chunk_gaussians < self.chunk_gaussians:
@@ -81,7 +82,10 @@ def bin_tiles(proj: Projected, tiles_x: int, tiles_y: int, tile_size: int) -> tu
     splat = torch.repeat_interleave(torch.arange(m, device=device), n_tiles)  # (I,)
     first = torch.cumsum(n_tiles, 0) - n_tiles  # (M,) first pair of each splat
     local = torch.arange(splat.shape[0], device=device) - first[splat]  # (I,) index in its rectangle
-    tile = (y0[splat] + local // nx[splat]) * tiles_x + x0[splat] + local % nx[splat]  # (I,)
+    tx = x0[splat] + local % nx[splat]  # (I,)
+    ty = y0[splat] + local // nx[splat]
+    reach = _reaches_tile(proj, splat, tx, ty, tile_size)
+    splat, tile = splat[reach], (ty * tiles_x + tx)[reach]
 
     depth_rank = torch.empty(m, dtype=torch.long, device=device)
     depth_rank[torch.argsort(proj.depth, stable=True)] = torch.arange(m, device=device)
@@ -90,6 +94,32 @@ def bin_tiles(proj: Projected, tiles_x: int, tiles_y: int, tile_size: int) -> tu
     offsets = torch.zeros(tiles_x * tiles_y + 1, dtype=torch.long, device=device)
     offsets[1:] = torch.cumsum(counts, 0)
     return splat[order], offsets
+
+
+def _reaches_tile(proj: Projected, splat: torch.Tensor, tx: torch.Tensor, ty: torch.Tensor, ts: int) -> torch.Tensor:
+    """(I,) bool: does splat `splat` reach alpha ≥ 1/255 at some pixel of tile (tx, ty)?
+
+    The bounding square of the radius also covers tiles that only the corners of the square
+    touch; this test minimises the quadratic form q = dᵀ C d over the tile's pixel rectangle
+    exactly (zero if the centre is inside, else the smallest of the four edge minima, each a 1D
+    quadratic clamped to the edge) and keeps the pair when o · exp(-q/2) ≥ 1/255.
+    """
+    a, b, c = proj.conic[splat].unbind(-1)  # (I,) each
+    lo_x = tx.float() * ts - proj.mean2d[splat, 0]  # (I,) tile rectangle relative to the centre
+    hi_x = lo_x + (ts - 1)
+    lo_y = ty.float() * ts - proj.mean2d[splat, 1]
+    hi_y = lo_y + (ts - 1)
+
+    def q(dx: torch.Tensor, dy: torch.Tensor) -> torch.Tensor:
+        return a * dx * dx + 2 * b * dx * dy + c * dy * dy
+
+    inside = (lo_x <= 0) & (hi_x >= 0) & (lo_y <= 0) & (hi_y >= 0)
+    q_min = torch.where(inside, 0.0, float("inf"))
+    for dx in (lo_x, hi_x):  # vertical edges: best dy = -b dx / c, clamped to the edge
+        q_min = torch.minimum(q_min, q(dx, torch.clamp(-b * dx / c, lo_y, hi_y)))
+    for dy in (lo_y, hi_y):  # horizontal edges
+        q_min = torch.minimum(q_min, q(torch.clamp(-b * dy / a, lo_x, hi_x), dy))
+    return torch.log(proj.opacity[splat]) - 0.5 * q_min >= math.log(MIN_ALPHA)
 
 
 def rasterize(
@@ -107,27 +137,24 @@ def rasterize(
     n_tiles, P = tiles_x * tiles_y, ts * ts
     stats = RasterStats(visible=proj.count)
 
-    color_acc = torch.zeros(n_tiles, P, 3, device=device)
-    depth_acc = torch.zeros(n_tiles, P, device=device)
-    trans = torch.ones(n_tiles, P, device=device)  # transmittance left per pixel
-    done = torch.zeros(n_tiles, P, dtype=torch.bool, device=device)
+    acc = torch.zeros(n_tiles, P, 5, device=device)  # Σ w·(r, g, b, z, 1) per pixel
+    trans = torch.ones(n_tiles, P, device=device)  # live transmittance, 0 once a pixel stopped
+    trans_final = torch.zeros(n_tiles, P, device=device)  # transmittance where a pixel stopped
 
     if proj.count:
         splat_of_pair, offsets = bin_tiles(proj, tiles_x, tiles_y, ts)
         stats.intersections = int(splat_of_pair.shape[0])
         starts, ends = offsets[:-1], offsets[1:]
+        tile_of_pair = torch.repeat_interleave(torch.arange(n_tiles, device=device), ends - starts)  # (I,)
+        coef = _pair_coefficients(proj, splat_of_pair, tile_of_pair, tiles_x, ts)  # (I + 1, 6)
+        pair_rgbz1 = torch.cat(
+            [colors, proj.depth[:, None], torch.ones_like(proj.depth[:, None])], dim=1
+        )[splat_of_pair]  # (I, 5)
+        pair_rgbz1 = torch.cat([pair_rgbz1, torch.zeros(1, 5, device=device)])  # + padding pair
+        pad = stats.intersections  # index of the padding pair (alpha 0)
         pix = torch.arange(P, device=device)
-        local_x = (pix % ts).float()  # (P,)
-        local_y = (pix // ts).float()
-        tile_ids = torch.arange(n_tiles, device=device)
-        origin_x = ((tile_ids % tiles_x) * ts).float()  # (tiles,)
-        origin_y = ((tile_ids // tiles_x) * ts).float()
-        # Per-pair copies gathered once so each chunk does one index per attribute.
-        mean2d = proj.mean2d[splat_of_pair]  # (I, 2)
-        conic = proj.conic[splat_of_pair]  # (I, 3)
-        opacity = proj.opacity[splat_of_pair]  # (I,)
-        pair_rgbz = torch.cat([colors, proj.depth[:, None]], dim=1)[splat_of_pair]  # (I, 4)
-        last_pair = stats.intersections - 1
+        px, py = (pix % ts).float() - 0.5 * (ts - 1), (pix // ts).float() - 0.5 * (ts - 1)
+        mono = torch.stack([px * px, px * py, py * py, px, py, torch.ones_like(px)])  # (6, P)
 
         active = torch.nonzero(ends > starts).squeeze(1)
         k0 = 0
@@ -139,18 +166,18 @@ def rasterize(
             for tiles in active.split(batch):
                 stats.batches += 1
                 stats.peak_chunk_elements = max(stats.peak_chunk_elements, tiles.numel() * k * P)
-                _composite_chunk(
-                    tiles, starts[tiles] + k0, ends[tiles], k, last_pair,
-                    mean2d, conic, opacity, pair_rgbz, origin_x, origin_y, local_x, local_y,
-                    color_acc, depth_acc, trans, done,
-                )  # fmt: skip
+                idx = starts[tiles, None] + k0 + torch.arange(k, device=device)  # (B, K)
+                idx = torch.where(idx < ends[tiles, None], idx, pad)
+                _composite_chunk(tiles, idx, coef, pair_rgbz1, mono, acc, trans, trans_final)
             k0 += k
-            still = (ends[active] - starts[active] > k0) & ~done[active].all(dim=1)
+            still = (ends[active] - starts[active] > k0) & (trans[active] > 0).any(dim=1)
             active = active[still]
 
-    alpha = 1.0 - trans  # (tiles, P)
-    rgb = color_acc + trans[..., None] * background  # (tiles, P, 3)
-    depth = torch.where(alpha > 1e-6, depth_acc / alpha.clamp_min(1e-6), torch.full_like(alpha, float("inf")))
+    t_end = trans + trans_final  # (tiles, P): one of the two is zero
+    alpha = 1.0 - t_end
+    rgb = acc[..., :3] + t_end[..., None] * background  # (tiles, P, 3)
+    weight = acc[..., 4]
+    depth = torch.where(weight > 1e-6, acc[..., 3] / weight.clamp_min(1e-6), torch.full_like(weight, float("inf")))
     return RasterOutput(
         rgb=_untile(rgb, tiles_x, tiles_y, ts, width, height),
         depth=_untile(depth, tiles_x, tiles_y, ts, width, height),
@@ -159,50 +186,56 @@ def rasterize(
     )
 
 
+def _pair_coefficients(
+    proj: Projected, splat_of_pair: torch.Tensor, tile_of_pair: torch.Tensor, tiles_x: int, ts: int
+) -> torch.Tensor:
+    """(I + 1, 6) coefficients of log alpha as a quadratic in tile-centred pixel coordinates.
+
+    log(o · exp(-½ dᵀ C d)) with d = p - μ expands to A px² + B px py + C py² + D px + E py + F,
+    so every chunk's (B, K, P) exponent is one batched matmul with the (6, P) monomials instead of
+    a dozen elementwise passes. Coordinates are relative to each tile's centre to keep the
+    expansion well conditioned. The extra last row (F = -inf) is the padding pair: alpha 0.
+    """
+    a, b, c = proj.conic[splat_of_pair].unbind(-1)  # each (I,)
+    centre_x = (tile_of_pair % tiles_x).float() * ts + 0.5 * (ts - 1)
+    centre_y = (tile_of_pair // tiles_x).float() * ts + 0.5 * (ts - 1)
+    mx = proj.mean2d[splat_of_pair, 0] - centre_x
+    my = proj.mean2d[splat_of_pair, 1] - centre_y
+    log_o = torch.log(proj.opacity[splat_of_pair])
+    coef = torch.stack(
+        [-0.5 * a, -b, -0.5 * c, a * mx + b * my, c * my + b * mx, log_o - 0.5 * (a * mx * mx + 2 * b * mx * my + c * my * my)],
+        dim=-1,
+    )
+    pad = torch.zeros(1, 6, device=coef.device)
+    pad[0, 5] = float("-inf")
+    return torch.cat([coef, pad])
+
+
 def _composite_chunk(
     tiles: torch.Tensor,  # (B,) tile ids
-    first: torch.Tensor,  # (B,) first pair of this chunk per tile
-    end: torch.Tensor,  # (B,) one past each tile's last pair
-    k: int,
-    last_pair: int,
-    mean2d: torch.Tensor,  # (I, 2)
-    conic: torch.Tensor,  # (I, 3)
-    opacity: torch.Tensor,  # (I,)
-    pair_rgbz: torch.Tensor,  # (I, 4) colour and depth
-    origin_x: torch.Tensor,  # (tiles,)
-    origin_y: torch.Tensor,
-    local_x: torch.Tensor,  # (P,)
-    local_y: torch.Tensor,
-    color_acc: torch.Tensor,  # (tiles, P, 3), updated in place
-    depth_acc: torch.Tensor,  # (tiles, P)
-    trans: torch.Tensor,  # (tiles, P)
-    done: torch.Tensor,  # (tiles, P) bool
+    idx: torch.Tensor,  # (B, K) pair index per tile, front to back (padding pair past the end)
+    coef: torch.Tensor,  # (I + 1, 6)
+    pair_rgbz1: torch.Tensor,  # (I + 1, 5) colour, depth, 1
+    mono: torch.Tensor,  # (6, P)
+    acc: torch.Tensor,  # (tiles, P, 5), updated in place
+    trans: torch.Tensor,  # (tiles, P), updated in place
+    trans_final: torch.Tensor,  # (tiles, P), updated in place
 ) -> None:
-    """Composite splats [first, first + k) of each tile in `tiles` behind what is already there."""
-    idx = first[:, None] + torch.arange(k, device=first.device)  # (B, K)
-    valid = idx < end[:, None]  # (B, K)
-    idx = idx.clamp_max(last_pair)
-    mx = mean2d[idx, 0] - origin_x[tiles, None]  # (B, K) centre in tile-local pixels
-    my = mean2d[idx, 1] - origin_y[tiles, None]
-    dx = local_x - mx[..., None]  # (B, K, P)
-    dy = local_y - my[..., None]
-    ca, cb, cc = (conic[idx, j, None] for j in range(3))  # each (B, K, 1)
-    power = -0.5 * (ca * dx * dx + cc * dy * dy) - cb * dx * dy  # (B, K, P)
-    alpha = (opacity[idx, None] * torch.exp(power)).clamp_max(MAX_ALPHA)
-    alpha = torch.where((alpha >= MIN_ALPHA) & valid[..., None], alpha, 0.0)
-
+    """Composite the K splats `idx` of each tile in `tiles` behind what is already there."""
+    alpha = torch.exp(coef[idx] @ mono)  # (B, K, P)
+    alpha = torch.where(alpha >= MIN_ALPHA, alpha.clamp_max_(MAX_ALPHA), 0.0)
     t0 = trans[tiles]  # (B, P)
-    t_after = t0[:, None, :] * torch.cumprod(1.0 - alpha, dim=1)  # (B, K, P) after each splat
+    t_after = torch.cumprod(1.0 - alpha, dim=1).mul_(t0[:, None, :])  # (B, K, P) after each splat
     # T is non-increasing along K, so `ok` is a prefix: exactly the splats 3DGS would blend.
-    ok = (t_after >= MIN_TRANSMITTANCE) & ~done[tiles][:, None, :]
-    t_before = torch.cat([t0[:, None, :], t_after[:, :-1]], dim=1)  # (B, K, P)
-    weight = torch.where(ok, alpha * t_before, 0.0)  # (B, K, P)
-    rgbz = pair_rgbz[idx]  # (B, K, 4)
-    contrib = weight.transpose(1, 2) @ rgbz  # (B, P, 4)
-    color_acc[tiles] += contrib[..., :3]
-    depth_acc[tiles] += contrib[..., 3]
-    trans[tiles] = torch.where(ok, t_after, t0[:, None, :]).amin(dim=1)
-    done[tiles] |= t_after[:, -1] < MIN_TRANSMITTANCE
+    # A stopped pixel has t0 = 0, hence no ok splats. w_k = α_k T_k = T_k - T_{k+1}.
+    weight = torch.diff(t_after, dim=1, prepend=t0[:, None, :]).neg_()
+    weight = torch.where(t_after >= MIN_TRANSMITTANCE, weight, 0.0)
+    contrib = weight.transpose(1, 2) @ pair_rgbz1[idx]  # (B, P, 5)
+    acc[tiles] += contrib
+    t_new = t0 - contrib[..., 4]  # telescoped: T after the last blended splat
+    stopped = t_after[:, -1] < MIN_TRANSMITTANCE  # (B, P); includes pixels stopped earlier (t0 = 0)
+    trans_final[tiles] += torch.where(stopped, t_new, 0.0)  # t_new = 0 for the earlier ones
+    trans[tiles] = torch.where(stopped, 0.0, t_new)
 
 
 def _untile(x: torch.Tensor, tiles_x: int, tiles_y: int, ts: int, width: int, height: int) -> torch.Tensor:

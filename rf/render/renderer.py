@@ -15,10 +15,11 @@ import torch
 
 from rf.render.cameras import RenderCamera
 from rf.render.errors import RenderError
-from rf.render.projection import project, quat_scale_to_covariance
+from rf.render.projection import project
 from rf.render.rasterizer import RasterSettings, RasterStats, rasterize
 from rf.render.sh import sh_to_rgb
 from rf.scene.gaussians import GaussianScene
+from rf.scene.viser_arrays import covariances
 
 MAX_IMAGE_SIDE_PX = 16384
 
@@ -70,7 +71,7 @@ class Renderer:
 
         self.means = t(scene.means)  # (N, 3)
         self.opacities = t(scene.opacities)  # (N,)
-        self.covars = quat_scale_to_covariance(t(scene.unit_quats_wxyz), t(scene.scales))  # (N, 3, 3)
+        self.covars = t(covariances(scene))  # (N, 3, 3) world metres²
         self.sh = torch.cat([t(scene.sh_dc)[:, None, :], t(scene.sh_rest)], dim=1)  # (N, (d+1)², 3)
         finite = torch.isfinite(self.means).all(1) & torch.isfinite(self.covars).flatten(1).all(1)
         finite &= torch.isfinite(self.sh).flatten(1).all(1) & torch.isfinite(self.opacities)

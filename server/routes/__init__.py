@@ -1,0 +1,1 @@
+"""HTTP routers the server app mounts (one module per concern)."""
