@@ -8,13 +8,17 @@ Method:
 2. Sign. Splats crowd on the floor (the largest surface every capture sees) and thin out towards
    the top, so the distribution of heights along the axis is skewed: its median lies nearer the
    floor than the middle of its range. Up points from the median towards the far end.
-3. The result is snapped to the nearest coordinate axis when within 25° of it (COLMAP/INRIA
+3. Floor. The axis of step 1 mixes in walls and furniture, so it is refined on the floor
+   itself: the centres in a thin slab (3 % of the height range) at the low end are fitted with
+   a plane (least squares, SVD), its normal becomes the axis, and this is repeated a few times.
+4. The result is labelled with the nearest coordinate axis when within 25° of it (COLMAP/INRIA
    scenes are usually close to "-y": the first camera's y axis points down).
 
 `flatness` (smallest / middle principal spread) says how trustworthy step 1 is: near 1 the scene
 is as tall as it is wide and the axis is a guess; `skew` (|median − mid-range| / range) does the
 same for step 2. A scene that is not a floor-dominated space (a single object, an outdoor
-facade) can fool both; registration from measured point pairs (`rf register`) is the real fix.
+facade) can fool both — the guitar fixture, one upright object on a thin floor, comes out "-x"
+where up is "-y"; registration from measured point pairs (`rf register`) is the real fix.
 """
 
 from __future__ import annotations
@@ -26,6 +30,8 @@ import numpy as np
 from rf.scene.gaussians import GaussianScene
 
 SNAP_DEG = 25.0
+FLOOR_SLAB = 0.03  # floor slab thickness, as a fraction of the height range
+REFINE_STEPS = 3
 _AXES = ("x", "y", "z")
 
 
@@ -56,6 +62,14 @@ def estimate_up_axis(scene: GaussianScene) -> UpAxisEstimate:
     offset = np.median(h) - 0.5 * (h_lo + h_hi)  # < 0: mass near the low end → up is +axis
     up = axis if offset <= 0 else -axis
     skew = float(abs(offset) / span)
+
+    for _ in range(REFINE_STEPS):
+        h = centred @ up
+        floor = centred[np.abs(h - np.percentile(h, 2)) <= FLOOR_SLAB * span]
+        if len(floor) < 50:
+            break
+        normal = np.linalg.svd(floor - floor.mean(axis=0), full_matrices=False)[2][2]
+        up = normal if normal @ up > 0 else -normal
 
     i = int(np.argmax(np.abs(up)))
     label = "oblique"
