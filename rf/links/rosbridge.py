@@ -1,0 +1,402 @@
+"""Drive a ROS robot (TurtleBot3 + ZED) through a rosbridge v2 websocket server.
+
+The link runs an asyncio event loop on a thread of its own; the `RobotLink` methods stay
+synchronous and thread-safe. Per connection:
+  1. discover the cmd_vel type through `/rosapi/topic_type` (when `cmd_vel_type: auto`),
+  2. advertise cmd_vel and publish zero velocity,
+  3. subscribe odometry, battery, camera (heavy topics with queue_length 1 and throttle_rate),
+  4. report CONNECTED — only now does `send_velocity` pass commands.
+A command is bound to the connection it was accepted on: if that connection dies before the
+command is written, the command is dropped, never replayed on the next connection. Reconnects use
+exponential backoff; `close()` publishes zero before hanging up.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import itertools
+import json
+import logging
+import threading
+import time
+from typing import Any, Callable, Literal, Union
+
+import websockets
+from pydantic import BaseModel, ConfigDict, Field
+
+from rf.camera import PinholeCamera
+from rf.links import ros_messages as rm
+from rf.links.base import LinkDown, LinkEvent, LinkState, RgbdFrame, RobotLink, VelocityCommand
+
+log = logging.getLogger(__name__)
+
+
+class RosbridgeLinkConfig(BaseModel):
+    """`link:` section for a robot behind rosbridge_server (default port 9090)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    type: Literal["rosbridge"] = "rosbridge"
+    url: str = "ws://localhost:9090"
+    ros_version: Union[Literal[1, 2], Literal["auto"]] = "auto"  # "auto": learnt from rosapi, else 2
+    cmd_vel_topic: str = "/cmd_vel"
+    cmd_vel_type: str = "auto"  # "auto" → ask /rosapi/topic_type; else e.g. geometry_msgs/msg/Twist
+    twist_stamped: bool = False  # used when the type is not discovered (Jazzy+: true)
+    cmd_frame_id: str = "base_link"
+    odom_topic: str | None = "/odom"
+    battery_topic: str | None = "/battery_state"
+    depth_topic: str | None = None  # sensor_msgs/Image, 16UC1 (mm) or 32FC1 (m)
+    color_topic: str | None = None  # sensor_msgs/Image, or CompressedImage when the name ends in /compressed
+    camera_info_topic: str | None = None  # intrinsics of the depth image
+    pointcloud_topic: str | None = None  # sensor_msgs/PointCloud2 instead of depth + colour
+    pointcloud_axes: Literal["auto", "optical", "body"] = "auto"  # auto: frame_id ending in "optical_frame"
+    compression: Literal["none", "cbor"] = "none"
+    throttle_ms: int = Field(0, ge=0)  # minimum spacing of heavy (camera) messages
+    pair_max_dt_ms: float = Field(50.0, gt=0)  # depth and colour closer than this belong together
+    reconnect_min_s: float = Field(0.25, gt=0)
+    reconnect_max_s: float = Field(3.0, gt=0)
+    connect_timeout_s: float = Field(3.0, gt=0)
+    service_timeout_s: float = Field(1.0, gt=0)
+    ping_interval_s: float | None = Field(2.0, gt=0)  # websocket keepalive; None disables
+    send_timeout_s: float = Field(1.0, gt=0)
+    max_message_mb: float = Field(64.0, gt=0)
+
+
+def ros_type(package: str, name: str, ros_version: int) -> str:
+    """`pkg/msg/Type` on ROS 2, `pkg/Type` on ROS 1."""
+    return f"{package}/msg/{name}" if ros_version == 2 else f"{package}/{name}"
+
+
+class _ColorPairing:
+    """Pairs each depth image with the colour image nearest in stamp (within `max_dt_s`).
+
+    Bounded: a few pending depth frames and colour frames at most. A depth frame is emitted with its
+    match, or without colour once a colour newer than it by more than `max_dt_s` shows that no match
+    is coming, or when the pending queue overflows.
+    """
+
+    def __init__(self, max_dt_s: float, emit: Callable[[Any, Any], None], keep: int = 4) -> None:
+        self.max_dt_s = max_dt_s
+        self._emit = emit
+        self._depth: collections.deque = collections.deque()
+        self._color: collections.deque = collections.deque(maxlen=keep)
+        self._keep = keep
+
+    def add_depth(self, stamp_s: float, item: Any) -> None:
+        self._depth.append((stamp_s, item))
+        self._match()
+
+    def add_color(self, stamp_s: float, item: Any) -> None:
+        self._color.append((stamp_s, item))
+        self._match()
+
+    def _match(self) -> None:
+        while self._depth:
+            stamp_s, depth = self._depth[0]
+            best = min(self._color, key=lambda c: abs(c[0] - stamp_s), default=None)
+            if best is not None and abs(best[0] - stamp_s) <= self.max_dt_s:
+                newer_may_be_closer = best is self._color[-1] and best[0] < stamp_s
+                if newer_may_be_closer and len(self._depth) <= self._keep:
+                    return  # the next colour could sit even closer; wait for it
+                self._depth.popleft()
+                self._emit(depth, best[1])
+            elif (self._color and self._color[-1][0] > stamp_s + self.max_dt_s) or len(self._depth) > self._keep:
+                self._depth.popleft()
+                self._emit(depth, None)
+            else:
+                return
+
+
+class RosbridgeLink(RobotLink):
+    def __init__(self, config: RosbridgeLinkConfig | None = None) -> None:
+        super().__init__()
+        self.config = config or RosbridgeLinkConfig()
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._thread: threading.Thread | None = None
+        self._ws: Any = None  # the connection commands may go out on (set once fully set up)
+        self._closing = False
+        self._ever_connected = False
+        self._call_ids = itertools.count(1)
+        self._pending_calls: dict[str, asyncio.Future] = {}
+        self._cmd_type = ""
+        self._stamped = False
+        self._ros_version = 2
+        self._main_task: asyncio.Task | None = None
+        self._camera: PinholeCamera | None = None
+        self._pairing = _ColorPairing(self.config.pair_max_dt_ms / 1000.0, self._emit_rgbd)
+        self._handlers: dict[str, Callable[[dict], None]] = {}
+        self.bad_messages = 0  # frames or messages that could not be understood (logged, survived)
+        self.status_messages: collections.deque = collections.deque(maxlen=50)  # rosbridge "status" ops
+
+    # ---- RobotLink -----------------------------------------------------------------------------
+    def start(self) -> None:
+        if self._thread is not None:
+            return
+        self._loop = asyncio.new_event_loop()
+        self._set_status(LinkState.CONNECTING, f"connecting to {self.config.url}")
+        self._thread = threading.Thread(target=self._thread_main, name="rosbridge-link", daemon=True)
+        self._thread.start()
+
+    def send_velocity(self, command: VelocityCommand) -> None:
+        ws, loop = self._ws, self._loop
+        if self._closing or ws is None or loop is None or not self.connected:
+            raise LinkDown(f"rosbridge link to {self.config.url} is down ({self.status.detail or self.status.state.value}); command not sent")
+        if threading.current_thread() is self._thread:
+            raise RuntimeError("send_velocity must not be called from the link's own thread (a listener)")
+        frame = self._publish_frame(command)
+        future = asyncio.run_coroutine_threadsafe(self._send_on(ws, frame), loop)
+        try:
+            future.result(timeout=self.config.send_timeout_s)
+        except LinkDown:
+            raise
+        except Exception as exc:  # connection closed mid-send, or the send stalled
+            future.cancel()
+            raise LinkDown(f"rosbridge link to {self.config.url} failed to send: {exc or type(exc).__name__}") from exc
+
+    def close(self) -> None:
+        if self._closing:
+            return
+        self._closing = True
+        loop = self._loop
+        if loop is not None and self._thread is not None and self._thread.is_alive():
+            try:
+                asyncio.run_coroutine_threadsafe(self._shutdown(), loop).result(timeout=self.config.send_timeout_s + 1.0)
+            except Exception as exc:
+                log.warning("rosbridge shutdown was not clean: %s", exc)
+            self._thread.join(timeout=3.0)
+        self._set_status(LinkState.CLOSED, "closed")
+
+    # ---- event loop ----------------------------------------------------------------------------
+    def _thread_main(self) -> None:
+        assert self._loop is not None
+        asyncio.set_event_loop(self._loop)
+        self._main_task = self._loop.create_task(self._main())
+        try:
+            self._loop.run_until_complete(self._main_task)
+        except asyncio.CancelledError:
+            pass  # close() cancelled a connect attempt in progress
+        finally:
+            self._loop.run_until_complete(self._loop.shutdown_asyncgens())
+            self._loop.close()
+
+    async def _main(self) -> None:
+        cfg = self.config
+        backoff = cfg.reconnect_min_s
+        while not self._closing:
+            reason = "connection closed"
+            try:
+                async with websockets.connect(
+                    cfg.url,
+                    open_timeout=cfg.connect_timeout_s,
+                    ping_interval=cfg.ping_interval_s,
+                    ping_timeout=cfg.ping_interval_s,
+                    max_size=int(cfg.max_message_mb * 1024 * 1024),
+                    close_timeout=0.5,
+                    compression=None,  # image payloads do not deflate well; spare the CPU
+                ) as ws:
+                    await self._session(ws)
+                    backoff = cfg.reconnect_min_s
+                    if ws.close_code not in (None, 1000):
+                        reason = f"connection closed ({ws.close_code} {ws.close_reason or ''})".strip()
+            except (OSError, asyncio.TimeoutError, websockets.exceptions.WebSocketException) as exc:
+                reason = f"{type(exc).__name__}: {exc}"
+            except rm.RosMessageError as exc:  # the robot refused our setup (e.g. advertise)
+                reason = str(exc)
+            finally:
+                self._ws = None
+                for future in self._pending_calls.values():
+                    future.cancel()
+                self._pending_calls.clear()
+            if self._closing:
+                break
+            self._set_status(LinkState.DISCONNECTED, f"{cfg.url}: {reason}; retrying in {backoff:.2f} s")
+            await asyncio.sleep(backoff)  # close() cancels this task, so no need to watch for it here
+            backoff = min(backoff * 2.0, cfg.reconnect_max_s)
+
+    async def _session(self, ws: Any) -> None:
+        reader = asyncio.create_task(self._read(ws))
+        try:
+            await self._setup(ws)
+            if self._closing:
+                return
+            self._ws = ws
+            self._set_status(LinkState.CONNECTED, f"{self.config.url} ({self._cmd_type})", reconnected=self._ever_connected)
+            self._ever_connected = True
+            await reader
+        finally:
+            self._ws = None
+            reader.cancel()
+
+    async def _setup(self, ws: Any) -> None:
+        cfg = self.config
+        await self._resolve_cmd_type(ws)
+        await ws.send(json.dumps({"op": "advertise", "topic": cfg.cmd_vel_topic, "type": self._cmd_type}))
+        await ws.send(self._publish_frame(VelocityCommand.zero()))  # zero first, on every (re)connect
+        v = self._ros_version
+        heavy = {"queue_length": 1, "throttle_rate": cfg.throttle_ms}
+        subscriptions: list[tuple[str | None, str, dict, Callable[[dict], None]]] = [
+            (cfg.odom_topic, ros_type("nav_msgs", "Odometry", v), {}, self._on_odometry),
+            (cfg.battery_topic, ros_type("sensor_msgs", "BatteryState", v), {"queue_length": 1}, self._on_battery),
+            (cfg.camera_info_topic, ros_type("sensor_msgs", "CameraInfo", v), {"queue_length": 1}, self._on_camera_info),
+            (cfg.depth_topic, ros_type("sensor_msgs", "Image", v), heavy, self._on_depth),
+            (cfg.pointcloud_topic, ros_type("sensor_msgs", "PointCloud2", v), heavy, self._on_pointcloud),
+        ]
+        if cfg.color_topic:
+            compressed = cfg.color_topic.rstrip("/").endswith("/compressed")
+            kind = "CompressedImage" if compressed else "Image"
+            subscriptions.append((cfg.color_topic, ros_type("sensor_msgs", kind, v), heavy, self._on_color))
+        self._handlers = {}
+        for topic, type_name, options, handler in subscriptions:
+            if not topic:
+                continue
+            self._handlers[topic] = handler
+            request = {"op": "subscribe", "id": f"rf:{topic}", "topic": topic, "type": type_name, **options}
+            if cfg.compression == "cbor":
+                request["compression"] = "cbor"
+            await ws.send(json.dumps(request))
+
+    async def _resolve_cmd_type(self, ws: Any) -> None:
+        cfg = self.config
+        discovered = ""
+        if cfg.cmd_vel_type == "auto":
+            try:
+                values = await self._call_service(ws, "/rosapi/topic_type", {"topic": cfg.cmd_vel_topic})
+                discovered = str(values.get("type", "")) if isinstance(values, dict) else ""
+            except (asyncio.TimeoutError, rm.RosMessageError) as exc:
+                log.info("cmd_vel type discovery through rosapi failed (%s); using the configured fallback", exc)
+        chosen = discovered or (cfg.cmd_vel_type if cfg.cmd_vel_type != "auto" else "")
+        if cfg.ros_version != "auto":
+            self._ros_version = int(cfg.ros_version)
+        elif chosen:
+            self._ros_version = 2 if "/msg/" in chosen else 1
+        else:
+            self._ros_version = 2
+        if not chosen:
+            chosen = ros_type("geometry_msgs", "TwistStamped" if cfg.twist_stamped else "Twist", self._ros_version)
+        self._cmd_type = chosen
+        self._stamped = chosen.endswith("TwistStamped")
+
+    async def _call_service(self, ws: Any, service: str, args: dict) -> Any:
+        call_id = f"rf:call:{next(self._call_ids)}"
+        future = asyncio.get_running_loop().create_future()
+        self._pending_calls[call_id] = future
+        try:
+            await ws.send(json.dumps({"op": "call_service", "id": call_id, "service": service, "args": args}))
+            response = await asyncio.wait_for(future, timeout=self.config.service_timeout_s)
+        finally:
+            self._pending_calls.pop(call_id, None)
+        if not response.get("result", False):
+            raise rm.RosMessageError(f"service {service} failed: {response.get('values')!r}")
+        return response.get("values")
+
+    async def _read(self, ws: Any) -> None:
+        try:
+            async for frame in ws:
+                try:
+                    self._dispatch(rm.decode_frame(frame))
+                except (rm.RosMessageError, KeyError, TypeError, ValueError, IndexError) as exc:
+                    self._bad(f"frame: {exc}")
+        except websockets.exceptions.ConnectionClosed:
+            pass
+
+    def _dispatch(self, message: dict) -> None:
+        op = message["op"]
+        if op == "publish":
+            topic = message.get("topic")
+            handler = self._handlers.get(topic) if isinstance(topic, str) else None
+            if handler is None:
+                self._bad(f"publish on a topic we did not subscribe: {topic!r}")
+                return
+            msg = message.get("msg")
+            if not isinstance(msg, dict):
+                raise rm.RosMessageError(f"publish on {topic} carries no message object")
+            try:
+                handler(msg)
+            except (rm.RosMessageError, KeyError, TypeError, ValueError, IndexError) as exc:
+                self._bad(f"{topic}: {exc}")
+        elif op == "service_response":
+            future = self._pending_calls.get(message.get("id"))
+            if future is not None and not future.done():
+                future.set_result(message)
+        elif op == "status":
+            self.status_messages.append(message)
+            level = message.get("level", "info")
+            log.log(logging.WARNING if level in ("warning", "error") else logging.INFO, "rosbridge %s: %s", level, message.get("msg"))
+            if level == "error":
+                self.events.publish(LinkEvent(time.time(), "rosbridge_error", str(message.get("msg", "")), {"id": message.get("id")}))
+        else:
+            self._bad(f"unknown operation {op!r}")
+
+    def _bad(self, what: str) -> None:
+        self.bad_messages += 1
+        # Logged at warning the first times, then quietly: a broken publisher must not flood the log.
+        log.log(logging.WARNING if self.bad_messages <= 20 else logging.DEBUG, "rosbridge: ignored bad %s", what)
+
+    # ---- topic handlers (event-loop thread) ----------------------------------------------------
+    def _on_odometry(self, msg: dict) -> None:
+        self.odometry.publish(rm.odometry_from_msg(msg))
+
+    def _on_battery(self, msg: dict) -> None:
+        self.battery.publish(rm.battery_from_msg(msg))
+
+    def _on_camera_info(self, msg: dict) -> None:
+        self._camera = rm.camera_from_info(msg)
+
+    def _on_depth(self, msg: dict) -> None:
+        depth, scale = rm.depth_from_image(msg)
+        stamp_s = rm.header_stamp_s(msg)
+        if self._camera is None:
+            self._bad(f"depth image before any CameraInfo on {self.config.camera_info_topic!r}")
+            return
+        item = (stamp_s, depth, scale, self._camera)
+        if self.config.color_topic:
+            self._pairing.add_depth(stamp_s, item)
+        else:
+            self._emit_rgbd(item, None)
+
+    def _on_color(self, msg: dict) -> None:
+        stamp_s = rm.header_stamp_s(msg)
+        if "encoding" in msg:
+            color, order = rm.color_from_image(msg)
+        else:
+            color, order = rm.color_from_compressed(msg)
+        self._pairing.add_color(stamp_s, (color, order))
+
+    def _emit_rgbd(self, depth_item: tuple, color_item: tuple | None) -> None:
+        stamp_s, depth, scale, camera = depth_item
+        h, w = depth.shape
+        if (camera.width, camera.height) != (w, h):
+            camera = camera.scaled(w, h)  # CameraInfo at another resolution (same field of view)
+        color, order = color_item if color_item is not None else (None, "rgb")
+        self.rgbd.publish(RgbdFrame(stamp_s, depth, scale, camera, color, order))
+
+    def _on_pointcloud(self, msg: dict) -> None:
+        axes = self.config.pointcloud_axes
+        if axes == "auto":
+            frame_id = str(msg.get("header", {}).get("frame_id", ""))
+            axes = "optical" if frame_id.endswith("optical_frame") else "body"
+        self.points.publish(rm.points_from_pointcloud2(msg, axes))
+
+    # ---- commands ------------------------------------------------------------------------------
+    def _publish_frame(self, command: VelocityCommand) -> str:
+        msg = rm.twist_msg(command, self._stamped, self._ros_version, time.time(), self.config.cmd_frame_id)
+        return json.dumps({"op": "publish", "topic": self.config.cmd_vel_topic, "msg": msg})
+
+    async def _send_on(self, ws: Any, frame: str) -> None:
+        if self._ws is not ws:  # the connection this command was accepted on is gone: drop it
+            raise LinkDown(f"rosbridge link to {self.config.url} dropped the connection; command not sent")
+        await ws.send(frame)
+
+    async def _shutdown(self) -> None:
+        ws = self._ws
+        self._ws = None
+        if ws is not None:
+            try:
+                await ws.send(self._publish_frame(VelocityCommand.zero()))
+                await ws.send(json.dumps({"op": "unadvertise", "topic": self.config.cmd_vel_topic}))
+                await ws.close()
+            except websockets.exceptions.WebSocketException as exc:
+                log.warning("could not command zero on close: %s", exc)
+        if self._main_task is not None:
+            self._main_task.cancel()  # also ends a connect attempt or a backoff wait

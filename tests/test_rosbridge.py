@@ -1,0 +1,349 @@
+"""rosbridge link against a real rosbridge-protocol server (tests/peers/rosbridge_server.py) in a subprocess."""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import select
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from typing import Any, Callable, Iterator
+
+import numpy as np
+import pytest
+from websockets.sync.client import connect
+
+from conftest import require
+from rf.links.base import LinkDown, LinkState, Odometry, PointCloudFrame, RgbdFrame, VelocityCommand
+from rf.links.rosbridge import RosbridgeLink, RosbridgeLinkConfig
+
+TESTS = pathlib.Path(__file__).resolve().parent
+
+
+def wait_for(predicate: Callable[[], bool], timeout_s: float = 5.0, what: str = "condition") -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return
+        time.sleep(0.01)
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+
+def loopback_available() -> bool:
+    try:
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+        return True
+    except OSError:
+        return False
+
+
+class FakeRobotServer:
+    """The fake rosbridge robot as a subprocess (so a test can kill it)."""
+
+    def __init__(self, *args: str, port: int = 0) -> None:
+        self.args = args
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "peers.rosbridge_server", "--port", str(port), *args],
+            cwd=TESTS, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+        )
+        ready, _, _ = select.select([self.proc.stdout], [], [], 15.0)
+        line = self.proc.stdout.readline() if ready else ""
+        if not line.startswith("LISTENING"):
+            self.kill()
+            raise RuntimeError(f"fake rosbridge server did not start (got {line!r})")
+        self.port = int(line.split()[1])
+        self.url = f"ws://127.0.0.1:{self.port}"
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGKILL)
+        self.proc.wait(timeout=5)
+        if self.proc.stdout:
+            self.proc.stdout.close()
+
+    def call(self, service: str, args: dict | None = None) -> Any:
+        with connect(self.url) as ws:
+            ws.send(json.dumps({"op": "call_service", "id": "t", "service": service, "args": args or {}}))
+            while True:
+                reply = json.loads(ws.recv(timeout=5))
+                if reply["op"] == "service_response":
+                    return reply
+
+    def cmd_log(self) -> list[dict]:
+        return self.call("/fake_robot/get_cmd_log")["values"]["commands"]
+
+    def inject(self, kind: str) -> None:
+        with connect(self.url) as ws:
+            ws.send(json.dumps({"op": "publish", "topic": "/fake_robot/inject", "msg": {"data": kind}}))
+            time.sleep(0.05)
+
+
+@pytest.fixture
+def server_factory() -> Iterator[Callable[..., FakeRobotServer]]:
+    require("loopback networking", loopback_available(), "needs to bind 127.0.0.1")
+    servers: list[FakeRobotServer] = []
+
+    def make(*args: str, port: int = 0) -> FakeRobotServer:
+        servers.append(FakeRobotServer(*args, port=port))
+        return servers[-1]
+
+    yield make
+    for s in servers:
+        s.kill()
+
+
+CAMERA_TOPICS = dict(
+    depth_topic="/camera/depth/image", camera_info_topic="/camera/depth/camera_info", color_topic="/camera/color/image"
+)
+
+
+def make_link(url: str, **overrides: Any) -> RosbridgeLink:
+    base = dict(url=url, reconnect_min_s=0.05, reconnect_max_s=0.4, connect_timeout_s=1.0, service_timeout_s=1.0)
+    base.update(overrides)
+    link = RosbridgeLink(RosbridgeLinkConfig(**base))
+    link.start()
+    return link
+
+
+@pytest.fixture
+def links() -> Iterator[list[RosbridgeLink]]:
+    made: list[RosbridgeLink] = []
+    yield made
+    for link in made:
+        link.close()
+
+
+def drive(link: RosbridgeLink, command: VelocityCommand, seconds: float, hz: float = 20.0) -> None:
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        link.send_velocity(command)
+        time.sleep(1.0 / hz)
+
+
+# ---- connecting and driving ------------------------------------------------------------------------
+
+def test_discovers_type_zero_first_and_odometry_follows_the_drive(server_factory, links) -> None:
+    server = server_factory()
+    link = make_link(server.url)
+    links.append(link)
+    odom: list[Odometry] = []
+    link.odometry.subscribe(odom.append)
+    wait_for(lambda: link.connected, what="connected")
+    assert "geometry_msgs/msg/Twist" in link.status.detail
+    drive(link, VelocityCommand(0.2, 0.0), 0.5)
+    link.send_velocity(VelocityCommand.zero())
+    time.sleep(0.15)
+    log = server.cmd_log()
+    assert log[0]["linear"] == 0.0 and log[0]["angular"] == 0.0  # zero before anything else
+    assert any(c["linear"] == 0.2 for c in log)
+    x, _, _ = odom[-1].T_odom_base.translation()
+    assert 0.05 < x < 0.2  # ~0.2 m/s for ~0.5 s
+    assert abs(odom[-1].stamp_s - time.time()) < 2.0  # stamps are on the wall clock
+    link.close()
+    assert server.cmd_log()[-1]["linear"] == 0.0  # close commands zero
+    with pytest.raises(LinkDown):
+        link.send_velocity(VelocityCommand(0.1, 0.0))
+
+
+@pytest.mark.parametrize("ros_version", ["1", "2"])
+def test_twist_stamped_and_ros1_names(server_factory, links, ros_version: str) -> None:
+    server = server_factory("--ros-version", ros_version, "--stamped")
+    link = make_link(server.url)
+    links.append(link)
+    wait_for(lambda: link.connected)
+    expected = "geometry_msgs/msg/TwistStamped" if ros_version == "2" else "geometry_msgs/TwistStamped"
+    assert expected in link.status.detail
+    link.send_velocity(VelocityCommand(0.1, -0.3))
+    wait_for(lambda: any(c["angular"] == -0.3 for c in server.cmd_log()), what="stamped command")
+    odom: list[Odometry] = []
+    link.odometry.subscribe(odom.append)
+    wait_for(lambda: bool(odom), what="odometry with ROS %s stamps" % ros_version)
+
+
+def test_without_rosapi_falls_back_to_config(server_factory, links) -> None:
+    server = server_factory("--no-rosapi", "--stamped")
+    link = make_link(server.url, ros_version=2, twist_stamped=True)
+    links.append(link)
+    wait_for(lambda: link.connected)
+    link.send_velocity(VelocityCommand(0.05, 0.0))
+    wait_for(lambda: any(c["linear"] == 0.05 for c in server.cmd_log()))
+
+
+def test_wrong_configured_type_is_reported_by_the_robot(server_factory, links) -> None:
+    server = server_factory("--no-rosapi", "--stamped")
+    link = make_link(server.url, ros_version=2, twist_stamped=False)  # robot wants TwistStamped
+    links.append(link)
+    wait_for(lambda: link.connected)
+    wait_for(lambda: any("does not match" in str(m.get("msg")) for m in link.status_messages), what="status error")
+
+
+# ---- camera ---------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("compression, color", [("none", "rgb8"), ("cbor", "rgb8"), ("cbor", "jpeg"), ("none", "jpeg")])
+def test_rgbd_frames(server_factory, links, compression: str, color: str) -> None:
+    server = server_factory("--color", color, "--width", "64", "--height", "48", "--camera-hz", "10")
+    topics = dict(CAMERA_TOPICS)
+    if color == "jpeg":
+        topics["color_topic"] = "/camera/color/image/compressed"
+    link = make_link(server.url, compression=compression, **topics)
+    links.append(link)
+    frames: list[RgbdFrame] = []
+    link.rgbd.subscribe(frames.append)
+    wait_for(lambda: len(frames) >= 2, what="two RGB-D frames")
+    f = frames[-1]
+    assert f.depth.shape == (48, 64) and f.depth.dtype == np.uint16 and f.depth_scale_m == 0.001
+    assert np.all(f.depth == 1000)  # the wall 1 m ahead, with row padding removed
+    assert f.camera.width == 64 and f.camera.fx == pytest.approx(64 / (2 * np.tan(np.radians(42.5))))
+    assert f.color is not None and f.color.shape == (48, 64, 3)
+    rgb = f.color if f.color_order == "rgb" else f.color[:, :, ::-1]
+    # The pattern: red grows with u, green with v, blue constant 128 (JPEG: approximately).
+    tol = 1 if color == "rgb8" else 12
+    assert abs(int(rgb[0, -1, 0]) - 255) <= tol and abs(int(rgb[-1, 0, 1]) - 255) <= tol
+    assert abs(int(rgb[20, 20, 2]) - 128) <= tol
+    assert abs(f.stamp_s - time.time()) < 2.0
+    assert link.bad_messages == 0
+
+
+def test_big_endian_depth(server_factory, links) -> None:
+    server = server_factory("--bigendian", "--color", "none")
+    link = make_link(server.url, depth_topic=CAMERA_TOPICS["depth_topic"], camera_info_topic=CAMERA_TOPICS["camera_info_topic"])
+    links.append(link)
+    frames: list[RgbdFrame] = []
+    link.rgbd.subscribe(frames.append)
+    wait_for(lambda: bool(frames))
+    assert np.all(frames[0].depth == 1000) and frames[0].color is None
+
+
+@pytest.mark.parametrize("compression", ["none", "cbor"])
+def test_pointcloud2(server_factory, links, compression: str) -> None:
+    server = server_factory("--pointcloud")
+    link = make_link(server.url, pointcloud_topic="/camera/points", compression=compression)
+    links.append(link)
+    clouds: list[PointCloudFrame] = []
+    link.points.subscribe(clouds.append)
+    wait_for(lambda: bool(clouds))
+    c = clouds[0]
+    assert c.points_camera.shape == (16 * 12, 3) and c.points_camera.dtype == np.float32
+    assert np.allclose(c.points_camera[:, 2], 1.0)  # optical frame: z forward
+    assert c.colors is not None and tuple(c.colors[0]) == (200, 100, 50)
+
+
+def test_throttle_rate_limits_heavy_topics(server_factory, links) -> None:
+    server = server_factory("--camera-hz", "15")
+    link = make_link(server.url, throttle_ms=400, **CAMERA_TOPICS)
+    links.append(link)
+    frames: list[RgbdFrame] = []
+    link.rgbd.subscribe(frames.append)
+    wait_for(lambda: bool(frames))
+    n0 = len(frames)
+    time.sleep(1.0)
+    assert len(frames) - n0 <= 4  # ≤ 2.5 Hz by the throttle, against 15 Hz published
+
+
+# ---- faults ---------------------------------------------------------------------------------------
+
+def test_robot_killed_and_restarted(server_factory, links) -> None:
+    server = server_factory()
+    link = make_link(server.url)
+    links.append(link)
+    states: list[LinkState] = []
+    link.status_changed.subscribe(lambda s: states.append(s.state))
+    wait_for(lambda: link.connected)
+    drive(link, VelocityCommand(0.15, 0.3), 0.3)
+    port = server.port
+    server.kill()
+    wait_for(lambda: link.status.state is LinkState.DISCONNECTED, timeout_s=3.0, what="disconnect noticed")
+    assert server.url in link.status.detail
+    stale = VelocityCommand(0.123, 0.0)
+    for _ in range(5):
+        with pytest.raises(LinkDown, match="down"):
+            link.send_velocity(stale)
+        time.sleep(0.05)
+    restarted = server_factory(port=port)
+    t0 = time.monotonic()
+    wait_for(lambda: link.connected, timeout_s=5.0, what="reconnect")
+    assert time.monotonic() - t0 < 5.0
+    assert link.status.reconnects == 1
+    time.sleep(0.2)
+    log = restarted.cmd_log()
+    assert log and log[0] == {**log[0], "linear": 0.0, "angular": 0.0}  # first thing the robot sees: zero
+    assert all(c["linear"] in (0.0,) for c in log)  # nothing from before the outage, nothing stale
+    link.send_velocity(VelocityCommand(0.05, 0.0))
+    wait_for(lambda: restarted.cmd_log()[-1]["linear"] == 0.05, what="new command after reconnect")
+    assert LinkState.DISCONNECTED in states and states[-1] is LinkState.CONNECTED
+
+
+def test_link_survives_malformed_frames(server_factory, links) -> None:
+    server = server_factory()
+    link = make_link(server.url, max_message_mb=1.0, **CAMERA_TOPICS)
+    links.append(link)
+    odom: list[Odometry] = []
+    link.odometry.subscribe(odom.append)
+    wait_for(lambda: link.connected and bool(odom))
+    for kind in ("invalid_json", "unknown_op", "wrong_types", "bad_image", "garbage_binary", "unsubscribed_topic"):
+        before = link.bad_messages
+        server.inject(kind)
+        wait_for(lambda: link.bad_messages > before, what=f"{kind} to be noticed")
+        assert link.connected, kind
+    # An oversized frame breaks the websocket (close 1009); the link reconnects and carries on.
+    server.inject("oversized")
+    wait_for(lambda: link.status.reconnects >= 1 and link.connected, what="reconnect after an oversized frame")
+    n = len(odom)
+    wait_for(lambda: len(odom) > n + 3, what="odometry after the faults")
+    link.send_velocity(VelocityCommand(0.02, 0.0))
+    wait_for(lambda: server.cmd_log()[-1]["linear"] == 0.02)
+
+
+def test_server_survives_malformed_client_frames(server_factory) -> None:
+    server = server_factory()
+    with connect(server.url) as ws:
+        for frame in ['{"op": ', '[1, 2]', '{"op": "fly"}', '{"op": "publish", "topic": "/cmd_vel", "msg": {"linear": "fast"}}',
+                      '{"op": "subscribe", "topic": 42}', '{"op": "advertise", "topic": "/cmd_vel", "type": "std_msgs/msg/String"}']:
+            ws.send(frame)
+            reply = json.loads(ws.recv(timeout=5))
+            assert reply["op"] == "status" and reply["level"] == "error", frame
+    with pytest.raises(Exception):  # oversized: the server closes that connection (1009) …
+        with connect(server.url, max_size=None) as ws:
+            ws.send("x" * (2 * 1024 * 1024))
+            ws.recv(timeout=5)
+    assert server.call("/rosapi/topic_type", {"topic": "/odom"})["values"]["type"] == "nav_msgs/msg/Odometry"  # … and lives on
+    assert server.cmd_log() == []  # the malformed publish was not taken as a command
+
+
+def test_commands_from_many_threads(server_factory, links) -> None:
+    server = server_factory()
+    link = make_link(server.url)
+    links.append(link)
+    wait_for(lambda: link.connected)
+    errors: list[BaseException] = []
+
+    def worker(k: int) -> None:
+        try:
+            for i in range(20):
+                link.send_velocity(VelocityCommand(0.01 * k, 0.001 * i))
+        except BaseException as exc:  # noqa: BLE001 - collected for the assertion
+            errors.append(exc)
+
+    threads = [threading.Thread(target=worker, args=(k,)) for k in range(1, 5)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors
+    wait_for(lambda: len(server.cmd_log()) >= 1 + 80, what="all 80 commands")
+
+
+def test_unreachable_robot_reports_and_refuses(links) -> None:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]  # nothing listens here once the socket closes
+    link = make_link(f"ws://127.0.0.1:{port}")
+    links.append(link)
+    wait_for(lambda: link.status.state is LinkState.DISCONNECTED)
+    with pytest.raises(LinkDown, match=str(port)):
+        link.send_velocity(VelocityCommand(0.1, 0.0))
