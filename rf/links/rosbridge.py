@@ -125,7 +125,19 @@ class RosbridgeLink(RobotLink):
         self._main_task: asyncio.Task | None = None
         self._camera: PinholeCamera | None = None
         self._pairing = _ColorPairing(self.config.pair_max_dt_ms / 1000.0, self._emit_rgbd)
-        self._handlers: dict[str, Callable[[dict], None]] = {}
+        cfg = self.config
+        self._handlers: dict[str, Callable[[dict], None]] = {
+            topic: handler
+            for topic, handler in (
+                (cfg.odom_topic, self._on_odometry),
+                (cfg.battery_topic, self._on_battery),
+                (cfg.camera_info_topic, self._on_camera_info),
+                (cfg.depth_topic, self._on_depth),
+                (cfg.color_topic, self._on_color),
+                (cfg.pointcloud_topic, self._on_pointcloud),
+            )
+            if topic
+        }
         self.bad_messages = 0  # frames or messages that could not be understood (logged, survived)
         self.status_messages: collections.deque = collections.deque(maxlen=50)  # rosbridge "status" ops
 
@@ -235,22 +247,18 @@ class RosbridgeLink(RobotLink):
         await ws.send(self._publish_frame(VelocityCommand.zero()))  # zero first, on every (re)connect
         v = self._ros_version
         heavy = {"queue_length": 1, "throttle_rate": cfg.throttle_ms}
-        subscriptions: list[tuple[str | None, str, dict, Callable[[dict], None]]] = [
-            (cfg.odom_topic, ros_type("nav_msgs", "Odometry", v), {}, self._on_odometry),
-            (cfg.battery_topic, ros_type("sensor_msgs", "BatteryState", v), {"queue_length": 1}, self._on_battery),
-            (cfg.camera_info_topic, ros_type("sensor_msgs", "CameraInfo", v), {"queue_length": 1}, self._on_camera_info),
-            (cfg.depth_topic, ros_type("sensor_msgs", "Image", v), heavy, self._on_depth),
-            (cfg.pointcloud_topic, ros_type("sensor_msgs", "PointCloud2", v), heavy, self._on_pointcloud),
+        color_kind = "CompressedImage" if (cfg.color_topic or "").rstrip("/").endswith("/compressed") else "Image"
+        subscriptions = [
+            (cfg.odom_topic, ros_type("nav_msgs", "Odometry", v), {}),
+            (cfg.battery_topic, ros_type("sensor_msgs", "BatteryState", v), {"queue_length": 1}),
+            (cfg.camera_info_topic, ros_type("sensor_msgs", "CameraInfo", v), {"queue_length": 1}),
+            (cfg.depth_topic, ros_type("sensor_msgs", "Image", v), heavy),
+            (cfg.color_topic, ros_type("sensor_msgs", color_kind, v), heavy),
+            (cfg.pointcloud_topic, ros_type("sensor_msgs", "PointCloud2", v), heavy),
         ]
-        if cfg.color_topic:
-            compressed = cfg.color_topic.rstrip("/").endswith("/compressed")
-            kind = "CompressedImage" if compressed else "Image"
-            subscriptions.append((cfg.color_topic, ros_type("sensor_msgs", kind, v), heavy, self._on_color))
-        self._handlers = {}
-        for topic, type_name, options, handler in subscriptions:
+        for topic, type_name, options in subscriptions:
             if not topic:
                 continue
-            self._handlers[topic] = handler
             request = {"op": "subscribe", "id": f"rf:{topic}", "topic": topic, "type": type_name, **options}
             if cfg.compression == "cbor":
                 request["compression"] = "cbor"
@@ -293,12 +301,19 @@ class RosbridgeLink(RobotLink):
     async def _read(self, ws: Any) -> None:
         try:
             async for frame in ws:
-                try:
-                    self._dispatch(rm.decode_frame(frame))
-                except (rm.RosMessageError, KeyError, TypeError, ValueError, IndexError) as exc:
-                    self._bad(f"frame: {exc}")
+                self.handle_frame(frame)
         except websockets.exceptions.ConnectionClosed:
             pass
+
+    def handle_frame(self, frame: str | bytes) -> None:
+        """Decode one websocket frame (JSON text or CBOR binary) and act on it; bad ones are logged.
+
+        Runs on the link's event loop; public so the benchmark measures exactly this path.
+        """
+        try:
+            self._dispatch(rm.decode_frame(frame))
+        except (rm.RosMessageError, KeyError, TypeError, ValueError, IndexError) as exc:
+            self._bad(f"frame: {exc}")
 
     def _dispatch(self, message: dict) -> None:
         op = message["op"]
