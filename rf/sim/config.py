@@ -1,0 +1,97 @@
+"""`SimLinkConfig`: the `link:` section of the app config when `type: sim`."""
+
+from __future__ import annotations
+
+import math
+import pathlib
+from typing import Literal
+
+import pydantic
+
+from rf.camera import PinholeCamera
+from rf.sim.maze import DEFAULT_MAZE_PATH, REPO_ROOT, Pose2D, SimConfigError
+from rf.sim.robot import BurgerParams
+
+
+class _Model(pydantic.BaseModel):
+    model_config = pydantic.ConfigDict(extra="forbid", frozen=True)
+
+
+class OdometryModel(_Model):
+    """Wheel/IMU odometry errors. All zero: odometry equals ground truth (in the odom frame)."""
+
+    rate_hz: float = pydantic.Field(50.0, gt=0)
+    latency_s: float = pydantic.Field(0.0, ge=0, description="delivery delay; the stamp stays the capture time")
+    linear_noise_m_per_sqrt_m: float = pydantic.Field(0.0, ge=0, description="random walk on travelled distance")
+    angular_noise_rad_per_sqrt_rad: float = pydantic.Field(0.0, ge=0, description="random walk on turned angle")
+    linear_scale_error: float = pydantic.Field(0.0, gt=-0.5, lt=0.5, description="e.g. 0.02: wheels read 2 % long")
+    angular_scale_error: float = pydantic.Field(0.0, gt=-0.5, lt=0.5)
+    yaw_drift_rps: float = pydantic.Field(0.0, description="gyro bias, rad/s, accumulates even at rest")
+
+
+class SimCameraConfig(_Model):
+    """The ZED Mini–like RGB-D camera. Depth is float32 metres (0 = no reading), colour RGB uint8.
+
+    720p renders in roughly 15–40 ms on one core of the 2-core dev machine (bench/bench_sim.py);
+    when a frame takes longer than 1/rate_hz the camera runs at the rate it can, each frame still
+    stamped at its capture time. 640 x 360 keeps 30 Hz comfortably.
+    """
+
+    enabled: bool = True
+    width: int = pydantic.Field(1280, gt=0)
+    height: int = pydantic.Field(720, gt=0)
+    rate_hz: float = pydantic.Field(30.0, gt=0)
+    vertical_fov_deg: float = pydantic.Field(54.0, gt=1, lt=179, description="ZED Mini HD720: about 85 x 54 deg")
+    min_depth_m: float = pydantic.Field(0.1, ge=0)
+    max_depth_m: float = pydantic.Field(2.5, gt=0)
+    depth_noise_m_at_1m: float = pydantic.Field(0.0, ge=0, description="stereo-like: sigma = this x depth^2")
+    dropout_fraction: float = pydantic.Field(0.0, ge=0, lt=1, description="pixels randomly without reading")
+    latency_s: float = pydantic.Field(0.0, ge=0)
+
+    @pydantic.model_validator(mode="after")
+    def _range(self) -> "SimCameraConfig":
+        if self.min_depth_m >= self.max_depth_m:
+            raise ValueError(f"min_depth_m {self.min_depth_m} must be below max_depth_m {self.max_depth_m}")
+        return self
+
+    def intrinsics(self) -> PinholeCamera:
+        return PinholeCamera.from_fov(math.radians(self.vertical_fov_deg), self.width, self.height)
+
+
+class BatteryModel(_Model):
+    full_v: float = pydantic.Field(12.4, gt=0)
+    empty_v: float = pydantic.Field(11.0, gt=0)
+    drain_v_per_h: float = pydantic.Field(0.4, ge=0, description="at rest")
+    drain_v_per_km: float = pydantic.Field(2.0, ge=0, description="extra, per distance driven")
+    rate_hz: float = pydantic.Field(1.0, gt=0)
+
+
+class SimLinkConfig(_Model):
+    """The simulated robot (the embedded default)."""
+
+    type: Literal["sim"] = "sim"
+    maze: str = pydantic.Field(
+        "configs/maze.yaml", description="maze file; relative paths resolve against the app config's folder, then the repository"
+    )
+    route: str = "A"
+    start_pose: Pose2D | None = pydantic.Field(None, description="world pose at start; null: the route's start")
+    seed: int = 0
+    physics_hz: float = pydantic.Field(100.0, gt=0)
+    speed_factor: float = pydantic.Field(1.0, gt=0, description="simulated seconds per wall second")
+    manual_step: bool = pydantic.Field(False, description="no threads: the owner calls SimLink.step(dt)")
+    robot: BurgerParams = BurgerParams()
+    odometry: OdometryModel = OdometryModel()
+    camera: SimCameraConfig = SimCameraConfig()
+    battery: BatteryModel = BatteryModel()
+
+    def maze_path(self, base_dir: str | pathlib.Path | None = None) -> pathlib.Path:
+        """The maze file: absolute as given, else under `base_dir` if it exists there, else under the repo."""
+        path = pathlib.Path(self.maze)
+        if path.is_absolute():
+            return path
+        for root in ([pathlib.Path(base_dir)] if base_dir is not None else []) + [REPO_ROOT]:
+            if (root / path).is_file():
+                return root / path
+        if self.maze == "configs/maze.yaml":
+            return DEFAULT_MAZE_PATH
+        raise SimConfigError(f"maze file {self.maze!r} not found (looked in {base_dir or '-'} and {REPO_ROOT})")

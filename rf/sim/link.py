@@ -1,0 +1,144 @@
+"""`SimLink`: the simulated robot behind `RobotLink`, exactly like a real link.
+
+Threads: physics (steps the world at `physics_hz`, publishes odometry, battery and events when
+due), camera (renders at `camera.rate_hz`, or as fast as it can when a frame takes longer, each
+frame stamped at its capture time and published after the camera latency). With
+`manual_step: true` there are no threads; the owner calls `step(dt)` and everything is published
+synchronously from that call (deterministic tests of the whole link).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+
+import viser.transforms as vtf
+
+from rf.links.base import LinkDown, LinkState, RobotLink, VelocityCommand
+from rf.sim.config import SimLinkConfig
+from rf.sim.maze import Goal, MazeConfig
+from rf.sim.world import Delivery, SimWorld
+
+log = logging.getLogger(__name__)
+
+
+class SimLink(RobotLink):
+    """A simulated TurtleBot3 Burger with an RGB-D camera in the study maze."""
+
+    def __init__(self, config: SimLinkConfig, T_base_camera: vtf.SE3, maze: MazeConfig | None = None) -> None:
+        super().__init__()
+        self.config = config
+        self.world = SimWorld(config, T_base_camera, maze=maze, epoch_s=time.time(), inline_camera=config.manual_step)
+        self._lock = threading.Lock()  # guards the world
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._started = False
+        self._closed = False
+
+    @property
+    def T_world_odom(self) -> vtf.SE3:
+        """Where the odom frame (the start pose) sits in the world: the config's `robot.start_pose` should match."""
+        return self.world.T_world_odom
+
+    # -- RobotLink -------------------------------------------------------------------------------
+    def start(self) -> None:
+        if self._started:
+            return
+        self._started = True
+        with self._lock:
+            self.world.epoch_s = time.time() - self.world.sim_time_s
+        self._set_status(LinkState.CONNECTED, "simulator")
+        if self.config.manual_step:
+            return
+        self._threads = [threading.Thread(target=self._physics_loop, name="sim-physics", daemon=True)]
+        if self.config.camera.enabled:
+            self._threads.append(threading.Thread(target=self._camera_loop, name="sim-camera", daemon=True))
+        for thread in self._threads:
+            thread.start()
+
+    def send_velocity(self, command: VelocityCommand) -> None:
+        if not self.connected:
+            raise LinkDown(f"simulator is {self.status.state.value}")
+        with self._lock:
+            self.world.command(command.linear_mps, command.angular_rps)
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        with self._lock:
+            self.world.command(0.0, 0.0)
+        self._stop.set()
+        for thread in self._threads:
+            thread.join(timeout=2.0)
+        self._set_status(LinkState.CLOSED, "closed")
+
+    # -- simulator extras ----------------------------------------------------------------------------
+    def step(self, dt_s: float) -> None:
+        """Advance the simulation by `dt_s` and publish what became due (manual stepping only)."""
+        if not self.config.manual_step:
+            raise RuntimeError("SimLink.step is for manual_step: true; this link runs its own threads")
+        with self._lock:
+            due = self.world.step(dt_s)
+        self._publish(due)
+
+    def select_route(self, name: str) -> None:
+        """Make `name` the active route; its goals are timed from now."""
+        with self._lock:
+            self.world.select_route(name)
+
+    def goals(self) -> tuple[str, list[Goal], int]:
+        """(route, its goals, index of the next one) for drawing goal markers."""
+        with self._lock:
+            return self.world.route, list(self.world.goals), self.world.goal_index
+
+    def true_pose(self) -> vtf.SE3:
+        """Ground-truth `T_world_base` (tests, debugging)."""
+        with self._lock:
+            return self.world.true_pose()
+
+    def sim_state(self) -> dict:
+        with self._lock:
+            return self.world.state()
+
+    # -- threads -------------------------------------------------------------------------------------
+    def _publish(self, due: list[Delivery]) -> None:
+        for item in due:
+            getattr(self, item.topic).publish(item.message)
+
+    def _physics_loop(self) -> None:
+        dt = 1.0 / self.config.physics_hz
+        period = dt / self.config.speed_factor
+        next_tick = time.monotonic()
+        while not self._stop.is_set():
+            with self._lock:
+                due = self.world.step(dt)
+            self._publish(due)
+            next_tick += period
+            delay = next_tick - time.monotonic()
+            if delay > 0:
+                self._stop.wait(delay)
+            elif delay < -0.5:  # fell far behind (machine busy): do not try to catch up in a burst
+                next_tick = time.monotonic()
+
+    def _camera_loop(self) -> None:
+        period = 1.0 / (self.config.camera.rate_hz * self.config.speed_factor)
+        latency = self.config.camera.latency_s / self.config.speed_factor
+        next_tick = time.monotonic()
+        while not self._stop.is_set():
+            with self._lock:  # only the pose is read under the lock; rendering runs outside it
+                pose_2d = self.world.true_pose_2d()
+                stamp = self.world.now_s
+            captured = time.monotonic()
+            frame = self.world.capture_frame_at(pose_2d, stamp)
+            wait = captured + latency - time.monotonic()
+            if wait > 0 and self._stop.wait(wait):
+                break
+            self.rgbd.publish(frame)
+            next_tick += period
+            delay = next_tick - time.monotonic()
+            if delay > 0:
+                self._stop.wait(delay)
+            else:  # slower than the rate: run at the rate rendering allows
+                next_tick = time.monotonic()

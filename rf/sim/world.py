@@ -1,0 +1,251 @@
+"""`SimWorld`: the whole simulation on a simulated clock, advanced only by `step(dt)`.
+
+Deterministic for a given config and seed: tests drive it directly; `SimLink` drives it from a
+thread against the wall clock. Stamps are `epoch_s + simulated seconds` (the link sets `epoch_s`
+to `time.time()` at start, so with speed factor 1 they are wall-clock stamps).
+
+Odometry integrates the *measured* motion of every physics step (true arc, distorted by scale
+errors, random-walk noise and gyro drift) from the identity at the start pose, so with every error
+zero it equals `T_world_odom⁻¹ · T_world_base` exactly (to rounding). Messages carry their capture
+stamp and are handed out by `step` once `stamp + latency` has passed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import heapq
+import itertools
+import math
+from typing import Any
+
+import numpy as np
+import viser.transforms as vtf
+
+from rf.frames import se2_to_se3
+from rf.links.base import BatteryState, LinkEvent, Odometry, RgbdFrame
+from rf.sim.camera import SimCamera
+from rf.sim.config import SimLinkConfig
+from rf.sim.geometry import MazeGeometry, build_geometry
+from rf.sim.maze import Goal, MazeConfig, Pose2D, SimConfigError, load_maze
+from rf.sim.robot import DiffDriveRobot, Segment, advance, wrap_angle
+from rf.sim.texture import SurfaceTexture
+
+Message = Odometry | RgbdFrame | BatteryState | LinkEvent
+
+
+@dataclasses.dataclass(frozen=True)
+class Delivery:
+    """A message that became due: `topic` is the RobotLink topic name it belongs on."""
+
+    topic: str  # "odometry" | "rgbd" | "battery" | "events"
+    message: Message
+
+
+class SimWorld:
+    """Robot, sensors, goals and clock of one simulation run."""
+
+    def __init__(
+        self,
+        config: SimLinkConfig,
+        T_base_camera: vtf.SE3,
+        maze: MazeConfig | None = None,
+        epoch_s: float = 0.0,
+        inline_camera: bool = True,
+    ) -> None:
+        self.config = config
+        self.maze = maze if maze is not None else load_maze(config.maze_path())
+        if config.route not in self.maze.routes:
+            raise SimConfigError(f"route {config.route!r} is not in the maze (routes: {sorted(self.maze.routes)})")
+        self.geometry: MazeGeometry = build_geometry(self.maze)
+        self.texture = SurfaceTexture(self.geometry)
+        self.T_base_camera = T_base_camera
+        self.camera = SimCamera(
+            self.geometry, self.texture, config.camera.intrinsics(), config.camera.min_depth_m, config.camera.max_depth_m
+        )
+        start = config.start_pose or self.maze.routes[config.route].start
+        try:
+            self.robot = DiffDriveRobot(self.geometry, config.robot, start.x_m, start.y_m, start.yaw_rad)
+        except ValueError as exc:
+            raise SimConfigError(str(exc)) from exc
+        self.start_pose: Pose2D = start
+        self.T_world_odom = se2_to_se3(start.x_m, start.y_m, start.yaw_rad)
+        self.epoch_s = float(epoch_s)
+        self.inline_camera = inline_camera
+        self.sim_time_s = 0.0
+        seeds = np.random.SeedSequence(config.seed).spawn(2)
+        self._odom_rng = np.random.default_rng(seeds[0])
+        self._camera_rng = np.random.default_rng(seeds[1])
+        self._odom = (0.0, 0.0, 0.0)  # x, y, yaw of base in odom, as measured
+        self._distance_m = 0.0
+        self._pending: list[tuple[float, int, Delivery]] = []
+        self._seq = itertools.count()
+        self._next_odom_s = 0.0
+        self._next_camera_s = 0.0
+        self._next_battery_s = 0.0
+        self.select_route(config.route)
+
+    # -- clock and state -------------------------------------------------------------------------
+    @property
+    def now_s(self) -> float:
+        """Current stamp (`time.time()` scale)."""
+        return self.epoch_s + self.sim_time_s
+
+    def true_pose(self) -> vtf.SE3:
+        """Ground truth `T_world_base`."""
+        return se2_to_se3(self.robot.x_m, self.robot.y_m, self.robot.yaw_rad)
+
+    def true_pose_2d(self) -> tuple[float, float, float]:
+        return self.robot.x_m, self.robot.y_m, self.robot.yaw_rad
+
+    def odometry_pose(self) -> vtf.SE3:
+        """`T_odom_base` as the odometry measures it now."""
+        return se2_to_se3(*self._odom)
+
+    def command(self, linear_mps: float, angular_rps: float) -> tuple[float, float]:
+        """Target twist, clamped to the board limits; returns the clamped values."""
+        return self.robot.command(linear_mps, angular_rps)
+
+    def state(self) -> dict[str, Any]:
+        """A snapshot for printing and the UI (plain floats)."""
+        x, y, yaw = self.true_pose_2d()
+        return {
+            "t_s": round(self.sim_time_s, 4),
+            "x_m": x,
+            "y_m": y,
+            "yaw_rad": yaw,
+            "linear_mps": self.robot.linear_mps,
+            "angular_rps": self.robot.angular_rps,
+            "in_contact": self.robot.in_contact,
+            "route": self.route,
+            "next_goal": self.goals[self.goal_index].name if self.goal_index < len(self.goals) else None,
+        }
+
+    # -- goals -------------------------------------------------------------------------------------
+    def select_route(self, name: str) -> None:
+        """Make `name` the active route: its goals are to be reached in order, timed from now."""
+        if name not in self.maze.routes:
+            raise SimConfigError(f"route {name!r} is not in the maze (routes: {sorted(self.maze.routes)})")
+        self.route = name
+        self.goals: list[Goal] = list(self.maze.routes[name].goals)
+        self.goal_index = 0
+        self._route_started_s = self.sim_time_s
+        self._last_goal_s = self.sim_time_s
+
+    def _check_goal(self) -> LinkEvent | None:
+        if self.goal_index >= len(self.goals):
+            return None
+        goal, tol = self.goals[self.goal_index], self.maze.goal_tolerance
+        if math.hypot(self.robot.x_m - goal.x_m, self.robot.y_m - goal.y_m) > tol.position_m:
+            return None
+        if tol.yaw_rad is not None and abs(wrap_angle(self.robot.yaw_rad - goal.yaw_rad)) > tol.yaw_rad:
+            return None
+        elapsed = self.sim_time_s - self._route_started_s
+        data = {
+            "route": self.route,
+            "goal": goal.name,
+            "index": self.goal_index,
+            "elapsed_s": elapsed,
+            "split_s": self.sim_time_s - self._last_goal_s,
+            "last": self.goal_index == len(self.goals) - 1,
+        }
+        self._last_goal_s = self.sim_time_s
+        self.goal_index += 1
+        return LinkEvent(self.now_s, "goal_reached", f"route {self.route}: reached {goal.name} after {elapsed:.1f} s", data)
+
+    # -- sensors -----------------------------------------------------------------------------------
+    def _measure(self, seg: Segment, dt_s: float) -> Segment:
+        m = self.config.odometry
+        ds = seg.ds_m * (1 + m.linear_scale_error)
+        dyaw = seg.dyaw_rad * (1 + m.angular_scale_error) + m.yaw_drift_rps * dt_s
+        if m.linear_noise_m_per_sqrt_m > 0 and seg.ds_m != 0:
+            ds += m.linear_noise_m_per_sqrt_m * math.sqrt(abs(seg.ds_m)) * self._odom_rng.standard_normal()
+        if m.angular_noise_rad_per_sqrt_rad > 0 and seg.dyaw_rad != 0:
+            dyaw += m.angular_noise_rad_per_sqrt_rad * math.sqrt(abs(seg.dyaw_rad)) * self._odom_rng.standard_normal()
+        return Segment(ds, dyaw)
+
+    def capture_frame(self) -> RgbdFrame:
+        """Render the camera at the current true pose, stamped now (its capture time)."""
+        return self.capture_frame_at(self.true_pose_2d(), self.now_s)
+
+    def capture_frame_at(self, pose_2d: tuple[float, float, float], stamp_s: float) -> RgbdFrame:
+        """Render the camera with the base at world pose (x, y, yaw), stamped `stamp_s`.
+
+        Reads only immutable state and the camera's noise generator, so the link's camera thread
+        calls it without holding the world's lock.
+        """
+        c = self.config.camera
+        T_world_camera = se2_to_se3(*pose_2d) @ self.T_base_camera
+        view = self.camera.render(T_world_camera)
+        depth = view.depth_m
+        if c.depth_noise_m_at_1m > 0:
+            noise = self._camera_rng.standard_normal(depth.shape, dtype=np.float32)
+            depth = np.where(depth > 0, depth + np.float32(c.depth_noise_m_at_1m) * depth * depth * noise, 0)
+            depth = depth.astype(np.float32)
+        if c.dropout_fraction > 0:
+            depth = np.where(self._camera_rng.random(depth.shape, dtype=np.float32) < c.dropout_fraction, 0, depth)
+            depth = depth.astype(np.float32)
+        return RgbdFrame(
+            stamp_s=stamp_s, depth=depth, depth_scale_m=1.0, camera=self.camera.camera, color=view.color, color_order="rgb"
+        )
+
+    def _battery(self) -> BatteryState:
+        b = self.config.battery
+        v = b.full_v - b.drain_v_per_h * self.sim_time_s / 3600 - b.drain_v_per_km * self._distance_m / 1000
+        v = max(v, b.empty_v)
+        return BatteryState(self.now_s, v, (v - b.empty_v) / (b.full_v - b.empty_v))
+
+    def _post(self, topic: str, message: Message, latency_s: float = 0.0) -> None:
+        heapq.heappush(self._pending, (self.sim_time_s + latency_s, next(self._seq), Delivery(topic, message)))
+
+    # -- stepping ----------------------------------------------------------------------------------
+    def step(self, dt_s: float) -> list[Delivery]:
+        """Advance by `dt_s` simulated seconds (sub-stepped at the physics rate); returns due messages."""
+        if not (math.isfinite(dt_s) and dt_s >= 0):
+            raise ValueError(f"dt_s must be a finite non-negative number, got {dt_s!r}")
+        physics_dt = 1.0 / self.config.physics_hz
+        n = max(1, math.ceil(dt_s / physics_dt - 1e-9)) if dt_s > 0 else 0
+        for _ in range(n):
+            self._physics_step(dt_s / n)
+        out = []
+        while self._pending and self._pending[0][0] <= self.sim_time_s + 1e-12:
+            out.append(heapq.heappop(self._pending)[2])
+        return out
+
+    def _physics_step(self, dt_s: float) -> None:
+        x0, y0 = self.robot.x_m, self.robot.y_m
+        result = self.robot.step(dt_s)
+        self.sim_time_s += dt_s
+        self._distance_m += math.hypot(self.robot.x_m - x0, self.robot.y_m - y0)
+        for seg in result.segments:
+            self._odom = advance(*self._odom, self._measure(seg, dt_s if seg is result.segments[0] else 0.0))
+        if result.contact_began:
+            nearest = self._nearest_box()
+            self._post(
+                "events",
+                LinkEvent(
+                    self.now_s,
+                    "collision",
+                    f"bumped into {nearest}",
+                    {"box": nearest, "x_m": self.robot.x_m, "y_m": self.robot.y_m},
+                ),
+            )
+        goal = self._check_goal()
+        if goal is not None:
+            self._post("events", goal)
+        eps = 1e-9
+        if self.sim_time_s + eps >= self._next_odom_s:
+            self._next_odom_s += 1.0 / self.config.odometry.rate_hz
+            odom = Odometry(self.now_s, self.odometry_pose(), self.robot.linear_mps, self.robot.angular_rps)
+            self._post("odometry", odom, self.config.odometry.latency_s)
+        if self.inline_camera and self.config.camera.enabled and self.sim_time_s + eps >= self._next_camera_s:
+            self._next_camera_s += 1.0 / self.config.camera.rate_hz
+            self._post("rgbd", self.capture_frame(), self.config.camera.latency_s)
+        if self.sim_time_s + eps >= self._next_battery_s:
+            self._next_battery_s += 1.0 / self.config.battery.rate_hz
+            self._post("battery", self._battery())
+
+    def _nearest_box(self) -> str:
+        g, x, y = self.geometry, self.robot.x_m, self.robot.y_m
+        dx = np.maximum(np.maximum(g.box_min_xy[:, 0] - x, x - g.box_max_xy[:, 0]), 0.0)
+        dy = np.maximum(np.maximum(g.box_min_xy[:, 1] - y, y - g.box_max_xy[:, 1]), 0.0)
+        return self.maze.all_boxes()[int(np.argmin(np.hypot(dx, dy)))].name
