@@ -1,0 +1,303 @@
+"""Depth frames → coloured world points, placed with the robot's pose at each frame's capture time.
+
+    p_world = T_world_odom · T_odom_base(t_frame) · T_base_camera · p_camera
+
+(or `frame.T_world_camera · p_camera` when the camera tracks itself). A frame whose pose the
+`PoseBuffer` cannot give is dropped with a reason, never placed with a guessed pose.
+
+The per-frame work (see `_fuse_rgbd`) is ordered so the expensive steps touch as few points as
+possible: mask depth in its integer units → gather the kept pixels' cached rays → one (N,3)·(3,3)
+product to world → voxel keys → first point per voxel → colour only the survivors.
+
+`fuse()` runs synchronously on the caller's thread. `start()`/`submit()` run a latest-wins worker:
+a frame that arrives while the previous one is processed replaces the one waiting (counted as
+"superseded"), so the viewer always gets the newest frame and no queue builds up.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import threading
+import time
+
+import numpy as np
+import viser.transforms as vtf
+
+from rf.camera import PinholeCamera
+from rf.fusion import camera_model, colour, depth, image_voxels, voxel
+from rf.fusion.config import FusionConfig
+from rf.fusion.errors import FrameDropped, FusionInputError, PoseUnavailable
+from rf.fusion.live_cloud import LiveCloud
+from rf.fusion.pose_buffer import PoseBuffer
+from rf.fusion.trail import FusedFrame, Trail
+from rf.links.base import PointCloudFrame, RgbdFrame, Topic
+
+log = logging.getLogger(__name__)
+
+
+@dataclasses.dataclass(frozen=True)
+class FusionStats:
+    """Counters since the pipeline was made. frames_in = fused + Σ dropped + superseded + in flight."""
+
+    frames_in: int
+    fused: int
+    superseded: int
+    dropped: dict[str, int]  # per reason: pose_not_yet, pose_too_old, pose_empty, pose_gap, bad_input, error, closed
+    last_processing_s: float | None
+    last_points: int | None  # points of the newest frame in its last published cloud
+    mean_points: float | None  # mean of last_points over fused frames
+
+
+def transform_points(points: np.ndarray, T_a_b: np.ndarray) -> np.ndarray:
+    """(N, 3) float32 points in b → (N, 3) float32 in a, for a (4, 4) rigid `T_a_b`.
+
+    Column by column rather than `points @ R.T`: a K=3 BLAS product is slow and spins threads.
+    """
+    R, t = T_a_b[:3, :3].astype(np.float32), T_a_b[:3, 3].astype(np.float32)
+    out = np.empty(points.shape, dtype=np.float32)
+    for i in range(3):
+        c = points[:, 0] * R[i, 0]  # (N,)
+        c += points[:, 1] * R[i, 1]
+        c += points[:, 2] * R[i, 2]
+        c += t[i]
+        out[:, i] = c
+    return out
+
+
+class FusionPipeline:
+    """Turns `RgbdFrame`s and `PointCloudFrame`s into `LiveCloud`s in the world frame."""
+
+    def __init__(self, config: FusionConfig, T_base_camera: vtf.SE3, T_world_odom: vtf.SE3, poses: PoseBuffer) -> None:
+        for name, T in (("T_base_camera", T_base_camera), ("T_world_odom", T_world_odom)):
+            if not isinstance(T, vtf.SE3):
+                raise FusionInputError(f"{name} must be a viser SE3, not {type(T).__name__}")
+        self.config = config
+        self.T_base_camera = T_base_camera
+        self.T_world_odom = T_world_odom
+        self.poses = poses
+        self.clouds: Topic[LiveCloud] = Topic("live_cloud")
+        self._trail = Trail(config.trail_frames, config.trail_fade)
+        self._trail_lock = threading.Lock()
+        # Worker state, guarded by _cond.
+        self._cond = threading.Condition()
+        self._pending: RgbdFrame | PointCloudFrame | None = None
+        self._thread: threading.Thread | None = None
+        self._closed = False
+        # Counters, guarded by _stats_lock.
+        self._stats_lock = threading.Lock()
+        self._frames_in = 0
+        self._fused = 0
+        self._superseded = 0
+        self._dropped: dict[str, int] = {}
+        self._last_processing_s: float | None = None
+        self._last_points: int | None = None
+        self._points_total = 0
+
+    # ------------------------------------------------------------------ statistics
+    @property
+    def stats(self) -> FusionStats:
+        with self._stats_lock:
+            return FusionStats(
+                frames_in=self._frames_in,
+                fused=self._fused,
+                superseded=self._superseded,
+                dropped=dict(self._dropped),
+                last_processing_s=self._last_processing_s,
+                last_points=self._last_points,
+                mean_points=self._points_total / self._fused if self._fused else None,
+            )
+
+    def _count_drop(self, reason: str) -> None:
+        with self._stats_lock:
+            self._dropped[reason] = self._dropped.get(reason, 0) + 1
+
+    # ------------------------------------------------------------------ synchronous path
+    def fuse(self, frame: RgbdFrame | PointCloudFrame) -> LiveCloud:
+        """Process one frame now. Raises `FrameDropped` (no pose) or `FusionInputError` (bad frame)."""
+        with self._stats_lock:
+            self._frames_in += 1
+        return self._process(frame)
+
+    def T_world_camera_at(self, frame: RgbdFrame | PointCloudFrame) -> vtf.SE3:
+        """The camera pose a frame is placed with; raises `FrameDropped` when its pose is unknown."""
+        if frame.T_world_camera is not None:
+            if not isinstance(frame.T_world_camera, vtf.SE3):
+                raise FusionInputError(f"T_world_camera must be a viser SE3, not {type(frame.T_world_camera).__name__}")
+            return frame.T_world_camera
+        try:
+            T_odom_base = self.poses.pose_at(frame.stamp_s)
+        except PoseUnavailable as e:
+            raise FrameDropped(f"pose_{e.reason}", f"frame at t={frame.stamp_s:.6f} not placed: {e}") from e
+        return self.T_world_odom @ T_odom_base @ self.T_base_camera
+
+    def _process(self, frame: RgbdFrame | PointCloudFrame) -> LiveCloud:
+        t0 = time.perf_counter()
+        try:
+            if not isinstance(frame, (RgbdFrame, PointCloudFrame)):
+                raise FusionInputError(f"expected an RgbdFrame or PointCloudFrame, not {type(frame).__name__}")
+            T_world_camera = self.T_world_camera_at(frame)
+            if isinstance(frame, RgbdFrame):
+                points, colors, dropped = self._fuse_rgbd(frame, T_world_camera)
+            else:
+                points, colors, dropped = self._fuse_points(frame, T_world_camera)
+        except FrameDropped as e:
+            self._count_drop(e.reason)
+            raise
+        except FusionInputError:
+            self._count_drop("bad_input")
+            raise
+        with self._trail_lock:
+            pts, cols, ages, cut = self._trail.compose(FusedFrame(points, colors, frame.stamp_s), self.config.max_points)
+        dropped["budget"] = cut
+        elapsed = time.perf_counter() - t0
+        cloud = LiveCloud(pts, cols, ages, float(frame.stamp_s), elapsed, dropped, T_world_camera)
+        with self._stats_lock:
+            self._fused += 1
+            self._last_processing_s = elapsed
+            self._last_points = points.shape[0] - cut
+            self._points_total += self._last_points
+        return cloud
+
+    def _fuse_rgbd(self, frame: RgbdFrame, T_world_camera: vtf.SE3) -> tuple[np.ndarray, np.ndarray, dict[str, int]]:
+        cam = frame.camera
+        scale = float(frame.depth_scale_m)
+        d = depth.check_depth(frame.depth, scale, cam.width, cam.height)
+        if frame.color is not None:
+            colour.check_colour(frame.color, frame.color_order, cam.width, cam.height)
+        cfg = self.config
+        mask = depth.depth_mask(d, scale, cfg.min_range_m, cfg.max_range_m)
+        dropped = {"invalid": mask.invalid, "out_of_range": mask.out_of_range, "voxel": 0}
+        M = T_world_camera.as_matrix()
+        if cfg.voxel_size_m > 0 and cfg.voxel_mode == "first":
+            # Fast path: voxel keys in image layout, then only one pixel per voxel is back-projected.
+            pixels = image_voxels.first_pixel_per_voxel(
+                d, mask.keep, scale, cam, M, cfg.voxel_size_m, cfg.max_range_m, cfg.threads
+            )
+            dropped["voxel"] = mask.kept - pixels.shape[0]
+            z = depth.depth_m_at(d, scale, pixels)
+            points = self._place(cam, pixels, z, M)
+            return points, self._colour_or_map(self._image_colours(frame, pixels), points, z), dropped
+        pixels = np.flatnonzero(mask.keep)  # (N,)
+        z = depth.depth_m_at(d, scale, pixels)
+        points = self._place(cam, pixels, z, M)
+        return self._reduce(points, pixels, z, dropped, lambda px: self._image_colours(frame, px))
+
+    @staticmethod
+    def _place(cam: PinholeCamera, pixels: np.ndarray, z_m: np.ndarray, T_world_camera: np.ndarray) -> np.ndarray:
+        """(N, 3) float32 world points of the pixels `pixels` at depths `z_m`."""
+        rays = np.take(camera_model.ray_grid(cam), pixels, axis=0)  # (N, 3) camera-frame rays
+        rays *= z_m[:, None]  # (N, 3) camera-frame points
+        return transform_points(rays, T_world_camera)
+
+    def _image_colours(self, frame: RgbdFrame, pixels: np.ndarray) -> np.ndarray | None:
+        if frame.color is None:
+            return None
+        return colour.sample_colours(frame.color, frame.color_order, pixels, frame.camera.width, frame.camera.height)
+
+    def _reduce(self, points: np.ndarray, index: np.ndarray, z: np.ndarray, dropped: dict[str, int], colours_of) -> tuple[np.ndarray, np.ndarray, dict[str, int]]:
+        """Voxel step, then colours: `colours_of(index subset)` → (M, 3) uint8 or None (colormap)."""
+        cfg = self.config
+        if cfg.voxel_size_m > 0 and points.shape[0]:
+            keys = voxel.voxel_keys(points, cfg.voxel_size_m)  # (N,)
+            if cfg.voxel_mode == "first":
+                keep = voxel.voxel_first(keys)  # (M,)
+                points, index, z = points[keep], index[keep], z[keep]
+            else:  # mean of positions and colours: colour every point first
+                cols = self._colour_or_map(colours_of(index), points, z)
+                merged, _ = voxel.voxel_mean(keys, np.concatenate([points, cols.astype(np.float32)], axis=1))
+                dropped["voxel"] = points.shape[0] - merged.shape[0]
+                return np.ascontiguousarray(merged[:, :3]), (merged[:, 3:] + 0.5).astype(np.uint8), dropped
+            dropped["voxel"] = keys.shape[0] - keep.shape[0]
+        return points, self._colour_or_map(colours_of(index), points, z), dropped
+
+    def _colour_or_map(self, colors: np.ndarray | None, points_world: np.ndarray, z_m: np.ndarray) -> np.ndarray:
+        """The sampled colours, or the configured colormap (world height, or depth) when none."""
+        if colors is not None:
+            return colors
+        cfg = self.config
+        if cfg.colour_mode == "height":
+            lo, hi = cfg.height_colour_range_m
+            return colour.colormap_colours(points_world[:, 2], lo, hi)
+        return colour.colormap_colours(z_m, cfg.min_range_m, cfg.max_range_m)
+
+    def _fuse_points(self, frame: PointCloudFrame, T_world_camera: vtf.SE3) -> tuple[np.ndarray, np.ndarray, dict[str, int]]:
+        p = frame.points_camera
+        if not isinstance(p, np.ndarray) or p.ndim != 2 or p.shape[1] != 3 or p.dtype.kind != "f":
+            raise FusionInputError(f"points_camera must be an (N, 3) float array, got {getattr(p, 'shape', type(p))}")
+        c = frame.colors
+        if c is not None and (not isinstance(c, np.ndarray) or c.shape != p.shape or c.dtype != np.uint8):
+            raise FusionInputError(f"colors must be (N, 3) uint8 matching points, got {getattr(c, 'shape', type(c))}")
+        cfg = self.config
+        p = p.astype(np.float32, copy=False)
+        z = p[:, 2]  # (N,) depth along the optical axis
+        finite = np.isfinite(p).all(axis=1) & (z > 0)  # (N,)
+        idx = np.flatnonzero(finite & (z >= cfg.min_range_m) & (z <= cfg.max_range_m))  # (K,)
+        n_finite = int(np.count_nonzero(finite))
+        dropped = {"invalid": p.shape[0] - n_finite, "out_of_range": n_finite - idx.shape[0], "voxel": 0}
+        points = transform_points(p[idx], T_world_camera.as_matrix())  # (K, 3) world
+        return self._reduce(points, idx, z[idx], dropped, lambda i: None if c is None else np.ascontiguousarray(c[i]))
+
+    # ------------------------------------------------------------------ latest-wins worker
+    def start(self) -> None:
+        """Start the worker thread (idempotent)."""
+        with self._cond:
+            if self._closed:
+                raise RuntimeError("the fusion pipeline is closed")
+            if self._thread is None:
+                self._thread = threading.Thread(target=self._run, name="fusion-worker", daemon=True)
+                self._thread.start()
+
+    def submit(self, frame: RgbdFrame | PointCloudFrame) -> None:
+        """Hand a frame to the worker (a `Topic` listener: returns at once). Latest wins."""
+        with self._stats_lock:
+            self._frames_in += 1
+        with self._cond:
+            if self._closed:
+                closed = True
+            else:
+                closed = False
+                if self._pending is not None:
+                    with self._stats_lock:
+                        self._superseded += 1
+                self._pending = frame
+                self._cond.notify_all()
+        if closed:
+            self._count_drop("closed")
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        """Stop the worker after the frame in progress; a frame still waiting is dropped ("closed")."""
+        with self._cond:
+            self._closed = True
+            pending, self._pending = self._pending, None
+            self._cond.notify_all()
+            thread = self._thread
+        if pending is not None:
+            self._count_drop("closed")
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(timeout_s)
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                self._cond.wait_for(lambda: self._pending is not None or self._closed)
+                if self._closed:
+                    return
+                frame, self._pending = self._pending, None
+            try:
+                if getattr(frame, "T_world_camera", None) is None:
+                    # Odometry for the capture time may still be on its way: wait a little (tf2
+                    # MessageFilter style), then pose_at decides: fused, or dropped with a reason.
+                    self.poses.wait_until_covered(frame.stamp_s, self.config.wait_for_pose_s)
+                cloud = self._process(frame)
+            except FrameDropped as e:
+                log.debug("%s", e)
+                continue
+            except FusionInputError as e:
+                log.warning("bad frame dropped: %s", e)
+                continue
+            except Exception:  # a bug must not kill the worker: count it, log it, keep going
+                self._count_drop("error")
+                log.exception("fusion of a frame failed")
+                continue
+            self.clouds.publish(cloud)
