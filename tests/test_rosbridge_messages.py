@@ -204,3 +204,20 @@ def test_colour_pairing_picks_nearest_stamp_and_stays_bounded() -> None:
     for i in range(20):  # no colour at all: the pending queue does not grow without bound
         pairing.add_depth(3.0 + i, f"d{i}")
     assert len(pairing._depth) <= 4
+
+
+def test_shipped_config_parses_and_config_rejects_unknown_fields() -> None:
+    import pathlib
+
+    import pydantic
+
+    from rf.config import load_config
+    from rf.links.rosbridge import RosbridgeLinkConfig
+
+    cfg = load_config(pathlib.Path(__file__).resolve().parent.parent / "configs" / "turtlebot3_rosbridge.yaml")
+    assert isinstance(cfg.link, RosbridgeLinkConfig)
+    assert cfg.link.depth_topic == "/zed/zed_node/depth/depth_registered" and cfg.link.compression == "cbor"
+    with pytest.raises(pydantic.ValidationError, match="cmd_vel_topik"):
+        RosbridgeLinkConfig(cmd_vel_topik="/cmd_vel")
+    with pytest.raises(pydantic.ValidationError):
+        RosbridgeLinkConfig(ros_version=3)

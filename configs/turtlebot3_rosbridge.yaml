@@ -1,0 +1,38 @@
+# A real TurtleBot3 Burger with a ZED Mini, on ROS 2 Humble, reached through rosbridge.
+# On the robot: TurtleBot3 bringup, the ZED wrapper and rosbridge_server (see README,
+# "Driving a real TurtleBot3"). Here:  rf serve --config configs/turtlebot3_rosbridge.yaml
+link:
+  type: rosbridge
+  url: ws://turtlebot3.local:9090      # the robot's address; rosbridge's default port
+  ros_version: auto                    # learnt from /rosapi/topic_type; falls back to 2
+  cmd_vel_topic: /cmd_vel
+  cmd_vel_type: auto                   # Humble: geometry_msgs/msg/Twist (asked from rosapi)
+  twist_stamped: false                 # used only if rosapi cannot tell; true on Jazzy and later
+  odom_topic: /odom                    # nav_msgs/Odometry, odom -> base_footprint
+  battery_topic: /battery_state
+  # ZED ROS 2 wrapper (camera_model:=zedm). depth_registered is 32FC1 metres by default, 16UC1
+  # millimetres with depth.openni_depth_mode: true (half the bytes); both are understood.
+  depth_topic: /zed/zed_node/depth/depth_registered
+  camera_info_topic: /zed/zed_node/depth/camera_info
+  color_topic: /zed/zed_node/rgb/image_rect_color/compressed   # JPEG; drop /compressed for raw bgra8
+  pointcloud_topic: null               # or /zed/zed_node/point_cloud/cloud_registered instead of depth
+  compression: cbor                    # binary frames: ~8x less CPU than JSON/base64 (bench/results/rosbridge.json)
+  throttle_ms: 100                     # camera at most 10 Hz over Wi-Fi; 0 = as fast as published
+  pair_max_dt_ms: 50
+  reconnect_min_s: 0.25
+  reconnect_max_s: 3.0
+robot:
+  camera_mount: {forward_m: 0.08, left_m: 0.0, up_m: 0.16, pitch_down_rad: 0.0}   # the paper's ZED Mini mount
+  start_pose: {x_m: 0.0, y_m: 0.0, yaw_rad: 0.0}   # where the robot starts (odom's origin) in the world
+scene:
+  # Your own facility: a 3DGS file (INRIA .ply, .splat or .spz) registered to the world.
+  path: /path/to/your/facility.ply
+  T_world_scene: {scale: 1.0, rotation_wxyz: [1.0, 0.0, 0.0, 0.0], translation: [0.0, 0.0, 0.0]}
+teleop:                                # the paper's study settings
+  rate_hz: 30
+  max_linear_mps: 0.05
+  max_angular_rps: 0.5
+server:
+  host: 127.0.0.1
+  port: 8000
+  token: null                          # or env RF_TOKEN; required when host is not loopback
