@@ -86,3 +86,9 @@ routes:
 goal_tolerance:
   position_m: 0.1
   yaw_rad: null                  # null: position only (the paper does not say)
+
+splats:                          # the maze as a 3DGS scene (rf sim export-scene)
+  density: {floor: 1.0, side: 2.0, top: 2.0, room: 0.5, ceiling: 0.25}   # relative Gaussians per m²
+  thickness_m: 0.0015            # std-dev across the surface: flat discs
+  spread: 0.6                    # in-plane std-dev as a fraction of the mean spacing
+  opacity: 0.97

@@ -109,6 +109,25 @@ class Texture(_Model):
     face_shade: FaceShade = FaceShade()
 
 
+class SplatDensity(_Model):
+    """Relative Gaussians per m² of each kind of surface (the maze itself matters most)."""
+
+    floor: float = pydantic.Field(1.0, ge=0)
+    side: float = pydantic.Field(2.0, ge=0)
+    top: float = pydantic.Field(2.0, ge=0)
+    room: float = pydantic.Field(0.5, ge=0)
+    ceiling: float = pydantic.Field(0.25, ge=0)
+
+
+class Splats(_Model):
+    """How the maze becomes a 3DGS scene (rf.sim.maze_scene)."""
+
+    density: SplatDensity = SplatDensity()
+    thickness_m: float = pydantic.Field(0.0015, gt=0, description="std-dev across the surface: flat discs")
+    spread: float = pydantic.Field(0.6, gt=0, description="in-plane std-dev / mean spacing of the Gaussians")
+    opacity: float = pydantic.Field(0.97, gt=0, lt=1)
+
+
 class GoalTolerance(_Model):
     position_m: float = pydantic.Field(0.1, gt=0)
     yaw_rad: float | None = pydantic.Field(None, gt=0)
@@ -120,6 +139,7 @@ class MazeConfig(_Model):
     texture: Texture
     routes: dict[str, Route] = pydantic.Field(min_length=1)
     goal_tolerance: GoalTolerance = GoalTolerance()
+    splats: Splats = Splats()
 
     @pydantic.model_validator(mode="after")
     def _inside_room(self) -> "MazeConfig":
