@@ -33,7 +33,7 @@ from rf.links.opencr import OpencrLinkConfig
 from rf.links.rosbridge import RosbridgeLinkConfig
 from rf.render.cameras import FollowCameraConfig
 from rf.robot.config import TeleopConfig
-from rf.sim.link import SimLinkConfig
+from rf.sim.config import SimLinkConfig
 from server.goals import GoalsConfig
 
 
@@ -92,6 +92,7 @@ class MazeSceneConfig(_Section):
 class SceneConfig(_Section):
     """The facility's 3DGS model: a file (`path`) registered by `T_world_scene`, or the sim maze."""
 
+    enabled: bool = Field(True, description="false: no splats at all (e.g. a robot in an unscanned place)")
     path: pathlib.Path | None = None
     T_world_scene: Sim3Config = Sim3Config()
     maze: MazeSceneConfig | None = None
@@ -158,6 +159,8 @@ class ServerConfig(_Section):
 
 
 class AppConfig(_Section):
+    _base_dir: pathlib.Path = pydantic.PrivateAttr(default_factory=pathlib.Path.cwd)
+
     link: LinkConfig
     robot: RobotConfig = RobotConfig()
     scene: SceneConfig = SceneConfig()
@@ -166,6 +169,11 @@ class AppConfig(_Section):
     viewer: ViewerConfig = ViewerConfig()
     goals: GoalsConfig = GoalsConfig()
     server: ServerConfig = ServerConfig()
+
+    @property
+    def base_dir(self) -> pathlib.Path:
+        """The config file's folder: relative paths in any section resolve against it."""
+        return self._base_dir
 
 
 def _deep_merge(base: dict[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
@@ -194,6 +202,7 @@ def parse_config(
         config = AppConfig.model_validate(data)
     except pydantic.ValidationError as exc:
         raise ConfigError(f"{source} is not valid:\n{_describe(exc)}") from None
+    config._base_dir = base_dir.resolve()
     if config.scene.path is not None and not config.scene.path.is_absolute():
         config.scene.path = (base_dir / config.scene.path).resolve()
     return config

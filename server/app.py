@@ -13,11 +13,13 @@ import pathlib
 
 import viser
 from fastapi import FastAPI, Request
-from fastapi.responses import FileResponse, HTMLResponse
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 
 from server.auth import AuthPolicy
 from server.routes import api, teleop_ws
+from server.routes.render import make_render_router
 from server.runtime import Runtime
 
 WEB_DIR = pathlib.Path(__file__).resolve().parent.parent / "web"
@@ -43,11 +45,12 @@ def create_app(runtime: Runtime, auth: AuthPolicy, manage_runtime: bool = True) 
         description="Drive a robot safely and watch its live camera fused into a 3DGS model of its facility.",
         lifespan=lifespan,
     )
+    app.add_exception_handler(RequestValidationError, _validation_error)
     app.state.runtime = runtime
     app.state.auth = auth
     app.include_router(api.router)
     app.include_router(teleop_ws.router)
-    _mount_render(app, runtime)
+    app.include_router(make_render_router(runtime.render_inputs))
 
     @app.get("/", include_in_schema=False)
     def console() -> FileResponse:
@@ -72,10 +75,10 @@ def create_app(runtime: Runtime, auth: AuthPolicy, manage_runtime: bool = True) 
     return app
 
 
-def _mount_render(app: FastAPI, runtime: Runtime) -> None:
-    """The renderer's routes (server/routes/render.py), when that module is present."""
-    try:
-        from server.routes.render import make_render_router
-    except ImportError:
-        return
-    app.include_router(make_render_router(runtime.render_inputs))
+async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
+    """422 naming each bad field; the offending values are left out (NaN is not valid JSON)."""
+    problems = [
+        {"loc": list(e["loc"]), "msg": e["msg"], "type": e["type"]} for e in exc.errors()
+    ]
+    summary = "; ".join(f"{'.'.join(str(p) for p in e['loc'][1:]) or 'body'}: {e['msg']}" for e in problems)
+    return JSONResponse({"detail": summary, "errors": problems}, status_code=422)

@@ -22,7 +22,11 @@ from rf.fusion import FusionPipeline, LiveCloud, PoseBuffer, PoseUnavailable
 from rf.links.base import BatteryState, LinkEvent, Odometry, RobotLink
 from rf.robot import TeleopArbiter
 from server.goals import GoalTracker
-from server.scene_source import load_scene_arrays, make_link, routes_for
+from rf.render.renderer import Renderer
+from rf.render.view import RenderInputs
+from rf.scene.gaussians import GaussianScene
+from rf.scene.viser_arrays import to_viser
+from server.scene_source import load_world_scene, make_link, routes_for
 from server.viewer.view import Viewer
 
 log = logging.getLogger(__name__)
@@ -71,7 +75,10 @@ class Runtime:
                 camera_xyz_m=(mount.forward_m, mount.left_m, mount.up_m),
             )
         self._unsubscribe: list = []
+        self.scene: GaussianScene | None = None
         self.scene_load_s: float | None = None
+        self._renderer: Renderer | None = None
+        self._renderer_lock = threading.Lock()
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
@@ -83,15 +90,17 @@ class Runtime:
             self.link.events.subscribe(self.events.append),
             self.fusion.clouds.subscribe(self.frames.add),
         ]
+        started = time.perf_counter()
+        self.scene = load_world_scene(self.config)
+        self.scene_load_s = time.perf_counter() - started
+        if self.scene is not None:
+            log.info("scene: %d Gaussians ready in %.1f s", self.scene.count, self.scene_load_s)
         if self.viewer is not None:
             self.viewer.start()
             subs.append(self.fusion.clouds.subscribe(self.viewer.submit_cloud))
-            started = time.perf_counter()
-            arrays = load_scene_arrays(self.config)
-            self.scene_load_s = time.perf_counter() - started
-            if arrays is not None:
+            if self.scene is not None:
+                arrays = to_viser(self.scene)
                 self.viewer.set_scene(arrays.centers, arrays.covariances, arrays.rgbs, arrays.opacities)
-                log.info("scene: %d Gaussians ready in %.1f s", len(arrays), self.scene_load_s)
         self._unsubscribe = subs
         self.fusion.start()
         self.arbiter.start()
@@ -127,6 +136,20 @@ class Runtime:
                 return None
             T_odom_base = latest.T_odom_base
         return self.T_world_odom @ T_odom_base
+
+    def render_inputs(self) -> RenderInputs:
+        """The latest scene, live cloud and pose for the headless render route (no copies)."""
+        with self._renderer_lock:  # the renderer's tensors are built on the first render only
+            if self._renderer is None and self.scene is not None:
+                self._renderer = Renderer(self.scene)
+        cloud = self.frames.last
+        return RenderInputs(
+            renderer=self._renderer,
+            points_world=cloud.points_world if cloud else None,
+            point_colors=cloud.colors if cloud else None,
+            T_world_base=self.pose_now(),
+            follow=self.config.viewer.follow,
+        )
 
     def pose_2d(self) -> tuple[float, float, float] | None:
         T = self.pose_now()

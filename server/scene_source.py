@@ -8,7 +8,7 @@ import viser.transforms as vtf
 
 from rf.config import AppConfig, MazeSceneConfig
 from rf.links.base import RobotLink
-from rf.scene.viser_arrays import ViserSplats, to_viser
+from rf.scene.gaussians import GaussianScene
 from server.goals import GoalPoint, GoalsConfig
 
 log = logging.getLogger(__name__)
@@ -20,7 +20,7 @@ def make_link(config: AppConfig, T_base_camera: vtf.SE3) -> RobotLink:
     if link.type == "sim":
         from rf.sim.link import SimLink
 
-        return SimLink(link, T_base_camera)
+        return SimLink(link, T_base_camera, maze=_maze(config))
     if link.type == "rosbridge":
         from rf.links.rosbridge import RosbridgeLink
 
@@ -33,19 +33,20 @@ def make_link(config: AppConfig, T_base_camera: vtf.SE3) -> RobotLink:
 def _maze(config: AppConfig):
     from rf.sim.maze import load_maze
 
-    return load_maze(getattr(config.link, "maze_path", None))
+    return load_maze(config.link.maze_path(config.base_dir))
 
 
-def load_scene_arrays(config: AppConfig) -> ViserSplats | None:
-    """The registered scene as viser arrays: the file at `scene.path` moved by `T_world_scene`, or
-    the generated sim maze (the default with the sim link); None when there is no scene."""
+def load_world_scene(config: AppConfig) -> GaussianScene | None:
+    """The registered scene in the world frame: the file at `scene.path` moved by `T_world_scene`,
+    or the generated sim maze (the default with the sim link); None when there is no scene."""
     scene_cfg = config.scene
+    if not scene_cfg.enabled:
+        return None
     if scene_cfg.path is not None:
         from rf.scene.io import load_scene
         from rf.scene.transform import transform_scene
 
-        scene = transform_scene(load_scene(scene_cfg.path, max_sh_degree=0), scene_cfg.T_world_scene.to_sim3())
-        return to_viser(scene)
+        return transform_scene(load_scene(scene_cfg.path), scene_cfg.T_world_scene.to_sim3())
     maze_cfg = scene_cfg.maze
     if maze_cfg is None and config.link.type == "sim":
         maze_cfg = MazeSceneConfig()
@@ -53,8 +54,7 @@ def load_scene_arrays(config: AppConfig) -> ViserSplats | None:
         return None
     from rf.sim.maze_scene import build_maze_scene
 
-    scene = build_maze_scene(_maze(config), maze_cfg.n_gaussians, maze_cfg.seed)
-    return to_viser(scene)
+    return build_maze_scene(_maze(config), maze_cfg.n_gaussians, maze_cfg.seed)
 
 
 def routes_for(config: AppConfig) -> GoalsConfig:

@@ -36,7 +36,7 @@ def runtime_of(request: Request) -> Runtime:
 def http_error(exc: Exception) -> HTTPException:
     """The status code each refusal of the arbiter gets."""
     if isinstance(exc, CommandRejected):
-        return HTTPException(status.HTTP_422_UNPROCESSABLE_ENTITY, str(exc))
+        return HTTPException(422, str(exc))
     if isinstance(exc, (LeaseError, EStopLatched)):
         return HTTPException(status.HTTP_409_CONFLICT, str(exc))
     if isinstance(exc, LinkUnavailable):
@@ -120,7 +120,7 @@ def set_camera(body: CameraModeRequest, request: Request) -> Ok:
     """Follow or free camera for one view: by viser `client_id` or by the console page's tag."""
     viewer = _viewer(request)
     if (body.client_id is None) == (body.console_tag is None):
-        raise HTTPException(status.HTTP_422_UNPROCESSABLE_ENTITY, "give exactly one of client_id and console_tag")
+        raise HTTPException(422, "give exactly one of client_id and console_tag")
     ids = [body.client_id] if body.client_id is not None else viewer.client_ids_for_tag(body.console_tag)
     if not ids or any(cid not in viewer.clients() for cid in ids):
         raise HTTPException(status.HTTP_404_NOT_FOUND, "no connected 3D view matches")
@@ -160,5 +160,5 @@ def select_goals(body: GoalSelectRequest, request: Request) -> GoalsResponse:
     try:
         runtime.goals.select(body.route)
     except UnknownRoute as exc:
-        raise HTTPException(status.HTTP_422_UNPROCESSABLE_ENTITY, exc.args[0]) from None
+        raise HTTPException(422, exc.args[0]) from None
     return _goals_response(runtime)

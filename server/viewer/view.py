@@ -95,7 +95,7 @@ class Viewer:
         self.server = server
         server.scene.set_up_direction("+z")
         server.gui.configure_theme(
-            dark_mode=True, control_layout="collapsible", show_share_button=False, show_logo=False,
+            dark_mode=True, control_layout="floating", show_share_button=False, show_logo=False,
             brand_color=(230, 120, 30),
         )
         self._grid = server.scene.add_grid(

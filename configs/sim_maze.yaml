@@ -1,0 +1,33 @@
+# Reality Fusion default: the simulated TurtleBot3 Burger in the paper's study maze, served on
+# loopback. `make run` = `rf serve --config configs/sim_maze.yaml`, then open http://127.0.0.1:8000/
+link:
+  type: sim
+  maze: maze.yaml              # relative to this file
+  route: A
+  camera: {width: 640, height: 360, rate_hz: 30.0}   # ZED Mini-like field of view, lighter than HD720
+robot:
+  camera_mount: {forward_m: 0.08, left_m: 0.0, up_m: 0.16, pitch_down_rad: 0.0}   # the paper's ZED Mini mount
+  start_pose: {x_m: -1.5, y_m: 0.7, yaw_rad: 0.0}   # route A's start: where odom's origin sits in the world
+scene:
+  maze: {n_gaussians: 200000, seed: 0}   # the maze generated as 3DGS splats
+fusion:
+  min_range_m: 0.1
+  max_range_m: 2.5
+  voxel_size_m: 0.01
+  max_points: 60000
+teleop:                        # the paper's study settings
+  rate_hz: 30
+  max_linear_mps: 0.05
+  max_angular_rps: 0.5
+  ramp_linear_mps_per_tick: 0.005
+  ramp_angular_rps_per_tick: 0.05
+  dead_zone: 0.1
+  watchdog_s: 0.3
+viewer:
+  follow: {back_m: 0.6, up_m: 0.4, look_ahead_m: 0.8, look_at_height_m: 0.1}
+  point_size_m: 0.012
+server:
+  host: 127.0.0.1
+  port: 8000
+  viser_port: 8080
+  token: null                  # or env RF_TOKEN; required when host is not loopback

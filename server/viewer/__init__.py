@@ -1,0 +1,1 @@
+"""The viser 3D view hosted by the server."""

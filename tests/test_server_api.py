@@ -1,0 +1,370 @@
+"""Control API and teleop websocket against a real uvicorn server driving the simulator."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import pathlib
+import socket
+import threading
+import time
+
+import httpx
+import pytest
+import uvicorn
+import websockets
+
+from rf.config import ConfigError, load_config, parse_config
+from rf.links.base import LinkDown, LinkState, RobotLink, VelocityCommand
+from server.app import create_app
+from server.auth import AuthPolicy
+from server.runtime import Runtime
+
+REPO = pathlib.Path(__file__).resolve().parent.parent
+SIM_CONFIG = {
+    "link": {"type": "sim", "maze": "maze.yaml", "camera": {"enabled": False}},
+    "robot": {"start_pose": {"x_m": -1.5, "y_m": 0.7, "yaw_rad": 0.0}},
+    "scene": {"enabled": False},
+    "server": {"state_rate_hz": 20},
+}
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Served:
+    """A uvicorn server in a thread around a runtime; `url`, `ws_url`, `runtime`."""
+
+    def __init__(self, runtime: Runtime, auth: AuthPolicy) -> None:
+        self.runtime = runtime
+        port = free_port()
+        self.url = f"http://127.0.0.1:{port}"
+        self.ws_url = f"ws://127.0.0.1:{port}/api/v1/teleop"
+        config = uvicorn.Config(create_app(runtime, auth), host="127.0.0.1", port=port, log_level="warning")
+        self.server = uvicorn.Server(config)
+        self.thread = threading.Thread(target=self.server.run, daemon=True)
+        self.thread.start()
+        deadline = time.monotonic() + 20
+        while not self.server.started:
+            assert time.monotonic() < deadline, "uvicorn did not start"
+            time.sleep(0.05)
+        self.http = httpx.Client(base_url=self.url, timeout=10)
+
+    def close(self) -> None:
+        self.http.close()
+        self.server.should_exit = True
+        self.thread.join(timeout=10)
+
+
+@pytest.fixture(scope="module")
+def served():
+    config = parse_config(SIM_CONFIG, REPO / "configs")
+    s = Served(Runtime(config, with_viewer=False), AuthPolicy(None, loopback=True))
+    yield s
+    s.close()
+
+
+@pytest.fixture
+def lease(served):
+    """A fresh lease, the robot stopped and the e-stop clear around each test."""
+    served.http.post("/api/v1/estop/reset")
+    r = served.http.post("/api/v1/lease/acquire", json={"holder": "pytest"})
+    assert r.status_code == 200, r.text
+    lease_id = r.json()["lease_id"]
+    yield lease_id
+    served.http.post("/api/v1/stop")
+    served.http.post("/api/v1/lease/release", json={"lease_id": lease_id})
+
+
+def state(served) -> dict:
+    r = served.http.get("/api/v1/state")
+    assert r.status_code == 200
+    return r.json()
+
+
+def drive_for(served, lease_id: str, seconds: float, linear: float, angular: float = 0.0) -> None:
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        r = served.http.post("/api/v1/drive", json={"lease_id": lease_id, "linear_mps": linear,
+                                                    "angular_rps": angular, "lifetime_s": 0.3})
+        assert r.status_code == 200, r.text
+        time.sleep(0.1)
+
+
+def test_drive_moves_simulated_robot_along_heading(served, lease) -> None:
+    before = state(served)["pose_world"]
+    drive_for(served, lease, 1.5, 0.05)
+    after = state(served)["pose_world"]
+    dx, dy = after["x_m"] - before["x_m"], after["y_m"] - before["y_m"]
+    heading = before["yaw_rad"]
+    along = dx * math.cos(heading) + dy * math.sin(heading)
+    assert along > 0.03, (before, after)  # ~1.5 s at up to 0.05 m/s, after the ramp
+    assert abs(-dx * math.sin(heading) + dy * math.cos(heading)) < 0.01
+
+
+def test_watchdog_zero_within_one_tick_of_silence(served) -> None:
+    arbiter = served.runtime.arbiter
+    sent = []
+    unsubscribe = arbiter.sent.subscribe(sent.append)
+
+    async def joystick() -> float:
+        async with websockets.connect(served.ws_url) as ws:
+            await ws.send(json.dumps({"type": "acquire", "holder": "joy"}))
+            for seq in range(20):
+                await ws.send(json.dumps({"type": "joy", "seq": seq, "client_time_ms": 0.0,
+                                          "linear": 1.0, "angular": 0.0, "deadman": True}))
+                await asyncio.sleep(1 / 30)
+            last_s = time.perf_counter()
+            await asyncio.sleep(0.8)  # silent, connection still open: only the watchdog can stop it
+            await ws.send(json.dumps({"type": "release"}))
+            return last_s
+
+    try:
+        served.http.post("/api/v1/estop/reset")
+        last_input_s = asyncio.run(joystick())
+    finally:
+        unsubscribe()
+    config = arbiter.config
+    moving = [c for c in sent if c.command.linear_mps > 0]
+    assert moving, "the joystick never moved the robot"
+    last_taken_s = max(c.source.taken_s for c in moving)
+    assert last_taken_s <= last_input_s
+    late = [c for c in sent if c.sent_s > last_taken_s + config.watchdog_s + config.tick_s]
+    assert late, "no commands were sent after the watchdog period"
+    assert all(c.command.is_zero for c in late)
+    assert late[0].reason == "stale"
+
+
+def test_second_client_cannot_drive_while_lease_held(served, lease) -> None:
+    r = served.http.post("/api/v1/lease/acquire", json={"holder": "intruder"})
+    assert r.status_code == 409 and "pytest" in r.json()["detail"]
+    r = served.http.post("/api/v1/drive", json={"lease_id": "guessed", "linear_mps": 0.05, "angular_rps": 0.0})
+    assert r.status_code == 409
+
+    async def intruder() -> list[dict]:
+        async with websockets.connect(served.ws_url) as ws:
+            await ws.send(json.dumps({"type": "acquire", "holder": "ws-intruder"}))
+            await ws.send(json.dumps({"type": "joy", "seq": 1, "client_time_ms": 0.0, "linear": 1.0,
+                                      "angular": 0.0, "deadman": True}))
+            replies = []
+            while len(replies) < 2:
+                m = json.loads(await ws.recv())
+                if m["type"] != "state":
+                    replies.append(m)
+            return replies
+
+    lease_reply, ack = asyncio.run(intruder())
+    assert lease_reply["type"] == "lease" and not lease_reply["ok"]
+    assert ack["type"] == "ack" and ack["seq"] == 1 and not ack["ok"]
+    assert state(served)["lease_holder"] == "pytest"
+    assert state(served)["commanded_linear_mps"] == 0.0
+
+
+def test_estop_refuses_drive_until_reset(served, lease) -> None:
+    assert served.http.post("/api/v1/estop", json={"reason": "test"}).status_code == 200
+    r = served.http.post("/api/v1/drive", json={"lease_id": lease, "linear_mps": 0.02, "angular_rps": 0.0})
+    assert r.status_code == 409 and "e-stop" in r.json()["detail"]
+    s = state(served)
+    assert s["estop"] and s["commanded_linear_mps"] == 0.0
+    assert served.http.post("/api/v1/estop/reset").status_code == 200
+    r = served.http.post("/api/v1/drive", json={"lease_id": lease, "linear_mps": 0.02, "angular_rps": 0.0})
+    assert r.status_code == 200
+
+
+@pytest.mark.parametrize(
+    "body",
+    [
+        '{"lease_id": "%s", "linear_mps": NaN, "angular_rps": 0}',
+        '{"lease_id": "%s", "linear_mps": Infinity, "angular_rps": 0}',
+        '{"lease_id": "%s", "linear_mps": "0.01", "angular_rps": 0}',
+        '{"lease_id": "%s", "linear_mps": 0.01, "angular_rps": 0, "turbo": true}',
+        '{"lease_id": "%s", "linear_mps": 0.2, "angular_rps": 0}',
+        '{"lease_id": "%s", "linear_mps": 0.01, "angular_rps": 3.0}',
+        '{"lease_id": "%s", "linear_mps": 0.01, "angular_rps": 0, "lifetime_s": 30}',
+        '{"lease_id": "%s", "linear_mps": 0.01, "angular_rps": 0, "lifetime_s": -1}',
+        '{"lease_id": "%s"}',
+        '[1, 2]',
+    ],
+)
+def test_bad_drive_payload_is_422_and_changes_nothing(served, lease, body) -> None:
+    before = state(served)
+    payload = body % lease if "%s" in body else body
+    r = served.http.post("/api/v1/drive", content=payload, headers={"content-type": "application/json"})
+    assert r.status_code == 422, r.text
+    assert r.json()["detail"]
+    time.sleep(0.1)
+    after = state(served)
+    assert after["commanded_linear_mps"] == 0.0 and after["commanded_angular_rps"] == 0.0
+    assert after["lease_holder"] == "pytest" and not after["estop"]
+    assert after["max_linear_mps"] == before["max_linear_mps"]
+
+
+def test_bad_websocket_messages_answer_errors_and_change_nothing(served, lease) -> None:
+    async def run() -> list[dict]:
+        async with websockets.connect(served.ws_url) as ws:
+            for text in ["not json", '{"type": "joy", "seq": 1, "client_time_ms": 0, "linear": 2.0, '
+                         '"angular": 0, "deadman": true}', '{"type": "warp"}']:
+                await ws.send(text)
+            errors = []
+            while len(errors) < 3:
+                m = json.loads(await ws.recv())
+                if m["type"] == "error":
+                    errors.append(m)
+            return errors
+
+    errors = asyncio.run(run())
+    assert "JSON" in errors[0]["error"] and "linear" in errors[1]["error"] and errors[1]["seq"] == 1
+    assert state(served)["commanded_linear_mps"] == 0.0
+
+
+def test_caps_lowered_at_runtime_but_never_raised(served, lease) -> None:
+    r = served.http.put("/api/v1/teleop/caps", json={"max_linear_mps": 0.5, "max_angular_rps": 0.5})
+    assert r.status_code == 422
+    assert served.http.put("/api/v1/teleop/caps", json={"max_linear_mps": 0.03, "max_angular_rps": 0.4}).status_code == 200
+    assert state(served)["max_linear_mps"] == 0.03
+    r = served.http.post("/api/v1/drive", json={"lease_id": lease, "linear_mps": 0.04, "angular_rps": 0.0})
+    assert r.status_code == 422
+    served.http.put("/api/v1/teleop/caps", json={"max_linear_mps": 0.05, "max_angular_rps": 0.5})
+
+
+def test_goals_select_and_unknown_route(served) -> None:
+    g = served.http.get("/api/v1/goals").json()
+    assert set(g["routes"]) == {"A", "B", "C", "D"} and len(g["routes"]["A"]) == 3
+    r = served.http.post("/api/v1/goals", json={"route": "A"})
+    assert r.status_code == 200 and r.json()["active_route"] == "A" and r.json()["next_index"] == 0
+    assert served.http.post("/api/v1/goals", json={"route": "Z"}).status_code == 422
+    assert served.http.get("/api/v1/goals").json()["active_route"] == "A"
+
+
+def test_openapi_lists_the_control_api(served) -> None:
+    paths = served.http.get("/openapi.json").json()["paths"]
+    for path in ("/api/v1/state", "/api/v1/drive", "/api/v1/stop", "/api/v1/estop", "/api/v1/estop/reset",
+                 "/api/v1/lease/acquire", "/api/v1/lease/release", "/api/v1/camera", "/api/v1/goals"):
+        assert path in paths
+
+
+# ---------------------------------------------------------------------------------- auth, link down
+class RecordingLink(RobotLink):
+    def __init__(self) -> None:
+        super().__init__()
+        self.sent: list[VelocityCommand] = []
+
+    def start(self) -> None:
+        self._set_status(LinkState.CONNECTED)
+
+    def send_velocity(self, command: VelocityCommand) -> None:
+        if not self.connected:
+            raise LinkDown("recording link is down")
+        self.sent.append(command)
+
+    def close(self) -> None:
+        self._set_status(LinkState.CLOSED)
+
+
+@pytest.fixture(scope="module")
+def guarded():
+    """The app as it runs beyond loopback: a token guards driving (served here on loopback)."""
+    config = parse_config({**SIM_CONFIG, "server": {"host": "0.0.0.0", "token": "s3cret-token"}}, REPO / "configs")
+    assert not config.server.loopback
+    link = RecordingLink()
+    s = Served(Runtime(config, link=link, with_viewer=False), AuthPolicy(config.server.resolved_token(), False))
+    yield s, link
+    s.close()
+
+
+def test_token_required_beyond_loopback(guarded) -> None:
+    s, _ = guarded
+    assert s.http.get("/api/v1/state").status_code == 200  # viewing stays open
+    assert s.http.post("/api/v1/lease/acquire", json={"holder": "x"}).status_code == 401
+    bad = {"Authorization": "Bearer wrong"}
+    assert s.http.post("/api/v1/lease/acquire", json={"holder": "x"}, headers=bad).status_code == 401
+    assert s.http.post("/api/v1/estop").status_code == 200  # e-stop is always allowed
+    assert s.http.post("/api/v1/estop/reset").status_code == 401
+    assert s.http.get("/api/v1/state").json()["estop"]
+    good = {"Authorization": "Bearer s3cret-token"}
+    assert s.http.post("/api/v1/estop/reset", headers=good).status_code == 200
+    r = s.http.post("/api/v1/lease/acquire", json={"holder": "x"}, headers=good)
+    assert r.status_code == 200
+    lease_id = r.json()["lease_id"]
+    body = {"lease_id": lease_id, "linear_mps": 0.01, "angular_rps": 0.0}
+    assert s.http.post("/api/v1/drive", json=body).status_code == 401
+    assert s.http.post("/api/v1/drive", json=body, headers=good).status_code == 200
+    s.http.post("/api/v1/lease/release", json={"lease_id": lease_id}, headers=good)
+
+
+def test_websocket_without_token_can_watch_not_drive(guarded) -> None:
+    s, _ = guarded
+
+    async def run(query: str) -> tuple[dict, dict]:
+        async with websockets.connect(s.ws_url + query) as ws:
+            await ws.send(json.dumps({"type": "acquire", "holder": "ws"}))
+            got: dict = {}
+            while "lease" not in got or "state" not in got:
+                m = json.loads(await ws.recv())
+                got.setdefault(m["type"], m)
+            await ws.send(json.dumps({"type": "release"}))
+            return got["state"], got["lease"]
+
+    state_msg, lease_msg = asyncio.run(run(""))
+    assert "link_state" in state_msg and not lease_msg["ok"] and "token" in lease_msg["error"]
+    _, lease_msg = asyncio.run(run("?token=s3cret-token"))
+    assert lease_msg["ok"]
+
+
+def test_link_down_is_503_and_reported(guarded) -> None:
+    s, link = guarded
+    good = {"Authorization": "Bearer s3cret-token"}
+    lease_id = s.http.post("/api/v1/lease/acquire", json={"holder": "x"}, headers=good).json()["lease_id"]
+    link._set_status(LinkState.DISCONNECTED, "cable pulled")
+    try:
+        r = s.http.post("/api/v1/drive", json={"lease_id": lease_id, "linear_mps": 0.01, "angular_rps": 0.0},
+                        headers=good)
+        assert r.status_code == 503 and "disconnected" in r.json()["detail"]
+        st = s.http.get("/api/v1/state").json()
+        assert st["link_state"] == "disconnected" and st["link_detail"] == "cable pulled"
+    finally:
+        link._set_status(LinkState.CONNECTED, reconnected=True)
+        s.http.post("/api/v1/lease/release", json={"lease_id": lease_id}, headers=good)
+
+
+def test_refuses_to_serve_beyond_loopback_without_token(monkeypatch, capsys) -> None:
+    import argparse
+
+    from server.cli import serve
+
+    monkeypatch.delenv("RF_TOKEN", raising=False)
+    with pytest.raises(ValueError, match="token"):
+        AuthPolicy(None, loopback=False)
+    args = argparse.Namespace(config=str(REPO / "configs" / "sim_maze.yaml"), host="0.0.0.0", port=None,
+                              viser_port=None)
+    assert serve(args) == 2
+    assert "token" in capsys.readouterr().err
+    assert "hunter2" not in repr(AuthPolicy("hunter2", loopback=False))
+
+
+def test_config_errors_name_the_field(tmp_path) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("link: {type: sim}\nteleop: {max_linear_mps: 3.0}\n")
+    with pytest.raises(ConfigError, match=r"teleop\.max_linear_mps"):
+        load_config(bad)
+    bad.write_text("link: {type: warp}\n")
+    with pytest.raises(ConfigError, match="link"):
+        load_config(bad)
+    bad.write_text("link: [unclosed\n")
+    with pytest.raises(ConfigError, match="not valid YAML"):
+        load_config(bad)
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_config(tmp_path / "missing.yaml")
+    ok = tmp_path / "ok.yaml"
+    ok.write_text("link: {type: sim}\nscene: {path: splats/x.ply}\n")
+    assert load_config(ok).scene.path == tmp_path / "splats" / "x.ply"
+
+
+def test_default_config_loads() -> None:
+    config = load_config(REPO / "configs" / "sim_maze.yaml")
+    assert config.link.type == "sim" and config.server.loopback and config.server.port == 8000
+    assert config.teleop.max_linear_mps == 0.05 and config.teleop.max_angular_rps == 0.5
