@@ -28,12 +28,9 @@ _REQUIRED = ("x", "y", "z", "f_dc_0", "f_dc_1", "f_dc_2", "opacity",
 _F_REST = re.compile(r"f_rest_(\d+)$")
 
 
-def _columns(names: tuple[str, ...], wanted: list[str]) -> slice | np.ndarray:
-    """Column indices of `wanted` among `names`: a slice when they are consecutive (no gather)."""
-    index = np.array([names.index(w) for w in wanted], dtype=np.intp)
-    if len(index) and np.all(np.diff(index) == 1):
-        return slice(int(index[0]), int(index[-1]) + 1)
-    return index
+def _columns(names: tuple[str, ...], wanted: list[str]) -> np.ndarray:
+    """(len(wanted),) column indices of the `wanted` properties among `names`."""
+    return np.array([names.index(w) for w in wanted], dtype=np.intp)
 
 
 def read_inria_ply(
@@ -70,7 +67,7 @@ def read_inria_ply(
     dc = _columns(names, ["f_dc_0", "f_dc_1", "f_dc_2"])
     scl = _columns(names, ["scale_0", "scale_1", "scale_2"])
     rot = _columns(names, ["rot_0", "rot_1", "rot_2", "rot_3"])
-    op = names.index("opacity")
+    op = _columns(names, ["opacity"])[0]
     # rest[k, c] = column of f_rest_{c*K + k}: channel-major in the file → (K, 3) in memory.
     rest = np.array(
         [[names.index(f"f_rest_{c * k_file + k}") for c in range(3)] for k in range(k_keep)], dtype=np.intp
@@ -86,13 +83,14 @@ def read_inria_ply(
             raise SceneFileError(path, f"truncated: vertex data ends after {start + got // vertex.dtype.itemsize} of {n} rows")
         # A view when every property is float32 (the INRIA case), a converted copy otherwise.
         cols = recfunctions.structured_to_unstructured(block, dtype=np.float32, copy=False)  # (B, P)
-        means[start:stop] = cols[:, xyz]
-        sh_dc[start:stop] = cols[:, dc]
-        log_scales[start:stop] = cols[:, scl]
-        quats[start:stop] = cols[:, rot]
-        opacity[start:stop] = cols[:, op]
+        # np.take with `out` gathers straight into the result (fancy indexing would allocate).
+        np.take(cols, xyz, axis=1, out=means[start:stop])
+        np.take(cols, dc, axis=1, out=sh_dc[start:stop])
+        np.take(cols, scl, axis=1, out=log_scales[start:stop])
+        np.take(cols, rot, axis=1, out=quats[start:stop])
+        np.take(cols, op, axis=1, out=opacity[start:stop])
         if k_keep:
-            sh_rest[start:stop] = cols[:, rest]  # (B, K, 3)
+            np.take(cols, rest, axis=1, out=sh_rest[start:stop])  # (B, K, 3)
     return GaussianScene(means, log_scales, quats, opacity, sh_dc, sh_rest)
 
 

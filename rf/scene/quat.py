@@ -5,23 +5,27 @@ from __future__ import annotations
 import numpy as np
 
 
-def quat_to_matrix(quats_wxyz: np.ndarray) -> np.ndarray:
-    """(N, 4) unit quaternions wxyz → (N, 3, 3) rotation matrices, in the quaternions' dtype."""
-    w, x, y, z = (quats_wxyz[:, i] for i in range(4))  # each (N,)
-    R = np.empty((quats_wxyz.shape[0], 3, 3), dtype=quats_wxyz.dtype)  # (N, 3, 3)
+def rotation_entries(quats_wxyz: np.ndarray) -> list[list[np.ndarray]]:
+    """(N, 4) unit quaternions wxyz → R as a 3×3 nested list of contiguous (N,) arrays.
+
+    Entry-wise arrays keep every later product contiguous, which is several times faster than
+    batched (N, 3, 3) matmuls for 3×3 blocks.
+    """
+    w, x, y, z = np.ascontiguousarray(quats_wxyz.T)  # each (N,)
     xx, yy, zz = x * x, y * y, z * z
     xy, xz, yz = x * y, x * z, y * z
     wx, wy, wz = w * x, w * y, w * z
-    R[:, 0, 0] = 1 - 2 * (yy + zz)
-    R[:, 0, 1] = 2 * (xy - wz)
-    R[:, 0, 2] = 2 * (xz + wy)
-    R[:, 1, 0] = 2 * (xy + wz)
-    R[:, 1, 1] = 1 - 2 * (xx + zz)
-    R[:, 1, 2] = 2 * (yz - wx)
-    R[:, 2, 0] = 2 * (xz - wy)
-    R[:, 2, 1] = 2 * (yz + wx)
-    R[:, 2, 2] = 1 - 2 * (xx + yy)
-    return R
+    return [
+        [1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy)],
+        [2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx)],
+        [2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy)],
+    ]
+
+
+def quat_to_matrix(quats_wxyz: np.ndarray) -> np.ndarray:
+    """(N, 4) unit quaternions wxyz → (N, 3, 3) rotation matrices, in the quaternions' dtype."""
+    R = rotation_entries(quats_wxyz)
+    return np.stack([np.stack(row, axis=-1) for row in R], axis=-2)  # (N, 3, 3)
 
 
 def quat_multiply(a_wxyz: np.ndarray, b_wxyz: np.ndarray) -> np.ndarray:

@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 
 from rf.scene.gaussians import GaussianScene
-from rf.scene.quat import quat_to_matrix
+from rf.scene.quat import rotation_entries
 
 
 @dataclasses.dataclass(frozen=True)
@@ -25,9 +25,15 @@ class ViserSplats:
 
 def covariances(scene: GaussianScene) -> np.ndarray:
     """(N, 3, 3) float32 Σ = R S Sᵀ Rᵀ in the scene's frame (metres²)."""
-    R = quat_to_matrix(scene.unit_quats_wxyz)  # (N, 3, 3)
-    M = R * scene.scales[:, None, :]  # (N, 3, 3) = R S: column j scaled by s_j
-    return np.matmul(M, M.transpose(0, 2, 1))  # (N, 3, 3)
+    R = rotation_entries(scene.unit_quats_wxyz)  # 3×3 of (N,)
+    s = np.ascontiguousarray(scene.scales.T)  # (3, N)
+    M = [[R[i][j] * s[j] for j in range(3)] for i in range(3)]  # R S, entry by entry
+    out = np.empty((scene.count, 3, 3), np.float32)
+    for i in range(3):
+        for k in range(i, 3):  # Σ is symmetric: six distinct entries
+            out[:, i, k] = M[i][0] * M[k][0] + M[i][1] * M[k][1] + M[i][2] * M[k][2]
+            out[:, k, i] = out[:, i, k]
+    return out
 
 
 def to_viser(scene: GaussianScene) -> ViserSplats:
