@@ -347,3 +347,16 @@ def test_unreachable_robot_reports_and_refuses(links) -> None:
     wait_for(lambda: link.status.state is LinkState.DISCONNECTED)
     with pytest.raises(LinkDown, match=str(port)):
         link.send_velocity(VelocityCommand(0.1, 0.0))
+
+
+def test_close_while_the_robot_is_away_is_prompt(links) -> None:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    link = make_link(f"ws://127.0.0.1:{port}", reconnect_min_s=2.0, reconnect_max_s=2.0)
+    wait_for(lambda: link.status.state is LinkState.DISCONNECTED)
+    t0 = time.monotonic()
+    link.close()  # in the middle of a 2 s backoff
+    assert time.monotonic() - t0 < 1.0
+    assert link.status.state is LinkState.CLOSED
+    assert not link._thread.is_alive()

@@ -221,3 +221,5 @@ def test_shipped_config_parses_and_config_rejects_unknown_fields() -> None:
         RosbridgeLinkConfig(cmd_vel_topik="/cmd_vel")
     with pytest.raises(pydantic.ValidationError):
         RosbridgeLinkConfig(ros_version=3)
+    with pytest.raises(pydantic.ValidationError, match="camera_info_topic"):
+        RosbridgeLinkConfig(depth_topic="/depth")

@@ -26,7 +26,7 @@ import time
 from typing import Literal
 
 import serial
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from rf.links import dynamixel as dxl
 from rf.links.base import BatteryState, LinkDown, LinkEvent, LinkState, RobotLink, VelocityCommand
@@ -67,6 +67,12 @@ class OpencrLinkConfig(BaseModel):
     reconnect_min_s: float = Field(0.2, gt=0)
     reconnect_max_s: float = Field(3.0, gt=0)
     battery_period_s: float = Field(1.0, gt=0)
+
+    @model_validator(mode="after")
+    def _backoff_order(self) -> "OpencrLinkConfig":
+        if self.reconnect_max_s < self.reconnect_min_s:
+            raise ValueError("reconnect_max_s must be at least reconnect_min_s")
+        return self
 
 
 class OpencrError(RuntimeError):

@@ -23,7 +23,7 @@ import time
 from typing import Any, Callable, Literal, Union
 
 import websockets
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from rf.camera import PinholeCamera
 from rf.links import ros_messages as rm
@@ -58,9 +58,22 @@ class RosbridgeLinkConfig(BaseModel):
     reconnect_max_s: float = Field(3.0, gt=0)
     connect_timeout_s: float = Field(3.0, gt=0)
     service_timeout_s: float = Field(1.0, gt=0)
-    ping_interval_s: float | None = Field(2.0, gt=0)  # websocket keepalive; None disables
+    # Websocket keepalive: a silent drop (Wi-Fi gone, no TCP reset) is noticed within interval +
+    # timeout. The timeout is generous because a pong queues behind camera frames on a slow link.
+    ping_interval_s: float | None = Field(2.0, gt=0)  # None disables
+    ping_timeout_s: float = Field(5.0, gt=0)
     send_timeout_s: float = Field(1.0, gt=0)
     max_message_mb: float = Field(64.0, gt=0)
+
+    @model_validator(mode="after")
+    def _depth_needs_intrinsics(self) -> "RosbridgeLinkConfig":
+        if self.depth_topic and not self.camera_info_topic:
+            raise ValueError("depth_topic needs camera_info_topic (the depth image's intrinsics)")
+        if self.color_topic and not self.depth_topic:
+            raise ValueError("color_topic is paired with depth frames: set depth_topic too")
+        if self.reconnect_max_s < self.reconnect_min_s:
+            raise ValueError("reconnect_max_s must be at least reconnect_min_s")
+        return self
 
 
 def ros_type(package: str, name: str, ros_version: int) -> str:
@@ -139,6 +152,7 @@ class RosbridgeLink(RobotLink):
             if topic
         }
         self.bad_messages = 0  # frames or messages that could not be understood (logged, survived)
+        self.depth_without_camera_info = 0  # depth frames dropped while no CameraInfo had arrived yet
         self.status_messages: collections.deque = collections.deque(maxlen=50)  # rosbridge "status" ops
 
     # ---- RobotLink -----------------------------------------------------------------------------
@@ -202,7 +216,7 @@ class RosbridgeLink(RobotLink):
                     cfg.url,
                     open_timeout=cfg.connect_timeout_s,
                     ping_interval=cfg.ping_interval_s,
-                    ping_timeout=cfg.ping_interval_s,
+                    ping_timeout=cfg.ping_timeout_s if cfg.ping_interval_s else None,
                     max_size=int(cfg.max_message_mb * 1024 * 1024),
                     close_timeout=0.5,
                     compression=None,  # image payloads do not deflate well; spare the CPU
@@ -361,8 +375,10 @@ class RosbridgeLink(RobotLink):
     def _on_depth(self, msg: dict) -> None:
         depth, scale = rm.depth_from_image(msg)
         stamp_s = rm.header_stamp_s(msg)
-        if self._camera is None:
-            self._bad(f"depth image before any CameraInfo on {self.config.camera_info_topic!r}")
+        if self._camera is None:  # normal for the first frames after (re)subscribing
+            self.depth_without_camera_info += 1
+            if self.depth_without_camera_info in (1, 100):
+                log.info("depth frames wait for CameraInfo on %r", self.config.camera_info_topic)
             return
         item = (stamp_s, depth, scale, self._camera)
         if self.config.color_topic:
