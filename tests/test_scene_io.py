@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import gzip
+import math
 import pathlib
 import struct
 
@@ -342,3 +343,65 @@ def test_spz_failures(tmp_path: pathlib.Path, fixtures_dir: pathlib.Path) -> Non
     toc_end = 32 + 6 * 16
     (tmp_path / "z4.spz").write_bytes(v4[:toc_end] + b"\x00" * 8 + v4[toc_end + 8 :])  # zstd frame garbled
     _expect_error(tmp_path / "z4.spz", "zstd")
+
+
+# ---------------------------------------------------------------- compressed PLY, value by value
+
+
+def _decode_one(guitar: bytes, i: int) -> dict[str, np.ndarray]:
+    """Decode vertex i of the guitar file with plain integer arithmetic, straight from the layout
+    (a check on the vectorised reader's chunk lookup, bit fields and component slots)."""
+    body = guitar.index(b"end_header\n") + len(b"end_header\n")
+    chunk = np.frombuffer(guitar, "<f4", 18, body + (i // 256) * 72).astype(np.float64)
+    pos, rot, scl, col = struct.unpack_from("<4I", guitar, body + 355 * 72 + 16 * i)
+
+    def fields(v: int) -> np.ndarray:
+        return np.array([(v >> 21) / 2047, ((v >> 11) & 1023) / 1023, (v & 2047) / 2047])
+
+    out = {
+        "means": chunk[0:3] + (chunk[3:6] - chunk[0:3]) * fields(pos),
+        "log_scales": chunk[6:9] + (chunk[9:12] - chunk[6:9]) * fields(scl),
+    }
+    small = [((rot >> s) & 1023) / 1023 - 0.5 for s in (20, 10, 0)]
+    small = [c * math.sqrt(2) for c in small]
+    largest = rot >> 30
+    q = small[:largest] + [math.sqrt(max(0.0, 1 - sum(c * c for c in small)))] + small[largest:]
+    out["quats_wxyz"] = np.array(q)
+    rgb = np.array([(col >> 24) & 255, (col >> 16) & 255, (col >> 8) & 255]) / 255
+    out["rgb"] = np.clip(chunk[12:15] + (chunk[15:18] - chunk[12:15]) * rgb, 0, 1)
+    out["opacity"] = np.array([(col & 255) / 255])
+    return out
+
+
+def test_compressed_ply_values_match_a_scalar_decode(fixtures_dir: pathlib.Path, guitar_bytes: bytes) -> None:
+    scene = load_scene(fixtures_dir / "splats" / "guitar.compressed.ply")
+    for i in (0, 255, 256, 40_000, 90_853):
+        ref = _decode_one(guitar_bytes, i)
+        assert np.allclose(scene.means[i], ref["means"], atol=1e-6)
+        assert np.allclose(scene.log_scales[i], ref["log_scales"], atol=1e-5)
+        assert np.allclose(scene.quats_wxyz[i], ref["quats_wxyz"], atol=1e-6)
+        assert np.allclose(scene.rgb[i], ref["rgb"], atol=1e-6)
+        assert np.allclose(scene.opacities[i], ref["opacity"], atol=1e-5)
+
+
+def test_compressed_ply_sh_element_and_no_chunk_colour(tmp_path: pathlib.Path, guitar_bytes: bytes) -> None:
+    body = guitar_bytes.index(b"end_header\n") + len(b"end_header\n")
+    n = 90_854
+    chunks = np.frombuffer(guitar_bytes, "<f4", 355 * 18, body).reshape(355, 18)
+    vertices = guitar_bytes[body + 355 * 72 :]
+    header = guitar_bytes[:body].decode()
+    for c in "rgb":  # older files: no per-chunk colour range, colour is the byte / 255
+        header = header.replace(f"property float min_{c}\n", "").replace(f"property float max_{c}\n", "")
+    sh = np.random.default_rng(0).integers(0, 256, (n, 9), dtype=np.uint8)
+    sh[0] = [0, 255, 128, 1, 2, 3, 4, 5, 6]
+    sh_header = "element sh 90854\n" + "".join(f"property uchar f_rest_{i}\n" for i in range(9))
+    header = header.replace("end_header\n", sh_header + "end_header\n")
+    path = tmp_path / "sh.compressed.ply"
+    path.write_bytes(header.encode() + chunks[:, :12].tobytes() + vertices + sh.tobytes())
+    scene = load_scene(path)
+    assert scene.sh_degree == 1
+    expected = np.where(sh == 0, 0.0, np.where(sh == 255, 1.0, (sh + 0.5) / 256)) * 8 - 4  # (N, 9) channel-major
+    assert np.allclose(scene.sh_rest, expected.reshape(n, 3, 3).transpose(0, 2, 1), atol=1e-6)
+    assert scene.sh_rest[0, 0, 0] == -4.0 and scene.sh_rest[0, 1, 0] == 4.0  # f_rest_0 and f_rest_1: red
+    col = np.frombuffer(vertices, "<u4").reshape(n, 4)[:, 3]
+    assert np.allclose(scene.rgb[:, 0], ((col >> 24) & 255) / 255, atol=1e-6)
