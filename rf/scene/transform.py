@@ -21,6 +21,8 @@ from rf.scene.sh import rotate_sh
 
 def transform_scene(scene: GaussianScene, T_a_b: Sim3) -> GaussianScene:
     """A new scene in frame a; `scene` is left unchanged."""
+    if not (math.isfinite(T_a_b.scale) and T_a_b.scale > 0):
+        raise ValueError(f"a similarity needs a positive finite scale, not {T_a_b.scale}")
     R = T_a_b.rotation.as_matrix()  # (3, 3) float64
     means = (T_a_b.scale * scene.means.astype(np.float64) @ R.T + T_a_b.translation).astype(np.float32)
     q_R = np.asarray(T_a_b.rotation.wxyz, dtype=np.float32)  # (4,)
