@@ -22,6 +22,7 @@ basis function).
 from __future__ import annotations
 
 import gzip
+import logging
 import os
 import struct
 import zlib
@@ -33,8 +34,11 @@ from rf.scene.errors import SceneFileError
 from rf.scene.gaussians import GaussianScene, sh_rest_count
 from rf.scene.sh import band_slices, sh_rotation_matrices
 
+log = logging.getLogger(__name__)
+
 MAGIC = 0x5053474E  # "NGSP" read as little-endian u32
 GZIP_MAGIC = b"\x1f\x8b"
+FLAG_ANTIALIASED = 0x1
 FLAG_HAS_EXTENSIONS = 0x2
 COLOR_SCALE = 0.15
 F_RUB_TO_RDF = np.diag([1.0, -1.0, -1.0])
@@ -76,6 +80,9 @@ def _check_header(version: int, n: int, degree: int, flags: int, path: str | os.
     if flags & FLAG_HAS_EXTENSIONS:
         # Extensions can change how SH are dequantised; refuse rather than decode wrongly.
         raise SceneFileError(path, ".spz extensions are not supported")
+    if flags & FLAG_ANTIALIASED:
+        # Trained with a screen-space (Mip-Splatting-style) filter that our renderers do not apply.
+        log.warning("%s: .spz marked antialiased; drawn without the antialiasing filter", path)
     if n > 100_000_000:
         raise SceneFileError(path, f"corrupt .spz header: {n} Gaussians")
     return sh_rest_count(degree)
