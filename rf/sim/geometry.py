@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import functools
+import math
 
 import numpy as np
 
@@ -105,17 +107,25 @@ class MazeGeometry:
         return out
 
     def circle_clearance(self, x_m: float, y_m: float, radius_m: float) -> float:
-        """Gap between a floor circle and the nearest box (negative when they overlap), metres."""
-        dx = np.maximum(np.maximum(self.box_min_xy[:, 0] - x_m, x_m - self.box_max_xy[:, 0]), 0.0)
-        dy = np.maximum(np.maximum(self.box_min_xy[:, 1] - y_m, y_m - self.box_max_xy[:, 1]), 0.0)
-        inside = (dx == 0) & (dy == 0)
-        # Inside a box the depth below its surface counts as negative distance.
-        depth = np.minimum(
-            np.minimum(x_m - self.box_min_xy[:, 0], self.box_max_xy[:, 0] - x_m),
-            np.minimum(y_m - self.box_min_xy[:, 1], self.box_max_xy[:, 1] - y_m),
-        )
-        distance = np.where(inside, -depth, np.hypot(dx, dy))
-        return float(distance.min() - radius_m)
+        """Gap between a floor circle and the nearest box (negative when they overlap), metres.
+
+        Plain Python over the few boxes: called tens of times per physics step, where numpy's
+        per-call overhead would dominate.
+        """
+        best = math.inf
+        for x0, y0, x1, y1 in self._box_rects:
+            dx = max(x0 - x_m, x_m - x1, 0.0)
+            dy = max(y0 - y_m, y_m - y1, 0.0)
+            if dx == 0.0 and dy == 0.0:  # centre inside: minus the depth below the nearest side
+                d = -min(x_m - x0, x1 - x_m, y_m - y0, y1 - y_m)
+            else:
+                d = math.hypot(dx, dy)
+            best = min(best, d)
+        return best - radius_m
+
+    @functools.cached_property
+    def _box_rects(self) -> list[tuple[float, float, float, float]]:
+        return [(float(a[0]), float(a[1]), float(b[0]), float(b[1])) for a, b in zip(self.box_min_xy, self.box_max_xy)]
 
     def point_in_solid(self, points_world: np.ndarray) -> np.ndarray:
         """(N, 3) points → (N,) bool: strictly inside a box, or outside the room."""
@@ -175,7 +185,7 @@ def build_geometry(maze: MazeConfig) -> MazeGeometry:
     return dataclasses.replace(geometry, visible=_visible_faces(geometry))
 
 
-def _visible_faces(g: MazeGeometry, samples: int = 9) -> np.ndarray:
+def _visible_faces(g: MazeGeometry, samples: int = 7) -> np.ndarray:
     """A face is visible when any point of a `samples`² grid on it has free space in front."""
     f = (np.arange(samples) + 0.5) / samples
     fu, fv = (a.ravel() for a in np.meshgrid(f, f))  # (M,)

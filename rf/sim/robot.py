@@ -18,7 +18,7 @@ import pydantic
 
 from rf.sim.geometry import MazeGeometry
 
-_BISECTION_STEPS = 24
+_BISECTION_STEPS = 20  # 2 mm steps resolved to 2 nm
 
 
 class BurgerParams(pydantic.BaseModel):
