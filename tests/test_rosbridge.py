@@ -97,6 +97,15 @@ def server_factory() -> Iterator[Callable[..., FakeRobotServer]]:
         s.kill()
 
 
+@pytest.fixture(scope="module")
+def shared_server() -> Iterator[FakeRobotServer]:
+    """One default robot (rgb8 colour, camera at 15 Hz) for the tests that need no fresh process."""
+    require("loopback networking", loopback_available(), "needs to bind 127.0.0.1")
+    server = FakeRobotServer("--camera-hz", "15")
+    yield server
+    server.kill()
+
+
 CAMERA_TOPICS = dict(
     depth_topic="/camera/depth/image", camera_info_topic="/camera/depth/camera_info", color_topic="/camera/color/image"
 )
@@ -185,8 +194,8 @@ def test_wrong_configured_type_is_reported_by_the_robot(server_factory, links) -
 # ---- camera ---------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("compression, color", [("none", "rgb8"), ("cbor", "rgb8"), ("cbor", "jpeg"), ("none", "jpeg")])
-def test_rgbd_frames(server_factory, links, compression: str, color: str) -> None:
-    server = server_factory("--color", color, "--width", "64", "--height", "48", "--camera-hz", "10")
+def test_rgbd_frames(server_factory, shared_server, links, compression: str, color: str) -> None:
+    server = shared_server if color == "rgb8" else server_factory("--color", color, "--camera-hz", "10")
     topics = dict(CAMERA_TOPICS)
     if color == "jpeg":
         topics["color_topic"] = "/camera/color/image/compressed"
@@ -233,8 +242,8 @@ def test_pointcloud2(server_factory, links, compression: str) -> None:
     assert c.colors is not None and tuple(c.colors[0]) == (200, 100, 50)
 
 
-def test_throttle_rate_limits_heavy_topics(server_factory, links) -> None:
-    server = server_factory("--camera-hz", "15")
+def test_throttle_rate_limits_heavy_topics(shared_server, links) -> None:
+    server = shared_server
     link = make_link(server.url, throttle_ms=400, **CAMERA_TOPICS)
     links.append(link)
     frames: list[RgbdFrame] = []
@@ -278,8 +287,8 @@ def test_robot_killed_and_restarted(server_factory, links) -> None:
     assert LinkState.DISCONNECTED in states and states[-1] is LinkState.CONNECTED
 
 
-def test_link_survives_malformed_frames(server_factory, links) -> None:
-    server = server_factory()
+def test_link_survives_malformed_frames(shared_server, links) -> None:
+    server = shared_server
     link = make_link(server.url, max_message_mb=1.0, **CAMERA_TOPICS)
     links.append(link)
     odom: list[Odometry] = []
@@ -299,8 +308,9 @@ def test_link_survives_malformed_frames(server_factory, links) -> None:
     wait_for(lambda: server.cmd_log()[-1]["linear"] == 0.02)
 
 
-def test_server_survives_malformed_client_frames(server_factory) -> None:
-    server = server_factory()
+def test_server_survives_malformed_client_frames(shared_server) -> None:
+    server = shared_server
+    commands_before = len(server.cmd_log())
     with connect(server.url) as ws:
         for frame in ['{"op": ', '[1, 2]', '{"op": "fly"}', '{"op": "publish", "topic": "/cmd_vel", "msg": {"linear": "fast"}}',
                       '{"op": "subscribe", "topic": 42}', '{"op": "advertise", "topic": "/cmd_vel", "type": "std_msgs/msg/String"}']:
@@ -312,14 +322,16 @@ def test_server_survives_malformed_client_frames(server_factory) -> None:
             ws.send("x" * (2 * 1024 * 1024))
             ws.recv(timeout=5)
     assert server.call("/rosapi/topic_type", {"topic": "/odom"})["values"]["type"] == "nav_msgs/msg/Odometry"  # … and lives on
-    assert server.cmd_log() == []  # the malformed publish was not taken as a command
+    assert len(server.cmd_log()) == commands_before  # the malformed publish was not taken as a command
 
 
-def test_commands_from_many_threads(server_factory, links) -> None:
-    server = server_factory()
+def test_commands_from_many_threads(shared_server, links) -> None:
+    server = shared_server
     link = make_link(server.url)
     links.append(link)
     wait_for(lambda: link.connected)
+    wait_for(lambda: bool(server.cmd_log()) and server.cmd_log()[-1]["linear"] == 0.0, what="the zero on connect")
+    before = len(server.cmd_log())
     errors: list[BaseException] = []
 
     def worker(k: int) -> None:
@@ -335,7 +347,7 @@ def test_commands_from_many_threads(server_factory, links) -> None:
     for t in threads:
         t.join()
     assert not errors
-    wait_for(lambda: len(server.cmd_log()) >= 1 + 80, what="all 80 commands")
+    wait_for(lambda: len(server.cmd_log()) >= before + 80, what="all 80 commands")
 
 
 def test_unreachable_robot_reports_and_refuses(links) -> None:
