@@ -80,7 +80,10 @@ def synth_room_frame(seed: int = 0) -> tuple[RgbdFrame, "np.ndarray"]:
     checker = (np.floor(p[:, 0] * 5) + np.floor(p[:, 1] * 5) + np.floor(p[:, 2] * 5)) % 2
     rgb = np.stack([80 + 120 * checker, 60 + 60 * (p[:, 2] / 2.5), 200 - 100 * checker], -1)
     rgb = np.clip(rgb + rng.normal(0, 6, rgb.shape), 0, 255).astype(np.uint8).reshape(cam.height, cam.width, 3)
-    return RgbdFrame(0.0, depth_mm, 0.001, cam, rgb, "rgb", T_world_camera), M
+    # Shift the world off the 1 cm grid: the room's planes at round coordinates (floor at z = 0)
+    # would otherwise straddle voxel faces in our world-aligned grid and double their voxels.
+    T_world_camera = vtf.SE3.from_translation(np.array([0.0043, 0.0061, 0.0052])) @ T_world_camera
+    return RgbdFrame(0.0, depth_mm, 0.001, cam, rgb, "rgb", T_world_camera), T_world_camera.as_matrix()
 
 
 def _median_ms(fn, reps: int) -> tuple[float, object]:
@@ -134,19 +137,40 @@ def main() -> None:
         pcd.transform(M)
         return pcd.voxel_down_sample(0.01)
 
-    o3d_ms, o3d_pcd = _median_ms(o3d_run, args.reps)
-    o3d_pts = np.asarray(o3d_pcd.points)
-    results["open3d"] = {"median_ms": o3d_ms, "points": int(o3d_pts.shape[0]), "threads": "Open3D default (OpenMP)"}
-    print(f"Open3D      {o3d_ms:7.2f} ms  {o3d_pts.shape[0]:7d} points")
-
-    for mode in ("first", "mean"):
-        pipe = FusionPipeline(FusionConfig(**base, voxel_mode=mode), vtf.SE3.identity(), vtf.SE3.identity(), PoseBuffer())
-        ms, cloud = _median_ms(lambda: pipe.fuse(frame), args.reps)
-        entry = {"median_ms": ms, "points": len(cloud), "speedup_vs_open3d": o3d_ms / ms, "dropped": cloud.dropped}
+    # Interleaved: every repetition runs each contender once, so all see the same machine load.
+    variants = {"open3d": o3d_run}
+    pipes = {}
+    for name, mode, threads in (("ours_first", "first", 2), ("ours_first_1thread", "first", 1), ("ours_mean", "mean", 2)):
+        pipes[name] = FusionPipeline(
+            FusionConfig(**base, voxel_mode=mode, threads=threads), vtf.SE3.identity(), vtf.SE3.identity(), PoseBuffer()
+        )
+        variants[name] = pipes[name].fuse
+    outputs = {name: (fn() if name == "open3d" else fn(frame)) for name, fn in variants.items()}  # warm-up
+    times: dict[str, list[float]] = {name: [] for name in variants}
+    for _ in range(args.reps):
+        for name, fn in variants.items():
+            t0 = time.perf_counter()
+            outputs[name] = fn() if name == "open3d" else fn(frame)
+            times[name].append(time.perf_counter() - t0)
+    o3d_ms = 1e3 * statistics.median(times["open3d"])
+    o3d_pts = np.asarray(outputs["open3d"].points)
+    results["open3d"] = {"median_ms": o3d_ms, "points": int(o3d_pts.shape[0]), "threads": "Open3D default (OpenMP, all cores)"}
+    print(f"Open3D              {o3d_ms:7.2f} ms  {o3d_pts.shape[0]:7d} points")
+    for name in pipes:
+        cloud = outputs[name]
+        ms = 1e3 * statistics.median(times[name])
+        per_rep = statistics.median(o / t for o, t in zip(times["open3d"], times[name]))
+        entry = {
+            "median_ms": ms,
+            "points": len(cloud),
+            "speedup_vs_open3d": o3d_ms / ms,
+            "speedup_median_of_paired_reps": per_rep,
+            "dropped": cloud.dropped,
+        }
         entry.update(chamfer_m(cloud.points_world.astype(np.float64), o3d_pts))
-        results[f"ours_{mode}"] = entry
+        results[name] = entry
         print(
-            f"ours {mode:5s}  {ms:7.2f} ms  {len(cloud):7d} points  ×{o3d_ms / ms:5.1f}  "
+            f"{name:19s} {ms:7.2f} ms  {len(cloud):7d} points  ×{o3d_ms / ms:5.1f} (paired ×{per_rep:4.1f})  "
             f"Chamfer {1e3 * entry['chamfer_mean_m']:.2f} mm"
         )
 

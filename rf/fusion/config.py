@@ -36,7 +36,9 @@ class FusionConfig(BaseModel):
     pose_max_gap_s: float = Field(
         1.0, gt=0.0, le=60.0, description="two odometry samples further apart than this are not interpolated"
     )
-    threads: int = Field(2, ge=1, le=16, description="threads for the per-frame image work (bands of rows)")
+    threads: int = Field(
+        1, ge=1, le=16, description="threads for the per-frame image work (bands of rows); 1 leaves the other cores to the server"
+    )
     colour_mode: Literal["height", "range"] = Field(
         "height", description="how points are coloured when a frame has no colour image"
     )

@@ -99,21 +99,17 @@ def voxel_first(keys: np.ndarray) -> np.ndarray:
 def voxel_mean(keys: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Mean of `values` (N, C) float32 per distinct key → ((M, C) float32 means, (M,) int64 counts).
 
-    Sums runs of equal consecutive keys first (`np.add.reduceat`), then sorts only the runs.
-    Ordered by key.
+    The distinct keys come from `voxel_first` (sorted), every point finds its voxel by binary
+    search, and the sums are `np.bincount`s (one contiguous pass per column). Ordered by key.
     """
     n = keys.shape[0]
     if n == 0:
         return np.empty((0, values.shape[1]), dtype=np.float32), np.empty(0, dtype=np.int64)
-    heads = run_heads(keys)  # (R,)
-    run_sum = np.add.reduceat(values, heads, axis=0)  # (R, C)
-    run_count = np.diff(np.append(heads, n))  # (R,)
-    order = np.argsort(keys[heads], kind="stable")  # (R,)
-    sk = keys[heads][order]
-    first = np.empty(sk.shape[0], dtype=bool)
-    first[0] = True
-    np.not_equal(sk[1:], sk[:-1], out=first[1:])
-    starts = np.flatnonzero(first)  # (M,)
-    sums = np.add.reduceat(run_sum[order], starts, axis=0)  # (M, C)
-    counts = np.add.reduceat(run_count[order], starts)  # (M,)
-    return (sums / counts[:, None]).astype(np.float32), counts
+    voxel_keys_sorted = keys[voxel_first(keys)]  # (M,) ascending
+    ids = np.searchsorted(voxel_keys_sorted, keys)  # (N,) voxel of each point
+    m = voxel_keys_sorted.shape[0]
+    counts = np.bincount(ids, minlength=m)  # (M,)
+    means = np.empty((m, values.shape[1]), dtype=np.float32)
+    for c in range(values.shape[1]):
+        means[:, c] = np.bincount(ids, weights=values[:, c], minlength=m) / counts
+    return means, counts
