@@ -191,7 +191,7 @@ class RosbridgeLink(RobotLink):
             except Exception as exc:
                 log.warning("rosbridge shutdown was not clean: %s", exc)
             self._thread.join(timeout=3.0)
-        self._set_status(LinkState.CLOSED, "closed")
+        self._set_status(LinkState.CLOSED, f"closed; was {self.config.url}")
 
     # ---- event loop ----------------------------------------------------------------------------
     def _thread_main(self) -> None:
@@ -224,7 +224,8 @@ class RosbridgeLink(RobotLink):
                     await self._session(ws)
                     backoff = cfg.reconnect_min_s
                     if ws.close_code not in (None, 1000):
-                        reason = f"connection closed ({ws.close_code} {ws.close_reason or ''})".strip()
+                        code = " ".join(str(p) for p in (ws.close_code, ws.close_reason) if p)
+                        reason = f"connection closed ({code})"
             except (OSError, asyncio.TimeoutError, websockets.exceptions.WebSocketException) as exc:
                 reason = f"{type(exc).__name__}: {exc}"
             except rm.RosMessageError as exc:  # the robot refused our setup (e.g. advertise)
