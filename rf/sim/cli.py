@@ -15,10 +15,11 @@ from typing import Callable
 
 import cv2
 import numpy as np
+import pydantic
 
 from rf.frames import camera_mount, se2_to_se3
 from rf.sim.config import SimLinkConfig
-from rf.sim.maze import SimConfigError, load_maze
+from rf.sim.maze import SimConfigError, describe_validation_error, load_maze
 
 
 def register(sub: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
@@ -59,6 +60,9 @@ def _guarded(func: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Na
     def run(args: argparse.Namespace) -> int:
         try:
             return func(args)
+        except pydantic.ValidationError as exc:
+            print(f"rf sim: {describe_validation_error(exc)}", file=sys.stderr)
+            return 2
         except (SimConfigError, ValueError, OSError) as exc:
             print(f"rf sim: {exc}", file=sys.stderr)
             return 2

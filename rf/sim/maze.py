@@ -188,4 +188,9 @@ def load_maze(path: str | pathlib.Path | None = None) -> MazeConfig:
     try:
         return MazeConfig.model_validate(raw)
     except pydantic.ValidationError as exc:
-        raise SimConfigError(f"maze file {path} is invalid: {exc}") from exc
+        raise SimConfigError(f"maze file {path} is invalid: {describe_validation_error(exc)}") from exc
+
+
+def describe_validation_error(exc: pydantic.ValidationError) -> str:
+    """Pydantic's errors on one line: `where: what; where: what`."""
+    return "; ".join(f"{'.'.join(str(p) for p in e['loc']) or '(top)'}: {e['msg']}" for e in exc.errors())
