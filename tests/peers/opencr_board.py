@@ -16,7 +16,9 @@ import dataclasses
 import math
 import os
 import select
+import signal
 import struct
+import sys
 import threading
 import time
 import tty
@@ -233,6 +235,7 @@ def main() -> None:
     parser.add_argument("--model-number", type=lambda s: int(s, 0), default=MODEL_NUMBER)
     args = parser.parse_args()
     board = SimulatedOpencr(args.path, model_number=args.model_number)
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))  # so `kill` also removes the device symlink
     print(f"simulated OpenCR at {args.path}", flush=True)
     try:
         while True:
@@ -240,6 +243,8 @@ def main() -> None:
             t = board.ground_truth()
             print(f"x={t.x_m:.3f} y={t.y_m:.3f} yaw={t.yaw_rad:.3f} v={t.linear_mps:.2f} w={t.angular_rps:.2f}", flush=True)
     except KeyboardInterrupt:
+        pass
+    finally:
         board.unplug()
 
 
