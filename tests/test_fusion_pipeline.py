@@ -197,6 +197,7 @@ def test_point_budget_is_deterministic_and_counted() -> None:
     a = pipeline(voxel_size_m=0.0, max_points=500).fuse(frame)
     b = pipeline(voxel_size_m=0.0, max_points=500).fuse(frame)
     assert len(a) == 500 and np.array_equal(a.points_world, b.points_world)
+    assert not a.points_world.flags.writeable and not a.colors.flags.writeable  # shared with the trail
     assert a.dropped["budget"] == len(full) - 500
     # An even spread, not the first 500 rows of the image.
     assert a.points_world[:, 1].max() - a.points_world[:, 1].min() > 0.9 * np.ptp(full.points_world[:, 1])

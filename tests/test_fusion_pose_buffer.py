@@ -11,7 +11,7 @@ import pytest
 import viser.transforms as vtf
 
 from rf.frames import se2_to_se3, yaw_of
-from rf.fusion import FusionInputError, PoseBuffer, PoseUnavailable
+from rf.fusion import FusionConfig, FusionInputError, PoseBuffer, PoseUnavailable
 from rf.fusion.pose_buffer import slerp_wxyz
 from rf.links.base import Odometry
 
@@ -103,6 +103,11 @@ def test_out_of_order_samples_are_inserted_in_place() -> None:
     assert buf.pose_at(0.5).translation()[0] == pytest.approx(0.5)
     assert len(buf) == 3
     assert buf.latest().stamp_s == 2.0
+
+
+def test_from_config_takes_history_and_gap() -> None:
+    buf = PoseBuffer.from_config(FusionConfig(pose_buffer_s=2.0, pose_max_gap_s=0.25))
+    assert (buf.history_s, buf.max_gap_s) == (2.0, 0.25)
 
 
 def test_bad_input_is_refused() -> None:

@@ -23,6 +23,8 @@ class LiveCloud:
                   "out_of_range", "voxel" (merged into another point's voxel), "budget" (over
                   `max_points`; newer frames keep priority over the trail).
     T_world_camera: where the newest frame's camera was.
+
+    The arrays may be shared with the pipeline's trail: they are read-only.
     """
 
     points_world: np.ndarray

@@ -5,9 +5,11 @@
 (or `frame.T_world_camera · p_camera` when the camera tracks itself). A frame whose pose the
 `PoseBuffer` cannot give is dropped with a reason, never placed with a guessed pose.
 
-The per-frame work (see `_fuse_rgbd`) is ordered so the expensive steps touch as few points as
-possible: mask depth in its integer units → gather the kept pixels' cached rays → one (N,3)·(3,3)
-product to world → voxel keys → first point per voxel → colour only the survivors.
+The per-frame work is ordered so the expensive steps touch as few points as possible. For a depth
+image with voxels on ("first" mode, the default): range-mask the depth in its integer units →
+world-voxel keys in image layout and the first pixel of each voxel (`image_voxels`) → back-project,
+place and colour only those pixels. Other modes back-project every kept pixel, then run the voxel
+step of `voxel` on the (N, 3) points.
 
 `fuse()` runs synchronously on the caller's thread. `start()`/`submit()` run a latest-wins worker:
 a frame that arrives while the previous one is processed replaces the one waiting (counted as
@@ -20,6 +22,7 @@ import dataclasses
 import logging
 import threading
 import time
+from typing import Callable
 
 import numpy as np
 import viser.transforms as vtf
@@ -147,6 +150,8 @@ class FusionPipeline:
         except FusionInputError:
             self._count_drop("bad_input")
             raise
+        for array in (points, colors):  # shared by the published cloud and the trail
+            array.setflags(write=False)
         with self._trail_lock:
             pts, cols, ages, cut = self._trail.compose(FusedFrame(points, colors, frame.stamp_s), self.config.max_points)
         dropped["budget"] = cut
@@ -198,8 +203,19 @@ class FusionPipeline:
             return None
         return colour.sample_colours(frame.color, frame.color_order, pixels, frame.camera.width, frame.camera.height)
 
-    def _reduce(self, points: np.ndarray, index: np.ndarray, z: np.ndarray, dropped: dict[str, int], colours_of) -> tuple[np.ndarray, np.ndarray, dict[str, int]]:
-        """Voxel step, then colours: `colours_of(index subset)` → (M, 3) uint8 or None (colormap)."""
+    def _reduce(
+        self,
+        points: np.ndarray,
+        index: np.ndarray,
+        z: np.ndarray,
+        dropped: dict[str, int],
+        colours_of: Callable[[np.ndarray], np.ndarray | None],
+    ) -> tuple[np.ndarray, np.ndarray, dict[str, int]]:
+        """Voxel step on (N, 3) world points, then colours.
+
+        `index` (N,) says where each point came from (pixel or input row), `z` (N,) its depth;
+        `colours_of(index subset)` gives (M, 3) uint8 RGB, or None for the colormap.
+        """
         cfg = self.config
         if cfg.voxel_size_m > 0 and points.shape[0]:
             keys = voxel.voxel_keys(points, cfg.voxel_size_m)  # (N,)

@@ -16,6 +16,7 @@ import threading
 import numpy as np
 import viser.transforms as vtf
 
+from rf.fusion.config import FusionConfig
 from rf.fusion.errors import FusionInputError, PoseUnavailable
 from rf.links.base import Odometry
 
@@ -66,6 +67,11 @@ class PoseBuffer:
         self._stamps: list[float] = []  # ascending
         self._samples: list[Odometry] = []
         self._cond = threading.Condition()
+
+    @staticmethod
+    def from_config(config: FusionConfig) -> "PoseBuffer":
+        """The buffer a `FusionConfig` asks for (history `pose_buffer_s`, gap `pose_max_gap_s`)."""
+        return PoseBuffer(history_s=config.pose_buffer_s, max_gap_s=config.pose_max_gap_s)
 
     def __len__(self) -> int:
         with self._cond:

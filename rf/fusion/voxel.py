@@ -24,7 +24,9 @@ def voxel_keys(points: np.ndarray, voxel_size_m: float) -> np.ndarray:
     """(N, 3) float32 points → (N,) int64 key of the voxel each lies in (equal key ⇔ same voxel).
 
     The grid is world-aligned (voxel boundaries at integer multiples of `voxel_size_m`), so a static
-    surface seen in consecutive frames lands in the same voxels.
+    surface seen in consecutive frames lands in the same voxels. (A plane lying exactly on a voxel
+    face — a synthetic wall at a round coordinate — has its points split over two voxel layers:
+    about twice the points on it, each still a point of the plane.)
     """
     if points.ndim != 2 or points.shape[1] != 3:
         raise FusionInputError(f"points must be (N, 3), got shape {points.shape}")
