@@ -150,10 +150,12 @@ class FusionPipeline:
         except FusionInputError:
             self._count_drop("bad_input")
             raise
-        for array in (points, colors):  # shared by the published cloud and the trail
+        for array in (points, colors):  # kept by the trail
             array.setflags(write=False)
         with self._trail_lock:
             pts, cols, ages, cut = self._trail.compose(FusedFrame(points, colors, frame.stamp_s), self.config.max_points)
+        for array in (pts, cols, ages):  # may be the trail's own arrays: nobody downstream writes
+            array.setflags(write=False)
         dropped["budget"] = cut
         elapsed = time.perf_counter() - t0
         cloud = LiveCloud(pts, cols, ages, float(frame.stamp_s), elapsed, dropped, T_world_camera)
