@@ -266,3 +266,19 @@ def test_shipped_config_parses() -> None:
     assert isinstance(cfg.link, OpencrLinkConfig) and cfg.link.port == "/dev/ttyACM0" and cfg.link.baudrate == 1_000_000
     with pytest.raises(ValueError, match="heartbeat_ms"):
         OpencrLinkConfig(heartbeat_ms=600)  # would let the board's 500 ms stop fire while driving
+
+
+def test_link_commands_zero_when_commands_stop_coming(port_path: str, board: SimulatedOpencr) -> None:
+    lk = make_link(port_path, command_timeout_ms=300)
+    events = []
+    lk.events.subscribe(events.append)
+    lk.start()
+    try:
+        wait_for(lambda: lk.connected)
+        lk.send_velocity(VelocityCommand(0.1, 0.0))  # … and then the arbiter falls silent
+        wait_for(lambda: any(e.kind == "command_timeout" for e in events), what="the link's own stop")
+        assert board.cmd_writes[-1][1] == (0, 0, 0, 0, 0, 0)
+        assert board.heartbeat_stops == 0  # the link stopped it, not the board's heartbeat check
+        assert lk.connected
+    finally:
+        lk.close()

@@ -372,3 +372,16 @@ def test_close_while_the_robot_is_away_is_prompt(links) -> None:
     assert time.monotonic() - t0 < 1.0
     assert link.status.state is LinkState.CLOSED
     assert not link._thread.is_alive()
+
+
+def test_link_commands_zero_when_commands_stop_coming(shared_server, links) -> None:
+    server = shared_server
+    link = make_link(server.url, command_timeout_ms=300)
+    links.append(link)
+    events = []
+    link.events.subscribe(events.append)
+    wait_for(lambda: link.connected)
+    link.send_velocity(VelocityCommand(0.07, 0.0))  # … and then the arbiter falls silent
+    wait_for(lambda: server.cmd_log()[-1]["linear"] == 0.07, what="the moving command")
+    wait_for(lambda: any(e.kind == "command_timeout" for e in events), timeout_s=3.0, what="the link's own stop")
+    assert server.cmd_log()[-1]["linear"] == 0.0

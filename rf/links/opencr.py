@@ -67,6 +67,9 @@ class OpencrLinkConfig(BaseModel):
     reconnect_min_s: float = Field(0.2, gt=0)
     reconnect_max_s: float = Field(3.0, gt=0)
     battery_period_s: float = Field(1.0, gt=0)
+    # Defence in depth under the arbiter: a moving command not renewed for this long is replaced by
+    # zero (the heartbeat alone only stops the robot when this process dies). None disables.
+    command_timeout_ms: int | None = Field(500, gt=0)
 
     @model_validator(mode="after")
     def _backoff_order(self) -> "OpencrLinkConfig":
@@ -118,6 +121,7 @@ class OpencrLink(RobotLink):
         self._failures = 0
         self._ever_connected = False
         self.timeouts = 0  # unanswered requests since start (replies lost or corrupted)
+        self._moving_since_s: float | None = None  # monotonic time of the last non-zero command
 
     @property
     def crc_errors(self) -> int:
@@ -137,6 +141,7 @@ class OpencrLink(RobotLink):
             raise LinkDown(f"OpenCR on {self.config.port} is not connected ({self.status.detail or self.status.state.value})")
         try:
             self._transact(dxl.encode_write(DEVICE_ID, ADDR_CMD_VELOCITY, block))
+            self._moving_since_s = None if command.is_zero else time.monotonic()
         except _Timeout:
             pass  # counted; the board keeps its last command only until the next one or the heartbeat stop
         except OpencrError as exc:
@@ -198,6 +203,7 @@ class OpencrLink(RobotLink):
         self._write(ADDR_TORQUE_ENABLE, b"\x01")
         self._beat()
         self._write(ADDR_CMD_VELOCITY, bytes(24))  # zero first, on every (re)connect
+        self._moving_since_s = None
         self._odometry.reset_reference()
         self._failures = 0
         self._set_status(LinkState.CONNECTED, f"{cfg.port} model 0x{model:04x}", reconnected=self._ever_connected)
@@ -216,6 +222,7 @@ class OpencrLink(RobotLink):
                 if now >= next_read:
                     next_read = now + 1.0 / cfg.read_hz
                     last_battery = self._read_state(last_battery)
+                self._stop_stale_command(now)
             except _Timeout:
                 if self._failures >= cfg.failures_before_down:
                     self._lost(OpencrError(f"{cfg.port}: {self._failures} requests in a row went unanswered"))
@@ -227,6 +234,16 @@ class OpencrLink(RobotLink):
                 self._close_port()
                 return
             self._stop.wait(max(0.0, min(next_beat, next_read) - time.monotonic()))
+
+    def _stop_stale_command(self, now: float) -> None:
+        moving_since, timeout_ms = self._moving_since_s, self.config.command_timeout_ms
+        if moving_since is None or timeout_ms is None or now - moving_since < timeout_ms / 1000.0:
+            return
+        self._write(ADDR_CMD_VELOCITY, bytes(24))
+        self._moving_since_s = None
+        message = f"no velocity command for {timeout_ms} ms: commanded zero"
+        log.warning("%s: %s", self.config.port, message)
+        self.events.publish(LinkEvent(time.time(), "command_timeout", message))
 
     def _beat(self) -> None:
         self._heartbeat = (self._heartbeat + 1) & 0xFF

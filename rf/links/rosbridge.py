@@ -64,6 +64,9 @@ class RosbridgeLinkConfig(BaseModel):
     ping_timeout_s: float = Field(5.0, gt=0)
     send_timeout_s: float = Field(1.0, gt=0)
     max_message_mb: float = Field(64.0, gt=0)
+    # Defence in depth under the arbiter: a moving command not renewed for this long is followed by
+    # a zero from the link (TurtleBot3's ROS 2 node keeps the last cmd_vel forever). None disables.
+    command_timeout_ms: int | None = Field(500, gt=0)
 
     @model_validator(mode="after")
     def _depth_needs_intrinsics(self) -> "RosbridgeLinkConfig":
@@ -136,6 +139,7 @@ class RosbridgeLink(RobotLink):
         self._stamped = False
         self._ros_version = 2
         self._main_task: asyncio.Task | None = None
+        self._moving_since_s: float | None = None  # monotonic time of the last non-zero command sent
         self._camera: PinholeCamera | None = None
         self._pairing = _ColorPairing(self.config.pair_max_dt_ms / 1000.0, self._emit_rgbd)
         cfg = self.config
@@ -171,7 +175,7 @@ class RosbridgeLink(RobotLink):
         if threading.current_thread() is self._thread:
             raise RuntimeError("send_velocity must not be called from the link's own thread (a listener)")
         frame = self._publish_frame(command)
-        future = asyncio.run_coroutine_threadsafe(self._send_on(ws, frame), loop)
+        future = asyncio.run_coroutine_threadsafe(self._send_on(ws, frame, not command.is_zero), loop)
         try:
             future.result(timeout=self.config.send_timeout_s)
         except LinkDown:
@@ -243,17 +247,22 @@ class RosbridgeLink(RobotLink):
 
     async def _session(self, ws: Any) -> None:
         reader = asyncio.create_task(self._read(ws))
+        watchdog: asyncio.Task | None = None
         try:
             await self._setup(ws)
             if self._closing:
                 return
             self._ws = ws
+            self._moving_since_s = None
+            watchdog = asyncio.create_task(self._command_watchdog(ws))
             self._set_status(LinkState.CONNECTED, f"{self.config.url} ({self._cmd_type})", reconnected=self._ever_connected)
             self._ever_connected = True
             await reader
         finally:
             self._ws = None
             reader.cancel()
+            if watchdog is not None:
+                watchdog.cancel()
 
     async def _setup(self, ws: Any) -> None:
         cfg = self.config
@@ -415,10 +424,28 @@ class RosbridgeLink(RobotLink):
         msg = rm.twist_msg(command, self._stamped, self._ros_version, time.time(), self.config.cmd_frame_id)
         return json.dumps({"op": "publish", "topic": self.config.cmd_vel_topic, "msg": msg})
 
-    async def _send_on(self, ws: Any, frame: str) -> None:
+    async def _send_on(self, ws: Any, frame: str, moving: bool) -> None:
         if self._ws is not ws:  # the connection this command was accepted on is gone: drop it
             raise LinkDown(f"rosbridge link to {self.config.url} dropped the connection; command not sent")
         await ws.send(frame)
+        self._moving_since_s = time.monotonic() if moving else None
+
+    async def _command_watchdog(self, ws: Any) -> None:
+        timeout_ms = self.config.command_timeout_ms
+        if timeout_ms is None:
+            return
+        while True:
+            await asyncio.sleep(min(0.05, timeout_ms / 4000.0))
+            moving_since = self._moving_since_s
+            if moving_since is not None and time.monotonic() - moving_since >= timeout_ms / 1000.0 and self._ws is ws:
+                self._moving_since_s = None
+                try:
+                    await ws.send(self._publish_frame(VelocityCommand.zero()))
+                except websockets.exceptions.ConnectionClosed:
+                    return  # the session ends; the next one starts with zero anyway
+                message = f"no velocity command for {timeout_ms} ms: commanded zero"
+                log.warning("rosbridge %s: %s", self.config.url, message)
+                self.events.publish(LinkEvent(time.time(), "command_timeout", message))
 
     async def _shutdown(self) -> None:
         ws = self._ws
