@@ -9,7 +9,7 @@ holes. The same frame goes through
 and the outputs are compared by count and symmetric Chamfer distance. Also times the voxel step
 alone with alternatives (np.unique, torch.unique, ours) on the same keys.
 
-    .venv/bin/python bench/bench_fusion.py [--reps 15]
+    .venv/bin/python bench/bench_fusion.py [--reps 25]
 """
 
 from __future__ import annotations
@@ -29,6 +29,8 @@ from rf.camera import PinholeCamera
 from rf.frames import camera_mount, se2_to_se3
 from rf.fusion import FusionConfig, FusionPipeline, PoseBuffer
 from rf.fusion import voxel
+from rf.fusion.depth import depth_mask
+from rf.fusion.image_voxels import first_pixel_per_voxel
 from rf.links.base import RgbdFrame
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results" / "fusion.json"
@@ -110,7 +112,7 @@ def chamfer_m(a: np.ndarray, b: np.ndarray) -> dict[str, float]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--reps", type=int, default=15)
+    parser.add_argument("--reps", type=int, default=25)
     args = parser.parse_args()
     import open3d as o3d
     import torch
@@ -190,7 +192,13 @@ def main() -> None:
         results["voxel_step_ms"][name] = ms
         print(f"voxel step {name:28s} {ms:7.2f} ms on {keys.shape[0]} points")
     ms, _ = _median_ms(lambda: voxel.voxel_keys(pts, 0.01), args.reps)
-    results["voxel_step_ms"]["keys"] = ms
+    results["voxel_step_ms"]["keys_from_points"] = ms
+    mask = depth_mask(frame.depth, 0.001, 0.1, 2.5)
+    ms, _ = _median_ms(
+        lambda: first_pixel_per_voxel(frame.depth, mask.keep, 0.001, cam, M, 0.01, 2.5, 1), args.reps
+    )
+    results["voxel_step_ms"]["image_path_keys_and_first_1thread"] = ms
+    print(f"voxel step {'image path, keys included':28s} {ms:7.2f} ms on the {cam.width}x{cam.height} image")
 
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(results, indent=2) + "\n")

@@ -151,6 +151,22 @@ def test_voxel_first_keeps_the_first_pixel_of_every_voxel() -> None:
         assert cloud.dropped["voxel"] == len(idx) - len(expected)
 
 
+def test_voxel_mean_of_a_depth_image_matches_a_reference() -> None:
+    depth, rgb = room_depth(), texture(48, 64)
+    T = vtf.SE3.from_rotation_and_translation(vtf.SO3.from_rpy_radians(0.1, 0.2, 0.7), np.array([0.31, -0.27, 0.05]))
+    cloud = pipeline(voxel_size_m=0.02, voxel_mode="mean").fuse(RgbdFrame(0.0, depth, 0.001, CAM, rgb, "rgb", T))
+    p_cam, idx = pinhole_points(depth)
+    p = p_cam @ T.as_matrix()[:3, :3].T + T.translation()
+    _, inverse, counts = np.unique(np.floor(p / 0.02).astype(np.int64), axis=0, return_inverse=True, return_counts=True)
+    mean_p = np.stack([np.bincount(inverse, p[:, i]) for i in range(3)], 1) / counts[:, None]
+    cols = rgb.reshape(-1, 3)[idx]
+    mean_c = np.stack([np.bincount(inverse, cols[:, i]) for i in range(3)], 1) / counts[:, None]
+    o_got, o_exp = np.lexsort(cloud.points_world.T[::-1]), np.lexsort(mean_p.T[::-1])
+    assert len(cloud) == len(counts)
+    assert np.abs(cloud.points_world[o_got] - mean_p[o_exp]).max() < 1e-5
+    assert np.abs(cloud.colors[o_got].astype(int) - np.round(mean_c[o_exp])).max() <= 1
+
+
 def test_voxel_mean_averages_points_and_colours() -> None:
     rng = np.random.default_rng(3)
     centres = rng.integers(-50, 50, (200, 3)) * 0.02 + 0.01 + np.array([0.0, 0.0, 2.0])  # 2 cm voxel centres

@@ -64,6 +64,23 @@ def first_pixel_per_voxel(
     depth (H, W) u16/float, keep (H, W) bool (readings within range, all with z <= max_range_m),
     T_world_camera (4, 4) float64.
     """
+    return voxel_key_image(depth, keep, scale_m, camera, T_world_camera, voxel_size_m, max_range_m, threads)[1]
+
+
+def voxel_key_image(
+    depth: np.ndarray,
+    keep: np.ndarray,
+    scale_m: float,
+    camera: PinholeCamera,
+    T_world_camera: np.ndarray,
+    voxel_size_m: float,
+    max_range_m: float,
+    threads: int = 1,
+) -> tuple[np.ndarray, np.ndarray]:
+    """((H, W) int32|int64 voxel key per pixel, -1 where not kept; (M,) first pixel per voxel).
+
+    See `first_pixel_per_voxel`; the key image lets a caller find every pixel's voxel.
+    """
     H, W = depth.shape
     R, t = T_world_camera[:3, :3], T_world_camera[:3, 3]
     # Every kept point lies within `reach` voxels of the camera centre; put the local grid origin
@@ -123,6 +140,6 @@ def first_pixel_per_voxel(
             keys_of_band(r0)
         candidates = np.concatenate([heads_of_band(r0) for r0 in starts])  # (C,) raster order
     if candidates.shape[0] == 0:
-        return candidates
+        return key, candidates
     keys = key.reshape(-1)[candidates].astype(np.int64)  # (C,)
-    return candidates[voxel.first_per_key(keys)]
+    return key, candidates[voxel.first_per_key(keys)]

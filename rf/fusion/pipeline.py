@@ -176,19 +176,28 @@ class FusionPipeline:
         mask = depth.depth_mask(d, scale, cfg.min_range_m, cfg.max_range_m)
         dropped = {"invalid": mask.invalid, "out_of_range": mask.out_of_range, "voxel": 0}
         M = T_world_camera.as_matrix()
-        if cfg.voxel_size_m > 0 and cfg.voxel_mode == "first":
-            # Fast path: voxel keys in image layout, then only one pixel per voxel is back-projected.
-            pixels = image_voxels.first_pixel_per_voxel(
+        if cfg.voxel_size_m > 0:
+            # Voxel keys in image layout and the first pixel of each voxel (`image_voxels`).
+            key, first = image_voxels.voxel_key_image(
                 d, mask.keep, scale, cam, M, cfg.voxel_size_m, cfg.max_range_m, cfg.threads
             )
-            dropped["voxel"] = mask.kept - pixels.shape[0]
+            dropped["voxel"] = mask.kept - first.shape[0]
+            if cfg.voxel_mode == "first":  # only one pixel per voxel is back-projected
+                z = depth.depth_m_at(d, scale, first)
+                points = self._place(cam, first, z, M)
+                return points, self._colour_or_map(self._image_colours(frame, first), points, z), dropped
+            pixels = np.flatnonzero(mask.keep)  # (N,)
             z = depth.depth_m_at(d, scale, pixels)
             points = self._place(cam, pixels, z, M)
-            return points, self._colour_or_map(self._image_colours(frame, pixels), points, z), dropped
+            colors = self._colour_or_map(self._image_colours(frame, pixels), points, z)
+            flat = key.reshape(-1)
+            values = np.concatenate([points, colors], axis=1, dtype=np.float32)  # (N, 6)
+            means = voxel.mean_per_voxel(flat[first], flat[pixels], values)  # (M, 6)
+            return np.ascontiguousarray(means[:, :3]), (means[:, 3:] + 0.5).astype(np.uint8), dropped
         pixels = np.flatnonzero(mask.keep)  # (N,)
         z = depth.depth_m_at(d, scale, pixels)
         points = self._place(cam, pixels, z, M)
-        return self._reduce(points, pixels, z, dropped, lambda px: self._image_colours(frame, px))
+        return points, self._colour_or_map(self._image_colours(frame, pixels), points, z), dropped
 
     @staticmethod
     def _place(cam: PinholeCamera, pixels: np.ndarray, z_m: np.ndarray, T_world_camera: np.ndarray) -> np.ndarray:
@@ -226,7 +235,7 @@ class FusionPipeline:
                 points, index, z = points[keep], index[keep], z[keep]
             else:  # mean of positions and colours: colour every point first
                 cols = self._colour_or_map(colours_of(index), points, z)
-                merged, _ = voxel.voxel_mean(keys, np.concatenate([points, cols.astype(np.float32)], axis=1))
+                merged = voxel.voxel_mean(keys, np.concatenate([points, cols.astype(np.float32)], axis=1))
                 dropped["voxel"] = points.shape[0] - merged.shape[0]
                 return np.ascontiguousarray(merged[:, :3]), (merged[:, 3:] + 0.5).astype(np.uint8), dropped
             dropped["voxel"] = keys.shape[0] - keep.shape[0]

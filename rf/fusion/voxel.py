@@ -98,20 +98,24 @@ def voxel_first(keys: np.ndarray) -> np.ndarray:
     return heads[first_per_key(keys[heads])]
 
 
-def voxel_mean(keys: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Mean of `values` (N, C) float32 per distinct key → ((M, C) float32 means, (M,) int64 counts).
+def mean_per_voxel(voxel_keys_sorted: np.ndarray, keys: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """(M, C) float32 mean of `values` (N, C) over the points of each voxel.
 
-    The distinct keys come from `voxel_first` (sorted), every point finds its voxel by binary
-    search, and the sums are `np.bincount`s (one contiguous pass per column). Ordered by key.
+    `voxel_keys_sorted` (M,) holds every distinct key of `keys` (N,) in ascending order (as
+    `voxel_first` returns them): each point finds its voxel by binary search, and the sums are
+    `np.bincount`s, one contiguous pass per column.
     """
-    n = keys.shape[0]
-    if n == 0:
-        return np.empty((0, values.shape[1]), dtype=np.float32), np.empty(0, dtype=np.int64)
-    voxel_keys_sorted = keys[voxel_first(keys)]  # (M,) ascending
-    ids = np.searchsorted(voxel_keys_sorted, keys)  # (N,) voxel of each point
     m = voxel_keys_sorted.shape[0]
+    ids = np.searchsorted(voxel_keys_sorted, keys)  # (N,) voxel of each point
     counts = np.bincount(ids, minlength=m)  # (M,)
     means = np.empty((m, values.shape[1]), dtype=np.float32)
     for c in range(values.shape[1]):
         means[:, c] = np.bincount(ids, weights=values[:, c], minlength=m) / counts
-    return means, counts
+    return means
+
+
+def voxel_mean(keys: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """(M, C) float32 mean of `values` (N, C) per distinct key of `keys` (N,), ordered by key."""
+    if keys.shape[0] == 0:
+        return np.empty((0, values.shape[1]), dtype=np.float32)
+    return mean_per_voxel(keys[voxel_first(keys)], keys, values)
