@@ -23,12 +23,18 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import numpy as np
 import torch
+import torch.nn.functional as F
 
 from rf.render.projection import MIN_ALPHA, Projected
 
 MAX_ALPHA = 0.99
 MIN_TRANSMITTANCE = 1e-4
+# F.threshold keeps x > t; these float32 neighbours below make it keep x ≥ the 3DGS limits.
+_BELOW_MIN_ALPHA = float(np.nextafter(np.float32(MIN_ALPHA), np.float32(0)))
+LOG_ALPHA_FLOOR = -20.0  # exp(-20) ≈ 2e-9: far below 1/255, still a normal float32
+_BELOW_MIN_TRANSMITTANCE = float(np.nextafter(np.float32(MIN_TRANSMITTANCE), np.float32(0)))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -36,9 +42,9 @@ class RasterSettings:
     """Tile size (pixels), splats per tile per round, and the chunk budget (floats per temporary)."""
 
     tile_size: int = 16
-    chunk_gaussians: int = 32
+    chunk_gaussians: int = 16
     max_chunk_gaussians: int = 512
-    max_chunk_elements: int = 1 << 20  # 4 MiB per float32 temporary of shape (B, K, P)
+    max_chunk_elements: int = 1 << 19  # 2 MiB per float32 temporary of shape (B, K, P): cache-sized
 
     def __post_init__(self) -> None:
         if self.tile_size < 1 or self.chunk_gaussians < 1 or self.max_chunk_gaussians < self.chunk_gaussians:
@@ -222,20 +228,24 @@ def _composite_chunk(
     trans_final: torch.Tensor,  # (tiles, P), updated in place
 ) -> None:
     """Composite the K splats `idx` of each tile in `tiles` behind what is already there."""
-    alpha = torch.exp(coef[idx] @ mono)  # (B, K, P)
-    alpha = torch.where(alpha >= MIN_ALPHA, alpha.clamp_max_(MAX_ALPHA), 0.0)
-    t0 = trans[tiles]  # (B, P)
-    t_after = torch.cumprod(1.0 - alpha, dim=1).mul_(t0[:, None, :])  # (B, K, P) after each splat
-    # T is non-increasing along K, so `ok` is a prefix: exactly the splats 3DGS would blend.
-    # A stopped pixel has t0 = 0, hence no ok splats. w_k = α_k T_k = T_k - T_{k+1}.
-    weight = torch.diff(t_after, dim=1, prepend=t0[:, None, :]).neg_()
-    weight = torch.where(t_after >= MIN_TRANSMITTANCE, weight, 0.0)
-    contrib = weight.transpose(1, 2) @ pair_rgbz1[idx]  # (B, P, 5)
-    acc[tiles] += contrib
+    # Clamp the exponent first: exp of the very negative exponents of distant pixels (and of the
+    # padding's -inf) underflows to denormals or zero, which the CPU computes ~50× slower.
+    alpha = torch.matmul(coef[idx], mono).clamp_(LOG_ALPHA_FLOOR, 0.0).exp_().clamp_max_(MAX_ALPHA)  # (B, K, P)
+    alpha = F.threshold(alpha, _BELOW_MIN_ALPHA, 0.0)  # skip alpha < 1/255
+    one_minus = 1.0 - alpha
+    t0 = trans.index_select(0, tiles)  # (B, P)
+    t_after = torch.cumprod(one_minus, dim=1).mul_(t0[:, None, :])  # (B, K, P) T after each splat
+    # T is non-increasing along K, so T_after ≥ 1e-4 holds on a prefix: exactly the splats 3DGS
+    # blends before it stops. Zeroing T_after past that point zeroes their weights, since
+    # w_k = α_k T_k = T_after_k · α_k / (1 - α_k). A stopped pixel has t0 = 0: no weight at all.
+    t_after = F.threshold(t_after, _BELOW_MIN_TRANSMITTANCE, 0.0)
+    weight = alpha.div_(one_minus).mul_(t_after)  # (B, K, P), reuses alpha's storage
+    contrib = torch.bmm(weight.transpose(1, 2), pair_rgbz1[idx])  # (B, P, 5)
+    acc.index_add_(0, tiles, contrib)
     t_new = t0 - contrib[..., 4]  # telescoped: T after the last blended splat
-    stopped = t_after[:, -1] < MIN_TRANSMITTANCE  # (B, P); includes pixels stopped earlier (t0 = 0)
-    trans_final[tiles] += torch.where(stopped, t_new, 0.0)  # t_new = 0 for the earlier ones
-    trans[tiles] = torch.where(stopped, 0.0, t_new)
+    stopped = t_after[:, -1] == 0.0  # (B, P); includes pixels stopped earlier (t0 = 0)
+    trans_final.index_add_(0, tiles, torch.where(stopped, t_new, 0.0))  # t_new = 0 for the earlier
+    trans.index_copy_(0, tiles, torch.where(stopped, 0.0, t_new))
 
 
 def _untile(x: torch.Tensor, tiles_x: int, tiles_y: int, ts: int, width: int, height: int) -> torch.Tensor:
