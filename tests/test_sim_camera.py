@@ -68,7 +68,7 @@ def test_depth_is_exact_against_the_maze(geometry, camera):
 def test_general_renderer_matches_the_fast_one(geometry, camera):
     for x, y, yaw in _free_poses(geometry, 3, seed=2):
         T = se2_to_se3(x, y, yaw) @ MOUNT
-        fast, ref = camera._render_level(T), camera._render_general(T)
+        fast, ref = camera._render_level(T, with_surface=True), camera._render_general(T, with_surface=True)
         np.testing.assert_allclose(fast.depth_m, ref.depth_m, atol=1e-5)
         assert (fast.surface_id == ref.surface_id).mean() > 0.999
         assert (np.abs(fast.color.astype(int) - ref.color).max(axis=2) == 0).mean() > 0.99

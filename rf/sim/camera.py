@@ -29,6 +29,7 @@ from rf.sim.texture import SurfaceTexture
 _NO_HIT = np.iinfo(np.int64).max
 _ID_BITS = 8
 _LEVEL_TOLERANCE = 1e-9
+_BLOCK_ROWS = 48
 
 
 @dataclasses.dataclass(frozen=True)
@@ -37,12 +38,12 @@ class RenderedView:
 
     depth_m:    (H, W) float32 depth along the optical axis, metres; 0 = no reading (out of range).
     color:      (H, W, 3) uint8 RGB.
-    surface_id: (H, W) int64 surface hit by each pixel's ray (see rf.sim.geometry).
+    surface_id: (H, W) uint8 surface hit by each pixel's ray (see rf.sim.geometry), when asked for.
     """
 
     depth_m: np.ndarray
     color: np.ndarray
-    surface_id: np.ndarray
+    surface_id: np.ndarray | None
 
 
 def _pack(depth_m: np.ndarray, surface_id: np.ndarray) -> np.ndarray:
@@ -76,20 +77,22 @@ class SimCamera:
         self._cols = np.arange(camera.width)
         maze_heights = geometry.box_height_m[[b.kind != "room" for b in geometry.maze.all_boxes()]]
         self._lowest_box_top_m = float(maze_heights.min()) if maze_heights.size else geometry.room_height_m
-        self._u_is_x = geometry.u_axis == 0  # (S,) else y
-        self._v_is_y = geometry.v_axis == 1  # (S,) else z
+        self._u_is_x = geometry.u_axis == 0  # (S,) u is world x (else y)
 
-    def render(self, T_world_camera: vtf.SE3) -> RenderedView:
-        """Exact view from `T_world_camera` (optical frame), by the fastest renderer that applies."""
+    def render(self, T_world_camera: vtf.SE3, with_surface: bool = False) -> RenderedView:
+        """Exact view from `T_world_camera` (optical frame), by the fastest renderer that applies.
+
+        `with_surface` also returns the surface id of every pixel (tests, debugging).
+        """
         R = T_world_camera.rotation().as_matrix()
         height = float(T_world_camera.translation()[2])
         level = abs(R[2, 1] + 1.0) < _LEVEL_TOLERANCE
         if level and 0.0 < height < self._lowest_box_top_m:
-            return self._render_level(T_world_camera)
-        return self._render_general(T_world_camera)
+            return self._render_level(T_world_camera, with_surface)
+        return self._render_general(T_world_camera, with_surface)
 
     # -- the robot's case ------------------------------------------------------------------------
-    def _render_level(self, T_world_camera: vtf.SE3) -> RenderedView:
+    def _render_level(self, T_world_camera: vtf.SE3, with_surface: bool = False) -> RenderedView:
         g, cam = self.geometry, self.camera
         H, W = cam.height, cam.width
         R = T_world_camera.rotation().as_matrix()
@@ -116,11 +119,10 @@ class SimCamera:
         start_row = np.ceil(cam.cy + cam.fy * threshold)
         hit &= start_row < H
         start_row = np.clip(start_row, 0, H).astype(np.int64)
-        events = np.full((H, W), _NO_HIT, dtype=np.int64)
         cols = np.broadcast_to(self._cols[:, None], hit.shape)
-        np.minimum.at(events, (start_row[hit], cols[hit]), _pack(t_in[hit], sid[hit]))
-        for row in range(1, H):  # running minimum down each column: ~1 ms, far below a cumulative ufunc
-            np.minimum(events[row - 1], events[row], out=events[row])
+        ev_row, ev_col, ev_key = start_row[hit], cols[hit], _pack(t_in[hit], sid[hit])
+        order = np.argsort(ev_row, kind="stable")
+        ev_row, ev_col, ev_key = ev_row[order], ev_col[order], ev_key[order]
         # Floor below the horizon, ceiling above: the same depth all along a row.
         y_c = self._y_c
         with np.errstate(divide="ignore"):
@@ -128,20 +130,42 @@ class SimCamera:
             t_ceil = np.where(y_c < 0, (cam_h - g.room_height_m) / y_c, np.inf)
         t_bg = np.minimum(t_floor, t_ceil).astype(np.float32)
         bg_key = np.where(np.isfinite(t_bg), _pack(t_bg, np.where(y_c > 0, FLOOR_ID, CEILING_ID)), _NO_HIT)
-        np.minimum(events, bg_key[:, None], out=events)
-        depth = (events >> _ID_BITS).astype(np.int32).view(np.float32)  # (H, W)
-        surface = events & ((1 << _ID_BITS) - 1)
-        # Hit points, then the texture's (u, v) on each pixel's surface.
         df = d.astype(np.float32)
-        x = np.float32(o[0]) + depth * df[None, :, 0]
-        y = np.float32(o[1]) + depth * df[None, :, 1]
-        z = np.float32(cam_h) - depth * y_c.astype(np.float32)[:, None]
-        u = np.where(self._u_is_x[surface], x, y)
-        v = np.where(self._v_is_y[surface], y, z)
-        return self._finish(depth, surface, u, v)
+        y_c32 = y_c.astype(np.float32)
+        depth_out = np.empty((H, W), np.float32)
+        surface_out = np.empty((H, W), np.uint8) if with_surface else None
+        color_out = np.empty((H, W, 3), np.uint8)
+        carry = np.full(W, _NO_HIT, dtype=np.int64)  # running minimum of the rows above the block
+        # Row blocks keep every temporary in cache (and off fresh, page-faulting allocations).
+        for r0 in range(0, H, _BLOCK_ROWS):
+            r1 = min(H, r0 + _BLOCK_ROWS)
+            events = np.full((r1 - r0, W), _NO_HIT, dtype=np.int64)
+            lo, hi = np.searchsorted(ev_row, [r0, r1])
+            np.minimum.at(events, (ev_row[lo:hi] - r0, ev_col[lo:hi]), ev_key[lo:hi])
+            np.minimum(events[0], carry, out=events[0])
+            for row in range(1, r1 - r0):  # running minimum down each column
+                np.minimum(events[row - 1], events[row], out=events[row])
+            carry = events[-1].copy()
+            np.minimum(events, bg_key[r0:r1, None], out=events)
+            surface = events & ((1 << _ID_BITS) - 1)  # (h, W)
+            np.right_shift(events, _ID_BITS, out=events)
+            depth = events.astype(np.int32).view(np.float32)  # (h, W)
+            # Hit points, then the texture's (u, v) on each pixel's surface.
+            x = np.float32(o[0]) + depth * df[None, :, 0]
+            y = np.float32(o[1]) + depth * df[None, :, 1]
+            z = np.float32(cam_h) - depth * y_c32[r0:r1, None]
+            u = np.where(np.take(self._u_is_x, surface), x, y)
+            v = np.where(surface < 2, y, z)  # floor/ceiling: (x, y); walls: (along, z); no top is in view
+            self.texture.rgb(surface.ravel(), u.ravel(), v.ravel(), out=color_out[r0:r1].reshape(-1, 3))
+            in_range = depth >= self.min_depth_m
+            in_range &= depth <= self.max_depth_m
+            np.multiply(depth, in_range, out=depth_out[r0:r1])
+            if surface_out is not None:
+                surface_out[r0:r1] = surface
+        return RenderedView(depth_m=depth_out, color=color_out, surface_id=surface_out)
 
     # -- any pose ---------------------------------------------------------------------------------
-    def _render_general(self, T_world_camera: vtf.SE3) -> RenderedView:
+    def _render_general(self, T_world_camera: vtf.SE3, with_surface: bool = False) -> RenderedView:
         g, cam = self.geometry, self.camera
         H, W = cam.height, cam.width
         R = T_world_camera.rotation().as_matrix()
@@ -177,10 +201,6 @@ class SimCamera:
         p = o[None, :] + best_t[:, None] * r  # (N, 3)
         p = np.where(np.isfinite(p), p, 0.0)
         u, v = g.surface_uv(best_s, p)
-        return self._finish(depth, surface, u.reshape(H, W), v.reshape(H, W))
-
-    def _finish(self, depth: np.ndarray, surface: np.ndarray, u: np.ndarray, v: np.ndarray) -> RenderedView:
-        H, W = depth.shape
-        color = self.texture.rgb(surface.ravel(), u.ravel(), v.ravel()).reshape(H, W, 3)
+        color = self.texture.rgb(best_s, u, v).reshape(H, W, 3)
         depth = np.where((depth >= self.min_depth_m) & (depth <= self.max_depth_m), depth, np.float32(0.0))
-        return RenderedView(depth_m=depth, color=color, surface_id=surface)
+        return RenderedView(depth_m=depth, color=color, surface_id=surface.astype(np.uint8) if with_surface else None)

@@ -39,7 +39,7 @@ class SurfaceTexture:
         S = geometry.surface_count
         inv_pu = np.full(S, _OFF)  # 1/m, checker and grid-line frequency along u
         inv_pv = np.full(S, _OFF)
-        band = np.tile([np.inf, -np.inf], (S, 1))  # v range of the pale band
+        band = np.full((S, 2), np.nan)  # v range of the pale band
         base = np.zeros((S, 3))
         checker_amp = np.zeros(S)
         line_amp = np.zeros(S)
@@ -66,9 +66,9 @@ class SurfaceTexture:
                     checker_amp[s], line_amp[s] = 0.1, 0.6 * tex.grid_line_amp
         self.inv_period_u = inv_pu.astype(np.float32)
         self.inv_period_v = inv_pv.astype(np.float32)
-        with np.errstate(invalid="ignore"):  # (inf + -inf) / 2 = nan: no band, all comparisons false
-            self.band_centre = band.mean(axis=1).astype(np.float32)
-        self.band_half_height = (0.5 * (band[:, 1] - band[:, 0])).astype(np.float32)
+        # Surfaces without the band get an unreachable centre.
+        self.band_centre = np.where(np.isfinite(band[:, 0]), band.mean(axis=1), 1e9).astype(np.float32)
+        self.band_half_height_m = np.float32(0.5 * (tex.wall_band_height_m[1] - tex.wall_band_height_m[0]))
         self.line_half_width_m = np.float32(tex.grid_line_m / 2)
         self.is_floor = (geometry.kind == SurfaceKind.FLOOR)
         # The colour of every (surface, parity, line, band, quadrant) combination.
@@ -112,7 +112,7 @@ class SurfaceTexture:
         parity &= np.int16(1)
         band = v - np.take(self.band_centre, s)
         np.abs(band, out=band)
-        in_band = band < np.take(self.band_half_height, s)
+        in_band = band < self.band_half_height_m
         code = s.astype(np.int16)
         code <<= np.int16(5)
         parity <<= np.int16(4)
@@ -123,7 +123,9 @@ class SurfaceTexture:
             code |= flag16
         return code
 
-    def rgb(self, surface_id: np.ndarray, u_m: np.ndarray, v_m: np.ndarray) -> np.ndarray:
-        """(N,) int surface ids and (N,) in-plane coordinates (metres) → (N, 3) uint8 RGB."""
+    def rgb(self, surface_id: np.ndarray, u_m: np.ndarray, v_m: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """(N,) int surface ids and (N,) in-plane coordinates (metres) → (N, 3) uint8 RGB (into `out`)."""
         rgba = np.take(self.lut_rgba, self.codes(surface_id, u_m, v_m).astype(np.intp))  # (N,) uint32
-        return cv2.cvtColor(rgba.view(np.uint8).reshape(-1, 1, 4), cv2.COLOR_RGBA2RGB).reshape(-1, 3)
+        # One long image row: OpenCV is fast along rows (an (N, 1, 4) column is ~50x slower).
+        dst = None if out is None else out.reshape(1, -1, 3)
+        return cv2.cvtColor(rgba.view(np.uint8).reshape(1, -1, 4), cv2.COLOR_RGBA2RGB, dst=dst).reshape(-1, 3)
