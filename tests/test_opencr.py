@@ -134,12 +134,21 @@ def test_battery_voltage(link: OpencrLink) -> None:
     assert got[0].voltage_v == pytest.approx(12.0)
 
 
-def test_corrupted_reply_is_rejected_and_survived(link: OpencrLink, board: SimulatedOpencr) -> None:
-    board.corrupt_next_replies(1)
-    wait_for(lambda: link.crc_errors >= 1, what="the link to see the bad CRC")
-    assert link.connected
-    link.send_velocity(VelocityCommand(0.05, 0.0))
-    assert board.cmd_writes[-1][1][0] == 5
+def test_corrupted_reply_is_rejected_and_survived(port_path: str, board: SimulatedOpencr) -> None:
+    # A long response timeout so that, even on a loaded machine, the bad reply lands inside its
+    # request's window (a late one would be flushed as stale instead of parsed).
+    link = make_link(port_path, response_timeout_ms=1000)
+    link.start()
+    try:
+        wait_for(lambda: link.connected)
+        board.corrupt_next_replies(1)
+        wait_for(lambda: link.crc_errors >= 1, what="the link to see the bad CRC")
+        wait_for(lambda: link.timeouts >= 1, what="the corrupted reply not to count as an answer")
+        assert link.connected
+        link.send_velocity(VelocityCommand(0.05, 0.0))
+        assert board.cmd_writes[-1][1][0] == 5
+    finally:
+        link.close()
 
 
 def test_corrupted_request_is_rejected_by_the_board(link: OpencrLink, board: SimulatedOpencr, port_path: str) -> None:

@@ -62,8 +62,9 @@ class OpencrLinkConfig(BaseModel):
     odometry_yaw: Literal["imu", "wheels"] = "imu"
     read_hz: float = Field(20.0, gt=0, le=200)
     heartbeat_ms: int = Field(100, gt=0, lt=500)  # must beat well inside the board's 500 ms
-    response_timeout_ms: int = Field(50, gt=0)
-    failures_before_down: int = Field(3, ge=1)  # consecutive unanswered requests that mean "gone"
+    # The board answers in about a millisecond; the slack is for a loaded host's scheduler.
+    response_timeout_ms: int = Field(100, gt=0)
+    failures_before_down: int = Field(5, ge=1)  # consecutive unanswered requests that mean "gone"
     reconnect_min_s: float = Field(0.2, gt=0)
     reconnect_max_s: float = Field(3.0, gt=0)
     battery_period_s: float = Field(1.0, gt=0)
