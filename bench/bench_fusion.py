@@ -63,7 +63,7 @@ def synth_room_frame(seed: int = 0) -> tuple[RgbdFrame, "np.ndarray"]:
     room_lo, room_hi = np.array([-0.9, -1.5, 0.0]), np.array([3.8, 2.0, 2.5])
     t = _boxes_hit(origin, dirs, room_lo, room_hi, inside=True)
     boxes = [
-        ([0.75, 0.1, 0.0], [0.95, 0.5, 0.14]),  # a low obstacle ~0.3–0.5 m ahead
+        ([0.88, 0.05, 0.0], [1.0, 0.25, 0.12]),  # a low obstacle ~0.4–0.5 m ahead, to the right
         ([1.4, -0.6, 0.0], [1.9, -0.1, 0.5]),
         ([2.2, 0.5, 0.0], [2.8, 1.2, 0.9]),
         ([1.0, 1.1, 0.0], [1.6, 1.3, 0.75]),  # a maze-like wall piece
