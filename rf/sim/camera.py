@@ -11,8 +11,10 @@ Two renderers give the same images:
   Each (column, box) becomes one "starting row" event holding (depth, surface) packed into an
   int64 whose order is the depth's (positive float32 bits sort like the floats); a running minimum
   down the rows paints every face, and the floor/ceiling depth (constant along a row) closes it.
-- `_render_general`: any pose — a 3D slab test per box over all pixels, plus floor and ceiling.
-  Several times slower; used for pitched mounts, free snapshot poses and as the reference.
+- `_render_general`: any pose inside the room — where each ray leaves the room (floor, ceiling or
+  a room wall: the nearest axis exit), then a 3D slab test per maze box over the pixels its
+  projected corners can cover. Several times slower; used for pitched or rolled mounts, free
+  snapshot poses, and as the reference the fast renderer is tested against.
 """
 
 from __future__ import annotations
@@ -78,6 +80,15 @@ class SimCamera:
         maze_heights = geometry.box_height_m[[b.kind != "room" for b in geometry.maze.all_boxes()]]
         self._lowest_box_top_m = float(maze_heights.min()) if maze_heights.size else geometry.room_height_m
         self._u_is_x = geometry.u_axis == 0  # (S,) u is world x (else y)
+        boxes = geometry.maze.all_boxes()
+        self._maze_box_count = sum(b.kind != "room" for b in boxes)
+        nb = self._maze_box_count  # then the room walls: east, west, north, south
+        # Surface a ray leaving the room meets, by [exit axis][ray positive along it].
+        self._room_exit_ids = [
+            [2 + FACES_PER_BOX * (nb + 1) + 1, 2 + FACES_PER_BOX * nb + 0],  # x: west wall's +x face, east's -x
+            [2 + FACES_PER_BOX * (nb + 3) + 3, 2 + FACES_PER_BOX * (nb + 2) + 2],  # y: south's +y, north's -y
+            [FLOOR_ID, CEILING_ID],
+        ]
 
     def render(self, T_world_camera: vtf.SE3, with_surface: bool = False) -> RenderedView:
         """Exact view from `T_world_camera` (optical frame), by the fastest renderer that applies.
@@ -85,7 +96,10 @@ class SimCamera:
         `with_surface` also returns the surface id of every pixel (tests, debugging).
         """
         R = T_world_camera.rotation().as_matrix()
-        height = float(T_world_camera.translation()[2])
+        o = T_world_camera.translation()
+        height = float(o[2])
+        if np.any(np.abs(o[:2]) >= self.geometry.room_half_xy) or not 0.0 < height < self.geometry.room_height_m:
+            raise ValueError(f"camera position {np.round(o, 3).tolist()} is outside the room")
         level = abs(R[2, 1] + 1.0) < _LEVEL_TOLERANCE
         if level and 0.0 < height < self._lowest_box_top_m:
             return self._render_level(T_world_camera, with_surface)
@@ -170,37 +184,79 @@ class SimCamera:
         H, W = cam.height, cam.width
         R = T_world_camera.rotation().as_matrix()
         o = T_world_camera.translation()
-        d_cam = np.stack(np.broadcast_arrays(self._x_c[None, :], self._y_c[:, None], 1.0), axis=-1)  # (H, W, 3)
-        r = (d_cam.reshape(-1, 3) @ R.T)  # (N, 3) world ray per pixel, t = depth
-        r = np.where(np.abs(r) < 1e-12, 1e-12, r)
-        inv = 1.0 / r
-        best_t = np.full(r.shape[0], np.inf)
-        best_s = np.zeros(r.shape[0], dtype=np.int64)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            t_floor = np.where(r[:, 2] < 0, -o[2] * inv[:, 2], np.inf)
-            t_ceil = np.where(r[:, 2] > 0, (g.room_height_m - o[2]) * inv[:, 2], np.inf)
-        for t_plane, sid in ((t_floor, FLOOR_ID), (t_ceil, CEILING_ID)):
-            better = (t_plane > 0) & (t_plane < best_t)
-            best_t[better], best_s[better] = t_plane[better], sid
-        for b in range(g.box_min_xy.shape[0]):
-            lo = np.array([*g.box_min_xy[b], 0.0])
-            hi = np.array([*g.box_max_xy[b], g.box_height_m[b]])
-            t1 = (lo - o) * inv  # (N, 3)
-            t2 = (hi - o) * inv
-            t_near = np.minimum(t1, t2)
-            t_in = t_near.max(axis=1)
-            t_out = np.maximum(t1, t2).min(axis=1)
-            better = (t_in < t_out) & (t_in > 0) & (t_in < best_t)
-            axis = t_near[better].argmax(axis=1)  # 0 x, 1 y, 2 z (top: rays from above only)
-            positive = r[better, axis] > 0
-            face = np.where(axis == 2, 4, 2 * axis + np.where(positive, 0, 1))
-            best_t[better] = t_in[better]
-            best_s[better] = 2 + FACES_PER_BOX * b + face
-        depth = np.where(np.isfinite(best_t), best_t, 0.0).astype(np.float32).reshape(H, W)
-        surface = best_s.reshape(H, W)
-        p = o[None, :] + best_t[:, None] * r  # (N, 3)
-        p = np.where(np.isfinite(p), p, 0.0)
-        u, v = g.surface_uv(best_s, p)
+        x_c, y_c = self._x_c[None, :], self._y_c[:, None]
+        # World ray per pixel as three (H, W) planes (t = depth); component planes keep every
+        # operation below a plain elementwise one.
+        r = [(R[k, 0] * x_c + R[k, 1] * y_c + R[k, 2]).astype(np.float32) for k in range(3)]
+        for comp in r:
+            comp[np.abs(comp) < 1e-12] = 1e-12
+        inv = [1.0 / comp for comp in r]
+        o32 = o.astype(np.float32)
+        # Inside the room: the ray leaves it through the floor, the ceiling or a room wall, at the
+        # nearest of the three axes' exit distances.
+        hx, hy = g.room_half_xy
+        bounds = ((-hx, hx), (-hy, hy), (0.0, g.room_height_m))
+        best_t = np.full((H, W), np.inf, np.float32)
+        best_s = np.zeros((H, W), np.intp)
+        for k, (lo, hi) in enumerate(bounds):
+            positive = r[k] > 0
+            t_k = np.where(positive, np.float32(hi) - o32[k], np.float32(lo) - o32[k]) * inv[k]
+            closer = t_k < best_t
+            best_t = np.where(closer, t_k, best_t)
+            exit_ids = self._room_exit_ids[k]
+            best_s = np.where(closer, np.where(positive, exit_ids[1], exit_ids[0]), best_s)
+        for b in range(self._maze_box_count):
+            box_lo = np.array([*g.box_min_xy[b], 0.0], np.float32)
+            box_hi = np.array([*g.box_max_xy[b], g.box_height_m[b]], np.float32)
+            rows, cols = self._pixel_bounds(box_lo, box_hi, R, o)
+            if rows is None:
+                continue
+            t_in = t_out = None
+            for k in range(3):
+                inv_k = inv[k][rows, cols]
+                t1 = (box_lo[k] - o32[k]) * inv_k
+                t2 = (box_hi[k] - o32[k]) * inv_k
+                near, far = np.minimum(t1, t2), np.maximum(t1, t2)
+                if t_in is None:
+                    t_in, t_out, hit_axis = near, far, np.zeros(near.shape, np.intp)
+                else:
+                    hit_axis = np.where(near > t_in, k, hit_axis)
+                    t_in, t_out = np.maximum(t_in, near), np.minimum(t_out, far)
+            bt = best_t[rows, cols]
+            better = (t_in < t_out) & (t_in > 0) & (t_in < bt)
+            # Entry face: along +axis enters through the min face (x: 0, y: 2); z: the top (4).
+            axis = hit_axis[better]
+            sign_pos = np.stack([r[k][rows, cols][better] > 0 for k in range(3)])[axis, np.arange(axis.shape[0])]
+            face = np.where(axis == 2, 4, 2 * axis + np.where(sign_pos, 0, 1))
+            bt[better] = t_in[better]
+            best_t[rows, cols] = bt
+            bs = best_s[rows, cols]
+            bs[better] = 2 + FACES_PER_BOX * b + face
+            best_s[rows, cols] = bs
+        depth = best_t
+        p = np.stack([o32[k] + depth * r[k] for k in range(3)], axis=-1)  # (H, W, 3)
+        best_s = best_s.ravel()
+        u, v = g.surface_uv(best_s, p.reshape(-1, 3))
         color = self.texture.rgb(best_s, u, v).reshape(H, W, 3)
         depth = np.where((depth >= self.min_depth_m) & (depth <= self.max_depth_m), depth, np.float32(0.0))
-        return RenderedView(depth_m=depth, color=color, surface_id=surface.astype(np.uint8) if with_surface else None)
+        surface = best_s.reshape(H, W).astype(np.uint8) if with_surface else None
+        return RenderedView(depth_m=depth, color=color, surface_id=surface)
+
+    def _pixel_bounds(
+        self, box_lo: np.ndarray, box_hi: np.ndarray, R: np.ndarray, o: np.ndarray
+    ) -> tuple[slice, slice] | tuple[None, None]:
+        """Pixel rows/columns a box can cover (all of them when it reaches behind the camera)."""
+        cam = self.camera
+        corners = np.array(np.meshgrid(*zip(box_lo, box_hi), indexing="ij")).reshape(3, -1).T  # (8, 3)
+        pc = (corners - o) @ R  # (8, 3) in the optical frame
+        if np.all(pc[:, 2] <= 0):
+            return None, None
+        if np.any(pc[:, 2] <= 1e-6):
+            return slice(0, cam.height), slice(0, cam.width)
+        u = cam.fx * pc[:, 0] / pc[:, 2] + cam.cx
+        v = cam.fy * pc[:, 1] / pc[:, 2] + cam.cy
+        u0, u1 = max(0, int(np.floor(u.min()))), min(cam.width, int(np.ceil(u.max())) + 1)
+        v0, v1 = max(0, int(np.floor(v.min()))), min(cam.height, int(np.ceil(v.max())) + 1)
+        if u0 >= u1 or v0 >= v1:
+            return None, None
+        return slice(v0, v1), slice(u0, u1)
