@@ -174,11 +174,12 @@ def test_stopped_link_stops_heartbeat_and_board_stops_wheels(port_path: str, boa
     lk._stop.set()
     lk._thread.join(timeout=2.0)  # the heartbeat stops with the thread
     beats = board.heartbeat_writes
-    t_stop = time.monotonic()
-    wait_for(lambda: board.ground_truth().linear_mps == 0.0, timeout_s=1.5, what="the board to stop the wheels")
-    assert time.monotonic() - t_stop < 0.5 + 0.2  # the board's 500 ms, plus scheduling slack
-    assert board.heartbeat_writes == beats
+    wait_for(lambda: board.ground_truth().linear_mps == 0.0, timeout_s=2.0, what="the board to stop the wheels")
+    assert board.heartbeat_writes == beats  # a dead link sends no heartbeat
     assert board.heartbeat_stops == 1
+    # Measured on the board's clock from the last beat it saw (wall-clock bounds would flake on a
+    # loaded machine): the 500 ms rule plus at most one 5 ms physics step and scheduling jitter.
+    assert 0.5 <= board.last_heartbeat_stop_delay_s < 0.6
     lk._close_port()
 
 

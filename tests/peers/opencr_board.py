@@ -95,6 +95,7 @@ class SimulatedOpencr:
         self._heartbeat_seen = (self._table[ADDR_HEARTBEAT], time.monotonic())
         self.heartbeat_writes = 0
         self.heartbeat_stops = 0  # times the board zeroed motion because the heartbeat went stale
+        self.last_heartbeat_stop_delay_s: float | None = None  # last beat → that zeroing (board clock)
         self.cmd_writes: list[tuple[float, tuple[int, ...]]] = []  # (time, six i32) per write at 150
         self._start = time.monotonic()
         self._last_step = self._start
@@ -201,6 +202,7 @@ class SimulatedOpencr:
             elif now - self._heartbeat_seen[1] > HEARTBEAT_TIMEOUT_S:
                 if any(self._table[ADDR_CMD_VELOCITY : ADDR_CMD_VELOCITY + 24]):
                     self.heartbeat_stops += 1
+                    self.last_heartbeat_stop_delay_s = now - self._heartbeat_seen[1]
                 self._table[ADDR_CMD_VELOCITY : ADDR_CMD_VELOCITY + 24] = bytes(24)
             cmd = struct.unpack_from("<6i", self._table, ADDR_CMD_VELOCITY)
             torque = self._table[ADDR_TORQUE_ENABLE] == 1
