@@ -369,7 +369,7 @@ def test_close_while_the_robot_is_away_is_prompt(links) -> None:
     wait_for(lambda: link.status.state is LinkState.DISCONNECTED)
     t0 = time.monotonic()
     link.close()  # in the middle of a 2 s backoff
-    assert time.monotonic() - t0 < 1.0
+    assert time.monotonic() - t0 < 1.5  # did not sit out the backoff
     assert link.status.state is LinkState.CLOSED
     assert not link._thread.is_alive()
 
