@@ -56,6 +56,10 @@ def create_app(runtime: Runtime, auth: AuthPolicy, manage_runtime: bool = True) 
     def console() -> FileResponse:
         return FileResponse(WEB_DIR / "index.html", headers={"Cache-Control": "no-store"})
 
+    @app.get("/favicon.ico", include_in_schema=False)
+    def favicon() -> FileResponse:
+        return FileResponse(WEB_DIR / "favicon.svg", media_type="image/svg+xml")
+
     @app.get("/viewer/", include_in_schema=False)
     def viewer_client() -> HTMLResponse:
         return HTMLResponse(VISER_CLIENT.read_text(), headers={"Cache-Control": "no-store"})

@@ -113,6 +113,11 @@ def test_watchdog_zero_within_one_tick_of_silence(served) -> None:
 
     async def joystick() -> float:
         async with websockets.connect(served.ws_url) as ws:
+            async def drain() -> None:  # keep reading so the state stream never backs up
+                async for _ in ws:
+                    pass
+
+            reader = asyncio.create_task(drain())
             await ws.send(json.dumps({"type": "acquire", "holder": "joy"}))
             for seq in range(20):
                 await ws.send(json.dumps({"type": "joy", "seq": seq, "client_time_ms": 0.0,
@@ -121,6 +126,7 @@ def test_watchdog_zero_within_one_tick_of_silence(served) -> None:
             last_s = time.perf_counter()
             await asyncio.sleep(0.8)  # silent, connection still open: only the watchdog can stop it
             await ws.send(json.dumps({"type": "release"}))
+            reader.cancel()
             return last_s
 
     try:

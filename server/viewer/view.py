@@ -179,6 +179,12 @@ class Viewer:
     def _send_cloud(self, cloud) -> None:
         points = np.ascontiguousarray(cloud.points_world, dtype=np.float32)  # (N, 3)
         colors = np.ascontiguousarray(cloud.colors, dtype=np.uint8)  # (N, 3)
+        if len(points) == 0:  # nothing in range: show nothing (three.js cannot bound an empty cloud)
+            if self._live is not None:
+                self._live.remove()
+                self._live = None
+            self.cloud_sent.publish(CloudSent(cloud.stamp_s, time.perf_counter(), 0, 0))
+            return
         self._live = self.server.scene.add_point_cloud(
             "/live",
             points=points,
