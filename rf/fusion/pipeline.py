@@ -28,7 +28,7 @@ import numpy as np
 import viser.transforms as vtf
 
 from rf.camera import PinholeCamera
-from rf.fusion import colour, depth, image_voxels, voxel
+from rf.fusion import camera_model, colour, depth, image_voxels, voxel
 from rf.fusion.config import FusionConfig
 from rf.fusion.errors import FrameDropped, FusionInputError, PoseUnavailable
 from rf.fusion.live_cloud import LiveCloud
@@ -190,9 +190,8 @@ class FusionPipeline:
             z = depth.depth_m_at(d, scale, pixels)
             points = self._place(cam, pixels, z, M)
             colors = self._colour_or_map(self._image_colours(frame, pixels), points, z)
-            flat = key.reshape(-1)
             values = np.concatenate([points, colors], axis=1, dtype=np.float32)  # (N, 6)
-            means = voxel.mean_per_voxel(flat[first], flat[pixels], values)  # (M, 6)
+            means = voxel.voxel_mean(key.reshape(-1)[pixels], values)  # (M, 6), as `first`: by key
             return np.ascontiguousarray(means[:, :3]), (means[:, 3:] + 0.5).astype(np.uint8), dropped
         pixels = np.flatnonzero(mask.keep)  # (N,)
         z = depth.depth_m_at(d, scale, pixels)
@@ -202,11 +201,8 @@ class FusionPipeline:
     @staticmethod
     def _place(cam: PinholeCamera, pixels: np.ndarray, z_m: np.ndarray, T_world_camera: np.ndarray) -> np.ndarray:
         """(N, 3) float32 world points of the pixels `pixels` (flat raster index) at depths `z_m`."""
-        v, u = np.divmod(pixels, cam.width)  # (N,) each
-        p = np.empty((pixels.shape[0], 3), dtype=np.float32)  # camera frame
-        p[:, 0] = (u.astype(np.float32) - np.float32(cam.cx)) * np.float32(1.0 / cam.fx) * z_m
-        p[:, 1] = (v.astype(np.float32) - np.float32(cam.cy)) * np.float32(1.0 / cam.fy) * z_m
-        p[:, 2] = z_m
+        p = np.take(camera_model.ray_grid(cam), pixels, axis=0)  # (N, 3) cached camera-frame rays
+        p *= z_m[:, None]  # (N, 3) camera-frame points
         return transform_points(p, T_world_camera)
 
     def _image_colours(self, frame: RgbdFrame, pixels: np.ndarray) -> np.ndarray | None:

@@ -62,30 +62,37 @@ def run_heads(keys: np.ndarray) -> np.ndarray:
     return np.flatnonzero(head)
 
 
+def group_by_key(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Sort (N,) int64 non-negative keys, stably → ((N,) int64 order, (M,) int64 group starts).
+
+    `keys[order]` is ascending, equal keys keep their input order, and `starts` are the positions
+    in `order` where each distinct key begins. One plain `np.sort` of `key << b | position`.
+    """
+    n = keys.shape[0]
+    if n == 0:
+        return np.empty(0, dtype=np.int64), np.empty(0, dtype=np.int64)
+    pos_bits = max(1, int(n - 1).bit_length())
+    key_bits = max(1, int(keys.max()).bit_length())
+    if key_bits + pos_bits <= 63:
+        packed = np.sort((keys << pos_bits) | np.arange(n, dtype=np.int64))  # (N,)
+        sorted_keys = packed >> pos_bits
+        order = packed & ((1 << pos_bits) - 1)
+    else:  # too many bits to pack: a stable argsort
+        order = np.argsort(keys, kind="stable")
+        sorted_keys = keys[order]
+    first = np.empty(n, dtype=bool)
+    first[0] = True
+    np.not_equal(sorted_keys[1:], sorted_keys[:-1], out=first[1:])
+    return order, np.flatnonzero(first)
+
+
 def first_per_key(keys: np.ndarray) -> np.ndarray:
     """(N,) int64 non-negative keys → (M,) int64 positions of the first occurrence of each key.
 
     Ordered by key (spatially coherent), not by position.
     """
-    n = keys.shape[0]
-    if n == 0:
-        return np.empty(0, dtype=np.int64)
-    pos_bits = max(1, int(n - 1).bit_length())
-    key_bits = max(1, int(keys.max()).bit_length())
-    if key_bits + pos_bits <= 63:
-        packed = np.sort((keys << pos_bits) | np.arange(n, dtype=np.int64))  # (N,)
-        sk = packed >> pos_bits  # (N,) sorted keys; equal keys sorted by position
-        first = np.empty(n, dtype=bool)
-        first[0] = True
-        np.not_equal(sk[1:], sk[:-1], out=first[1:])
-        return packed[first] & ((1 << pos_bits) - 1)
-    # Too many bits to pack: a stable argsort keeps input order within equal keys.
-    order = np.argsort(keys, kind="stable")  # (N,)
-    sk = keys[order]
-    first = np.empty(n, dtype=bool)
-    first[0] = True
-    np.not_equal(sk[1:], sk[:-1], out=first[1:])
-    return order[first]
+    order, starts = group_by_key(keys)
+    return order[starts]
 
 
 def voxel_first(keys: np.ndarray) -> np.ndarray:
@@ -98,24 +105,28 @@ def voxel_first(keys: np.ndarray) -> np.ndarray:
     return heads[first_per_key(keys[heads])]
 
 
-def mean_per_voxel(voxel_keys_sorted: np.ndarray, keys: np.ndarray, values: np.ndarray) -> np.ndarray:
-    """(M, C) float32 mean of `values` (N, C) over the points of each voxel.
+def voxel_mean(keys: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """(M, C) float32 mean of `values` (N, C) per distinct key of `keys` (N,), ordered by key.
 
-    `voxel_keys_sorted` (M,) holds every distinct key of `keys` (N,) in ascending order (as
-    `voxel_first` returns them): each point finds its voxel by binary search, and the sums are
-    `np.bincount`s, one contiguous pass per column.
+    Only the runs of equal consecutive keys are sorted (`group_by_key`); each point then gets its
+    voxel's id through its run, and the sums are `np.bincount`s (vectorised, unlike a `reduceat`
+    over many tiny segments).
     """
-    m = voxel_keys_sorted.shape[0]
-    ids = np.searchsorted(voxel_keys_sorted, keys)  # (N,) voxel of each point
+    n = keys.shape[0]
+    if n == 0:
+        return np.empty((0, values.shape[1]), dtype=np.float32)
+    heads = run_heads(keys)  # (R,)
+    order, starts = group_by_key(keys[heads].astype(np.int64))  # runs sorted by voxel
+    group_start = np.zeros(order.shape[0], dtype=np.int64)
+    group_start[starts] = 1
+    voxel_of_run = np.empty(order.shape[0], dtype=np.int64)
+    voxel_of_run[order] = np.cumsum(group_start) - 1  # (R,) voxel id, ids ascending with key
+    run_of_point = np.zeros(n, dtype=np.int64)
+    run_of_point[heads] = 1
+    ids = voxel_of_run[np.cumsum(run_of_point) - 1]  # (N,)
+    m = starts.shape[0]
     counts = np.bincount(ids, minlength=m)  # (M,)
     means = np.empty((m, values.shape[1]), dtype=np.float32)
     for c in range(values.shape[1]):
         means[:, c] = np.bincount(ids, weights=values[:, c], minlength=m) / counts
     return means
-
-
-def voxel_mean(keys: np.ndarray, values: np.ndarray) -> np.ndarray:
-    """(M, C) float32 mean of `values` (N, C) per distinct key of `keys` (N,), ordered by key."""
-    if keys.shape[0] == 0:
-        return np.empty((0, values.shape[1]), dtype=np.float32)
-    return mean_per_voxel(keys[voxel_first(keys)], keys, values)
