@@ -39,7 +39,7 @@ texture:
   floor_tile_m: 0.25             # checker tiles with a dark grid line at every tile edge
   floor_checker_amp: 0.12        # brightness difference between neighbouring tiles
   floor_tint_per_m: [0.10, 0.08] # +red per metre of +x, +blue per metre of +y: position reads from colour
-  grid_line_m: 0.012
+  grid_line_m: 0.018            # wide enough to survive as splats (~1.5 cm spacing on the floor)
   grid_line_amp: 0.45
   wall_stripe_m: 0.1             # vertical ticks every 0.1 m along maze walls (distance reads at a glance)
   wall_band_height_m: [0.15, 0.2]  # a pale horizontal band on maze walls (the horizon at camera height)

@@ -1,7 +1,7 @@
 """The maze as a 3D Gaussian Splatting scene: flat textured discs on every visible surface.
 
 Gaussians are spread over the exposed part of each surface (area × per-kind density from the
-maze's `splats` section), uniformly at random for a seed, each a disc lying in its surface (local
+maze's `splats` section) on a jittered grid drawn from a seed, each a disc lying in its surface (local
 x, y along the surface's u, v axes, local z along its outward normal, with a tiny std-dev there).
 Colours come from the same `SurfaceTexture` as the simulated camera, so the splats and the live
 points agree. Everything is vectorised: 200k Gaussians take well under a second.
@@ -58,22 +58,25 @@ def build_maze_scene(maze: MazeConfig, n_gaussians: int = 200_000, seed: int = 0
     if weight.sum() <= 0:
         raise ValueError("every visible surface has zero splat density")
     share = weight / weight.sum()  # (S',) fraction of the Gaussians per surface
-    # Rejection sampling: draw candidates by share, keep those with free space in front.
-    kept_s, kept_u, kept_v = [], [], []
-    have = 0
-    while have < n_gaussians:
-        draw = int((n_gaussians - have) * _OVERSAMPLE) + 64
-        s = ids[rng.choice(ids.shape[0], size=draw, p=share)]
-        u = g.u_range[s, 0] + rng.random(draw) * (g.u_range[s, 1] - g.u_range[s, 0])
-        v = g.v_range[s, 0] + rng.random(draw) * (g.v_range[s, 1] - g.v_range[s, 0])
-        ok = g.exposed(s, g.surface_points(s, u, v))
-        kept_s.append(s[ok])
-        kept_u.append(u[ok])
-        kept_v.append(v[ok])
-        have += int(ok.sum())
-    s = np.concatenate(kept_s)[:n_gaussians]
-    u = np.concatenate(kept_u)[:n_gaussians]
-    v = np.concatenate(kept_v)[:n_gaussians]
+    # Jittered-grid (stratified) samples per surface cover it evenly — far fewer holes than
+    # independent uniform samples of the same count — then the buried ones are dropped and the
+    # total is made exactly `n_gaussians` (random extras removed, or random fill-ins added).
+    s, u, v = _stratified(g, ids, share * n_gaussians, rng)
+    ok = g.exposed(s, g.surface_points(s, u, v))
+    s, u, v = s[ok], u[ok], v[ok]
+    if s.shape[0] > n_gaussians:
+        keep = np.sort(rng.choice(s.shape[0], size=n_gaussians, replace=False))
+        s, u, v = s[keep], u[keep], v[keep]
+    while s.shape[0] < n_gaussians:
+        draw = int((n_gaussians - s.shape[0]) * _OVERSAMPLE) + 64
+        sd = ids[rng.choice(ids.shape[0], size=draw, p=share)]
+        ud = g.u_range[sd, 0] + rng.random(draw) * (g.u_range[sd, 1] - g.u_range[sd, 0])
+        vd = g.v_range[sd, 0] + rng.random(draw) * (g.v_range[sd, 1] - g.v_range[sd, 0])
+        ok = g.exposed(sd, g.surface_points(sd, ud, vd))
+        take = min(int(ok.sum()), n_gaussians - s.shape[0])
+        s = np.concatenate([s, sd[ok][:take]])
+        u = np.concatenate([u, ud[ok][:take]])
+        v = np.concatenate([v, vd[ok][:take]])
 
     means = g.surface_points(s, u, v).astype(np.float32)  # (N, 3)
     # In-plane std-dev from the mean spacing of the surface's Gaussians (spacing = sqrt(area / n)).
@@ -96,6 +99,23 @@ def build_maze_scene(maze: MazeConfig, n_gaussians: int = 200_000, seed: int = 0
         sh_dc=((rgb - 0.5) / SH_C0).astype(np.float32),
         sh_rest=np.zeros((s.shape[0], 0, 3), dtype=np.float32),
     )
+
+
+def _stratified(
+    g: MazeGeometry, ids: np.ndarray, counts: np.ndarray, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """About `counts[i]` jittered-grid samples on surface `ids[i]`: (surface, u, v), each (M,)."""
+    parts_s, parts_u, parts_v = [], [], []
+    for sid, count in zip(ids, counts):
+        (u0, u1), (v0, v1) = g.u_range[sid], g.v_range[sid]
+        aspect = (u1 - u0) / (v1 - v0)
+        nu = max(1, int(round(math.sqrt(count * aspect))))
+        nv = max(1, int(round(count / nu)))
+        iu, iv = (a.ravel() for a in np.meshgrid(np.arange(nu), np.arange(nv)))  # (nu·nv,)
+        parts_u.append(u0 + (iu + rng.random(iu.shape[0])) * (u1 - u0) / nu)
+        parts_v.append(v0 + (iv + rng.random(iv.shape[0])) * (v1 - v0) / nv)
+        parts_s.append(np.full(iu.shape[0], sid))
+    return np.concatenate(parts_s), np.concatenate(parts_u), np.concatenate(parts_v)
 
 
 def _floor_free_fraction(g: MazeGeometry) -> float:
