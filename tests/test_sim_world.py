@@ -68,7 +68,7 @@ def test_driving_into_a_wall_stops_at_contact():
 GEOMETRY = world().geometry
 
 
-@settings(max_examples=20, deadline=None)
+@settings(max_examples=20, deadline=None, database=None)
 @given(
     seed=st.integers(0, 10_000),
     legs=st.lists(
