@@ -139,21 +139,24 @@ def main() -> None:
         pcd.transform(M)
         return pcd.voxel_down_sample(0.01)
 
-    # Interleaved: every repetition runs each contender once, so all see the same machine load.
+    # Alternating blocks of a few repetitions: all contenders see the same drift in machine load,
+    # and none runs in the wake of another's worker threads.
     variants = {"open3d": o3d_run}
     pipes = {}
-    for name, mode, threads in (("ours_first", "first", 2), ("ours_first_1thread", "first", 1), ("ours_mean", "mean", 2)):
+    for name, mode, threads in (("ours_first", "first", 1), ("ours_first_2threads", "first", 2), ("ours_mean", "mean", 1)):
         pipes[name] = FusionPipeline(
             FusionConfig(**base, voxel_mode=mode, threads=threads), vtf.SE3.identity(), vtf.SE3.identity(), PoseBuffer()
         )
         variants[name] = pipes[name].fuse
     outputs = {name: (fn() if name == "open3d" else fn(frame)) for name, fn in variants.items()}  # warm-up
     times: dict[str, list[float]] = {name: [] for name in variants}
-    for _ in range(args.reps):
+    block = 5
+    for _ in range(max(1, args.reps // block)):
         for name, fn in variants.items():
-            t0 = time.perf_counter()
-            outputs[name] = fn() if name == "open3d" else fn(frame)
-            times[name].append(time.perf_counter() - t0)
+            for _ in range(block):
+                t0 = time.perf_counter()
+                outputs[name] = fn() if name == "open3d" else fn(frame)
+                times[name].append(time.perf_counter() - t0)
     o3d_ms = 1e3 * statistics.median(times["open3d"])
     o3d_pts = np.asarray(outputs["open3d"].points)
     results["open3d"] = {"median_ms": o3d_ms, "points": int(o3d_pts.shape[0]), "threads": "Open3D default (OpenMP, all cores)"}
@@ -161,18 +164,21 @@ def main() -> None:
     for name in pipes:
         cloud = outputs[name]
         ms = 1e3 * statistics.median(times[name])
-        per_rep = statistics.median(o / t for o, t in zip(times["open3d"], times[name]))
+        per_block = statistics.median(
+            statistics.median(times["open3d"][i : i + block]) / statistics.median(times[name][i : i + block])
+            for i in range(0, len(times[name]), block)
+        )
         entry = {
             "median_ms": ms,
             "points": len(cloud),
             "speedup_vs_open3d": o3d_ms / ms,
-            "speedup_median_of_paired_reps": per_rep,
+            "speedup_median_over_blocks": per_block,
             "dropped": cloud.dropped,
         }
         entry.update(chamfer_m(cloud.points_world.astype(np.float64), o3d_pts))
         results[name] = entry
         print(
-            f"{name:19s} {ms:7.2f} ms  {len(cloud):7d} points  ×{o3d_ms / ms:5.1f} (paired ×{per_rep:4.1f})  "
+            f"{name:19s} {ms:7.2f} ms  {len(cloud):7d} points  ×{o3d_ms / ms:5.1f} (per block ×{per_block:4.1f})  "
             f"Chamfer {1e3 * entry['chamfer_mean_m']:.2f} mm"
         )
 
