@@ -55,10 +55,10 @@ def console():
     config = parse_config(
         {
             "link": {"type": "sim", "maze": "maze.yaml", "route": "A",
-                     "camera": {"width": 160, "height": 90, "rate_hz": 10}},
+                     "camera": {"width": 96, "height": 54, "rate_hz": 5}},
             "robot": {"start_pose": {"x_m": -1.5, "y_m": 0.7, "yaw_rad": 0.0}},
-            "scene": {"maze": {"n_gaussians": 8000, "seed": 0}},
-            "viewer": {"cloud_rate_hz": 10, "camera_rate_hz": 20},
+            "scene": {"maze": {"n_gaussians": 4000, "seed": 0}},
+            "viewer": {"cloud_rate_hz": 3, "camera_rate_hz": 10},
             "teleop": {"lease_timeout_s": 10.0},  # software WebGL can stall the page for seconds
             "server": {"viser_port": free_port()},
         },
@@ -69,7 +69,7 @@ def console():
     errors: list[str] = []
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-        page = browser.new_page(viewport={"width": 960, "height": 600})
+        page = browser.new_page(viewport={"width": 800, "height": 480})
         page.on("console", lambda m: errors.append(f"{m.text} @ {m.location}") if m.type == "error" else None)
         page.on("pageerror", lambda e: errors.append(str(e)))
         page.on("response", lambda r: errors.append(f"HTTP {r.status} {r.url}") if r.status >= 400 else None)
@@ -103,7 +103,7 @@ def test_console_loads_without_errors(console) -> None:
 
 def test_holding_w_drives_forward_and_release_stops(console) -> None:
     page, runtime, _ = console
-    page.locator("body").click(position={"x": 480, "y": 20})  # focus the console, not a control
+    page.locator("body").click(position={"x": 400, "y": 20})  # focus the console, not a control
     x0, y0, yaw0 = pose(runtime)
     page.keyboard.down("w")
     try:
@@ -122,7 +122,7 @@ def test_holding_w_drives_forward_and_release_stops(console) -> None:
 
 def test_estop_button_stops_robot(console) -> None:
     page, runtime, _ = console
-    page.locator("body").click(position={"x": 480, "y": 20})
+    page.locator("body").click(position={"x": 400, "y": 20})
     page.keyboard.down("ArrowUp")
     try:
         wait_for(lambda: runtime.arbiter.state().command.linear_mps > 0, 30, "the robot to drive")
@@ -138,7 +138,7 @@ def test_estop_button_stops_robot(console) -> None:
 
 def test_hidden_tab_stops_robot(console) -> None:
     page, runtime, _ = console
-    page.locator("body").click(position={"x": 480, "y": 20})
+    page.locator("body").click(position={"x": 400, "y": 20})
     page.keyboard.down("w")
     try:
         wait_for(lambda: runtime.arbiter.state().command.linear_mps > 0, 30, "the robot to drive")
@@ -171,7 +171,7 @@ def test_follow_moves_view_behind_robot_and_shows_splats(console, tmp_path) -> N
     shot = tmp_path / "follow.png"
     page.screenshot(path=str(shot))
     image = cv2.imread(str(shot))[:, :, ::-1]  # (H, W, 3) RGB
-    view = image[60:420, 320:620].astype(np.float32)  # the 3D view between the overlay panels
+    view = image[60:330, 330:560].astype(np.float32)  # the 3D view between the overlay panels
     assert view.std() > 12.0, "the 3D view looks blank"
     blank = np.array([12, 13, 16], np.float32)  # the empty canvas colour
     assert np.mean(np.abs(view - blank).sum(axis=2) > 60) > 0.5, "most of the view is empty canvas"

@@ -55,6 +55,7 @@ class _ClientView:
     twin_cut: bool | None = None  # which twin variant this client shows now
     twin_handles: list = dataclasses.field(default_factory=list)
     console_tag: str | None = None
+    mode_dropdown: object | None = None
 
 
 class Viewer:
@@ -276,6 +277,10 @@ class Viewer:
             self._clients[client.client_id] = view
         client.camera.up_direction = (0.0, 0.0, 1.0)
         self._show_twin(view, cut=False)
+        dropdown = client.gui.add_dropdown("Camera", ("free", "follow"), initial_value="free", order=-1.0,
+                                           hint="follow: behind the robot; free: orbit and fly")
+        dropdown.on_update(lambda _: self.set_camera_mode(client.client_id, dropdown.value))
+        view.mode_dropdown = dropdown
         # Learn which console page (if any) holds this view: the console writes a tag into
         # localStorage just before it opens the viser frame; reading it blocks, so off this thread.
         threading.Thread(target=self._read_console_tag, args=(view,), daemon=True).start()
@@ -322,6 +327,8 @@ class Viewer:
             view.target = np.asarray(view.client.camera.look_at, dtype=np.float64)
         view.mode = mode
         self._show_twin(view, cut=(mode == "follow"))
+        if view.mode_dropdown is not None and view.mode_dropdown.value != mode:
+            view.mode_dropdown.value = mode
 
     def camera_mode(self, client_id: int) -> CameraMode:
         with self._lock:
