@@ -107,3 +107,20 @@ def test_tum_depth_scale_5000(fixtures_dir: pathlib.Path) -> None:
     assert float(np.median(cloud.points_world[:, 2])) == pytest.approx(2.415, abs=1e-4)
     assert cloud.points_world[:, 2].min() == pytest.approx(1.464, abs=1e-4)
     assert cloud.dropped == {"invalid": 58950, "out_of_range": 0, "voxel": 0, "budget": 0}
+
+
+def test_redwood_image_voxel_path_matches_float64_reference(redwood: dict) -> None:
+    """The image-layout voxel keys (float32, outer sums) vs np.unique on float64 points."""
+    cam, depth, T = redwood["cam"], redwood["depth"][0], redwood["poses"][0]
+    pipe = _pipeline()
+    fast = pipe.fuse(RgbdFrame(0.0, depth, 0.001, cam, None, "rgb", vtf.SE3.from_matrix(T))).points_world
+    v, u = np.divmod(np.flatnonzero((depth >= 100) & (depth <= 2500)), cam.width)
+    z = depth[v, u] / 1000.0
+    p = np.stack([(u - cam.cx) * z / cam.fx, (v - cam.cy) * z / cam.fy, z], 1) @ T[:3, :3].T + T[:3, 3]
+    _, first = np.unique(np.floor(p / 0.01).astype(np.int64), axis=0, return_index=True)
+    ref = p[first]
+    # Float32 puts a point within ~1e-6 m of a voxel face on either side; on this frame that
+    # concerns a few voxels in 60k (measured: 62,618 vs 62,622, 18 representatives differ).
+    assert abs(len(fast) - len(ref)) <= 0.0005 * len(ref)
+    d_fast = cKDTree(ref).query(fast)[0]
+    assert np.count_nonzero(d_fast > 1e-4) <= 0.001 * len(ref)  # the same pixels' points
