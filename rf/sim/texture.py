@@ -2,10 +2,12 @@
 
 Both the splat generator and the simulated camera colour points with `SurfaceTexture.rgb`, so the
 Gaussians and the live points of one spot agree to the bit. The texture is a per-surface pattern
-of a few binary features of (u, v) — checker parity of ⌊u/Pu⌋ + ⌊v/Pv⌋, "on a grid line", "inside
-a horizontal band", and the floor quadrant (signs of x and y) — looked up in a small table of
-colours made once from the config. Per pixel that is a handful of comparisons and one gather,
-which is what keeps a 720p colour image within the camera's frame budget.
+of a few binary features of each coordinate, evaluated at the centre of its 1 mm bin — checker
+parity of ⌊c/P⌋, "on a grid line", the sign of c, and (along v) "inside the pale band" — combined
+by a colour table per (surface, features): parity = parity_u xor parity_v, line = line_u or
+line_v, floor quadrant = the two signs. The features of every bin are tabulated once per distinct
+axis pattern, so per pixel the texture is two quantisations, three small gathers and one colour
+gather — what keeps a 720p colour image within the camera's frame budget.
 
 Floor: checker tiles with a dark grid, each quadrant tinted its own way (position reads from
 colour). Maze walls/obstacles: their own hue, light/dark vertical stripes every `wall_stripe_m`
@@ -16,7 +18,7 @@ differently so box edges read.
 
 from __future__ import annotations
 
-import itertools
+import math
 
 import cv2
 import numpy as np
@@ -24,10 +26,27 @@ import numpy as np
 from rf.sim.geometry import MazeGeometry, SurfaceKind
 
 _OFF = 1e-9  # inverse period of a feature that never changes across the room
+_BIN_M = 0.001  # features are evaluated at the centre of 1 mm bins
 
 # Per-quadrant floor tint (added RGB), quadrant index = (x > 0) + 2 (y > 0).
 _FLOOR_QUADRANT_TINT = np.array([[-0.06, -0.02, 0.08], [0.08, -0.02, -0.04], [-0.04, 0.06, 0.02], [0.08, 0.05, -0.06]])
-_CODES_PER_SURFACE = 32  # parity (16) | line (8) | band (4) | quadrant (1..3)
+# Feature bits of a code: u's parity, line, sign; v's parity, line, sign, band.
+_PU, _LU, _SU, _PV, _LV, _SV, _BAND = (1 << k for k in range(7))
+_CODES_PER_SURFACE = 128
+
+
+def _axis_features(
+    coord_m: np.ndarray, inv_period: float, half_line_m: float, band: tuple[float, float] | None, shift: int
+) -> np.ndarray:
+    """Feature bits (parity, line, sign[, band]) of coordinates, shifted into place; (N,) int32."""
+    scaled = coord_m * inv_period
+    cell = np.floor(scaled)
+    parity = cell.astype(np.int64) & 1
+    line = np.abs(scaled - cell - 0.5) > 0.5 - half_line_m * inv_period
+    bits = parity | (line.astype(np.int64) << 1) | ((coord_m > 0).astype(np.int64) << 2)
+    if band is not None:
+        bits |= ((coord_m >= band[0]) & (coord_m < band[1])).astype(np.int64) << 3
+    return (bits << shift).astype(np.int32)
 
 
 class SurfaceTexture:
@@ -64,68 +83,59 @@ class SurfaceTexture:
                 elif kind is SurfaceKind.ROOM:
                     inv_pu[s], inv_pv[s] = 1 / tex.room_stripe_m, 1.0
                     checker_amp[s], line_amp[s] = 0.1, 0.6 * tex.grid_line_amp
-        self.inv_period_u = inv_pu.astype(np.float32)
-        self.inv_period_v = inv_pv.astype(np.float32)
-        # Surfaces without the band get an unreachable centre.
-        self.band_centre = np.where(np.isfinite(band[:, 0]), band.mean(axis=1), 1e9).astype(np.float32)
-        self.band_half_height_m = np.float32(0.5 * (tex.wall_band_height_m[1] - tex.wall_band_height_m[0]))
-        self.line_half_width_m = np.float32(tex.grid_line_m / 2)
-        self.is_floor = (geometry.kind == SurfaceKind.FLOOR)
-        # The colour of every (surface, parity, line, band, quadrant) combination.
-        if S * _CODES_PER_SURFACE >= 2**15:
-            raise ValueError(f"{S} surfaces are too many for the texture's int16 codes")
-        lut = np.zeros((S, 2, 2, 2, 4, 3))
-        for parity, line, in_band, quad in itertools.product(range(2), range(2), range(2), range(4)):
-            rgb = base * ((1 - checker_amp * parity) * (1 - line_amp * line))[:, None]
-            rgb = rgb + in_band * 0.5 * (1 - rgb)
-            rgb = rgb + self.is_floor[:, None] * _FLOOR_QUADRANT_TINT[quad]
-            lut[:, parity, line, in_band, quad] = rgb
-        self.lut = (np.clip(lut, 0, 1) * 255 + 0.5).astype(np.uint8).reshape(S * _CODES_PER_SURFACE, 3)
+        half_line = tex.grid_line_m / 2
+        self.is_floor = geometry.kind == SurfaceKind.FLOOR
+        # Tabulate the features of every 1 mm bin for each distinct axis pattern.
+        extent = max(geometry.room_half_xy.max(), geometry.room_height_m) + 0.05
+        self._bin_offset = int(math.ceil(extent / _BIN_M))  # bin of coordinate 0
+        n_bins = 2 * self._bin_offset + 1
+        centres = (np.arange(n_bins) - self._bin_offset + 0.5) * _BIN_M  # (n_bins,)
+        tables, row_u, row_v, patterns = [], np.zeros(S, np.int64), np.zeros(S, np.int64), {}
+        for s in range(S):
+            for rows, key in (
+                (row_u, ("u", float(inv_pu[s]), None)),
+                (row_v, ("v", float(inv_pv[s]), tuple(band[s]) if np.isfinite(band[s, 0]) else None)),
+            ):
+                if key not in patterns:
+                    patterns[key] = len(tables)
+                    shift = 0 if key[0] == "u" else 3
+                    tables.append(_axis_features(centres, key[1], half_line, key[2], shift))
+                rows[s] = patterns[key]
+        self.feature_table = np.concatenate(tables)  # (patterns · n_bins,) int32
+        self._row_u = (row_u * n_bins + self._bin_offset).astype(np.int32)  # table index of u = 0, per surface
+        self._row_v = (row_v * n_bins + self._bin_offset).astype(np.int32)
+        self._surface_code = (np.arange(S) * _CODES_PER_SURFACE).astype(np.int32)
+        self._bins_per_m = np.float32(1 / _BIN_M)
+        # The colour of every (surface, features) combination.
+        code = np.arange(_CODES_PER_SURFACE)
+        parity = ((code & _PU) > 0) ^ ((code & _PV) > 0)
+        line = ((code & _LU) > 0) | ((code & _LV) > 0)
+        in_band = (code & _BAND) > 0
+        quad = ((code & _SU) > 0).astype(int) + 2 * ((code & _SV) > 0)
+        rgb = base[:, None, :] * ((1 - checker_amp[:, None] * parity) * (1 - line_amp[:, None] * line))[..., None]
+        rgb = rgb + in_band[None, :, None] * 0.5 * (1 - rgb)  # (S, 128, 3)
+        rgb = rgb + self.is_floor[:, None, None] * _FLOOR_QUADRANT_TINT[quad][None]
+        self.lut = (np.clip(rgb, 0, 1) * 255 + 0.5).astype(np.uint8).reshape(S * _CODES_PER_SURFACE, 3)
         # The same table packed one colour per uint32 (bytes R, G, B, 255): a 4-byte gather is
         # several times faster than a 3-byte row gather; OpenCV then drops the fourth byte.
         rgba = np.concatenate([self.lut, np.full((self.lut.shape[0], 1), 255, np.uint8)], axis=1)
         self.lut_rgba = np.ascontiguousarray(rgba).view(np.uint32).ravel()
 
     def codes(self, surface_id: np.ndarray, u_m: np.ndarray, v_m: np.ndarray) -> np.ndarray:
-        """(N,) surface ids and in-plane (u, v), metres → (N,) int16 row of `lut`."""
+        """(N,) surface ids and in-plane (u, v), metres → (N,) intp row of `lut`."""
         s = np.asarray(surface_id, dtype=np.intp)  # np.take with intp indices is the fastest gather
-        u = np.asarray(u_m, dtype=np.float32)
-        v = np.asarray(v_m, dtype=np.float32)
-        half = np.float32(0.5)
-        hw = self.line_half_width_m
-        # In-place arithmetic throughout: fresh 720p temporaries cost page faults, not arithmetic.
-        bits = []
-        for coord, inv_period in ((u, self.inv_period_u), (v, self.inv_period_v)):
-            f = np.take(inv_period, s)  # (N,) 1/m
-            scaled = coord * f
-            cell = np.floor(scaled)
-            scaled -= cell  # fractional position in the period, [0, 1)
-            scaled -= half
-            np.abs(scaled, out=scaled)
-            f *= -hw
-            f += half
-            bits.append((cell, scaled > f))  # on a grid line: within hw of a period boundary
-        (cell_u, line), (cell_v, line_v) = bits
-        line |= line_v
-        cell_u += cell_v
-        parity = cell_u.astype(np.int16)  # |u|, |v| < 3000 periods, so int16 is exact
-        parity &= np.int16(1)
-        band = v - np.take(self.band_centre, s)
-        np.abs(band, out=band)
-        in_band = band < self.band_half_height_m
-        code = s.astype(np.int16)
-        code <<= np.int16(5)
-        parity <<= np.int16(4)
-        code |= parity
-        for flag, shift in ((line, 3), (in_band, 2), (v > 0, 1), (u > 0, 0)):
-            flag16 = flag.view(np.uint8).astype(np.int16)
-            flag16 <<= np.int16(shift)
-            code |= flag16
-        return code
+        code = np.take(self._surface_code, s)  # (N,) int32
+        for coord, rows in ((u_m, self._row_u), (v_m, self._row_v)):
+            q = np.asarray(coord, dtype=np.float32) * self._bins_per_m
+            np.floor(q, out=q)
+            index = q.astype(np.int32)
+            index += np.take(rows, s)
+            code |= np.take(self.feature_table, index)
+        return code.astype(np.intp)
 
     def rgb(self, surface_id: np.ndarray, u_m: np.ndarray, v_m: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """(N,) int surface ids and (N,) in-plane coordinates (metres) → (N, 3) uint8 RGB (into `out`)."""
-        rgba = np.take(self.lut_rgba, self.codes(surface_id, u_m, v_m).astype(np.intp))  # (N,) uint32
+        rgba = np.take(self.lut_rgba, self.codes(surface_id, u_m, v_m))  # (N,) uint32
         # One long image row: OpenCV is fast along rows (an (N, 1, 4) column is ~50x slower).
         dst = None if out is None else out.reshape(1, -1, 3)
         return cv2.cvtColor(rgba.view(np.uint8).reshape(1, -1, 4), cv2.COLOR_RGBA2RGB, dst=dst).reshape(-1, 3)
