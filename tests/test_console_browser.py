@@ -19,7 +19,7 @@ from rf.config import parse_config
 from server.auth import AuthPolicy
 from server.runtime import Runtime
 from tests.conftest import require
-from tests.test_server_api import Served, free_port
+from server.threaded import ThreadedServer as Served, free_port
 
 pytestmark = pytest.mark.browser
 REPO = pathlib.Path(__file__).resolve().parent.parent

@@ -6,20 +6,17 @@ import asyncio
 import json
 import math
 import pathlib
-import socket
-import threading
 import time
 
 import httpx
 import pytest
-import uvicorn
 import websockets
 
 from rf.config import ConfigError, load_config, parse_config
 from rf.links.base import LinkDown, LinkState, RobotLink, VelocityCommand
-from server.app import create_app
 from server.auth import AuthPolicy
 from server.runtime import Runtime
+from server.threaded import ThreadedServer
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
 SIM_CONFIG = {
@@ -30,34 +27,7 @@ SIM_CONFIG = {
 }
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class Served:
-    """A uvicorn server in a thread around a runtime; `url`, `ws_url`, `runtime`."""
-
-    def __init__(self, runtime: Runtime, auth: AuthPolicy) -> None:
-        self.runtime = runtime
-        port = free_port()
-        self.url = f"http://127.0.0.1:{port}"
-        self.ws_url = f"ws://127.0.0.1:{port}/api/v1/teleop"
-        config = uvicorn.Config(create_app(runtime, auth), host="127.0.0.1", port=port, log_level="warning")
-        self.server = uvicorn.Server(config)
-        self.thread = threading.Thread(target=self.server.run, daemon=True)
-        self.thread.start()
-        deadline = time.monotonic() + 20
-        while not self.server.started:
-            assert time.monotonic() < deadline, "uvicorn did not start"
-            time.sleep(0.05)
-        self.http = httpx.Client(base_url=self.url, timeout=10)
-
-    def close(self) -> None:
-        self.http.close()
-        self.server.should_exit = True
-        self.thread.join(timeout=10)
+Served = ThreadedServer
 
 
 @pytest.fixture(scope="module")

@@ -115,6 +115,7 @@ class TeleopArbiter:
         self._ticks = 0
         self._send_failures = 0
         self.sent: Topic[SentCommand] = Topic("teleop.sent")
+        self.targets: Topic[DriveInput] = Topic("teleop.targets")  # every input taken (listeners: quick)
         self._unsubscribe = link.status_changed.subscribe(self._on_link_status)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -199,6 +200,7 @@ class TeleopArbiter:
 
     def _set_input(self, drive: DriveInput) -> None:
         self._input = dataclasses.replace(drive, taken_s=time.perf_counter())
+        self.targets.publish(self._input)
 
     def set_joystick(
         self,
