@@ -28,7 +28,7 @@ from rf.camera import PinholeCamera
 from rf.fusion import voxel
 from rf.fusion.camera_model import max_ray_norm
 
-_BAND_ROWS = 180  # 180 × 1280 px: ~1 MB per float32 plane, so a band's planes stay in L2
+_BAND_ROWS = 60  # 60 × 1280 px: ~300 KB per float32 plane, so a band's planes stay in L2
 _pools: dict[int, concurrent.futures.ThreadPoolExecutor] = {}
 _pools_lock = threading.Lock()
 
