@@ -20,6 +20,7 @@ Two renderers give the same images:
 from __future__ import annotations
 
 import dataclasses
+import sys
 
 import numpy as np
 import viser.transforms as vtf
@@ -29,7 +30,7 @@ from rf.sim.geometry import CEILING_ID, FACES_PER_BOX, FLOOR_ID, MazeGeometry
 from rf.sim.texture import SurfaceTexture
 
 _NO_HIT = np.iinfo(np.int64).max
-_ID_BITS = 8
+_ID_BITS = 32  # key = float32 depth bits in the high word, surface id in the low word
 _LEVEL_TOLERANCE = 1e-9
 _BLOCK_ROWS = 48
 
@@ -49,7 +50,11 @@ class RenderedView:
 
 
 def _pack(depth_m: np.ndarray, surface_id: np.ndarray) -> np.ndarray:
-    """float32 depth ≥ 0 and surface id → int64 key ordered by depth."""
+    """float32 depth ≥ 0 and surface id → int64 key ordered by depth.
+
+    On a little-endian machine the key's two int32 halves are the id (first) and the depth's
+    bits (second), so both decode as strided views without any arithmetic.
+    """
     bits = np.ascontiguousarray(depth_m, dtype=np.float32).view(np.int32).astype(np.int64)
     return (bits << _ID_BITS) | surface_id
 
@@ -65,8 +70,8 @@ class SimCamera:
         min_depth_m: float = 0.1,
         max_depth_m: float = 2.5,
     ) -> None:
-        if geometry.surface_count >= 1 << _ID_BITS:
-            raise ValueError(f"{geometry.surface_count} surfaces do not fit the renderer's {_ID_BITS}-bit ids")
+        if sys.byteorder != "little":
+            raise RuntimeError("the simulated camera's depth keys assume a little-endian machine")
         if not 0 <= min_depth_m < max_depth_m:
             raise ValueError(f"depth range must satisfy 0 <= min < max, got {min_depth_m}..{max_depth_m}")
         self.geometry = geometry
@@ -150,10 +155,12 @@ class SimCamera:
         surface_out = np.empty((H, W), np.uint8) if with_surface else None
         color_out = np.empty((H, W, 3), np.uint8)
         carry = np.full(W, _NO_HIT, dtype=np.int64)  # running minimum of the rows above the block
+        block = np.empty((_BLOCK_ROWS, W), dtype=np.int64)
         # Row blocks keep every temporary in cache (and off fresh, page-faulting allocations).
         for r0 in range(0, H, _BLOCK_ROWS):
             r1 = min(H, r0 + _BLOCK_ROWS)
-            events = np.full((r1 - r0, W), _NO_HIT, dtype=np.int64)
+            events = block[: r1 - r0]
+            events.fill(_NO_HIT)
             lo, hi = np.searchsorted(ev_row, [r0, r1])
             np.minimum.at(events, (ev_row[lo:hi] - r0, ev_col[lo:hi]), ev_key[lo:hi])
             np.minimum(events[0], carry, out=events[0])
@@ -161,9 +168,9 @@ class SimCamera:
                 np.minimum(events[row - 1], events[row], out=events[row])
             carry = events[-1].copy()
             np.minimum(events, bg_key[r0:r1, None], out=events)
-            surface = events & ((1 << _ID_BITS) - 1)  # (h, W)
-            np.right_shift(events, _ID_BITS, out=events)
-            depth = events.astype(np.int32).view(np.float32)  # (h, W)
+            halves = events.view(np.int32)  # (h, 2W): id, depth bits, id, depth bits, ...
+            surface = halves[:, 0::2].astype(np.intp)  # (h, W); every ray meets a room wall at least
+            depth = np.ascontiguousarray(halves[:, 1::2]).view(np.float32)  # (h, W)
             # Hit points, then the texture's (u, v) on each pixel's surface.
             x = np.float32(o[0]) + depth * df[None, :, 0]
             y = np.float32(o[1]) + depth * df[None, :, 1]
