@@ -1,0 +1,116 @@
+"""Live-cloud latency: camera frame out of the link → point-cloud message handed to viser.
+
+The default config (configs/sim_maze.yaml: the simulator's 640×360 RGB-D camera at 30 Hz, fusion,
+the viser view with the maze splats) running in-process, the robot turning slowly so every frame
+differs. Stamps (perf_counter): a listener subscribed to `link.rgbd` before the runtime's own
+(so it runs first) marks each frame out of the link; the viewer's `cloud_sent` marks the cloud
+handed to viser (`add_point_cloud` returned). Also: the share of that spent in fusion
+(`processing_s`), the frames that never reached viser (latest wins: superseded or throttled), and
+the point/colour payload bytes per frame sent to each client. Median of 3 repetitions.
+Writes bench/results/live_latency.json.
+"""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import sys
+import threading
+import time
+
+import numpy as np
+
+REPO = pathlib.Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+from rf.config import load_config  # noqa: E402
+from server.runtime import Runtime  # noqa: E402
+from server.threaded import free_port  # noqa: E402
+
+SECONDS = 8.0
+WARMUP_S = 2.0
+REPS = 3
+
+
+def one_run() -> dict:
+    config = load_config(REPO / "configs" / "sim_maze.yaml", {"server": {"viser_port": free_port()}})
+    runtime = Runtime(config)
+    out_s: dict[float, float] = {}
+    lock = threading.Lock()
+    sent = []
+    recording = threading.Event()
+
+    def on_frame(frame) -> None:
+        if recording.is_set():
+            with lock:
+                out_s[frame.stamp_s] = time.perf_counter()
+
+    runtime.link.rgbd.subscribe(on_frame)  # before runtime.start: called before fusion.submit
+    runtime.start()
+    runtime.viewer.cloud_sent.subscribe(lambda c: sent.append(c) if recording.is_set() else None)
+    lease = runtime.arbiter.acquire_lease("bench")
+    try:
+        end_s = time.monotonic() + WARMUP_S + SECONDS
+        while time.monotonic() < end_s:
+            if time.monotonic() > end_s - SECONDS:
+                recording.set()
+            runtime.arbiter.set_joystick(lease.lease_id, 0.0, 0.6, deadman=True)  # turn in place
+            time.sleep(0.05)
+        recording.clear()
+    finally:
+        runtime.close()
+    with lock:
+        frames_out = dict(out_s)
+    matched = [(c, frames_out[c.stamp_s]) for c in sent if c.stamp_s in frames_out]
+    latency_ms = np.array([(c.handed_s - t) * 1e3 for c, t in matched])
+    payload = np.array([c.payload_bytes for c, _ in matched])
+    points = np.array([c.n_points for c, _ in matched])
+    stats = runtime.fusion.stats
+    return {
+        "frames_out_of_link": len(frames_out),
+        "clouds_handed_to_viser": len(matched),
+        "camera_fps": len(frames_out) / SECONDS,
+        "viser_fps": len(matched) / SECONDS,
+        "latency_ms": _pct(latency_ms),
+        "fusion_processing_ms_last": stats.last_processing_s * 1e3 if stats.last_processing_s else None,
+        "points_per_frame_mean": float(points.mean()) if points.size else None,
+        "payload_bytes_per_frame_per_client_mean": float(payload.mean()) if payload.size else None,
+        "fusion_superseded": stats.superseded,
+    }
+
+
+def _pct(values: np.ndarray) -> dict:
+    if values.size == 0:
+        return {"n": 0}
+    return {"n": int(values.size), "p50": float(np.percentile(values, 50)), "p99": float(np.percentile(values, 99)),
+            "max": float(values.max())}
+
+
+def main() -> None:
+    runs = [one_run() for _ in range(REPS)]
+    summary = {
+        "latency_p50_ms": float(np.median([r["latency_ms"]["p50"] for r in runs])),
+        "latency_p99_ms": float(np.median([r["latency_ms"]["p99"] for r in runs])),
+        "camera_fps": float(np.median([r["camera_fps"] for r in runs])),
+        "viser_fps": float(np.median([r["viser_fps"] for r in runs])),
+        "points_per_frame": float(np.median([r["points_per_frame_mean"] for r in runs])),
+        "payload_bytes_per_frame_per_client": float(np.median([r["payload_bytes_per_frame_per_client_mean"] for r in runs])),
+    }
+    summary["target_p50_lt_30ms_met"] = summary["latency_p50_ms"] < 30.0
+    summary["share_of_camera_frames_shown"] = summary["viser_fps"] / summary["camera_fps"]
+    results = {
+        "config": "configs/sim_maze.yaml (sim camera 640x360 @ 30 Hz, 200k-Gaussian maze, fusion max_points 60k)",
+        "seconds_per_rep": SECONDS, "reps": REPS,
+        "machine": "2-core shared dev box (noisy: five other engineers' jobs run beside it); the simulator's "
+                   "own rendering competes for the same cores",
+        "median_of_reps": summary, "runs": runs,
+    }
+    for k, v in summary.items():
+        print(f"  {k:36s} {v}")
+    out = REPO / "bench" / "results" / "live_latency.json"
+    out.write_text(json.dumps(results, indent=2))
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()
