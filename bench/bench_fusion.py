@@ -126,6 +126,7 @@ def main() -> None:
         f"{int(np.count_nonzero(frame.depth))} readings",
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores (shared, noisy)",
         "reps": args.reps,
+        "load_average_1min_at_start": os.getloadavg()[0],
     }
 
     def o3d_run():
@@ -206,6 +207,7 @@ def main() -> None:
     results["voxel_step_ms"]["image_path_keys_and_first_1thread"] = ms
     print(f"voxel step {'image path, keys included':28s} {ms:7.2f} ms on the {cam.width}x{cam.height} image")
 
+    results["load_average_1min_at_end"] = os.getloadavg()[0]
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(results, indent=2) + "\n")
     print(f"wrote {RESULTS}")
