@@ -43,7 +43,11 @@ class RenderInputs:
 
 @dataclasses.dataclass
 class Frame:
-    """rgb (H, W, 3) uint8; depth (H, W) float32 metres along the optical axis (`inf` = empty)."""
+    """rgb (H, W, 3) uint8; depth (H, W) float32 metres along the optical axis, `inf` = empty.
+
+    The depth is the nearest of the overlays' z-buffer and the splats' expected depth, the latter
+    only where the splats are at least `OCCLUDING_ALPHA` opaque (the z-test they pass overlays on).
+    """
 
     rgb: np.ndarray
     depth: np.ndarray
