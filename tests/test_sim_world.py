@@ -89,6 +89,18 @@ def test_the_robot_never_ends_inside_geometry(seed, legs):
             assert w.robot.clearance_m() >= 0.0
 
 
+def test_a_long_random_drive_bumps_often_and_never_enters_a_wall():
+    rng = np.random.default_rng(7)
+    w = world(start_pose=Pose2D(x_m=0.5, y_m=-0.7, yaw_rad=0.3))
+    collisions = 0
+    for _ in range(60):  # 60 legs of 0.5 s at up to full speed
+        w.command(float(rng.uniform(-0.1, 0.21)), float(rng.uniform(-1.0, 1.0)))
+        for _ in range(50):
+            collisions += sum(d.topic == "events" and d.message.kind == "collision" for d in w.step(0.01))
+            assert w.robot.clearance_m() >= 0.0
+    assert collisions >= 3  # the property above was exercised against walls, not only open floor
+
+
 def test_odometry_equals_ground_truth_without_errors():
     w = world(route="B")
     seen = []
