@@ -90,21 +90,20 @@ class SurfaceTexture:
         self._bin_offset = int(math.ceil(extent / _BIN_M))  # bin of coordinate 0
         n_bins = 2 * self._bin_offset + 1
         centres = (np.arange(n_bins) - self._bin_offset + 0.5) * _BIN_M  # (n_bins,)
-        tables, row_u, row_v, patterns = [], np.zeros(S, np.int64), np.zeros(S, np.int64), {}
+        patterns: dict = {}
+        table_u = np.empty((S, n_bins), np.int16)  # per surface: its code base | u features of each bin
+        table_v = np.empty((S, n_bins), np.int16)  # per surface: v features of each bin
         for s in range(S):
-            for rows, key in (
-                (row_u, ("u", float(inv_pu[s]), None)),
-                (row_v, ("v", float(inv_pv[s]), tuple(band[s]) if np.isfinite(band[s, 0]) else None)),
-            ):
+            key_u = ("u", float(inv_pu[s]), None)
+            key_v = ("v", float(inv_pv[s]), tuple(band[s]) if np.isfinite(band[s, 0]) else None)
+            for key, shift in ((key_u, 0), (key_v, 3)):
                 if key not in patterns:
-                    patterns[key] = len(tables)
-                    shift = 0 if key[0] == "u" else 3
-                    tables.append(_axis_features(centres, key[1], half_line, key[2], shift))
-                rows[s] = patterns[key]
-        self.feature_table = np.concatenate(tables)  # (patterns · n_bins,) int32
-        self._row_u = (row_u * n_bins + self._bin_offset).astype(np.int32)  # table index of u = 0, per surface
-        self._row_v = (row_v * n_bins + self._bin_offset).astype(np.int32)
-        self._surface_code = (np.arange(S) * _CODES_PER_SURFACE).astype(np.int32)
+                    patterns[key] = _axis_features(centres, key[1], half_line, key[2], shift)
+            table_u[s] = patterns[key_u] | (s * _CODES_PER_SURFACE)
+            table_v[s] = patterns[key_v]
+        self._table_u = table_u.ravel()
+        self._table_v = table_v.ravel()
+        self._n_bins = n_bins
         self._bins_per_m = np.float32(1 / _BIN_M)
         # The colour of every (surface, features) combination.
         code = np.arange(_CODES_PER_SURFACE)
@@ -123,14 +122,16 @@ class SurfaceTexture:
 
     def codes(self, surface_id: np.ndarray, u_m: np.ndarray, v_m: np.ndarray) -> np.ndarray:
         """(N,) surface ids and in-plane (u, v), metres → (N,) intp row of `lut`."""
-        s = np.asarray(surface_id, dtype=np.intp)  # np.take with intp indices is the fastest gather
-        code = np.take(self._surface_code, s)  # (N,) int32
-        for coord, rows in ((u_m, self._row_u), (v_m, self._row_v)):
+        row = np.asarray(surface_id, dtype=np.int32) * np.int32(self._n_bins)
+        row += np.int32(self._bin_offset)  # (N,) table index of coordinate 0 on each pixel's surface
+        code = None
+        for coord, table in ((u_m, self._table_u), (v_m, self._table_v)):
             q = np.asarray(coord, dtype=np.float32) * self._bins_per_m
             np.floor(q, out=q)
             index = q.astype(np.int32)
-            index += np.take(rows, s)
-            code |= np.take(self.feature_table, index)
+            index += row
+            features = np.take(table, index)  # (N,) int16
+            code = features if code is None else code | features
         return code.astype(np.intp)
 
     def rgb(self, surface_id: np.ndarray, u_m: np.ndarray, v_m: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
