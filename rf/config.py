@@ -122,6 +122,10 @@ class ViewerConfig(_Section):
         "covariances would round to zero) and the node scaled back down by it",
     )
     trail_length: int = Field(600, ge=0, le=10_000, description="poses kept in the driven-path trail")
+    initial_eye_m: tuple[float, float, float] = Field(
+        (-1.7, -1.7, 1.3), description="where a new view's free camera starts (world; inside the scanned room)"
+    )
+    initial_target_m: tuple[float, float, float] = (0.2, 0.2, 0.0)
 
 
 LinkConfig = Annotated[

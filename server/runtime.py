@@ -14,6 +14,7 @@ import logging
 import threading
 import time
 
+import numpy as np
 import viser.transforms as vtf
 
 from rf.config import AppConfig
@@ -61,6 +62,15 @@ class Runtime:
         self.T_base_camera = config.robot.camera_mount.T_base_camera()
         self.T_world_odom = config.robot.start_pose.T_world_odom()
         self.link = link if link is not None else make_link(config, self.T_base_camera)
+        link_T_world_odom = getattr(self.link, "T_world_odom", None)  # the simulator knows its start
+        if link_T_world_odom is not None and not np.allclose(
+            link_T_world_odom.as_matrix(), self.T_world_odom.as_matrix(), atol=1e-3
+        ):
+            log.warning(
+                "robot.start_pose %s differs from the simulator's start %s: live points and the twin "
+                "will be offset; set robot.start_pose to the route's start",
+                self.T_world_odom.translation().round(3).tolist(), link_T_world_odom.translation().round(3).tolist(),
+            )
         self.poses = PoseBuffer(config.fusion.pose_buffer_s, config.fusion.pose_max_gap_s)
         self.fusion = FusionPipeline(config.fusion, self.T_base_camera, self.T_world_odom, self.poses)
         self.arbiter = TeleopArbiter(self.link, config.teleop)

@@ -115,6 +115,27 @@ def test_watchdog_zero_within_one_tick_of_silence(served) -> None:
     assert late[0].reason == "stale"
 
 
+def test_dropped_connection_stops_and_releases(served) -> None:
+    arbiter = served.runtime.arbiter
+
+    async def drive_then_vanish() -> None:
+        ws = await websockets.connect(served.ws_url)
+        await ws.send(json.dumps({"type": "acquire", "holder": "flaky"}))
+        for seq in range(15):
+            await ws.send(json.dumps({"type": "joy", "seq": seq, "client_time_ms": 0.0, "linear": 1.0,
+                                      "angular": 0.0, "deadman": True}))
+            await asyncio.sleep(1 / 30)
+        ws.transport.abort()  # no close handshake: the network went away
+
+    served.http.post("/api/v1/estop/reset")
+    asyncio.run(drive_then_vanish())
+    wait_until = time.monotonic() + 2.0
+    while arbiter.lease_holder is not None and time.monotonic() < wait_until:
+        time.sleep(0.01)
+    assert arbiter.lease_holder is None
+    assert arbiter.state().command.is_zero
+
+
 def test_second_client_cannot_drive_while_lease_held(served, lease) -> None:
     r = served.http.post("/api/v1/lease/acquire", json={"holder": "intruder"})
     assert r.status_code == 409 and "pytest" in r.json()["detail"]

@@ -94,6 +94,11 @@ class _Session:
             await self.send(reply)
         elif isinstance(message, AcquireMessage):
             refusal = self._drive_allowed()
+            if refusal is None and arbiter.holds_lease(self.lease_id):  # a repeated ask: already ours
+                arbiter.touch_lease(self.lease_id)
+                await self.send({"type": "lease", "holder": message.holder, "ok": True,
+                                 "timeout_s": arbiter.config.lease_timeout_s})
+                return
             if refusal is None:
                 try:
                     lease = arbiter.acquire_lease(message.holder)

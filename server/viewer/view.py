@@ -95,6 +95,8 @@ class Viewer:
         server = viser.ViserServer(host=self._host, port=self._port, label="Reality Fusion", verbose=False)
         self.server = server
         server.scene.set_up_direction("+z")
+        server.initial_camera.position = self.config.initial_eye_m
+        server.initial_camera.look_at = self.config.initial_target_m
         server.gui.configure_theme(
             dark_mode=True, control_layout="floating", show_share_button=False, show_logo=False,
             brand_color=(230, 120, 30),
