@@ -16,6 +16,7 @@ import yaml
 
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[2]
 DEFAULT_MAZE_PATH = REPO_ROOT / "configs" / "maze.yaml"
+MAX_BOXES = 40  # (2 + 5 (boxes + 4 room walls)) surfaces x 128 texture codes must fit an int16
 
 
 class SimConfigError(ValueError):
@@ -151,6 +152,8 @@ class MazeConfig(_Model):
                 raise ValueError(f"box {box.name!r} reaches outside the {2 * hx} x {2 * hy} m room")
             if box.height_m > self.room.height_m:
                 raise ValueError(f"box {box.name!r} is taller than the room ({self.room.height_m} m)")
+        if len(self.boxes) > MAX_BOXES:
+            raise ValueError(f"{len(self.boxes)} boxes: at most {MAX_BOXES} (the texture's int16 codes)")
         names = [b.name for b in self.boxes]
         if len(set(names)) != len(names):
             raise ValueError("box names must be unique")

@@ -56,6 +56,8 @@ class SurfaceTexture:
         tex = geometry.maze.texture
         shade = tex.face_shade
         S = geometry.surface_count
+        if S * _CODES_PER_SURFACE > np.iinfo(np.int16).max:
+            raise ValueError(f"{S} surfaces are too many for the texture's int16 codes")
         inv_pu = np.full(S, _OFF)  # 1/m, checker and grid-line frequency along u
         inv_pv = np.full(S, _OFF)
         band = np.full((S, 2), np.nan)  # v range of the pale band
