@@ -149,8 +149,11 @@ class SimCamera:
             t_ceil = np.where(y_c < 0, (cam_h - g.room_height_m) / y_c, np.inf)
         t_bg = np.minimum(t_floor, t_ceil).astype(np.float32)
         bg_key = np.where(np.isfinite(t_bg), _pack(t_bg, np.where(y_c > 0, FLOOR_ID, CEILING_ID)), _NO_HIT)
-        df = d.astype(np.float32)
-        y_c32 = y_c.astype(np.float32)
+        scale, offset = float(self.texture.bins_per_m), float(self.texture.bin_offset)
+        bx0, by0, bz0 = (np.float32(c * scale + offset) for c in (o[0], o[1], cam_h))
+        bdx = (d[None, :, 0] * scale).astype(np.float32)  # (1, W) bins per metre of depth
+        bdy = (d[None, :, 1] * scale).astype(np.float32)
+        byc = (y_c * scale).astype(np.float32)
         depth_out = np.empty((H, W), np.float32)
         surface_out = np.empty((H, W), np.uint8) if with_surface else None
         color_out = np.empty((H, W, 3), np.uint8)
@@ -171,13 +174,14 @@ class SimCamera:
             halves = events.view(np.int32)  # (h, 2W): id, depth bits, id, depth bits, ...
             surface = halves[:, 0::2].astype(np.intp)  # (h, W); every ray meets a room wall at least
             depth = np.ascontiguousarray(halves[:, 1::2]).view(np.float32)  # (h, W)
-            # Hit points, then the texture's (u, v) on each pixel's surface.
-            x = np.float32(o[0]) + depth * df[None, :, 0]
-            y = np.float32(o[1]) + depth * df[None, :, 1]
-            z = np.float32(cam_h) - depth * y_c32[r0:r1, None]
+            # Hit points straight in the texture's bin coordinates, then (u, v) on each pixel's surface.
+            x = bx0 + depth * bdx
+            y = by0 + depth * bdy
+            z = bz0 - depth * byc[r0:r1, None]
             u = np.where(np.take(self._u_is_x, surface), x, y)
             v = np.where(surface < 2, y, z)  # floor/ceiling: (x, y); walls: (along, z); no top is in view
-            self.texture.rgb(surface.ravel(), u.ravel(), v.ravel(), out=color_out[r0:r1].reshape(-1, 3))
+            codes = self.texture.codes_from_bins(surface.ravel(), u.ravel(), v.ravel())
+            self.texture.rgb_from_codes(codes, out=color_out[r0:r1].reshape(-1, 3))
             in_range = depth >= self.min_depth_m
             in_range &= depth <= self.max_depth_m
             np.multiply(depth, in_range, out=depth_out[r0:r1])

@@ -122,23 +122,40 @@ class SurfaceTexture:
         rgba = np.concatenate([self.lut, np.full((self.lut.shape[0], 1), 255, np.uint8)], axis=1)
         self.lut_rgba = np.ascontiguousarray(rgba).view(np.uint32).ravel()
 
-    def codes(self, surface_id: np.ndarray, u_m: np.ndarray, v_m: np.ndarray) -> np.ndarray:
-        """(N,) surface ids and in-plane (u, v), metres → (N,) intp row of `lut`."""
-        row = np.asarray(surface_id, dtype=np.int32) * np.int32(self._n_bins)
-        row += np.int32(self._bin_offset)  # (N,) table index of coordinate 0 on each pixel's surface
+    @property
+    def bins_per_m(self) -> np.float32:
+        return self._bins_per_m
+
+    @property
+    def bin_offset(self) -> int:
+        """Bin coordinate of 0 m: `bin = coord · bins_per_m + bin_offset` is ≥ 0 all over the room."""
+        return self._bin_offset
+
+    def codes_from_bins(self, surface_id: np.ndarray, bin_u: np.ndarray, bin_v: np.ndarray) -> np.ndarray:
+        """(N,) surface ids and bin coordinates (see `bin_offset`) → (N,) intp row of `lut`."""
+        row = np.asarray(surface_id, dtype=np.int32) * np.int32(self._n_bins)  # (N,) the surface's table row
         code = None
-        for coord, table in ((u_m, self._table_u), (v_m, self._table_v)):
-            q = np.asarray(coord, dtype=np.float32) * self._bins_per_m
-            np.floor(q, out=q)
-            index = q.astype(np.int32)
+        for bins, table in ((bin_u, self._table_u), (bin_v, self._table_v)):
+            index = np.asarray(bins).astype(np.int32)  # truncation is floor: bins are ≥ 0
             index += row
-            features = np.take(table, index)  # (N,) int16
+            features = np.take(table, index, mode="clip")  # (N,) int16
             code = features if code is None else code | features
         return code.astype(np.intp)
 
-    def rgb(self, surface_id: np.ndarray, u_m: np.ndarray, v_m: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-        """(N,) int surface ids and (N,) in-plane coordinates (metres) → (N, 3) uint8 RGB (into `out`)."""
-        rgba = np.take(self.lut_rgba, self.codes(surface_id, u_m, v_m))  # (N,) uint32
+    def codes(self, surface_id: np.ndarray, u_m: np.ndarray, v_m: np.ndarray) -> np.ndarray:
+        """(N,) surface ids and in-plane (u, v), metres → (N,) intp row of `lut`."""
+        scale, offset = self._bins_per_m, np.float32(self._bin_offset)
+        u = np.asarray(u_m, dtype=np.float32) * scale + offset
+        v = np.asarray(v_m, dtype=np.float32) * scale + offset
+        return self.codes_from_bins(surface_id, u, v)
+
+    def rgb_from_codes(self, codes: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """(N,) codes → (N, 3) uint8 RGB (into `out`)."""
+        rgba = np.take(self.lut_rgba, codes)  # (N,) uint32
         # One long image row: OpenCV is fast along rows (an (N, 1, 4) column is ~50x slower).
         dst = None if out is None else out.reshape(1, -1, 3)
         return cv2.cvtColor(rgba.view(np.uint8).reshape(1, -1, 4), cv2.COLOR_RGBA2RGB, dst=dst).reshape(-1, 3)
+
+    def rgb(self, surface_id: np.ndarray, u_m: np.ndarray, v_m: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """(N,) int surface ids and (N,) in-plane coordinates (metres) → (N, 3) uint8 RGB (into `out`)."""
+        return self.rgb_from_codes(self.codes(surface_id, u_m, v_m), out)
