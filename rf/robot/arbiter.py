@@ -105,6 +105,9 @@ class TeleopArbiter:
         self.config = config
         self._clock = clock
         self._lock = threading.RLock()
+        # Held across compute-and-send of a tick and around every immediate zero, so a tick that
+        # computed "drive" just before a stop cannot reach the link after the stop's zero.
+        self._send_lock = threading.Lock()
         self._leases = LeaseManager(config.lease_timeout_s)
         self._input: DriveInput | None = None
         self._output = VelocityCommand.zero()
@@ -164,7 +167,10 @@ class TeleopArbiter:
             released = self._leases.release(lease_id, self._clock())
             if released:
                 self._input = None
-            return released
+                self._output = VelocityCommand.zero()
+        if released:  # zero now, not at the next tick
+            self._send_zero("released")
+        return released
 
     def touch_lease(self, lease_id: str) -> None:
         """Keep the lease alive without driving (a holder that only watches for a moment)."""
@@ -256,7 +262,7 @@ class TeleopArbiter:
         with self._lock:
             self._input = None
             self._output = VelocityCommand.zero()
-        self._send(VelocityCommand.zero(), "stop", None)
+        self._send_zero("stop")
 
     def estop(self, reason: str = "operator") -> None:
         """Latch the e-stop: zero until `reset_estop`."""
@@ -266,7 +272,7 @@ class TeleopArbiter:
             self._input = None
             self._output = VelocityCommand.zero()
         log.warning("e-stop latched: %s", reason)
-        self._send(VelocityCommand.zero(), "estop", None)
+        self._send_zero("estop")
 
     def reset_estop(self) -> None:
         """Unlatch; the robot stays still until a fresh input arrives."""
@@ -320,8 +326,16 @@ class TeleopArbiter:
             drive,
         )
 
+    def _send_zero(self, reason: str) -> None:
+        with self._send_lock:
+            self._send(VelocityCommand.zero(), reason, None)
+
     def tick(self) -> VelocityCommand:
         """Compute and send one output; returns what was sent."""
+        with self._send_lock:
+            return self._tick()
+
+    def _tick(self) -> VelocityCommand:
         try:
             with self._lock:
                 target, reason, source = self._target(self._clock())
