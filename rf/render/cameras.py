@@ -27,14 +27,16 @@ class FollowCameraConfig(pydantic.BaseModel):
     The eye sits `back_m` behind and `up_m` above `base_footprint` along the robot's heading and
     looks at a point `look_ahead_m` in front of the base at height `look_at_height_m`, so the
     view pitches down toward the floor ahead. Only the heading (yaw) of the base is used, so the
-    horizon stays level when odometry reports roll or pitch.
+    horizon stays level when odometry reports roll or pitch. The defaults put the eye "right
+    behind" the twin as in the paper's egocentric mode: at the study maze's start poses, 0.35 m
+    from the room wall, a camera much further back would sit inside the wall.
     """
 
     model_config = pydantic.ConfigDict(extra="forbid")
 
-    back_m: float = pydantic.Field(0.6, ge=0.0, le=20.0)
-    up_m: float = pydantic.Field(0.4, ge=0.0, le=20.0)
-    look_ahead_m: float = pydantic.Field(0.8, gt=0.0, le=50.0)
+    back_m: float = pydantic.Field(0.3, ge=0.0, le=20.0)
+    up_m: float = pydantic.Field(0.35, ge=0.0, le=20.0)
+    look_ahead_m: float = pydantic.Field(1.0, gt=0.0, le=50.0)
     look_at_height_m: float = pydantic.Field(0.1, ge=-5.0, le=20.0)
     vertical_fov_deg: float = pydantic.Field(60.0, gt=1.0, lt=179.0)
 
