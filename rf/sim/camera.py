@@ -120,15 +120,19 @@ class SimCamera:
         d = R[:2, 0][None, :] * self._x_c[:, None] + R[:2, 2][None, :]  # (W, 2) horizontal ray per column
         d = np.where(np.abs(d) < 1e-12, 1e-12, d)
         inv = 1.0 / d  # (W, 2)
-        t_lo = (g.box_min_xy[None] - o[None, None, :2]) * inv[:, None, :]  # (W, B, 2)
-        t_hi = (g.box_max_xy[None] - o[None, None, :2]) * inv[:, None, :]
-        t_near = np.minimum(t_lo, t_hi)
-        t_far = np.maximum(t_lo, t_hi)
-        t_in = t_near.max(axis=2)  # (W, B)
-        t_out = t_far.min(axis=2)
+        # 2D slab test per (column, box), one (W, B) array per axis: reductions over a length-2
+        # axis are far slower in numpy than the elementwise maximum of two arrays.
+        near, far = [], []
+        for k in range(2):
+            t_lo = (g.box_min_xy[None, :, k] - o[k]) * inv[:, k, None]  # (W, B)
+            t_hi = (g.box_max_xy[None, :, k] - o[k]) * inv[:, k, None]
+            near.append(np.minimum(t_lo, t_hi))
+            far.append(np.maximum(t_lo, t_hi))
+        t_in = np.maximum(near[0], near[1])  # (W, B)
+        t_out = np.minimum(far[0], far[1])
         hit = (t_in < t_out) & (t_in > 0)
         # Entry face: the slab entered last; entering along +axis means through the min face.
-        enter_y = t_near[..., 1] > t_near[..., 0]  # (W, B)
+        enter_y = near[1] > near[0]  # (W, B)
         positive = np.where(enter_y, d[:, None, 1] > 0, d[:, None, 0] > 0)
         face = np.where(enter_y, 2, 0) + np.where(positive, 0, 1)
         sid = 2 + FACES_PER_BOX * np.arange(g.box_min_xy.shape[0])[None, :] + face  # (W, B)
