@@ -52,6 +52,8 @@ function connect() {
   ws.onopen = () => { if (rf.wantLease) send({ type: "acquire", holder: "console" }); };
   ws.onmessage = (ev) => onMessage(JSON.parse(ev.data));
   ws.onclose = () => {
+    // The server has already stopped the robot; a held key must be pressed again after reconnecting.
+    stopAll("connection lost");
     rf.leaseMine = false; rf.ws = null; rf.state = null;
     setLink("offline", "console offline");
     setTimeout(connect, 1000);
