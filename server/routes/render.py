@@ -40,11 +40,23 @@ def _need(name: str, value: float | None) -> float:
 
 
 def make_render_router(get_render_inputs: Callable[[], RenderInputs]) -> APIRouter:
-    """The render route; `get_render_inputs` returns the latest scene/cloud/pose (cheap, no copy)."""
+    """The render route; `get_render_inputs` returns the latest scene/cloud/pose (no copies)."""
     router = APIRouter(tags=["render"])
     lock = threading.Lock()
 
-    def render_locked(inputs: RenderInputs, camera: RenderCamera, fmt: str, quality: int) -> bytes:
+    def render_sync(view: str, pose: tuple[float, ...], width: int, height: int, fov_deg: float | None, fmt: str, quality: int) -> bytes:
+        # In the thread pool: the first call may build the server's Renderer (tensors, covariances).
+        inputs = get_render_inputs()
+        fov = fov_deg if fov_deg is not None else inputs.follow.vertical_fov_deg
+        intrinsics = RenderCamera.intrinsics_from_fov(width, height, fov)
+        if view == "follow":
+            if inputs.T_world_base is None:
+                raise HTTPException(409, "the follow view needs a robot pose and none has arrived yet")
+            camera = RenderCamera.follow(inputs.T_world_base, intrinsics, inputs.follow)
+        elif view == "pose":
+            camera = RenderCamera.from_xyz_wxyz(pose[:3], pose[3:], intrinsics)
+        else:
+            camera = RenderCamera.look_at(pose[:3], pose[3:], intrinsics)
         with lock:
             return encode(render_view(inputs, camera), fmt, quality)  # type: ignore[arg-type]
 
@@ -70,26 +82,19 @@ def make_render_router(get_render_inputs: Callable[[], RenderInputs]) -> APIRout
         target_y: float | None = None,
         target_z: float | None = None,
     ) -> Response:
-        inputs = get_render_inputs()
-        fov = fov_deg if fov_deg is not None else inputs.follow.vertical_fov_deg
-        if not math.isfinite(fov):
-            raise HTTPException(422, f"fov_deg must be finite, got {fov}")
+        if fov_deg is not None and not math.isfinite(fov_deg):
+            raise HTTPException(422, f"fov_deg must be finite, got {fov_deg}")
+        if view == "pose":
+            names = ("x", "y", "z", "qw", "qx", "qy", "qz")
+            pose = tuple(_need(n, v) for n, v in zip(names, (x, y, z, qw, qx, qy, qz)))
+        elif view == "look_at":
+            names = ("eye_x", "eye_y", "eye_z", "target_x", "target_y", "target_z")
+            pose = tuple(_need(n, v) for n, v in zip(names, (eye_x, eye_y, eye_z, target_x, target_y, target_z)))
+        else:
+            pose = ()
+        started = time.perf_counter()
         try:
-            intrinsics = RenderCamera.intrinsics_from_fov(width, height, fov)
-            if view == "follow":
-                if inputs.T_world_base is None:
-                    raise HTTPException(409, "the follow view needs a robot pose and none has arrived yet")
-                camera = RenderCamera.follow(inputs.T_world_base, intrinsics, inputs.follow)
-            elif view == "pose":
-                xyz = [_need(n, v) for n, v in (("x", x), ("y", y), ("z", z))]
-                wxyz = [_need(n, v) for n, v in (("qw", qw), ("qx", qx), ("qy", qy), ("qz", qz))]
-                camera = RenderCamera.from_xyz_wxyz(xyz, wxyz, intrinsics)
-            else:
-                eye = [_need(n, v) for n, v in (("eye_x", eye_x), ("eye_y", eye_y), ("eye_z", eye_z))]
-                target = [_need(n, v) for n, v in (("target_x", target_x), ("target_y", target_y), ("target_z", target_z))]
-                camera = RenderCamera.look_at(eye, target, intrinsics)
-            started = time.perf_counter()
-            body = await run_in_threadpool(render_locked, inputs, camera, format, quality)
+            body = await run_in_threadpool(render_sync, view, pose, width, height, fov_deg, format, quality)
         except RenderError as exc:
             raise HTTPException(422, str(exc)) from None
         elapsed_ms = (time.perf_counter() - started) * 1000.0
