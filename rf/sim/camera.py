@@ -30,7 +30,8 @@ from rf.sim.geometry import CEILING_ID, FACES_PER_BOX, FLOOR_ID, MazeGeometry
 from rf.sim.texture import SurfaceTexture
 
 _NO_HIT = np.iinfo(np.int64).max
-_ID_BITS = 32  # key = float32 depth bits in the high word, surface id in the low word
+_ID_BITS = 32  # key = float32 depth bits in the high word, surface id (and a flag) in the low word
+_U_ALONG_Y = 1 << 16  # flag in the id word: the surface's texture u is world y
 _LEVEL_TOLERANCE = 1e-9
 _BLOCK_ROWS = 48
 
@@ -84,7 +85,6 @@ class SimCamera:
         self._cols = np.arange(camera.width)
         maze_heights = geometry.box_height_m[[b.kind != "room" for b in geometry.maze.all_boxes()]]
         self._lowest_box_top_m = float(maze_heights.min()) if maze_heights.size else geometry.room_height_m
-        self._u_is_x = geometry.u_axis == 0  # (S,) u is world x (else y)
         boxes = geometry.maze.all_boxes()
         self._maze_box_count = sum(b.kind != "room" for b in boxes)
         nb = self._maze_box_count  # then the room walls: east, west, north, south
@@ -143,7 +143,10 @@ class SimCamera:
         hit &= start_row < H
         start_row = np.clip(start_row, 0, H).astype(np.int64)
         cols = np.broadcast_to(self._cols[:, None], hit.shape)
-        ev_row, ev_col, ev_key = start_row[hit], cols[hit], _pack(t_in[hit], sid[hit])
+        # The id word also flags faces whose texture u runs along world y (the x faces), so the
+        # per-pixel loop reads it with one comparison instead of a table gather.
+        id_word = sid | (np.where(face < 2, _U_ALONG_Y, 0))
+        ev_row, ev_col, ev_key = start_row[hit], cols[hit], _pack(t_in[hit], id_word[hit])
         order = np.argsort(ev_row, kind="stable")
         ev_row, ev_col, ev_key = ev_row[order], ev_col[order], ev_key[order]
         # Floor below the horizon, ceiling above: the same depth all along a row.
@@ -176,13 +179,15 @@ class SimCamera:
             carry = events[-1].copy()
             np.minimum(events, bg_key[r0:r1, None], out=events)
             halves = events.view(np.int32)  # (h, 2W): id, depth bits, id, depth bits, ...
-            surface = halves[:, 0::2].astype(np.intp)  # (h, W); every ray meets a room wall at least
+            id_word = np.ascontiguousarray(halves[:, 0::2])  # (h, W) int32; every ray meets a room wall
+            u_along_y = id_word >= _U_ALONG_Y
+            surface = id_word & np.int32(_U_ALONG_Y - 1)
             depth = np.ascontiguousarray(halves[:, 1::2]).view(np.float32)  # (h, W)
             # Hit points straight in the texture's bin coordinates, then (u, v) on each pixel's surface.
             x = bx0 + depth * bdx
             y = by0 + depth * bdy
             z = bz0 - depth * byc[r0:r1, None]
-            u = np.where(np.take(self._u_is_x, surface), x, y)
+            u = np.where(u_along_y, y, x)
             v = np.where(surface < 2, y, z)  # floor/ceiling: (x, y); walls: (along, z); no top is in view
             codes = self.texture.codes_from_bins(surface.ravel(), u.ravel(), v.ravel())
             self.texture.rgb_from_codes(codes, out=color_out[r0:r1].reshape(-1, 3))
