@@ -176,3 +176,10 @@ def test_non_finite_gaussians_are_dropped_not_smeared(bad: float) -> None:
     scene.means[1, 0] = bad
     out = Renderer(scene, "cpu").render(_camera(cx=31.5, cy=23.5))
     assert np.all(np.isfinite(out.rgb)) and out.stats.visible == 1
+
+
+def test_empty_scene_is_the_background() -> None:
+    empty = random_scene(10, sh_degree=3).subset(np.zeros(10, bool))
+    out = Renderer(empty, "cpu").render(_camera(33, 17), (0.5, 0.25, 1.0))
+    np.testing.assert_array_equal(out.rgb, np.broadcast_to([0.5, 0.25, 1.0], (17, 33, 3)))
+    assert np.all(np.isinf(out.depth)) and out.stats.visible == 0
