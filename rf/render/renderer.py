@@ -61,7 +61,12 @@ class Renderer:
         device: torch.device | str | None = None,
         settings: RenderSettings = RenderSettings(),
     ) -> None:
-        self.device = torch.device(device) if device is not None else default_device()
+        try:
+            self.device = torch.device(device) if device is not None else default_device()
+        except RuntimeError as exc:
+            raise RenderError(f"unknown torch device {device!r}: {exc}") from None
+        if self.device.type == "cuda" and not torch.cuda.is_available():
+            raise RenderError(f"device {device!r} asked for, but torch sees no CUDA GPU")
         self.settings = settings
         self.count = scene.count
         self.sh_degree = scene.sh_degree
