@@ -365,3 +365,13 @@ def test_default_config_loads() -> None:
     config = load_config(REPO / "configs" / "sim_maze.yaml")
     assert config.link.type == "sim" and config.server.loopback and config.server.port == 8000
     assert config.teleop.max_linear_mps == 0.05 and config.teleop.max_angular_rps == 0.5
+
+
+def test_console_page_and_viewer_client_are_served(served) -> None:
+    page = served.http.get("/")
+    assert page.status_code == 200 and "E-STOP" in page.text and "/static/console.js" in page.text
+    assert served.http.get("/static/console.js").status_code == 200
+    assert served.http.get("/static/console.css").status_code == 200
+    assert "<html" in served.http.get("/viewer/").text.lower()
+    cfg = served.http.get("/api/v1/config/console").json()
+    assert cfg["token_required"] is False and cfg["max_linear_mps"] == 0.05
