@@ -182,7 +182,8 @@ class SimCamera:
             id_word = np.ascontiguousarray(halves[:, 0::2])  # (h, W) int32; every ray meets a room wall
             u_along_y = id_word >= _U_ALONG_Y
             surface = id_word & np.int32(_U_ALONG_Y - 1)
-            depth = np.ascontiguousarray(halves[:, 1::2]).view(np.float32)  # (h, W)
+            depth = depth_out[r0:r1]  # decoded into the output, zeroed out of range at the end
+            np.copyto(depth.view(np.int32), halves[:, 1::2])
             # Hit points straight in the texture's bin coordinates, then (u, v) on each pixel's surface.
             x = bx0 + depth * bdx
             y = by0 + depth * bdy
@@ -193,7 +194,7 @@ class SimCamera:
             self.texture.rgb_from_codes(codes, out=color_out[r0:r1].reshape(-1, 3))
             in_range = depth >= self.min_depth_m
             in_range &= depth <= self.max_depth_m
-            np.multiply(depth, in_range, out=depth_out[r0:r1])
+            np.multiply(depth, in_range, out=depth)
             if surface_out is not None:
                 surface_out[r0:r1] = surface
         return RenderedView(depth_m=depth_out, color=color_out, surface_id=surface_out)
