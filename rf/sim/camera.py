@@ -166,6 +166,7 @@ class SimCamera:
         color_out = np.empty((H, W, 3), np.uint8)
         carry = np.full(W, _NO_HIT, dtype=np.int64)  # running minimum of the rows above the block
         block = np.empty((_BLOCK_ROWS, W), dtype=np.int64)
+        id_block = np.empty((_BLOCK_ROWS, W), dtype=np.int32)
         # Row blocks keep every temporary in cache (and off fresh, page-faulting allocations).
         for r0 in range(0, H, _BLOCK_ROWS):
             r1 = min(H, r0 + _BLOCK_ROWS)
@@ -179,7 +180,8 @@ class SimCamera:
             carry = events[-1].copy()
             np.minimum(events, bg_key[r0:r1, None], out=events)
             halves = events.view(np.int32)  # (h, 2W): id, depth bits, id, depth bits, ...
-            id_word = np.ascontiguousarray(halves[:, 0::2])  # (h, W) int32; every ray meets a room wall
+            id_word = id_block[: r1 - r0]  # (h, W) int32; every ray meets a room wall at least
+            np.copyto(id_word, halves[:, 0::2])
             u_along_y = id_word >= _U_ALONG_Y
             surface = id_word & np.int32(_U_ALONG_Y - 1)
             depth = depth_out[r0:r1]  # decoded into the output, zeroed out of range at the end
