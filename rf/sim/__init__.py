@@ -18,8 +18,8 @@ Modules, one concept each:
   driver      a scripted go-to-goal driver for the study routes
   cli         `rf sim export-scene | run | snapshot`
 
-Camera speed (bench/bench_sim.py, 2-core shared dev machine): 26–35 ms of one core per 1280x720
-frame (the 15 ms target is not met), 6–9 ms per 640x360 frame; when a frame takes longer than the period the camera runs at the
+Camera speed (bench/bench_sim.py, 2-core shared dev machine): 14–19 ms of one core per 1280x720
+frame depending on the machine's load (target 15 ms), 3–4 ms per 640x360 frame; when a frame takes longer than the period the camera runs at the
 rate it can, every frame stamped at its capture time. A pitched or rolled camera, or one above the
-maze walls, uses the general renderer: exact too, about 5x slower.
+maze walls, uses the general renderer: exact too, about 7x slower.
 """

@@ -33,9 +33,8 @@ class SimCameraConfig(_Model):
     """The ZED Mini–like RGB-D camera. Depth is float32 metres (0 = no reading), colour RGB uint8.
 
     On one core of the shared 2-core dev machine (bench/bench_sim.py, results/sim.json) a
-    1280 x 720 frame costs about 26–35 ms (30 Hz takes about two thirds of a core, and the camera
-    falls below 30 Hz when the machine is busy) and a 640 x 360 frame about 6–9 ms (30 Hz for a
-    quarter of a core, physics and odometry included). When a frame takes longer
+    1280 x 720 frame costs about 14–19 ms (30 Hz takes roughly half a core; on a busy machine the
+    camera can fall somewhat below 30 Hz) and a 640 x 360 frame about 3–4 ms. When a frame takes longer
     than 1/rate_hz the camera runs at the rate it can, each frame still stamped at its capture time.
     """
 
