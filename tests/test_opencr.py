@@ -74,9 +74,11 @@ def test_non_finite_velocity_is_refused() -> None:
 def test_connect_enables_torque_heartbeats_and_zero_first(link: OpencrLink, board: SimulatedOpencr) -> None:
     assert board.read_table(149, "<B") == (1,)
     assert board.cmd_writes and board.cmd_writes[0][1] == (0, 0, 0, 0, 0, 0)
+    # The heartbeat keeps coming: three more beats arrive (every 100 ms; the generous deadline only
+    # absorbs scheduling stalls of a loaded machine, the period itself is checked by the board's
+    # 500 ms stop in test_stopped_link_stops_heartbeat_and_board_stops_wheels).
     before = board.heartbeat_writes
-    time.sleep(0.35)
-    assert board.heartbeat_writes - before >= 2  # every 100 ms, with slack for a loaded machine
+    wait_for(lambda: board.heartbeat_writes - before >= 3, timeout_s=3.0, what="three more heartbeats")
 
 
 def test_commands_arrive_rounded(link: OpencrLink, board: SimulatedOpencr) -> None:
