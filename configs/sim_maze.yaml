@@ -23,8 +23,7 @@ teleop:                        # the paper's study settings
   ramp_angular_rps_per_tick: 0.05
   dead_zone: 0.1
   watchdog_s: 0.3
-viewer:
-  follow: {back_m: 0.6, up_m: 0.4, look_ahead_m: 0.8, look_at_height_m: 0.1}
+viewer:                        # follow camera: rf.render FollowCameraConfig's defaults (shared with /api/v1/render)
   point_size_m: 0.012
 server:
   host: 127.0.0.1

@@ -159,13 +159,15 @@ def test_follow_moves_view_behind_robot_and_shows_splats(console, tmp_path) -> N
         views = [v for v in viewer.clients().values() if v.mode == "follow"]
         if not views:
             return False
-        x, y, yaw = pose(runtime)
+        T_world_base = runtime.pose_now()
+        eye, _ = runtime.config.viewer.follow.eye_and_target(T_world_base)
         cam = np.asarray(views[0].client.camera.position)
+        x, y, yaw = pose(runtime)
         heading = np.array([math.cos(yaw), math.sin(yaw)])
         back = float((cam[:2] - np.array([x, y])) @ heading)
-        return back < -0.4 and cam[2] > 0.3
+        return np.linalg.norm(cam - eye) < 0.03 and back < -0.1 and cam[2] > 0.2
 
-    wait_for(behind, 20, "the follow camera to sit behind and above the robot")
+    wait_for(behind, 40, "the follow camera to sit at its place behind and above the robot")
     assert page.locator("#cam-follow").get_attribute("class") == "on"
     time.sleep(1.5)  # let the view render the new camera
     shot = tmp_path / "follow.png"

@@ -189,7 +189,7 @@ async function setMode(mode, attempt = 0) {
     for (const b of document.querySelectorAll(".seg button")) b.classList.toggle("on", b.dataset.mode === mode);
   } catch (e) {
     // The 3D view may not have told the server its tag yet: try again for a few seconds.
-    if (attempt < 20) setTimeout(() => setMode(mode, attempt + 1), 250); else banner("camera: " + e.message);
+    if (attempt < 60) setTimeout(() => setMode(mode, attempt + 1), 500); else banner("camera: " + e.message);
   }
 }
 

@@ -288,10 +288,17 @@ class Viewer:
         threading.Thread(target=self._read_console_tag, args=(view,), daemon=True).start()
 
     def _read_console_tag(self, view: _ClientView) -> None:
-        try:
-            view.console_tag = view.client.local_storage.get_item("rf-console-tag", timeout=5.0)
-        except Exception:  # a plain viser tab has no console tag
-            view.console_tag = None
+        # A browser busy with its first frames (software WebGL) may answer late: ask a few times.
+        for _ in range(6):
+            if self._stop.is_set() or view.client.client_id not in self.clients():
+                return
+            try:
+                view.console_tag = view.client.local_storage.get_item("rf-console-tag", timeout=5.0)
+                return
+            except TimeoutError:
+                continue
+            except Exception:  # disconnected, or the browser blocks localStorage: no console tag
+                return
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         with self._lock:
