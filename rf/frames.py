@@ -34,7 +34,7 @@ R_BODY_OPTICAL = np.array(
 def se2_to_se3(x_m: float, y_m: float, yaw_rad: float) -> vtf.SE3:
     """Planar pose (x, y, yaw about +z) as an SE3."""
     return vtf.SE3.from_rotation_and_translation(
-        vtf.SO3.from_z_radians(yaw_rad), np.array([x_m, y_m, 0.0])
+        vtf.SO3.from_z_radians(float(yaw_rad)), np.array([x_m, y_m, 0.0], dtype=np.float64)
     )
 
 
