@@ -9,10 +9,15 @@ wall time is noisy — the load average is recorded). Memory: peak RSS growth du
 
 The reference is the obvious implementation kept here: for each 16×16 tile, gather the splats
 whose footprint overlaps it, sort them by depth, composite all of them with a cumulative product
-(same projection, colours and 3DGS blending rules, so the images must agree); it is timed as the
-faster of two runs on the overview, the deepest view.
+(same projection, colours and 3DGS blending rules, so the images must agree). It is timed on the
+overview, the deepest view, interleaved frame by frame with tiled renders of the same view so
+that the ratio compares runs under the same machine load.
 
-    .venv/bin/python bench/bench_render.py [--frames 5] [--quick]
+Everything is run with 2 and with 1 torch intra-op threads: on this shared, oversubscribed
+machine OpenMP's spinning workers inflate both wall and CPU time when a core is taken away, and
+the single-thread figures are the steadier ones.
+
+    .venv/bin/python bench/bench_render.py [--frames 5] [--threads 2,1] [--quick]
 """
 
 from __future__ import annotations
@@ -112,26 +117,30 @@ def cameras(width: int, height: int) -> dict[str, RenderCamera]:
     return views
 
 
+def measure(fn) -> tuple[float, float, float]:
+    """(wall s, CPU s, RSS growth MiB) of one call."""
+    with RssPeak() as peak:
+        w, c = time.perf_counter(), time.process_time()
+        fn()
+        wall, cpu = time.perf_counter() - w, time.process_time() - c
+    return wall, cpu, peak.growth_mib
+
+
 def time_frames(fn, frames: int) -> tuple[float, float, float]:
     """(median wall s, median CPU s, max RSS growth MiB) over `frames` calls after a warm-up."""
     fn()
-    walls, cpus, growth = [], [], 0.0
-    for _ in range(frames):
-        with RssPeak() as peak:
-            w, c = time.perf_counter(), time.process_time()
-            fn()
-            walls.append(time.perf_counter() - w)
-            cpus.append(time.process_time() - c)
-        growth = max(growth, peak.growth_mib)
-    return statistics.median(walls), statistics.median(cpus), growth
+    runs = [measure(fn) for _ in range(frames)]
+    return statistics.median(r[0] for r in runs), statistics.median(r[1] for r in runs), max(r[2] for r in runs)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--frames", type=int, default=5)
     parser.add_argument("--quick", action="store_true", help="one view, 3 frames, no 1280x720 reference")
+    parser.add_argument("--threads", default="2,1", help="torch intra-op thread counts to sweep, e.g. 2,1")
     args = parser.parse_args()
     frames = 3 if args.quick else args.frames
+    ref_frames = 1 if args.quick else 3
 
     load_before = os.getloadavg()
     scene = build_maze_scene(load_maze(), N_GAUSSIANS, seed=0)
@@ -140,7 +149,6 @@ def main() -> None:
     results: dict = {
         "scene": f"rf.sim.maze_scene.build_maze_scene(default maze, {scene.count} Gaussians, seed 0), SH degree {scene.sh_degree}",
         "device": str(renderer.device),
-        "torch_threads": torch.get_num_threads(),
         "cpu_count": os.cpu_count(),
         "frames_per_figure": frames,
         "raster_settings": {
@@ -149,11 +157,25 @@ def main() -> None:
             "max_chunk_elements": settings.max_chunk_elements,
         },
         "load_average_before": load_before,
-        "resolutions": {},
+        "threads": {},
     }
+    for threads in (int(t) for t in args.threads.split(",")):
+        torch.set_num_threads(threads)
+        print(f"--- {threads} torch thread(s)")
+        results["threads"][str(threads)] = sweep(renderer, scene.count, frames, ref_frames, args.quick)
+    results["load_average_after"] = os.getloadavg()
+    results["peak_rss_mib_process"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(json.dumps(results, indent=2) + "\n")
+    print(f"wrote {RESULTS}")
+
+
+def sweep(renderer: Renderer, n_gaussians: int, frames: int, ref_frames: int, quick: bool) -> dict:
+    """Both resolutions, every view, and the reference on the overview."""
+    by_resolution: dict = {}
     for width, height in ((640, 480), (1280, 720)):
         views = cameras(width, height)
-        if args.quick:
+        if quick:
             views = dict(list(views.items())[:1])
         per_view = {}
         for name, cam in views.items():
@@ -168,7 +190,7 @@ def main() -> None:
                 "cpu_s": round(cpu, 4),
                 "rss_growth_mib": round(rss, 1),
                 "working_set_mib": round((pair_bytes + 4 * 4 * st.peak_chunk_elements) / 2**20, 1),
-                "pixels_x_gaussians_mib": round(width * height * scene.count * 4 / 2**20),
+                "pixels_x_gaussians_mib": round(width * height * n_gaussians * 4 / 2**20),
                 "visible": st.visible,
                 "intersections": st.intersections,
                 "rounds": st.rounds,
@@ -181,7 +203,7 @@ def main() -> None:
             "median_wall_s": round(statistics.median(v["wall_s"] for v in per_view.values()), 4),
             "median_cpu_s": round(statistics.median(v["cpu_s"] for v in per_view.values()), 4),
         }
-        if not (args.quick and width > 640):
+        if not (quick and width > 640):
             # The reference on one view (the overview, the deepest one), same inputs.
             cam = views["overview"]
             k = cam.intrinsics
@@ -193,32 +215,32 @@ def main() -> None:
                     k.fx, k.fy, k.cx, k.cy, k.width, k.height, renderer.settings.near_m, renderer.settings.far_m,
                 )  # fmt: skip
                 colors = sh_to_rgb(renderer.sh[proj.ids], renderer.means[proj.ids], torch.tensor(cam.position_world, dtype=torch.float32))
-                runs = []
-                for _ in range(2):  # slow and warm-up free (the same ops as the measured frames)
-                    with RssPeak() as peak:
-                        w, c = time.perf_counter(), time.process_time()
-                        ref_img = reference_rasterize(proj, colors, width, height).numpy()
-                        runs.append((time.perf_counter() - w, time.process_time() - c, peak.growth_mib))
-                ref_wall, ref_cpu, ref_rss = (min(r[i] for r in runs) for i in range(3))
+                # Interleaved with tiled frames, so both see the same machine load.
+                ref_runs, tiled_runs = [], []
+                for _ in range(ref_frames):
+                    tiled_runs.append(measure(lambda: renderer.render(cam)))
+                    ref_runs.append(measure(lambda: reference_rasterize(proj, colors, width, height)))
+                ref_img = reference_rasterize(proj, colors, width, height).numpy()
             ours = renderer.render(cam).rgb
-            tiled = per_view["overview"]
+            ref_wall, ref_cpu = (statistics.median(r[i] for r in ref_runs) for i in range(2))
+            tiled_wall, tiled_cpu = (statistics.median(r[i] for r in tiled_runs) for i in range(2))
             entry["reference_overview"] = {
+                "frames": ref_frames,
                 "wall_s": round(ref_wall, 4),
                 "cpu_s": round(ref_cpu, 4),
-                "rss_growth_mib": round(ref_rss, 1),
-                "speedup_wall": round(ref_wall / tiled["wall_s"], 2),
-                "speedup_cpu": round(ref_cpu / tiled["cpu_s"], 2),
+                "rss_growth_mib": round(max(r[2] for r in ref_runs), 1),
+                "tiled_interleaved_wall_s": round(tiled_wall, 4),
+                "tiled_interleaved_cpu_s": round(tiled_cpu, 4),
+                "speedup_wall": round(ref_wall / tiled_wall, 2),
+                "speedup_cpu": round(ref_cpu / tiled_cpu, 2),
                 "max_abs_diff": float(np.abs(ref_img - ours).max()),
             }
-            print(f"{width}x{height} reference overview: {ref_wall * 1000:.0f} ms wall, {ref_cpu * 1000:.0f} ms CPU "
-                  f"→ tiled is {ref_wall / tiled['wall_s']:.1f}× (wall) / {ref_cpu / tiled['cpu_s']:.1f}× (CPU) faster, "
+            print(f"{width}x{height} reference overview: {ref_wall * 1000:.0f} ms wall, {ref_cpu * 1000:.0f} ms CPU; "
+                  f"tiled interleaved {tiled_wall * 1000:.0f} ms wall, {tiled_cpu * 1000:.0f} ms CPU "
+                  f"→ tiled is {ref_wall / tiled_wall:.1f}× (wall) / {ref_cpu / tiled_cpu:.1f}× (CPU) faster, "
                   f"max |Δ| = {entry['reference_overview']['max_abs_diff']:.2e}")  # fmt: skip
-        results["resolutions"][f"{width}x{height}"] = entry
-    results["load_average_after"] = os.getloadavg()
-    results["peak_rss_mib_process"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(results, indent=2) + "\n")
-    print(f"wrote {RESULTS}")
+        by_resolution[f"{width}x{height}"] = entry
+    return by_resolution
 
 
 if __name__ == "__main__":
