@@ -87,6 +87,23 @@ def test_ramp_reaches_cap_in_expected_ticks(rig) -> None:
     assert all(b - a <= config.ramp_linear_mps_per_tick + 1e-12 for a, b in zip(outputs, outputs[1:]))
 
 
+def test_forwarded_inputs_ramp_by_time_not_by_output_count(rig) -> None:
+    """Inputs forwarded between ticks (a 60 Hz joystick over a 30 Hz tick) accelerate no faster."""
+    link, clock, arbiter, lease_id, config = rig
+    arbiter.set_joystick(lease_id, 1.0, 0.0, deadman=True)
+    run_ticks(arbiter, clock, 1)  # first output: one full step
+    for _ in range(6):  # three tick periods in half-period outputs
+        clock.advance(config.tick_s / 2)
+        arbiter.set_joystick(lease_id, 1.0, 0.0, deadman=True)
+        out = arbiter.tick()
+    assert out.linear_mps == pytest.approx(4 * config.ramp_linear_mps_per_tick)
+
+
+def test_a_too_low_output_ceiling_is_refused() -> None:
+    with pytest.raises(ValueError, match="max_output_hz"):
+        TeleopConfig(rate_hz=50.0, max_output_hz=40.0)
+
+
 def test_angular_cap_and_dead_zone(rig) -> None:
     link, clock, arbiter, lease_id, config = rig
     for _ in range(30):

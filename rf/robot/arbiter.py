@@ -1,11 +1,16 @@
 """`TeleopArbiter`: the one place velocity commands reach the robot link.
 
-Inputs (websocket joystick, REST, GUI) only set a *target*; a thread of the arbiter's own sends to
-the link at a fixed rate whatever the input rate. Each tick computes:
+Inputs (websocket joystick, REST, GUI) only set a *target*; a thread of the arbiter's own hands
+commands to the link. It sends at `rate_hz` however sparse the input (the robot side never goes
+silent, and a stale input turns into zeros on the next tick), and it forwards each fresh input at
+once instead of waiting for the next tick, at most `max_output_hz` however fast the input comes —
+the autorepeat scheme of ROS's joy node, so a joystick's latency is not the tick quantisation.
+Each tick computes:
 
     target = zero  if e-stop latched | link not connected | no lease | input stale | deadman up
              else  the latest input (joystick axes → dead zone → × caps, or an absolute REST twist)
-    output = ramp(previous output → target)   # speeding up ≤ one ramp step per tick;
+    output = ramp(previous output → target)   # speeding up ≤ one ramp step per tick period
+                                              # (scaled by the time since the last output);
                                               # slowing down (and stopping) is immediate
 
 and hands `output` to `link.send_velocity`. Anything going wrong in a tick sends zero.
@@ -111,6 +116,7 @@ class TeleopArbiter:
         self._leases = LeaseManager(config.lease_timeout_s)
         self._input: DriveInput | None = None
         self._output = VelocityCommand.zero()
+        self._last_tick_s: float | None = None  # arbiter clock of the last output (ramp scaling)
         self._reason = "idle"
         self._estop = False
         self._estop_reason = ""
@@ -121,6 +127,7 @@ class TeleopArbiter:
         self.targets: Topic[DriveInput] = Topic("teleop.targets")  # every input taken (listeners: quick)
         self._unsubscribe = link.status_changed.subscribe(self._on_link_status)
         self._stop = threading.Event()
+        self._fresh_input = threading.Event()  # set by every input taken: forward it now
         self._thread: threading.Thread | None = None
 
     # ------------------------------------------------------------------ lifecycle
@@ -133,6 +140,7 @@ class TeleopArbiter:
     def close(self) -> None:
         """Stop the thread, then hand one last zero to the link."""
         self._stop.set()
+        self._fresh_input.set()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
         self._unsubscribe()
@@ -146,15 +154,24 @@ class TeleopArbiter:
 
     def _run(self) -> None:
         period_s = self.config.tick_s
+        min_gap_s = 1.0 / self.config.max_output_hz
+        last_sent_s = -math.inf
         next_s = time.monotonic()
         while not self._stop.is_set():
-            self.tick()
-            next_s += period_s
-            delay_s = next_s - time.monotonic()
-            if delay_s < -period_s:  # fell far behind (machine stalled): do not burst to catch up
-                next_s = time.monotonic()
-            elif delay_s > 0:
-                self._stop.wait(delay_s)
+            fresh = self._fresh_input.is_set()
+            due_s = min(next_s, last_sent_s + min_gap_s) if fresh else next_s
+            now_s = time.monotonic()
+            if now_s >= due_s:
+                self._fresh_input.clear()
+                self.tick()
+                # Every output restarts the period, so the steady stream never bursts after a stall
+                # and never comes sooner than one period after a forwarded input.
+                last_sent_s = time.monotonic()
+                next_s = last_sent_s + period_s
+            elif fresh:  # an input is waiting: sleep out the minimum gap only
+                self._stop.wait(due_s - now_s)
+            else:
+                self._fresh_input.wait(due_s - now_s)
 
     # ------------------------------------------------------------------ lease
     def acquire_lease(self, holder: str) -> Lease:
@@ -207,6 +224,7 @@ class TeleopArbiter:
     def _set_input(self, drive: DriveInput) -> None:
         self._input = dataclasses.replace(drive, taken_s=time.perf_counter())
         self.targets.publish(self._input)
+        self._fresh_input.set()
 
     def set_joystick(
         self,
@@ -338,11 +356,18 @@ class TeleopArbiter:
     def _tick(self) -> VelocityCommand:
         try:
             with self._lock:
-                target, reason, source = self._target(self._clock())
+                now_s = self._clock()
+                target, reason, source = self._target(now_s)
+                # A forwarded input comes sooner than a tick: it earns that fraction of a ramp step,
+                # so the acceleration is the same whatever the input rate.
+                period_s = self.config.tick_s
+                elapsed_s = period_s if self._last_tick_s is None else now_s - self._last_tick_s
+                step = min(max(elapsed_s, 0.0), period_s) / period_s
                 output = VelocityCommand(
-                    ramp(self._output.linear_mps, target.linear_mps, self.config.ramp_linear_mps_per_tick),
-                    ramp(self._output.angular_rps, target.angular_rps, self.config.ramp_angular_rps_per_tick),
+                    ramp(self._output.linear_mps, target.linear_mps, step * self.config.ramp_linear_mps_per_tick),
+                    ramp(self._output.angular_rps, target.angular_rps, step * self.config.ramp_angular_rps_per_tick),
                 )
+                self._last_tick_s = now_s
                 self._output = output
                 self._reason = reason
                 self._ticks += 1

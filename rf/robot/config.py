@@ -14,7 +14,10 @@ class TeleopConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    rate_hz: float = Field(30.0, ge=20.0, le=50.0, description="fixed output rate to the link")
+    rate_hz: float = Field(30.0, ge=20.0, le=50.0, description="steady output rate to the link")
+    max_output_hz: float = Field(
+        100.0, ge=20.0, le=200.0, description="ceiling on outputs when fresh inputs are forwarded at once"
+    )
     max_linear_mps: float = Field(0.05, gt=0.0, le=BURGER_MAX_LINEAR_MPS)
     max_angular_rps: float = Field(0.5, gt=0.0, le=BURGER_MAX_ANGULAR_RPS)
     ramp_linear_mps_per_tick: float = Field(0.005, gt=0.0, le=BURGER_MAX_LINEAR_MPS)
@@ -29,7 +32,9 @@ class TeleopConfig(BaseModel):
     )
 
     @model_validator(mode="after")
-    def _lease_outlives_watchdog(self) -> "TeleopConfig":
+    def _consistent(self) -> "TeleopConfig":
+        if self.max_output_hz < self.rate_hz:
+            raise ValueError(f"max_output_hz ({self.max_output_hz}) must be at least rate_hz ({self.rate_hz})")
         if self.lease_timeout_s < self.watchdog_s:
             raise ValueError(
                 f"lease_timeout_s ({self.lease_timeout_s}) must be at least watchdog_s ({self.watchdog_s})"
