@@ -4,8 +4,8 @@ A real uvicorn server with the simulator; one driver streams joystick messages a
 /api/v1/teleop while 5 extra console clients watch the telemetry stream on the same endpoint.
 Measured on the server's clock (perf_counter):
   receipt → target: the websocket handler got the message → the arbiter made it its target;
-  receipt → send:   … → the next `link.send_velocity` after that (the arbiter's fixed output rate
-                    quantises this: on average half a tick, at worst one tick);
+  receipt → send:   … → the next `link.send_velocity` after that (the arbiter forwards a fresh
+                    input at once, at most `max_output_hz`, so this is its thread's wake-up);
 and on the driver's clock the ack round trip. Two runs: the sim camera off (teleop path alone)
 and on at its default rate with fusion running (the loaded case). Median of 3 repetitions each.
 Writes bench/results/teleop.json.
