@@ -76,14 +76,15 @@ def draw_points(
         src_all.append(sel[:, None].expand(inside.shape)[inside])
     pix, zs, src = torch.cat(pix_all), torch.cat(z_all), torch.cat(src_all)
 
-    # Nearest fragment per pixel: sort by (pixel, depth, source index) via two stable sorts.
-    by_key = torch.argsort(src, stable=True)
-    by_key = by_key[torch.argsort(zs[by_key], stable=True)]
-    by_key = by_key[torch.argsort(pix[by_key], stable=True)]
-    pix, zs, src = pix[by_key], zs[by_key], src[by_key]
-    first = torch.ones_like(pix, dtype=torch.bool)
-    first[1:] = pix[1:] != pix[:-1]
-    pix, zs, src = pix[first], zs[first], src[first]
+    # Z-buffer: the nearest fragment per pixel (scatter-min of depth), ties to the lowest source
+    # index (scatter-min of the winners' sources) — order-independent, hence deterministic.
+    n_pix = height * width
+    z_min = torch.full((n_pix,), float("inf"), device=device).scatter_reduce_(0, pix, zs, "amin")
+    win = zs == z_min[pix]
+    first_src = torch.full((n_pix,), len(rt), dtype=torch.long, device=device)
+    first_src.scatter_reduce_(0, pix[win], src[win], "amin")
+    pix = torch.nonzero(first_src < len(rt)).squeeze(1)
+    zs, src = z_min[pix], first_src[pix]
 
     flat_depth = depth.view(-1)
     nearer = zs < flat_depth[pix]
