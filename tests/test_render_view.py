@@ -112,3 +112,13 @@ def test_guitar_renders_non_blank_and_deterministic(fixtures_dir) -> None:
     lit = frame.rgb[np.isfinite(frame.depth)]
     assert lit.std() > 25 and lit.mean() > 50  # textured and lit, not a flat blob
     assert np.median(frame.depth[np.isfinite(frame.depth)]) == pytest.approx(3.0, abs=0.5)
+
+
+def test_nearest_live_point_wins_whatever_the_order() -> None:
+    cam = _look_x()
+    pts = np.array([[1.0, 0.0, 0.0], [2.0, 0.0, 0.0]], np.float32)  # same pixel, 1 m and 2 m away
+    cols = np.array([[255, 0, 0], [0, 0, 255]], np.uint8)
+    for order in ([0, 1], [1, 0]):
+        frame = render_view(RenderInputs(None, pts[order], cols[order], point_radius_px=2), cam)
+        assert frame.rgb[23:25, 31:33, 0].min() == 255 and frame.rgb[23:25, 31:33, 2].max() == 0
+        assert frame.depth[23:25, 31:33] == pytest.approx(1.0)
