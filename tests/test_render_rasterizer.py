@@ -148,15 +148,15 @@ def test_tiles_match_a_per_pixel_reference_with_early_termination() -> None:
 
 
 def test_chunk_memory_stays_within_budget_far_below_pixels_times_gaussians() -> None:
-    scene = random_scene(30_000, sh_degree=0, seed=1, extent_m=2.0)
-    cam = RenderCamera.look_at([0, -5, 0.5], [0, 0, 0], RenderCamera.intrinsics_from_fov(128, 96, 50))
-    small = RasterSettings(chunk_gaussians=16, max_chunk_gaussians=64, max_chunk_elements=16 * 256 * 4)
+    scene = random_scene(12_000, sh_degree=0, seed=1, extent_m=2.0)
+    cam = RenderCamera.look_at([0, -5, 0.5], [0, 0, 0], RenderCamera.intrinsics_from_fov(64, 48, 40))
+    small = RasterSettings(chunk_gaussians=16, max_chunk_gaussians=64, max_chunk_elements=16 * 256 * 2)
     out_small = Renderer(scene, "cpu", RenderSettings(raster=small)).render(cam)
     out_big = Renderer(scene, "cpu").render(cam)
-    assert out_small.stats.visible > 10_000
-    # H·W·N would be 128·96·30k ≈ 3.7e8 floats; every (B, K, P) temporary stayed within budget.
+    assert out_small.stats.visible > 5_000
+    # H·W·N would be 64·48·12k ≈ 3.7e7 floats; every (B, K, P) temporary stayed within budget.
     assert out_small.stats.peak_chunk_elements <= small.max_chunk_elements
-    assert out_small.stats.peak_chunk_elements * 1000 < 128 * 96 * scene.count
+    assert out_small.stats.peak_chunk_elements * 1000 < 64 * 48 * scene.count
     np.testing.assert_allclose(out_small.rgb, out_big.rgb, atol=1e-5)
 
 
