@@ -37,7 +37,7 @@ import torch
 from rf.frames import se2_to_se3
 from rf.render.cameras import FollowCameraConfig, RenderCamera
 from rf.render.projection import MIN_ALPHA, Projected, project
-from rf.render.rasterizer import MAX_ALPHA, MIN_TRANSMITTANCE, RasterSettings
+from rf.render.rasterizer import MAX_ALPHA, MIN_TRANSMITTANCE
 from rf.render.renderer import Renderer
 from rf.render.sh import sh_to_rgb
 from rf.sim.maze import load_maze

@@ -20,7 +20,7 @@ from __future__ import annotations
 import ipaddress
 import os
 import pathlib
-from typing import Annotated, Any, Literal, Mapping, Union
+from typing import Annotated, Any, Mapping, Union
 
 import pydantic
 import viser.transforms as vtf

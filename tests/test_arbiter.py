@@ -6,26 +6,10 @@ import math
 
 import pytest
 
-from rf.links.base import LinkDown, LinkState, RobotLink, VelocityCommand
+from rf.links.base import LinkState, VelocityCommand
 from rf.robot import CommandRejected, EStopLatched, LeaseError, LinkUnavailable, TeleopArbiter, TeleopConfig
 from rf.robot.arbiter import apply_dead_zone, ramp
-
-
-class RecordingLink(RobotLink):
-    def __init__(self) -> None:
-        super().__init__()
-        self.sent: list[VelocityCommand] = []
-
-    def start(self) -> None:
-        self._set_status(LinkState.CONNECTED)
-
-    def send_velocity(self, command: VelocityCommand) -> None:
-        if not self.connected:
-            raise LinkDown("recording link is down")
-        self.sent.append(command)
-
-    def close(self) -> None:
-        self._set_status(LinkState.CLOSED)
+from support import RecordingLink
 
 
 class FakeClock:

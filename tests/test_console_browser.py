@@ -18,7 +18,8 @@ import pytest
 from rf.config import parse_config
 from server.auth import AuthPolicy
 from server.runtime import Runtime
-from tests.conftest import require
+from conftest import require
+from support import wait_for
 from server.threaded import ThreadedServer as Served, free_port
 
 pytestmark = pytest.mark.browser
@@ -35,16 +36,6 @@ BENIGN = (
     "GPU stall due to ReadPixels",
     'computeBoundingSphere(): Computed radius is NaN. The "position" attribute is likely to have NaN values. Ts',
 )
-
-
-def wait_for(predicate, timeout_s: float, what: str):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.05)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
 
 
 @pytest.fixture(scope="module")

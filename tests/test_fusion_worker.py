@@ -12,6 +12,7 @@ from rf.camera import PinholeCamera
 from rf.frames import se2_to_se3
 from rf.fusion import FusionConfig, FusionPipeline, LiveCloud, PoseBuffer
 from rf.links.base import Odometry, RgbdFrame
+from support import wait_for
 
 CAM = PinholeCamera(30.0, 30.0, 15.5, 11.5, 32, 24)
 DEPTH = np.full((24, 32), 1500, np.uint16)
@@ -27,15 +28,6 @@ def make(wait_s: float = 0.1) -> tuple[FusionPipeline, PoseBuffer, list[LiveClou
     got: list[LiveCloud] = []
     pipe.clouds.subscribe(got.append)
     return pipe, poses, got
-
-
-def wait_for(predicate, timeout_s: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.005)
-    return predicate()
 
 
 def test_worker_waits_for_odometry_then_fuses() -> None:

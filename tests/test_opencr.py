@@ -7,7 +7,7 @@ import os
 import pathlib
 import threading
 import time
-from typing import Callable, Iterator
+from typing import Iterator
 
 import pytest
 import serial
@@ -19,17 +19,9 @@ from rf.links import dynamixel as dxl
 from rf.links.base import LinkDown, LinkState, Odometry, VelocityCommand
 from rf.links.diff_drive_odometry import DiffDriveOdometry
 from rf.links.opencr import OpencrLink, OpencrLinkConfig, to_centi_units, velocity_block
+from support import wait_for
 
 require("a pseudo-terminal", hasattr(os, "openpty"), "needs os.openpty (POSIX)")
-
-
-def wait_for(predicate: Callable[[], bool], timeout_s: float = 3.0, what: str = "condition") -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return
-        time.sleep(0.01)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
 
 
 @pytest.fixture

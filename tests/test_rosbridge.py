@@ -20,17 +20,9 @@ from websockets.sync.client import connect
 from conftest import require
 from rf.links.base import LinkDown, LinkState, Odometry, PointCloudFrame, RgbdFrame, VelocityCommand
 from rf.links.rosbridge import RosbridgeLink, RosbridgeLinkConfig
+from support import wait_for
 
 TESTS = pathlib.Path(__file__).resolve().parent
-
-
-def wait_for(predicate: Callable[[], bool], timeout_s: float = 5.0, what: str = "condition") -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return
-        time.sleep(0.01)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
 
 
 def loopback_available() -> bool:

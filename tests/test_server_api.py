@@ -8,15 +8,15 @@ import math
 import pathlib
 import time
 
-import httpx
 import pytest
 import websockets
 
 from rf.config import ConfigError, load_config, parse_config
-from rf.links.base import LinkDown, LinkState, RobotLink, VelocityCommand
+from rf.links.base import LinkState
 from server.auth import AuthPolicy
 from server.runtime import Runtime
 from server.threaded import ThreadedServer
+from support import RecordingLink
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
 SIM_CONFIG = {
@@ -245,23 +245,6 @@ def test_openapi_lists_the_control_api(served) -> None:
 
 
 # ---------------------------------------------------------------------------------- auth, link down
-class RecordingLink(RobotLink):
-    def __init__(self) -> None:
-        super().__init__()
-        self.sent: list[VelocityCommand] = []
-
-    def start(self) -> None:
-        self._set_status(LinkState.CONNECTED)
-
-    def send_velocity(self, command: VelocityCommand) -> None:
-        if not self.connected:
-            raise LinkDown("recording link is down")
-        self.sent.append(command)
-
-    def close(self) -> None:
-        self._set_status(LinkState.CLOSED)
-
-
 @pytest.fixture(scope="module")
 def guarded():
     """The app as it runs beyond loopback: a token guards driving (served here on loopback)."""

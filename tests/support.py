@@ -1,0 +1,41 @@
+"""Helpers several test modules share: polling for a condition, a link that records commands."""
+
+from __future__ import annotations
+
+import time
+from typing import Callable, TypeVar
+
+from rf.links.base import LinkDown, LinkState, RobotLink, VelocityCommand
+
+T = TypeVar("T")
+
+
+def wait_for(predicate: Callable[[], T], timeout_s: float = 5.0, what: str = "condition", poll_s: float = 0.01) -> T:
+    """Poll until `predicate()` is truthy and return its value; AssertionError naming `what` on timeout."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() >= deadline:
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+        time.sleep(poll_s)
+
+
+class RecordingLink(RobotLink):
+    """A connected link that keeps every command it is handed (refusing them once closed)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.sent: list[VelocityCommand] = []
+
+    def start(self) -> None:
+        self._set_status(LinkState.CONNECTED)
+
+    def send_velocity(self, command: VelocityCommand) -> None:
+        if not self.connected:
+            raise LinkDown("recording link is down")
+        self.sent.append(command)
+
+    def close(self) -> None:
+        self._set_status(LinkState.CLOSED)
