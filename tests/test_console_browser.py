@@ -168,5 +168,15 @@ def test_follow_moves_view_behind_robot_and_shows_splats(console, tmp_path) -> N
     assert view.std() > 12.0, "the 3D view looks blank"
     blank = np.array([12, 13, 16], np.float32)  # the empty canvas colour
     assert np.mean(np.abs(view - blank).sum(axis=2) > 60) > 0.5, "most of the view is empty canvas"
+    # What fills the view is the splat scene: hiding only that layer changes most of the picture.
+    viewer.set_layer("splats", False)
+    try:
+        time.sleep(1.5)
+        page.screenshot(path=str(shot))
+        without = cv2.imread(str(shot))[:, :, ::-1][60:330, 330:560].astype(np.float32)
+    finally:
+        viewer.set_layer("splats", True)
+    changed = np.mean(np.abs(view - without).sum(axis=2) > 60)
+    assert changed > 0.3, f"hiding the splats changed only {changed:.0%} of the view"
     page.locator("#cam-free").click()
     wait_for(lambda: all(v.mode == "free" for v in viewer.clients().values()), 10, "free camera")
