@@ -5,35 +5,27 @@ optical frame, so the hit at `o + t R d` has depth exactly `t`.
 
 Two renderers give the same images:
 - `_render_level` (the robot's case: camera y axis pointing straight down, i.e. no pitch or roll,
-  and the camera below every maze box top). A column of such a camera is a vertical fan of rays
-  with one horizontal direction, so one 2D slab test per (column, box) gives the depth `t_in` of
-  the box face it meets; that face covers every row from the one grazing the box top downwards.
-  Each (column, box) becomes one "starting row" event holding (depth, surface) packed into an
-  int64 whose order is the depth's (positive float32 bits sort like the floats); a running minimum
-  down the rows paints every face, and the floor/ceiling depth (constant along a row) closes it.
+  and the camera below every maze box top): `rf.sim.level_kernel.render_level`, one numba kernel
+  doing a 2D ray cast per image column and choosing wall vs floor/ceiling per row.
 - `_render_general`: any pose inside the room — where each ray leaves the room (floor, ceiling or
   a room wall: the nearest axis exit), then a 3D slab test per maze box over the pixels its
-  projected corners can cover. Several times slower; used for pitched or rolled mounts, free
+  projected corners can cover, in numpy. Tens of times slower; used for pitched or rolled mounts, free
   snapshot poses, and as the reference the fast renderer is tested against.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import sys
 
 import numpy as np
 import viser.transforms as vtf
 
 from rf.camera import PinholeCamera
 from rf.sim.geometry import CEILING_ID, FACES_PER_BOX, FLOOR_ID, MazeGeometry
+from rf.sim.level_kernel import render_level
 from rf.sim.texture import SurfaceTexture
 
-_NO_HIT = np.iinfo(np.int64).max
-_ID_BITS = 32  # key = float32 depth bits in the high word, surface id (and a flag) in the low word
-_U_ALONG_Y = 1 << 16  # flag in the id word: the surface's texture u is world y
 _LEVEL_TOLERANCE = 1e-9
-_BLOCK_ROWS = 48
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,16 +42,6 @@ class RenderedView:
     surface_id: np.ndarray | None
 
 
-def _pack(depth_m: np.ndarray, surface_id: np.ndarray) -> np.ndarray:
-    """float32 depth ≥ 0 and surface id → int64 key ordered by depth.
-
-    On a little-endian machine the key's two int32 halves are the id (first) and the depth's
-    bits (second), so both decode as strided views without any arithmetic.
-    """
-    bits = np.ascontiguousarray(depth_m, dtype=np.float32).view(np.int32).astype(np.int64)
-    return (bits << _ID_BITS) | surface_id
-
-
 class SimCamera:
     """Renders depth, colour and surface ids of the maze seen from a camera pose."""
 
@@ -71,8 +53,6 @@ class SimCamera:
         min_depth_m: float = 0.1,
         max_depth_m: float = 2.5,
     ) -> None:
-        if sys.byteorder != "little":
-            raise RuntimeError("the simulated camera's depth keys assume a little-endian machine")
         if not 0 <= min_depth_m < max_depth_m:
             raise ValueError(f"depth range must satisfy 0 <= min < max, got {min_depth_m}..{max_depth_m}")
         self.geometry = geometry
@@ -82,7 +62,6 @@ class SimCamera:
         self.max_depth_m = float(max_depth_m)
         self._x_c = ((np.arange(camera.width) - camera.cx) / camera.fx).astype(np.float64)  # (W,)
         self._y_c = ((np.arange(camera.height) - camera.cy) / camera.fy).astype(np.float64)  # (H,)
-        self._cols = np.arange(camera.width)
         maze_heights = geometry.box_height_m[[b.kind != "room" for b in geometry.maze.all_boxes()]]
         self._lowest_box_top_m = float(maze_heights.min()) if maze_heights.size else geometry.room_height_m
         boxes = geometry.maze.all_boxes()
@@ -94,6 +73,7 @@ class SimCamera:
             [2 + FACES_PER_BOX * (nb + 3) + 3, 2 + FACES_PER_BOX * (nb + 2) + 2],  # y: south's +y, north's -y
             [FLOOR_ID, CEILING_ID],
         ]
+        self._warm_up()
 
     def render(self, T_world_camera: vtf.SE3, with_surface: bool = False) -> RenderedView:
         """Exact view from `T_world_camera` (optical frame), by the fastest renderer that applies.
@@ -112,94 +92,38 @@ class SimCamera:
 
     # -- the robot's case ------------------------------------------------------------------------
     def _render_level(self, T_world_camera: vtf.SE3, with_surface: bool = False) -> RenderedView:
-        g, cam = self.geometry, self.camera
-        H, W = cam.height, cam.width
+        cam = self.camera
         R = T_world_camera.rotation().as_matrix()
-        o = T_world_camera.translation()
-        cam_h = o[2]
-        d = R[:2, 0][None, :] * self._x_c[:, None] + R[:2, 2][None, :]  # (W, 2) horizontal ray per column
-        d = np.where(np.abs(d) < 1e-12, 1e-12, d)
-        inv = 1.0 / d  # (W, 2)
-        # 2D slab test per (column, box), one (W, B) array per axis: reductions over a length-2
-        # axis are far slower in numpy than the elementwise maximum of two arrays.
-        near, far = [], []
-        for k in range(2):
-            t_lo = (g.box_min_xy[None, :, k] - o[k]) * inv[:, k, None]  # (W, B)
-            t_hi = (g.box_max_xy[None, :, k] - o[k]) * inv[:, k, None]
-            near.append(np.minimum(t_lo, t_hi))
-            far.append(np.maximum(t_lo, t_hi))
-        t_in = np.maximum(near[0], near[1])  # (W, B)
-        t_out = np.minimum(far[0], far[1])
-        hit = (t_in < t_out) & (t_in > 0)
-        # Entry face: the slab entered last; entering along +axis means through the min face.
-        enter_y = near[1] > near[0]  # (W, B)
-        positive = np.where(enter_y, d[:, None, 1] > 0, d[:, None, 0] > 0)
-        face = np.where(enter_y, 2, 0) + np.where(positive, 0, 1)
-        sid = 2 + FACES_PER_BOX * np.arange(g.box_min_xy.shape[0])[None, :] + face  # (W, B)
-        # First row whose ray meets the face below the box top: y_c ≥ (cam_h − h) / t_in.
-        with np.errstate(divide="ignore", invalid="ignore"):
-            threshold = (cam_h - g.box_height_m[None, :]) / t_in
-        start_row = np.ceil(cam.cy + cam.fy * threshold)
-        hit &= start_row < H
-        start_row = np.clip(start_row, 0, H).astype(np.int64)
-        cols = np.broadcast_to(self._cols[:, None], hit.shape)
-        # The id word also flags faces whose texture u runs along world y (the x faces), so the
-        # per-pixel loop reads it with one comparison instead of a table gather.
-        id_word = sid | (np.where(face < 2, _U_ALONG_Y, 0))
-        ev_row, ev_col, ev_key = start_row[hit], cols[hit], _pack(t_in[hit], id_word[hit])
-        order = np.argsort(ev_row, kind="stable")
-        ev_row, ev_col, ev_key = ev_row[order], ev_col[order], ev_key[order]
-        # Floor below the horizon, ceiling above: the same depth all along a row.
-        y_c = self._y_c
-        with np.errstate(divide="ignore"):
-            t_floor = np.where(y_c > 0, cam_h / y_c, np.inf)
-            t_ceil = np.where(y_c < 0, (cam_h - g.room_height_m) / y_c, np.inf)
-        t_bg = np.minimum(t_floor, t_ceil).astype(np.float32)
-        bg_key = np.where(np.isfinite(t_bg), _pack(t_bg, np.where(y_c > 0, FLOOR_ID, CEILING_ID)), _NO_HIT)
-        scale, offset = float(self.texture.bins_per_m), float(self.texture.bin_offset)
-        bx0, by0, bz0 = (np.float32(c * scale + offset) for c in (o[0], o[1], cam_h))
-        bdx = (d[None, :, 0] * scale).astype(np.float32)  # (1, W) bins per metre of depth
-        bdy = (d[None, :, 1] * scale).astype(np.float32)
-        byc = (y_c * scale).astype(np.float32)
-        depth_out = np.empty((H, W), np.float32)
-        surface_out = np.empty((H, W), np.uint8) if with_surface else None
-        color_out = np.empty((H, W, 3), np.uint8)
-        carry = np.full(W, _NO_HIT, dtype=np.int64)  # running minimum of the rows above the block
-        block = np.empty((_BLOCK_ROWS, W), dtype=np.int64)
-        id_block = np.empty((_BLOCK_ROWS, W), dtype=np.int32)
-        # Row blocks keep every temporary in cache (and off fresh, page-faulting allocations).
-        for r0 in range(0, H, _BLOCK_ROWS):
-            r1 = min(H, r0 + _BLOCK_ROWS)
-            events = block[: r1 - r0]
-            events.fill(_NO_HIT)
-            lo, hi = np.searchsorted(ev_row, [r0, r1])
-            np.minimum.at(events, (ev_row[lo:hi] - r0, ev_col[lo:hi]), ev_key[lo:hi])
-            np.minimum(events[0], carry, out=events[0])
-            for row in range(1, r1 - r0):  # running minimum down each column
-                np.minimum(events[row - 1], events[row], out=events[row])
-            carry = events[-1].copy()
-            np.minimum(events, bg_key[r0:r1, None], out=events)
-            halves = events.view(np.int32)  # (h, 2W): id, depth bits, id, depth bits, ...
-            id_word = id_block[: r1 - r0]  # (h, W) int32; every ray meets a room wall at least
-            np.copyto(id_word, halves[:, 0::2])
-            u_along_y = id_word >= _U_ALONG_Y
-            surface = id_word & np.int32(_U_ALONG_Y - 1)
-            depth = depth_out[r0:r1]  # decoded into the output, zeroed out of range at the end
-            np.copyto(depth.view(np.int32), halves[:, 1::2])
-            # Hit points straight in the texture's bin coordinates, then (u, v) on each pixel's surface.
-            x = bx0 + depth * bdx
-            y = by0 + depth * bdy
-            z = bz0 - depth * byc[r0:r1, None]
-            u = np.where(u_along_y, y, x)
-            v = np.where(surface < 2, y, z)  # floor/ceiling: (x, y); walls: (along, z); no top is in view
-            codes = self.texture.codes_from_bins(surface.ravel(), u.ravel(), v.ravel())
-            self.texture.rgb_from_codes(codes, out=color_out[r0:r1].reshape(-1, 3))
-            in_range = depth >= self.min_depth_m
-            in_range &= depth <= self.max_depth_m
-            np.multiply(depth, in_range, out=depth)
-            if surface_out is not None:
-                surface_out[r0:r1] = surface
-        return RenderedView(depth_m=depth_out, color=color_out, surface_id=surface_out)
+        ray_xy = np.ascontiguousarray(R[:2, 0][None, :] * self._x_c[:, None] + R[:2, 2][None, :])  # (W, 2)
+        depth = np.empty((cam.height, cam.width), np.float32)
+        color = np.empty((cam.height, cam.width, 3), np.uint8)
+        surface = np.empty((cam.height, cam.width) if with_surface else (0, 0), np.uint8)
+        self._level_kernel(T_world_camera.translation(), ray_xy, self._y_c, depth, color, surface)
+        return RenderedView(depth_m=depth, color=color, surface_id=surface if with_surface else None)
+
+    def _level_kernel(
+        self, o_world: np.ndarray, ray_xy: np.ndarray, y_c: np.ndarray, depth: np.ndarray, color: np.ndarray, surface: np.ndarray
+    ) -> None:
+        g, cam = self.geometry, self.camera
+        table_u, table_v, n_bins, lut = self.texture.tables
+        render_level(
+            np.asarray(o_world, np.float64), ray_xy, y_c, float(cam.fy), float(cam.cy),
+            g.box_min_xy, g.box_max_xy, g.box_height_m, float(g.room_height_m),
+            table_u, table_v, n_bins, lut, self.texture.bins_per_m, self.texture.bin_offset,
+            self.min_depth_m, self.max_depth_m, depth, color, surface,
+        )  # fmt: skip
+
+    def _warm_up(self) -> None:
+        """Load (or, the first time on a machine, compile) the level kernel now, on a 1×1 image.
+
+        Otherwise the first frame would carry it: ~0.1 s from numba's disk cache, seconds cold —
+        a late first frame and a stalled camera thread, where construction has no deadline.
+        """
+        o = np.array([0.0, 0.0, 0.5 * self._lowest_box_top_m])
+        one = np.ones((1, 2))
+        self._level_kernel(
+            o, one, np.zeros(1), np.empty((1, 1), np.float32), np.empty((1, 1, 3), np.uint8), np.empty((0, 0), np.uint8)
+        )
 
     # -- any pose ---------------------------------------------------------------------------------
     def _render_general(self, T_world_camera: vtf.SE3, with_surface: bool = False) -> RenderedView:

@@ -6,8 +6,8 @@ of a few binary features of each coordinate, evaluated at the centre of its 1 mm
 parity of ⌊c/P⌋, "on a grid line", the sign of c, and (along v) "inside the pale band" — combined
 by a colour table per (surface, features): parity = parity_u xor parity_v, line = line_u or
 line_v, floor quadrant = the two signs. The features of every bin are tabulated once per distinct
-axis pattern, so per pixel the texture is two quantisations, three small gathers and one colour
-gather — what keeps a 720p colour image within the camera's frame budget.
+axis pattern, so per point the texture is two quantisations, two table reads and one colour read
+(`texture_code`, compiled by numba and called per pixel by the camera's kernel too).
 
 Floor: checker tiles with a dark grid, each quadrant tinted its own way (position reads from
 colour). Maze walls/obstacles: their own hue, light/dark vertical stripes every `wall_stripe_m`
@@ -20,10 +20,10 @@ from __future__ import annotations
 
 import math
 
-import cv2
 import numpy as np
 
 from rf.sim.geometry import MazeGeometry, SurfaceKind
+from rf.sim.jit import jit
 
 _OFF = 1e-9  # inverse period of a feature that never changes across the room
 _BIN_M = 0.001  # features are evaluated at the centre of 1 mm bins
@@ -117,45 +117,69 @@ class SurfaceTexture:
         rgb = rgb + in_band[None, :, None] * 0.5 * (1 - rgb)  # (S, 128, 3)
         rgb = rgb + self.is_floor[:, None, None] * _FLOOR_QUADRANT_TINT[quad][None]
         self.lut = (np.clip(rgb, 0, 1) * 255 + 0.5).astype(np.uint8).reshape(S * _CODES_PER_SURFACE, 3)
-        # The same table packed one colour per uint32 (bytes R, G, B, 255): a 4-byte gather is
-        # several times faster than a 3-byte row gather; OpenCV then drops the fourth byte.
-        rgba = np.concatenate([self.lut, np.full((self.lut.shape[0], 1), 255, np.uint8)], axis=1)
-        self.lut_rgba = np.ascontiguousarray(rgba).view(np.uint32).ravel()
 
     @property
     def bins_per_m(self) -> np.float32:
         return self._bins_per_m
 
     @property
-    def bin_offset(self) -> int:
+    def bin_offset(self) -> np.float32:
         """Bin coordinate of 0 m: `bin = coord · bins_per_m + bin_offset` is ≥ 0 all over the room."""
-        return self._bin_offset
+        return np.float32(self._bin_offset)
 
-    def codes_from_bins(self, surface_id: np.ndarray, bin_u: np.ndarray, bin_v: np.ndarray) -> np.ndarray:
-        """(N,) surface ids and bin coordinates (see `bin_offset`) → (N,) intp row of `lut`."""
-        row = np.asarray(surface_id, dtype=np.int32) * np.int32(self._n_bins)  # (N,) the surface's table row
-        code = None
-        for bins, table in ((bin_u, self._table_u), (bin_v, self._table_v)):
-            index = np.asarray(bins).astype(np.int32)  # truncation is floor: bins are ≥ 0
-            index += row
-            features = np.take(table, index, mode="clip")  # (N,) int16
-            code = features if code is None else code | features
-        return code.astype(np.intp)
-
-    def codes(self, surface_id: np.ndarray, u_m: np.ndarray, v_m: np.ndarray) -> np.ndarray:
-        """(N,) surface ids and in-plane (u, v), metres → (N,) intp row of `lut`."""
-        scale, offset = self._bins_per_m, np.float32(self._bin_offset)
-        u = np.asarray(u_m, dtype=np.float32) * scale + offset
-        v = np.asarray(v_m, dtype=np.float32) * scale + offset
-        return self.codes_from_bins(surface_id, u, v)
-
-    def rgb_from_codes(self, codes: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-        """(N,) codes → (N, 3) uint8 RGB (into `out`)."""
-        rgba = np.take(self.lut_rgba, codes)  # (N,) uint32
-        # One long image row: OpenCV is fast along rows (an (N, 1, 4) column is ~50x slower).
-        dst = None if out is None else out.reshape(1, -1, 3)
-        return cv2.cvtColor(rgba.view(np.uint8).reshape(1, -1, 4), cv2.COLOR_RGBA2RGB, dst=dst).reshape(-1, 3)
+    @property
+    def tables(self) -> tuple[np.ndarray, np.ndarray, int, np.ndarray]:
+        """(table_u, table_v, n_bins, lut): the arguments of `texture_code` and the colour table."""
+        return self._table_u, self._table_v, self._n_bins, self.lut
 
     def rgb(self, surface_id: np.ndarray, u_m: np.ndarray, v_m: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """(N,) int surface ids and (N,) in-plane coordinates (metres) → (N, 3) uint8 RGB (into `out`)."""
-        return self.rgb_from_codes(self.codes(surface_id, u_m, v_m), out)
+        surface = np.ascontiguousarray(surface_id, dtype=np.int64)  # (N,)
+        u = np.ascontiguousarray(u_m, dtype=np.float32)
+        v = np.ascontiguousarray(v_m, dtype=np.float32)
+        if not surface.shape == u.shape == v.shape or surface.ndim != 1:
+            raise ValueError(f"surface_id, u_m, v_m must be (N,) each, got {surface.shape}, {u.shape}, {v.shape}")
+        if out is None:
+            out = np.empty((surface.shape[0], 3), np.uint8)
+        elif out.shape != (surface.shape[0], 3) or out.dtype != np.uint8:  # the kernel does not bounds-check
+            raise ValueError(f"out must be ({surface.shape[0]}, 3) uint8, got {out.shape} {out.dtype}")
+        _rgb_kernel(self._table_u, self._table_v, self._n_bins, self.lut, self._bins_per_m, self.bin_offset, surface, u, v, out)
+        return out
+
+
+@jit
+def texture_code(table_u: np.ndarray, table_v: np.ndarray, n_bins: int, surface: int, bin_u: float, bin_v: float) -> int:
+    """Row of the colour table for one point: its surface and float32 bin coordinates (see `bin_offset`).
+
+    The single definition of the per-point texture: the camera's kernel and `SurfaceTexture.rgb`
+    (hence the splats) both call it. Truncation is floor since bins are ≥ 0 inside the room;
+    outside it the index clamps to the tables' ends.
+    """
+    row = surface * n_bins
+    last = table_u.shape[0] - 1
+    iu = min(max(np.int64(bin_u) + row, 0), last)
+    iv = min(max(np.int64(bin_v) + row, 0), last)
+    return np.int64(table_u[iu]) | np.int64(table_v[iv])
+
+
+@jit
+def _rgb_kernel(
+    table_u: np.ndarray,
+    table_v: np.ndarray,
+    n_bins: int,
+    lut: np.ndarray,
+    bins_per_m: np.float32,
+    bin_offset: np.float32,
+    surface: np.ndarray,
+    u_m: np.ndarray,
+    v_m: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """(N,) surfaces and float32 (u, v) metres → (N, 3) uint8 RGB written into `out`."""
+    for i in range(surface.shape[0]):
+        code = texture_code(
+            table_u, table_v, n_bins, surface[i], u_m[i] * bins_per_m + bin_offset, v_m[i] * bins_per_m + bin_offset
+        )
+        out[i, 0] = lut[code, 0]
+        out[i, 1] = lut[code, 1]
+        out[i, 2] = lut[code, 2]
