@@ -8,6 +8,9 @@
   camera at 30 Hz) for a few seconds: process CPU seconds / wall seconds, and the camera rate it
   actually kept.
 - Generating the 200k-Gaussian maze scene.
+- The numba kernels' start-up cost in a fresh process with an empty cache directory
+  (`NUMBA_CACHE_DIR`): constructing a `SimCamera` (which warms the level kernel up) and one
+  `SurfaceTexture.rgb` call, cold (compile + write the cache) then warm (load it), median of runs.
 
 The dev machine has 2 cores shared with other engineers' jobs; load averages are recorded with the
 figures, which move by 2x or more with the load.
@@ -23,6 +26,9 @@ import os
 import pathlib
 import platform
 import statistics
+import subprocess
+import sys
+import tempfile
 import threading
 import time
 
@@ -105,6 +111,44 @@ def link_cpu_share(width: int, height: int, seconds: float) -> dict:
     }
 
 
+_JIT_PROBE = """
+import time
+t0 = time.perf_counter()
+import numpy as np
+from rf.sim.camera import SimCamera
+from rf.sim.config import SimCameraConfig
+from rf.sim.geometry import build_geometry
+from rf.sim.maze import load_maze
+from rf.sim.texture import SurfaceTexture
+g = build_geometry(load_maze())
+texture = SurfaceTexture(g)
+t1 = time.perf_counter()
+SimCamera(g, texture, SimCameraConfig().intrinsics())
+t2 = time.perf_counter()
+texture.rgb(np.zeros(1, np.int64), np.zeros(1), np.zeros(1))
+t3 = time.perf_counter()
+print(t2 - t1, t3 - t2)
+"""
+
+
+def jit_start_up(reps: int) -> dict:
+    """Seconds a fresh process spends in the kernels' compile (cold) or cache load (warm)."""
+    runs: dict = {"cold": [], "warm": []}
+    for _ in range(reps):
+        with tempfile.TemporaryDirectory() as cache:
+            env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+            for kind in ("cold", "warm"):
+                out = subprocess.run(
+                    [sys.executable, "-c", _JIT_PROBE], env=env, cwd=RESULTS.parents[2], check=True, capture_output=True, text=True
+                )
+                runs[kind].append([float(x) for x in out.stdout.split()])
+    return {
+        f"{kind}_{what}_s_median": statistics.median(r[i] for r in runs[kind])
+        for kind in runs
+        for i, what in enumerate(("camera_construction", "texture_rgb_first_call"))
+    } | {"runs": reps}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--reps", type=int, default=5)
@@ -147,6 +191,14 @@ def main() -> None:
     scene = build_maze_scene(maze, 200_000, seed=0)
     results["scene_200k_build_s"] = time.perf_counter() - t0
     print(f"maze scene: {scene.count} Gaussians in {results['scene_200k_build_s']:.2f} s")
+
+    results["jit"] = jit_start_up(3)
+    j = results["jit"]
+    print(
+        f"numba start-up: SimCamera() {j['cold_camera_construction_s_median']:.2f} s cold / "
+        f"{j['warm_camera_construction_s_median']:.3f} s warm cache; first texture.rgb "
+        f"{j['cold_texture_rgb_first_call_s_median']:.2f} s / {j['warm_texture_rgb_first_call_s_median']:.3f} s"
+    )
 
     results["load_average_before_after"] = [load_before, os.getloadavg()]
     RESULTS.parent.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,82 @@
+"""The compiled texture lookup: equal to a numpy evaluation of the tables; works without a disk cache."""
+
+from __future__ import annotations
+
+import os
+import pathlib
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from rf.sim.geometry import build_geometry
+from rf.sim.maze import load_maze
+from rf.sim.texture import SurfaceTexture
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def geometry():
+    return build_geometry(load_maze())
+
+
+def _numpy_rgb(texture: SurfaceTexture, surface: np.ndarray, u_m: np.ndarray, v_m: np.ndarray) -> np.ndarray:
+    """The lookup written as plain numpy gathers over the same tables (float32 bins, floor, clip)."""
+    table_u, table_v, n_bins, lut = texture.tables
+    row = surface.astype(np.int64) * n_bins
+    bu = (u_m.astype(np.float32) * texture.bins_per_m + texture.bin_offset).astype(np.int64)
+    bv = (v_m.astype(np.float32) * texture.bins_per_m + texture.bin_offset).astype(np.int64)
+    code = np.take(table_u, row + bu, mode="clip").astype(np.int64) | np.take(table_v, row + bv, mode="clip")
+    return lut[code]
+
+
+def test_compiled_texture_equals_numpy_on_random_surface_points(geometry):
+    texture = SurfaceTexture(geometry)
+    rng = np.random.default_rng(3)
+    ids = np.flatnonzero(geometry.visible)
+    s = rng.choice(ids, 50_000)  # (N,)
+    u = rng.uniform(geometry.u_range[s, 0], geometry.u_range[s, 1])
+    v = rng.uniform(geometry.v_range[s, 0], geometry.v_range[s, 1])
+    got = texture.rgb(s, u, v)
+    np.testing.assert_array_equal(got, _numpy_rgb(texture, s, u, v))
+    assert len(np.unique(got, axis=0)) > 50
+    out = np.empty_like(got)
+    assert texture.rgb(s, u, v, out=out) is out and np.array_equal(out, got)
+
+
+def test_texture_rejects_mismatched_shapes(geometry):
+    texture = SurfaceTexture(geometry)
+    with pytest.raises(ValueError, match="surface_id, u_m, v_m"):
+        texture.rgb(np.zeros(3, int), np.zeros(3), np.zeros(2))
+    with pytest.raises(ValueError, match="out must be"):
+        texture.rgb(np.zeros(3, int), np.zeros(3), np.zeros(3), out=np.empty((2, 3), np.uint8))
+
+
+def test_kernels_compile_without_a_writable_cache(tmp_path):
+    """No writable cache place (numba would raise at import): compiled in memory, frames still right."""
+    not_a_dir = tmp_path / "file"
+    not_a_dir.write_text("")
+    env = {
+        **os.environ,
+        "NUMBA_CACHE_LOCATOR_CLASSES": "UserWideCacheLocator",  # the in-tree __pycache__ is not offered
+        "XDG_CACHE_HOME": str(not_a_dir),  # ... and the user-wide cache cannot be created
+    }
+    env.pop("NUMBA_CACHE_DIR", None)
+    probe = (
+        "from rf.frames import camera_mount, se2_to_se3\n"
+        "from rf.sim.camera import SimCamera\n"
+        "from rf.sim.config import SimCameraConfig\n"
+        "from rf.sim.geometry import build_geometry\n"
+        "from rf.sim.maze import load_maze\n"
+        "from rf.sim.texture import SurfaceTexture\n"
+        "g = build_geometry(load_maze())\n"
+        "cam = SimCamera(g, SurfaceTexture(g), SimCameraConfig(width=64, height=36).intrinsics())\n"
+        "view = cam.render(se2_to_se3(-1.5, 0.7, 0.0) @ camera_mount(0.08, 0.0, 0.16))\n"
+        "print((view.depth_m > 0).mean())\n"
+    )
+    run = subprocess.run([sys.executable, "-c", probe], cwd=REPO, env=env, capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    assert "numba cache unavailable" in run.stderr
+    assert float(run.stdout) > 0.5
