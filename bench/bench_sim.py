@@ -139,7 +139,12 @@ def jit_start_up(reps: int) -> dict:
             env = {**os.environ, "NUMBA_CACHE_DIR": cache}
             for kind in ("cold", "warm"):
                 out = subprocess.run(
-                    [sys.executable, "-c", _JIT_PROBE], env=env, cwd=RESULTS.parents[2], check=True, capture_output=True, text=True
+                    [sys.executable, "-c", _JIT_PROBE],
+                    env=env,
+                    cwd=RESULTS.parents[2],
+                    check=True,
+                    capture_output=True,
+                    text=True,
                 )
                 runs[kind].append([float(x) for x in out.stdout.split()])
     return {

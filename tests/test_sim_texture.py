@@ -76,7 +76,9 @@ def test_kernels_compile_without_a_writable_cache(tmp_path):
         "view = cam.render(se2_to_se3(-1.5, 0.7, 0.0) @ camera_mount(0.08, 0.0, 0.16))\n"
         "print((view.depth_m > 0).mean())\n"
     )
-    run = subprocess.run([sys.executable, "-c", probe], cwd=REPO, env=env, capture_output=True, text=True, timeout=120)
+    run = subprocess.run(
+        [sys.executable, "-c", probe], check=False, cwd=REPO, env=env, capture_output=True, text=True, timeout=120
+    )
     assert run.returncode == 0, run.stderr
     assert "numba cache unavailable" in run.stderr
     assert float(run.stdout) > 0.5

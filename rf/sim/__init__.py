@@ -18,8 +18,11 @@ Modules, one concept each:
   driver      a scripted go-to-goal driver for the study routes
   cli         `rf sim export-scene | run | snapshot`
 
-Camera speed (bench/bench_sim.py, 2-core shared dev machine): 14–19 ms of one core per 1280x720
-frame depending on the machine's load (target 15 ms), 3–4 ms per 640x360 frame; when a frame takes longer than the period the camera runs at the
-rate it can, every frame stamped at its capture time. A pitched or rolled camera, or one above the
-maze walls, uses the general renderer: exact too, about 7x slower.
+Camera speed (bench/bench_sim.py, 2-core shared dev machine): the level renderer is one numba
+kernel (rf.sim.level_kernel), 4–8 ms of one core per 1280x720 frame depending on the machine's load
+(target 15 ms), 1–2 ms per 640x360 frame; SimLink at 720p/30 Hz uses about a quarter of one core.
+The kernel is compiled once per machine into numba's disk cache (~3 s) and loaded in ~0.4 s when a
+`SimCamera` is built, so no frame waits for it. When a frame takes longer than the period the camera
+runs at the rate it can, every frame stamped at its capture time. A pitched or rolled camera, or one
+above the maze walls, uses the general numpy renderer: exact too, 15–30x slower.
 """

@@ -9,8 +9,9 @@ Two renderers give the same images:
   doing a 2D ray cast per image column and choosing wall vs floor/ceiling per row.
 - `_render_general`: any pose inside the room — where each ray leaves the room (floor, ceiling or
   a room wall: the nearest axis exit), then a 3D slab test per maze box over the pixels its
-  projected corners can cover, in numpy. Tens of times slower; used for pitched or rolled mounts, free
-  snapshot poses, and as the reference the fast renderer is tested against.
+  projected corners can cover, in numpy (colours from the same compiled texture lookup). 15–30x
+  slower; used for pitched or rolled mounts, free snapshot poses, and as the independent reference
+  the fast renderer is tested against.
 """
 
 from __future__ import annotations
@@ -116,8 +117,10 @@ class SimCamera:
     def _warm_up(self) -> None:
         """Load (or, the first time on a machine, compile) the level kernel now, on a 1×1 image.
 
-        Otherwise the first frame would carry it: ~0.1 s from numba's disk cache, seconds cold —
-        a late first frame and a stalled camera thread, where construction has no deadline.
+        Otherwise the first frame would carry it — ~0.4 s from numba's disk cache, ~3 s cold
+        (bench/bench_sim.py) — arriving late and stalling the camera thread; construction (at
+        `SimWorld`/`SimLink` creation, before `start`) has no deadline. The argument types, not the
+        sizes, select the compiled version, so the tiny image loads the one every frame uses.
         """
         o = np.array([0.0, 0.0, 0.5 * self._lowest_box_top_m])
         one = np.ones((1, 2))
