@@ -3,11 +3,13 @@
 The frame is a ray-cast room (ZED Mini–like camera: 1280×720, ~85°×54°): floor, walls 0.3–4 m away,
 boxes, a near obstacle, quadratic depth noise, mm quantisation, a stereo-occlusion band and random
 holes. The same frame goes through
-  ours:   rf.fusion.FusionPipeline.fuse (voxel_mode "first" and "mean"), and
+  ours:   rf.fusion.FusionPipeline.fuse (default config: voxel_mode "first"), and
   Open3D: RGBDImage.create_from_color_and_depth → PointCloud.create_from_rgbd_image → transform →
           voxel_down_sample,
-and the outputs are compared by count and symmetric Chamfer distance. Also times the voxel step
-alone with alternatives (np.unique, torch.unique, ours) on the same keys.
+and the outputs are compared by count and symmetric Chamfer distance. Also times the depth-image
+kernel alone (rf.fusion.image_voxels, numba), the voxel step of (N, 3) clouds with alternatives
+(np.unique, torch.unique, ours) on the same keys, and the kernel's JIT cost at start-up: a fresh
+process with an empty numba cache (cold) and one with the cache on disk (warm).
 
     .venv/bin/python bench/bench_fusion.py [--reps 25]
 """
@@ -20,6 +22,9 @@ import os
 import pathlib
 import platform
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
 
 import numpy as np
@@ -28,9 +33,7 @@ import viser.transforms as vtf
 from rf.camera import PinholeCamera
 from rf.frames import camera_mount, se2_to_se3
 from rf.fusion import FusionConfig, FusionPipeline, PoseBuffer
-from rf.fusion import voxel
-from rf.fusion.depth import depth_mask
-from rf.fusion.image_voxels import first_pixel_per_voxel
+from rf.fusion import image_voxels, voxel
 from rf.links.base import RgbdFrame
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results" / "fusion.json"
@@ -110,6 +113,30 @@ def chamfer_m(a: np.ndarray, b: np.ndarray) -> dict[str, float]:
     }
 
 
+_JIT_PROBE = """
+import time
+t0 = time.perf_counter()
+from rf.fusion import image_voxels
+t1 = time.perf_counter()
+image_voxels.warm_up()
+t2 = time.perf_counter()
+print(t1 - t0, t2 - t1)
+"""
+
+
+def jit_compile_s() -> dict[str, float]:
+    """Seconds to import the kernel module (numba included) and to `warm_up()`, cold then warm cache."""
+    out: dict[str, float] = {}
+    root = pathlib.Path(__file__).resolve().parents[1]
+    with tempfile.TemporaryDirectory() as cache:
+        for label in ("cold", "warm"):  # the first run fills the empty cache, the second loads it
+            env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+            res = subprocess.run([sys.executable, "-c", _JIT_PROBE], cwd=root, env=env, capture_output=True, text=True, check=True)
+            imp, warm = (float(x) for x in res.stdout.split())
+            out[f"import_{label}"], out[f"warm_up_{label}"] = imp, warm
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--reps", type=int, default=25)
@@ -143,12 +170,9 @@ def main() -> None:
     # Alternating blocks of a few repetitions: all contenders see the same drift in machine load,
     # and none runs in the wake of another's worker threads.
     variants = {"open3d": o3d_run}
-    pipes = {}
-    for name, mode, threads in (("ours_first", "first", 1), ("ours_first_2threads", "first", 2), ("ours_mean", "mean", 1)):
-        pipes[name] = FusionPipeline(
-            FusionConfig(**base, voxel_mode=mode, threads=threads), vtf.SE3.identity(), vtf.SE3.identity(), PoseBuffer()
-        )
-        variants[name] = pipes[name].fuse
+    pipes = {"ours": FusionPipeline(FusionConfig(**base), vtf.SE3.identity(), vtf.SE3.identity(), PoseBuffer())}
+    pipes["ours"].start()  # compiles the kernel, as the server does; fuse() below runs on this thread
+    variants["ours"] = pipes["ours"].fuse
     outputs = {name: (fn() if name == "open3d" else fn(frame)) for name, fn in variants.items()}  # warm-up
     times: dict[str, list[float]] = {name: [] for name in variants}
     block = 5
@@ -158,6 +182,7 @@ def main() -> None:
                 t0 = time.perf_counter()
                 outputs[name] = fn() if name == "open3d" else fn(frame)
                 times[name].append(time.perf_counter() - t0)
+    pipes["ours"].close()
     o3d_ms = 1e3 * statistics.median(times["open3d"])
     o3d_pts = np.asarray(outputs["open3d"].points)
     results["open3d"] = {"median_ms": o3d_ms, "points": int(o3d_pts.shape[0]), "threads": "Open3D default (OpenMP, all cores)"}
@@ -200,12 +225,11 @@ def main() -> None:
         print(f"voxel step {name:28s} {ms:7.2f} ms on {keys.shape[0]} points")
     ms, _ = _median_ms(lambda: voxel.voxel_keys(pts, 0.01), args.reps)
     results["voxel_step_ms"]["keys_from_points"] = ms
-    mask = depth_mask(frame.depth, 0.001, 0.1, 2.5)
-    ms, _ = _median_ms(
-        lambda: first_pixel_per_voxel(frame.depth, mask.keep, 0.001, cam, M, 0.01, 2.5, 1), args.reps
-    )
-    results["voxel_step_ms"]["image_path_keys_and_first_1thread"] = ms
-    print(f"voxel step {'image path, keys included':28s} {ms:7.2f} ms on the {cam.width}x{cam.height} image")
+    ms, _ = _median_ms(lambda: image_voxels.first_pixel_per_voxel(frame.depth, 0.001, cam, M, 0.01, 0.1, 2.5), args.reps)
+    results["image_kernel_ms"] = ms
+    print(f"image kernel alone (range, placement, first pixel per voxel) {ms:7.2f} ms on {cam.width}x{cam.height}")
+    results["jit_compile_s"] = jit_compile_s()
+    print("JIT (fresh process each): " + ", ".join(f"{k} {v:.2f} s" for k, v in results["jit_compile_s"].items()))
 
     results["load_average_1min_at_end"] = os.getloadavg()[0]
     RESULTS.parent.mkdir(parents=True, exist_ok=True)

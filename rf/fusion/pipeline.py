@@ -6,10 +6,10 @@
 `PoseBuffer` cannot give is dropped with a reason, never placed with a guessed pose.
 
 The per-frame work is ordered so the expensive steps touch as few points as possible. For a depth
-image with voxels on ("first" mode, the default): range-mask the depth in its integer units →
-world-voxel keys in image layout and the first pixel of each voxel (`image_voxels`) → back-project,
-place and colour only those pixels. Other modes back-project every kept pixel, then run the voxel
-step of `voxel` on the (N, 3) points.
+image with voxels on ("first" mode, the default), one JIT-compiled pass (`image_voxels`) applies the
+range limits, back-projects, places in the world and keeps the first pixel (raster order) of each
+world voxel with its world point; only those pixels are coloured. Other modes back-project every
+kept pixel, then run the voxel step of `voxel` on the (N, 3) points.
 
 `fuse()` runs synchronously on the caller's thread. `start()`/`submit()` run a latest-wins worker:
 a frame that arrives while the previous one is processed replaces the one waiting (counted as
@@ -173,30 +173,21 @@ class FusionPipeline:
         if frame.color is not None:
             colour.check_colour(frame.color, frame.color_order, cam.width, cam.height)
         cfg = self.config
+        M = T_world_camera.as_matrix()
+        if cfg.voxel_size_m > 0 and cfg.voxel_mode == "first":
+            # One JIT pass: range, back-projection, placement and the first pixel of each voxel.
+            first, points, readings, kept = image_voxels.first_pixel_per_voxel(
+                d, scale, cam, M, cfg.voxel_size_m, cfg.min_range_m, cfg.max_range_m
+            )
+            dropped = {"invalid": d.size - readings, "out_of_range": readings - kept, "voxel": kept - first.shape[0]}
+            z = depth.depth_m_at(d, scale, first)
+            return points, self._colour_or_map(self._image_colours(frame, first), points, z), dropped
         mask = depth.depth_mask(d, scale, cfg.min_range_m, cfg.max_range_m)
         dropped = {"invalid": mask.invalid, "out_of_range": mask.out_of_range, "voxel": 0}
-        M = T_world_camera.as_matrix()
-        if cfg.voxel_size_m > 0:
-            # Voxel keys in image layout and the first pixel of each voxel (`image_voxels`).
-            key, first = image_voxels.voxel_key_image(
-                d, mask.keep, scale, cam, M, cfg.voxel_size_m, cfg.max_range_m, cfg.threads
-            )
-            dropped["voxel"] = mask.kept - first.shape[0]
-            if cfg.voxel_mode == "first":  # only one pixel per voxel is back-projected
-                z = depth.depth_m_at(d, scale, first)
-                points = self._place(cam, first, z, M)
-                return points, self._colour_or_map(self._image_colours(frame, first), points, z), dropped
-            pixels = np.flatnonzero(mask.keep)  # (N,)
-            z = depth.depth_m_at(d, scale, pixels)
-            points = self._place(cam, pixels, z, M)
-            colors = self._colour_or_map(self._image_colours(frame, pixels), points, z)
-            values = np.concatenate([points, colors], axis=1, dtype=np.float32)  # (N, 6)
-            means = voxel.voxel_mean(key.reshape(-1)[pixels], values)  # (M, 6), as `first`: by key
-            return np.ascontiguousarray(means[:, :3]), (means[:, 3:] + 0.5).astype(np.uint8), dropped
         pixels = np.flatnonzero(mask.keep)  # (N,)
         z = depth.depth_m_at(d, scale, pixels)
         points = self._place(cam, pixels, z, M)
-        return points, self._colour_or_map(self._image_colours(frame, pixels), points, z), dropped
+        return self._reduce(points, pixels, z, dropped, lambda i: self._image_colours(frame, i))
 
     @staticmethod
     def _place(cam: PinholeCamera, pixels: np.ndarray, z_m: np.ndarray, T_world_camera: np.ndarray) -> np.ndarray:
@@ -266,7 +257,12 @@ class FusionPipeline:
 
     # ------------------------------------------------------------------ latest-wins worker
     def start(self) -> None:
-        """Start the worker thread (idempotent)."""
+        """Start the worker thread (idempotent).
+
+        Compiles the depth-image kernel first (numba; loaded from its disk cache after the first
+        run), so the first live frame does not wait for the JIT (see `image_voxels`).
+        """
+        image_voxels.warm_up()
         with self._cond:
             if self._closed:
                 raise RuntimeError("the fusion pipeline is closed")
