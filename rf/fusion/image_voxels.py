@@ -21,9 +21,12 @@ Keys: the voxel cell relative to a grid origin `lo` a whole number of voxels bel
 range limit around the camera centre, so every cell index is ≥ 1 and three fit in 63 bits; the grid
 stays aligned with the world's (boundaries at integer multiples of `voxel_size_m`).
 
-JIT cost (`cache=True`, both depth dtypes; 2-core machine, see bench/results/fusion.json
-"jit_compile_s"): cold (empty cache) ~COLD s, warm (cache on disk) ~WARM s — `warm_up()` runs both
-on a tiny frame, and `FusionPipeline.start()` calls it, so the server's first frame does not stall.
+JIT cost at start-up (`cache=True`, both depth dtypes; measured in fresh processes on the 2-core
+dev machine, bench/results/fusion.json "jit_compile_s"): importing this module (numba included)
+~0.6 s, then `warm_up()` ~2.2 s cold (empty cache: type inference + LLVM) or ~0.4 s warm (the cache
+on disk). `FusionPipeline.start()` calls `warm_up()` before its worker runs: the cost is paid once
+at server start-up, in the open, rather than by the first live frame (a 2 s stall there would
+supersede frames and freeze the live view). `fuse()` alone compiles lazily on its first call.
 numba writes its cache in `NUMBA_CACHE_DIR` if set and writable, else beside this module
 (`__pycache__`), else in the per-user cache directory; where none can be written it would refuse
 `cache=True` at import, so `_jit` then compiles without a disk cache (a warning; cold cost per start).
@@ -96,11 +99,11 @@ def _first_pixels(
     t20, t21, t22, t23 = T[2, 0], T[2, 1], T[2, 2], T[2, 3]
     l0, l1, l2 = lo_cell[0], lo_cell[1], lo_cell[2]
     b1, b2 = bits, 2 * bits
-    # Row key buffers with a -1 sentinel column at each end, so that every pixel has a left and a
-    # right neighbour to compare with (a kept key is never -1).
+    # Row key buffers, pixel u at u + 1, with a -1 sentinel column at each end so that every pixel
+    # has a left and a right neighbour to compare with (a kept key is never -1).
     prev = np.full(W + 2, -1, dtype=np.int64)  # keys of the row above, -1 where not kept
     cur = np.full(W + 2, -1, dtype=np.int64)
-    cand = np.empty(W, dtype=np.int64)  # columns of this row that may start a voxel
+    head = np.empty(W, dtype=np.bool_)  # may be the first pixel of its voxel
     m = 0
     readings = 0
     kept = 0
@@ -125,14 +128,12 @@ def _first_pixels(
             c2 = np.int64(math.floor((t20 * x + t21 * y + t22 * z + t23) * inv_voxel)) - l2
             key = (c0 << b2) | (c1 << b1) | c2
             cur[u + 1] = key if ok else -1
-        n = 0
-        for u in range(1, W + 1):  # branch-free compaction: kept, and unlike the four earlier neighbours
-            k = cur[u]
-            head = (k >= 0) & (k != cur[u - 1]) & (k != prev[u - 1]) & (k != prev[u]) & (k != prev[u + 1])
-            cand[n] = u - 1
-            n += head
-        for j in range(n):
-            u = cand[j]
+        for u in range(W):  # branch-free (vectorised): kept, and unlike the four earlier neighbours
+            k = cur[u + 1]
+            head[u] = (k >= 0) & (k != cur[u]) & (k != prev[u]) & (k != prev[u + 1]) & (k != prev[u + 2])
+        for u in range(W):
+            if not head[u]:
+                continue
             k = cur[u + 1]
             slot = np.int64((np.uint64(k) * _FIB) >> shift)
             while table[slot] != -1 and table[slot] != k:
