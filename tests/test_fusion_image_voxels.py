@@ -175,3 +175,19 @@ def test_no_writable_numba_cache_falls_back_to_compiling(tmp_path: pathlib.Path)
     assert out.returncode == 0, out.stderr
     assert "numba cannot cache _first_pixels" in out.stderr
     assert int(out.stdout.strip()) > 10
+
+
+def test_float64_and_strided_depth_use_the_two_compiled_variants() -> None:
+    from rf.fusion.image_voxels import _first_pixels
+
+    cam, depth, T = synthetic()
+    first_pixel_per_voxel(depth, 1.0, cam, T, 0.01, 0.1, 2.5)
+    mm = np.nan_to_num(depth * 1000, nan=0, posinf=0, neginf=0).clip(0, 65535).astype(np.uint16)
+    first_pixel_per_voxel(mm, 0.001, cam, T, 0.01, 0.1, 2.5)
+    compiled = len(_first_pixels.signatures)
+    wide = np.zeros((96, 256), np.float32)
+    wide[:, ::2] = depth
+    got = first_pixel_per_voxel(depth.astype(np.float64), 1.0, cam, T, 0.01, 0.1, 2.5)[0]
+    strided = first_pixel_per_voxel(wide[:, ::2], 1.0, cam, T, 0.01, 0.1, 2.5)[0]
+    assert len(_first_pixels.signatures) == compiled == 2
+    assert np.array_equal(got, reference(depth, 1.0, cam, T, 0.01, 0.1, 2.5)[0]) and np.array_equal(strided, got)

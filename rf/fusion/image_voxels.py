@@ -189,10 +189,14 @@ def first_pixel_per_voxel(
 ) -> tuple[np.ndarray, np.ndarray, int, int]:
     """The first kept pixel (raster order) of each world voxel, and its world point.
 
-    depth (H, W) uint16 (× scale_m metres) or float32 (× scale_m), already checked; kept pixels have
+    depth (H, W) uint16 or float (× scale_m metres; float64 is read as float32, as `depth_m_at`
+    does), already checked; kept pixels have
     z in [min_range_m, max_range_m]; T_world_camera (4, 4) float64.
     → ((M,) int64 flat pixel index in raster order, (M, 3) float32 world points, readings, kept).
     """
+    # Two compiled variants only (C-contiguous uint16, float32): a float64 or strided image would
+    # make numba compile another at its first frame, a multi-second stall on the live path.
+    depth = np.ascontiguousarray(depth, dtype=np.uint16 if depth.dtype == np.uint16 else np.float32)
     H, W = depth.shape
     reach = math.ceil(max_range_m * max_ray_norm(camera) / voxel_size_m) + 1
     bits = (2 * reach + 3).bit_length()
