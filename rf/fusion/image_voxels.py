@@ -190,8 +190,7 @@ def first_pixel_per_voxel(
     """The first kept pixel (raster order) of each world voxel, and its world point.
 
     depth (H, W) uint16 or float (× scale_m metres; float64 is read as float32, as `depth_m_at`
-    does), already checked; kept pixels have
-    z in [min_range_m, max_range_m]; T_world_camera (4, 4) float64.
+    does), already checked; kept pixels have z in [min_range_m, max_range_m]; T_world_camera (4, 4).
     → ((M,) int64 flat pixel index in raster order, (M, 3) float32 world points, readings, kept).
     """
     # Two compiled variants only (C-contiguous uint16, float32): a float64 or strided image would
