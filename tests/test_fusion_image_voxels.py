@@ -173,7 +173,7 @@ def test_no_writable_numba_cache_falls_back_to_compiling(tmp_path: pathlib.Path)
     )
     out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
-    assert "numba cannot cache _first_pixels" in out.stderr
+    assert "numba cache unavailable" in out.stderr and "_first_pixels" in out.stderr
     assert int(out.stdout.strip()) > 10
 
 

@@ -36,13 +36,6 @@ class FusionConfig(BaseModel):
     pose_max_gap_s: float = Field(
         1.0, gt=0.0, le=60.0, description="two odometry samples further apart than this are not interpolated"
     )
-    threads: int = Field(
-        1,
-        ge=1,
-        le=16,
-        description="no effect since the depth-image work became one single-threaded numba pass (its "
-        "2-thread numpy bands were slower on 2 cores); accepted so that existing configs still load",
-    )
     colour_mode: Literal["height", "range"] = Field(
         "height", description="how points are coloured when a frame has no colour image"
     )

@@ -29,7 +29,7 @@ at server start-up, in the open, rather than by the first live frame (a 2 s stal
 supersede frames and freeze the live view). `fuse()` alone compiles lazily on its first call.
 numba writes its cache in `NUMBA_CACHE_DIR` if set and writable, else beside this module
 (`__pycache__`), else in the per-user cache directory; where none can be written it would refuse
-`cache=True` at import, so `_jit` then compiles without a disk cache (a warning; cold cost per start).
+`cache=True` at import, so `rf.jit.jit` then compiles without a disk cache (a warning; cold cost per start).
 """
 
 from __future__ import annotations
@@ -38,12 +38,11 @@ import functools
 import logging
 import math
 import threading
-from typing import Callable
 
-import numba
 import numpy as np
 
 from rf.camera import PinholeCamera
+from rf.jit import jit
 from rf.fusion.camera_model import max_ray_norm
 from rf.fusion.errors import FusionInputError
 
@@ -54,18 +53,7 @@ _MIN_TABLE_BITS = 16
 _scratch = threading.local()  # .table (cap,) int64 all -1 between frames; per thread
 
 
-def _jit(fn: Callable) -> Callable:
-    """`numba.njit(cache=True, nogil=True)`, or without the disk cache where none can be written."""
-    try:
-        return numba.njit(cache=True, nogil=True)(fn)
-    except RuntimeError as e:  # numba finds no writable cache directory at all
-        if "no locator available" not in str(e):
-            raise
-        log.warning("numba cannot cache %s (%s): it compiles at every start; set NUMBA_CACHE_DIR", fn.__name__, e)
-        return numba.njit(nogil=True)(fn)
-
-
-@_jit
+@jit
 def _first_pixels(
     depth: np.ndarray,  # (H, W) uint16 or float32
     integer_units: bool,  # depth is uint16: the range test is on the raw units

@@ -19,7 +19,7 @@ import math
 import numpy as np
 
 from rf.sim.geometry import CEILING_ID, FACES_PER_BOX, FLOOR_ID
-from rf.sim.jit import jit
+from rf.jit import jit
 from rf.sim.texture import texture_code
 
 U_ALONG_Y = 1 << 16  # flag in a face's id word: its texture u is world y (the x faces)

@@ -23,7 +23,7 @@ import math
 import numpy as np
 
 from rf.sim.geometry import MazeGeometry, SurfaceKind
-from rf.sim.jit import jit
+from rf.jit import jit
 
 _OFF = 1e-9  # inverse period of a feature that never changes across the room
 _BIN_M = 0.001  # features are evaluated at the centre of 1 mm bins

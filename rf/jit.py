@@ -4,8 +4,8 @@ The compiled machine code is cached on disk (next to the source in `__pycache__`
 user-wide numba cache, or `NUMBA_CACHE_DIR`) so only the first process on a machine pays the
 compile. Numba tries those places in turn but raises `RuntimeError` at decoration — i.e. at import
 — when none of them is writable (a read-only install and home); then the kernel is compiled in
-memory at its first call instead, every process paying the compile again. `nogil` lets the
-simulator's physics thread run while its camera thread renders.
+memory at its first call instead, every process paying the compile again. `nogil` lets other
+threads (the simulator's physics, the server's event loop) run while a kernel works.
 """
 
 from __future__ import annotations
@@ -25,5 +25,10 @@ def jit(func: F) -> F:
     try:
         return numba.njit(cache=True, nogil=True)(func)
     except RuntimeError as exc:  # "cannot cache function ...: no locator available for file ..."
-        _log.warning("numba cache unavailable (%s); compiling %s in memory each run", exc, func.__qualname__)
+        if "no locator available" not in str(exc):
+            raise
+        _log.warning(
+            "numba cache unavailable (%s); compiling %s in memory each run (set NUMBA_CACHE_DIR)",
+            exc, func.__qualname__,
+        )
         return numba.njit(cache=False, nogil=True)(func)
