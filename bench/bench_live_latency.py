@@ -1,6 +1,6 @@
 """Live-cloud latency: camera frame out of the link → point-cloud message handed to viser.
 
-The default config (configs/sim_maze.yaml: the simulator's 640×360 RGB-D camera at 30 Hz, fusion,
+The default config (configs/sim_maze.yaml: the simulator's HD720 RGB-D camera at 30 Hz, fusion,
 the viser view with the maze splats) running in-process, the robot turning slowly so every frame
 differs. Stamps (perf_counter): a listener subscribed to `link.rgbd` before the runtime's own
 (so it runs first) marks each frame out of the link; the viewer's `cloud_sent` marks the cloud
@@ -30,6 +30,15 @@ from server.threaded import free_port  # noqa: E402
 SECONDS = 8.0
 WARMUP_S = 2.0
 REPS = 3
+
+
+def describe_config() -> str:
+    config = load_config(REPO / "configs" / "sim_maze.yaml")
+    camera = config.link.camera
+    return (
+        f"configs/sim_maze.yaml (sim camera {camera.width}x{camera.height} @ {camera.rate_hz:g} Hz, "
+        f"{config.scene.maze.n_gaussians}-Gaussian maze, fusion max_points {config.fusion.max_points})"
+    )
 
 
 def one_run() -> dict:
@@ -99,10 +108,9 @@ def main() -> None:
     summary["target_p50_lt_30ms_met"] = summary["latency_p50_ms"] < 30.0
     summary["share_of_camera_frames_shown"] = summary["viser_fps"] / summary["camera_fps"]
     results = {
-        "config": "configs/sim_maze.yaml (sim camera 640x360 @ 30 Hz, 200k-Gaussian maze, fusion max_points 60k)",
+        "config": describe_config(),
         "seconds_per_rep": SECONDS, "reps": REPS,
-        "machine": "2-core shared dev box (noisy: five other engineers' jobs run beside it); the simulator's "
-                   "own rendering competes for the same cores",
+        "machine": "2-core shared dev box (noisy); the simulator's own rendering competes for the same cores",
         "median_of_reps": summary, "runs": runs,
     }
     for k, v in summary.items():

@@ -4,7 +4,7 @@ link:
   type: sim
   maze: maze.yaml              # relative to this file
   route: A
-  camera: {width: 640, height: 360, rate_hz: 30.0}   # ZED Mini-like field of view, lighter than HD720
+  camera: {width: 1280, height: 720, rate_hz: 30.0}   # ZED Mini HD720 (the paper), ~85° x 54°
 robot:
   camera_mount: {forward_m: 0.08, left_m: 0.0, up_m: 0.16, pitch_down_rad: 0.0}   # the paper's ZED Mini mount
   start_pose: {x_m: -1.5, y_m: 0.7, yaw_rad: 0.0}   # route A's start: where odom's origin sits in the world
