@@ -140,6 +140,6 @@ class AcquireMessage(_Request):
 
 
 class SimpleMessage(_Request):
-    type: Literal["release", "stop", "estop", "ping"]
+    type: Literal["release", "ping"]  # stop and estop are acted on before any validation
     seq: int | None = Field(None, ge=0)
     client_time_ms: float | None = None

@@ -85,7 +85,9 @@ class Runtime:
                 config.viewer, config.server.host, config.server.viser_port, self.pose_now, self.goals,
                 camera_xyz_m=(mount.forward_m, mount.left_m, mount.up_m),
             )
-            open_admin = config.server.loopback  # beyond it a token guards these, and viser has none
+            # The viser panel has no token check: it may reset the e-stop and change caps only where
+            # the REST API needs no token either (loopback with no token configured).
+            open_admin = config.server.loopback and not config.server.resolved_token()
             self.viewer.gui_hooks.append(lambda server, viewer: build_shared_gui(server, viewer, self.arbiter, open_admin))
         self._unsubscribe: list = []
         self.scene: GaussianScene | None = None

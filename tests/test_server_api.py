@@ -172,6 +172,33 @@ def test_estop_refuses_drive_until_reset(served, lease) -> None:
     assert r.status_code == 200
 
 
+@pytest.mark.parametrize("body", ['{"why": "x"}', '{"reason": 5}', '{"reason": "%s"}' % ("x" * 500), "not json", "[1]"])
+def test_estop_latches_whatever_the_body(served, body) -> None:
+    """An e-stop is never refused: a malformed or over-long body still latches it."""
+    try:
+        r = served.http.post("/api/v1/estop", content=body, headers={"content-type": "application/json"})
+        assert r.status_code == 200
+        s = state(served)
+        assert s["estop"] and s["commanded_linear_mps"] == 0.0 and len(s["estop_reason"]) <= 200
+    finally:
+        served.http.post("/api/v1/estop/reset")
+
+
+def test_websocket_estop_latches_despite_bad_fields(served) -> None:
+    async def run() -> None:
+        async with websockets.connect(served.ws_url) as ws:
+            await ws.send(json.dumps({"type": "estop", "reason": 7, "seq": -1, "extra": True}))
+            await ws.send(json.dumps({"type": "ping", "seq": 1}))  # answered after the e-stop was handled
+            while json.loads(await ws.recv()).get("type") != "pong":
+                pass
+
+    try:
+        asyncio.run(run())
+        assert state(served)["estop"]
+    finally:
+        served.http.post("/api/v1/estop/reset")
+
+
 @pytest.mark.parametrize(
     "body",
     [

@@ -213,13 +213,16 @@ class TeleopArbiter:
 
     # ------------------------------------------------------------------ inputs
     def _check_can_drive(self, lease_id: str | None) -> None:
-        """Raises the reason a drive input is refused; call under the lock."""
-        self._leases.check(lease_id, self._clock())
+        """Raises the reason a drive input is refused; call under the lock.
+
+        The lease is checked (and so refreshed) last: a refused input must not keep a lease alive.
+        """
         if self._estop:
             raise EStopLatched(f"e-stop is latched ({self._estop_reason}); reset it before driving")
         status = self.link.status
         if status.state is not LinkState.CONNECTED:
             raise LinkUnavailable(f"robot link is {status.state.value}: {status.detail or 'no detail'}")
+        self._leases.check(lease_id, self._clock())
 
     def _set_input(self, drive: DriveInput) -> None:
         self._input = dataclasses.replace(drive, taken_s=time.perf_counter())

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import asyncio
+import json
+
 from fastapi import APIRouter, Depends, HTTPException, Request, status
 
 from rf.robot import CommandRejected, EStopLatched, LeaseError, LinkUnavailable
@@ -60,18 +63,37 @@ def drive(body: DriveRequest, request: Request) -> Ok:
     return Ok()
 
 
+# Stop and e-stop run on asyncio's own executor, not the request thread pool that renders and
+# other sync handlers can fill: stopping must not queue behind them.
 @router.post("/stop", response_model=Ok)
-def stop(request: Request) -> Ok:
+async def stop(request: Request) -> Ok:
     """Zero velocity now (open to everyone: stopping is always safe)."""
-    runtime_of(request).arbiter.stop()
+    await asyncio.to_thread(runtime_of(request).arbiter.stop)
     return Ok()
 
 
-@router.post("/estop", response_model=Ok)
-def estop(request: Request, body: EStopRequest | None = None) -> Ok:
-    """Latch the e-stop (open to everyone, token or not)."""
-    runtime_of(request).arbiter.estop(body.reason if body else "operator")
+@router.post(
+    "/estop",
+    response_model=Ok,
+    openapi_extra={"requestBody": {"required": False, "content": {
+        "application/json": {"schema": EStopRequest.model_json_schema()}}}},
+)
+async def estop(request: Request) -> Ok:
+    """Latch the e-stop (open to everyone, token or not).
+
+    The body (`{"reason": "..."}`) is optional and never refused: whatever arrives, or nothing,
+    the e-stop latches; an unreadable reason becomes "operator".
+    """
+    await asyncio.to_thread(runtime_of(request).arbiter.estop, await _estop_reason(request))
     return Ok(detail="e-stop latched")
+
+
+async def _estop_reason(request: Request) -> str:
+    try:
+        reason = json.loads(await request.body()).get("reason")
+    except Exception:  # any body at all must still latch the e-stop
+        return "operator"
+    return str(reason)[:200] if reason else "operator"
 
 
 @router.post("/estop/reset", response_model=Ok, dependencies=auth)

@@ -61,6 +61,8 @@ class _Session:
                 await asyncio.sleep(period_s)
         except (WebSocketDisconnect, RuntimeError, asyncio.CancelledError):
             return  # the connection is gone; the receive loop cleans up
+        except Exception:
+            log.exception("telemetry stream to a console failed")
 
     def _drive_allowed(self) -> str | None:
         return None if self.authorised else "a valid ?token= is required to drive from this address"
@@ -73,6 +75,14 @@ class _Session:
             await self.send({"type": "error", "error": f"not JSON: {exc.msg}"})
             return
         kind = raw.get("type") if isinstance(raw, dict) else None
+        # Stopping is never refused over a malformed field, and its zero (which may block on a slow
+        # link) is sent off the event loop so other consoles' messages keep flowing.
+        if kind == "stop":
+            await asyncio.to_thread(arbiter.stop)
+            return
+        if kind == "estop":
+            await asyncio.to_thread(arbiter.estop, "console e-stop")
+            return
         model = _MESSAGES.get(kind, SimpleMessage)
         try:
             message = model.model_validate(raw)
@@ -111,13 +121,9 @@ class _Session:
             await self.send({"type": "lease", "ok": False, "error": refusal})
         elif message.type == "release":
             if self.lease_id is not None:
-                arbiter.release_lease(self.lease_id)
+                await asyncio.to_thread(arbiter.release_lease, self.lease_id)  # its zero may block on the link
             self.lease_id = None
             await self.send({"type": "lease", "ok": False, "released": True})
-        elif message.type == "stop":
-            arbiter.stop()
-        elif message.type == "estop":
-            arbiter.estop("console e-stop")
         else:  # ping: the round-trip probe that works without a lease
             await self.send({"type": "pong", "seq": message.seq, "client_time_ms": message.client_time_ms})
 
@@ -140,5 +146,5 @@ async def teleop(websocket: WebSocket) -> None:
     except Exception:
         log.exception("teleop websocket failed")
     finally:
-        session.close()  # zero and release before anything else
+        await asyncio.to_thread(session.close)  # zero and release before anything else
         state_task.cancel()
