@@ -141,6 +141,32 @@ def test_hidden_tab_stops_robot(console) -> None:
         page.evaluate("() => { delete document.hidden; }")
 
 
+def test_gamepad_drives_with_trigger_and_a_held_trigger_never_resumes(console) -> None:
+    """Browser Gamepad API (a pad emulated in the page): stick drives while the trigger is held;
+    a trigger already held (at load, or through a stop) must be let go and pressed again."""
+    page, runtime, _ = console
+    page.locator("body").click(position={"x": 400, "y": 20})
+    page.evaluate("""() => {
+        window.__pad = {axes: [0, -1], trigger: 1};  // stick forward, trigger held from the start
+        navigator.getGamepads = () => [{axes: window.__pad.axes,
+            buttons: Array.from({length: 8}, (_, i) => ({value: i === 7 ? window.__pad.trigger : 0}))}];
+    }""")
+    set_trigger = lambda value: page.evaluate(f"() => {{ window.__pad.trigger = {value}; }}")  # noqa: E731
+    try:
+        page.keyboard.press("Space")  # a stop while the trigger is held
+        time.sleep(1.0)
+        assert runtime.arbiter.state().command.is_zero, "a trigger held through a stop resumed driving"
+        set_trigger(0)
+        time.sleep(0.3)
+        set_trigger(1)
+        wait_for(lambda: runtime.arbiter.state().command.linear_mps > 0, 30, "the gamepad to drive")
+        set_trigger(0)  # deadman let go
+        wait_stopped(runtime, timeout_s=5.0)
+    finally:
+        page.evaluate("() => { window.__pad = {axes: [0, 0], trigger: 0}; }")
+    wait_stopped(runtime)
+
+
 def test_follow_moves_view_behind_robot_and_shows_splats(console, tmp_path) -> None:
     page, runtime, _ = console
     page.locator("#cam-follow").click()

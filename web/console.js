@@ -12,7 +12,7 @@ const DRIVE_KEYS = {
 
 const rf = {
   ws: null, seq: 0, leaseMine: false, wantLease: false, rttMs: null, state: null, cfg: null,
-  keys: new Set(), stick: null, pad: null, mode: "free",
+  keys: new Set(), stick: null, pad: null, padArmed: false, mode: "free",
   tag: sessionStorage.getItem("rf-console-tag") || Math.random().toString(36).slice(2) + Date.now().toString(36),
   token: sessionStorage.getItem("rf-token") || "",
   wasDriving: false, lastAcquire: -1e9,
@@ -85,11 +85,14 @@ function keyAxes() {
 }
 
 function pollGamepad() {
-  const pads = navigator.getGamepads ? navigator.getGamepads() : [];
+  // A hidden or unfocused console never drives; after any stop the trigger must be let go and
+  // pressed again (a trigger still held through a blur or a stop does not resume the motion).
+  const pads = navigator.getGamepads && !document.hidden && document.hasFocus() ? navigator.getGamepads() : [];
   for (const p of pads) {
     if (!p) continue;
-    const trigger = p.buttons[7] ? p.buttons[7].value : 0; // right trigger: deadman
-    rf.pad = { v: -(p.axes[1] || 0), w: -(p.axes[0] || 0), deadman: trigger > 0.5 };
+    const held = (p.buttons[7] ? p.buttons[7].value : 0) > 0.5; // right trigger: deadman
+    if (!held) rf.padArmed = true;
+    rf.pad = { v: -(p.axes[1] || 0), w: -(p.axes[0] || 0), deadman: held && rf.padArmed };
     return;
   }
   rf.pad = null;
@@ -103,7 +106,7 @@ function currentInput() {
 }
 
 function stopAll(why) {
-  rf.keys.clear(); rf.stick = null; resetKnob();
+  rf.keys.clear(); rf.stick = null; rf.padArmed = false; resetKnob();
   send({ type: "stop" });
   if (rf.wasDriving && why) banner("stopped: " + why, "info");
   rf.wasDriving = false;
@@ -135,7 +138,11 @@ function onKeyDown(e) {
   if (e.target && e.target.tagName === "INPUT" && e.target.type !== "range") return;
   if (e.code === "Space") { stopAll("space"); e.preventDefault(); e.stopImmediatePropagation(); return; }
   if (e.code === "KeyC" && !e.repeat) { setMode(rf.mode === "follow" ? "free" : "follow"); return; }
-  if (DRIVE_KEYS[e.code]) { rf.keys.add(e.code); e.preventDefault(); e.stopImmediatePropagation(); }
+  if (DRIVE_KEYS[e.code]) {
+    e.preventDefault(); e.stopImmediatePropagation();
+    // Auto-repeat of a key held through a stop (blur, reconnect, Space) must not restart driving.
+    if (!e.repeat || rf.keys.has(e.code)) rf.keys.add(e.code);
+  }
 }
 
 function onKeyUp(e) {
