@@ -54,15 +54,6 @@ class PlyHeader:
     def element(self, name: str) -> PlyElement | None:
         return next((e for e in self.elements if e.name == name), None)
 
-    def offset_of(self, name: str) -> int:
-        """Byte offset of an element's data in the file (elements are stored back to back)."""
-        offset = self.header_bytes
-        for element in self.elements:
-            if element.name == name:
-                return offset
-            offset += element.nbytes
-        raise KeyError(name)
-
     @property
     def body_bytes(self) -> int:
         return sum(e.nbytes for e in self.elements)

@@ -22,12 +22,6 @@ def rotation_entries(quats_wxyz: np.ndarray) -> list[list[np.ndarray]]:
     ]
 
 
-def quat_to_matrix(quats_wxyz: np.ndarray) -> np.ndarray:
-    """(N, 4) unit quaternions wxyz → (N, 3, 3) rotation matrices, in the quaternions' dtype."""
-    R = rotation_entries(quats_wxyz)
-    return np.stack([np.stack(row, axis=-1) for row in R], axis=-2)  # (N, 3, 3)
-
-
 def quat_multiply(a_wxyz: np.ndarray, b_wxyz: np.ndarray) -> np.ndarray:
     """Hamilton product `a ⊗ b` (rotation b first, then a); shapes broadcast over (..., 4)."""
     aw, av = a_wxyz[..., :1], a_wxyz[..., 1:]  # (..., 1), (..., 3)

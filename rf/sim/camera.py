@@ -22,7 +22,7 @@ import numpy as np
 import viser.transforms as vtf
 
 from rf.camera import PinholeCamera
-from rf.sim.geometry import CEILING_ID, FACES_PER_BOX, FLOOR_ID, MazeGeometry
+from rf.sim.geometry import CEILING_ID, FLOOR_ID, MazeGeometry, box_face_id
 from rf.sim.level_kernel import render_level
 from rf.sim.texture import SurfaceTexture
 
@@ -70,8 +70,8 @@ class SimCamera:
         nb = self._maze_box_count  # then the room walls: east, west, north, south
         # Surface a ray leaving the room meets, by [exit axis][ray positive along it].
         self._room_exit_ids = [
-            [2 + FACES_PER_BOX * (nb + 1) + 1, 2 + FACES_PER_BOX * nb + 0],  # x: west wall's +x face, east's -x
-            [2 + FACES_PER_BOX * (nb + 3) + 3, 2 + FACES_PER_BOX * (nb + 2) + 2],  # y: south's +y, north's -y
+            [box_face_id(nb + 1, 1), box_face_id(nb, 0)],  # x: west wall's +x face, east's -x
+            [box_face_id(nb + 3, 3), box_face_id(nb + 2, 2)],  # y: south's +y, north's -y
             [FLOOR_ID, CEILING_ID],
         ]
         self._warm_up()
@@ -181,7 +181,7 @@ class SimCamera:
             bt[better] = t_in[better]
             best_t[rows, cols] = bt
             bs = best_s[rows, cols]
-            bs[better] = 2 + FACES_PER_BOX * b + face
+            bs[better] = box_face_id(b, face)
             best_s[rows, cols] = bs
         depth = best_t
         p = np.stack([o32[k] + depth * r[k] for k in range(3)], axis=-1)  # (H, W, 3)

@@ -33,6 +33,7 @@ FACES_PER_BOX = 5
 
 
 def box_face_id(box_index: int, face: int) -> int:
+    """Surface id of face `face` (0..4) of box `box_index`; 0 and 1 are the floor and the ceiling."""
     return 2 + FACES_PER_BOX * box_index + face
 
 

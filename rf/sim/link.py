@@ -89,7 +89,7 @@ class SimLink(RobotLink):
             self.world.select_route(name)
 
     def goals(self) -> tuple[str, list[Goal], int]:
-        """(route, its goals, index of the next one) for drawing goal markers."""
+        """(route, its goals, index of the next one)."""
         with self._lock:
             return self.world.route, list(self.world.goals), self.world.goal_index
 
@@ -97,10 +97,6 @@ class SimLink(RobotLink):
         """Ground-truth `T_world_base` (tests, debugging)."""
         with self._lock:
             return self.world.true_pose()
-
-    def sim_state(self) -> dict:
-        with self._lock:
-            return self.world.state()
 
     # -- threads -------------------------------------------------------------------------------------
     def _publish(self, due: list[Delivery]) -> None:

@@ -183,4 +183,7 @@ def select_goals(body: GoalSelectRequest, request: Request) -> GoalsResponse:
         runtime.goals.select(body.route)
     except UnknownRoute as exc:
         raise HTTPException(422, exc.args[0]) from None
+    select_route = getattr(runtime.link, "select_route", None)  # the simulator times the study's task
+    if select_route is not None and body.route is not None:
+        select_route(body.route)
     return _goals_response(runtime)

@@ -339,10 +339,6 @@ class Viewer:
         if view.mode_dropdown is not None and view.mode_dropdown.value != mode:
             view.mode_dropdown.value = mode
 
-    def camera_mode(self, client_id: int) -> CameraMode:
-        with self._lock:
-            return self._clients[client_id].mode
-
     def _camera_loop(self) -> None:
         period_s = 1.0 / self.config.camera_rate_hz
         tau_s = self.config.follow_smoothing_s
