@@ -78,6 +78,12 @@ class FrameStats(BaseModel):
     processing_ms: float | None
 
 
+class GoalEvent(BaseModel):
+    stamp_s: float
+    kind: str
+    message: str
+
+
 class State(BaseModel):
     stamp_s: float
     pose_world: Pose2D | None
@@ -100,12 +106,9 @@ class State(BaseModel):
     viewers: int
     layers: dict[str, bool]
     point_size_m: float
-
-
-class GoalEvent(BaseModel):
-    stamp_s: float
-    kind: str
-    message: str
+    link_events: list[GoalEvent] = Field(
+        description="the link's latest events, oldest first: collisions, command timeouts, the simulator's goal times"
+    )
 
 
 class GoalsResponse(BaseModel):

@@ -385,3 +385,11 @@ def test_console_page_and_viewer_client_are_served(served) -> None:
     assert "<html" in served.http.get("/viewer/").text.lower()
     cfg = served.http.get("/api/v1/config/console").json()
     assert cfg["token_required"] is False and cfg["max_linear_mps"] == 0.05
+
+
+def test_link_events_reach_the_state(served) -> None:
+    from rf.links.base import LinkEvent
+
+    served.runtime.link.events.publish(LinkEvent(time.time(), "collision", "bumper: west wall"))
+    events = state(served)["link_events"]
+    assert events and events[-1]["kind"] == "collision" and events[-1]["message"] == "bumper: west wall"
