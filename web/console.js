@@ -230,6 +230,9 @@ function render() {
   $("t-age").textContent = s.frames.age_s === null ? "—" : (s.frames.age_s * 1000).toFixed(0);
   $("t-rate").textContent = fmt(s.frames.rate_hz, 1);
   $("t-points").textContent = s.frames.points === null ? "—" : s.frames.points.toLocaleString("en");
+  const ev = s.link_events && s.link_events[s.link_events.length - 1];
+  $("t-event").textContent = ev ? ev.kind : "—";
+  $("t-event").title = ev ? ev.message : "";
   $("t-battery").textContent = s.battery_v === null ? "—" : s.battery_v.toFixed(2) + " V" + (s.battery_percentage === null ? "" : " · " + (s.battery_percentage * 100).toFixed(0) + " %");
   $("t-cmd-v").textContent = s.commanded_linear_mps.toFixed(3);
   $("t-cmd-w").textContent = s.commanded_angular_rps.toFixed(2);
