@@ -16,7 +16,7 @@ from rf.links.base import LinkState
 from server.auth import AuthPolicy
 from server.runtime import Runtime
 from server.threaded import ThreadedServer
-from support import RecordingLink
+from support import RecordingLink, wait_for
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
 SIM_CONFIG = {
@@ -90,7 +90,7 @@ def test_watchdog_zero_within_one_tick_of_silence(served) -> None:
             reader = asyncio.create_task(drain())
             await ws.send(json.dumps({"type": "acquire", "holder": "joy"}))
             for seq in range(20):
-                await ws.send(json.dumps({"type": "joy", "seq": seq, "client_time_ms": 0.0,
+                await ws.send(json.dumps({"type": "joy", "seq": seq, "client_time_ms": time.perf_counter() * 1e3,
                                           "linear": 1.0, "angular": 0.0, "deadman": True}))
                 await asyncio.sleep(1 / 30)
             last_s = time.perf_counter()
@@ -122,7 +122,7 @@ def test_dropped_connection_stops_and_releases(served) -> None:
         ws = await websockets.connect(served.ws_url)
         await ws.send(json.dumps({"type": "acquire", "holder": "flaky"}))
         for seq in range(15):
-            await ws.send(json.dumps({"type": "joy", "seq": seq, "client_time_ms": 0.0, "linear": 1.0,
+            await ws.send(json.dumps({"type": "joy", "seq": seq, "client_time_ms": time.perf_counter() * 1e3, "linear": 1.0,
                                       "angular": 0.0, "deadman": True}))
             await asyncio.sleep(1 / 30)
         ws.transport.abort()  # no close handshake: the network went away
@@ -145,7 +145,7 @@ def test_second_client_cannot_drive_while_lease_held(served, lease) -> None:
     async def intruder() -> list[dict]:
         async with websockets.connect(served.ws_url) as ws:
             await ws.send(json.dumps({"type": "acquire", "holder": "ws-intruder"}))
-            await ws.send(json.dumps({"type": "joy", "seq": 1, "client_time_ms": 0.0, "linear": 1.0,
+            await ws.send(json.dumps({"type": "joy", "seq": 1, "client_time_ms": time.perf_counter() * 1e3, "linear": 1.0,
                                       "angular": 0.0, "deadman": True}))
             replies = []
             while len(replies) < 2:
@@ -393,3 +393,47 @@ def test_link_events_reach_the_state(served) -> None:
     served.runtime.link.events.publish(LinkEvent(time.time(), "collision", "bumper: west wall"))
     events = state(served)["link_events"]
     assert events and events[-1]["kind"] == "collision" and events[-1]["message"] == "bumper: west wall"
+
+
+def test_transit_delay_learns_the_offset_and_flags_late_messages() -> None:
+    from server.routes.teleop_ws import TransitDelay
+
+    transit = TransitDelay()
+    base_ms = 5_000_000.0  # the client's clock: unrelated to the server's
+    delays = [transit.delay_ms(base_ms + 20.0 * i, 100.0 + 0.020 * i + 0.004 * (i % 3)) for i in range(50)]
+    assert max(delays) < 10.0  # jitter of a few ms is not lateness
+    # A message sent 1 s ago (held up in a stalled link) arriving now.
+    assert transit.delay_ms(base_ms + 20.0 * 50 - 1000.0, 100.0 + 0.020 * 50) == pytest.approx(1000.0, abs=10.0)
+    # A client clock running 0.05 % slow never turns fresh messages late (the minimum creeps up).
+    slow = TransitDelay()
+    assert max(slow.delay_ms(i * 20.0 * 0.9995, i * 0.020) for i in range(20_000)) < 5.0
+
+
+def test_a_joystick_burst_delayed_in_transit_does_not_drive(served, lease) -> None:
+    arbiter = served.runtime.arbiter
+
+    async def run() -> list[dict]:
+        acks = []
+        async with websockets.connect(served.ws_url) as ws:
+            await ws.send(json.dumps({"type": "acquire", "holder": "pytest"}))
+            now_ms = time.perf_counter() * 1e3
+            for seq, sent_ms in enumerate([now_ms, now_ms - 1500.0]):  # the second sat 1.5 s in a queue
+                await ws.send(json.dumps({"type": "joy", "seq": seq, "client_time_ms": sent_ms, "linear": 1.0,
+                                          "angular": 0.0, "deadman": True}))
+            while len(acks) < 2:
+                m = json.loads(await ws.recv())
+                if m.get("type") == "ack":
+                    acks.append(m)
+            await ws.send(json.dumps({"type": "release"}))
+        return acks
+
+    served.http.post("/api/v1/lease/release", json={"lease_id": lease})
+    taken: list = []
+    unsubscribe = arbiter.targets.subscribe(taken.append)
+    try:
+        acks = asyncio.run(run())
+    finally:
+        unsubscribe()
+    assert acks[0]["ok"] is True and acks[1]["ok"] is False and "late" in acks[1]["error"], acks
+    assert [t.seq for t in taken] == [0]  # the late one never became the arbiter's target
+    wait_for(lambda: arbiter.state().command.is_zero, 2.0, "the robot to be stopped")

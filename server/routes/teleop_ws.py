@@ -38,6 +38,32 @@ def _first_error(exc: pydantic.ValidationError) -> str:
     return f"{where}: {item['msg']}" if where else item["msg"]
 
 
+class TransitDelay:
+    """How much later than usual a client's message arrived, from its `client_time_ms` stamps.
+
+    The two clocks are unrelated, so the offset `received − sent` is learnt as its running minimum
+    (the least-delayed message so far), allowed to creep up by `creep` (1 ms per s) so that a
+    client clock running slow never makes fresh messages look old. A message's delay is its offset
+    above that minimum: a burst that sat in a stalled Wi-Fi link arrives with a large one.
+    """
+
+    def __init__(self, creep: float = 1e-3) -> None:
+        self._creep = creep
+        self._min_offset_ms: float | None = None
+        self._last_received_s = 0.0
+
+    def delay_ms(self, client_time_ms: float, received_s: float) -> float:
+        """received_s: server perf_counter seconds; client_time_ms: the client's own clock, ms."""
+        offset_ms = received_s * 1e3 - client_time_ms
+        if self._min_offset_ms is None:
+            self._min_offset_ms = offset_ms
+        else:
+            crept_ms = self._min_offset_ms + (received_s - self._last_received_s) * 1e3 * self._creep
+            self._min_offset_ms = min(crept_ms, offset_ms)
+        self._last_received_s = received_s
+        return offset_ms - self._min_offset_ms
+
+
 class _Session:
     def __init__(self, websocket: WebSocket, runtime: Runtime) -> None:
         self.ws = websocket
@@ -45,6 +71,7 @@ class _Session:
         self.lease_id: str | None = None
         self.authorised = websocket_authorised(websocket)
         self._send_lock = asyncio.Lock()
+        self._transit = TransitDelay()
 
     async def send(self, message: dict) -> None:
         async with self._send_lock:
@@ -93,6 +120,10 @@ class _Session:
         if isinstance(message, JoystickMessage):
             reply = {"type": "ack", "seq": message.seq, "client_time_ms": message.client_time_ms, "ok": True}
             refusal = self._drive_allowed()
+            # Input held up in transit longer than the watchdog is stale however fresh it arrives.
+            delay_ms = self._transit.delay_ms(message.client_time_ms, received_s)
+            if refusal is None and delay_ms > arbiter.config.watchdog_s * 1e3:
+                refusal = f"input arrived {delay_ms:.0f} ms late (beyond the {arbiter.config.watchdog_s * 1e3:.0f} ms watchdog): ignored"
             if refusal is None:
                 try:
                     arbiter.set_joystick(self.lease_id, message.linear, message.angular, message.deadman,
