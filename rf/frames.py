@@ -101,14 +101,6 @@ class Sim3:
         p = np.asarray(points, dtype=np.float64)
         return self.scale * p @ self.rotation.as_matrix().T + self.translation
 
-    def compose(self, other: "Sim3") -> "Sim3":
-        """`self ∘ other`: first `other`, then `self`."""
-        return Sim3(
-            self.scale * other.scale,
-            self.rotation @ other.rotation,
-            self.apply(other.translation),
-        )
-
     def inverse(self) -> "Sim3":
         R_inv = self.rotation.inverse()
         return Sim3(1.0 / self.scale, R_inv, -(R_inv.as_matrix() @ self.translation) / self.scale)
