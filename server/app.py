@@ -21,6 +21,7 @@ from server.auth import AuthPolicy
 from server.routes import api, teleop_ws
 from server.routes.render import make_render_router
 from server.runtime import Runtime
+from server.state import SharedState
 
 WEB_DIR = pathlib.Path(__file__).resolve().parent.parent / "web"
 VISER_CLIENT = pathlib.Path(viser.__file__).resolve().parent / "client" / "build" / "index.html"
@@ -48,6 +49,7 @@ def create_app(runtime: Runtime, auth: AuthPolicy, manage_runtime: bool = True) 
     app.add_exception_handler(RequestValidationError, _validation_error)
     app.state.runtime = runtime
     app.state.auth = auth
+    app.state.shared_state = SharedState(runtime)
     app.include_router(api.router)
     app.include_router(teleop_ws.router)
     app.include_router(make_render_router(runtime.render_inputs))

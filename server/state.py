@@ -49,3 +49,26 @@ def build_state(runtime: Runtime) -> State:
         point_size_m=viewer.point_size_m if viewer else runtime.config.viewer.point_size_m,
         link_events=[GoalEvent(stamp_s=e.stamp_s, kind=e.kind, message=e.message) for e in list(runtime.events)[-10:]],
     )
+
+
+class SharedState:
+    """The websocket stream's snapshot, built once per telemetry tick and shared by every console.
+
+    Each console's stream runs at `server.state_rate_hz` on its own phase; a snapshot younger than
+    half a period is reused, so N watching consoles cost one `build_state` per tick, not N.
+    Used from the event loop only (no lock needed).
+    """
+
+    def __init__(self, runtime: Runtime) -> None:
+        self._runtime = runtime
+        self._max_age_s = 0.5 / runtime.config.server.state_rate_hz
+        self._built_s = -float("inf")
+        self._dump: dict = {}
+
+    def latest(self) -> dict:
+        """The shared snapshot as a JSON-ready dict; callers copy it before adding their own keys."""
+        now_s = time.perf_counter()
+        if now_s - self._built_s >= self._max_age_s:
+            self._dump = build_state(self._runtime).model_dump()
+            self._built_s = now_s
+        return self._dump

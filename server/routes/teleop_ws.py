@@ -24,7 +24,7 @@ from rf.robot import CommandRejected, EStopLatched, LeaseError, LinkUnavailable
 from server.auth import websocket_authorised
 from server.models import AcquireMessage, JoystickMessage, SimpleMessage
 from server.runtime import Runtime
-from server.state import build_state
+from server.state import SharedState
 
 log = logging.getLogger(__name__)
 router = APIRouter()
@@ -65,9 +65,10 @@ class TransitDelay:
 
 
 class _Session:
-    def __init__(self, websocket: WebSocket, runtime: Runtime) -> None:
+    def __init__(self, websocket: WebSocket, runtime: Runtime, shared: SharedState) -> None:
         self.ws = websocket
         self.runtime = runtime
+        self.shared = shared
         self.lease_id: str | None = None
         self.authorised = websocket_authorised(websocket)
         self._send_lock = asyncio.Lock()
@@ -81,9 +82,8 @@ class _Session:
         period_s = 1.0 / self.runtime.config.server.state_rate_hz
         try:
             while True:
-                state = build_state(self.runtime).model_dump()
-                state["type"] = "state"
-                state["you_hold_lease"] = self.runtime.arbiter.holds_lease(self.lease_id)
+                state = {**self.shared.latest(), "type": "state",
+                         "you_hold_lease": self.runtime.arbiter.holds_lease(self.lease_id)}
                 await self.send(state)
                 await asyncio.sleep(period_s)
         except (WebSocketDisconnect, RuntimeError, asyncio.CancelledError):
@@ -166,7 +166,7 @@ class _Session:
 @router.websocket("/api/v1/teleop")
 async def teleop(websocket: WebSocket) -> None:
     await websocket.accept()
-    session = _Session(websocket, websocket.app.state.runtime)
+    session = _Session(websocket, websocket.app.state.runtime, websocket.app.state.shared_state)
     state_task = asyncio.create_task(session.state_loop())
     try:
         while True:
