@@ -13,6 +13,7 @@ Writes bench/results/live_latency.json.
 from __future__ import annotations
 
 import json
+import os
 import pathlib
 import sys
 import threading
@@ -96,6 +97,7 @@ def _pct(values: np.ndarray) -> dict:
 
 
 def main() -> None:
+    load_at_start = os.getloadavg()[0]
     runs = [one_run() for _ in range(REPS)]
     summary = {
         "latency_p50_ms": float(np.median([r["latency_ms"]["p50"] for r in runs])),
@@ -110,7 +112,8 @@ def main() -> None:
     results = {
         "config": describe_config(),
         "seconds_per_rep": SECONDS, "reps": REPS,
-        "machine": "2-core shared dev box (noisy); the simulator's own rendering competes for the same cores",
+        "machine": f"{os.cpu_count()} cores (shared, noisy); the simulator's own rendering competes for them",
+        "load_average_1min_at_start": load_at_start, "load_average_1min_at_end": os.getloadavg()[0],
         "median_of_reps": summary, "runs": runs,
     }
     for k, v in summary.items():

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
 import pathlib
 import sys
 import time
@@ -129,7 +130,8 @@ def median_of(runs: list[dict], key: str, stat: str) -> float:
 
 def main() -> None:
     results = {"input_hz": INPUT_HZ, "seconds_per_rep": SECONDS, "extra_viewers": VIEWERS, "reps": REPS,
-               "machine": "2-core shared dev box (noisy: five other engineers' jobs run beside it)"}
+               "machine": f"{os.cpu_count()} cores (shared, noisy)",
+               "load_average_1min_at_start": os.getloadavg()[0]}
     for name, camera in (("teleop_only", False), ("with_sim_camera_and_fusion", True)):
         runs = [one_run(camera) for _ in range(REPS)]
         summary = {f"{k}_{s}": median_of(runs, k, s) for k in ("receipt_to_target_ms", "receipt_to_send_ms",
@@ -141,6 +143,7 @@ def main() -> None:
             print(f"  {k:28s} {v:8.3f}")
     base = results["teleop_only"]["median_of_reps"]
     loaded = results["with_sim_camera_and_fusion"]["median_of_reps"]
+    results["load_average_1min_at_end"] = os.getloadavg()[0]
     results["loaded_over_idle_receipt_to_target_p99"] = loaded["receipt_to_target_ms_p99"] / base["receipt_to_target_ms_p99"]
     results["target_p99_lt_5ms_met"] = {
         "receipt_to_target": base["receipt_to_target_ms_p99"] < 5.0,
