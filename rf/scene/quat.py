@@ -22,15 +22,6 @@ def rotation_entries(quats_wxyz: np.ndarray) -> list[list[np.ndarray]]:
     ]
 
 
-def quat_multiply(a_wxyz: np.ndarray, b_wxyz: np.ndarray) -> np.ndarray:
-    """Hamilton product `a ⊗ b` (rotation b first, then a); shapes broadcast over (..., 4)."""
-    aw, av = a_wxyz[..., :1], a_wxyz[..., 1:]  # (..., 1), (..., 3)
-    bw, bv = b_wxyz[..., :1], b_wxyz[..., 1:]
-    w = aw * bw - np.sum(av * bv, axis=-1, keepdims=True)
-    v = aw * bv + bw * av + np.cross(av, bv)
-    return np.concatenate([w, v], axis=-1)
-
-
 def normalize_quats(quats_wxyz: np.ndarray) -> np.ndarray:
     """(N, 4) → (N, 4) unit quaternions; a zero quaternion becomes the identity."""
     norm = np.linalg.norm(quats_wxyz, axis=-1, keepdims=True)  # (N, 1)

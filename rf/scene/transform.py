@@ -12,10 +12,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import viser.transforms as vtf
 
 from rf.frames import Sim3
 from rf.scene.gaussians import GaussianScene
-from rf.scene.quat import quat_multiply
 from rf.scene.sh import rotate_sh
 
 
@@ -25,8 +25,8 @@ def transform_scene(scene: GaussianScene, T_a_b: Sim3) -> GaussianScene:
         raise ValueError(f"a similarity needs a positive finite scale, not {T_a_b.scale}")
     R = T_a_b.rotation.as_matrix()  # (3, 3) float64
     means = (T_a_b.scale * scene.means.astype(np.float64) @ R.T + T_a_b.translation).astype(np.float32)
-    q_R = np.asarray(T_a_b.rotation.wxyz, dtype=np.float32)  # (4,)
-    quats = quat_multiply(q_R[None, :], scene.quats_wxyz).astype(np.float32)  # (N, 4)
+    # Hamilton product q_R ⊗ q, broadcast over the N raw (not necessarily unit) quaternions.
+    quats = (T_a_b.rotation @ vtf.SO3(scene.quats_wxyz)).wxyz.astype(np.float32)  # (N, 4)
     log_scales = (scene.log_scales + np.float32(math.log(T_a_b.scale))).astype(np.float32)
     sh_rest = rotate_sh(scene.sh_rest, R) if scene.sh_degree else scene.sh_rest.copy()
     return GaussianScene(means, log_scales, quats, scene.opacity_logits.copy(), scene.sh_dc.copy(), sh_rest)
