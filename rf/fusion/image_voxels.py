@@ -23,7 +23,7 @@ stays aligned with the world's (boundaries at integer multiples of `voxel_size_m
 
 JIT cost at start-up (`cache=True`, both depth dtypes; measured in fresh processes on the 2-core
 dev machine, bench/results/fusion.json "jit_compile_s"): importing this module (numba included)
-~0.6 s, then `warm_up()` ~2.2 s cold (empty cache: type inference + LLVM) or ~0.4 s warm (the cache
+~0.5 s, then `warm_up()` ~2.0 s cold (empty cache: type inference + LLVM) or ~0.3 s warm (the cache
 on disk). `FusionPipeline.start()` calls `warm_up()` before its worker runs: the cost is paid once
 at server start-up, in the open, rather than by the first live frame (a 2 s stall there would
 supersede frames and freeze the live view). `fuse()` alone compiles lazily on its first call.

@@ -18,11 +18,12 @@ Modules, one concept each:
   driver      a scripted go-to-goal driver for the study routes
   cli         `rf sim export-scene | run | snapshot`
 
-Camera speed (bench/bench_sim.py, 2-core shared dev machine): the level renderer is one numba
-kernel (rf.sim.level_kernel), 4–8 ms of one core per 1280x720 frame depending on the machine's load
-(target 15 ms), 1–2 ms per 640x360 frame; SimLink at 720p/30 Hz uses about a quarter of one core.
-The kernel is compiled once per machine into numba's disk cache (~3 s) and loaded in ~0.4 s when a
-`SimCamera` is built, so no frame waits for it. When a frame takes longer than the period the camera
-runs at the rate it can, every frame stamped at its capture time. A pitched or rolled camera, or one
-above the maze walls, uses the general numpy renderer: exact too, 15–30x slower.
+Camera speed (bench/bench_sim.py → bench/results/sim.json, 2-core dev machine, quiet run; more
+under load): the level renderer is one numba kernel (rf.sim.level_kernel), 3.8 ms of one core per
+1280x720 frame (target 15 ms), 1.0 ms per 640x360 frame; SimLink at 30 Hz uses 29% of one core at
+720p, 10% at 360p. The kernel is compiled once per machine into numba's disk cache (~2 s) and
+loaded in ~0.3 s when a `SimCamera` is built, so no frame waits for it. When a frame takes longer
+than the period the camera runs at the rate it can, every frame stamped at its capture time. A
+pitched or rolled camera, or one above the maze walls, uses the general numpy renderer: exact too,
+17–25x slower.
 """

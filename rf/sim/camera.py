@@ -9,7 +9,7 @@ Two renderers give the same images:
   doing a 2D ray cast per image column and choosing wall vs floor/ceiling per row.
 - `_render_general`: any pose inside the room — where each ray leaves the room (floor, ceiling or
   a room wall: the nearest axis exit), then a 3D slab test per maze box over the pixels its
-  projected corners can cover, in numpy (colours from the same compiled texture lookup). 15–30x
+  projected corners can cover, in numpy (colours from the same compiled texture lookup). 17–25x
   slower; used for pitched or rolled mounts, free snapshot poses, and as the independent reference
   the fast renderer is tested against.
 """
@@ -117,7 +117,7 @@ class SimCamera:
     def _warm_up(self) -> None:
         """Load (or, the first time on a machine, compile) the level kernel now, on a 1×1 image.
 
-        Otherwise the first frame would carry it — ~0.4 s from numba's disk cache, ~3 s cold
+        Otherwise the first frame would carry it — ~0.3 s from numba's disk cache, ~2 s cold
         (bench/bench_sim.py) — arriving late and stalling the camera thread; construction (at
         `SimWorld`/`SimLink` creation, before `start`) has no deadline. The argument types, not the
         sizes, select the compiled version, so the tiny image loads the one every frame uses.

@@ -32,10 +32,10 @@ class OdometryModel(_Model):
 class SimCameraConfig(_Model):
     """The ZED Mini–like RGB-D camera. Depth is float32 metres (0 = no reading), colour RGB uint8.
 
-    On one core of the shared 2-core dev machine (bench/bench_sim.py, results/sim.json) a level
-    camera's 1280 x 720 frame costs about 4–9 ms (30 Hz takes about a quarter of a core) and a
-    640 x 360 frame 1–2.5 ms; a pitched or rolled mount takes the general renderer, ~130–170 ms at
-    720p. When a frame takes longer than 1/rate_hz the camera runs at the rate it can, each frame
+    On one core of the 2-core dev machine (bench/bench_sim.py, results/sim.json, a quiet run; more
+    under load) a level camera's 1280 x 720 frame costs 3.8 ms (SimLink at 30 Hz: 29% of a core)
+    and a 640 x 360 frame 1.0 ms (10%); a pitched or rolled mount takes the general renderer, 96 ms
+    at 720p. When a frame takes longer than 1/rate_hz the camera runs at the rate it can, each frame
     still stamped at its capture time.
     """
 
