@@ -30,6 +30,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from rf.links import dynamixel as dxl
 from rf.links.base import BatteryState, LinkDown, LinkEvent, LinkState, RobotLink, VelocityCommand
+from rf.links.command_watchdog import CommandWatchdog
 from rf.links.diff_drive_odometry import DiffDriveOdometry
 
 log = logging.getLogger(__name__)
@@ -122,7 +123,7 @@ class OpencrLink(RobotLink):
         self._failures = 0
         self._ever_connected = False
         self.timeouts = 0  # unanswered requests since start (replies lost or corrupted)
-        self._moving_since_s: float | None = None  # monotonic time of the last non-zero command
+        self._watchdog = CommandWatchdog(self.config.command_timeout_ms)
 
     @property
     def crc_errors(self) -> int:
@@ -142,7 +143,7 @@ class OpencrLink(RobotLink):
             raise LinkDown(f"OpenCR on {self.config.port} is not connected ({self.status.detail or self.status.state.value})")
         try:
             self._transact(dxl.encode_write(DEVICE_ID, ADDR_CMD_VELOCITY, block))
-            self._moving_since_s = None if command.is_zero else time.monotonic()
+            self._watchdog.sent(command)
         except _Timeout:
             pass  # counted; the board keeps its last command only until the next one or the heartbeat stop
         except OpencrError as exc:
@@ -204,7 +205,7 @@ class OpencrLink(RobotLink):
         self._write(ADDR_TORQUE_ENABLE, b"\x01")
         self._beat()
         self._write(ADDR_CMD_VELOCITY, bytes(24))  # zero first, on every (re)connect
-        self._moving_since_s = None
+        self._watchdog.reset()
         self._odometry.reset_reference()
         self._failures = 0
         self._set_status(LinkState.CONNECTED, f"{cfg.port} model 0x{model:04x}", reconnected=self._ever_connected)
@@ -237,14 +238,13 @@ class OpencrLink(RobotLink):
             self._stop.wait(max(0.0, min(next_beat, next_read) - time.monotonic()))
 
     def _stop_stale_command(self, now: float) -> None:
-        moving_since, timeout_ms = self._moving_since_s, self.config.command_timeout_ms
-        if moving_since is None or timeout_ms is None or now - moving_since < timeout_ms / 1000.0:
+        if not self._watchdog.expired(now):
             return
-        self._write(ADDR_CMD_VELOCITY, bytes(24))
-        self._moving_since_s = None
-        message = f"no velocity command for {timeout_ms} ms: commanded zero"
-        log.warning("%s: %s", self.config.port, message)
-        self.events.publish(LinkEvent(time.time(), "command_timeout", message))
+        self._write(ADDR_CMD_VELOCITY, bytes(24))  # an unanswered write leaves the watch armed: retried
+        self._watchdog.reset()
+        event = self._watchdog.event()
+        log.warning("%s: %s", self.config.port, event.message)
+        self.events.publish(event)
 
     def _beat(self) -> None:
         self._heartbeat = (self._heartbeat + 1) & 0xFF

@@ -28,6 +28,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from rf.camera import PinholeCamera
 from rf.links import ros_messages as rm
 from rf.links.base import LinkDown, LinkEvent, LinkState, RgbdFrame, RobotLink, VelocityCommand
+from rf.links.command_watchdog import CommandWatchdog
 
 log = logging.getLogger(__name__)
 
@@ -139,7 +140,7 @@ class RosbridgeLink(RobotLink):
         self._stamped = False
         self._ros_version = 2
         self._main_task: asyncio.Task | None = None
-        self._moving_since_s: float | None = None  # monotonic time of the last non-zero command sent
+        self._watchdog = CommandWatchdog(self.config.command_timeout_ms)
         self._camera: PinholeCamera | None = None
         self._pairing = _ColorPairing(self.config.pair_max_dt_ms / 1000.0, self._emit_rgbd)
         cfg = self.config
@@ -175,7 +176,7 @@ class RosbridgeLink(RobotLink):
         if threading.current_thread() is self._thread:
             raise RuntimeError("send_velocity must not be called from the link's own thread (a listener)")
         frame = self._publish_frame(command)
-        future = asyncio.run_coroutine_threadsafe(self._send_on(ws, frame, not command.is_zero), loop)
+        future = asyncio.run_coroutine_threadsafe(self._send_on(ws, frame, command), loop)
         try:
             future.result(timeout=self.config.send_timeout_s)
         except LinkDown:
@@ -253,7 +254,7 @@ class RosbridgeLink(RobotLink):
             if self._closing:
                 return
             self._ws = ws
-            self._moving_since_s = None
+            self._watchdog.reset()
             watchdog = asyncio.create_task(self._command_watchdog(ws))
             self._set_status(LinkState.CONNECTED, f"{self.config.url} ({self._cmd_type})", reconnected=self._ever_connected)
             self._ever_connected = True
@@ -424,28 +425,27 @@ class RosbridgeLink(RobotLink):
         msg = rm.twist_msg(command, self._stamped, self._ros_version, time.time(), self.config.cmd_frame_id)
         return json.dumps({"op": "publish", "topic": self.config.cmd_vel_topic, "msg": msg})
 
-    async def _send_on(self, ws: Any, frame: str, moving: bool) -> None:
+    async def _send_on(self, ws: Any, frame: str, command: VelocityCommand) -> None:
         if self._ws is not ws:  # the connection this command was accepted on is gone: drop it
             raise LinkDown(f"rosbridge link to {self.config.url} dropped the connection; command not sent")
         await ws.send(frame)
-        self._moving_since_s = time.monotonic() if moving else None
+        self._watchdog.sent(command)
 
     async def _command_watchdog(self, ws: Any) -> None:
-        timeout_ms = self.config.command_timeout_ms
+        timeout_ms = self._watchdog.timeout_ms
         if timeout_ms is None:
             return
         while True:
             await asyncio.sleep(min(0.05, timeout_ms / 4000.0))
-            moving_since = self._moving_since_s
-            if moving_since is not None and time.monotonic() - moving_since >= timeout_ms / 1000.0 and self._ws is ws:
-                self._moving_since_s = None
+            if self._watchdog.expired() and self._ws is ws:
+                self._watchdog.reset()  # before the await: a command sent meanwhile re-arms the watch
                 try:
                     await ws.send(self._publish_frame(VelocityCommand.zero()))
                 except websockets.exceptions.ConnectionClosed:
                     return  # the session ends; the next one starts with zero anyway
-                message = f"no velocity command for {timeout_ms} ms: commanded zero"
-                log.warning("rosbridge %s: %s", self.config.url, message)
-                self.events.publish(LinkEvent(time.time(), "command_timeout", message))
+                event = self._watchdog.event()
+                log.warning("rosbridge %s: %s", self.config.url, event.message)
+                self.events.publish(event)
 
     async def _shutdown(self) -> None:
         ws = self._ws
