@@ -24,10 +24,10 @@ def geometry():
 
 def _numpy_rgb(texture: SurfaceTexture, surface: np.ndarray, u_m: np.ndarray, v_m: np.ndarray) -> np.ndarray:
     """The lookup written as plain numpy gathers over the same tables (float32 bins, floor, clip)."""
-    table_u, table_v, n_bins, lut = texture.tables
+    table_u, table_v, n_bins, lut, bins_per_m, bin_offset = texture.tables
     row = surface.astype(np.int64) * n_bins
-    bu = (u_m.astype(np.float32) * texture.bins_per_m + texture.bin_offset).astype(np.int64)
-    bv = (v_m.astype(np.float32) * texture.bins_per_m + texture.bin_offset).astype(np.int64)
+    bu = (u_m.astype(np.float32) * bins_per_m + bin_offset).astype(np.int64)
+    bv = (v_m.astype(np.float32) * bins_per_m + bin_offset).astype(np.int64)
     code = np.take(table_u, row + bu, mode="clip").astype(np.int64) | np.take(table_v, row + bv, mode="clip")
     return lut[code]
 

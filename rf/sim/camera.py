@@ -106,11 +106,10 @@ class SimCamera:
         self, o_world: np.ndarray, ray_xy: np.ndarray, y_c: np.ndarray, depth: np.ndarray, color: np.ndarray, surface: np.ndarray
     ) -> None:
         g, cam = self.geometry, self.camera
-        table_u, table_v, n_bins, lut = self.texture.tables
         render_level(
             np.asarray(o_world, np.float64), ray_xy, y_c, float(cam.fy), float(cam.cy),
             g.box_min_xy, g.box_max_xy, g.box_height_m, float(g.room_height_m),
-            table_u, table_v, n_bins, lut, self.texture.bins_per_m, self.texture.bin_offset,
+            *self.texture.tables,
             self.min_depth_m, self.max_depth_m, depth, color, surface,
         )  # fmt: skip
 

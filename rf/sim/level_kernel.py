@@ -55,7 +55,7 @@ def render_level(
     ray_xy:       (W, 2) float64 world (x, y) of each column's rays per metre of depth.
     y_c:          (H,) float64 (row − cy) / fy: the rays' drop per metre of depth.
     box_*:        (B, 2), (B, 2), (B,) float64 maze boxes then room walls (rf.sim.geometry).
-    table_u/v, n_bins, lut: the texture's tables (`SurfaceTexture.tables`); bins_per_m, bin_offset float32.
+    table_u … bin_offset: `SurfaceTexture.tables`, in order (bins_per_m, bin_offset float32).
     depth_out:    (H, W) float32 depth, metres, 0 outside [min_depth_m, max_depth_m].
     color_out:    (H, W, 3) uint8 RGB.
     surface_out:  (H, W) uint8 surface ids, or (0, 0) when not wanted.

@@ -128,9 +128,12 @@ class SurfaceTexture:
         return np.float32(self._bin_offset)
 
     @property
-    def tables(self) -> tuple[np.ndarray, np.ndarray, int, np.ndarray]:
-        """(table_u, table_v, n_bins, lut): the arguments of `texture_code` and the colour table."""
-        return self._table_u, self._table_v, self._n_bins, self.lut
+    def tables(self) -> tuple[np.ndarray, np.ndarray, int, np.ndarray, np.float32, np.float32]:
+        """(table_u, table_v, n_bins, lut, bins_per_m, bin_offset): the texture's arguments of the
+        compiled kernels (`_rgb_kernel`, `render_level`), in their order — the first three are
+        those of `texture_code`, `lut` the colour table. Numba takes no objects, so they travel loose.
+        """
+        return self._table_u, self._table_v, self._n_bins, self.lut, self._bins_per_m, self.bin_offset
 
     def rgb(self, surface_id: np.ndarray, u_m: np.ndarray, v_m: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """(N,) int surface ids and (N,) in-plane coordinates (metres) → (N, 3) uint8 RGB (into `out`)."""
@@ -143,7 +146,7 @@ class SurfaceTexture:
             out = np.empty((surface.shape[0], 3), np.uint8)
         elif out.shape != (surface.shape[0], 3) or out.dtype != np.uint8:  # the kernel does not bounds-check
             raise ValueError(f"out must be ({surface.shape[0]}, 3) uint8, got {out.shape} {out.dtype}")
-        _rgb_kernel(self._table_u, self._table_v, self._n_bins, self.lut, self._bins_per_m, self.bin_offset, surface, u, v, out)
+        _rgb_kernel(*self.tables, surface, u, v, out)
         return out
 
 
