@@ -25,9 +25,12 @@ import threading
 import time
 from typing import Literal
 
+import numpy as np
 import serial
+import viser.transforms as vtf
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from rf.frames import yaw_of
 from rf.links import dynamixel as dxl
 from rf.links.base import BatteryState, LinkDown, LinkEvent, LinkState, RobotLink, VelocityCommand
 from rf.links.command_watchdog import CommandWatchdog
@@ -99,10 +102,6 @@ def to_centi_units(value: float) -> int:
 def velocity_block(command: VelocityCommand) -> bytes:
     """The 24-byte cmd-velocity block: linear x, y, z and angular x, y, z as little-endian i32."""
     return struct.pack("<6i", to_centi_units(command.linear_mps), 0, 0, 0, 0, to_centi_units(command.angular_rps))
-
-
-def yaw_from_wxyz(w: float, x: float, y: float, z: float) -> float:
-    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
 class _Timeout(Exception):
@@ -261,7 +260,9 @@ class OpencrLink(RobotLink):
         ticks_left, ticks_right = struct.unpack_from("<2i", block, _PRESENT_POSITION)
         yaw = None
         if self.config.odometry_yaw == "imu":
-            yaw = yaw_from_wxyz(*struct.unpack_from("<4f", block, _IMU_ORIENTATION))
+            wxyz = np.frombuffer(block, "<f4", 4, _IMU_ORIENTATION).astype(np.float64)
+            if np.all(np.isfinite(wxyz)) and wxyz @ wxyz > 1e-12:  # else this step's heading from the wheels
+                yaw = yaw_of(vtf.SE3.from_rotation_and_translation(vtf.SO3(wxyz), np.zeros(3)))
         self.odometry.publish(self._odometry.update(stamp_s, ticks_left, ticks_right, yaw))
         if stamp_s - last_battery >= self.config.battery_period_s:
             (centivolts,) = struct.unpack_from("<i", block, _BATTERY_VOLTAGE)
