@@ -12,8 +12,8 @@ from rf.render.cameras import RenderCamera
 from rf.render.projection import LOW_PASS_PX2, MIN_ALPHA, project
 from rf.render.rasterizer import MAX_ALPHA, MIN_TRANSMITTANCE, RasterSettings
 from rf.render.renderer import Renderer, RenderSettings
-from rf.render.sh import SH_C1, sh_to_rgb
-from rf.scene.sh import eval_sh
+from rf.render.sh import sh_to_rgb
+from rf.scene.sh import SH_C1, eval_sh
 from rf.scene.synthetic import random_scene
 from tests.render_scenes import gaussians
 

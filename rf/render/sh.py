@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import torch
 
-from rf.scene.sh import SH_C0, SH_C1, SH_C2, SH_C3  # one set of constants for numpy and torch
+from rf.scene.sh import SH_C0, sh_rest_terms  # one set of constants and formulas for numpy and torch
 
 
 def sh_basis(dirs: torch.Tensor, degree: int) -> torch.Tensor:
@@ -18,29 +18,7 @@ def sh_basis(dirs: torch.Tensor, degree: int) -> torch.Tensor:
     if not 0 <= degree <= 3:
         raise ValueError(f"SH degree must be 0..3, got {degree}")
     x, y, z = dirs.unbind(-1)  # each (N,)
-    out = [torch.full_like(x, SH_C0)]
-    if degree >= 1:
-        out += [-SH_C1 * y, SH_C1 * z, -SH_C1 * x]
-    if degree >= 2:
-        xx, yy, zz, xy, yz, xz = x * x, y * y, z * z, x * y, y * z, x * z
-        out += [
-            SH_C2[0] * xy,
-            SH_C2[1] * yz,
-            SH_C2[2] * (2.0 * zz - xx - yy),
-            SH_C2[3] * xz,
-            SH_C2[4] * (xx - yy),
-        ]
-    if degree >= 3:
-        out += [
-            SH_C3[0] * y * (3.0 * xx - yy),
-            SH_C3[1] * xy * z,
-            SH_C3[2] * y * (4.0 * zz - xx - yy),
-            SH_C3[3] * z * (2.0 * zz - 3.0 * xx - 3.0 * yy),
-            SH_C3[4] * x * (4.0 * zz - xx - yy),
-            SH_C3[5] * z * (xx - yy),
-            SH_C3[6] * x * (xx - 3.0 * yy),
-        ]
-    return torch.stack(out, dim=-1)
+    return torch.stack([torch.full_like(x, SH_C0), *sh_rest_terms(x, y, z, degree)], dim=-1)
 
 
 def sh_to_rgb(coeffs: torch.Tensor, means: torch.Tensor, camera_position: torch.Tensor) -> torch.Tensor:

@@ -12,6 +12,8 @@ the band spans the space); one (2l+1)² matrix per band, applied to all N Gaussi
 
 from __future__ import annotations
 
+from typing import TypeVar
+
 import numpy as np
 
 from rf.scene.gaussians import SH_C0
@@ -21,10 +23,15 @@ SH_C2 = (1.0925484305920792, -1.0925484305920792, 0.31539156525252005, -1.092548
 SH_C3 = (-0.5900435899266435, 2.890611442640554, -0.4570457994644658, 0.3731763325901154,
          -0.4570457994644658, 1.445305721320277, -0.5900435899266435)  # fmt: skip
 
+ArrayT = TypeVar("ArrayT")  # np.ndarray or torch.Tensor
 
-def sh_rest_basis(dirs: np.ndarray, degree: int) -> np.ndarray:
-    """(M, 3) unit directions → (M, (degree+1)² − 1) values of the SH basis of bands 1..degree."""
-    x, y, z = dirs[..., 0], dirs[..., 1], dirs[..., 2]
+
+def sh_rest_terms(x: ArrayT, y: ArrayT, z: ArrayT, degree: int) -> list[ArrayT]:
+    """Values of the SH basis of bands 1..degree at unit directions (x, y, z), as a list.
+
+    Arithmetic only, so the same formulas serve numpy arrays (here) and torch tensors
+    (`rf.render.sh`); each entry has the shape of `x`, and the caller stacks them.
+    """
     out = []
     if degree >= 1:
         out += [-SH_C1 * y, SH_C1 * z, -SH_C1 * x]
@@ -36,6 +43,12 @@ def sh_rest_basis(dirs: np.ndarray, degree: int) -> np.ndarray:
         out += [SH_C3[0] * y * (3 * xx - yy), SH_C3[1] * x * y * z, SH_C3[2] * y * (4 * zz - xx - yy),
                 SH_C3[3] * z * (2 * zz - 3 * xx - 3 * yy), SH_C3[4] * x * (4 * zz - xx - yy),
                 SH_C3[5] * z * (xx - yy), SH_C3[6] * x * (xx - 3 * yy)]  # fmt: skip
+    return out
+
+
+def sh_rest_basis(dirs: np.ndarray, degree: int) -> np.ndarray:
+    """(M, 3) unit directions → (M, (degree+1)² − 1) values of the SH basis of bands 1..degree."""
+    out = sh_rest_terms(dirs[..., 0], dirs[..., 1], dirs[..., 2], degree)
     if not out:
         return np.zeros(dirs.shape[:-1] + (0,), dtype=dirs.dtype)
     return np.stack(out, axis=-1)
