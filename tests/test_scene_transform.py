@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+import scipy.special
 import viser.transforms as vtf
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -91,6 +92,22 @@ def test_eval_sh_matches_3dgs_degree_1_formula_and_clamps() -> None:
     assert np.allclose(eval_sh(dc, rest, d)[0], np.maximum(expected, 0), atol=1e-6)
     assert eval_sh(np.full((1, 3), -5, np.float32), np.zeros((1, 0, 3), np.float32), d).max() == 0.0
     assert sh_rest_basis(np.eye(3), 3).shape == (3, 15)
+
+
+def test_sh_basis_equals_scipys_real_harmonics_without_condon_shortley_phase() -> None:
+    # An oracle independent of the shared formulas (numpy and torch both use rf.scene.sh's):
+    # 3DGS's basis is the real SH, m = -l..l, without the (-1)^m phase scipy includes.
+    rng = np.random.default_rng(4)
+    d = rng.normal(size=(40, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    theta, phi = np.arccos(d[:, 2]), np.arctan2(d[:, 1], d[:, 0])
+    columns = []
+    for l in range(1, 4):
+        for m in range(-l, l + 1):
+            Y = scipy.special.sph_harm_y(l, abs(m), theta, phi)  # complex, Condon-Shortley phase
+            real = Y.real if m == 0 else math.sqrt(2) * (Y.imag if m < 0 else Y.real)
+            columns.append(real)  # (-1)^m · (-1)^m: the phase cancels
+    np.testing.assert_allclose(sh_rest_basis(d, 3), np.stack(columns, axis=1), atol=1e-12)
 
 
 def test_transform_then_inverse_restores_scene() -> None:
