@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import math
 
-from rf.sim.robot import clamp, wrap_angle
+from rf.links.diff_drive_odometry import wrap_angle
+from rf.sim.robot import clamp
 from rf.sim.world import SimWorld
 
 

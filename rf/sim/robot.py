@@ -16,6 +16,7 @@ import math
 
 import pydantic
 
+from rf.links.diff_drive_odometry import wrap_angle
 from rf.sim.geometry import MazeGeometry
 
 _BISECTION_STEPS = 20  # 2 mm steps resolved to 2 nm
@@ -51,10 +52,6 @@ def advance(x_m: float, y_m: float, yaw_rad: float, seg: Segment) -> tuple[float
         x = x_m + radius * (math.sin(yaw_rad + seg.dyaw_rad) - math.sin(yaw_rad))
         y = y_m - radius * (math.cos(yaw_rad + seg.dyaw_rad) - math.cos(yaw_rad))
     return x, y, wrap_angle(yaw_rad + seg.dyaw_rad)
-
-
-def wrap_angle(a: float) -> float:
-    return math.atan2(math.sin(a), math.cos(a))
 
 
 def clamp(value: float, limit: float) -> float:

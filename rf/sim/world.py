@@ -23,11 +23,12 @@ import viser.transforms as vtf
 
 from rf.frames import se2_to_se3
 from rf.links.base import BatteryState, LinkEvent, Odometry, RgbdFrame
+from rf.links.diff_drive_odometry import wrap_angle
 from rf.sim.camera import SimCamera
 from rf.sim.config import SimLinkConfig
 from rf.sim.geometry import MazeGeometry, build_geometry
 from rf.sim.maze import Goal, MazeConfig, Pose2D, SimConfigError, load_maze
-from rf.sim.robot import DiffDriveRobot, Segment, advance, wrap_angle
+from rf.sim.robot import DiffDriveRobot, Segment, advance
 from rf.sim.texture import SurfaceTexture
 
 Message = Odometry | RgbdFrame | BatteryState | LinkEvent
