@@ -284,7 +284,6 @@ async function main() {
   window.addEventListener("pagehide", () => stopAll());
   connect();
   setInterval(tick, 1000 / SEND_HZ);
-  setInterval(render, 250);
   setInterval(refreshGoals, 1000);
   refreshGoals();
 }
