@@ -6,10 +6,12 @@ software WebGL on a 2-core machine keeps up. Waits poll the server's own state, 
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import pathlib
 import time
+from collections.abc import Iterator
 
 import cv2
 import numpy as np
@@ -83,6 +85,18 @@ def wait_stopped(runtime: Runtime, timeout_s: float = 10.0) -> None:
     wait_for(lambda: runtime.arbiter.state().command.is_zero, timeout_s, "the commanded velocity to be zero")
 
 
+@contextlib.contextmanager
+def driving_with_key(page, runtime: Runtime, key: str) -> Iterator[None]:
+    """Focus the console, hold `key` until the arbiter drives; the key is let go on exit."""
+    page.locator("body").click(position={"x": 400, "y": 20})  # focus the console, not a control
+    page.keyboard.down(key)
+    try:
+        wait_for(lambda: runtime.arbiter.state().command.linear_mps > 0, 30, "the robot to drive")
+        yield
+    finally:
+        page.keyboard.up(key)
+
+
 def test_console_loads_without_errors(console) -> None:
     page, runtime, errors = console
     assert page.title().startswith("Reality Fusion")
@@ -113,15 +127,10 @@ def test_holding_w_drives_forward_and_release_stops(console) -> None:
 
 def test_estop_button_stops_robot(console) -> None:
     page, runtime, _ = console
-    page.locator("body").click(position={"x": 400, "y": 20})
-    page.keyboard.down("ArrowUp")
-    try:
-        wait_for(lambda: runtime.arbiter.state().command.linear_mps > 0, 30, "the robot to drive")
+    with driving_with_key(page, runtime, "ArrowUp"):
         page.locator("#estop").click()
         wait_for(lambda: runtime.arbiter.state().estop, 10, "the e-stop to latch")
         wait_stopped(runtime, timeout_s=1.0)
-    finally:
-        page.keyboard.up("ArrowUp")
     page.wait_for_selector("#estop-reset:not([hidden])", timeout=10_000)
     page.locator("#estop-reset").click()
     wait_for(lambda: not runtime.arbiter.state().estop, 10, "the e-stop reset")
@@ -129,15 +138,12 @@ def test_estop_button_stops_robot(console) -> None:
 
 def test_hidden_tab_stops_robot(console) -> None:
     page, runtime, _ = console
-    page.locator("body").click(position={"x": 400, "y": 20})
-    page.keyboard.down("w")
     try:
-        wait_for(lambda: runtime.arbiter.state().command.linear_mps > 0, 30, "the robot to drive")
-        page.evaluate("""() => { Object.defineProperty(document, 'hidden', {value: true, configurable: true});
-                                 document.dispatchEvent(new Event('visibilitychange')); }""")
-        wait_stopped(runtime, timeout_s=5.0)
+        with driving_with_key(page, runtime, "w"):
+            page.evaluate("""() => { Object.defineProperty(document, 'hidden', {value: true, configurable: true});
+                                     document.dispatchEvent(new Event('visibilitychange')); }""")
+            wait_stopped(runtime, timeout_s=5.0)
     finally:
-        page.keyboard.up("w")
         page.evaluate("() => { delete document.hidden; }")
 
 
