@@ -437,3 +437,27 @@ def test_a_joystick_burst_delayed_in_transit_does_not_drive(served, lease) -> No
     assert acks[0]["ok"] is True and acks[1]["ok"] is False and "late" in acks[1]["error"], acks
     assert [t.seq for t in taken] == [0]  # the late one never became the arbiter's target
     wait_for(lambda: arbiter.state().command.is_zero, 2.0, "the robot to be stopped")
+
+
+def test_state_stream_is_shared_but_lease_flag_is_per_console(served) -> None:
+    """Consoles share one snapshot per tick; `you_hold_lease` is still each console's own."""
+    served.http.post("/api/v1/estop/reset")
+
+    async def two_consoles() -> tuple[dict, dict]:
+        async with websockets.connect(served.ws_url) as driver, websockets.connect(served.ws_url) as watcher:
+            await driver.send(json.dumps({"type": "acquire", "holder": "ws-driver"}))
+
+            async def held_state(ws) -> dict:
+                while True:
+                    m = json.loads(await ws.recv())
+                    if m["type"] == "state" and m["lease_holder"] == "ws-driver":
+                        return m
+
+            mine, theirs = await asyncio.wait_for(asyncio.gather(held_state(driver), held_state(watcher)), 10)
+            await driver.send(json.dumps({"type": "release"}))
+            return mine, theirs
+
+    mine, theirs = asyncio.run(two_consoles())
+    assert mine["you_hold_lease"] is True
+    assert theirs["you_hold_lease"] is False
+    assert wait_for(lambda: state(served)["lease_holder"] is None, 5, "the lease to be released")
