@@ -129,9 +129,8 @@ class RenderCamera:
         """From a position (world metres) and a camera-to-world quaternion (any non-zero norm)."""
         t = _finite_vector("camera position", xyz, 3)
         q = _finite_vector("camera quaternion (w, x, y, z)", wxyz, 4)
-        if np.linalg.norm(q) < 1e-9:
-            raise RenderError("camera quaternion is zero")
-        return RenderCamera.from_pose(vtf.SE3.from_rotation_and_translation(vtf.SO3(q / np.linalg.norm(q)), t), intrinsics)
+        # from_pose refuses a zero quaternion and normalises any other.
+        return RenderCamera.from_pose(vtf.SE3.from_rotation_and_translation(vtf.SO3(q), t), intrinsics)
 
     @staticmethod
     def look_at(
