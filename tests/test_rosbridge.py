@@ -112,9 +112,15 @@ def make_link(url: str, **overrides: Any) -> RosbridgeLink:
 
 
 @pytest.fixture
-def links() -> Iterator[list[RosbridgeLink]]:
+def open_link() -> Iterator[Callable[..., RosbridgeLink]]:
+    """`make_link` whose links are closed when the test ends, whatever happened."""
     made: list[RosbridgeLink] = []
-    yield made
+
+    def make(url: str, **overrides: Any) -> RosbridgeLink:
+        made.append(make_link(url, **overrides))
+        return made[-1]
+
+    yield make
     for link in made:
         link.close()
 
@@ -128,10 +134,9 @@ def drive(link: RosbridgeLink, command: VelocityCommand, seconds: float, hz: flo
 
 # ---- connecting and driving ------------------------------------------------------------------------
 
-def test_discovers_type_zero_first_and_odometry_follows_the_drive(server_factory, links) -> None:
+def test_discovers_type_zero_first_and_odometry_follows_the_drive(server_factory, open_link) -> None:
     server = server_factory()
-    link = make_link(server.url)
-    links.append(link)
+    link = open_link(server.url)
     odom: list[Odometry] = []
     link.odometry.subscribe(odom.append)
     wait_for(lambda: link.connected, what="connected")
@@ -152,10 +157,9 @@ def test_discovers_type_zero_first_and_odometry_follows_the_drive(server_factory
 
 
 @pytest.mark.parametrize("ros_version", ["1", "2"])
-def test_twist_stamped_and_ros1_names(server_factory, links, ros_version: str) -> None:
+def test_twist_stamped_and_ros1_names(server_factory, open_link, ros_version: str) -> None:
     server = server_factory("--ros-version", ros_version, "--stamped")
-    link = make_link(server.url)
-    links.append(link)
+    link = open_link(server.url)
     wait_for(lambda: link.connected)
     expected = "geometry_msgs/msg/TwistStamped" if ros_version == "2" else "geometry_msgs/TwistStamped"
     assert expected in link.status.detail
@@ -166,19 +170,17 @@ def test_twist_stamped_and_ros1_names(server_factory, links, ros_version: str) -
     wait_for(lambda: bool(odom), what="odometry with ROS %s stamps" % ros_version)
 
 
-def test_without_rosapi_falls_back_to_config(server_factory, links) -> None:
+def test_without_rosapi_falls_back_to_config(server_factory, open_link) -> None:
     server = server_factory("--no-rosapi", "--stamped")
-    link = make_link(server.url, ros_version=2, twist_stamped=True)
-    links.append(link)
+    link = open_link(server.url, ros_version=2, twist_stamped=True)
     wait_for(lambda: link.connected)
     link.send_velocity(VelocityCommand(0.05, 0.0))
     wait_for(lambda: any(c["linear"] == 0.05 for c in server.cmd_log()))
 
 
-def test_wrong_configured_type_is_reported_by_the_robot(server_factory, links) -> None:
+def test_wrong_configured_type_is_reported_by_the_robot(server_factory, open_link) -> None:
     server = server_factory("--no-rosapi", "--stamped")
-    link = make_link(server.url, ros_version=2, twist_stamped=False)  # robot wants TwistStamped
-    links.append(link)
+    link = open_link(server.url, ros_version=2, twist_stamped=False)  # robot wants TwistStamped
     wait_for(lambda: link.connected)
     wait_for(lambda: any("does not match" in str(m.get("msg")) for m in link.status_messages), what="status error")
 
@@ -186,13 +188,12 @@ def test_wrong_configured_type_is_reported_by_the_robot(server_factory, links) -
 # ---- camera ---------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("compression, color", [("none", "rgb8"), ("cbor", "rgb8"), ("cbor", "jpeg"), ("none", "jpeg")])
-def test_rgbd_frames(server_factory, shared_server, links, compression: str, color: str) -> None:
+def test_rgbd_frames(server_factory, shared_server, open_link, compression: str, color: str) -> None:
     server = shared_server if color == "rgb8" else server_factory("--color", color, "--camera-hz", "10")
     topics = dict(CAMERA_TOPICS)
     if color == "jpeg":
         topics["color_topic"] = "/camera/color/image/compressed"
-    link = make_link(server.url, compression=compression, **topics)
-    links.append(link)
+    link = open_link(server.url, compression=compression, **topics)
     frames: list[RgbdFrame] = []
     link.rgbd.subscribe(frames.append)
     wait_for(lambda: len(frames) >= 2, what="two RGB-D frames")
@@ -210,10 +211,9 @@ def test_rgbd_frames(server_factory, shared_server, links, compression: str, col
     assert link.bad_messages == 0
 
 
-def test_big_endian_depth(server_factory, links) -> None:
+def test_big_endian_depth(server_factory, open_link) -> None:
     server = server_factory("--bigendian", "--color", "none")
-    link = make_link(server.url, depth_topic=CAMERA_TOPICS["depth_topic"], camera_info_topic=CAMERA_TOPICS["camera_info_topic"])
-    links.append(link)
+    link = open_link(server.url, depth_topic=CAMERA_TOPICS["depth_topic"], camera_info_topic=CAMERA_TOPICS["camera_info_topic"])
     frames: list[RgbdFrame] = []
     link.rgbd.subscribe(frames.append)
     wait_for(lambda: bool(frames))
@@ -221,10 +221,9 @@ def test_big_endian_depth(server_factory, links) -> None:
 
 
 @pytest.mark.parametrize("compression", ["none", "cbor"])
-def test_pointcloud2(server_factory, links, compression: str) -> None:
+def test_pointcloud2(server_factory, open_link, compression: str) -> None:
     server = server_factory("--pointcloud")
-    link = make_link(server.url, pointcloud_topic="/camera/points", compression=compression)
-    links.append(link)
+    link = open_link(server.url, pointcloud_topic="/camera/points", compression=compression)
     clouds: list[PointCloudFrame] = []
     link.points.subscribe(clouds.append)
     wait_for(lambda: bool(clouds))
@@ -234,10 +233,9 @@ def test_pointcloud2(server_factory, links, compression: str) -> None:
     assert c.colors is not None and tuple(c.colors[0]) == (200, 100, 50)
 
 
-def test_throttle_rate_limits_heavy_topics(shared_server, links) -> None:
+def test_throttle_rate_limits_heavy_topics(shared_server, open_link) -> None:
     server = shared_server
-    link = make_link(server.url, throttle_ms=400, **CAMERA_TOPICS)
-    links.append(link)
+    link = open_link(server.url, throttle_ms=400, **CAMERA_TOPICS)
     frames: list[RgbdFrame] = []
     link.rgbd.subscribe(frames.append)
     wait_for(lambda: bool(frames))
@@ -248,10 +246,9 @@ def test_throttle_rate_limits_heavy_topics(shared_server, links) -> None:
 
 # ---- faults ---------------------------------------------------------------------------------------
 
-def test_robot_killed_and_restarted(server_factory, links) -> None:
+def test_robot_killed_and_restarted(server_factory, open_link) -> None:
     server = server_factory()
-    link = make_link(server.url)
-    links.append(link)
+    link = open_link(server.url)
     states: list[LinkState] = []
     link.status_changed.subscribe(lambda s: states.append(s.state))
     wait_for(lambda: link.connected)
@@ -279,10 +276,9 @@ def test_robot_killed_and_restarted(server_factory, links) -> None:
     assert LinkState.DISCONNECTED in states and states[-1] is LinkState.CONNECTED
 
 
-def test_link_survives_malformed_frames(shared_server, links) -> None:
+def test_link_survives_malformed_frames(shared_server, open_link) -> None:
     server = shared_server
-    link = make_link(server.url, max_message_mb=1.0, **CAMERA_TOPICS)
-    links.append(link)
+    link = open_link(server.url, max_message_mb=1.0, **CAMERA_TOPICS)
     odom: list[Odometry] = []
     link.odometry.subscribe(odom.append)
     wait_for(lambda: link.connected and bool(odom))
@@ -317,10 +313,9 @@ def test_server_survives_malformed_client_frames(shared_server) -> None:
     assert len(server.cmd_log()) == commands_before  # the malformed publish was not taken as a command
 
 
-def test_commands_from_many_threads(shared_server, links) -> None:
+def test_commands_from_many_threads(shared_server, open_link) -> None:
     server = shared_server
-    link = make_link(server.url)
-    links.append(link)
+    link = open_link(server.url)
     wait_for(lambda: link.connected)
     wait_for(lambda: bool(server.cmd_log()) and server.cmd_log()[-1]["linear"] == 0.0, what="the zero on connect")
     before = len(server.cmd_log())
@@ -342,22 +337,21 @@ def test_commands_from_many_threads(shared_server, links) -> None:
     wait_for(lambda: len(server.cmd_log()) >= before + 80, what="all 80 commands")
 
 
-def test_unreachable_robot_reports_and_refuses(links) -> None:
+def test_unreachable_robot_reports_and_refuses(open_link) -> None:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]  # nothing listens here once the socket closes
-    link = make_link(f"ws://127.0.0.1:{port}")
-    links.append(link)
+    link = open_link(f"ws://127.0.0.1:{port}")
     wait_for(lambda: link.status.state is LinkState.DISCONNECTED)
     with pytest.raises(LinkDown, match=str(port)):
         link.send_velocity(VelocityCommand(0.1, 0.0))
 
 
-def test_close_while_the_robot_is_away_is_prompt(links) -> None:
+def test_close_while_the_robot_is_away_is_prompt(open_link) -> None:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    link = make_link(f"ws://127.0.0.1:{port}", reconnect_min_s=2.0, reconnect_max_s=2.0)
+    link = open_link(f"ws://127.0.0.1:{port}", reconnect_min_s=2.0, reconnect_max_s=2.0)
     wait_for(lambda: link.status.state is LinkState.DISCONNECTED)
     t0 = time.monotonic()
     link.close()  # in the middle of a 2 s backoff
@@ -366,10 +360,9 @@ def test_close_while_the_robot_is_away_is_prompt(links) -> None:
     assert not link._thread.is_alive()
 
 
-def test_link_commands_zero_when_commands_stop_coming(shared_server, links) -> None:
+def test_link_commands_zero_when_commands_stop_coming(shared_server, open_link) -> None:
     server = shared_server
-    link = make_link(server.url, command_timeout_ms=300)
-    links.append(link)
+    link = open_link(server.url, command_timeout_ms=300)
     events = []
     link.events.subscribe(events.append)
     wait_for(lambda: link.connected)
