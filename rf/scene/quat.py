@@ -21,10 +21,3 @@ def rotation_entries(quats_wxyz: np.ndarray) -> list[list[np.ndarray]]:
         [2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy)],
     ]
 
-
-def normalize_quats(quats_wxyz: np.ndarray) -> np.ndarray:
-    """(N, 4) → (N, 4) unit quaternions; a zero quaternion becomes the identity."""
-    norm = np.linalg.norm(quats_wxyz, axis=-1, keepdims=True)  # (N, 1)
-    identity = np.zeros_like(quats_wxyz)
-    identity[..., 0] = 1
-    return np.where(norm > 0, quats_wxyz / np.where(norm > 0, norm, 1), identity)

@@ -14,7 +14,6 @@ import numpy as np
 
 from rf.scene.errors import SceneFileError
 from rf.scene.gaussians import SH_C0, GaussianScene
-from rf.scene.quat import normalize_quats
 
 SPLAT_DTYPE = np.dtype([("position", "<f4", 3), ("scale", "<f4", 3), ("rgba", "u1", 4), ("rot", "u1", 4)])
 assert SPLAT_DTYPE.itemsize == 32
@@ -51,5 +50,5 @@ def write_splat(scene: GaussianScene, f: BinaryIO) -> None:
     rows["scale"] = scene.scales
     rgba = np.concatenate([scene.rgb, scene.opacities[:, None]], axis=1)  # (N, 4) in [0, 1]
     rows["rgba"] = np.clip(np.round(rgba * 255.0), 0, 255).astype(np.uint8)
-    rows["rot"] = np.clip(np.round(normalize_quats(scene.quats_wxyz) * 128.0 + 128.0), 0, 255).astype(np.uint8)
+    rows["rot"] = np.clip(np.round(scene.unit_quats_wxyz * 128.0 + 128.0), 0, 255).astype(np.uint8)
     f.write(rows.tobytes())
