@@ -11,6 +11,8 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from rf.links.base import LinkEvent
+
 
 class _Request(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
@@ -79,9 +81,15 @@ class FrameStats(BaseModel):
 
 
 class GoalEvent(BaseModel):
+    """A `LinkEvent` as the API shows it (goal progress and the link's own events alike)."""
+
     stamp_s: float
     kind: str
     message: str
+
+    @classmethod
+    def of(cls, event: LinkEvent) -> "GoalEvent":
+        return cls(stamp_s=event.stamp_s, kind=event.kind, message=event.message)
 
 
 class State(BaseModel):

@@ -47,7 +47,7 @@ def build_state(runtime: Runtime) -> State:
         viewers=len(viewer.clients()) if viewer else 0,
         layers=viewer.layers if viewer else {},
         point_size_m=viewer.point_size_m if viewer else runtime.config.viewer.point_size_m,
-        link_events=[GoalEvent(stamp_s=e.stamp_s, kind=e.kind, message=e.message) for e in list(runtime.events)[-10:]],
+        link_events=[GoalEvent.of(e) for e in list(runtime.events)[-10:]],
     )
 
 

@@ -167,7 +167,7 @@ def _goals_response(runtime: Runtime) -> GoalsResponse:
     return GoalsResponse(
         routes=s.routes, active_route=s.active_route, next_index=s.next_index, reached=s.reached,
         started_s=s.started_s, finished_s=s.finished_s,
-        events=[GoalEvent(stamp_s=e.stamp_s, kind=e.kind, message=e.message) for e in s.events],
+        events=[GoalEvent.of(e) for e in s.events],
     )
 
 
