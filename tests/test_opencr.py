@@ -9,6 +9,7 @@ import threading
 import time
 from typing import Iterator
 
+import numpy as np
 import pytest
 import serial
 
@@ -18,7 +19,7 @@ from rf.frames import yaw_of
 from rf.links import dynamixel as dxl
 from rf.links.base import LinkDown, LinkState, Odometry, VelocityCommand
 from rf.links.diff_drive_odometry import DiffDriveOdometry
-from rf.links.opencr import OpencrLink, OpencrLinkConfig, to_centi_units, velocity_block
+from rf.links.opencr import OpencrLink, OpencrLinkConfig, imu_yaw_rad, to_centi_units, velocity_block
 from support import wait_for
 
 require("a pseudo-terminal", hasattr(os, "openpty"), "needs os.openpty (POSIX)")
@@ -71,6 +72,14 @@ def test_connect_enables_torque_heartbeats_and_zero_first(link: OpencrLink, boar
     # 500 ms stop in test_stopped_link_stops_heartbeat_and_board_stops_wheels).
     before = board.heartbeat_writes
     wait_for(lambda: board.heartbeat_writes - before >= 3, timeout_s=3.0, what="three more heartbeats")
+
+
+def test_imu_yaw_and_unusable_quaternions() -> None:
+    half = 0.35
+    assert imu_yaw_rad(np.array([math.cos(half), 0.0, 0.0, math.sin(half)], np.float32)) == pytest.approx(0.7, abs=1e-6)
+    assert imu_yaw_rad(np.array([2 * math.cos(half), 0.0, 0.0, 2 * math.sin(half)])) == pytest.approx(0.7)  # scale-free
+    assert imu_yaw_rad(np.zeros(4, np.float32)) is None  # an IMU not yet initialised: heading from the wheels
+    assert imu_yaw_rad(np.array([math.nan, 0.0, 0.0, 0.0])) is None
 
 
 def test_commands_arrive_rounded(link: OpencrLink, board: SimulatedOpencr) -> None:

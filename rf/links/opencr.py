@@ -104,6 +104,14 @@ def velocity_block(command: VelocityCommand) -> bytes:
     return struct.pack("<6i", to_centi_units(command.linear_mps), 0, 0, 0, 0, to_centi_units(command.angular_rps))
 
 
+def imu_yaw_rad(wxyz: np.ndarray) -> float | None:
+    """Heading of the IMU's (4,) wxyz orientation; None for a zero or non-finite quaternion."""
+    q = np.asarray(wxyz, dtype=np.float64)
+    if not (np.all(np.isfinite(q)) and q @ q > 1e-12):
+        return None
+    return yaw_of(vtf.SE3.from_rotation_and_translation(vtf.SO3(q), np.zeros(3)))
+
+
 class _Timeout(Exception):
     """One request went unanswered (or its reply was corrupted)."""
 
@@ -260,9 +268,7 @@ class OpencrLink(RobotLink):
         ticks_left, ticks_right = struct.unpack_from("<2i", block, _PRESENT_POSITION)
         yaw = None
         if self.config.odometry_yaw == "imu":
-            wxyz = np.frombuffer(block, "<f4", 4, _IMU_ORIENTATION).astype(np.float64)
-            if np.all(np.isfinite(wxyz)) and wxyz @ wxyz > 1e-12:  # else this step's heading from the wheels
-                yaw = yaw_of(vtf.SE3.from_rotation_and_translation(vtf.SO3(wxyz), np.zeros(3)))
+            yaw = imu_yaw_rad(np.frombuffer(block, "<f4", 4, _IMU_ORIENTATION))  # None: this step from the wheels
         self.odometry.publish(self._odometry.update(stamp_s, ticks_left, ticks_right, yaw))
         if stamp_s - last_battery >= self.config.battery_period_s:
             (centivolts,) = struct.unpack_from("<i", block, _BATTERY_VOLTAGE)
