@@ -97,6 +97,8 @@ def test_follow_view_needs_a_pose_then_shows_the_twin(client: TestClient, state:
         ({**LOOK_X, "format": "gif"}, "format"),
         ({**LOOK_X, "quality": 0}, "quality"),
         ({**LOOK_X, "fov_deg": 0}, "fov_deg"),
+        ({**LOOK_X, "fov_deg": "nan"}, "fov_deg"),
+        ({**LOOK_X, "fov_deg": "inf"}, "fov_deg"),
         ({"view": "orbit"}, "view"),
     ],
 )

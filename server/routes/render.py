@@ -65,7 +65,7 @@ def make_render_router(get_render_inputs: Callable[[], RenderInputs]) -> APIRout
         view: Literal["follow", "pose", "look_at"] = "follow",
         width: int = Query(640, ge=MIN_SIDE_PX, le=MAX_SIDE_PX),
         height: int = Query(480, ge=MIN_SIDE_PX, le=MAX_SIDE_PX),
-        fov_deg: float | None = Query(None, gt=1.0, lt=179.0, description="vertical field of view; follow's own by default"),
+        fov_deg: float | None = Query(None, gt=1.0, lt=179.0, description="vertical field of view; follow's own by default"),  # bounds refuse nan/inf
         format: Literal["png", "jpeg"] = "png",
         quality: int = Query(90, ge=1, le=100),
         x: float | None = None,
@@ -82,8 +82,6 @@ def make_render_router(get_render_inputs: Callable[[], RenderInputs]) -> APIRout
         target_y: float | None = None,
         target_z: float | None = None,
     ) -> Response:
-        if fov_deg is not None and not math.isfinite(fov_deg):
-            raise HTTPException(422, f"fov_deg must be finite, got {fov_deg}")
         if view == "pose":
             names = ("x", "y", "z", "qw", "qx", "qy", "qz")
             pose = tuple(_need(n, v) for n, v in zip(names, (x, y, z, qw, qx, qy, qz)))
