@@ -41,13 +41,11 @@ class FrameMeter:
         self._lock = threading.Lock()
         self._arrivals: collections.deque[float] = collections.deque(maxlen=30)
         self.last: LiveCloud | None = None
-        self.count = 0
 
     def add(self, cloud: LiveCloud) -> None:
         with self._lock:
             self._arrivals.append(time.monotonic())
             self.last = cloud
-            self.count += 1
 
     def rate_hz(self) -> float | None:
         with self._lock:
