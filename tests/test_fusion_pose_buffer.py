@@ -12,7 +12,7 @@ import viser.transforms as vtf
 
 from rf.frames import se2_to_se3, yaw_of
 from rf.fusion import FusionConfig, FusionInputError, PoseBuffer, PoseUnavailable
-from rf.fusion.pose_buffer import slerp_wxyz
+from rf.fusion.pose_buffer import interpolate_se3
 from rf.links.base import Odometry
 
 
@@ -54,10 +54,11 @@ def test_slerp_matches_constant_angular_velocity_about_a_tilted_axis() -> None:
     R1 = R0 @ vtf.SO3.exp(axis * 2.5)  # 2.5 rad about `axis`
     for alpha in (0.0, 0.1, 0.5, 0.9, 1.0):
         expected = (R0 @ vtf.SO3.exp(axis * 2.5 * alpha)).as_matrix()
-        got = vtf.SO3(slerp_wxyz(R0.wxyz, R1.wxyz, alpha)).as_matrix()
+        got = interpolate_se3(vtf.SE3.from_rotation(R0), vtf.SE3.from_rotation(R1), alpha).rotation().as_matrix()
         assert np.allclose(got, expected, atol=1e-9)
     # q and −q are the same rotation: the interpolation must not go the long way round.
-    got = vtf.SO3(slerp_wxyz(R0.wxyz, -R1.wxyz, 0.5)).as_matrix()
+    T_neg = vtf.SE3.from_rotation(vtf.SO3(-R1.wxyz))
+    got = interpolate_se3(vtf.SE3.from_rotation(R0), T_neg, 0.5).rotation().as_matrix()
     assert np.allclose(got, (R0 @ vtf.SO3.exp(axis * 1.25)).as_matrix(), atol=1e-9)
 
 

@@ -13,7 +13,6 @@ import bisect
 import math
 import threading
 
-import numpy as np
 import viser.transforms as vtf
 
 from rf.fusion.config import FusionConfig
@@ -24,26 +23,16 @@ from rf.links.base import Odometry
 _SAME_STAMP_S = 1e-6
 
 
-def slerp_wxyz(q0: np.ndarray, q1: np.ndarray, alpha: float) -> np.ndarray:
-    """Spherical linear interpolation of unit quaternions (wxyz) along the shorter arc."""
-    q0 = q0 / np.linalg.norm(q0)
-    q1 = q1 / np.linalg.norm(q1)
-    dot = float(np.dot(q0, q1))
-    if dot < 0.0:  # q and -q are the same rotation: take the short way round
-        q1, dot = -q1, -dot
-    if dot > 0.9995:  # nearly parallel: sin(theta) → 0, normalised lerp is exact to ~1e-7
-        q = q0 + alpha * (q1 - q0)
-        return q / np.linalg.norm(q)
-    theta = math.acos(min(dot, 1.0))
-    s = math.sin(theta)
-    return (math.sin((1.0 - alpha) * theta) / s) * q0 + (math.sin(alpha * theta) / s) * q1
-
-
 def interpolate_se3(T0: vtf.SE3, T1: vtf.SE3, alpha: float) -> vtf.SE3:
-    """Pose a fraction `alpha` ∈ [0, 1] of the way from T0 to T1 (lerp position, slerp rotation)."""
+    """Pose a fraction `alpha` ∈ [0, 1] of the way from T0 to T1 (lerp position, slerp rotation).
+
+    Slerp as `R0 · exp(alpha · log(R0⁻¹ R1))`: constant angular velocity, and `SO3.log` takes the
+    shorter arc (q and −q are the same rotation).
+    """
     p = (1.0 - alpha) * T0.translation() + alpha * T1.translation()
-    q = slerp_wxyz(T0.rotation().wxyz, T1.rotation().wxyz, alpha)
-    return vtf.SE3.from_rotation_and_translation(vtf.SO3(q), p)
+    R0, R1 = T0.rotation().normalize(), T1.rotation().normalize()
+    R = R0 @ vtf.SO3.exp(alpha * (R0.inverse() @ R1).log())
+    return vtf.SE3.from_rotation_and_translation(R, p)
 
 
 class PoseBuffer:
