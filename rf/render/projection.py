@@ -63,7 +63,6 @@ def project(
     covariance is degenerate, or their footprint (centre ± radius, so the margin is each splat's
     own extent) misses the image.
     """
-    device = means.device
     p_cam = means @ R_camera_world.T + t_camera_world  # (N, 3)
     z = p_cam[:, 2]
     keep = (z > near_m) & (z < far_m) & (opacities >= MIN_ALPHA)
