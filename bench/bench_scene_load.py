@@ -6,7 +6,8 @@ Methods (each in its own subprocess, so that peak memory is its own):
              einsum (what most 3DGS viewer scripts do).
   fast     — `rf.scene.io.load_scene` (header → structured dtype, body read in 16 MiB blocks
              straight into float32 arrays) + `rf.scene.viser_arrays.to_viser` (vectorised
-             float32 quaternion → rotation, R S Sᵀ Rᵀ by one batched matmul). All SH kept.
+             float32 quaternion → rotation, the six entries of R S Sᵀ Rᵀ from contiguous (N,) arrays).
+             All SH kept.
   fast_dc  — the same with `max_sh_degree=0`, all viser draws (view-independent colour).
 
 Timing: median of REPS runs of each method, each in a fresh process (as a viewer loads a scene
