@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import cv2
 import numpy as np
@@ -32,7 +33,9 @@ def test_snapshot_writes_colour_and_depth(tmp_path, capsys):
     depth = cv2.imread(str(tmp_path / "frame_depth.png"))
     assert color.shape == depth.shape == (180, 320, 3)
     assert len(np.unique(color.reshape(-1, 3), axis=0)) > 20
-    assert "100% valid" in capsys.readouterr().out or depth.any()
+    m = re.search(r"depth ([\d.]+)\.\.([\d.]+) m, (\d+)% valid", capsys.readouterr().out)
+    assert m and 0.1 <= float(m[1]) < float(m[2]) <= 2.5  # the sensor range
+    assert abs(100 * np.mean(depth.any(axis=2)) - int(m[3])) <= 1  # black = no reading, as reported
 
 
 def test_bad_arguments_exit_2_with_one_line(capsys, tmp_path):
