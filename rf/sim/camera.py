@@ -63,11 +63,10 @@ class SimCamera:
         self.max_depth_m = float(max_depth_m)
         self._x_c = ((np.arange(camera.width) - camera.cx) / camera.fx).astype(np.float64)  # (W,)
         self._y_c = ((np.arange(camera.height) - camera.cy) / camera.fy).astype(np.float64)  # (H,)
-        maze_heights = geometry.box_height_m[[b.kind != "room" for b in geometry.maze.all_boxes()]]
-        self._lowest_box_top_m = float(maze_heights.min()) if maze_heights.size else geometry.room_height_m
-        boxes = geometry.maze.all_boxes()
-        self._maze_box_count = sum(b.kind != "room" for b in boxes)
-        nb = self._maze_box_count  # then the room walls: east, west, north, south
+        # Geometry boxes are the maze's (in file order), then the room walls: east, west, north, south.
+        self._maze_box_count = nb = len(geometry.maze.boxes)
+        maze_heights = geometry.box_height_m[:nb]
+        self._lowest_box_top_m = float(maze_heights.min()) if nb else geometry.room_height_m
         # Surface a ray leaving the room meets, by [exit axis][ray positive along it].
         self._room_exit_ids = [
             [box_face_id(nb + 1, 1), box_face_id(nb, 0)],  # x: west wall's +x face, east's -x

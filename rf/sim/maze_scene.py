@@ -120,6 +120,6 @@ def _stratified(
 
 def _floor_free_fraction(g: MazeGeometry) -> float:
     """Share of the floor not under a maze box."""
-    maze_boxes = np.array([b.kind != "room" for b in g.maze.all_boxes()])
-    footprint = np.prod(g.box_max_xy[maze_boxes] - g.box_min_xy[maze_boxes], axis=1).sum()
+    nb = len(g.maze.boxes)  # the maze's boxes come first, then the room walls
+    footprint = np.prod(g.box_max_xy[:nb] - g.box_min_xy[:nb], axis=1).sum()
     return 1.0 - footprint / (4 * g.room_half_xy[0] * g.room_half_xy[1])
