@@ -28,5 +28,6 @@ viewer:                        # follow camera: rf.render FollowCameraConfig's d
 server:
   host: 127.0.0.1
   port: 8000
-  viser_port: 8080
   token: null                  # or env RF_TOKEN; required when host is not loopback
+  allowed_hosts: []            # names besides loopback/IP/this machine's that browsers use to reach it
+  allowed_origins: []          # other web origins that may drive (same origin is always allowed)

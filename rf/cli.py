@@ -6,6 +6,7 @@ import argparse
 import logging
 import sys
 
+from rf.log_format import configure_logging
 from rf.render import cli as render_cli
 from rf.scene import cli as scene_cli
 from rf.sim import cli as sim_cli
@@ -23,10 +24,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    logging.basicConfig(
-        level=logging.DEBUG if args.verbose else logging.INFO,
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-    )
+    configure_logging(logging.DEBUG if args.verbose else logging.INFO)
     return int(args.func(args) or 0)
 
 

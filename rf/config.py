@@ -8,7 +8,7 @@ fusion: {...}                                    # rf.fusion.FusionConfig
 teleop: {...}                                    # rf.robot.TeleopConfig
 viewer: {...}                                    # the viser view (follow camera, point size, ...)
 goals:  {radius_m: 0.12, routes: {name: [{x_m, y_m}, ...]}}
-server: {host: 127.0.0.1, port: 8000, viser_port: 8080, token: null}
+server: {host: 127.0.0.1, port: 8000, token: null}
 ```
 
 `load_config(path)` reads and validates it; every problem comes back as one `ConfigError` naming
@@ -20,6 +20,7 @@ from __future__ import annotations
 import ipaddress
 import os
 import pathlib
+import urllib.parse
 from typing import Annotated, Any, Mapping, Union
 
 import pydantic
@@ -145,11 +146,40 @@ def _is_loopback(host: str) -> bool:
 class ServerConfig(_Section):
     host: str = "127.0.0.1"
     port: int = Field(8000, ge=0, le=65535)
-    viser_port: int = Field(8080, ge=0, le=65535)
+    viser_port: int = Field(
+        0, ge=0, le=65535,
+        description="viser's own port, on loopback only (browsers reach it through /viewer/ws); 0 = any free one",
+    )
     token: SecretStr | None = Field(
         None, description="required for driving, the lease and e-stop reset beyond loopback; or env RF_TOKEN"
     )
     state_rate_hz: float = Field(10.0, ge=1.0, le=60.0, description="telemetry pushes to each console")
+    render_max_pixels: int = Field(
+        1920 * 1080, ge=16 * 16, le=4096 * 4096, description="largest GET /render image, width × height"
+    )
+    render_max_concurrent: int = Field(
+        2, ge=1, le=16, description="renders in flight at once; one more is answered 429 with Retry-After"
+    )
+    render_timeout_s: float = Field(20.0, gt=0.0, le=600.0, description="a render slower than this is 503")
+    allowed_hosts: list[str] = Field(
+        default_factory=list,
+        description="host names (or '*.suffix') the server answers to besides loopback, IP literals and this "
+                    "machine's name; any other Host header is refused (DNS rebinding)",
+    )
+    allowed_origins: list[str] = Field(
+        default_factory=list,
+        description="browser origins besides the server's own that may drive or change state, e.g. "
+                    "'https://ops.example.org'",
+    )
+
+    @pydantic.field_validator("allowed_origins")
+    @classmethod
+    def _origins_are_origins(cls, origins: list[str]) -> list[str]:
+        for origin in origins:
+            parts = urllib.parse.urlsplit(origin)
+            if parts.scheme not in ("http", "https") or not parts.hostname or parts.path not in ("", "/"):
+                raise ValueError(f"{origin!r} is not an origin (scheme://host[:port], http or https)")
+        return origins
 
     @property
     def loopback(self) -> bool:

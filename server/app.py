@@ -2,8 +2,11 @@
 
 The console (web/) is served at /, the viser web client (from the installed viser package) at
 /viewer/ — same origin as the console, so the console can see keys pressed while the 3D view has
-focus and tell a focus move into the view from the window losing focus. The viser client connects
-by websocket to the viser server on `server.viser_port`.
+focus and tell a focus move into the view from the window losing focus. The viser client's
+websocket goes through `/viewer/ws` to viser on loopback (`server.routes.viewer_proxy`).
+
+Every request, whatever its route, passes the browser guard first (`server.security`: Host,
+Origin, JSON bodies).
 """
 
 from __future__ import annotations
@@ -11,20 +14,20 @@ from __future__ import annotations
 import contextlib
 import pathlib
 
-import viser
-from fastapi import FastAPI, Request
+from fastapi import FastAPI, Query, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import FileResponse, HTMLResponse, JSONResponse
+from fastapi.responses import FileResponse, JSONResponse, RedirectResponse, Response
 from fastapi.staticfiles import StaticFiles
 
-from server.auth import AuthPolicy
-from server.routes import api, teleop_ws
-from server.routes.render import make_render_router
+from server.auth import COOKIE, AuthPolicy
+from server.models import ErrorBody, ValidationErrorBody
+from server.routes import api, teleop_ws, viewer_proxy
+from server.routes.render import RenderLimits, make_render_router
 from server.runtime import Runtime
+from server.security import BrowserGuard, BrowserGuardMiddleware
 from server.state import SharedState
 
 WEB_DIR = pathlib.Path(__file__).resolve().parent.parent / "web"
-VISER_CLIENT = pathlib.Path(viser.__file__).resolve().parent / "client" / "build" / "index.html"
 
 
 def create_app(runtime: Runtime, auth: AuthPolicy, manage_runtime: bool = True) -> FastAPI:
@@ -46,32 +49,51 @@ def create_app(runtime: Runtime, auth: AuthPolicy, manage_runtime: bool = True) 
         description="Drive a robot safely and watch its live camera fused into a 3DGS model of its facility.",
         lifespan=lifespan,
     )
+    server_config = runtime.config.server
+    app.add_middleware(
+        BrowserGuardMiddleware,
+        guard=BrowserGuard.from_config(server_config.host, server_config.allowed_hosts, server_config.allowed_origins),
+    )
     app.add_exception_handler(RequestValidationError, _validation_error)
     app.state.runtime = runtime
     app.state.auth = auth
     app.state.shared_state = SharedState(runtime)
-    app.include_router(api.router)
+    # The error bodies every route really answers with (the 422 is `_validation_error`'s).
+    errors = {
+        400: {"model": ErrorBody, "description": "Host header not allowed (DNS rebinding guard)"},
+        403: {"model": ErrorBody, "description": "Origin not allowed"},
+        422: {"model": ValidationErrorBody, "description": "malformed request; nothing changed"},
+    }
+    app.include_router(api.router, responses=errors)
     app.include_router(teleop_ws.router)
-    app.include_router(make_render_router(runtime.render_inputs))
+    app.include_router(viewer_proxy.router)
+    limits = RenderLimits(server_config.render_max_pixels, server_config.render_max_concurrent,
+                          server_config.render_timeout_s)
+    app.include_router(make_render_router(runtime.render_inputs, limits), responses=errors)
 
     @app.get("/", include_in_schema=False)
-    def console() -> FileResponse:
+    def console(request: Request, token: str | None = Query(None, max_length=256)) -> Response:
+        """The console. `/?token=…` (the link printed at start-up) keeps a valid token in an
+        HttpOnly, SameSite=Strict cookie and redirects to the bare URL, so it leaves the address bar."""
+        if token is not None:
+            response = RedirectResponse("/", status_code=303)
+            if auth.check(token):
+                response.set_cookie(COOKIE, token, httponly=True, samesite="strict", path="/",
+                                    secure=request.url.scheme == "https")
+            return response
         return FileResponse(WEB_DIR / "index.html", headers={"Cache-Control": "no-store"})
 
     @app.get("/favicon.ico", include_in_schema=False)
     def favicon() -> FileResponse:
         return FileResponse(WEB_DIR / "favicon.svg", media_type="image/svg+xml")
 
-    @app.get("/viewer/", include_in_schema=False)
-    def viewer_client() -> HTMLResponse:
-        return HTMLResponse(VISER_CLIENT.read_text(), headers={"Cache-Control": "no-store"})
-
     @app.get("/api/v1/config/console", tags=["control"])
     def console_config(request: Request) -> dict:
-        """What the console page needs to know: the viser port and whether driving needs a token."""
+        """What the console page needs to know: whether there is a 3D view and driving needs a token."""
         return {
-            "viser_port": runtime.viewer.port if runtime.viewer and runtime.viewer.server else None,
+            "viewer": bool(runtime.viewer and runtime.viewer.server),
             "token_required": auth.required,
+            "token_cookie": auth.required and auth.check(request.cookies.get(COOKIE)),
             "max_linear_mps": runtime.config.teleop.max_linear_mps,
             "max_angular_rps": runtime.config.teleop.max_angular_rps,
             "watchdog_s": runtime.config.teleop.watchdog_s,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+import urllib.parse
 
 log = logging.getLogger(__name__)
 
@@ -37,8 +38,10 @@ def serve(args: argparse.Namespace) -> int:
     runtime = Runtime(config)
     app = create_app(runtime, auth)
     host, port = config.server.host, config.server.port
-    log.info("console at http://%s:%d/  (API docs at /docs; 3D view on port %d)", host, port,
-             config.server.viser_port)
+    # As Jupyter does: the printed link carries the token once; the page keeps it in a cookie.
+    token = config.server.resolved_token()
+    link = f"http://{host}:{port}/" + (f"?token={urllib.parse.quote(token)}" if token else "")
+    log.info("console at %s  (API docs at /docs)", link)
     uvicorn.run(app, host=host, port=port, log_level="warning", ws_ping_interval=5.0, ws_ping_timeout=5.0)
     return 0
 
@@ -49,5 +52,6 @@ def register(sub: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None
     p.add_argument("--config", required=True, help="app config YAML (e.g. configs/sim_maze.yaml)")
     p.add_argument("--host", default=None, help="address to listen on (default: the config's, 127.0.0.1)")
     p.add_argument("--port", type=int, default=None, help="console/API port (default: the config's, 8000)")
-    p.add_argument("--viser-port", type=int, default=None, help="3D view port (default: the config's, 8080)")
+    p.add_argument("--viser-port", type=int, default=None,
+                   help="viser's loopback port behind /viewer/ws (default: the config's, 0 = any free port)")
     p.set_defaults(func=serve)

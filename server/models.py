@@ -50,9 +50,9 @@ class CapsRequest(_Request):
 
 class CameraModeRequest(_Request):
     mode: Literal["follow", "free"]
-    client_id: int | None = Field(None, ge=0, description="a viser client id …")
-    console_tag: str | None = Field(
-        None, min_length=8, max_length=64, description="… or the tag the console page gave its view"
+    console_tag: str = Field(
+        min_length=8, max_length=64, pattern=r"^[A-Za-z0-9_-]+$",
+        description="the random tag the console page gave its 3D view",
     )
 
 
@@ -127,6 +127,27 @@ class GoalsResponse(BaseModel):
     started_s: float | None
     finished_s: float | None
     events: list[GoalEvent]
+
+
+class ErrorBody(BaseModel):
+    """Every refusal (401, 403, 404, 409, 415, 429, 503): what was wrong, in one sentence."""
+
+    detail: str
+
+
+class ValidationProblem(BaseModel):
+    loc: list[str | int] = Field(description="where: 'body', 'query' or 'path', then the field")
+    msg: str
+    type: str
+
+
+class ValidationErrorBody(BaseModel):
+    """A malformed request (422): one summary line and each bad field. The offending values are
+    left out (a NaN is not even valid JSON)."""
+
+    detail: str
+    errors: list[ValidationProblem] = Field(
+        default_factory=list, description="per field, when the request did not match its schema")
 
 
 class Ok(BaseModel):

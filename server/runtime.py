@@ -80,7 +80,8 @@ class Runtime:
         if with_viewer:
             mount = config.robot.camera_mount
             self.viewer = Viewer(
-                config.viewer, config.server.host, config.server.viser_port, self.pose_now, self.goals,
+                # viser checks no Origin, Host or token: loopback only, reached through /viewer/ws.
+                config.viewer, "127.0.0.1", config.server.viser_port, self.pose_now, self.goals,
                 camera_xyz_m=(mount.forward_m, mount.left_m, mount.up_m),
             )
             # The viser panel has no token check: it may reset the e-stop and change caps only where

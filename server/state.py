@@ -69,6 +69,6 @@ class SharedState:
         """The shared snapshot as a JSON-ready dict; callers copy it before adding their own keys."""
         now_s = time.perf_counter()
         if now_s - self._built_s >= self._max_age_s:
-            self._dump = build_state(self._runtime).model_dump()
+            self._dump = build_state(self._runtime).model_dump(mode="json")  # NaN → null, as GET /state
             self._built_s = now_s
         return self._dump

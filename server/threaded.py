@@ -38,7 +38,8 @@ class ThreadedServer:
             if not self.thread.is_alive() or time.monotonic() > deadline:
                 raise RuntimeError("the server did not start")
             time.sleep(0.05)
-        self.http = httpx.Client(base_url=self.url, timeout=10)
+        # A JSON API client, as the console is: state-changing calls without a JSON content type are 415.
+        self.http = httpx.Client(base_url=self.url, timeout=10, headers={"Content-Type": "application/json"})
 
     def close(self) -> None:
         self.http.close()

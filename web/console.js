@@ -15,7 +15,7 @@ const rf = {
   keys: new Set(), stick: null, pad: null, padArmed: false, mode: "free",
   tag: sessionStorage.getItem("rf-console-tag") || Math.random().toString(36).slice(2) + Date.now().toString(36),
   token: sessionStorage.getItem("rf-token") || "",
-  wasDriving: false, lastAcquire: -1e9,
+  wasDriving: false, lastAcquire: -1e9, lastKeepAlive: -1e9,
 };
 sessionStorage.setItem("rf-console-tag", rf.tag);
 window.rf = rf; // for tests and the curious
@@ -129,7 +129,19 @@ function tick() {
   } else if (rf.seq % 15 === 0) {
     send({ type: "ping", seq: rf.seq, client_time_ms: now });
   }
+  // Holding control while connected and visible keeps the lease (a repeated acquire refreshes it);
+  // a hidden page releases it (see visibilitychange) and a closed one lets it lapse.
+  if (rf.leaseMine && !document.hidden && now - rf.lastKeepAlive > 1000) {
+    rf.lastKeepAlive = now;
+    send({ type: "acquire", holder: "console" });
+  }
   if (!input) rf.seq++;
+}
+
+function releaseLease(why) {
+  stopAll(why);
+  rf.wantLease = false;
+  if (rf.leaseMine) send({ type: "release" });
 }
 
 function acquire() { rf.wantLease = true; rf.lastAcquire = performance.now(); send({ type: "acquire", holder: "console" }); }
@@ -183,7 +195,7 @@ $("estop").addEventListener("click", async () => {
 });
 $("estop-reset").addEventListener("click", () => api("POST", "estop/reset").catch((e) => banner(e.message)));
 $("lease-btn").addEventListener("click", () => {
-  if (rf.leaseMine) { stopAll(); rf.wantLease = false; send({ type: "release" }); } else acquire();
+  if (rf.leaseMine) releaseLease(); else acquire();
 });
 for (const b of document.querySelectorAll(".seg button")) b.addEventListener("click", () => setMode(b.dataset.mode));
 $("route").addEventListener("change", (e) => api("POST", "goals", { route: e.target.value || null }).catch((err) => banner(err.message)));
@@ -271,16 +283,19 @@ async function refreshGoals() {
 async function main() {
   rf.cfg = await api("GET", "config/console");
   $("cap-v").max = rf.cfg.max_linear_mps; $("cap-w").max = rf.cfg.max_angular_rps;
-  if (rf.cfg.token_required) { $("token").hidden = false; $("token").value = rf.token; }
+  // A token from the start-up link lives in an HttpOnly cookie that every request carries.
+  if (rf.cfg.token_required && !rf.cfg.token_cookie) { $("token").hidden = false; $("token").value = rf.token; }
   // Tell the 3D view which console holds it (viser reads this key on connect), then open it.
   localStorage.setItem("viser-user:rf-console-tag", rf.tag);
   const view = $("view");
-  if (rf.cfg.viser_port) {
-    view.src = `/viewer/?websocket=${encodeURIComponent(`ws://${location.hostname}:${rf.cfg.viser_port}`)}&darkMode`;
+  if (rf.cfg.viewer) {
+    // The 3D view's websocket goes through this server (same origin, same checks), never to viser directly.
+    const wsProto = location.protocol === "https:" ? "wss:" : "ws:";
+    view.src = `/viewer/?websocket=${encodeURIComponent(`${wsProto}//${location.host}/viewer/ws`)}&darkMode`;
     view.addEventListener("load", () => { try { watchWindow(view.contentWindow); } catch (e) { /* other origin */ } });
   }
   watchWindow(window);
-  document.addEventListener("visibilitychange", () => { if (document.hidden) stopAll("tab hidden"); });
+  document.addEventListener("visibilitychange", () => { if (document.hidden) releaseLease("tab hidden"); });
   window.addEventListener("pagehide", () => stopAll());
   connect();
   setInterval(tick, 1000 / SEND_HZ);

@@ -46,7 +46,7 @@ class LeaseManager:
         lease = self.current(now_s)
         if lease is None:
             raise LeaseError("no drive lease is held: acquire one first (POST /api/v1/lease/acquire)")
-        if lease_id is None or not secrets.compare_digest(lease_id, lease.lease_id):
+        if lease_id is None or not _same_id(lease_id, lease.lease_id):
             raise LeaseError(f"the drive lease is held by {lease.holder!r}, not by this client")
         lease.last_seen_s = now_s
         return lease
@@ -54,7 +54,13 @@ class LeaseManager:
     def release(self, lease_id: str, now_s: float) -> bool:
         """Drop the lease if `lease_id` holds it; True when it did."""
         lease = self.current(now_s)
-        if lease is not None and secrets.compare_digest(lease_id, lease.lease_id):
+        if lease is not None and _same_id(lease_id, lease.lease_id):
             self._lease = None
             return True
         return False
+
+
+def _same_id(presented: str, lease_id: str) -> bool:
+    """Constant-time comparison of the UTF-8 bytes: `compare_digest` on `str` refuses non-ASCII
+    text with a TypeError, which a client could use to turn a refusal into a server error."""
+    return secrets.compare_digest(presented.encode("utf-8", "surrogatepass"), lease_id.encode("utf-8"))

@@ -15,6 +15,7 @@ from server.models import (
     CapsRequest,
     DriveRequest,
     EStopRequest,
+    ErrorBody,
     GoalEvent,
     GoalSelectRequest,
     GoalsResponse,
@@ -30,6 +31,18 @@ from server.state import build_state
 
 router = APIRouter(prefix="/api/v1", tags=["control"])
 auth = [Depends(require_token)]
+_REFUSALS = {
+    401: "a valid token is required",
+    404: "no such view",
+    409: "the lease is held by another client, or the e-stop is latched",
+    415: "the body is not JSON (Content-Type: application/json)",
+    503: "the robot link or the 3D view is not available",
+}
+
+
+def refusals(*codes: int) -> dict:
+    """OpenAPI entries for the refusals a route answers with (all `ErrorBody`)."""
+    return {code: {"model": ErrorBody, "description": _REFUSALS[code]} for code in codes}
 
 
 def runtime_of(request: Request) -> Runtime:
@@ -52,8 +65,7 @@ def get_state(request: Request) -> State:
     return build_state(runtime_of(request))
 
 
-@router.post("/drive", response_model=Ok, dependencies=auth,
-             responses={409: {"description": "lease or e-stop"}, 503: {"description": "link down"}})
+@router.post("/drive", response_model=Ok, dependencies=auth, responses=refusals(401, 409, 415, 503))
 def drive(body: DriveRequest, request: Request) -> Ok:
     """Drive at an absolute twist for `lifetime_s` (within the caps; beyond them: 422)."""
     try:
@@ -96,14 +108,13 @@ async def _estop_reason(request: Request) -> str:
     return str(reason)[:200] if reason else "operator"
 
 
-@router.post("/estop/reset", response_model=Ok, dependencies=auth)
+@router.post("/estop/reset", response_model=Ok, dependencies=auth, responses=refusals(401, 415))
 def estop_reset(request: Request) -> Ok:
     runtime_of(request).arbiter.reset_estop()
     return Ok(detail="e-stop reset")
 
 
-@router.post("/lease/acquire", response_model=LeaseResponse, dependencies=auth,
-             responses={409: {"description": "held by another client"}})
+@router.post("/lease/acquire", response_model=LeaseResponse, dependencies=auth, responses=refusals(401, 409, 415))
 def lease_acquire(request: Request, body: LeaseAcquireRequest | None = None) -> LeaseResponse:
     arbiter = runtime_of(request).arbiter
     try:
@@ -113,14 +124,14 @@ def lease_acquire(request: Request, body: LeaseAcquireRequest | None = None) -> 
     return LeaseResponse(lease_id=lease.lease_id, holder=lease.holder, timeout_s=arbiter.config.lease_timeout_s)
 
 
-@router.post("/lease/release", response_model=Ok, dependencies=auth)
+@router.post("/lease/release", response_model=Ok, dependencies=auth, responses=refusals(401, 409, 415))
 def lease_release(body: LeaseReleaseRequest, request: Request) -> Ok:
     if not runtime_of(request).arbiter.release_lease(body.lease_id):
         raise HTTPException(status.HTTP_409_CONFLICT, "this lease id does not hold the drive lease")
     return Ok(detail="lease released; robot stopped")
 
 
-@router.put("/teleop/caps", response_model=Ok, dependencies=auth)
+@router.put("/teleop/caps", response_model=Ok, dependencies=auth, responses=refusals(401, 415))
 def set_caps(body: CapsRequest, request: Request) -> Ok:
     """Lower (or restore) the speed caps; never above the configured ones (422)."""
     try:
@@ -137,28 +148,26 @@ def _viewer(request: Request):
     return viewer
 
 
-@router.put("/camera", response_model=Ok)
+@router.put("/camera", response_model=Ok, dependencies=auth, responses=refusals(401, 404, 415, 503))
 def set_camera(body: CameraModeRequest, request: Request) -> Ok:
-    """Follow or free camera for one view: by viser `client_id` or by the console page's tag."""
+    """Follow or free camera for the views of one console page, named by the random tag that page
+    gave them (viser's own client ids count up from 0, so anyone could guess them)."""
     viewer = _viewer(request)
-    if (body.client_id is None) == (body.console_tag is None):
-        raise HTTPException(422, "give exactly one of client_id and console_tag")
-    ids = [body.client_id] if body.client_id is not None else viewer.client_ids_for_tag(body.console_tag)
-    if not ids or any(cid not in viewer.clients() for cid in ids):
-        raise HTTPException(status.HTTP_404_NOT_FOUND, "no connected 3D view matches")
+    ids = viewer.client_ids_for_tag(body.console_tag)
+    if not ids:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, "no connected 3D view has this console tag")
     for cid in ids:
-        viewer.set_camera_mode(cid, body.mode)
+        try:
+            viewer.set_camera_mode(cid, body.mode)
+        except KeyError:  # that view disconnected meanwhile
+            pass
     return Ok(detail=f"{body.mode} camera for {len(ids)} view(s)")
 
 
-@router.put("/view", response_model=Ok, dependencies=auth)
+@router.put("/view", response_model=Ok, dependencies=auth, responses=refusals(401, 415, 503))
 def set_view(body: ViewRequest, request: Request) -> Ok:
     """Layer visibility and live point size, shared by every view."""
-    viewer = _viewer(request)
-    for name, visible in body.layers.items():
-        viewer.set_layer(name, visible)
-    if body.point_size_m is not None:
-        viewer.set_point_size(body.point_size_m)
+    _viewer(request).update_view(body.layers, body.point_size_m)
     return Ok()
 
 
@@ -176,7 +185,7 @@ def get_goals(request: Request) -> GoalsResponse:
     return _goals_response(runtime_of(request))
 
 
-@router.post("/goals", response_model=GoalsResponse, dependencies=auth)
+@router.post("/goals", response_model=GoalsResponse, dependencies=auth, responses=refusals(401, 415))
 def select_goals(body: GoalSelectRequest, request: Request) -> GoalsResponse:
     runtime = runtime_of(request)
     try:

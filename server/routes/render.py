@@ -4,16 +4,21 @@
     view=pose&x=&y=&z=&qw=&qx=&qy=&qz=   camera at (x, y, z) world metres, camera-to-world
                                          quaternion in the OpenCV optical convention
     view=look_at&eye_x=..&target_z=      camera at eye looking at target, world +z up
-    width, height (16..4096 px), fov_deg (vertical), format=png|jpeg, quality (JPEG 1..100)
+    width, height (16..4096 px, width × height within the pixel budget), fov_deg (vertical),
+    format=png|jpeg, quality (JPEG 1..100)
 
 Bad sizes and malformed poses are 422 with a message; a follow view before any odometry is 409.
-Rendering runs in the thread pool under one lock: on a small CPU two concurrent renders only
-slow each other down, and the renderer's tensors are shared.
+Rendering is bounded so that the route is no CPU or memory sink: a pixel budget
+(`RenderLimits.max_pixels`), at most `max_concurrent` renders in flight (one more is 429 with
+`Retry-After`), and a timeout (503; the render still finishes in its thread and holds its slot
+until then, so the work in flight stays bounded). Renders run one at a time under a lock: on a
+small CPU two concurrent renders only slow each other down, and the renderer's tensors are shared.
 """
 
 from __future__ import annotations
 
-import math
+import asyncio
+import dataclasses
 import threading
 import time
 from typing import Callable, Literal
@@ -25,24 +30,48 @@ from fastapi.responses import Response
 from rf.render.cameras import RenderCamera
 from rf.render.errors import RenderError
 from rf.render.view import RenderInputs, encode, render_view
+from server.models import ErrorBody
 
 MIN_SIDE_PX = 16
 MAX_SIDE_PX = 4096
+MAX_COORDINATE_M = 1e4  # a camera 10 km from the world origin is a typo (and ±1e308 overflows)
+MAX_QUATERNION_COMPONENT = 1e6  # any non-zero norm is accepted, within what squares without overflow
 MEDIA_TYPES = {"png": "image/png", "jpeg": "image/jpeg"}
+
+
+@dataclasses.dataclass(frozen=True)
+class RenderLimits:
+    max_pixels: int = 1920 * 1080
+    max_concurrent: int = 2
+    timeout_s: float = 20.0
+
+
+def _coordinate(description: str):
+    return Query(None, ge=-MAX_COORDINATE_M, le=MAX_COORDINATE_M, allow_inf_nan=False, description=description)
+
+
+def _quaternion(description: str):
+    return Query(None, ge=-MAX_QUATERNION_COMPONENT, le=MAX_QUATERNION_COMPONENT, allow_inf_nan=False,
+                 description=description)
 
 
 def _need(name: str, value: float | None) -> float:
     if value is None:
         raise HTTPException(422, f"parameter {name} is required for this view")
-    if not math.isfinite(value):
-        raise HTTPException(422, f"parameter {name} must be finite, got {value}")
-    return value
+    return value  # finite and bounded: the Query bounds refuse NaN, infinities and overflowing values
 
 
-def make_render_router(get_render_inputs: Callable[[], RenderInputs]) -> APIRouter:
+def make_render_router(get_render_inputs: Callable[[], RenderInputs], limits: RenderLimits = RenderLimits()) -> APIRouter:
     """The render route; `get_render_inputs` returns the latest scene/cloud/pose (no copies)."""
     router = APIRouter(tags=["render"])
     lock = threading.Lock()
+    slots = threading.BoundedSemaphore(limits.max_concurrent)  # released by the render thread itself
+
+    def render_in_slot(*args) -> bytes:
+        try:
+            return render_sync(*args)
+        finally:
+            slots.release()
 
     def render_sync(view: str, pose: tuple[float, ...], width: int, height: int, fov_deg: float | None, fmt: str, quality: int) -> bytes:
         # In the thread pool: the first call may build the server's Renderer (tensors, covariances).
@@ -60,7 +89,12 @@ def make_render_router(get_render_inputs: Callable[[], RenderInputs]) -> APIRout
         with lock:
             return encode(render_view(inputs, camera), fmt, quality)  # type: ignore[arg-type]
 
-    @router.get("/api/v1/render", response_class=Response, responses={200: {"content": {m: {} for m in MEDIA_TYPES.values()}}})
+    busy = {"model": ErrorBody, "description": "too many renders in flight (see Retry-After)"}
+    responses = {200: {"content": {m: {} for m in MEDIA_TYPES.values()}},
+                 409: {"model": ErrorBody, "description": "follow view before any robot pose"},
+                 429: busy, 503: {"model": ErrorBody, "description": "the render timed out"}}
+
+    @router.get("/api/v1/render", response_class=Response, responses=responses)
     async def render(
         view: Literal["follow", "pose", "look_at"] = "follow",
         width: int = Query(640, ge=MIN_SIDE_PX, le=MAX_SIDE_PX),
@@ -68,20 +102,23 @@ def make_render_router(get_render_inputs: Callable[[], RenderInputs]) -> APIRout
         fov_deg: float | None = Query(None, gt=1.0, lt=179.0, description="vertical field of view; follow's own by default"),  # bounds refuse nan/inf
         format: Literal["png", "jpeg"] = "png",
         quality: int = Query(90, ge=1, le=100),
-        x: float | None = None,
-        y: float | None = None,
-        z: float | None = None,
-        qw: float | None = None,
-        qx: float | None = None,
-        qy: float | None = None,
-        qz: float | None = None,
-        eye_x: float | None = None,
-        eye_y: float | None = None,
-        eye_z: float | None = None,
-        target_x: float | None = None,
-        target_y: float | None = None,
-        target_z: float | None = None,
+        x: float | None = _coordinate("camera position, world m"),
+        y: float | None = _coordinate("camera position, world m"),
+        z: float | None = _coordinate("camera position, world m"),
+        qw: float | None = _quaternion("camera-to-world quaternion (optical axes), any non-zero norm"),
+        qx: float | None = _quaternion("camera-to-world quaternion"),
+        qy: float | None = _quaternion("camera-to-world quaternion"),
+        qz: float | None = _quaternion("camera-to-world quaternion"),
+        eye_x: float | None = _coordinate("look-at eye, world m"),
+        eye_y: float | None = _coordinate("look-at eye, world m"),
+        eye_z: float | None = _coordinate("look-at eye, world m"),
+        target_x: float | None = _coordinate("look-at target, world m"),
+        target_y: float | None = _coordinate("look-at target, world m"),
+        target_z: float | None = _coordinate("look-at target, world m"),
     ) -> Response:
+        if width * height > limits.max_pixels:
+            raise HTTPException(422, f"{width}×{height} is {width * height} pixels, beyond this server's budget of "
+                                     f"{limits.max_pixels} (server.render_max_pixels)")
         if view == "pose":
             names = ("x", "y", "z", "qw", "qx", "qy", "qz")
             pose = tuple(_need(n, v) for n, v in zip(names, (x, y, z, qw, qx, qy, qz)))
@@ -90,9 +127,15 @@ def make_render_router(get_render_inputs: Callable[[], RenderInputs]) -> APIRout
             pose = tuple(_need(n, v) for n, v in zip(names, (eye_x, eye_y, eye_z, target_x, target_y, target_z)))
         else:
             pose = ()
+        if not slots.acquire(blocking=False):
+            raise HTTPException(429, f"{limits.max_concurrent} renders are in flight already; try again shortly",
+                                headers={"Retry-After": "1"})
         started = time.perf_counter()
+        job = asyncio.ensure_future(run_in_threadpool(render_in_slot, view, pose, width, height, fov_deg, format, quality))
         try:
-            body = await run_in_threadpool(render_sync, view, pose, width, height, fov_deg, format, quality)
+            body = await asyncio.wait_for(asyncio.shield(job), timeout=limits.timeout_s)
+        except TimeoutError:
+            raise HTTPException(503, f"the render took longer than {limits.timeout_s:g} s", headers={"Retry-After": "5"}) from None
         except RenderError as exc:
             raise HTTPException(422, str(exc)) from None
         elapsed_ms = (time.perf_counter() - started) * 1000.0

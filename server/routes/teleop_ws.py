@@ -28,6 +28,11 @@ from server.state import SharedState
 
 log = logging.getLogger(__name__)
 router = APIRouter()
+SEND_TIMEOUT_S = 5.0  # a console that does not read for this long is disconnected (and its robot stopped)
+
+
+class SlowConsole(Exception):
+    """The client stopped reading: its send buffer stayed full past `SEND_TIMEOUT_S`."""
 _MESSAGES = {"joy": JoystickMessage, "acquire": AcquireMessage}
 REFUSALS = (CommandRejected, EStopLatched, LeaseError, LinkUnavailable)
 
@@ -75,8 +80,12 @@ class _Session:
         self._transit = TransitDelay()
 
     async def send(self, message: dict) -> None:
+        text = json.dumps(message, allow_nan=False)  # a NaN is not JSON: fail here, not in the browser
         async with self._send_lock:
-            await self.ws.send_text(json.dumps(message))
+            try:
+                await asyncio.wait_for(self.ws.send_text(text), timeout=SEND_TIMEOUT_S)
+            except TimeoutError:
+                raise SlowConsole() from None
 
     async def state_loop(self) -> None:
         period_s = 1.0 / self.runtime.config.server.state_rate_hz
@@ -88,8 +97,12 @@ class _Session:
                 await asyncio.sleep(period_s)
         except (WebSocketDisconnect, RuntimeError, asyncio.CancelledError):
             return  # the connection is gone; the receive loop cleans up
+        except SlowConsole:
+            log.warning("a console stopped reading its telemetry for %.0f s: disconnected", SEND_TIMEOUT_S)
+            await self.ws.close(code=1008, reason="not reading")
         except Exception:
             log.exception("telemetry stream to a console failed")
+            await self.ws.close(code=1011, reason="telemetry failed")
 
     def _drive_allowed(self) -> str | None:
         return None if self.authorised else "a valid ?token= is required to drive from this address"
@@ -172,7 +185,9 @@ async def teleop(websocket: WebSocket) -> None:
         while True:
             text = await websocket.receive_text()
             await session.handle(text, time.perf_counter())
-    except WebSocketDisconnect:
+    except (WebSocketDisconnect, SlowConsole):
+        pass
+    except RuntimeError:  # closed by the state stream (a console that stopped reading)
         pass
     except Exception:
         log.exception("teleop websocket failed")

@@ -26,16 +26,31 @@ def build_shared_gui(server: viser.ViserServer, viewer: Viewer, arbiter: TeleopA
         angular = server.gui.add_slider("angular rad/s", 0.0, config.max_angular_rps, 0.05, arbiter.caps[1])
 
         def apply_caps(_) -> None:
+            # viser does not hold a slider to its range: a client can send any number (NaN too).
             try:
                 arbiter.set_caps(float(linear.value), float(angular.value))
-            except CommandRejected:  # the sliders cannot leave the valid range; keep the old caps
-                pass
+            except (CommandRejected, TypeError, ValueError):  # refused: keep the caps, show them
+                linear.value, angular.value = arbiter.caps
 
         linear.on_update(apply_caps)
         angular.on_update(apply_caps)
     with server.gui.add_folder("Layers"):
         for name in LAYERS:
             box = server.gui.add_checkbox(name, viewer.layers[name])
-            box.on_update(lambda event, name=name: viewer.set_layer(name, bool(event.target.value)))
+            box.on_update(lambda event, name=name: _apply_layer(viewer, name, event.target))
         size = server.gui.add_slider("point size m", 0.002, 0.05, 0.001, viewer.point_size_m)
-        size.on_update(lambda _: viewer.set_point_size(float(size.value)))
+        size.on_update(lambda _: _apply_point_size(viewer, size))
+
+
+def _apply_layer(viewer: Viewer, name: str, box) -> None:
+    if isinstance(box.value, bool):
+        viewer.set_layer(name, box.value)
+    else:  # not a checkbox value: show the layer's real state again
+        box.value = viewer.layers[name]
+
+
+def _apply_point_size(viewer: Viewer, slider) -> None:
+    try:
+        viewer.set_point_size(float(slider.value))
+    except (TypeError, ValueError):  # NaN, inf, out of range: refused, the slider shows the size in force
+        slider.value = viewer.point_size_m

@@ -34,6 +34,7 @@ log = logging.getLogger(__name__)
 
 CameraMode = Literal["follow", "free"]
 LAYERS = ("splats", "live", "twin", "goals", "trail", "grid")
+MAX_POINT_SIZE_M = 0.2
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,6 +77,10 @@ class Viewer:
         self._twin_full = burger_meshes(camera_xyz_m)
         self._twin_cut = burger_meshes(camera_xyz_m, cut_x_m=BODY_CENTER_X_M)
         self._lock = threading.Lock()
+        # Held around every change of the shared scene nodes (the live cloud replaced by its sender
+        # thread, goals, trail) and of the layer/point-size state, so a view change from REST or
+        # the panel never meets a node being replaced, and applies as a whole.
+        self._scene_lock = threading.RLock()
         self._clients: dict[int, _ClientView] = {}
         self._latest_cloud = None
         self._cloud_ready = threading.Event()
@@ -175,7 +180,8 @@ class Viewer:
                 continue
             last_s = time.perf_counter()
             try:
-                self._send_cloud(cloud)
+                with self._scene_lock:
+                    self._send_cloud(cloud)
             except Exception:
                 log.exception("sending the live cloud failed")
 
@@ -202,6 +208,10 @@ class Viewer:
 
     # ------------------------------------------------------------------ goals and trail
     def _draw_goals(self, status: GoalStatus) -> None:
+        with self._scene_lock:
+            self._draw_goals_locked(status)
+
+    def _draw_goals_locked(self, status: GoalStatus) -> None:
         if self.server is None:
             return
         for handle in self._goal_handles:
@@ -239,15 +249,33 @@ class Viewer:
             return
         path = np.asarray(self._trail, dtype=np.float32) + np.array([0, 0, 0.004], np.float32)  # (T, 3)
         segments = np.stack([path[:-1], path[1:]], axis=1)  # (T-1, 2, 3)
-        self._trail_handle = self.server.scene.add_line_segments(
-            "/trail", segments, colors=(255, 160, 60), thickness=3.0, thickness_units="screen",
-            visible=self._layers["trail"],
-        )
+        with self._scene_lock:
+            self._trail_handle = self.server.scene.add_line_segments(
+                "/trail", segments, colors=(255, 160, 60), thickness=3.0, thickness_units="screen",
+                visible=self._layers["trail"],
+            )
 
     # ------------------------------------------------------------------ layers and GUI state
+    def update_view(self, layers: dict[str, bool], point_size_m: float | None = None) -> None:
+        """Apply layer visibility and point size together (all checked first: all or nothing)."""
+        for name in layers:
+            if name not in LAYERS:
+                raise KeyError(f"no layer {name!r}; layers: {list(LAYERS)}")
+        if point_size_m is not None:
+            _check_point_size(point_size_m)
+        with self._scene_lock:
+            for name, visible in layers.items():
+                self.set_layer(name, visible)
+            if point_size_m is not None:
+                self.set_point_size(point_size_m)
+
     def set_layer(self, name: str, visible: bool) -> None:
         if name not in LAYERS:
             raise KeyError(f"no layer {name!r}; layers: {list(LAYERS)}")
+        with self._scene_lock:
+            self._set_layer_locked(name, bool(visible))
+
+    def _set_layer_locked(self, name: str, visible: bool) -> None:
         self._layers[name] = visible
         handles = {
             "splats": [self._splats], "live": [self._live], "grid": [self._grid],
@@ -268,9 +296,12 @@ class Viewer:
         return self._point_size_m
 
     def set_point_size(self, size_m: float) -> None:
-        self._point_size_m = size_m
-        if self._live is not None:
-            self._live.point_size = size_m
+        """Live point size in metres, finite and in (0, MAX_POINT_SIZE_M]; anything else is refused."""
+        _check_point_size(size_m)
+        with self._scene_lock:
+            self._point_size_m = float(size_m)
+            if self._live is not None:
+                self._live.point_size = self._point_size_m
 
     # ------------------------------------------------------------------ clients and cameras
     def _on_connect(self, client: viser.ClientHandle) -> None:
@@ -368,3 +399,8 @@ class Viewer:
                         view.client.camera.look_at = view.target
             except Exception:  # one bad frame of the view must not end the loop
                 log.exception("viewer camera update failed")
+
+
+def _check_point_size(size_m: float) -> None:
+    if not (isinstance(size_m, (int, float)) and math.isfinite(size_m) and 0.0 < size_m <= MAX_POINT_SIZE_M):
+        raise ValueError(f"point size must be a finite number of metres in (0, {MAX_POINT_SIZE_M}], not {size_m!r}")

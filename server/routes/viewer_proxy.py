@@ -1,0 +1,95 @@
+"""`/viewer/` and `/viewer/ws`: the viser 3D view, same origin as the console.
+
+viser listens on loopback only (an ephemeral port by default) and checks no Origin, Host or token
+of its own. Browsers reach it only through this proxy, so the app's browser guard (Origin, Host)
+and token rules apply to the 3D view exactly as to the API: a page of another origin gets no
+handshake, and so not even the scene. Viewing needs no token (as `GET /state`); the viser panel's
+admin controls exist only where the API needs no token either.
+
+Each browser connection gets its own upstream connection to viser (viser's per-client state —
+camera, follow mode, twin variant — stays per browser). Messages are relayed as they are. A browser
+that stops reading is cut off after `SEND_TIMEOUT_S` instead of holding the relay (and viser's
+buffers) open forever.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import pathlib
+
+import viser
+import websockets
+from fastapi import APIRouter, WebSocket, WebSocketDisconnect
+from fastapi.responses import HTMLResponse
+
+from server.runtime import Runtime
+
+log = logging.getLogger(__name__)
+router = APIRouter(include_in_schema=False)
+
+SEND_TIMEOUT_S = 10.0  # a browser not draining the 3D view for this long is disconnected
+MAX_MESSAGE_BYTES = 50 * 1024 * 1024  # viser's own limit (large scenes arrive as one message)
+
+
+VISER_CLIENT = pathlib.Path(viser.__file__).resolve().parent / "client" / "build" / "index.html"
+
+
+@router.get("/viewer/")
+def viewer_client() -> HTMLResponse:
+    return HTMLResponse(VISER_CLIENT.read_text(), headers={"Cache-Control": "no-store"})
+
+
+@router.websocket("/viewer/ws")
+async def viewer_socket(websocket: WebSocket) -> None:
+    runtime: Runtime = websocket.app.state.runtime
+    viewer = runtime.viewer
+    if viewer is None or viewer.server is None:
+        await websocket.close(code=1013, reason="this server runs without the 3D view")
+        return
+    offered = list(websocket.scope.get("subprotocols", []))
+    try:
+        upstream = await websockets.connect(
+            f"ws://127.0.0.1:{viewer.port}", subprotocols=offered or None, max_size=MAX_MESSAGE_BYTES,
+            compression=None, open_timeout=5.0, ping_interval=None,
+        )
+    except (OSError, websockets.InvalidHandshake, TimeoutError) as exc:
+        log.warning("3D view unreachable on loopback port %d: %s", viewer.port, exc)
+        await websocket.close(code=1011, reason="the 3D view is not reachable")
+        return
+    await websocket.accept(subprotocol=upstream.subprotocol)
+    to_browser = asyncio.create_task(_relay_to_browser(upstream, websocket))
+    to_viser = asyncio.create_task(_relay_to_viser(websocket, upstream))
+    try:
+        await asyncio.wait({to_browser, to_viser}, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        for task in (to_browser, to_viser):
+            task.cancel()
+        await upstream.close()
+        try:
+            await websocket.close()
+        except RuntimeError:  # already closed by the browser
+            pass
+
+
+async def _relay_to_browser(upstream, websocket: WebSocket) -> None:
+    try:
+        async for message in upstream:
+            send = websocket.send_bytes(message) if isinstance(message, bytes) else websocket.send_text(message)
+            await asyncio.wait_for(send, timeout=SEND_TIMEOUT_S)
+    except TimeoutError:
+        log.warning("a 3D view stopped reading for %.0f s: disconnected", SEND_TIMEOUT_S)
+    except (websockets.ConnectionClosed, WebSocketDisconnect, RuntimeError):
+        pass
+
+
+async def _relay_to_viser(websocket: WebSocket, upstream) -> None:
+    try:
+        while True:
+            message = await websocket.receive()
+            if message["type"] == "websocket.disconnect":
+                return
+            data = message.get("bytes")
+            await upstream.send(data if data is not None else message.get("text", ""))
+    except (websockets.ConnectionClosed, WebSocketDisconnect, RuntimeError):
+        pass
