@@ -154,6 +154,12 @@ class ServerConfig(_Section):
         None, description="required for driving, the lease and e-stop reset beyond loopback; or env RF_TOKEN"
     )
     state_rate_hz: float = Field(10.0, ge=1.0, le=60.0, description="telemetry pushes to each console")
+    ws_ping_interval_s: float = Field(
+        5.0, gt=0.0, le=60.0,
+        description="websocket keepalive: a client that does not answer a ping within ws_ping_timeout_s (one "
+                    "that stopped reading, or whose network stalled) is disconnected and its robot stopped",
+    )
+    ws_ping_timeout_s: float = Field(5.0, gt=0.0, le=60.0)
     render_max_pixels: int = Field(
         1920 * 1080, ge=16 * 16, le=4096 * 4096, description="largest GET /render image, width × height"
     )

@@ -42,7 +42,8 @@ def serve(args: argparse.Namespace) -> int:
     token = config.server.resolved_token()
     link = f"http://{host}:{port}/" + (f"?token={urllib.parse.quote(token)}" if token else "")
     log.info("console at %s  (API docs at /docs)", link)
-    uvicorn.run(app, host=host, port=port, log_level="warning", ws_ping_interval=5.0, ws_ping_timeout=5.0)
+    uvicorn.run(app, host=host, port=port, log_level="warning", ws_ping_interval=config.server.ws_ping_interval_s,
+                ws_ping_timeout=config.server.ws_ping_timeout_s)
     return 0
 
 

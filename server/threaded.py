@@ -29,7 +29,10 @@ class ThreadedServer:
         port = free_port()
         self.url = f"http://127.0.0.1:{port}"
         self.ws_url = f"ws://127.0.0.1:{port}/api/v1/teleop"
-        config = uvicorn.Config(create_app(runtime, auth), host="127.0.0.1", port=port, log_level="warning")
+        server_config = runtime.config.server
+        config = uvicorn.Config(create_app(runtime, auth), host="127.0.0.1", port=port, log_level="warning",
+                                ws_ping_interval=server_config.ws_ping_interval_s,
+                                ws_ping_timeout=server_config.ws_ping_timeout_s)
         self.server = uvicorn.Server(config)
         self.thread = threading.Thread(target=self.server.run, name="uvicorn", daemon=True)
         self.thread.start()

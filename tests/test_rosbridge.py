@@ -370,3 +370,22 @@ def test_link_commands_zero_when_commands_stop_coming(shared_server, open_link) 
     wait_for(lambda: server.cmd_log()[-1]["linear"] == 0.07, what="the moving command")
     wait_for(lambda: any(e.kind == "command_timeout" for e in events), timeout_s=3.0, what="the link's own stop")
     assert server.cmd_log()[-1]["linear"] == 0.0
+
+
+def test_idle_link_leaves_cmd_vel_alone(shared_server, open_link) -> None:
+    """With nobody driving the arbiter streams zeros; only a short burst of them reaches /cmd_vel."""
+    server = shared_server
+    link = open_link(server.url, idle_zero_count=3)
+    wait_for(lambda: link.connected)
+    wait_for(lambda: bool(server.cmd_log()) and server.cmd_log()[-1]["linear"] == 0.0, what="the zero on connect")
+    connected_at = len(server.cmd_log())
+    drive(link, VelocityCommand.zero(), 1.0, hz=30)  # idle: the arbiter's steady zeros
+    assert len(server.cmd_log()) == connected_at  # the connect zero was the last thing published
+    drive(link, VelocityCommand(0.05, -0.2), 0.3, hz=30)
+    stopped_at = time.time()
+    drive(link, VelocityCommand.zero(), 5.0, hz=30)  # stopped: 150 zeros from the arbiter in 5 s
+    after_stop = [c for c in server.cmd_log() if c["t"] >= stopped_at]
+    assert [(c["linear"], c["angular"]) for c in after_stop] == [(0.0, 0.0)] * 3
+    assert all(c["t"] - stopped_at < 0.3 for c in after_stop)  # the burst, then 4.7 s of silence
+    drive(link, VelocityCommand(-0.05, 0.2), 0.2, hz=30)  # driving again publishes at once, reverse too
+    wait_for(lambda: server.cmd_log()[-1]["linear"] == -0.05, what="the reverse command")

@@ -9,6 +9,10 @@ synchronous and thread-safe. Per connection:
 A command is bound to the connection it was accepted on: if that connection dies before the
 command is written, the command is dropped, never replayed on the next connection. Reconnects use
 exponential backoff; `close()` publishes zero before hanging up.
+
+`/cmd_vel` is published only while the robot is being driven, plus `idle_zero_count` zeros when
+driving stops: the arbiter's steady stream of idle zeros is not forwarded, so this link never
+fights Nav2, `teleop_twist_joy` or `twist_mux` for the topic while nobody drives.
 """
 
 from __future__ import annotations
@@ -68,6 +72,9 @@ class RosbridgeLinkConfig(BaseModel):
     # Defence in depth under the arbiter: a moving command not renewed for this long is followed by
     # a zero from the link (TurtleBot3's ROS 2 node keeps the last cmd_vel forever). None disables.
     command_timeout_ms: int | None = Field(500, gt=0)
+    # After the last moving command, this many zeros go out (a lost message must not leave the robot
+    # moving), then the link falls quiet until the next moving command.
+    idle_zero_count: int = Field(5, ge=1, le=100)
 
     @model_validator(mode="after")
     def _depth_needs_intrinsics(self) -> "RosbridgeLinkConfig":
@@ -83,6 +90,34 @@ class RosbridgeLinkConfig(BaseModel):
 def ros_type(package: str, name: str, ros_version: int) -> str:
     """`pkg/msg/Type` on ROS 2, `pkg/Type` on ROS 1."""
     return f"{package}/msg/{name}" if ros_version == 2 else f"{package}/{name}"
+
+
+class QuietWhenIdle:
+    """Which commands to publish: every moving one, then `zero_count` zeros, then nothing.
+
+    The link's own zeros (connect, reconnect, close, its command timeout) bypass this and call
+    `quiet()`; thread-safe, since stops come from any thread.
+    """
+
+    def __init__(self, zero_count: int) -> None:
+        self.zero_count = zero_count
+        self._zeros_left = 0  # quiet from the start: the connect zero has been sent
+        self._lock = threading.Lock()
+
+    def should_publish(self, command: VelocityCommand) -> bool:
+        with self._lock:
+            if not command.is_zero:
+                self._zeros_left = self.zero_count
+                return True
+            if self._zeros_left > 0:
+                self._zeros_left -= 1
+                return True
+            return False
+
+    def quiet(self) -> None:
+        """The robot was just commanded zero by the link itself."""
+        with self._lock:
+            self._zeros_left = 0
 
 
 class _ColorPairing:
@@ -141,6 +176,7 @@ class RosbridgeLink(RobotLink):
         self._ros_version = 2
         self._main_task: asyncio.Task | None = None
         self._watchdog = CommandWatchdog(self.config.command_timeout_ms)
+        self._idle = QuietWhenIdle(self.config.idle_zero_count)
         self._camera: PinholeCamera | None = None
         self._pairing = _ColorPairing(self.config.pair_max_dt_ms / 1000.0, self._emit_rgbd)
         cfg = self.config
@@ -175,6 +211,8 @@ class RosbridgeLink(RobotLink):
             raise LinkDown(f"rosbridge link to {self.config.url} is down ({self.status.detail or self.status.state.value}); command not sent")
         if threading.current_thread() is self._thread:
             raise RuntimeError("send_velocity must not be called from the link's own thread (a listener)")
+        if not self._idle.should_publish(command):
+            return  # idle: the robot has had its zeros; leave the topic to other publishers
         frame = self._publish_frame(command)
         future = asyncio.run_coroutine_threadsafe(self._send_on(ws, frame, command), loop)
         try:
@@ -270,6 +308,7 @@ class RosbridgeLink(RobotLink):
         await self._resolve_cmd_type(ws)
         await ws.send(json.dumps({"op": "advertise", "topic": cfg.cmd_vel_topic, "type": self._cmd_type}))
         await ws.send(self._publish_frame(VelocityCommand.zero()))  # zero first, on every (re)connect
+        self._idle.quiet()
         v = self._ros_version
         heavy = {"queue_length": 1, "throttle_rate": cfg.throttle_ms}
         color_kind = "CompressedImage" if (cfg.color_topic or "").rstrip("/").endswith("/compressed") else "Image"
@@ -443,6 +482,7 @@ class RosbridgeLink(RobotLink):
                     await ws.send(self._publish_frame(VelocityCommand.zero()))
                 except websockets.exceptions.ConnectionClosed:
                     return  # the session ends; the next one starts with zero anyway
+                self._idle.quiet()
                 event = self._watchdog.event()
                 log.warning("rosbridge %s: %s", self.config.url, event.message)
                 self.events.publish(event)
