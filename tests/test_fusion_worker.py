@@ -1,19 +1,25 @@
-"""The latest-wins worker: waiting for odometry, dropping with reasons, replacement, thread safety."""
+"""The fusion worker: the pose-wait queue, dropping with reasons, latest wins, thread safety."""
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 
 import numpy as np
+import pytest
 import viser.transforms as vtf
 
 from rf.camera import PinholeCamera
 from rf.frames import se2_to_se3
-from rf.fusion import FusionConfig, FusionPipeline, LiveCloud, PoseBuffer
-from rf.links.base import Odometry, RgbdFrame
+from rf.fusion import FusionConfig, FusionPipeline, LiveCloud, PoseBuffer, pipeline
+from rf.frames import camera_mount
+from rf.links.base import Odometry, RgbdFrame, VelocityCommand
+from rf.sim.config import SimLinkConfig
+from rf.sim.link import SimLink
 from support import wait_for
 
+MOUNT = camera_mount(0.08, 0.0, 0.16)
 CAM = PinholeCamera(30.0, 30.0, 15.5, 11.5, 32, 24)
 DEPTH = np.full((24, 32), 1500, np.uint16)
 
@@ -68,7 +74,7 @@ def test_worker_drops_with_reasons_after_waiting() -> None:
     assert s.last_points == len(got[0]) and s.last_processing_s is not None
 
 
-def test_latest_wins_replaces_the_waiting_frame() -> None:
+def test_the_waiting_queue_is_bounded_and_fused_in_stamp_order() -> None:
     pipe, _, got = make()
     release = threading.Event()
     busy = threading.Event()
@@ -82,17 +88,17 @@ def test_latest_wins_replaces_the_waiting_frame() -> None:
     try:
         pipe.submit(frame(1.0, tracked=True))
         assert busy.wait(5.0)  # the worker is inside frame 1's publish
-        for stamp in (2.0, 3.0, 4.0):  # each replaces the one waiting
-            pipe.submit(frame(stamp, tracked=True))
-        assert pipe.stats.superseded == 2
+        for stamp in range(2, 2 + pipeline.MAX_WAITING_FRAMES + 3):  # queue while the worker is busy
+            pipe.submit(frame(float(stamp), tracked=True))
+        assert pipe.stats.superseded == 3  # beyond the queue's bound the oldest waiting frames go
         release.set()
-        assert wait_for(lambda: len(got) == 2)
+        assert wait_for(lambda: len(got) == 1 + pipeline.MAX_WAITING_FRAMES)
         time.sleep(0.05)
     finally:
         pipe.close()
-    assert [c.stamp_s for c in got] == [1.0, 4.0]
+    assert [c.stamp_s for c in got] == [1.0] + [float(t) for t in range(5, 5 + pipeline.MAX_WAITING_FRAMES)]
     s = pipe.stats
-    assert (s.frames_in, s.fused, s.superseded) == (4, 2, 2)
+    assert (s.fused, s.superseded) == (1 + pipeline.MAX_WAITING_FRAMES, 3)
 
 
 def test_close_drops_the_waiting_frame_and_later_submissions() -> None:
@@ -137,3 +143,34 @@ def test_concurrent_submitters_and_odometry_keep_the_books_balanced() -> None:
     assert s.fused == len(got) > 0
     assert set(s.dropped) <= {"pose_not_yet", "pose_too_old"}
     assert "error" not in s.dropped
+
+
+@pytest.mark.parametrize("latency_s", [0.15, 0.3])
+def test_lagging_odometry_delays_frames_but_keeps_their_rate(latency_s: float) -> None:
+    """The simulator on the wall clock, 30 Hz camera, odometry `latency_s` behind it: every frame
+    waits for its pose, yet all are fused (the single-slot worker managed 7.4 Hz at 0.15 s)."""
+    config = SimLinkConfig(odometry={"latency_s": latency_s},
+                           camera={"width": 64, "height": 36, "rate_hz": 30.0})
+    link = SimLink(config, MOUNT)
+    poses = PoseBuffer()
+    pipe = FusionPipeline(FusionConfig(), MOUNT, link.T_world_odom, poses)
+    stamps: list[float] = []
+    pipe.clouds.subscribe(lambda cloud: stamps.append(cloud.stamp_s))
+    link.odometry.subscribe(poses.add)
+    link.rgbd.subscribe(pipe.submit)
+    pipe.start()
+    link.start()
+    try:
+        link.send_velocity(VelocityCommand(0.1, 0.4))
+        time.sleep(4.0)
+    finally:
+        link.close()
+        pipe.close()
+    fused = [t for t in stamps if t >= stamps[0] + 0.5]  # after start-up
+    rate_hz = (len(fused) - 1) / (fused[-1] - fused[0])
+    s = pipe.stats
+    # Every frame the camera delivered is fused but those still waiting at close (the last
+    # `latency_s` of them), so the fused rate is the camera's: ≥ 28 Hz of its 30 Hz.
+    assert s.fused >= s.frames_in - math.ceil(latency_s * 30) - 2, s
+    assert rate_hz >= 28.0 or s.frames_in < 4.0 * 28, (rate_hz, s)  # (a starved machine slows the camera too)
+    assert set(s.dropped) <= {"closed"}, s

@@ -31,7 +31,11 @@ class FusionConfig(BaseModel):
     trail_fade: float = Field(
         0.6, ge=0.0, le=1.0, description="how far the oldest trail frame's colours are blended toward grey"
     )
-    wait_for_pose_s: float = Field(0.2, ge=0.0, le=5.0, description="how long a frame waits for odometry")
+    wait_for_pose_s: float = Field(
+        0.5, ge=0.0, le=5.0,
+        description="how long a frame waits for odometry covering its capture time (at least the odometry's lag "
+                    "behind the camera); frames wait in a queue, so this delays each frame, not the frame rate",
+    )
     pose_buffer_s: float = Field(10.0, gt=0.0, le=600.0, description="odometry history kept")
     pose_max_gap_s: float = Field(
         1.0, gt=0.0, le=60.0, description="two odometry samples further apart than this are not interpolated"

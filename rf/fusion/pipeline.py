@@ -11,13 +11,18 @@ range limits, back-projects, places in the world and keeps the first pixel (rast
 world voxel with its world point; only those pixels are coloured. Other modes back-project every
 kept pixel, then run the voxel step of `voxel` on the (N, 3) points.
 
-`fuse()` runs synchronously on the caller's thread. `start()`/`submit()` run a latest-wins worker:
-a frame that arrives while the previous one is processed replaces the one waiting (counted as
-"superseded"), so the viewer always gets the newest frame and no queue builds up.
+`fuse()` runs synchronously on the caller's thread. `start()`/`submit()` run a worker with a small
+stamp-ordered queue of frames waiting for their pose (tf2's message filter): odometry that lags the
+camera delays each frame by the lag, not the frame rate by it. Each frame is fused as soon as the
+odometry covers its capture time; one that waits longer than `wait_for_pose_s` goes to `pose_at`
+anyway, which drops it with a reason. The queue holds at most `MAX_WAITING_FRAMES` (beyond, the
+oldest is "superseded"), so no backlog builds up; what is shown stays latest-wins (the viewer
+sends only the newest cloud).
 """
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import logging
 import threading
@@ -37,6 +42,19 @@ from rf.fusion.trail import FusedFrame, Trail
 from rf.links.base import PointCloudFrame, RgbdFrame, Topic
 
 log = logging.getLogger(__name__)
+
+MAX_WAITING_FRAMES = 32  # ~1 s of camera at 30 Hz; beyond it the oldest waiting frame is superseded
+POLL_S = 0.02  # the worker re-checks its queue this often while the oldest frame waits for odometry
+
+
+@dataclasses.dataclass(frozen=True)
+class _Waiting:
+    frame: "RgbdFrame | PointCloudFrame"
+    deadline_s: float  # monotonic: past this the frame stops waiting for odometry
+
+    @property
+    def self_tracked(self) -> bool:
+        return getattr(self.frame, "T_world_camera", None) is not None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -84,7 +102,7 @@ class FusionPipeline:
         self._trail_lock = threading.Lock()
         # Worker state, guarded by _cond.
         self._cond = threading.Condition()
-        self._pending: RgbdFrame | PointCloudFrame | None = None
+        self._waiting: list[_Waiting] = []  # oldest capture stamp first
         self._thread: threading.Thread | None = None
         self._closed = False
         # Counters, guarded by _stats_lock.
@@ -271,55 +289,83 @@ class FusionPipeline:
                 self._thread.start()
 
     def submit(self, frame: RgbdFrame | PointCloudFrame) -> None:
-        """Hand a frame to the worker (a `Topic` listener: returns at once). Latest wins."""
+        """Hand a frame to the worker (a `Topic` listener: returns at once)."""
         with self._stats_lock:
             self._frames_in += 1
+        waiting = _Waiting(frame, time.monotonic() + self.config.wait_for_pose_s)
         with self._cond:
-            if self._closed:
-                closed = True
-            else:
-                closed = False
-                if self._pending is not None:
-                    with self._stats_lock:
-                        self._superseded += 1
-                self._pending = frame
+            closed = self._closed
+            overflow = 0
+            if not closed:
+                stamps = [w.frame.stamp_s for w in self._waiting]
+                self._waiting.insert(bisect.bisect_right(stamps, frame.stamp_s), waiting)
+                overflow = max(0, len(self._waiting) - MAX_WAITING_FRAMES)
+                del self._waiting[:overflow]
                 self._cond.notify_all()
         if closed:
             self._count_drop("closed")
+        if overflow:
+            with self._stats_lock:
+                self._superseded += overflow
 
     def close(self, timeout_s: float = 5.0) -> None:
-        """Stop the worker after the frame in progress; a frame still waiting is dropped ("closed")."""
+        """Stop the worker after the frame in progress; frames still waiting are dropped ("closed")."""
         with self._cond:
             self._closed = True
-            pending, self._pending = self._pending, None
+            pending, self._waiting = len(self._waiting), []
             self._cond.notify_all()
             thread = self._thread
-        if pending is not None:
+        for _ in range(pending):
             self._count_drop("closed")
         if thread is not None and thread is not threading.current_thread():
             thread.join(timeout_s)
 
-    def _run(self) -> None:
+    def _covered(self, waiting: _Waiting) -> bool:
+        return waiting.self_tracked or self.poses.wait_until_covered(waiting.frame.stamp_s, 0.0)
+
+    def _take_ready(self) -> list[RgbdFrame | PointCloudFrame] | None:
+        """Block until the oldest waiting frames are ready — pose covered, or waited their time —
+        and take them, oldest first; None once closed."""
         while True:
             with self._cond:
-                self._cond.wait_for(lambda: self._pending is not None or self._closed)
+                self._cond.wait_for(lambda: bool(self._waiting) or self._closed)
                 if self._closed:
-                    return
-                frame, self._pending = self._pending, None
-            try:
-                if getattr(frame, "T_world_camera", None) is None:
-                    # Odometry for the capture time may still be on its way: wait a little (tf2
-                    # MessageFilter style), then pose_at decides: fused, or dropped with a reason.
-                    self.poses.wait_until_covered(frame.stamp_s, self.config.wait_for_pose_s)
-                cloud = self._process(frame)
-            except FrameDropped as e:
-                log.debug("%s", e)
-                continue
-            except FusionInputError as e:
-                log.warning("bad frame dropped: %s", e)
-                continue
-            except Exception:  # a bug must not kill the worker: count it, log it, keep going
-                self._count_drop("error")
-                log.exception("fusion of a frame failed")
-                continue
-            self.clouds.publish(cloud)
+                    return None
+                oldest = self._waiting[0]
+            wait_s = oldest.deadline_s - time.monotonic()
+            if wait_s > 0 and not self._covered(oldest):
+                # Odometry is stamp-ordered: until the oldest frame is covered no newer one is
+                # either. Wait in short steps so a close or a self-tracked frame is seen promptly.
+                self.poses.wait_until_covered(oldest.frame.stamp_s, min(POLL_S, wait_s))
+            now_s = time.monotonic()
+            ready = []
+            with self._cond:
+                while self._waiting and (self._covered(self._waiting[0]) or now_s >= self._waiting[0].deadline_s):
+                    ready.append(self._waiting.pop(0).frame)
+            if ready:
+                return ready
+
+    def _run(self) -> None:
+        while True:
+            ready = self._take_ready()
+            if ready is None:
+                return
+            # In stamp order; a frame odometry never covered goes to pose_at, which drops it with
+            # its reason. What is shown stays latest-wins downstream (the viewer takes the newest).
+            for frame in ready:
+                self._fuse_in_worker(frame)
+
+    def _fuse_in_worker(self, frame: RgbdFrame | PointCloudFrame) -> None:
+        try:
+            cloud = self._process(frame)
+        except FrameDropped as e:
+            log.debug("%s", e)
+            return
+        except FusionInputError as e:
+            log.warning("bad frame dropped: %s", e)
+            return
+        except Exception:  # a bug must not kill the worker: count it, log it, keep going
+            self._count_drop("error")
+            log.exception("fusion of a frame failed")
+            return
+        self.clouds.publish(cloud)
