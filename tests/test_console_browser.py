@@ -212,3 +212,20 @@ def test_follow_moves_view_behind_robot_and_shows_splats(console, tmp_path) -> N
     assert changed > 0.3, f"hiding the splats changed only {changed:.0%} of the view"
     page.locator("#cam-free").click()
     wait_for(lambda: all(v.mode == "free" for v in viewer.clients().values()), 10, "free camera")
+
+
+def test_a_console_holding_control_keeps_it_while_visible_and_drops_it_when_hidden(console) -> None:
+    page, runtime, _ = console
+    leases = runtime.arbiter._leases
+    configured_s, leases.timeout_s = leases.timeout_s, 3.0  # the default; this fixture allows stalls
+    try:
+        page.locator("#lease-btn").click()
+        wait_for(lambda: runtime.arbiter.lease_holder == "console", 20, "the console to take control")
+        time.sleep(2 * leases.timeout_s)  # idle, connected and visible: not driving at all
+        assert runtime.arbiter.lease_holder == "console", "an idle but visible console lost its lease"
+        page.evaluate("""() => { Object.defineProperty(document, 'hidden', {value: true, configurable: true});
+                                 document.dispatchEvent(new Event('visibilitychange')); }""")
+        wait_for(lambda: runtime.arbiter.lease_holder is None, 2.0, "a hidden console to release its lease")
+    finally:
+        page.evaluate("() => { delete document.hidden; }")
+        leases.timeout_s = configured_s
