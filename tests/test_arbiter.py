@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from rf.links.base import LinkState, VelocityCommand
+from rf.links.base import LinkState, LinkStatus, VelocityCommand
 from rf.robot import CommandRejected, EStopLatched, LeaseError, LinkUnavailable, TeleopArbiter, TeleopConfig
 from rf.robot.arbiter import apply_dead_zone, ramp
 from support import RecordingLink
@@ -274,3 +274,321 @@ def test_config_rejects_bad_values() -> None:
         TeleopConfig(rate_hz=5)
     with pytest.raises(ValidationError):
         TeleopConfig(unknown=1)
+
+
+# ---------------------------------------------------------------------------------- safety core pins
+def drive_until_steady(arbiter: TeleopArbiter, clock: FakeClock, lease_id: str, linear: float, angular: float,
+                       ticks: int = 30) -> VelocityCommand:
+    out = VelocityCommand.zero()
+    for _ in range(ticks):
+        arbiter.set_joystick(lease_id, linear, angular, deadman=True)
+        out = run_ticks(arbiter, clock, 1)
+    return out
+
+
+@pytest.mark.parametrize("axis", ["linear", "angular"])
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_joystick_refuses_non_finite_axes_itself(rig, axis: str, bad: float) -> None:
+    """NaN passes the dead zone and the cap clamp turns it into full speed: the arbiter must refuse it."""
+    link, clock, arbiter, lease_id, _ = rig
+    taken = []
+    arbiter.targets.subscribe(taken.append)
+    linear, angular = (bad, 0.0) if axis == "linear" else (0.0, bad)
+    with pytest.raises(CommandRejected, match=f"{axis}_axis"):
+        arbiter.set_joystick(lease_id, linear, angular, deadman=True)
+    assert taken == []
+    assert run_ticks(arbiter, clock, 3).is_zero and arbiter.state().reason == "idle"
+
+
+@pytest.mark.parametrize("linear, angular", [(1.01, 0.0), (-1.01, 0.0), (0.0, 1.01), (0.0, -1.01)])
+def test_joystick_refuses_axes_beyond_one_both_signs(rig, linear: float, angular: float) -> None:
+    link, clock, arbiter, lease_id, _ = rig
+    with pytest.raises(CommandRejected, match="in \\[-1, 1\\]"):
+        arbiter.set_joystick(lease_id, linear, angular, deadman=True)
+    assert run_ticks(arbiter, clock, 2).is_zero
+
+
+def test_full_axes_reach_exactly_the_caps_both_signs(rig) -> None:
+    link, clock, arbiter, lease_id, config = rig
+    for sign in (1.0, -1.0):
+        out = drive_until_steady(arbiter, clock, lease_id, sign, -sign)
+        assert out.linear_mps == pytest.approx(sign * config.max_linear_mps)
+        assert out.angular_rps == pytest.approx(-sign * config.max_angular_rps)
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_ramp_after_a_stall_rises_by_one_period_step_only(rig, sign: float) -> None:
+    """A stall of several periods (GC pause, slow link write) earns one period's step, not the gap's."""
+    link, clock, arbiter, lease_id, config = rig
+    arbiter.set_joystick(lease_id, sign, sign, deadman=True)
+    first = run_ticks(arbiter, clock, 1)
+    assert first.linear_mps == pytest.approx(sign * config.ramp_linear_mps_per_tick)
+    clock.advance(5 * config.tick_s)  # the output loop stalled for five periods
+    arbiter.set_joystick(lease_id, sign, sign, deadman=True)
+    after = arbiter.tick()
+    assert after.linear_mps == pytest.approx(sign * 2 * config.ramp_linear_mps_per_tick)
+    assert after.angular_rps == pytest.approx(sign * 2 * config.ramp_angular_rps_per_tick)
+
+
+def test_two_outputs_at_the_same_instant_do_not_accelerate(rig) -> None:
+    link, clock, arbiter, lease_id, config = rig
+    arbiter.set_joystick(lease_id, 1.0, 1.0, deadman=True)
+    first = run_ticks(arbiter, clock, 1)
+    arbiter.set_joystick(lease_id, 1.0, 1.0, deadman=True)
+    assert arbiter.tick() == first  # no time passed: no step earned
+
+
+def test_first_output_earns_exactly_one_step(rig) -> None:
+    link, clock, arbiter, lease_id, config = rig
+    clock.advance(config.lease_timeout_s * 0.9)  # long idle before the first output ever
+    arbiter.set_joystick(lease_id, -1.0, -1.0, deadman=True)
+    out = arbiter.tick()
+    assert out.linear_mps == pytest.approx(-config.ramp_linear_mps_per_tick)
+    assert out.angular_rps == pytest.approx(-config.ramp_angular_rps_per_tick)
+
+
+def test_link_drop_and_return_between_ticks_forgets_the_input(rig) -> None:
+    """Down and up again with no tick in between: the robot must not resume the earlier motion."""
+    link, clock, arbiter, lease_id, _ = rig
+    assert drive_until_steady(arbiter, clock, lease_id, 1.0, 1.0, ticks=5).linear_mps > 0
+    link._set_status(LinkState.DISCONNECTED, "wifi blip")
+    assert arbiter.state().command.is_zero  # what the consoles show drops at once
+    link._set_status(LinkState.CONNECTED, reconnected=True)
+    clock.advance(0.001)  # still well inside the watchdog of the last input
+    assert arbiter.tick().is_zero
+    assert run_ticks(arbiter, clock, 3).is_zero and arbiter.state().reason == "idle"
+    arbiter.set_joystick(lease_id, 1.0, 0.0, deadman=True)  # a fresh, deliberate input drives again
+    assert run_ticks(arbiter, clock, 1).linear_mps > 0
+
+
+def test_link_down_at_tick_time_is_zero_with_reason(rig) -> None:
+    """The tick reads the link state itself, not only the status events."""
+    link, clock, arbiter, lease_id, _ = rig
+    drive_until_steady(arbiter, clock, lease_id, 1.0, 0.0, ticks=5)
+    arbiter.set_joystick(lease_id, 1.0, 0.0, deadman=True)
+    link._status = LinkStatus(LinkState.DISCONNECTED, "no event sent")
+    clock.advance(arbiter.config.tick_s)
+    assert arbiter.tick().is_zero and arbiter.state().reason == "link"
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_lowering_the_caps_limits_motion_at_once_both_signs_both_axes(rig, sign: float) -> None:
+    link, clock, arbiter, lease_id, config = rig
+    out = drive_until_steady(arbiter, clock, lease_id, sign, -sign)
+    assert out.linear_mps == pytest.approx(sign * config.max_linear_mps)
+    arbiter.set_caps(0.02, 0.2)
+    clock.advance(config.tick_s)
+    out = arbiter.tick()  # the held input was scaled by the old caps: the new ones still apply
+    assert out.linear_mps == pytest.approx(sign * 0.02)
+    assert out.angular_rps == pytest.approx(-sign * 0.2)
+    out = drive_until_steady(arbiter, clock, lease_id, sign, -sign)  # and to fresh input
+    assert out.linear_mps == pytest.approx(sign * 0.02)
+    assert out.angular_rps == pytest.approx(-sign * 0.2)
+
+
+@pytest.mark.parametrize("linear, angular", [(0.03, 0.0), (-0.03, 0.0), (0.0, 0.3), (0.0, -0.3)])
+def test_rest_velocity_beyond_lowered_caps_is_refused_both_signs(rig, linear: float, angular: float) -> None:
+    link, clock, arbiter, lease_id, _ = rig
+    arbiter.set_caps(0.02, 0.2)
+    with pytest.raises(CommandRejected, match="within ±0.2|within ±0.02"):
+        arbiter.set_velocity(lease_id, linear, angular, 0.2)
+    assert run_ticks(arbiter, clock, 2).is_zero
+
+
+@pytest.mark.parametrize("linear, angular", [(0.02, 0.2), (-0.02, -0.2)])
+def test_rest_velocity_at_the_caps_is_accepted(rig, linear: float, angular: float) -> None:
+    link, clock, arbiter, lease_id, config = rig
+    arbiter.set_caps(0.02, 0.2)
+    arbiter.set_velocity(lease_id, linear, angular, config.max_command_lifetime_s)
+    out = run_ticks(arbiter, clock, 10)
+    assert (out.linear_mps, out.angular_rps) == (pytest.approx(linear), pytest.approx(angular))
+
+
+@pytest.mark.parametrize("field", ["linear", "angular", "lifetime"])
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_rest_velocity_refuses_non_finite(rig, field: str, bad: float) -> None:
+    link, clock, arbiter, lease_id, _ = rig
+    args = {"linear": 0.01, "angular": 0.1, "lifetime": 0.2} | {field: bad}
+    with pytest.raises(CommandRejected, match="finite"):
+        arbiter.set_velocity(lease_id, args["linear"], args["angular"], args["lifetime"])
+    assert run_ticks(arbiter, clock, 2).is_zero
+
+
+@pytest.mark.parametrize("lifetime_s", [0.0, -0.1])
+def test_rest_velocity_refuses_non_positive_lifetime(rig, lifetime_s: float) -> None:
+    link, clock, arbiter, lease_id, _ = rig
+    with pytest.raises(CommandRejected, match="positive"):
+        arbiter.set_velocity(lease_id, 0.01, 0.0, lifetime_s)
+    assert run_ticks(arbiter, clock, 2).is_zero
+
+
+@pytest.mark.parametrize("caps", [(-0.01, 0.2), (0.02, -0.1), (math.nan, 0.2), (0.02, math.inf), (0.02, 0.6)])
+def test_caps_outside_zero_and_the_config_are_refused(rig, caps: tuple[float, float]) -> None:
+    link, clock, arbiter, lease_id, config = rig
+    with pytest.raises(CommandRejected, match="max_(linear|angular)"):
+        arbiter.set_caps(*caps)
+    assert arbiter.caps == (config.max_linear_mps, config.max_angular_rps)
+
+
+def test_caps_may_be_zero_or_the_configured_ones(rig) -> None:
+    link, clock, arbiter, lease_id, config = rig
+    arbiter.set_caps(0.0, 0.0)
+    assert drive_until_steady(arbiter, clock, lease_id, 1.0, 1.0).is_zero
+    arbiter.set_caps(config.max_linear_mps, config.max_angular_rps)
+    assert arbiter.state().max_linear_mps == config.max_linear_mps
+    assert arbiter.state().max_angular_rps == config.max_angular_rps
+
+
+def test_client_gone_zeroes_the_link_at_once(rig) -> None:
+    """No tick in between: the zero reaches the link inside `client_gone` itself."""
+    link, clock, arbiter, lease_id, _ = rig
+    assert drive_until_steady(arbiter, clock, lease_id, 1.0, 1.0, ticks=5).linear_mps > 0
+    sent_before = len(link.sent)
+    arbiter.client_gone(lease_id)
+    assert len(link.sent) == sent_before + 1 and link.sent[-1].is_zero
+    assert arbiter.state().command.is_zero and arbiter.lease_holder is None
+    assert run_ticks(arbiter, clock, 1).is_zero
+
+
+@pytest.mark.parametrize("other", [None, "a-watcher-lease-id"])
+def test_a_watcher_going_away_does_not_stop_the_driver(rig, other: str | None) -> None:
+    link, clock, arbiter, lease_id, _ = rig
+    drive_until_steady(arbiter, clock, lease_id, 1.0, 0.0, ticks=5)
+    sent_before = len(link.sent)
+    arbiter.client_gone(other)
+    assert len(link.sent) == sent_before  # no zero was sent
+    assert arbiter.lease_holder == "tester"
+    arbiter.set_joystick(lease_id, 1.0, 0.0, deadman=True)
+    assert run_ticks(arbiter, clock, 1).linear_mps > 0
+
+
+def test_release_with_a_wrong_lease_id_is_refused_and_changes_nothing(rig) -> None:
+    link, clock, arbiter, lease_id, _ = rig
+    moving = drive_until_steady(arbiter, clock, lease_id, 1.0, 0.0, ticks=5)
+    sent_before = len(link.sent)
+    assert arbiter.release_lease("not-the-lease") is False
+    assert len(link.sent) == sent_before and arbiter.state().command == moving
+    assert arbiter.lease_holder == "tester" and arbiter.holds_lease(lease_id)
+    with pytest.raises(LeaseError):
+        arbiter.acquire_lease("watcher")
+    clock.advance(arbiter.config.tick_s)
+    assert arbiter.tick().linear_mps >= moving.linear_mps
+
+
+def test_release_with_the_lease_id_zeroes_at_once_and_frees_the_lease(rig) -> None:
+    link, clock, arbiter, lease_id, _ = rig
+    drive_until_steady(arbiter, clock, lease_id, 1.0, 1.0, ticks=5)
+    assert arbiter.release_lease(lease_id) is True
+    assert link.sent[-1].is_zero and arbiter.state().command.is_zero
+    assert not arbiter.holds_lease(lease_id) and arbiter.lease_holder is None
+    assert arbiter.release_lease(lease_id) is False  # once only
+    assert run_ticks(arbiter, clock, 1).is_zero
+    other = arbiter.acquire_lease("next")
+    assert other.lease_id != lease_id
+
+
+def test_holds_lease_is_true_only_for_the_live_lease(rig) -> None:
+    link, clock, arbiter, lease_id, config = rig
+    assert arbiter.holds_lease(lease_id)
+    assert not arbiter.holds_lease(None) and not arbiter.holds_lease("other")
+    clock.advance(config.lease_timeout_s / 2)
+    assert arbiter.holds_lease(lease_id)  # asking does not refresh …
+    clock.advance(config.lease_timeout_s / 2 + 0.01)
+    assert not arbiter.holds_lease(lease_id)  # … so it lapses on time
+
+
+def test_touch_keeps_the_lease_alive_without_driving(rig) -> None:
+    link, clock, arbiter, lease_id, config = rig
+    for _ in range(4):
+        clock.advance(config.lease_timeout_s * 0.9)
+        arbiter.touch_lease(lease_id)
+    assert arbiter.lease_holder == "tester"
+    assert run_ticks(arbiter, clock, 1).is_zero
+    with pytest.raises(LeaseError):
+        arbiter.touch_lease("other")
+
+
+def test_a_refused_input_does_not_keep_the_lease_alive(rig) -> None:
+    link, clock, arbiter, lease_id, config = rig
+    arbiter.estop("test")
+    for _ in range(4):
+        clock.advance(config.lease_timeout_s * 0.4)
+        with pytest.raises(EStopLatched):
+            arbiter.set_joystick(lease_id, 1.0, 0.0, deadman=True)
+    assert arbiter.lease_holder is None
+
+
+def test_lease_lapse_drops_the_input_for_good(rig) -> None:
+    link, clock, arbiter, lease_id, config = rig
+    arbiter.set_velocity(lease_id, 0.02, 0.0, config.max_command_lifetime_s)
+    assert run_ticks(arbiter, clock, 1).linear_mps > 0
+    clock.advance(config.lease_timeout_s + 0.01)
+    assert arbiter.tick().is_zero and arbiter.state().reason == "no-lease"
+    assert arbiter._input is None  # a new holder does not inherit the old one's input
+
+
+def test_stop_zeroes_at_once_and_forgets_the_input(rig) -> None:
+    link, clock, arbiter, lease_id, _ = rig
+    drive_until_steady(arbiter, clock, lease_id, -1.0, 1.0, ticks=5)
+    sent_before = len(link.sent)
+    arbiter.stop()
+    assert len(link.sent) == sent_before + 1 and link.sent[-1].is_zero
+    assert arbiter.state().command.is_zero
+    assert run_ticks(arbiter, clock, 2).is_zero and arbiter.state().reason == "idle"
+    assert arbiter.lease_holder == "tester"  # stopping keeps the lease
+
+
+def test_estop_zeroes_at_once_and_reports(rig) -> None:
+    link, clock, arbiter, lease_id, _ = rig
+    drive_until_steady(arbiter, clock, lease_id, 1.0, -1.0, ticks=5)
+    sent_before = len(link.sent)
+    arbiter.estop("bumper")
+    assert len(link.sent) == sent_before + 1 and link.sent[-1].is_zero
+    state = arbiter.state()
+    assert state.estop and state.estop_reason == "bumper" and state.command.is_zero
+    assert run_ticks(arbiter, clock, 1).is_zero and arbiter.state().reason == "estop"
+    with pytest.raises(EStopLatched, match="bumper"):
+        arbiter.set_velocity(lease_id, 0.01, 0.0, 0.2)
+    arbiter.reset_estop()
+    state = arbiter.state()
+    assert not state.estop and state.estop_reason == ""
+
+
+def test_estop_reset_does_not_resume_a_rest_command(rig) -> None:
+    link, clock, arbiter, lease_id, config = rig
+    arbiter.set_velocity(lease_id, 0.02, 0.0, config.max_command_lifetime_s)
+    run_ticks(arbiter, clock, 1)
+    arbiter.estop()
+    arbiter.reset_estop()  # straight away: the old command has not expired yet
+    assert run_ticks(arbiter, clock, 1).is_zero
+
+
+def test_refusals_name_the_reason_and_change_nothing(rig) -> None:
+    link, clock, arbiter, lease_id, _ = rig
+    link._set_status(LinkState.DISCONNECTED, "cable")
+    with pytest.raises(LinkUnavailable, match="cable"):
+        arbiter.set_velocity(lease_id, 0.01, 0.0, 0.2)
+    link._set_status(LinkState.CONNECTED)
+    assert arbiter._input is None
+
+
+def test_state_reports_what_was_sent(rig) -> None:
+    link, clock, arbiter, lease_id, config = rig
+    out = drive_until_steady(arbiter, clock, lease_id, 1.0, 1.0, ticks=4)
+    state = arbiter.state()
+    assert state.command == out and state.reason == "drive" and state.ticks == 4
+    assert state.lease_holder == "tester" and state.link_state is LinkState.CONNECTED
+    assert (state.max_linear_mps, state.max_angular_rps) == (config.max_linear_mps, config.max_angular_rps)
+    assert state.send_failures == 0 and not state.estop
+
+
+def test_sent_topic_carries_each_command_with_its_source(rig) -> None:
+    link, clock, arbiter, lease_id, _ = rig
+    sent = []
+    arbiter.sent.subscribe(sent.append)
+    arbiter.set_joystick(lease_id, 1.0, 0.0, deadman=True, seq=7, received_s=1.5)
+    run_ticks(arbiter, clock, 1)
+    arbiter.stop()
+    assert [s.reason for s in sent] == ["drive", "stop"]
+    assert sent[0].source.seq == 7 and sent[0].source.received_s == 1.5 and sent[0].source.taken_s is not None
+    assert sent[0].command == link.sent[-2] and sent[1].source is None and sent[1].command.is_zero
