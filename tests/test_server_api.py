@@ -207,7 +207,9 @@ def test_websocket_estop_latches_despite_bad_fields(served) -> None:
         '{"lease_id": "%s", "linear_mps": "0.01", "angular_rps": 0}',
         '{"lease_id": "%s", "linear_mps": 0.01, "angular_rps": 0, "turbo": true}',
         '{"lease_id": "%s", "linear_mps": 0.2, "angular_rps": 0}',
+        '{"lease_id": "%s", "linear_mps": -0.2, "angular_rps": 0}',
         '{"lease_id": "%s", "linear_mps": 0.01, "angular_rps": 3.0}',
+        '{"lease_id": "%s", "linear_mps": 0.01, "angular_rps": -3.0}',
         '{"lease_id": "%s", "linear_mps": 0.01, "angular_rps": 0, "lifetime_s": 30}',
         '{"lease_id": "%s", "linear_mps": 0.01, "angular_rps": 0, "lifetime_s": -1}',
         '{"lease_id": "%s"}',
@@ -250,9 +252,14 @@ def test_caps_lowered_at_runtime_but_never_raised(served, lease) -> None:
     assert r.status_code == 422
     assert served.http.put("/api/v1/teleop/caps", json={"max_linear_mps": 0.03, "max_angular_rps": 0.4}).status_code == 200
     assert state(served)["max_linear_mps"] == 0.03
-    r = served.http.post("/api/v1/drive", json={"lease_id": lease, "linear_mps": 0.04, "angular_rps": 0.0})
-    assert r.status_code == 422
-    served.http.put("/api/v1/teleop/caps", json={"max_linear_mps": 0.05, "max_angular_rps": 0.5})
+    try:
+        for linear, angular in ((0.04, 0.0), (-0.04, 0.0), (0.0, 0.45), (0.0, -0.45)):  # both signs, both axes
+            r = served.http.post("/api/v1/drive", json={"lease_id": lease, "linear_mps": linear, "angular_rps": angular})
+            assert r.status_code == 422, (linear, angular, r.text)
+            assert "within" in r.json()["detail"]
+        assert state(served)["commanded_linear_mps"] == 0.0 and state(served)["commanded_angular_rps"] == 0.0
+    finally:
+        served.http.put("/api/v1/teleop/caps", json={"max_linear_mps": 0.05, "max_angular_rps": 0.5})
 
 
 def test_goals_select_and_unknown_route(served) -> None:
@@ -320,6 +327,22 @@ def test_websocket_without_token_can_watch_not_drive(guarded) -> None:
     assert "link_state" in state_msg and not lease_msg["ok"] and "token" in lease_msg["error"]
     _, lease_msg = asyncio.run(run("?token=s3cret-token"))
     assert lease_msg["ok"]
+
+
+def test_lease_release_needs_the_token_beyond_loopback(guarded) -> None:
+    """A watcher without the token cannot release the driver's lease (and so cannot stop and take over)."""
+    s, _ = guarded
+    good = {"Authorization": "Bearer s3cret-token"}
+    lease_id = s.http.post("/api/v1/lease/acquire", json={"holder": "driver"}, headers=good).json()["lease_id"]
+    try:
+        for headers in ({}, {"Authorization": "Bearer wrong"}):
+            r = s.http.post("/api/v1/lease/release", json={"lease_id": lease_id}, headers=headers)
+            assert r.status_code == 401 and "token" in r.json()["detail"]
+            assert s.http.get("/api/v1/state").json()["lease_holder"] == "driver"
+        assert s.runtime.arbiter.holds_lease(lease_id)
+    finally:
+        assert s.http.post("/api/v1/lease/release", json={"lease_id": lease_id}, headers=good).status_code == 200
+    assert s.http.get("/api/v1/state").json()["lease_holder"] is None
 
 
 def test_link_down_is_503_and_reported(guarded) -> None:
@@ -407,6 +430,68 @@ def test_transit_delay_learns_the_offset_and_flags_late_messages() -> None:
     # A client clock running 0.05 % slow never turns fresh messages late (the minimum creeps up).
     slow = TransitDelay()
     assert max(slow.delay_ms(i * 20.0 * 0.9995, i * 0.020) for i in range(20_000)) < 5.0
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_transit_delay_refuses_non_finite_stamps_and_keeps_checking(bad: float) -> None:
+    """A NaN minimum would make every later delay NaN, and `NaN > limit` is never true."""
+    from server.routes.teleop_ws import TransitDelay
+
+    for warmed in (False, True):  # as the connection's first stamp, and after some good ones
+        transit = TransitDelay()
+        if warmed:
+            assert transit.delay_ms(1000.0, 10.0) == 0.0
+        with pytest.raises(ValueError, match="client_time_ms must be a finite"):
+            transit.delay_ms(bad, 10.02)
+        assert transit.delay_ms(1040.0, 10.04) == pytest.approx(0.0, abs=1e-6)
+        assert transit.delay_ms(1060.0 - 1000.0, 10.06) == pytest.approx(1000.0, abs=0.1)  # still flagged late
+
+
+def test_non_finite_client_time_is_refused_and_the_late_check_stays_on(served, lease) -> None:
+    arbiter = served.runtime.arbiter
+
+    async def run() -> list[dict]:
+        replies = []
+        async with websockets.connect(served.ws_url) as ws:
+            await ws.send(json.dumps({"type": "acquire", "holder": "pytest"}))
+            now_ms = time.perf_counter() * 1e3
+            # json.dumps writes NaN / Infinity, which Python's json (the server's) reads back as floats.
+            for seq, sent_ms in enumerate([math.nan, math.inf, -math.inf, now_ms, now_ms - 1500.0]):
+                await ws.send(json.dumps({"type": "joy", "seq": seq, "client_time_ms": sent_ms, "linear": 1.0,
+                                          "angular": 0.0, "deadman": True}))
+            while len(replies) < 5:
+                m = json.loads(await ws.recv())
+                if m.get("type") in ("ack", "error"):
+                    replies.append(m)
+            await ws.send(json.dumps({"type": "release"}))
+        return replies
+
+    served.http.post("/api/v1/lease/release", json={"lease_id": lease})
+    taken: list = []
+    unsubscribe = arbiter.targets.subscribe(taken.append)
+    try:
+        replies = asyncio.run(run())
+    finally:
+        unsubscribe()
+    assert [r["seq"] for r in replies] == [0, 1, 2, 3, 4]
+    assert all(r["type"] == "error" and "client_time_ms" in r["error"] for r in replies[:3]), replies
+    assert replies[3]["type"] == "ack" and replies[3]["ok"] is True, replies
+    assert replies[4]["ok"] is False and "late" in replies[4]["error"], replies
+    assert [t.seq for t in taken] == [3]
+    wait_for(lambda: arbiter.state().command.is_zero, 2.0, "the robot to be stopped")
+
+
+def test_release_with_a_wrong_lease_id_is_409_and_changes_nothing(served, lease) -> None:
+    arbiter = served.runtime.arbiter
+    r = served.http.post("/api/v1/drive", json={"lease_id": lease, "linear_mps": 0.05, "angular_rps": 0.0,
+                                                "lifetime_s": 0.5})
+    assert r.status_code == 200
+    wait_for(lambda: arbiter.state().command.linear_mps > 0, 2.0, "the robot to move")
+    r = served.http.post("/api/v1/lease/release", json={"lease_id": "a-watcher-guess"})
+    assert r.status_code == 409 and "does not hold" in r.json()["detail"]
+    st = state(served)
+    assert st["lease_holder"] == "pytest" and st["commanded_linear_mps"] > 0  # the driver was not stopped
+    assert served.http.post("/api/v1/lease/acquire", json={"holder": "watcher"}).status_code == 409
 
 
 def test_a_joystick_burst_delayed_in_transit_does_not_drive(served, lease) -> None:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import math
 import time
 
 import pydantic
@@ -53,7 +54,13 @@ class TransitDelay:
         self._last_received_s = 0.0
 
     def delay_ms(self, client_time_ms: float, received_s: float) -> float:
-        """received_s: server perf_counter seconds; client_time_ms: the client's own clock, ms."""
+        """received_s: server perf_counter seconds; client_time_ms: the client's own clock, ms.
+
+        Raises ValueError for a non-finite stamp and learns nothing from it: a NaN minimum would
+        make every later delay NaN, and NaN > limit is never true (the check would be off for good).
+        """
+        if not (math.isfinite(client_time_ms) and math.isfinite(received_s)):
+            raise ValueError(f"client_time_ms must be a finite number of milliseconds, not {client_time_ms!r}")
         offset_ms = received_s * 1e3 - client_time_ms
         if self._min_offset_ms is None:
             self._min_offset_ms = offset_ms
@@ -121,9 +128,13 @@ class _Session:
             reply = {"type": "ack", "seq": message.seq, "client_time_ms": message.client_time_ms, "ok": True}
             refusal = self._drive_allowed()
             # Input held up in transit longer than the watchdog is stale however fresh it arrives.
-            delay_ms = self._transit.delay_ms(message.client_time_ms, received_s)
-            if refusal is None and delay_ms > arbiter.config.watchdog_s * 1e3:
-                refusal = f"input arrived {delay_ms:.0f} ms late (beyond the {arbiter.config.watchdog_s * 1e3:.0f} ms watchdog): ignored"
+            try:
+                delay_ms = self._transit.delay_ms(message.client_time_ms, received_s)
+            except ValueError as exc:  # the schema refuses NaN already; this layer must not rely on it
+                refusal = refusal or str(exc)
+            else:
+                if refusal is None and delay_ms > arbiter.config.watchdog_s * 1e3:
+                    refusal = f"input arrived {delay_ms:.0f} ms late (beyond the {arbiter.config.watchdog_s * 1e3:.0f} ms watchdog): ignored"
             if refusal is None:
                 try:
                     arbiter.set_joystick(self.lease_id, message.linear, message.angular, message.deadman,
