@@ -150,10 +150,24 @@ def test_discovers_type_zero_first_and_odometry_follows_the_drive(server_factory
     x, _, _ = odom[-1].T_odom_base.translation()
     assert 0.05 < x < 0.2  # ~0.2 m/s for ~0.5 s
     assert abs(odom[-1].stamp_s - time.time()) < 2.0  # stamps are on the wall clock
-    link.close()
-    assert server.cmd_log()[-1]["linear"] == 0.0  # close commands zero
+    link.close()  # its own zero: test_close_commands_zero_on_its_own (here zero was sent just before)
     with pytest.raises(LinkDown):
         link.send_velocity(VelocityCommand(0.1, 0.0))
+
+
+def test_close_commands_zero_on_its_own(server_factory, open_link) -> None:
+    """The last command before close() is a moving one; close() alone must stop the robot.
+
+    The link's own command watchdog is off, so the zero can only come from close().
+    """
+    server = server_factory()
+    link = open_link(server.url, command_timeout_ms=None)
+    wait_for(lambda: link.connected, what="connected")
+    link.send_velocity(VelocityCommand(0.1, -0.3))
+    wait_for(lambda: server.cmd_log()[-1]["linear"] == 0.1, what="the moving command")
+    link.close()
+    log = [(c["linear"], c["angular"]) for c in server.cmd_log()]
+    assert log[-2:] == [(0.1, -0.3), (0.0, 0.0)]  # the moving command, then close()'s zero
 
 
 @pytest.mark.parametrize("ros_version", ["1", "2"])
