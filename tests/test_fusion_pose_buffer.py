@@ -93,6 +93,22 @@ def test_history_is_bounded_and_gaps_are_not_interpolated() -> None:
     assert e.value.reason == "gap"
 
 
+def test_gap_longer_than_max_gap_but_inside_the_history_is_not_interpolated() -> None:
+    """Gap 0.75 s: above max_gap_s (0.5) and well below history_s (10), so the limits cannot be confused."""
+    buf = PoseBuffer(history_s=10.0, max_gap_s=0.5)
+    buf.add(odom(1.0, 0.0, 0.0, 0.0))
+    buf.add(odom(1.5, 0.5, 0.0, 0.0))  # a gap of exactly max_gap_s is still interpolated
+    buf.add(odom(2.25, 1.25, 0.0, 0.0))
+    assert buf.pose_at(1.25).translation()[0] == pytest.approx(0.25)
+    for t in (1.5001, 1.875, 2.2499):
+        with pytest.raises(PoseUnavailable) as e:
+            buf.pose_at(t)
+        assert e.value.reason == "gap" and "0.750 s gap" in str(e.value)
+    for t in (1.5, 2.25):  # the samples on either side are still exact
+        assert buf.pose_at(t).translation()[0] == pytest.approx(t - 1.0)
+    assert buf.span_s() == (1.0, 2.25)  # nothing was trimmed: the history is not what refused
+
+
 def test_out_of_order_samples_are_inserted_in_place() -> None:
     buf = PoseBuffer()
     buf.add(odom(2.0, 2.0, 0.0, 0.0))
