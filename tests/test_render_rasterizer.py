@@ -42,28 +42,29 @@ def test_isotropic_gaussian_follows_the_ewa_falloff() -> None:
     assert np.all(np.isinf(out.depth[alpha == 0]))
 
 
-def _peak(image: np.ndarray) -> tuple[int, int]:
-    row, col = np.unravel_index(np.argmax(image[..., 0]), image.shape[:2])
-    return int(col), int(row)
+def _centroid(channel: np.ndarray) -> tuple[float, float]:
+    """Intensity-weighted (u, v) of one image channel, pixels."""
+    v, u = np.indices(channel.shape)
+    total = channel.sum()
+    assert total > 0, "nothing was drawn in this channel"
+    return float((u * channel).sum() / total), float((v * channel).sum() / total)
 
 
 def test_offsets_land_on_the_expected_side_opencv_axes() -> None:
     cam = _camera(cx=31.5, cy=23.5)
     renderer = Renderer(gaussians([[0.3, 0, 2], [0, 0.3, 2.01]], [[0.02] * 3] * 2, [0.9, 0.9], [[1, 0, 0], [0, 1, 0]]), "cpu")
     out = renderer.render(cam).rgb
-    u_red, v_red = _peak(out)  # +x camera → right
-    v_green, u_green = np.unravel_index(np.argmax(out[..., 1]), out.shape[:2])  # +y camera → down
-    assert (u_red, v_red) == (31.5 + 15, 23.5) or (u_red > 40 and abs(v_red - 23.5) < 1)
-    assert v_green > 30 and abs(u_green - 31.5) < 1
+    # Pinhole: u = cx + f x / z, v = cy + f y / z (f = 100 px); +x camera → right, +y camera → down.
+    assert _centroid(out[..., 0]) == pytest.approx((31.5 + 100 * 0.3 / 2, 23.5), abs=0.05)
+    assert _centroid(out[..., 1]) == pytest.approx((31.5, 23.5 + 100 * 0.3 / 2.01), abs=0.05)
 
     # In the world of a look-at camera (+z up): world +y (left) is image left, world +z is up.
     look = RenderCamera.look_at([0, 0, 0], [2, 0, 0], RenderCamera.intrinsics_from_fov(64, 48, 60))
+    k = look.intrinsics
     scene = gaussians([[2, 0.4, 0], [2, 0, 0.4]], [[0.02] * 3] * 2, [0.9, 0.9], [[1, 0, 0], [0, 1, 0]])
     out = Renderer(scene, "cpu").render(look).rgb
-    u_red, v_red = _peak(out)
-    v_green, u_green = np.unravel_index(np.argmax(out[..., 1]), out.shape[:2])
-    assert u_red < 25 and abs(v_red - 23.5) < 1
-    assert v_green < 17 and abs(u_green - 31.5) < 1
+    assert _centroid(out[..., 0]) == pytest.approx((k.cx - k.fx * 0.4 / 2, k.cy), abs=0.05)
+    assert _centroid(out[..., 1]) == pytest.approx((k.cx, k.cy - k.fy * 0.4 / 2), abs=0.05)
 
 
 def test_nearer_gaussian_dominates_whatever_the_storage_order() -> None:
@@ -94,6 +95,28 @@ def test_sh_degree_one_colour_follows_the_view_direction() -> None:
         np.testing.assert_allclose(centre, MAX_ALPHA * colour, atol=1e-4)  # alpha capped at 0.99, black bg
         colours.append(centre)
     assert np.abs(colours[0] - colours[1]).max() > 0.05  # it really is view dependent
+
+
+@pytest.mark.parametrize("logit", [float(np.log(0.999 / 0.001)), 30.0])  # opacity 0.999, and 1.0 in float32
+def test_alpha_is_clamped_so_near_opaque_splats_composite_without_nan_or_holes(logit: float) -> None:
+    """Unclamped, alpha = 1 makes 1 − alpha = 0 and the weight α / (1 − α) · T a NaN (0 · inf)."""
+    cam = _camera(cx=32.0, cy=24.0)  # the splats' centre falls exactly on pixel (32, 24)
+    scene = gaussians([[0, 0, 2.0], [0, 0, 2.5]], [[0.2] * 3] * 2, [0.5, 0.9], [[1, 0, 0], [0, 0, 1]])
+    scene.opacity_logits[0] = logit  # the front splat; the one behind it (0.9) shows through the clamp
+    assert scene.opacities[0] >= 0.999
+    renderer = Renderer(scene, "cpu")
+    bg = np.array([0.0, 1.0, 0.0])
+    out = renderer.render(cam, tuple(bg))
+    assert np.isfinite(out.rgb).all() and np.isfinite(out.alpha).all()
+    # At the centre the front alpha is the clamp, 0.99: 1 % of the light comes from behind it.
+    w_back = (1 - MAX_ALPHA) * 0.9
+    expected = MAX_ALPHA * np.array([1, 0, 0]) + w_back * np.array([0, 0, 1]) + (1 - MAX_ALPHA) * 0.1 * bg
+    np.testing.assert_allclose(out.rgb[24, 32], expected, atol=1e-5)
+    assert out.depth[24, 32] == pytest.approx((MAX_ALPHA * 2.0 + w_back * 2.5) / (MAX_ALPHA + w_back), abs=1e-4)
+    # No holes: the whole footprint is covered at least as much as one clamped splat covers it.
+    covered = np.hypot(*np.meshgrid(np.arange(64) - 32.0, np.arange(48) - 24.0)) <= 3.0
+    assert (out.alpha[covered] >= MAX_ALPHA - 1e-5).all()
+    np.testing.assert_allclose(out.rgb, _reference_composite(renderer, cam, bg), atol=2e-5)
 
 
 def test_torch_sh_matches_the_scene_packages_numpy_eval_up_to_degree_three() -> None:
