@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import math
+import threading
+import time
 
+import numpy as np
 import pytest
 
 from rf.links.base import LinkState, LinkStatus, VelocityCommand
 from rf.robot import CommandRejected, EStopLatched, LeaseError, LinkUnavailable, TeleopArbiter, TeleopConfig
 from rf.robot.arbiter import apply_dead_zone, ramp
-from support import RecordingLink
+from support import RecordingLink, wait_for
 
 
 class FakeClock:
@@ -251,8 +254,6 @@ def test_exception_in_link_sends_zero() -> None:
 
 
 def test_thread_runs_at_fixed_rate_and_close_sends_zero() -> None:
-    import time
-
     link = RecordingLink()
     link.start()
     arbiter = TeleopArbiter(link, TeleopConfig(rate_hz=50))
@@ -294,7 +295,7 @@ def test_joystick_refuses_non_finite_axes_itself(rig, axis: str, bad: float) -> 
     taken = []
     arbiter.targets.subscribe(taken.append)
     linear, angular = (bad, 0.0) if axis == "linear" else (0.0, bad)
-    with pytest.raises(CommandRejected, match=f"{axis}_axis"):
+    with pytest.raises(CommandRejected, match=rf"^{axis}_axis must be a finite number in \[-1, 1\]"):
         arbiter.set_joystick(lease_id, linear, angular, deadman=True)
     assert taken == []
     assert run_ticks(arbiter, clock, 3).is_zero and arbiter.state().reason == "idle"
@@ -404,12 +405,12 @@ def test_rest_velocity_at_the_caps_is_accepted(rig, linear: float, angular: floa
     assert (out.linear_mps, out.angular_rps) == (pytest.approx(linear), pytest.approx(angular))
 
 
-@pytest.mark.parametrize("field", ["linear", "angular", "lifetime"])
+@pytest.mark.parametrize("field, name", [("linear", "linear_mps"), ("angular", "angular_rps"), ("lifetime", "lifetime_s")])
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
-def test_rest_velocity_refuses_non_finite(rig, field: str, bad: float) -> None:
+def test_rest_velocity_refuses_non_finite(rig, field: str, name: str, bad: float) -> None:
     link, clock, arbiter, lease_id, _ = rig
     args = {"linear": 0.01, "angular": 0.1, "lifetime": 0.2} | {field: bad}
-    with pytest.raises(CommandRejected, match="finite"):
+    with pytest.raises(CommandRejected, match=f"^{name} must be a finite number within ±"):
         arbiter.set_velocity(lease_id, args["linear"], args["angular"], args["lifetime"])
     assert run_ticks(arbiter, clock, 2).is_zero
 
@@ -422,10 +423,12 @@ def test_rest_velocity_refuses_non_positive_lifetime(rig, lifetime_s: float) -> 
     assert run_ticks(arbiter, clock, 2).is_zero
 
 
-@pytest.mark.parametrize("caps", [(-0.01, 0.2), (0.02, -0.1), (math.nan, 0.2), (0.02, math.inf), (0.02, 0.6)])
-def test_caps_outside_zero_and_the_config_are_refused(rig, caps: tuple[float, float]) -> None:
+@pytest.mark.parametrize("caps, name", [((-0.01, 0.2), "max_linear_mps"), ((0.02, -0.1), "max_angular_rps"),
+                                         ((math.nan, 0.2), "max_linear_mps"), ((0.02, math.inf), "max_angular_rps"),
+                                         ((0.02, 0.6), "max_angular_rps"), ((0.06, 0.2), "max_linear_mps")])
+def test_caps_outside_zero_and_the_config_are_refused(rig, caps: tuple[float, float], name: str) -> None:
     link, clock, arbiter, lease_id, config = rig
-    with pytest.raises(CommandRejected, match="max_(linear|angular)"):
+    with pytest.raises(CommandRejected, match=rf"^{name} must be in \[0, "):
         arbiter.set_caps(*caps)
     assert arbiter.caps == (config.max_linear_mps, config.max_angular_rps)
 
@@ -482,9 +485,9 @@ def test_release_with_the_lease_id_zeroes_at_once_and_frees_the_lease(rig) -> No
     assert link.sent[-1].is_zero and arbiter.state().command.is_zero
     assert not arbiter.holds_lease(lease_id) and arbiter.lease_holder is None
     assert arbiter.release_lease(lease_id) is False  # once only
-    assert run_ticks(arbiter, clock, 1).is_zero
-    other = arbiter.acquire_lease("next")
+    other = arbiter.acquire_lease("next")  # taken over before any tick: the old input is gone
     assert other.lease_id != lease_id
+    assert run_ticks(arbiter, clock, 1).is_zero and arbiter.state().reason == "idle"
 
 
 def test_holds_lease_is_true_only_for_the_live_lease(rig) -> None:
@@ -534,7 +537,7 @@ def test_stop_zeroes_at_once_and_forgets_the_input(rig) -> None:
     arbiter.stop()
     assert len(link.sent) == sent_before + 1 and link.sent[-1].is_zero
     assert arbiter.state().command.is_zero
-    assert run_ticks(arbiter, clock, 2).is_zero and arbiter.state().reason == "idle"
+    assert run_ticks(arbiter, clock, 1).is_zero and arbiter.state().reason == "idle"  # not "fault"
     assert arbiter.lease_holder == "tester"  # stopping keeps the lease
 
 
@@ -551,7 +554,14 @@ def test_estop_zeroes_at_once_and_reports(rig) -> None:
         arbiter.set_velocity(lease_id, 0.01, 0.0, 0.2)
     arbiter.reset_estop()
     state = arbiter.state()
-    assert not state.estop and state.estop_reason == ""
+    assert state.estop is False and state.estop_reason == ""
+    assert run_ticks(arbiter, clock, 1).is_zero and arbiter.state().reason == "idle"  # not "fault"
+
+
+def test_estop_without_a_reason_says_operator(rig) -> None:
+    link, clock, arbiter, lease_id, _ = rig
+    arbiter.estop()
+    assert arbiter.state().estop_reason == "operator"
 
 
 def test_estop_reset_does_not_resume_a_rest_command(rig) -> None:
@@ -566,8 +576,12 @@ def test_estop_reset_does_not_resume_a_rest_command(rig) -> None:
 def test_refusals_name_the_reason_and_change_nothing(rig) -> None:
     link, clock, arbiter, lease_id, _ = rig
     link._set_status(LinkState.DISCONNECTED, "cable")
-    with pytest.raises(LinkUnavailable, match="cable"):
+    with pytest.raises(LinkUnavailable, match="^robot link is disconnected: cable$"):
         arbiter.set_velocity(lease_id, 0.01, 0.0, 0.2)
+    assert arbiter.state().link_detail == "cable"
+    link._set_status(LinkState.CONNECTING)
+    with pytest.raises(LinkUnavailable, match="^robot link is connecting: no detail$"):
+        arbiter.set_joystick(lease_id, 1.0, 0.0, deadman=True)
     link._set_status(LinkState.CONNECTED)
     assert arbiter._input is None
 
@@ -582,13 +596,157 @@ def test_state_reports_what_was_sent(rig) -> None:
     assert state.send_failures == 0 and not state.estop
 
 
-def test_sent_topic_carries_each_command_with_its_source(rig) -> None:
+def test_sent_and_targets_topics_carry_each_command_and_input(rig) -> None:
     link, clock, arbiter, lease_id, _ = rig
-    sent = []
+    sent, taken = [], []
     arbiter.sent.subscribe(sent.append)
+    arbiter.targets.subscribe(taken.append)
     arbiter.set_joystick(lease_id, 1.0, 0.0, deadman=True, seq=7, received_s=1.5)
+    assert [t.seq for t in taken] == [7] and taken[0].received_s == 1.5
     run_ticks(arbiter, clock, 1)
     arbiter.stop()
-    assert [s.reason for s in sent] == ["drive", "stop"]
-    assert sent[0].source.seq == 7 and sent[0].source.received_s == 1.5 and sent[0].source.taken_s is not None
-    assert sent[0].command == link.sent[-2] and sent[1].source is None and sent[1].command.is_zero
+    arbiter.estop("test")
+    arbiter.reset_estop()
+    arbiter.release_lease(lease_id)
+    assert [s.reason for s in sent] == ["drive", "stop", "estop", "released"]
+    assert sent[0].source is taken[0] and sent[0].command == link.sent[0]
+    assert isinstance(sent[0].sent_s, float) and sent[0].sent_s >= taken[0].taken_s  # perf_counter, after the take
+    assert all(s.source is None and s.command.is_zero for s in sent[1:])
+
+
+def test_a_fresh_arbiter_is_idle_and_clear(rig) -> None:
+    link, clock, arbiter, lease_id, config = rig
+    state = arbiter.state()
+    assert state.reason == "idle" and state.estop is False and state.estop_reason == ""
+    assert state.command.is_zero and state.ticks == 0
+    assert arbiter.tick().is_zero and arbiter.state().reason == "idle"  # no input yet (not a fault)
+
+
+def test_input_holds_up_to_and_including_its_expiry(rig) -> None:
+    link, clock, arbiter, lease_id, _ = rig
+    assert clock.now_s == 100.0
+    arbiter.set_velocity(lease_id, 0.02, 0.0, lifetime_s=0.25)  # expires at 100.25, exactly representable
+    clock.now_s = 100.25
+    assert arbiter.tick().linear_mps > 0 and arbiter.state().reason == "drive"
+    clock.now_s = 100.25 + 2**-40
+    assert arbiter.tick().is_zero and arbiter.state().reason == "stale"
+
+
+class FlakyLink(RecordingLink):
+    """Its `connected` raises once when asked to: a fault inside the tick's computation."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.fail_next = False
+
+    @property
+    def connected(self) -> bool:
+        if self.fail_next:
+            self.fail_next = False
+            raise RuntimeError("status read failed")
+        return super().connected
+
+
+def test_a_fault_inside_the_tick_sends_zero_and_drops_the_input() -> None:
+    link = FlakyLink()
+    link.start()
+    clock = FakeClock()
+    arbiter = TeleopArbiter(link, TeleopConfig(), clock=clock)
+    lease_id = arbiter.acquire_lease("t").lease_id
+    sent = []
+    arbiter.sent.subscribe(sent.append)
+    assert drive_until_steady(arbiter, clock, lease_id, 1.0, 1.0, ticks=5).linear_mps > 0
+    link.fail_next = True
+    clock.advance(arbiter.config.tick_s)
+    assert arbiter.tick().is_zero
+    assert link.sent[-1].is_zero and sent[-1].reason == "fault" and sent[-1].source is None
+    state = arbiter.state()
+    assert state.reason == "fault" and state.command.is_zero
+    assert run_ticks(arbiter, clock, 1).is_zero and arbiter.state().reason == "idle"  # the input was dropped
+
+
+def test_close_without_start_sends_zero_and_forgets_everything(rig) -> None:
+    link, clock, arbiter, lease_id, _ = rig
+    drive_until_steady(arbiter, clock, lease_id, 1.0, 1.0, ticks=5)
+    arbiter.close()
+    assert link.sent[-1].is_zero and arbiter.state().command.is_zero
+    assert arbiter.tick().is_zero and arbiter.state().reason == "idle"
+
+
+def test_send_failures_are_counted() -> None:
+    link = ExplodingLink()
+    link.start()
+    clock = FakeClock()
+    arbiter = TeleopArbiter(link, TeleopConfig(), clock=clock)
+    lease_id = arbiter.acquire_lease("t").lease_id
+    for _ in range(3):
+        arbiter.set_joystick(lease_id, 1.0, 0.0, deadman=True)
+        run_ticks(arbiter, clock, 1)
+    assert arbiter.state().send_failures == 3
+
+
+# ---------------------------------------------------------------------------------- the output thread
+# Real time, so the bounds are loose: they separate "forwarded at once, at most max_output_hz" from
+# "only at rate_hz" (or "as fast as inputs come") by factors of 2 or more, not by milliseconds.
+class TimedLink(RecordingLink):
+    def __init__(self) -> None:
+        super().__init__()
+        self.sent_at: list[float] = []  # time.monotonic() of each command
+
+    def send_velocity(self, command: VelocityCommand) -> None:
+        super().send_velocity(command)
+        self.sent_at.append(time.monotonic())
+
+
+def threaded(**config) -> tuple[TimedLink, TeleopArbiter]:
+    link = TimedLink()
+    link.start()
+    return link, TeleopArbiter(link, TeleopConfig(rate_hz=20.0, max_output_hz=100.0, **config))
+
+
+def test_thread_without_input_sends_at_rate_hz_only() -> None:
+    link, arbiter = threaded()
+    arbiter.start()
+    time.sleep(1.0)
+    arbiter.close()
+    assert 8 <= len(link.sent) <= 23  # 20 Hz for 1 s (+ close's zero); never at max_output_hz
+    assert all(c.is_zero for c in link.sent)
+
+
+def test_thread_forwards_fresh_inputs_at_once_but_at_most_max_output_hz() -> None:
+    link, arbiter = threaded()
+    sent = []
+    arbiter.sent.subscribe(sent.append)
+    lease_id = arbiter.acquire_lease("t").lease_id
+    arbiter.start()
+    end_s = time.monotonic() + 1.0
+    while time.monotonic() < end_s:  # a 1 kHz joystick
+        arbiter.set_joystick(lease_id, 1.0, 0.0, deadman=True)
+        time.sleep(0.001)
+    arbiter.close()
+    stamps = [s.sent_s for s in sent if s.reason == "drive"]
+    gaps_ms = np.diff(stamps) * 1e3
+    assert len(stamps) > 20  # more than the 20 ticks a second alone would send
+    assert gaps_ms.min() >= 9.0  # 100 Hz ceiling (10 ms), however fast the inputs come
+    assert np.median(gaps_ms) < 15.0  # forwarded as soon as the ceiling allows (ticks alone: 50 ms)
+
+
+def test_thread_forwards_an_input_taken_before_it_started() -> None:
+    link, arbiter = threaded()
+    lease_id = arbiter.acquire_lease("t").lease_id
+    arbiter.set_joystick(lease_id, 1.0, 0.0, deadman=True)
+    arbiter.start()
+    try:
+        wait_for(lambda: any(c.linear_mps > 0 for c in link.sent), 2.0, "the input to be sent")
+    finally:
+        arbiter.close()
+
+
+def test_thread_is_a_named_daemon() -> None:
+    link, arbiter = threaded()
+    arbiter.start()
+    try:
+        (thread,) = [t for t in threading.enumerate() if t.name == "teleop-arbiter"]
+        assert thread.daemon  # a stuck link must not keep the process alive
+    finally:
+        arbiter.close()

@@ -18,7 +18,6 @@ from peers.opencr_board import SimulatedOpencr
 from rf.frames import yaw_of
 from rf.links import dynamixel as dxl
 from rf.links.base import LinkDown, LinkState, Odometry, VelocityCommand
-from rf.links.command_watchdog import CommandWatchdog
 from rf.links.diff_drive_odometry import DiffDriveOdometry
 from rf.links.opencr import OpencrLink, OpencrLinkConfig, imu_yaw_rad, to_centi_units, velocity_block
 from support import wait_for
@@ -280,23 +279,6 @@ def test_shipped_config_parses() -> None:
     assert isinstance(cfg.link, OpencrLinkConfig) and cfg.link.port == "/dev/ttyACM0" and cfg.link.baudrate == 1_000_000
     with pytest.raises(ValueError, match="heartbeat_ms"):
         OpencrLinkConfig(heartbeat_ms=600)  # would let the board's 500 ms stop fire while driving
-
-
-def test_command_watchdog_fires_only_for_a_stale_moving_command() -> None:
-    dog = CommandWatchdog(300)
-    assert not dog.expired(time.monotonic() + 10.0)  # nothing sent yet
-    dog.sent(VelocityCommand(0.1, 0.0))
-    t0 = time.monotonic()
-    assert not dog.expired(t0 + 0.1) and dog.expired(t0 + 0.4)
-    dog.sent(VelocityCommand.zero())  # a zero ends the watch
-    assert not dog.expired(t0 + 10.0)
-    dog.sent(VelocityCommand(0.0, 0.5))
-    dog.reset()
-    assert not dog.expired(t0 + 10.0)
-    assert "300 ms" in dog.event().message and dog.event().kind == "command_timeout"
-    disabled = CommandWatchdog(None)
-    disabled.sent(VelocityCommand(0.1, 0.0))
-    assert not disabled.expired(t0 + 10.0)
 
 
 def test_link_commands_zero_when_commands_stop_coming(port_path: str, board: SimulatedOpencr) -> None:

@@ -19,8 +19,7 @@ class LeaseError(RuntimeError):
 class Lease:
     lease_id: str
     holder: str  # a label the client chose, shown to the others
-    acquired_s: float  # arbiter clock
-    last_seen_s: float
+    last_seen_s: float  # arbiter clock
 
 
 class LeaseManager:
@@ -38,7 +37,7 @@ class LeaseManager:
         lease = self.current(now_s)
         if lease is not None:
             raise LeaseError(f"the drive lease is held by {lease.holder!r}; wait for it to be released")
-        self._lease = Lease(secrets.token_urlsafe(16), holder, now_s, now_s)
+        self._lease = Lease(secrets.token_urlsafe(16), holder, now_s)
         return self._lease
 
     def check(self, lease_id: str | None, now_s: float) -> Lease:
