@@ -1,0 +1,298 @@
+"""The teleop websocket's message handling, in process: the real app over Starlette's test client.
+
+The app's runtime is not started (no arbiter thread, no simulator): a recording link shows what the
+handler made the arbiter send, and the arbiter's topics what it took. tests/test_server_api.py
+drives the same endpoint over a real socket against the simulator.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import pathlib
+import time
+
+import pytest
+from starlette.testclient import TestClient
+
+from rf.config import parse_config
+from server.app import create_app
+from server.auth import AuthPolicy
+from server.runtime import Runtime
+from support import RecordingLink
+
+REPO = pathlib.Path(__file__).resolve().parent.parent
+CONFIG = {"link": {"type": "sim", "maze": "maze.yaml", "camera": {"enabled": False}},
+          "scene": {"enabled": False}, "server": {"state_rate_hz": 20}}
+TOKEN = "s3cret-token"
+
+
+class Console:
+    """One websocket client; `reply()` skips the telemetry stream's state messages."""
+
+    def __init__(self, ws) -> None:
+        self.ws = ws
+
+    def send(self, message: dict | str) -> None:
+        self.ws.send_text(message if isinstance(message, str) else json.dumps(message))
+
+    def reply(self) -> dict:
+        while True:
+            message = self.ws.receive_json()
+            if message["type"] != "state":
+                return message
+
+    def joy(self, seq: int, linear: float = 1.0, client_time_ms: float | None = None) -> dict:
+        stamp = time.perf_counter() * 1e3 if client_time_ms is None else client_time_ms
+        self.send({"type": "joy", "seq": seq, "client_time_ms": stamp, "linear": linear, "angular": 0.0,
+                   "deadman": True})
+        return self.reply()
+
+
+@pytest.fixture
+def app_of():
+    """(app, runtime, link) for a loopback policy or, with `guarded=True`, a token one."""
+    made = []
+
+    def make(guarded: bool = False):
+        link = RecordingLink()
+        link.start()
+        runtime = Runtime(parse_config(CONFIG, REPO / "configs"), link=link, with_viewer=False)
+        auth = AuthPolicy(TOKEN, loopback=False) if guarded else AuthPolicy(None, loopback=True)
+        made.append(runtime)
+        return create_app(runtime, auth, manage_runtime=False), runtime, link
+
+    yield make
+    for runtime in made:
+        runtime.arbiter.close()
+
+
+@pytest.fixture
+def rig(app_of):
+    app, runtime, link = app_of()
+    with TestClient(app) as client:
+        yield client, runtime, link
+
+
+def connect(client: TestClient, query: str = ""):
+    return client.websocket_connect("/api/v1/teleop" + query)
+
+
+def test_acquire_joy_ack_and_release(rig) -> None:
+    client, runtime, link = rig
+    taken = []
+    runtime.arbiter.targets.subscribe(taken.append)
+    with connect(client) as ws:
+        console = Console(ws)
+        console.send({"type": "acquire", "holder": "desk"})
+        assert console.reply() == {"type": "lease", "holder": "desk", "ok": True, "timeout_s": 3.0}
+        assert runtime.arbiter.lease_holder == "desk"
+        ack = console.joy(4, client_time_ms=1234.5)
+        assert ack == {"type": "ack", "seq": 4, "client_time_ms": 1234.5, "ok": True}
+        assert [t.seq for t in taken] == [4] and taken[0].linear_mps > 0 and taken[0].received_s > 0
+        console.send({"type": "acquire", "holder": "desk-again"})  # a repeated ask: still ours
+        assert console.reply() == {"type": "lease", "holder": "desk-again", "ok": True, "timeout_s": 3.0}
+        assert runtime.arbiter.lease_holder == "desk"
+        console.send({"type": "release"})
+        assert console.reply() == {"type": "lease", "ok": False, "released": True}
+        assert runtime.arbiter.lease_holder is None and link.sent[-1].is_zero
+        assert console.joy(5)["ok"] is False  # no lease any more
+        console.send({"type": "release"})  # releasing again is harmless
+        assert console.reply() == {"type": "lease", "ok": False, "released": True}
+
+
+def test_a_second_console_cannot_take_or_use_the_lease(rig) -> None:
+    client, runtime, link = rig
+    with connect(client) as driver_ws, connect(client) as watcher_ws:
+        driver, watcher = Console(driver_ws), Console(watcher_ws)
+        driver.send({"type": "acquire", "holder": "driver"})
+        assert driver.reply()["ok"]
+        watcher.send({"type": "acquire", "holder": "watcher"})
+        refused = watcher.reply()
+        assert refused["type"] == "lease" and refused["ok"] is False and "held by 'driver'" in refused["error"]
+        ack = watcher.joy(1)
+        assert ack["ok"] is False and "held by 'driver', not by this client" in ack["error"]
+        watcher.send({"type": "release"})  # the watcher holds nothing: the driver keeps the lease
+        assert watcher.reply() == {"type": "lease", "ok": False, "released": True}
+        assert runtime.arbiter.lease_holder == "driver"
+        assert driver.joy(2)["ok"] is True
+
+
+def test_closing_the_connection_releases_and_stops(rig) -> None:
+    client, runtime, link = rig
+    with connect(client) as ws:
+        console = Console(ws)
+        console.send({"type": "acquire", "holder": "desk"})
+        console.reply()
+        console.joy(1)
+        sent_before = len(link.sent)
+    deadline = time.monotonic() + 5.0
+    while runtime.arbiter.lease_holder is not None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert runtime.arbiter.lease_holder is None
+    assert len(link.sent) > sent_before and link.sent[-1].is_zero
+
+
+def test_a_watcher_disconnecting_leaves_the_driver_alone(rig) -> None:
+    client, runtime, link = rig
+    with connect(client) as driver_ws:
+        driver = Console(driver_ws)
+        driver.send({"type": "acquire", "holder": "driver"})
+        driver.reply()
+        with connect(client) as watcher_ws:
+            Console(watcher_ws).send({"type": "ping", "seq": 1})
+            Console(watcher_ws).reply()
+        time.sleep(0.1)
+        assert runtime.arbiter.lease_holder == "driver"
+        assert driver.joy(3)["ok"] is True
+
+
+def test_stop_and_estop_act_before_any_validation(rig) -> None:
+    client, runtime, link = rig
+    sent = []
+    runtime.arbiter.sent.subscribe(sent.append)
+    with connect(client) as ws:
+        console = Console(ws)
+        console.send({"type": "acquire", "holder": "desk"})
+        console.reply()
+        console.joy(1)
+        console.send({"type": "stop", "seq": "not-a-number", "extra": True})
+        console.send({"type": "ping", "seq": 2})
+        assert console.reply()["type"] == "pong"  # no error came before it
+        assert link.sent[-1].is_zero and sent[-1].reason == "stop"
+        assert runtime.arbiter.lease_holder == "desk"  # stop keeps the lease
+        console.send({"type": "estop", "reason": 7, "seq": -1})
+        console.send({"type": "ping", "seq": 3})
+        assert console.reply() == {"type": "pong", "seq": 3, "client_time_ms": None}
+        state = runtime.arbiter.state()
+        assert state.estop and state.estop_reason == "console e-stop" and sent[-1].reason == "estop"
+        ack = console.joy(4)
+        assert ack["ok"] is False and "e-stop is latched" in ack["error"]
+
+
+def test_ping_answers_pong_without_a_lease(rig) -> None:
+    client, _, _ = rig
+    with connect(client) as ws:
+        console = Console(ws)
+        console.send({"type": "ping", "seq": 9, "client_time_ms": 77.0})
+        assert console.reply() == {"type": "pong", "seq": 9, "client_time_ms": 77.0}
+
+
+@pytest.mark.parametrize("text, error", [
+    ("not json", "not JSON: Expecting value"),
+    ("[1, 2]", "Input should be a valid dictionary or instance of SimpleMessage"),
+    ('{"type": "warp"}', "type: Input should be 'release' or 'ping'"),
+    ('{"type": "joy", "seq": 3, "client_time_ms": 0, "linear": 2.0, "angular": 0, "deadman": true}',
+     "linear: Input should be less than or equal to 1"),
+    ('{"type": "joy", "seq": 3, "client_time_ms": NaN, "linear": 0.5, "angular": 0, "deadman": true}',
+     "client_time_ms: Input should be a finite number"),
+    ('{"type": "joy", "seq": 3, "client_time_ms": -Infinity, "linear": 0.5, "angular": 0, "deadman": true}',
+     "client_time_ms: Input should be a finite number"),
+])
+def test_malformed_messages_answer_an_error_naming_the_problem(rig, text: str, error: str) -> None:
+    client, runtime, link = rig
+    taken = []
+    runtime.arbiter.targets.subscribe(taken.append)
+    with connect(client) as ws:
+        console = Console(ws)
+        console.send({"type": "acquire", "holder": "desk"})
+        console.reply()
+        console.send(text)
+        reply = console.reply()
+        assert reply["type"] == "error" and reply["error"].startswith(error), reply
+        assert reply.get("seq") == (3 if '"seq": 3' in text else None)
+        assert console.joy(5)["ok"] is True  # the connection carries on
+    assert [t.seq for t in taken] == [5]
+
+
+def test_late_input_is_refused_and_the_check_survives_bad_stamps(rig) -> None:
+    client, runtime, link = rig
+    taken = []
+    runtime.arbiter.targets.subscribe(taken.append)
+    with connect(client) as ws:
+        console = Console(ws)
+        console.send({"type": "acquire", "holder": "desk"})
+        console.reply()
+        now_ms = time.perf_counter() * 1e3
+        assert console.joy(1, client_time_ms=now_ms)["ok"] is True
+        console.send(json.dumps({"type": "joy", "seq": 2, "client_time_ms": math.nan, "linear": 1.0,
+                                 "angular": 0.0, "deadman": True}))
+        assert console.reply()["type"] == "error"
+        late = console.joy(3, client_time_ms=now_ms - 1000.0)
+        assert late["ok"] is False and late["error"].startswith("input arrived 1") and "beyond the 300 ms watchdog" in late["error"]
+        assert console.joy(4, client_time_ms=time.perf_counter() * 1e3 - 250.0)["ok"] is True  # within the watchdog
+    assert [t.seq for t in taken] == [1, 4]
+
+
+@pytest.fixture
+def guarded(app_of):
+    app, runtime, link = app_of(guarded=True)
+    with TestClient(app) as client:
+        yield client, runtime, link
+
+
+def test_without_the_token_a_console_can_watch_but_not_drive(guarded) -> None:
+    client, runtime, link = guarded
+    with connect(client) as ws:
+        console = Console(ws)
+        state = ws.receive_json()
+        assert state["type"] == "state" and state["you_hold_lease"] is False
+        console.send({"type": "acquire", "holder": "desk"})
+        assert console.reply() == {"type": "lease", "ok": False,
+                                   "error": "a valid ?token= is required to drive from this address"}
+        assert runtime.arbiter.lease_holder is None
+    with connect(client, "?token=wrong") as ws:
+        console = Console(ws)
+        console.send({"type": "acquire", "holder": "desk"})
+        assert console.reply()["ok"] is False
+    with connect(client, f"?token={TOKEN}") as ws:
+        driver = Console(ws)
+        driver.send({"type": "acquire", "holder": "desk"})
+        assert driver.reply()["ok"] is True
+        with connect(client) as watcher_ws:  # even holding nothing, no token means no driving
+            ack = Console(watcher_ws).joy(1)
+            assert ack["ok"] is False and ack["error"] == "a valid ?token= is required to drive from this address"
+        assert driver.joy(2)["ok"] is True
+
+
+def test_the_state_stream_says_who_holds_the_lease(rig) -> None:
+    client, runtime, link = rig
+    with connect(client) as ws:
+        ws.send_text(json.dumps({"type": "acquire", "holder": "desk"}))
+        while True:
+            message = ws.receive_json()
+            if message["type"] == "state" and message["you_hold_lease"]:
+                break
+        assert message["lease_holder"] == "desk"
+
+
+# ---------------------------------------------------------------------------------- REST refusals
+def test_rest_refusals_map_to_their_status_codes(rig) -> None:
+    client, runtime, link = rig
+    lease_id = client.post("/api/v1/lease/acquire", json={"holder": "rest"}).json()["lease_id"]
+    body = {"lease_id": lease_id, "linear_mps": 0.01, "angular_rps": 0.0}
+    beyond = client.post("/api/v1/drive", json={**body, "linear_mps": -0.06})
+    assert beyond.status_code == 422 and beyond.json()["detail"].startswith("linear_mps must be a finite number within")
+    wrong = client.post("/api/v1/drive", json={**body, "lease_id": "guess"})
+    assert wrong.status_code == 409 and "not by this client" in wrong.json()["detail"]
+    link._set_status(link.status.state.DISCONNECTED, "cable")
+    down = client.post("/api/v1/drive", json=body)
+    assert down.status_code == 503 and down.json()["detail"] == "robot link is disconnected: cable"
+    link.start()
+    assert client.post("/api/v1/estop").status_code == 200
+    latched = client.post("/api/v1/drive", json=body)
+    assert latched.status_code == 409 and latched.json()["detail"].startswith("e-stop is latched (operator)")
+    assert client.post("/api/v1/estop/reset").status_code == 200
+    assert client.post("/api/v1/drive", json=body).status_code == 200
+
+
+@pytest.mark.parametrize("body, reason", [
+    (None, "operator"), ("", "operator"), ('{"reason": "bumper"}', "bumper"), ('{"reason": ""}', "operator"),
+    ('{"reason": 5}', "5"), ('{"reason": "%s"}' % ("x" * 300), "x" * 200), ("[1]", "operator"), ("nope", "operator"),
+])
+def test_rest_estop_takes_its_reason_from_any_body(rig, body: str | None, reason: str) -> None:
+    client, runtime, link = rig
+    r = client.post("/api/v1/estop", content=body, headers={"content-type": "application/json"})
+    assert r.status_code == 200 and r.json() == {"ok": True, "detail": "e-stop latched"}
+    state = runtime.arbiter.state()
+    assert state.estop and state.estop_reason == reason and link.sent[-1].is_zero
