@@ -39,3 +39,11 @@ class RecordingLink(RobotLink):
 
     def close(self) -> None:
         self._set_status(LinkState.CLOSED)
+
+
+def local_test_client(app):
+    """Starlette's in-process client as the console is: on a loopback host (the browser guard
+    refuses the default "testserver" Host) and sending JSON (state-changing calls need it)."""
+    from starlette.testclient import TestClient
+
+    return TestClient(app, base_url="http://127.0.0.1", headers={"Content-Type": "application/json"})

@@ -19,7 +19,7 @@ from rf.config import parse_config
 from server.app import create_app
 from server.auth import AuthPolicy
 from server.runtime import Runtime
-from support import RecordingLink
+from support import RecordingLink, local_test_client
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
 CONFIG = {"link": {"type": "sim", "maze": "maze.yaml", "camera": {"enabled": False}},
@@ -70,12 +70,13 @@ def app_of():
 @pytest.fixture
 def rig(app_of):
     app, runtime, link = app_of()
-    with TestClient(app) as client:
+    with local_test_client(app) as client:
         yield client, runtime, link
 
 
 def connect(client: TestClient, query: str = ""):
-    return client.websocket_connect("/api/v1/teleop" + query)
+    # Absolute: Starlette sends "Host: testserver" for a relative one, which the browser guard refuses.
+    return client.websocket_connect("ws://127.0.0.1/api/v1/teleop" + query)
 
 
 def test_acquire_joy_ack_and_release(rig) -> None:
@@ -227,7 +228,7 @@ def test_late_input_is_refused_and_the_check_survives_bad_stamps(rig) -> None:
 @pytest.fixture
 def guarded(app_of):
     app, runtime, link = app_of(guarded=True)
-    with TestClient(app) as client:
+    with local_test_client(app) as client:
         yield client, runtime, link
 
 
