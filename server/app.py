@@ -1,6 +1,6 @@
 """The FastAPI app: control API, teleop websocket, the console page, the viser client.
 
-The console (web/) is served at /, the viser web client (from the installed viser package) at
+The console (server/web/, shipped as package data) is served at /, the viser web client (from the installed viser package) at
 /viewer/ — same origin as the console, so the console can see keys pressed while the 3D view has
 focus and tell a focus move into the view from the window losing focus. The viser client connects
 by websocket to the viser server on `server.viser_port`.
@@ -9,6 +9,7 @@ by websocket to the viser server on `server.viser_port`.
 from __future__ import annotations
 
 import contextlib
+import importlib.resources
 import pathlib
 
 import viser
@@ -23,7 +24,7 @@ from server.routes.render import make_render_router
 from server.runtime import Runtime
 from server.state import SharedState
 
-WEB_DIR = pathlib.Path(__file__).resolve().parent.parent / "web"
+WEB_DIR = pathlib.Path(str(importlib.resources.files("server") / "web"))  # pip installs unzipped
 VISER_CLIENT = pathlib.Path(viser.__file__).resolve().parent / "client" / "build" / "index.html"
 
 

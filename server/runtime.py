@@ -94,6 +94,17 @@ class Runtime:
         self._renderer_lock = threading.Lock()
 
     # ------------------------------------------------------------------ lifecycle
+    def load_scene(self) -> None:
+        """Read (or generate) the configured scene, once; `rf serve` calls it before announcing
+        anything, so a missing or corrupt scene file is a one-line error, not a failed start-up."""
+        if self.scene_load_s is not None:
+            return
+        started = time.perf_counter()
+        self.scene = load_world_scene(self.config)
+        self.scene_load_s = time.perf_counter() - started
+        if self.scene is not None:
+            log.info("scene: %d Gaussians ready in %.1f s", self.scene.count, self.scene_load_s)
+
     def start(self) -> None:
         subs = [
             self.link.odometry.subscribe(self._on_odometry),
@@ -103,11 +114,7 @@ class Runtime:
             self.link.events.subscribe(self.events.append),
             self.fusion.clouds.subscribe(self.frames.add),
         ]
-        started = time.perf_counter()
-        self.scene = load_world_scene(self.config)
-        self.scene_load_s = time.perf_counter() - started
-        if self.scene is not None:
-            log.info("scene: %d Gaussians ready in %.1f s", self.scene.count, self.scene_load_s)
+        self.load_scene()
         if self.viewer is not None:
             self.viewer.start()
             subs.append(self.fusion.clouds.subscribe(self.viewer.submit_cloud))

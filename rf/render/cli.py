@@ -65,6 +65,9 @@ def run(args: argparse.Namespace) -> int:
     if suffix not in (".png", ".jpg", ".jpeg"):
         print(f"rf render: output must be .png or .jpg, got {args.output}", file=sys.stderr)
         return 2
+    if not args.output.parent.is_dir():  # before the render, not after it as an errno
+        print(f"rf render: cannot write {args.output}: folder {args.output.parent} does not exist", file=sys.stderr)
+        return 2
     try:
         T_world_scene = _load_T_world_scene(args.T_world_scene)
         scene = load_scene(args.scene)
@@ -86,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
         args.output.write_bytes(encode(frame, "png" if suffix == ".png" else "jpeg"))
     except (SceneFileError, RenderError, ValueError, OSError, IndexError, KeyError) as exc:
         print(f"rf render: {exc}", file=sys.stderr)
-        return 1
+        return 2
     drawn = float(np.isfinite(frame.depth).mean())
     print(f"{args.output}: {camera.width}x{camera.height}, {scene.count} Gaussians on {renderer.device}, "
           f"{elapsed * 1000:.0f} ms, {drawn:.0%} of pixels drawn")  # fmt: skip

@@ -124,10 +124,20 @@ def read_pairs(path: str) -> tuple[np.ndarray, np.ndarray]:
     return data[:, :3], data[:, 3:]
 
 
+def _meaningful(sim3: dict) -> dict:
+    """Digits a measured registration carries: scale to 1 ppm, rotation to ~1e-6 rad, translation
+    to 0.1 mm (hand-measured pairs are good to millimetres at best)."""
+    return {
+        "scale": float(f"{sim3['scale']:.6g}"),
+        "rotation_wxyz": [round(v, 6) for v in sim3["rotation_wxyz"]],
+        "translation": [round(v, 4) for v in sim3["translation"]],
+    }
+
+
 def _register(args: argparse.Namespace) -> int:
     scene_points, world_points = read_pairs(args.pairs)
     result = register_points(scene_points, world_points)
-    print(yaml.safe_dump({"T_world_scene": result.T_world_scene.to_config()}, sort_keys=False), end="")
-    print(f"# rms_residual_m: {result.rms_m:.6f} over {len(result.residuals_m)} pairs "
-          f"(max {float(result.residuals_m.max()):.6f})")  # fmt: skip
+    print(yaml.safe_dump({"T_world_scene": _meaningful(result.T_world_scene.to_config())}, sort_keys=False), end="")
+    print(f"# rms_residual_m: {result.rms_m:.4f} over {len(result.residuals_m)} pairs "
+          f"(max {float(result.residuals_m.max()):.4f})")  # fmt: skip
     return 0

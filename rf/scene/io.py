@@ -77,6 +77,7 @@ def save_scene(scene: GaussianScene, path: str | os.PathLike[str]) -> None:
     except OSError as exc:
         raise SceneFileError(path, f"cannot write: {exc.strerror or exc}") from None
     try:
+        os.fchmod(fd, 0o666 & ~_umask())  # mkstemp makes 0600; a written scene gets what open() would
         with os.fdopen(fd, "wb") as f:
             if ext == ".ply":
                 write_inria_ply(scene, f)
@@ -88,3 +89,10 @@ def save_scene(scene: GaussianScene, path: str | os.PathLike[str]) -> None:
     finally:
         if os.path.exists(tmp_name):
             os.unlink(tmp_name)
+
+
+def _umask() -> int:
+    """The process umask (reading it means setting it: set it straight back)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask

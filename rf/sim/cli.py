@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 import pydantic
 
+from rf import configs
 from rf.frames import camera_mount, se2_to_se3
 from rf.sim.config import SimLinkConfig
 from rf.sim.maze import SimConfigError, describe_validation_error, load_maze
@@ -32,13 +33,13 @@ def register(sub: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None
     e.add_argument("out", help="output .ply (or .splat)")
     e.add_argument("--gaussians", type=int, default=200_000, help="number of Gaussians (default 200000)")
     e.add_argument("--seed", type=int, default=0)
-    e.add_argument("--maze", help="maze file (default configs/maze.yaml)")
+    e.add_argument("--maze", help="maze file (default: the shipped maze.yaml)")
     e.set_defaults(func=_guarded(_export_scene))
 
     r = sim.add_parser("run", help="simulate up to N seconds (no wall clock unless --realtime), driving to the route's goals in order; print state each second and events")
     r.add_argument("--seconds", type=float, default=30.0)
     r.add_argument("--route", default="A")
-    r.add_argument("--maze", help="maze file (default configs/maze.yaml)")
+    r.add_argument("--maze", help="maze file (default: the shipped maze.yaml)")
     r.add_argument("--idle", action="store_true", help="do not drive: the robot stays put")
     r.add_argument("--realtime", action="store_true", help="pace the simulation with the wall clock")
     r.add_argument("--json", action="store_true", help="one JSON object per line instead of text")
@@ -52,7 +53,7 @@ def register(sub: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None
     s.add_argument("--forward", type=float, default=0.08, help="camera ahead of the base centre, m")
     s.add_argument("--pitch-down", type=float, default=0.0, help="camera pitch, rad (down positive)")
     s.add_argument("--size", type=int, nargs=2, default=(1280, 720), metavar=("W", "H"))
-    s.add_argument("--maze", help="maze file (default configs/maze.yaml)")
+    s.add_argument("--maze", help="maze file (default: the shipped maze.yaml)")
     s.set_defaults(func=_guarded(_snapshot))
 
 
@@ -90,7 +91,7 @@ def _run(args: argparse.Namespace) -> int:
 
     if not (math.isfinite(args.seconds) and args.seconds > 0):
         raise ValueError(f"--seconds must be positive, got {args.seconds}")
-    config = SimLinkConfig(route=args.route, maze=args.maze or "configs/maze.yaml", camera={"enabled": False})
+    config = SimLinkConfig(route=args.route, maze=str(pathlib.Path(args.maze).resolve()) if args.maze else configs.DEFAULT_MAZE, camera={"enabled": False})
     world = SimWorld(config, camera_mount(0.08, 0.0, 0.16), epoch_s=time.time())
     dt = 1.0 / config.physics_hz
     next_print = 0.0

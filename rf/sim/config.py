@@ -9,7 +9,8 @@ from typing import Literal
 import pydantic
 
 from rf.camera import PinholeCamera
-from rf.sim.maze import DEFAULT_MAZE_PATH, REPO_ROOT, Pose2D, SimConfigError
+from rf import configs
+from rf.sim.maze import Pose2D, SimConfigError
 from rf.sim.robot import BurgerParams
 
 
@@ -73,7 +74,8 @@ class SimLinkConfig(_Model):
 
     type: Literal["sim"] = "sim"
     maze: str = pydantic.Field(
-        "configs/maze.yaml", description="maze file; relative paths resolve against the app config's folder, then the repository"
+        configs.DEFAULT_MAZE,
+        description="maze file; relative paths resolve against the app config's folder, then the shipped configs",
     )
     route: str = "A"
     start_pose: Pose2D | None = pydantic.Field(None, description="world pose at start; null: the route's start")
@@ -87,13 +89,12 @@ class SimLinkConfig(_Model):
     battery: BatteryModel = BatteryModel()
 
     def maze_path(self, base_dir: str | pathlib.Path | None = None) -> pathlib.Path:
-        """The maze file: absolute as given, else under `base_dir` if it exists there, else under the repo."""
+        """The maze file: absolute as given, else under `base_dir` if it is there, else a shipped one."""
         path = pathlib.Path(self.maze)
         if path.is_absolute():
             return path
-        for root in ([pathlib.Path(base_dir)] if base_dir is not None else []) + [REPO_ROOT]:
+        roots = ([pathlib.Path(base_dir)] if base_dir is not None else []) + [configs.config_dir()]
+        for root in roots:
             if (root / path).is_file():
                 return root / path
-        if self.maze == "configs/maze.yaml":
-            return DEFAULT_MAZE_PATH
-        raise SimConfigError(f"maze file {self.maze!r} not found (looked in {base_dir or '-'} and {REPO_ROOT})")
+        raise SimConfigError(f"maze file {self.maze!r} not found (looked in {' and '.join(map(str, roots))})")

@@ -1,0 +1,35 @@
+"""The shipped configs, installed with the package and found through `importlib.resources`.
+
+`sim_maze.yaml` (the embedded default `rf serve` uses without `--config`), `maze.yaml` (the study
+maze), `turtlebot3_rosbridge.yaml` and `turtlebot3_opencr.yaml` (real robots: copy one out with
+`rf config copy NAME DEST` and edit it).
+"""
+
+from __future__ import annotations
+
+import importlib.resources
+import pathlib
+
+DEFAULT_APP_CONFIG = "sim_maze.yaml"
+DEFAULT_MAZE = "maze.yaml"
+
+
+def config_dir() -> pathlib.Path:
+    """The folder holding the shipped configs (pip installs packages unzipped, so it is a real path)."""
+    root = importlib.resources.files(__name__)
+    if not isinstance(root, pathlib.Path):
+        raise RuntimeError(f"rf.configs is not on the file system ({root!r}): install the package unzipped")
+    return root
+
+
+def names() -> list[str]:
+    """The shipped config files' names, sorted."""
+    return sorted(p.name for p in config_dir().glob("*.yaml"))
+
+
+def packaged(name: str) -> pathlib.Path:
+    """The path of the shipped config `name` (e.g. "sim_maze.yaml"); KeyError naming the choices."""
+    path = config_dir() / name
+    if name not in names():
+        raise KeyError(f"no shipped config {name!r}; shipped: {', '.join(names())}")
+    return path
