@@ -55,7 +55,7 @@ def console():
             "teleop": {"lease_timeout_s": 10.0},  # software WebGL can stall the page for seconds
             "server": {"viser_port": free_port()},
         },
-        REPO / "configs",
+        REPO / "rf" / "configs",
     )
     runtime = Runtime(config)
     served = Served(runtime, AuthPolicy(None, loopback=True))

@@ -55,8 +55,11 @@ def test_register_prints_config_yaml(tmp_path: pathlib.Path, capsys: pytest.Capt
     out = capsys.readouterr().out
     doc = yaml.safe_load(out)
     T = Sim3.from_config(doc["T_world_scene"])
-    assert np.allclose(T.as_matrix(), truth.as_matrix(), atol=1e-6)
-    assert "# rms_residual_m:" in out
+    assert np.allclose(T.as_matrix(), truth.as_matrix(), atol=1e-4)  # printed to 0.1 mm, not float noise
+    numbers = [v for v in [doc["T_world_scene"]["scale"], *doc["T_world_scene"]["rotation_wxyz"],
+                           *doc["T_world_scene"]["translation"]]]
+    assert all(len(repr(v)) <= 10 for v in numbers), out  # not 17 digits of float noise
+    assert "# rms_residual_m: 0.0000 over 6 pairs" in out
 
 
 @pytest.mark.parametrize(

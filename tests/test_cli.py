@@ -1,0 +1,125 @@
+"""The `rf` command as a user meets it: version, logging options, and one-line errors with exit 2."""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import pathlib
+import socket
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from rf import configs
+from rf.cli import main
+from rf.scene.io import load_scene, save_scene
+from rf.scene.synthetic import random_scene
+
+RF = [sys.executable, "-m", "rf.cli"]
+
+
+def run_rf(*argv: str, timeout_s: float = 120.0) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([*RF, *argv], capture_output=True, text=True, timeout=timeout_s)
+
+
+def sim_config(tmp_path: pathlib.Path, scene_path: pathlib.Path) -> pathlib.Path:
+    """A valid sim config whose scene is `scene_path` (the camera off: nothing heavy starts)."""
+    config = tmp_path / "app.yaml"
+    config.write_text(
+        f"link: {{type: sim, camera: {{enabled: false}}}}\n"
+        f"robot: {{start_pose: {{x_m: -1.5, y_m: 0.7}}}}\n"
+        f"scene: {{path: {scene_path}}}\n"
+    )
+    return config
+
+
+def assert_one_line_error(result: subprocess.CompletedProcess[str], *fragments: str) -> None:
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1, result.stderr
+    assert lines[0].startswith("rf "), lines[0]
+    for fragment in fragments:
+        assert fragment in lines[0], lines[0]
+    assert "console at" not in result.stdout + result.stderr
+    assert "Traceback" not in result.stderr
+
+
+def test_version(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exit_:
+        main(["--version"])
+    assert exit_.value.code == 0
+    assert capsys.readouterr().out.strip() == "rf (reality-fusion) 0.1.0"
+
+
+@pytest.mark.parametrize("where", ["before", "after"])
+def test_log_level_before_or_after_the_sub_command(where: str, tmp_path: pathlib.Path) -> None:
+    save_scene(random_scene(50, seed=1), tmp_path / "s.ply")
+    options = ["--log-level", "warning", "--log-json", str(tmp_path / "log.jsonl")]
+    argv = [*options, "info", str(tmp_path / "s.ply")] if where == "before" else ["info", str(tmp_path / "s.ply"), *options]
+    assert main(argv) == 0
+    assert logging.getLogger().level == logging.WARNING
+    logging.getLogger("rf.test").warning("audit-like %s", "record", extra={"client": "127.0.0.1:5", "holder": "ops"})
+    logging.getLogger("rf.test").info("below the level")
+    records = [json.loads(line) for line in (tmp_path / "log.jsonl").read_text().splitlines()]
+    assert [(r["level"], r["logger"], r["message"], r["client"], r["holder"]) for r in records] == [
+        ("WARNING", "rf.test", "audit-like record", "127.0.0.1:5", "ops")
+    ]
+    assert main(["-v", "info", str(tmp_path / "s.ply")]) == 0
+    assert logging.getLogger().level == logging.DEBUG
+    assert main(["info", str(tmp_path / "s.ply"), "-v"]) == 0
+    assert logging.getLogger().level == logging.DEBUG
+
+
+def test_serve_missing_scene_file(tmp_path: pathlib.Path) -> None:
+    result = run_rf("serve", "--config", str(sim_config(tmp_path, tmp_path / "nowhere.ply")), "--port", "0")
+    assert_one_line_error(result, "nowhere.ply", "cannot read")
+
+
+def test_serve_text_file_named_ply(tmp_path: pathlib.Path) -> None:
+    (tmp_path / "notes.ply").write_text("these are notes, not a scene\n")
+    result = run_rf("serve", "--config", str(sim_config(tmp_path, tmp_path / "notes.ply")), "--port", "0")
+    assert_one_line_error(result, "notes.ply", "not a PLY file")
+
+
+def test_serve_missing_config(tmp_path: pathlib.Path) -> None:
+    assert_one_line_error(run_rf("serve", "--config", str(tmp_path / "none.yaml")), "none.yaml", "cannot read")
+
+
+def test_serve_port_in_use(tmp_path: pathlib.Path) -> None:
+    with socket.create_server(("127.0.0.1", 0)) as taken:
+        port = taken.getsockname()[1]
+        result = run_rf("serve", "--config", str(sim_config(tmp_path, tmp_path / "x.ply")), "--port", str(port))
+    assert_one_line_error(result, f"127.0.0.1:{port}", "in use")
+
+
+def test_render_into_a_missing_folder(tmp_path: pathlib.Path) -> None:
+    save_scene(random_scene(50, seed=1), tmp_path / "s.ply")
+    out = tmp_path / "missing" / "dir" / "x.png"
+    result = run_rf("render", str(tmp_path / "s.ply"), "--look-at", "2", "0", "0", "0", "0", "0", "-o", str(out))
+    assert_one_line_error(result, str(out.parent), "does not exist")
+    assert not out.parent.exists()
+
+
+@pytest.mark.parametrize(("umask", "mode"), [(0o022, 0o644), (0o077, 0o600), (0o002, 0o664)])
+def test_written_scenes_respect_the_umask(tmp_path: pathlib.Path, umask: int, mode: int) -> None:
+    old = os.umask(umask)
+    try:
+        save_scene(random_scene(20, seed=2), tmp_path / "s.ply")
+    finally:
+        os.umask(old)
+    assert (tmp_path / "s.ply").stat().st_mode & 0o777 == mode
+    assert np.array_equal(load_scene(tmp_path / "s.ply").means, random_scene(20, seed=2).means)
+
+
+def test_shipped_configs_load() -> None:
+    from rf.config import load_config
+
+    assert configs.names() == ["maze.yaml", "sim_maze.yaml", "turtlebot3_opencr.yaml", "turtlebot3_rosbridge.yaml"]
+    config = load_config(configs.packaged(configs.DEFAULT_APP_CONFIG))
+    assert config.link.type == "sim"
+    assert config.link.maze_path(config.base_dir) == configs.packaged("maze.yaml")
+    with pytest.raises(KeyError, match="shipped: maze.yaml"):
+        configs.packaged("nope.yaml")
