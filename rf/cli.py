@@ -12,6 +12,7 @@ import pathlib
 import sys
 
 from rf import logs
+from rf.configs import cli as config_cli
 from rf.render import cli as render_cli
 from rf.scene import cli as scene_cli
 from rf.sim import cli as sim_cli
@@ -47,7 +48,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="rf", description="Reality Fusion: 3DGS + live RGB-D teleoperation.")
     parser.add_argument("--version", action="version", version=f"rf (reality-fusion) {version()}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for module in (scene_cli, sim_cli, render_cli, server_cli):
+    for module in (scene_cli, sim_cli, render_cli, server_cli, config_cli):
         module.register(sub)
     for p in (parser, *_sub_parsers(parser)):  # `rf -v serve` and `rf serve -v` alike
         _add_logging_options(p)

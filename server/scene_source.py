@@ -24,6 +24,9 @@ def make_link(config: AppConfig, T_base_camera: vtf.SE3) -> RobotLink:
     if link.type == "rosbridge":
         from rf.links.rosbridge import RosbridgeLink
 
+        if "camera_mount" in config.robot.model_fields_set and link.tf_static_topic is not None:
+            log.info("robot.camera_mount is configured: it overrides the robot's %s", link.tf_static_topic)
+            link = link.model_copy(update={"tf_static_topic": None})
         return RosbridgeLink(link)
     from rf.links.opencr import OpencrLink
 

@@ -123,3 +123,17 @@ def test_shipped_configs_load() -> None:
     assert config.link.maze_path(config.base_dir) == configs.packaged("maze.yaml")
     with pytest.raises(KeyError, match="shipped: maze.yaml"):
         configs.packaged("nope.yaml")
+
+
+def test_config_copy_writes_a_shipped_config_once(tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str]) -> None:
+    dest = tmp_path / "robot.yaml"
+    assert main(["config", "copy", "turtlebot3_rosbridge.yaml", str(dest)]) == 0
+    assert dest.read_text() == configs.packaged("turtlebot3_rosbridge.yaml").read_text()
+    dest.write_text("# edited\n")
+    assert main(["config", "copy", "turtlebot3_rosbridge.yaml", str(dest)]) == 2
+    assert dest.read_text() == "# edited\n"  # never overwritten
+    assert main(["config", "copy", "nope.yaml", str(tmp_path / "x.yaml")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"rf config: cannot write {dest}: File exists",
+                   "rf config: no shipped config 'nope.yaml'; shipped: maze.yaml, sim_maze.yaml, "
+                   "turtlebot3_opencr.yaml, turtlebot3_rosbridge.yaml"]  # fmt: skip

@@ -1,5 +1,5 @@
 # Reality Fusion default: the simulated TurtleBot3 Burger in the paper's study maze, served on
-# loopback. `make run` = `rf serve --config configs/sim_maze.yaml`, then open http://127.0.0.1:8000/
+# loopback. `rf serve` with no --config (and `make run`) serves this; open http://127.0.0.1:8000/
 link:
   type: sim
   maze: maze.yaml              # relative to this file

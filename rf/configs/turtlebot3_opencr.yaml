@@ -1,6 +1,6 @@
 # A TurtleBot3 Burger driven straight through its OpenCR board on USB (no ROS on the robot's side).
 # This link drives and reads odometry and battery; it has no camera, so no live points.
-#   rf serve --config configs/turtlebot3_opencr.yaml
+#   rf config copy turtlebot3_opencr.yaml robot.yaml; rf serve --config robot.yaml
 # The user running it needs the serial port: see README, "Driving a real TurtleBot3" (udev/dialout).
 link:
   type: opencr

@@ -1,6 +1,7 @@
 # A real TurtleBot3 Burger with a ZED Mini, on ROS 2 Humble, reached through rosbridge.
 # On the robot: TurtleBot3 bringup, the ZED wrapper and rosbridge_server (see README,
-# "Driving a real TurtleBot3"). Here:  rf serve --config configs/turtlebot3_rosbridge.yaml
+# "Driving a real TurtleBot3"). Here:  rf config copy turtlebot3_rosbridge.yaml robot.yaml, edit
+# link.url and scene, then  rf serve --config robot.yaml
 link:
   type: rosbridge
   url: ws://turtlebot3.local:9090      # the robot's address; rosbridge's default port
@@ -12,17 +13,27 @@ link:
   battery_topic: /battery_state
   # ZED ROS 2 wrapper (camera_model:=zedm). depth_registered is 32FC1 metres by default, 16UC1
   # millimetres with depth.openni_depth_mode: true (half the bytes); both are understood.
+  # A list: the first topic the robot publishes (asked from rosapi); wrapper 5.x names first, 4.x second.
   depth_topic: /zed/zed_node/depth/depth_registered
   camera_info_topic: /zed/zed_node/depth/camera_info
-  color_topic: /zed/zed_node/rgb/image_rect_color/compressed   # JPEG; drop /compressed for raw bgra8
+  color_topic:                         # JPEG; drop /compressed for raw bgra8
+    - /zed/zed_node/rgb/color/rect/image/compressed   # wrapper 5.x
+    - /zed/zed_node/rgb/image_rect_color/compressed   # wrapper 4.x
   pointcloud_topic: null               # or /zed/zed_node/point_cloud/cloud_registered instead of depth
+  # The camera mount (T_base_camera) comes from the robot's static TF: base_frame → the depth
+  # image's header.frame_id (zed_left_camera_frame_optical on 5.x, zed_left_camera_optical_frame on
+  # 4.x). Setting robot.camera_mount below overrides it.
+  tf_static_topic: /tf_static
+  base_frame: base_footprint
   compression: cbor                    # binary frames: ~8x less CPU than JSON/base64 (bench/results/rosbridge.json)
   throttle_ms: 100                     # camera at most 10 Hz over Wi-Fi; 0 = as fast as published
   pair_max_dt_ms: 50
   reconnect_min_s: 0.25
   reconnect_max_s: 3.0
 robot:
-  camera_mount: {forward_m: 0.08, left_m: 0.0, up_m: 0.16, pitch_down_rad: 0.0}   # the paper's ZED Mini mount
+  # Only if the robot publishes no TF for the camera: the paper's ZED Mini mount, placed at the left
+  # sensor (the depth image's frame), 31.5 mm left of the centre line (63 mm baseline).
+  # camera_mount: {forward_m: 0.08, left_m: 0.0315, up_m: 0.16, pitch_down_rad: 0.0}
   start_pose: {x_m: 0.0, y_m: 0.0, yaw_rad: 0.0}   # where the robot starts (odom's origin) in the world
 scene:
   # Your own facility: a 3DGS file (INRIA .ply, .splat or .spz) registered to the world.

@@ -132,7 +132,8 @@ class FusionPipeline:
             T_odom_base = self.poses.pose_at(frame.stamp_s)
         except PoseUnavailable as e:
             raise FrameDropped(f"pose_{e.reason}", f"frame at t={frame.stamp_s:.6f} not placed: {e}") from e
-        return self.T_world_odom @ T_odom_base @ self.T_base_camera
+        T_base_camera = frame.T_base_camera if frame.T_base_camera is not None else self.T_base_camera
+        return self.T_world_odom @ T_odom_base @ T_base_camera
 
     def _process(self, frame: RgbdFrame | PointCloudFrame) -> LiveCloud:
         t0 = time.perf_counter()

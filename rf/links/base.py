@@ -85,6 +85,8 @@ class RgbdFrame:
     camera:       intrinsics of the depth image.
     T_world_camera: set when the camera tracks itself (the paper's ZED setup); otherwise the
                   fusion pipeline places the frame with the odometry at `stamp_s`.
+    T_base_camera: the mount the robot reports for this frame (its TF tree); None: the configured
+                  `robot.camera_mount`.
     """
 
     stamp_s: float
@@ -94,6 +96,7 @@ class RgbdFrame:
     color: np.ndarray | None = None
     color_order: str = "rgb"
     T_world_camera: vtf.SE3 | None = None
+    T_base_camera: vtf.SE3 | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -104,6 +107,7 @@ class PointCloudFrame:
     points_camera: np.ndarray  # (N, 3) float32 metres
     colors: np.ndarray | None = None  # (N, 3) uint8 RGB
     T_world_camera: vtf.SE3 | None = None
+    T_base_camera: vtf.SE3 | None = None  # as in RgbdFrame
 
 
 @dataclasses.dataclass(frozen=True)

@@ -2,9 +2,12 @@
 
 The link runs an asyncio event loop on a thread of its own; the `RobotLink` methods stay
 synchronous and thread-safe. Per connection:
-  1. discover the cmd_vel type through `/rosapi/topic_type` (when `cmd_vel_type: auto`),
+  1. discover the cmd_vel type through `/rosapi/topic_type` (when `cmd_vel_type: auto`), and for
+     camera topics given as lists of names (ZED wrapper 5.x and 4.x spell them differently) the
+     first that exists through `/rosapi/topics`,
   2. advertise cmd_vel and publish zero velocity,
-  3. subscribe odometry, battery, camera (heavy topics with queue_length 1 and throttle_rate),
+  3. subscribe odometry, battery, `/tf_static` (the camera mount), camera (heavy topics with
+     queue_length 1 and throttle_rate),
   4. report CONNECTED — only now does `send_velocity` pass commands.
 A command is bound to the connection it was accepted on: if that connection dies before the
 command is written, the command is dropped, never replayed on the next connection. Reconnects use
@@ -15,6 +18,7 @@ from __future__ import annotations
 
 import asyncio
 import collections
+import dataclasses
 import itertools
 import json
 import logging
@@ -29,8 +33,18 @@ from rf.camera import PinholeCamera
 from rf.links import ros_messages as rm
 from rf.links.base import LinkDown, LinkEvent, LinkState, RgbdFrame, RobotLink, VelocityCommand
 from rf.links.command_watchdog import CommandWatchdog
+from rf.links.tf_static import StaticTransforms, is_optical_frame
 
 log = logging.getLogger(__name__)
+
+
+CameraTopic = Union[str, list[str], None]
+
+_CAMERA_ROLES = ("depth_topic", "color_topic", "camera_info_topic", "pointcloud_topic")
+
+
+def _candidates(value: CameraTopic) -> list[str]:
+    return [value] if isinstance(value, str) else list(value or [])
 
 
 class RosbridgeLinkConfig(BaseModel):
@@ -47,11 +61,17 @@ class RosbridgeLinkConfig(BaseModel):
     cmd_frame_id: str = "base_link"
     odom_topic: str | None = "/odom"
     battery_topic: str | None = "/battery_state"
-    depth_topic: str | None = None  # sensor_msgs/Image, 16UC1 (mm) or 32FC1 (m)
-    color_topic: str | None = None  # sensor_msgs/Image, or CompressedImage when the name ends in /compressed
-    camera_info_topic: str | None = None  # intrinsics of the depth image
-    pointcloud_topic: str | None = None  # sensor_msgs/PointCloud2 instead of depth + colour
-    pointcloud_axes: Literal["auto", "optical", "body"] = "auto"  # auto: frame_id ending in "optical_frame"
+    # Camera topics: a name, or a list of names of which the first that exists is used (asked from
+    # /rosapi/topics; without rosapi, the first).
+    depth_topic: CameraTopic = None  # sensor_msgs/Image, 16UC1 (mm) or 32FC1 (m)
+    color_topic: CameraTopic = None  # sensor_msgs/Image, or CompressedImage when the name ends in /compressed
+    camera_info_topic: CameraTopic = None  # intrinsics of the depth image
+    pointcloud_topic: CameraTopic = None  # sensor_msgs/PointCloud2 instead of depth + colour
+    pointcloud_axes: Literal["auto", "optical", "body"] = "auto"  # auto: frame_id ending in _optical_frame / _frame_optical
+    # T_base_camera from the robot's static TF tree, base_frame → the depth image's header.frame_id;
+    # null: robot.camera_mount from the config (which, when given, also overrides the TF).
+    tf_static_topic: str | None = "/tf_static"
+    base_frame: str = "base_footprint"
     compression: Literal["none", "cbor"] = "none"
     throttle_ms: int = Field(0, ge=0)  # minimum spacing of heavy (camera) messages
     pair_max_dt_ms: float = Field(50.0, gt=0)  # depth and colour closer than this belong together
@@ -75,6 +95,8 @@ class RosbridgeLinkConfig(BaseModel):
             raise ValueError("depth_topic needs camera_info_topic (the depth image's intrinsics)")
         if self.color_topic and not self.depth_topic:
             raise ValueError("color_topic is paired with depth frames: set depth_topic too")
+        if any(isinstance(v, list) and not v for v in (getattr(self, r) for r in _CAMERA_ROLES)):
+            raise ValueError("a camera topic list must name at least one topic (or use null)")
         if self.reconnect_max_s < self.reconnect_min_s:
             raise ValueError("reconnect_max_s must be at least reconnect_min_s")
         return self
@@ -143,22 +165,32 @@ class RosbridgeLink(RobotLink):
         self._watchdog = CommandWatchdog(self.config.command_timeout_ms)
         self._camera: PinholeCamera | None = None
         self._pairing = _ColorPairing(self.config.pair_max_dt_ms / 1000.0, self._emit_rgbd)
-        cfg = self.config
-        self._handlers: dict[str, Callable[[dict], None]] = {
+        self._tf = StaticTransforms(self.config.base_frame)
+        self._mounts_logged: set[str] = set()
+        # Camera topic names in use: the first candidate until rosapi tells which exist.
+        self.topics: dict[str, str | None] = {
+            role: next(iter(_candidates(getattr(self.config, role))), None) for role in _CAMERA_ROLES
+        }
+        self._handlers: dict[str, Callable[[dict], None]] = self._build_handlers()
+        self.bad_messages = 0  # frames or messages that could not be understood (logged, survived)
+        self.depth_without_camera_info = 0  # depth frames dropped while no CameraInfo had arrived yet
+        self.status_messages: collections.deque = collections.deque(maxlen=50)  # rosbridge "status" ops
+
+    def _build_handlers(self) -> dict[str, Callable[[dict], None]]:
+        cfg, topics = self.config, self.topics
+        return {
             topic: handler
             for topic, handler in (
                 (cfg.odom_topic, self._on_odometry),
                 (cfg.battery_topic, self._on_battery),
-                (cfg.camera_info_topic, self._on_camera_info),
-                (cfg.depth_topic, self._on_depth),
-                (cfg.color_topic, self._on_color),
-                (cfg.pointcloud_topic, self._on_pointcloud),
+                (cfg.tf_static_topic, self._on_tf_static),
+                (topics["camera_info_topic"], self._on_camera_info),
+                (topics["depth_topic"], self._on_depth),
+                (topics["color_topic"], self._on_color),
+                (topics["pointcloud_topic"], self._on_pointcloud),
             )
             if topic
         }
-        self.bad_messages = 0  # frames or messages that could not be understood (logged, survived)
-        self.depth_without_camera_info = 0  # depth frames dropped while no CameraInfo had arrived yet
-        self.status_messages: collections.deque = collections.deque(maxlen=50)  # rosbridge "status" ops
 
     # ---- RobotLink -----------------------------------------------------------------------------
     def start(self) -> None:
@@ -268,18 +300,21 @@ class RosbridgeLink(RobotLink):
     async def _setup(self, ws: Any) -> None:
         cfg = self.config
         await self._resolve_cmd_type(ws)
+        await self._resolve_camera_topics(ws)
         await ws.send(json.dumps({"op": "advertise", "topic": cfg.cmd_vel_topic, "type": self._cmd_type}))
         await ws.send(self._publish_frame(VelocityCommand.zero()))  # zero first, on every (re)connect
         v = self._ros_version
         heavy = {"queue_length": 1, "throttle_rate": cfg.throttle_ms}
-        color_kind = "CompressedImage" if (cfg.color_topic or "").rstrip("/").endswith("/compressed") else "Image"
+        topics = self.topics
+        color_kind = "CompressedImage" if (topics["color_topic"] or "").rstrip("/").endswith("/compressed") else "Image"
         subscriptions = [
             (cfg.odom_topic, ros_type("nav_msgs", "Odometry", v), {}),
             (cfg.battery_topic, ros_type("sensor_msgs", "BatteryState", v), {"queue_length": 1}),
-            (cfg.camera_info_topic, ros_type("sensor_msgs", "CameraInfo", v), {"queue_length": 1}),
-            (cfg.depth_topic, ros_type("sensor_msgs", "Image", v), heavy),
-            (cfg.color_topic, ros_type("sensor_msgs", color_kind, v), heavy),
-            (cfg.pointcloud_topic, ros_type("sensor_msgs", "PointCloud2", v), heavy),
+            (cfg.tf_static_topic, ros_type("tf2_msgs", "TFMessage", v), {}),
+            (topics["camera_info_topic"], ros_type("sensor_msgs", "CameraInfo", v), {"queue_length": 1}),
+            (topics["depth_topic"], ros_type("sensor_msgs", "Image", v), heavy),
+            (topics["color_topic"], ros_type("sensor_msgs", color_kind, v), heavy),
+            (topics["pointcloud_topic"], ros_type("sensor_msgs", "PointCloud2", v), heavy),
         ]
         for topic, type_name, options in subscriptions:
             if not topic:
@@ -309,6 +344,27 @@ class RosbridgeLink(RobotLink):
             chosen = ros_type("geometry_msgs", "TwistStamped" if cfg.twist_stamped else "Twist", self._ros_version)
         self._cmd_type = chosen
         self._stamped = chosen.endswith("TwistStamped")
+
+    async def _resolve_camera_topics(self, ws: Any) -> None:
+        """For camera topics given as lists, the first name the robot publishes (else the first)."""
+        choices = {role: _candidates(getattr(self.config, role)) for role in _CAMERA_ROLES}
+        if all(len(names) <= 1 for names in choices.values()):
+            return
+        try:
+            values = await self._call_service(ws, "/rosapi/topics", {})
+            existing = set(values.get("topics", [])) if isinstance(values, dict) else set()
+        except (asyncio.TimeoutError, rm.RosMessageError) as exc:
+            log.info("camera topic discovery through rosapi failed (%s); using the first names listed", exc)
+            existing = set()
+        for role, names in choices.items():
+            if len(names) > 1:
+                found = [n for n in names if n in existing]
+                self.topics[role] = found[0] if found else names[0]
+                if existing and not found:
+                    log.warning("rosbridge: none of %s is published; subscribing %s", names, names[0])
+                else:
+                    log.info("rosbridge: %s is %s", role, self.topics[role])
+        self._handlers = self._build_handlers()
 
     async def _call_service(self, ws: Any, service: str, args: dict) -> Any:
         call_id = f"rf:call:{next(self._call_ids)}"
@@ -380,6 +436,22 @@ class RosbridgeLink(RobotLink):
     def _on_battery(self, msg: dict) -> None:
         self.battery.publish(rm.battery_from_msg(msg))
 
+    def _on_tf_static(self, msg: dict) -> None:
+        self._tf.add(msg)
+
+    def _mount_of(self, msg: dict, optical: bool = True) -> Any:
+        """`T_base_camera` from the TF tree for a camera message's `header.frame_id` (data in optical
+        axes, or body axes the link turned into optical ones), or None while the tree lacks it."""
+        if self.config.tf_static_topic is None:
+            return None
+        frame_id = str(msg.get("header", {}).get("frame_id", ""))
+        T = self._tf.mount(frame_id, optical)
+        if T is not None and frame_id not in self._mounts_logged:
+            self._mounts_logged.add(frame_id)
+            xyz = ", ".join(f"{v:+.4f}" for v in T.translation())
+            log.info("camera mount from %s: %s → %s at (%s) m", self.config.tf_static_topic, self._tf.base_frame, frame_id, xyz)
+        return T
+
     def _on_camera_info(self, msg: dict) -> None:
         self._camera = rm.camera_from_info(msg)
 
@@ -389,10 +461,10 @@ class RosbridgeLink(RobotLink):
         if self._camera is None:  # normal for the first frames after (re)subscribing
             self.depth_without_camera_info += 1
             if self.depth_without_camera_info in (1, 100):
-                log.info("depth frames wait for CameraInfo on %r", self.config.camera_info_topic)
+                log.info("depth frames wait for CameraInfo on %r", self.topics["camera_info_topic"])
             return
-        item = (stamp_s, depth, scale, self._camera)
-        if self.config.color_topic:
+        item = (stamp_s, depth, scale, self._camera, self._mount_of(msg))
+        if self.topics["color_topic"]:
             self._pairing.add_depth(stamp_s, item)
         else:
             self._emit_rgbd(item, None)
@@ -406,19 +478,20 @@ class RosbridgeLink(RobotLink):
         self._pairing.add_color(stamp_s, (color, order))
 
     def _emit_rgbd(self, depth_item: tuple, color_item: tuple | None) -> None:
-        stamp_s, depth, scale, camera = depth_item
+        stamp_s, depth, scale, camera, T_base_camera = depth_item
         h, w = depth.shape
         if (camera.width, camera.height) != (w, h):
             camera = camera.scaled(w, h)  # CameraInfo at another resolution (same field of view)
         color, order = color_item if color_item is not None else (None, "rgb")
-        self.rgbd.publish(RgbdFrame(stamp_s, depth, scale, camera, color, order))
+        self.rgbd.publish(RgbdFrame(stamp_s, depth, scale, camera, color, order, T_base_camera=T_base_camera))
 
     def _on_pointcloud(self, msg: dict) -> None:
         axes = self.config.pointcloud_axes
         if axes == "auto":
             frame_id = str(msg.get("header", {}).get("frame_id", ""))
-            axes = "optical" if frame_id.endswith("optical_frame") else "body"
-        self.points.publish(rm.points_from_pointcloud2(msg, axes))
+            axes = "optical" if is_optical_frame(frame_id) else "body"
+        frame = rm.points_from_pointcloud2(msg, axes)
+        self.points.publish(dataclasses.replace(frame, T_base_camera=self._mount_of(msg, optical=axes == "optical")))
 
     # ---- commands ------------------------------------------------------------------------------
     def _publish_frame(self, command: VelocityCommand) -> str:

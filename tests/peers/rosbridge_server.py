@@ -6,6 +6,10 @@ messages for errors. It integrates the commanded velocity into odometry (30 Hz),
 battery state, and a synthetic camera looking at a wall 1 m ahead: 16UC1 depth (rows padded, so
 `step` matters), colour as rgb8 Image or JPEG CompressedImage, CameraInfo — or a PointCloud2.
 
+With `--tf-static` it publishes, latched (to each new subscriber), a TurtleBot3-with-ZED-Mini static
+TF tree on `/tf_static` ending in `--camera-frame` (the frame every camera message is stamped
+with); `/rosapi/topics` lists its topics.
+
 Side channel for tests, over the same protocol:
 - service `/fake_robot/get_cmd_log` → `{"commands": [{"t", "linear", "angular"}, ...]}`: every
   command this process received on cmd_vel, in order;
@@ -119,6 +123,7 @@ class FakeTurtlebot:
             "/camera/color/image": self.t("sensor_msgs", "Image"),
             "/camera/color/image/compressed": self.t("sensor_msgs", "CompressedImage"),
             "/camera/points": self.t("sensor_msgs", "PointCloud2"),
+            "/tf_static": self.t("tf2_msgs", "TFMessage"),
             INJECT_TOPIC: self.t("std_msgs", "String"),
         }
         self.clients: dict[ServerConnection, dict[str, Subscription]] = {}
@@ -211,6 +216,8 @@ class FakeTurtlebot:
             if old is not None:
                 old.task.cancel()
             self.clients[ws][topic] = Subscription(ws, topic, compression, throttle, queue)
+            if topic == "/tf_static" and self.args.tf_static:  # transient-local: every subscriber gets it
+                self.clients[ws][topic].offer(self.tf_static_msg())
         elif op == "unsubscribe":
             sub = self.clients[ws].pop(m["topic"], None)
             if sub is not None:
@@ -245,6 +252,8 @@ class FakeTurtlebot:
             response["id"] = m["id"]
         if service == "/rosapi/topic_type" and self.args.rosapi:
             response.update(result=True, values={"type": self.types.get(args.get("topic"), "")})
+        elif service == "/rosapi/topics" and self.args.rosapi:
+            response.update(result=True, values={"topics": list(self.types), "types": list(self.types.values())})
         elif service == CMD_LOG_SERVICE:
             response.update(result=True, values={"commands": self.cmd_log})
         else:
@@ -303,10 +312,25 @@ class FakeTurtlebot:
         rows = np.zeros((h, w * 2 + pad), dtype=np.uint8)
         rows[:, : w * 2] = depth.view(np.uint8).reshape(h, w * 2)
         return {
-            "header": self.header(stamp_s, "camera_optical_frame"),
+            "header": self.header(stamp_s, self.args.camera_frame),
             "height": h, "width": w, "encoding": "16UC1", "is_bigendian": int(self.args.bigendian),
             "step": w * 2 + pad, "data": rows.tobytes(),
         }
+
+    def tf_static_msg(self) -> dict:
+        """base_footprint → base_link → zed_camera_link → zed_left_camera_frame → the camera frame
+        (ZED Mini: left sensor 31.5 mm left of centre), in the shape robot_state_publisher sends."""
+        chain = [  # parent, child, (x, y, z) m, (x, y, z, w) rotation
+            ("base_footprint", "base_link", (0.0, 0.0, 0.010), (0.0, 0.0, 0.0, 1.0)),
+            ("base_link", "zed_camera_link", (0.064, 0.0, 0.150), (0.0, 0.0, 0.0, 1.0)),
+            ("zed_camera_link", "zed_left_camera_frame", (0.0, 0.0315, 0.0), (0.0, 0.0, 0.0, 1.0)),
+            ("zed_left_camera_frame", self.args.camera_frame, (0.0, 0.0, 0.0), (-0.5, 0.5, -0.5, 0.5)),
+        ]
+        return {"transforms": [
+            {"header": self.header(0.0, parent), "child_frame_id": child,
+             "transform": {"translation": dict(zip("xyz", t)), "rotation": dict(zip("xyzw", q))}}
+            for parent, child, t, q in chain
+        ]}  # fmt: skip
 
     def camera_info_msg(self, stamp_s: float) -> dict:
         w, h = self.args.width, self.args.height
@@ -314,12 +338,12 @@ class FakeTurtlebot:
         keys = ("k", "d", "r", "p") if self.v == 2 else ("K", "D", "R", "P")
         p = np.array([self.fx, 0, (w - 1) / 2, 0, 0, self.fx, (h - 1) / 2, 0, 0, 0, 1, 0], dtype=np.float64)
         return {
-            "header": self.header(stamp_s, "camera_optical_frame"), "height": h, "width": w,
+            "header": self.header(stamp_s, self.args.camera_frame), "height": h, "width": w,
             "distortion_model": "plumb_bob", keys[0]: k, keys[1]: np.zeros(5), keys[2]: np.eye(3).reshape(-1), keys[3]: p,
         }
 
     def color_msgs(self, stamp_s: float) -> list[tuple[str, dict]]:
-        header = self.header(stamp_s, "camera_optical_frame")
+        header = self.header(stamp_s, self.args.camera_frame)
         if self.args.color == "rgb8":
             h, w, _ = self.rgb.shape
             image = {"header": header, "height": h, "width": w, "encoding": "rgb8", "is_bigendian": 0, "step": w * 3, "data": self.rgb.tobytes()}
@@ -343,7 +367,7 @@ class FakeTurtlebot:
             {"name": n, "offset": o, "datatype": 7, "count": 1} for n, o in (("x", 0), ("y", 4), ("z", 8), ("rgb", 16))
         ]
         return {
-            "header": self.header(stamp_s, "camera_optical_frame"), "height": h, "width": w, "fields": fields,
+            "header": self.header(stamp_s, self.args.camera_frame), "height": h, "width": w, "fields": fields,
             "is_bigendian": False, "point_step": 32, "row_step": 32 * w, "data": points.tobytes(), "is_dense": True,
         }
 
@@ -392,6 +416,8 @@ def main() -> None:
     parser.add_argument("--color", choices=("rgb8", "jpeg", "none"), default="rgb8")
     parser.add_argument("--pointcloud", action="store_true", help="publish a PointCloud2 instead of depth + colour")
     parser.add_argument("--bigendian", action="store_true", help="publish depth big-endian")
+    parser.add_argument("--camera-frame", default="camera_optical_frame", help="header.frame_id of camera messages")
+    parser.add_argument("--tf-static", action="store_true", help="publish the static TF tree on /tf_static")
     parser.add_argument("--width", type=int, default=64)
     parser.add_argument("--height", type=int, default=48)
     parser.add_argument("--odom-hz", type=int, default=30)
