@@ -73,6 +73,9 @@ class Runtime:
         self.fusion = FusionPipeline(config.fusion, self.T_base_camera, self.T_world_odom, self.poses)
         self.arbiter = TeleopArbiter(self.link, config.teleop)
         self.goals = GoalTracker(routes_for(config))
+        configured_route = getattr(config.link, "route", None)  # the simulator drives a study route
+        if configured_route in self.goals.status().routes:
+            self.goals.select(configured_route)  # active from the start, not only after POST /goals
         self.frames = FrameMeter()
         self.battery: BatteryState | None = None
         self.events: collections.deque[LinkEvent] = collections.deque(maxlen=100)

@@ -11,7 +11,6 @@ from rf.fusion import FusionInputError
 from rf.fusion.camera_model import (
     backproject,
     depth_from_disparity,
-    points_from_disparity,
     project,
     q_from_camera,
     q_matrix,
@@ -45,10 +44,11 @@ def test_paper_q_equals_opencv_reproject(aspect: float) -> None:
     Q = q_matrix(focal_px=700.0, cx=0.0, cy=0.0, baseline_m=0.063, aspect=aspect)  # ZED Mini baseline
     paper = np.array([[aspect, 0, 0, 0], [0, 1, 0, 0], [0, 0, 0, 700.0], [0, 0, -1 / -0.063, 0]])
     assert np.allclose(Q, paper)  # eq. 1 with b = OpenCV's Tx = −baseline
-    ours = points_from_disparity(disp, Q)
     ref = cv2.reprojectImageTo3D(disp, Q.astype(np.float32))
+    u, v = np.meshgrid(np.arange(80.0), np.arange(60.0))
+    hom = np.einsum("ij,hwj->hwi", paper, np.stack([u, v, disp, np.ones_like(u)], axis=-1))  # eq. 1
     ok = disp > 0
-    assert np.allclose(ours[ok], ref[ok], rtol=1e-5, atol=0)
+    assert np.allclose(ref[ok], (hom[..., :3] / hom[..., 3:])[ok], rtol=1e-5, atol=0)
 
 
 def test_rectified_q_from_stereo_rectify_equals_opencv_and_pinhole() -> None:
@@ -57,10 +57,8 @@ def test_rectified_q_from_stereo_rectify_equals_opencv_and_pinhole() -> None:
     cam = PinholeCamera(710.0, 700.0, 643.2, 361.7, 128, 72)
     disp = _disparity(rng, 72, 128)
     Q = q_from_camera(cam, baseline_m=0.063)
-    ours = points_from_disparity(disp, Q)
-    ref = cv2.reprojectImageTo3D(disp, Q.astype(np.float32))
+    ours = cv2.reprojectImageTo3D(disp, Q.astype(np.float32))
     ok = disp > 0
-    assert np.allclose(ours[ok], ref[ok], rtol=1e-5, atol=0)
     z = depth_from_disparity(disp, Q)
     assert np.allclose(z[ok], 700.0 * 0.063 / disp[ok], rtol=1e-6)
     assert np.all(np.isnan(z[~ok]))
@@ -71,9 +69,6 @@ def test_rectified_q_from_stereo_rectify_equals_opencv_and_pinhole() -> None:
     _, _, _, _, Q_cv, _, _ = cv2.stereoRectify(
         K, np.zeros(5), K, np.zeros(5), (128, 72), np.eye(3), np.array([[-0.063], [0.0], [0.0]])
     )
-    ours = points_from_disparity(disp, Q_cv)
-    ref = cv2.reprojectImageTo3D(disp, Q_cv)
-    assert np.allclose(ours[ok], ref[ok], rtol=1e-5, atol=0)
     assert np.allclose(q_matrix(Q_cv[2, 3], -Q_cv[0, 3], -Q_cv[1, 3], 0.063), Q_cv, rtol=1e-9)
 
 
@@ -81,6 +76,6 @@ def test_bad_stereo_input_is_refused() -> None:
     with pytest.raises(FusionInputError, match="baseline"):
         q_matrix(700.0, 0.0, 0.0, 0.0)
     with pytest.raises(FusionInputError, match="4x4"):
-        points_from_disparity(np.ones((4, 4), np.float32), np.eye(3))
+        depth_from_disparity(np.ones((4, 4), np.float32), np.eye(3))
     with pytest.raises(FusionInputError, match="2-D"):
         depth_from_disparity(np.ones((4, 4, 2), np.float32), np.eye(4))

@@ -264,6 +264,13 @@ def test_goals_select_and_unknown_route(served) -> None:
     assert served.http.get("/api/v1/goals").json()["active_route"] == "A"
 
 
+@pytest.mark.parametrize("route", ["A", "C"])
+def test_the_configured_route_is_active_from_the_start(route: str) -> None:
+    config = parse_config({**SIM_CONFIG, "link": {**SIM_CONFIG["link"], "route": route}}, REPO / "rf" / "configs")
+    status = Runtime(config, with_viewer=False).goals.status()
+    assert (status.active_route, status.next_index) == (route, 0)
+
+
 def test_openapi_lists_the_control_api(served) -> None:
     paths = served.http.get("/openapi.json").json()["paths"]
     for path in ("/api/v1/state", "/api/v1/drive", "/api/v1/stop", "/api/v1/estop", "/api/v1/estop/reset",

@@ -5,7 +5,9 @@ The per-pixel ray `[(u - cx)/fx, (v - cy)/fy, 1]` depends only on the camera, so
 once per camera and cached: a frame then costs one multiply per coordinate.
 
 Raw stereo: a disparity image goes through the 4×4 reprojection matrix Q (the paper's eq. 1; the
-matrix `cv2.stereoRectify` returns): `[X Y Z W]ᵀ = Q [u v d 1]ᵀ`, point = (X/W, Y/W, Z/W).
+matrix `cv2.stereoRectify` returns): `[X Y Z W]ᵀ = Q [u v d 1]ᵀ`, point = (X/W, Y/W, Z/W) — which
+`cv2.reprojectImageTo3D(disparity, Q)` computes; `depth_from_disparity` gives the depth image the
+fusion pipeline takes.
 """
 
 from __future__ import annotations
@@ -105,27 +107,6 @@ def _check_q(Q: np.ndarray) -> np.ndarray:
     if Q.shape != (4, 4) or not np.all(np.isfinite(Q)):
         raise FusionInputError(f"Q must be a finite 4x4 matrix, got shape {Q.shape}")
     return Q
-
-
-def points_from_disparity(disparity_px: np.ndarray, Q: np.ndarray) -> np.ndarray:
-    """(H, W) disparity in pixels → (H, W, 3) float32 points, as `cv2.reprojectImageTo3D(disparity, Q)`.
-
-    Pixels with W = 0 (zero disparity: a point at infinity) come out inf/NaN, as in OpenCV; use
-    `depth_from_disparity` for a depth image with no-reading pixels marked.
-    """
-    d = np.asarray(disparity_px)
-    if d.ndim != 2 or d.dtype.kind not in "fiu":
-        raise FusionInputError(f"disparity must be a 2-D numeric image, got shape {d.shape} dtype {d.dtype}")
-    Q = _check_q(Q)
-    H, W = d.shape
-    u = np.arange(W, dtype=np.float64)[None, :]  # (1, W)
-    v = np.arange(H, dtype=np.float64)[:, None]  # (H, 1)
-    d = d.astype(np.float64)
-    # [X Y Z W] = Q [u v d 1]; each row of Q broadcast over the image, (H, W) each.
-    hom = [Q[i, 0] * u + Q[i, 1] * v + Q[i, 2] * d + Q[i, 3] for i in range(4)]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv_w = 1.0 / hom[3]
-        return np.stack([hom[0] * inv_w, hom[1] * inv_w, hom[2] * inv_w], axis=-1).astype(np.float32)
 
 
 def depth_from_disparity(disparity_px: np.ndarray, Q: np.ndarray) -> np.ndarray:
