@@ -8,6 +8,7 @@ import json
 from fastapi import APIRouter, Depends, HTTPException, Request, status
 
 from rf.robot import CommandRejected, EStopLatched, LeaseError, LinkUnavailable
+from server.audit import record
 from server.auth import require_token
 from server.goals import UnknownRoute
 from server.models import (
@@ -56,10 +57,14 @@ def get_state(request: Request) -> State:
              responses={409: {"description": "lease or e-stop"}, 503: {"description": "link down"}})
 def drive(body: DriveRequest, request: Request) -> Ok:
     """Drive at an absolute twist for `lifetime_s` (within the caps; beyond them: 422)."""
+    arbiter = runtime_of(request).arbiter
+    twist = dict(linear_mps=body.linear_mps, angular_rps=body.angular_rps, lifetime_s=body.lifetime_s)
     try:
-        runtime_of(request).arbiter.set_velocity(body.lease_id, body.linear_mps, body.angular_rps, body.lifetime_s)
+        arbiter.set_velocity(body.lease_id, body.linear_mps, body.angular_rps, body.lifetime_s)
     except (CommandRejected, LeaseError, EStopLatched, LinkUnavailable) as exc:
+        record(request, "drive", arbiter.lease_holder, f"refused: {exc}", **twist)
         raise http_error(exc) from None
+    record(request, "drive", arbiter.lease_holder, **twist)
     return Ok()
 
 
@@ -69,6 +74,7 @@ def drive(body: DriveRequest, request: Request) -> Ok:
 async def stop(request: Request) -> Ok:
     """Zero velocity now (open to everyone: stopping is always safe)."""
     await asyncio.to_thread(runtime_of(request).arbiter.stop)
+    record(request, "stop", runtime_of(request).arbiter.lease_holder)
     return Ok()
 
 
@@ -84,7 +90,9 @@ async def estop(request: Request) -> Ok:
     The body (`{"reason": "..."}`) is optional and never refused: whatever arrives, or nothing,
     the e-stop latches; an unreadable reason becomes "operator".
     """
-    await asyncio.to_thread(runtime_of(request).arbiter.estop, await _estop_reason(request))
+    reason = await _estop_reason(request)
+    await asyncio.to_thread(runtime_of(request).arbiter.estop, reason)
+    record(request, "estop", runtime_of(request).arbiter.lease_holder, reason=reason)
     return Ok(detail="e-stop latched")
 
 
@@ -99,6 +107,7 @@ async def _estop_reason(request: Request) -> str:
 @router.post("/estop/reset", response_model=Ok, dependencies=auth)
 def estop_reset(request: Request) -> Ok:
     runtime_of(request).arbiter.reset_estop()
+    record(request, "estop.reset", runtime_of(request).arbiter.lease_holder)
     return Ok(detail="e-stop reset")
 
 
@@ -106,27 +115,38 @@ def estop_reset(request: Request) -> Ok:
              responses={409: {"description": "held by another client"}})
 def lease_acquire(request: Request, body: LeaseAcquireRequest | None = None) -> LeaseResponse:
     arbiter = runtime_of(request).arbiter
+    holder = body.holder if body else "operator"
     try:
-        lease = arbiter.acquire_lease(body.holder if body else "operator")
+        lease = arbiter.acquire_lease(holder)
     except LeaseError as exc:
+        record(request, "lease.acquire", holder, f"refused: {exc}")
         raise http_error(exc) from None
+    record(request, "lease.acquire", holder)
     return LeaseResponse(lease_id=lease.lease_id, holder=lease.holder, timeout_s=arbiter.config.lease_timeout_s)
 
 
 @router.post("/lease/release", response_model=Ok, dependencies=auth)
 def lease_release(body: LeaseReleaseRequest, request: Request) -> Ok:
-    if not runtime_of(request).arbiter.release_lease(body.lease_id):
+    arbiter = runtime_of(request).arbiter
+    holder = arbiter.lease_holder
+    if not arbiter.release_lease(body.lease_id):
+        record(request, "lease.release", holder, "refused: not the holder's lease id")
         raise HTTPException(status.HTTP_409_CONFLICT, "this lease id does not hold the drive lease")
+    record(request, "lease.release", holder)
     return Ok(detail="lease released; robot stopped")
 
 
 @router.put("/teleop/caps", response_model=Ok, dependencies=auth)
 def set_caps(body: CapsRequest, request: Request) -> Ok:
     """Lower (or restore) the speed caps; never above the configured ones (422)."""
+    arbiter = runtime_of(request).arbiter
+    caps = dict(max_linear_mps=body.max_linear_mps, max_angular_rps=body.max_angular_rps)
     try:
-        runtime_of(request).arbiter.set_caps(body.max_linear_mps, body.max_angular_rps)
+        arbiter.set_caps(body.max_linear_mps, body.max_angular_rps)
     except CommandRejected as exc:
+        record(request, "caps", arbiter.lease_holder, f"refused: {exc}", **caps)
         raise http_error(exc) from None
+    record(request, "caps", arbiter.lease_holder, **caps)
     return Ok()
 
 

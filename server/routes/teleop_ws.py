@@ -21,6 +21,7 @@ import pydantic
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
 from rf.robot import CommandRejected, EStopLatched, LeaseError, LinkUnavailable
+from server.audit import record
 from server.auth import websocket_authorised
 from server.models import AcquireMessage, JoystickMessage, SimpleMessage
 from server.runtime import Runtime
@@ -70,6 +71,8 @@ class _Session:
         self.runtime = runtime
         self.shared = shared
         self.lease_id: str | None = None
+        self.holder: str | None = None  # the label this connection asked the lease for
+        self._driving = False  # the last accepted input moved the robot (audited on each change)
         self.authorised = websocket_authorised(websocket)
         self._send_lock = asyncio.Lock()
         self._transit = TransitDelay()
@@ -106,9 +109,11 @@ class _Session:
         # link) is sent off the event loop so other consoles' messages keep flowing.
         if kind == "stop":
             await asyncio.to_thread(arbiter.stop)
+            record(self.ws, "stop", self.holder)
             return
         if kind == "estop":
             await asyncio.to_thread(arbiter.estop, "console e-stop")
+            record(self.ws, "estop", self.holder, reason="console e-stop")
             return
         model = _MESSAGES.get(kind, SimpleMessage)
         try:
@@ -132,6 +137,7 @@ class _Session:
                     refusal = str(exc)
             if refusal is not None:
                 reply.update(ok=False, error=refusal)
+            self._audit_motion(refusal is None and message.deadman and (message.linear != 0 or message.angular != 0))
             await self.send(reply)
         elif isinstance(message, AcquireMessage):
             refusal = self._drive_allowed()
@@ -143,23 +149,36 @@ class _Session:
             if refusal is None:
                 try:
                     lease = arbiter.acquire_lease(message.holder)
-                    self.lease_id = lease.lease_id
+                    self.lease_id, self.holder = lease.lease_id, lease.holder
+                    record(self.ws, "lease.acquire", lease.holder)
                     await self.send({"type": "lease", "holder": lease.holder, "ok": True,
                                      "timeout_s": arbiter.config.lease_timeout_s})
                     return
                 except LeaseError as exc:
                     refusal = str(exc)
+            record(self.ws, "lease.acquire", message.holder, f"refused: {refusal}")
             await self.send({"type": "lease", "ok": False, "error": refusal})
         elif message.type == "release":
             if self.lease_id is not None:
                 await asyncio.to_thread(arbiter.release_lease, self.lease_id)  # its zero may block on the link
+                self._audit_motion(False)
+                record(self.ws, "lease.release", self.holder)
             self.lease_id = None
             await self.send({"type": "lease", "ok": False, "released": True})
         else:  # ping: the round-trip probe that works without a lease
             await self.send({"type": "pong", "seq": message.seq, "client_time_ms": message.client_time_ms})
 
+    def _audit_motion(self, moving: bool) -> None:
+        """Audit the edges of console driving (start, stop), not each of its 30 messages a second."""
+        if moving != self._driving:
+            self._driving = moving
+            record(self.ws, "drive.start" if moving else "drive.stop", self.holder)
+
     def close(self) -> None:
         self.runtime.arbiter.client_gone(self.lease_id)
+        if self.lease_id is not None:
+            self._audit_motion(False)
+            record(self.ws, "lease.release", self.holder, "client gone")
         self.lease_id = None
 
 
