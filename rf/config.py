@@ -104,8 +104,26 @@ class SceneConfig(_Section):
         return self
 
 
+class GamepadMapping(_Section):
+    """Axis and button indices for a gamepad whose browser mapping is not the W3C "standard" one.
+
+    A pad the browser maps as "standard" always drives with its left stick (axes 1 and 0) and right
+    trigger (button 7, the deadman); any other pad drives only with this mapping configured.
+    """
+
+    linear_axis: int = Field(1, ge=0, le=31, description="axis for forward/back")
+    angular_axis: int = Field(0, ge=0, le=31, description="axis for turning")
+    deadman_button: int = Field(7, ge=0, le=63, description="button held to drive (value > 0.5)")
+    invert_linear: bool = Field(True, description="true: pushing forward reads negative, as on most pads")
+    invert_angular: bool = Field(True, description="true: pushing left reads negative")
+
+
 class ViewerConfig(_Section):
     """The viser 3D view hosted by the server."""
+
+    gamepad: GamepadMapping | None = Field(
+        None, description="mapping for non-standard gamepads; null: such a pad shows a message and never drives"
+    )
 
     follow: FollowCameraConfig = FollowCameraConfig()
     follow_smoothing_s: float = Field(
@@ -236,6 +254,7 @@ __all__ = [
     "AppConfig",
     "CameraMountConfig",
     "ConfigError",
+    "GamepadMapping",
     "LinkConfig",
     "MazeSceneConfig",
     "RobotConfig",

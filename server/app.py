@@ -69,13 +69,15 @@ def create_app(runtime: Runtime, auth: AuthPolicy, manage_runtime: bool = True) 
 
     @app.get("/api/v1/config/console", tags=["control"])
     def console_config(request: Request) -> dict:
-        """What the console page needs to know: the viser port and whether driving needs a token."""
+        """What the console page needs to know: the viser port, whether driving needs a token, the
+        caps, and the mapping for non-standard gamepads."""
         return {
             "viser_port": runtime.viewer.port if runtime.viewer and runtime.viewer.server else None,
             "token_required": auth.required,
             "max_linear_mps": runtime.config.teleop.max_linear_mps,
             "max_angular_rps": runtime.config.teleop.max_angular_rps,
             "watchdog_s": runtime.config.teleop.watchdog_s,
+            "gamepad": gamepad.model_dump() if (gamepad := runtime.config.viewer.gamepad) else None,
         }
 
     app.mount("/static", StaticFiles(directory=WEB_DIR), name="static")

@@ -28,7 +28,6 @@ from rf.render.view import RenderInputs
 from rf.scene.gaussians import GaussianScene
 from rf.scene.viser_arrays import to_viser
 from server.scene_source import load_world_scene, make_link, routes_for
-from server.viewer.gui import build_shared_gui
 from server.viewer.view import Viewer
 
 log = logging.getLogger(__name__)
@@ -86,10 +85,6 @@ class Runtime:
                 config.viewer, config.server.host, config.server.viser_port, self.pose_now, self.goals,
                 camera_xyz_m=(mount.forward_m, mount.left_m, mount.up_m),
             )
-            # The viser panel has no token check: it may reset the e-stop and change caps only where
-            # the REST API needs no token either (loopback with no token configured).
-            open_admin = config.server.loopback and not config.server.resolved_token()
-            self.viewer.gui_hooks.append(lambda server, viewer: build_shared_gui(server, viewer, self.arbiter, open_admin))
         self._unsubscribe: list = []
         self.scene: GaussianScene | None = None
         self.scene_load_s: float | None = None

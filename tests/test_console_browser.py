@@ -34,6 +34,8 @@ CHROMIUM_ARGS = [
 # Known, harmless upstream messages: swiftshader's performance notes, and three.js complaining when it
 # bounds viser's splat quad, whose "position" attribute is 2-D (viser client
 # src/Splatting/GaussianSplatsHelpers.ts: itemSize 2), so the missing z reads as NaN.
+# A pad the browser does not map as "standard": stick on axes 3/2, deadman on button 5.
+NONSTANDARD_PAD = {"linear_axis": 3, "angular_axis": 2, "deadman_button": 5, "invert_linear": True, "invert_angular": True}
 BENIGN = (
     "GPU stall due to ReadPixels",
     'computeBoundingSphere(): Computed radius is NaN. The "position" attribute is likely to have NaN values. Ts',
@@ -51,7 +53,7 @@ def console():
                      "camera": {"width": 96, "height": 54, "rate_hz": 5}},
             "robot": {"start_pose": {"x_m": -1.5, "y_m": 0.7, "yaw_rad": 0.0}},
             "scene": {"maze": {"n_gaussians": 4000, "seed": 0}},
-            "viewer": {"cloud_rate_hz": 3, "camera_rate_hz": 10},
+            "viewer": {"cloud_rate_hz": 3, "camera_rate_hz": 10, "gamepad": NONSTANDARD_PAD},
             "teleop": {"lease_timeout_s": 10.0},  # software WebGL can stall the page for seconds
             "server": {"viser_port": free_port()},
         },
@@ -154,7 +156,7 @@ def test_gamepad_drives_with_trigger_and_a_held_trigger_never_resumes(console) -
     page.locator("body").click(position={"x": 400, "y": 20})
     page.evaluate("""() => {
         window.__pad = {axes: [0, -1], trigger: 1};  // stick forward, trigger held from the start
-        navigator.getGamepads = () => [{axes: window.__pad.axes,
+        navigator.getGamepads = () => [{id: "Xbox pad", mapping: "standard", axes: window.__pad.axes,
             buttons: Array.from({length: 8}, (_, i) => ({value: i === 7 ? window.__pad.trigger : 0}))}];
     }""")
     set_trigger = lambda value: page.evaluate(f"() => {{ window.__pad.trigger = {value}; }}")  # noqa: E731
@@ -171,6 +173,83 @@ def test_gamepad_drives_with_trigger_and_a_held_trigger_never_resumes(console) -
     finally:
         page.evaluate("() => { window.__pad = {axes: [0, 0], trigger: 0}; }")
     wait_stopped(runtime)
+
+
+def test_a_non_standard_gamepad_drives_only_with_its_configured_mapping(console) -> None:
+    """mapping !== "standard": its indices are not the standard ones. Without viewer.gamepad it shows
+    a message and never drives (here its button 7 is held and axis 1 pushed, as a standard pad's
+    would be); with the mapping the server sends, its own stick and deadman drive."""
+    page, runtime, _ = console
+    page.locator("body").click(position={"x": 400, "y": 20})
+    assert page.evaluate("() => window.rf.cfg.gamepad") == NONSTANDARD_PAD
+    page.evaluate("""() => {
+        window.__cfgPad = window.rf.cfg.gamepad; window.rf.cfg.gamepad = null;  // as if not configured
+        window.__pad = {axes: [0, -1, 0, 0], buttons: [0, 0, 0, 0, 0, 0, 0, 1]};
+        navigator.getGamepads = () => [{id: "Generic USB Joystick", mapping: "", axes: window.__pad.axes,
+            buttons: window.__pad.buttons.map((value) => ({value}))}];
+    }""")
+    try:
+        page.wait_for_selector("#pad-note:not([hidden])", timeout=5_000)
+        assert "Generic USB Joystick" in page.locator("#pad-note").inner_text()
+        assert "viewer.gamepad" in page.locator("#pad-note").inner_text()
+        time.sleep(1.0)
+        assert runtime.arbiter.state().command.is_zero, "an unmapped pad drove with standard indices"
+        page.evaluate("""() => { window.rf.cfg.gamepad = window.__cfgPad;
+            window.__pad.axes = [0, 0, 0, -1]; window.__pad.buttons = [0, 0, 0, 0, 0, 0, 0, 0]; }""")
+        time.sleep(0.3)  # the deadman seen released once: armed
+        page.evaluate("() => { window.__pad.buttons[5] = 1; }")
+        wait_for(lambda: runtime.arbiter.state().command.linear_mps > 0, 30, "the mapped pad to drive")
+        assert page.locator("#pad-note").is_hidden()
+        page.evaluate("() => { window.__pad.buttons[5] = 0; }")
+        wait_stopped(runtime, timeout_s=5.0)
+    finally:
+        page.evaluate("() => { navigator.getGamepads = () => []; window.rf.cfg.gamepad = window.__cfgPad; }")
+    wait_stopped(runtime)
+
+
+LAYOUT_SIZES = {"laptop-1280x720": (1280, 720, False), "monitor-1920x1080": (1920, 1080, False),
+                "tablet-1024x768": (1024, 768, True)}  # fmt: skip
+# The console's overlays; none may cover another or leave the window.
+OVERLAYS = (".telemetry", ".settings", "#joystick", ".estop-box", ".keys")
+
+
+@pytest.mark.timeout(400)  # a fresh tab loads the 3D view in software WebGL, slow under load
+@pytest.mark.parametrize("size", list(LAYOUT_SIZES))
+def test_layout_has_no_overlaps_and_one_place_per_control(console, tmp_path, size: str) -> None:
+    page, runtime, _ = console
+    width, height, touch = LAYOUT_SIZES[size]
+    context = page.context.browser.new_context(viewport={"width": width, "height": height}, has_touch=touch)
+    try:
+        tab = context.new_page()
+        tab.goto(page.url)
+        tab.wait_for_function("() => window.rf && window.rf.state && document.querySelectorAll('#layers input').length")
+        boxes = tab.evaluate("""(selectors) => selectors.map((s) => {
+            const el = document.querySelector(s);
+            const r = el.getBoundingClientRect();
+            return {s, visible: getComputedStyle(el).display !== "none", l: r.left, t: r.top, r: r.right, b: r.bottom};
+        })""", list(OVERLAYS))  # fmt: skip
+        header = tab.evaluate("() => document.querySelector('.bar').getBoundingClientRect().bottom")
+        shown = [b for b in boxes if b["visible"]]
+        assert {b["s"] for b in shown} >= {".telemetry", ".settings", "#joystick", ".estop-box"}, boxes
+        assert (".keys" in {b["s"] for b in shown}) is not touch  # no keyboard hint on a touch screen
+        for b in shown:
+            assert b["t"] >= header and b["l"] >= 0 and b["r"] <= width and b["b"] <= height, f"{b} leaves the window"
+        for i, a in enumerate(shown):
+            for b in shown[i + 1:]:
+                apart = a["r"] <= b["l"] or b["r"] <= a["l"] or a["b"] <= b["t"] or b["b"] <= a["t"]
+                assert apart, f"{a['s']} overlaps {b['s']} at {size}"
+        # The 3D view's own panel repeats none of the console's controls.
+        wait_for(lambda: len(runtime.viewer.clients()) >= 2, 30, "the tab's 3D view to connect")
+        time.sleep(2.0)  # the view's panel settles (its camera dropdown goes once the console tag is read)
+        view = tab.frame_locator("#view")
+        for label in ("E-STOP", "Reset e-stop", "Speed caps", "Layers", "Camera"):
+            assert view.get_by_text(label, exact=True).count() == 0, f"the viser panel shows {label!r}"
+        assert tab.locator("#estop-reset").is_hidden()  # nothing latched: no reset offered
+        shot = tmp_path / f"console-{size}.png"
+        tab.screenshot(path=str(shot))
+        assert cv2.imread(str(shot)).shape[:2] == (height, width)
+    finally:
+        context.close()
 
 
 def test_follow_moves_view_behind_robot_and_shows_splats(console, tmp_path) -> None:

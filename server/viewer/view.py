@@ -101,6 +101,10 @@ class Viewer:
             dark_mode=True, control_layout="floating", show_share_button=False, show_logo=False,
             brand_color=(230, 120, 30),
         )
+        # The console holds every control: viser's own panel (scene tree, canvas tools) stays
+        # minimised in the free strip right of the console's telemetry, covering none of its panels.
+        server.gui.main_panel.float(x=324, y=12)
+        server.gui.main_panel.minimize()
         self._grid = server.scene.add_grid(
             "/grid", width=8.0, height=8.0, cell_size=0.25, section_size=1.0, plane="xy",
             cell_color=(70, 72, 80), section_color=(110, 112, 120), position=(0.0, 0.0, -0.002),
@@ -294,6 +298,9 @@ class Viewer:
                 return
             try:
                 view.console_tag = view.client.local_storage.get_item("rf-console-tag", timeout=5.0)
+                if view.console_tag and view.mode_dropdown is not None:  # inside a console: its
+                    dropdown, view.mode_dropdown = view.mode_dropdown, None  # Follow/Free is the one
+                    dropdown.remove()  # camera control, not a second one in the viser panel
                 return
             except TimeoutError:
                 continue

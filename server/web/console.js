@@ -84,17 +84,39 @@ function keyAxes() {
   return [Math.max(-1, Math.min(1, v)), Math.max(-1, Math.min(1, w))];
 }
 
+// The W3C "standard" layout: left stick (axes 0, 1; forward and left read negative), right trigger
+// (button 7) as the deadman. Any other pad's indices mean something else: it needs viewer.gamepad.
+const STANDARD_PAD = { linear_axis: 1, angular_axis: 0, deadman_button: 7, invert_linear: true, invert_angular: true };
+
+function padMapping(p) {
+  return p.mapping === "standard" ? STANDARD_PAD : (rf.cfg && rf.cfg.gamepad) || null;
+}
+
+function padNote(p) {
+  const note = $("pad-note");
+  note.hidden = !p;
+  if (p) note.textContent = `Gamepad "${p.id || "unnamed"}" has no standard button layout, so it does not drive. ` +
+    "Set viewer.gamepad (linear_axis, angular_axis, deadman_button) in the server config to use it.";
+}
+
 function pollGamepad() {
   // A hidden or unfocused console never drives; after any stop the trigger must be let go and
   // pressed again (a trigger still held through a blur or a stop does not resume the motion).
   const pads = navigator.getGamepads && !document.hidden && document.hasFocus() ? navigator.getGamepads() : [];
+  let unmapped = null;
   for (const p of pads) {
     if (!p) continue;
-    const held = (p.buttons[7] ? p.buttons[7].value : 0) > 0.5; // right trigger: deadman
+    const m = padMapping(p);
+    if (!m) { unmapped = p; continue; }
+    const button = p.buttons[m.deadman_button];
+    const held = (button ? button.value : 0) > 0.5;
     if (!held) rf.padArmed = true;
-    rf.pad = { v: -(p.axes[1] || 0), w: -(p.axes[0] || 0), deadman: held && rf.padArmed };
+    const axis = (i, invert) => (invert ? -1 : 1) * (p.axes[i] || 0);
+    rf.pad = { v: axis(m.linear_axis, m.invert_linear), w: axis(m.angular_axis, m.invert_angular), deadman: held && rf.padArmed };
+    padNote(null);
     return;
   }
+  padNote(unmapped);
   rf.pad = null;
 }
 
