@@ -113,3 +113,24 @@ class GoalTracker:
     def status(self) -> GoalStatus:
         with self._lock:
             return self._status()
+
+
+REACHED_RGB = (70, 190, 110)
+NEXT_RGB = (40, 120, 255)  # the paper's blue goal-state indicator
+AHEAD_RGB = (120, 130, 150)
+
+
+def goal_markers(status: GoalStatus) -> tuple[tuple[float, float, tuple[int, int, int]], ...]:
+    """The active route's goals as (x_m, y_m, rgb): reached green, next blue, the rest grey."""
+    if status.active_route is None:
+        return ()
+    markers = []
+    for i, (x, y) in enumerate(status.routes[status.active_route]):
+        if status.next_index is None or i < status.next_index:
+            color = REACHED_RGB
+        elif i == status.next_index:
+            color = NEXT_RGB
+        else:
+            color = AHEAD_RGB
+        markers.append((x, y, color))
+    return tuple(markers)

@@ -22,9 +22,9 @@ from rf.frames import yaw_of
 from rf.fusion import FusionPipeline, LiveCloud, PoseBuffer, PoseUnavailable
 from rf.links.base import BatteryState, LinkEvent, Odometry, RobotLink
 from rf.robot import TeleopArbiter
-from server.goals import GoalTracker
+from server.goals import GoalTracker, goal_markers
 from rf.render.renderer import Renderer
-from rf.render.view import RenderInputs
+from rf.render.view import RENDER_LAYERS, RenderInputs
 from rf.scene.gaussians import GaussianScene
 from rf.scene.viser_arrays import to_viser
 from server.scene_source import load_world_scene, make_link, routes_for
@@ -161,12 +161,15 @@ class Runtime:
             if self._renderer is None and self.scene is not None:
                 self._renderer = Renderer(self.scene)
         cloud = self.frames.last
+        shown = self.viewer.layers if self.viewer is not None else {}  # the 3D view's switches
         return RenderInputs(
             renderer=self._renderer,
             points_world=cloud.points_world if cloud else None,
             point_colors=cloud.colors if cloud else None,
             T_world_base=self.pose_now(),
             follow=self.config.viewer.follow,
+            layers=frozenset(name for name in RENDER_LAYERS if shown.get(name, True)),
+            goals=goal_markers(self.goals.status()),
         )
 
     def pose_2d(self) -> tuple[float, float, float] | None:

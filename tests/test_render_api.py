@@ -119,5 +119,44 @@ def test_cli_renders_a_scene_file(tmp_path, capsys) -> None:
     assert "64x48" in capsys.readouterr().out
     image = _decode(out.read_bytes())
     assert image.shape == (48, 64, 3) and image[24, 32, 2] > 180
-    assert rf_main(["render", str(tmp_path / "missing.ply"), "--look-at", "0", "0", "0", "1", "0", "0", "-o", str(out)]) == 1
+    assert rf_main(["render", str(tmp_path / "missing.ply"), "--look-at", "0", "0", "0", "1", "0", "0", "-o", str(out)]) == 2  # a user error, as every rf command
     assert "missing.ply" in capsys.readouterr().err
+
+
+def test_follow_view_draws_what_the_3d_view_draws(client: TestClient, state: dict) -> None:
+    """The follow render shows the goal markers and the twin cut in half, as the 3D view's follow
+    mode does; `layers=` picks what is drawn, and an unknown layer is refused."""
+    from rf.render.cameras import FollowCameraConfig, RenderCamera
+    from rf.render.view import render_view
+    from server.goals import NEXT_RGB
+
+    pose = se2_to_se3(0.0, 0.0, 0.0)
+    white = (1.0, 1.0, 1.0)
+    saved = state["inputs"]
+    state["inputs"] = RenderInputs(None, T_world_base=pose, background_rgb=white, goals=((0.6, 0.0, NEXT_RGB),))
+    try:
+        def drawn(layers: str | None) -> np.ndarray:
+            params = {"view": "follow", "width": 160, "height": 120, **({} if layers is None else {"layers": layers})}
+            r = client.get("/api/v1/render", params=params)
+            assert r.status_code == 200, r.text
+            return _decode(r.content)
+
+        def blue(image: np.ndarray) -> int:
+            return int(np.sum(np.abs(image.astype(int) - NEXT_RGB).max(axis=2) < 40))
+
+        def ink(image: np.ndarray) -> int:
+            return int(np.sum(image.astype(int).sum(axis=2) < 3 * 255 - 30))
+
+        everything = drawn(None)
+        assert blue(everything) > 20, "no goal marker in the follow render"
+        twin_only = drawn("twin")
+        assert blue(twin_only) == 0 and ink(twin_only) > 50
+        assert ink(drawn("")) == 0  # nothing asked, nothing drawn
+        camera = RenderCamera.follow(pose, RenderCamera.intrinsics_from_fov(160, 120, FollowCameraConfig().vertical_fov_deg),
+                                     FollowCameraConfig())  # fmt: skip
+        whole = render_view(RenderInputs(None, T_world_base=pose, background_rgb=white, layers=frozenset({"twin"})), camera).rgb
+        assert ink(twin_only) < 0.8 * ink(whole), "the follow render's twin is not cut"
+        r = client.get("/api/v1/render", params={"view": "follow", "layers": "twin,ghosts"})
+        assert r.status_code == 422 and "ghosts" in r.json()["detail"]
+    finally:
+        state["inputs"] = saved

@@ -30,6 +30,11 @@ class RenderInputs:
     point_colors:  (N, 3) uint8 colours of `points_world`.
     T_world_base:  the robot's pose for the twin and the follow view, or None (no twin).
     follow:        the follow-camera placement (shared with the viewer's follow mode).
+    layers:        what to draw, of RENDER_LAYERS (the 3D view's layer switches; it also has a trail
+                   and a grid, which renders leave out).
+    twin_cut_x_m:  draw only the twin's part at x ≤ this (base frame), as the follow view does so
+                   the twin never hides the live points; None: the whole twin.
+    goals:         goal markers (x_m, y_m, rgb 0..255) on the floor, as the 3D view draws them.
     """
 
     renderer: Renderer | None
@@ -39,6 +44,13 @@ class RenderInputs:
     follow: FollowCameraConfig = dataclasses.field(default_factory=FollowCameraConfig)
     background_rgb: tuple[float, float, float] = (0.0, 0.0, 0.0)
     point_radius_px: int = 1
+    layers: frozenset[str] = frozenset(("splats", "live", "twin", "goals"))
+    twin_cut_x_m: float | None = None
+    goals: tuple[tuple[float, float, tuple[int, int, int]], ...] = ()
+
+
+RENDER_LAYERS = ("splats", "live", "twin", "goals")
+GOAL_RADIUS_M = 0.08  # the 3D view's goal discs
 
 
 @dataclasses.dataclass
@@ -55,7 +67,7 @@ class Frame:
 
 def render_view(inputs: RenderInputs, camera: RenderCamera) -> Frame:
     """Render the scene, the live cloud and the twin from `camera`."""
-    if inputs.renderer is not None:
+    if inputs.renderer is not None and "splats" in inputs.layers:
         splats = inputs.renderer.render(camera, inputs.background_rgb)
         rgb = torch.from_numpy(np.clip(splats.rgb, 0.0, 1.0))
         depth = torch.from_numpy(np.where(splats.alpha >= OCCLUDING_ALPHA, splats.depth, np.inf).astype(np.float32))
@@ -63,27 +75,50 @@ def render_view(inputs: RenderInputs, camera: RenderCamera) -> Frame:
         h, w = camera.height, camera.width
         rgb = torch.tensor(inputs.background_rgb, dtype=torch.float32).expand(h, w, 3).clone()
         depth = torch.full((h, w), float("inf"))
-    if inputs.points_world is not None:
+    if inputs.points_world is not None and "live" in inputs.layers:
         if inputs.point_colors is None:
             raise RenderError("live points need colours")
         draw_points(rgb, depth, camera, inputs.points_world, inputs.point_colors, inputs.point_radius_px)
-    if inputs.T_world_base is not None:
-        _draw_twin(rgb, depth, camera, inputs.T_world_base)
+    if inputs.goals and "goals" in inputs.layers:
+        _draw_goals(rgb, depth, camera, inputs.goals)
+    if inputs.T_world_base is not None and "twin" in inputs.layers:
+        _draw_twin(rgb, depth, camera, inputs.T_world_base, inputs.twin_cut_x_m)
     return Frame(rgb=(rgb.numpy() * 255.0 + 0.5).astype(np.uint8), depth=depth.numpy())
 
 
-def _draw_twin(rgb: torch.Tensor, depth: torch.Tensor, camera: RenderCamera, T_world_base: vtf.SE3) -> None:
-    """The Burger proxy at `T_world_base`, headlight-shaded, discs sized to close its surfaces."""
+def _draw_twin(rgb: torch.Tensor, depth: torch.Tensor, camera: RenderCamera, T_world_base: vtf.SE3,
+               cut_x_m: float | None) -> None:  # fmt: skip
+    """The Burger proxy at `T_world_base` (only x ≤ `cut_x_m` when given), headlight-shaded, discs
+    sized to close its surfaces."""
     twin = burger_points()
+    keep = twin.points_base[:, 0] <= cut_x_m if cut_x_m is not None else slice(None)
     M = T_world_base.as_matrix()
-    p_world = twin.points_base @ M[:3, :3].T + M[:3, 3]  # (N, 3)
-    n_world = twin.normals_base @ M[:3, :3].T
+    p_world = twin.points_base[keep] @ M[:3, :3].T + M[:3, 3]  # (N, 3)
+    n_world = twin.normals_base[keep] @ M[:3, :3].T
     to_eye = camera.position_world - p_world
     dist = np.linalg.norm(to_eye, axis=1).clip(1e-6)
     shade = 0.35 + 0.65 * np.abs(np.sum(n_world * to_eye, axis=1)) / dist  # (N,)
-    colors = np.clip(twin.colors * shade[:, None], 0.0, 1.0).astype(np.float32)
+    colors = np.clip(twin.colors[keep] * shade[:, None], 0.0, 1.0).astype(np.float32)
+    _draw_surface(rgb, depth, camera, p_world, colors, twin.spacing_m)
+
+
+def _draw_goals(rgb: torch.Tensor, depth: torch.Tensor, camera: RenderCamera,
+                goals: tuple[tuple[float, float, tuple[int, int, int]], ...], spacing_m: float = 0.01) -> None:  # fmt: skip
+    """Each goal as a floor disc of radius GOAL_RADIUS_M just above z = 0, in its colour."""
+    g = np.arange(-GOAL_RADIUS_M, GOAL_RADIUS_M + 1e-9, spacing_m)
+    dx, dy = (a.ravel() for a in np.meshgrid(g, g))
+    inside = dx**2 + dy**2 <= GOAL_RADIUS_M**2
+    disc = np.stack([dx[inside], dy[inside], np.full(int(inside.sum()), 0.01)], axis=1)  # (K, 3)
+    points = np.concatenate([disc + [x, y, 0.0] for x, y, _ in goals]).astype(np.float32)
+    colors = np.repeat(np.array([c for _, _, c in goals], np.float32) / 255.0, len(disc), axis=0)
+    _draw_surface(rgb, depth, camera, points, colors, spacing_m)
+
+
+def _draw_surface(rgb: torch.Tensor, depth: torch.Tensor, camera: RenderCamera, p_world: np.ndarray,
+                  colors: np.ndarray, spacing_m: float) -> None:  # fmt: skip
+    """Points sampled `spacing_m` apart on a surface, as discs just large enough to close it."""
     z = (p_world - camera.position_world) @ camera.T_world_camera.rotation().as_matrix()[:, 2]
-    radius = np.ceil(0.6 * camera.intrinsics.fx * twin.spacing_m / np.maximum(z, 1e-3)).astype(np.int64)
+    radius = np.ceil(0.6 * camera.intrinsics.fx * spacing_m / np.maximum(z, 1e-3)).astype(np.int64)
     draw_points(rgb, depth, camera, p_world, colors, radius)
 
 

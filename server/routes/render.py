@@ -5,6 +5,8 @@
                                          quaternion in the OpenCV optical convention
     view=look_at&eye_x=..&target_z=      camera at eye looking at target, world +z up
     width, height (16..4096 px), fov_deg (vertical), format=png|jpeg, quality (JPEG 1..100)
+    layers=splats,live,twin,goals        what to draw (default: what the 3D view shows); the follow
+                                         view cuts the twin in half as the 3D view's follow mode does
 
 Bad sizes and malformed poses are 422 with a message; a follow view before any odometry is 409.
 Rendering runs in the thread pool under one lock: on a small CPU two concurrent renders only
@@ -13,6 +15,7 @@ slow each other down, and the renderer's tensors are shared.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 import time
@@ -24,7 +27,8 @@ from fastapi.responses import Response
 
 from rf.render.cameras import RenderCamera
 from rf.render.errors import RenderError
-from rf.render.view import RenderInputs, encode, render_view
+from rf.render.view import RENDER_LAYERS, RenderInputs, encode, render_view
+from server.viewer.twin import BODY_CENTER_X_M
 
 MIN_SIDE_PX = 16
 MAX_SIDE_PX = 4096
@@ -44,9 +48,14 @@ def make_render_router(get_render_inputs: Callable[[], RenderInputs]) -> APIRout
     router = APIRouter(tags=["render"])
     lock = threading.Lock()
 
-    def render_sync(view: str, pose: tuple[float, ...], width: int, height: int, fov_deg: float | None, fmt: str, quality: int) -> bytes:
+    def render_sync(view: str, pose: tuple[float, ...], width: int, height: int, fov_deg: float | None, fmt: str,
+                    quality: int, layers: frozenset[str] | None) -> bytes:  # fmt: skip
         # In the thread pool: the first call may build the server's Renderer (tensors, covariances).
         inputs = get_render_inputs()
+        inputs = dataclasses.replace(
+            inputs, layers=inputs.layers if layers is None else layers,
+            twin_cut_x_m=BODY_CENTER_X_M if view == "follow" else None,  # as the 3D view's follow mode
+        )
         fov = fov_deg if fov_deg is not None else inputs.follow.vertical_fov_deg
         intrinsics = RenderCamera.intrinsics_from_fov(width, height, fov)
         if view == "follow":
@@ -81,7 +90,14 @@ def make_render_router(get_render_inputs: Callable[[], RenderInputs]) -> APIRout
         target_x: float | None = None,
         target_y: float | None = None,
         target_z: float | None = None,
+        layers: str | None = Query(None, description=f"comma-separated, of {','.join(RENDER_LAYERS)} (empty: none); "
+                                   "default: the layers the 3D view shows"),  # fmt: skip
     ) -> Response:
+        chosen = None
+        if layers is not None:
+            chosen = frozenset(filter(None, (name.strip() for name in layers.split(","))))
+            if chosen - set(RENDER_LAYERS):
+                raise HTTPException(422, f"unknown layer(s) {sorted(chosen - set(RENDER_LAYERS))}; layers: {list(RENDER_LAYERS)}")
         if view == "pose":
             names = ("x", "y", "z", "qw", "qx", "qy", "qz")
             pose = tuple(_need(n, v) for n, v in zip(names, (x, y, z, qw, qx, qy, qz)))
@@ -92,7 +108,7 @@ def make_render_router(get_render_inputs: Callable[[], RenderInputs]) -> APIRout
             pose = ()
         started = time.perf_counter()
         try:
-            body = await run_in_threadpool(render_sync, view, pose, width, height, fov_deg, format, quality)
+            body = await run_in_threadpool(render_sync, view, pose, width, height, fov_deg, format, quality, chosen)
         except RenderError as exc:
             raise HTTPException(422, str(exc)) from None
         elapsed_ms = (time.perf_counter() - started) * 1000.0

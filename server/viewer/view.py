@@ -27,7 +27,8 @@ import viser.transforms as vtf
 from rf.config import ViewerConfig
 from rf.links.base import Topic
 from rf.render.cameras import FollowCameraConfig
-from server.goals import GoalStatus, GoalTracker
+from rf.render.view import GOAL_RADIUS_M
+from server.goals import GoalStatus, GoalTracker, goal_markers
 from server.viewer.twin import BODY_CENTER_X_M, TwinMesh, burger_meshes
 
 log = logging.getLogger(__name__)
@@ -213,16 +214,10 @@ class Viewer:
         self._goal_handles = []
         if status.active_route is None:
             return
-        for i, (x, y) in enumerate(status.routes[status.active_route]):
-            if status.next_index is None or i < status.next_index:
-                color = (70, 190, 110)  # reached
-            elif i == status.next_index:
-                color = (40, 120, 255)  # the paper's blue goal-state indicator
-            else:
-                color = (120, 130, 150)
+        for i, (x, y, color) in enumerate(goal_markers(status)):  # the same markers as /api/v1/render
             self._goal_handles.append(
                 self.server.scene.add_cylinder(
-                    f"/goals/T{i + 1}", radius=0.08, height=0.01, color=color, opacity=0.85,
+                    f"/goals/T{i + 1}", radius=GOAL_RADIUS_M, height=0.01, color=color, opacity=0.85,
                     position=(x, y, 0.005), wxyz=(1.0, 0.0, 0.0, 0.0), cast_shadow=False,
                     visible=self._layers["goals"],
                 )
