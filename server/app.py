@@ -1,7 +1,7 @@
 """The FastAPI app: control API, teleop websocket, the console page, the viser client.
 
-The console (web/) is served at /, the viser web client (from the installed viser package) at
-/viewer/ — same origin as the console, so the console can see keys pressed while the 3D view has
+The console (server/web/, shipped as package data) is served at /, the viser web client (from the
+installed viser package) at /viewer/ — same origin as the console, so the console can see keys pressed while the 3D view has
 focus and tell a focus move into the view from the window losing focus. The viser client's
 websocket goes through `/viewer/ws` to viser on loopback (`server.routes.viewer_proxy`).
 
@@ -12,6 +12,7 @@ Origin, JSON bodies).
 from __future__ import annotations
 
 import contextlib
+import importlib.resources
 import pathlib
 
 from fastapi import FastAPI, Query, Request
@@ -27,7 +28,7 @@ from server.runtime import Runtime
 from server.security import BrowserGuard, BrowserGuardMiddleware
 from server.state import SharedState
 
-WEB_DIR = pathlib.Path(__file__).resolve().parent.parent / "web"
+WEB_DIR = pathlib.Path(str(importlib.resources.files("server") / "web"))  # pip installs unzipped
 
 
 def create_app(runtime: Runtime, auth: AuthPolicy, manage_runtime: bool = True) -> FastAPI:
@@ -89,7 +90,9 @@ def create_app(runtime: Runtime, auth: AuthPolicy, manage_runtime: bool = True) 
 
     @app.get("/api/v1/config/console", tags=["control"])
     def console_config(request: Request) -> dict:
-        """What the console page needs to know: whether there is a 3D view and driving needs a token."""
+        """What the console page needs to know: whether there is a 3D view, whether driving needs a
+        token (and this browser has it in its cookie), the caps, and the mapping for non-standard
+        gamepads."""
         return {
             "viewer": bool(runtime.viewer and runtime.viewer.server),
             "token_required": auth.required,
@@ -97,6 +100,7 @@ def create_app(runtime: Runtime, auth: AuthPolicy, manage_runtime: bool = True) 
             "max_linear_mps": runtime.config.teleop.max_linear_mps,
             "max_angular_rps": runtime.config.teleop.max_angular_rps,
             "watchdog_s": runtime.config.teleop.watchdog_s,
+            "gamepad": gamepad.model_dump() if (gamepad := runtime.config.viewer.gamepad) else None,
         }
 
     app.mount("/static", StaticFiles(directory=WEB_DIR), name="static")

@@ -22,13 +22,12 @@ from rf.frames import yaw_of
 from rf.fusion import FusionPipeline, LiveCloud, PoseBuffer, PoseUnavailable
 from rf.links.base import BatteryState, LinkEvent, Odometry, RobotLink
 from rf.robot import TeleopArbiter
-from server.goals import GoalTracker
+from server.goals import GoalTracker, goal_markers
 from rf.render.renderer import Renderer
-from rf.render.view import RenderInputs
+from rf.render.view import RENDER_LAYERS, RenderInputs
 from rf.scene.gaussians import GaussianScene
 from rf.scene.viser_arrays import to_viser
 from server.scene_source import load_world_scene, make_link, routes_for
-from server.viewer.gui import build_shared_gui
 from server.viewer.view import Viewer
 
 log = logging.getLogger(__name__)
@@ -73,6 +72,9 @@ class Runtime:
         self.fusion = FusionPipeline(config.fusion, self.T_base_camera, self.T_world_odom, self.poses)
         self.arbiter = TeleopArbiter(self.link, config.teleop)
         self.goals = GoalTracker(routes_for(config))
+        configured_route = getattr(config.link, "route", None)  # the simulator drives a study route
+        if configured_route in self.goals.status().routes:
+            self.goals.select(configured_route)  # active from the start, not only after POST /goals
         self.frames = FrameMeter()
         self.battery: BatteryState | None = None
         self.events: collections.deque[LinkEvent] = collections.deque(maxlen=100)
@@ -84,10 +86,6 @@ class Runtime:
                 config.viewer, "127.0.0.1", config.server.viser_port, self.pose_now, self.goals,
                 camera_xyz_m=(mount.forward_m, mount.left_m, mount.up_m),
             )
-            # The viser panel has no token check: it may reset the e-stop and change caps only where
-            # the REST API needs no token either (loopback with no token configured).
-            open_admin = config.server.loopback and not config.server.resolved_token()
-            self.viewer.gui_hooks.append(lambda server, viewer: build_shared_gui(server, viewer, self.arbiter, open_admin))
         self._unsubscribe: list = []
         self.scene: GaussianScene | None = None
         self.scene_load_s: float | None = None
@@ -95,6 +93,17 @@ class Runtime:
         self._renderer_lock = threading.Lock()
 
     # ------------------------------------------------------------------ lifecycle
+    def load_scene(self) -> None:
+        """Read (or generate) the configured scene, once; `rf serve` calls it before announcing
+        anything, so a missing or corrupt scene file is a one-line error, not a failed start-up."""
+        if self.scene_load_s is not None:
+            return
+        started = time.perf_counter()
+        self.scene = load_world_scene(self.config)
+        self.scene_load_s = time.perf_counter() - started
+        if self.scene is not None:
+            log.info("scene: %d Gaussians ready in %.1f s", self.scene.count, self.scene_load_s)
+
     def start(self) -> None:
         subs = [
             self.link.odometry.subscribe(self._on_odometry),
@@ -104,11 +113,7 @@ class Runtime:
             self.link.events.subscribe(self.events.append),
             self.fusion.clouds.subscribe(self.frames.add),
         ]
-        started = time.perf_counter()
-        self.scene = load_world_scene(self.config)
-        self.scene_load_s = time.perf_counter() - started
-        if self.scene is not None:
-            log.info("scene: %d Gaussians ready in %.1f s", self.scene.count, self.scene_load_s)
+        self.load_scene()
         if self.viewer is not None:
             self.viewer.start()
             subs.append(self.fusion.clouds.subscribe(self.viewer.submit_cloud))
@@ -157,12 +162,15 @@ class Runtime:
             if self._renderer is None and self.scene is not None:
                 self._renderer = Renderer(self.scene)
         cloud = self.frames.last
+        shown = self.viewer.layers if self.viewer is not None else {}  # the 3D view's switches
         return RenderInputs(
             renderer=self._renderer,
             points_world=cloud.points_world if cloud else None,
             point_colors=cloud.colors if cloud else None,
             T_world_base=self.pose_now(),
             follow=self.config.viewer.follow,
+            layers=frozenset(name for name in RENDER_LAYERS if shown.get(name, True)),
+            goals=goal_markers(self.goals.status()),
         )
 
     def pose_2d(self) -> tuple[float, float, float] | None:

@@ -23,7 +23,7 @@ import viser
 import websockets
 
 from rf.config import parse_config
-from rf.log_format import SafeFormatter, escape_control
+from rf.logs import SafeFormatter, escape_control
 from server.auth import AuthPolicy
 from server.runtime import Runtime
 from server.security import BrowserGuard
@@ -43,7 +43,7 @@ def served():
         "link": {"type": "sim", "maze": "maze.yaml", "camera": {"width": 96, "height": 54, "rate_hz": 15.0}},
         "server": {"state_rate_hz": 20, "allowed_origins": ["https://ops.example.org"],
                    "render_max_pixels": 64 * 64, "render_max_concurrent": 1},
-    }, REPO / "configs")
+    }, REPO / "rf" / "configs")
     s = ThreadedServer(Runtime(config), AuthPolicy(None, loopback=True))
     yield s
     s.close()
@@ -52,7 +52,7 @@ def served():
 @pytest.fixture(scope="module")
 def guarded():
     """A server with a token configured (as on a shared machine or beyond loopback)."""
-    config = parse_config({**SIM_CONFIG, "server": {"state_rate_hz": 20}}, REPO / "configs")
+    config = parse_config({**SIM_CONFIG, "server": {"state_rate_hz": 20}}, REPO / "rf" / "configs")
     s = ThreadedServer(Runtime(config, with_viewer=False), AuthPolicy("s3cret-token", loopback=True))
     yield s
     s.close()
@@ -199,43 +199,31 @@ def test_foreign_origin_gets_no_3d_view_and_own_origin_gets_the_scene(served) ->
     assert isinstance(message, bytes) and len(message) > 16  # viser's framed scene/GUI messages
 
 
-def _gui_handle(served, label: str):
-    gui = served.runtime.viewer.server.gui
-    return next(h for h in gui._gui_input_handle_from_uuid.values() if h.label == label)
-
-
 def test_viser_panel_values_are_validated_like_rest(served) -> None:
-    """A client sends the point-size slider NaN, inf and 5 m as viser's own GuiUpdateMessage."""
-    slider = _gui_handle(served, "point size m")
-    caps = _gui_handle(served, "linear m/s")
-    viewer, arbiter = served.runtime.viewer, served.runtime.arbiter
-    size_before, caps_before = viewer.point_size_m, arbiter.caps
+    """A client sends its camera dropdown a value outside its options, as viser's own
+    GuiUpdateMessage: refused, the view keeps its mode (viser holds no GUI value to its options)."""
+    viewer = served.runtime.viewer
     url = served.url.replace("http", "ws") + "/viewer/ws"
 
-    async def send_updates() -> None:
+    async def send_updates() -> tuple[int, str]:
         async with websockets.connect(url, origin=own_origin(served), subprotocols=[VISER_SUBPROTOCOL],
                                       max_size=None) as ws:
-            for uuid, value in ((slider._impl.uuid, math.nan), (slider._impl.uuid, math.inf),
-                                (slider._impl.uuid, 5.0), (caps._impl.uuid, math.nan), (caps._impl.uuid, -0.2)):
+            before = set(viewer.clients())
+            new = await asyncio.to_thread(wait_for, lambda: set(viewer.clients()) - before, 10, "the view to connect")
+            client_id = next(iter(new))
+            view = viewer.clients()[client_id]
+            uuid = view.mode_dropdown._impl.uuid
+            for value in ("warp", math.nan, None, 5):
                 await ws.send(msgspec.msgpack.encode({"type": "GuiUpdateMessage", "uuid": uuid, "updates": {"value": value}}))
             await asyncio.sleep(1.0)
+            return client_id, viewer.clients()[client_id].mode
 
-    asyncio.run(send_updates())
-    assert viewer.point_size_m == size_before and arbiter.caps == caps_before
-    text = None
-
-    async def one_state() -> str:
-        async with websockets.connect(served.ws_url) as ws:
-            while True:
-                raw = await ws.recv()
-                if json.loads(raw)["type"] == "state":
-                    return raw
-
-    text = asyncio.run(one_state())
-    assert "NaN" not in text and json.loads(text)["point_size_m"] == size_before
-    assert served.http.get("/api/v1/state").json()["point_size_m"] == size_before
+    _, mode = asyncio.run(send_updates())
+    assert mode == "free"
     with pytest.raises(ValueError):
-        viewer.set_point_size(math.nan)  # the check lives in the viewer, below every front end
+        viewer.set_point_size(math.nan)  # the point size check lives in the viewer, below every front end
+    with pytest.raises(ValueError):
+        viewer.set_camera_mode(next(iter(viewer.clients()), 0), "warp")
 
 
 def test_parallel_view_changes_never_fail_and_apply_whole(served) -> None:

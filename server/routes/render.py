@@ -6,6 +6,8 @@
     view=look_at&eye_x=..&target_z=      camera at eye looking at target, world +z up
     width, height (16..4096 px, width × height within the pixel budget), fov_deg (vertical),
     format=png|jpeg, quality (JPEG 1..100)
+    layers=splats,live,twin,goals        what to draw (default: what the 3D view shows); the follow
+                                         view cuts the twin in half as the 3D view's follow mode does
 
 Bad sizes and malformed poses are 422 with a message; a follow view before any odometry is 409.
 Rendering is bounded so that the route is no CPU or memory sink: a pixel budget
@@ -29,8 +31,9 @@ from fastapi.responses import Response
 
 from rf.render.cameras import RenderCamera
 from rf.render.errors import RenderError
-from rf.render.view import RenderInputs, encode, render_view
+from rf.render.view import RENDER_LAYERS, RenderInputs, encode, render_view
 from server.models import ErrorBody
+from server.viewer.twin import BODY_CENTER_X_M
 
 MIN_SIDE_PX = 16
 MAX_SIDE_PX = 4096
@@ -73,9 +76,14 @@ def make_render_router(get_render_inputs: Callable[[], RenderInputs], limits: Re
         finally:
             slots.release()
 
-    def render_sync(view: str, pose: tuple[float, ...], width: int, height: int, fov_deg: float | None, fmt: str, quality: int) -> bytes:
+    def render_sync(view: str, pose: tuple[float, ...], width: int, height: int, fov_deg: float | None, fmt: str,
+                    quality: int, layers: frozenset[str] | None) -> bytes:  # fmt: skip
         # In the thread pool: the first call may build the server's Renderer (tensors, covariances).
         inputs = get_render_inputs()
+        inputs = dataclasses.replace(
+            inputs, layers=inputs.layers if layers is None else layers,
+            twin_cut_x_m=BODY_CENTER_X_M if view == "follow" else None,  # as the 3D view's follow mode
+        )
         fov = fov_deg if fov_deg is not None else inputs.follow.vertical_fov_deg
         intrinsics = RenderCamera.intrinsics_from_fov(width, height, fov)
         if view == "follow":
@@ -115,10 +123,17 @@ def make_render_router(get_render_inputs: Callable[[], RenderInputs], limits: Re
         target_x: float | None = _coordinate("look-at target, world m"),
         target_y: float | None = _coordinate("look-at target, world m"),
         target_z: float | None = _coordinate("look-at target, world m"),
+        layers: str | None = Query(None, description=f"comma-separated, of {','.join(RENDER_LAYERS)} (empty: none); "
+                                   "default: the layers the 3D view shows"),  # fmt: skip
     ) -> Response:
         if width * height > limits.max_pixels:
             raise HTTPException(422, f"{width}×{height} is {width * height} pixels, beyond this server's budget of "
                                      f"{limits.max_pixels} (server.render_max_pixels)")
+        chosen = None
+        if layers is not None:
+            chosen = frozenset(filter(None, (name.strip() for name in layers.split(","))))
+            if chosen - set(RENDER_LAYERS):
+                raise HTTPException(422, f"unknown layer(s) {sorted(chosen - set(RENDER_LAYERS))}; layers: {list(RENDER_LAYERS)}")
         if view == "pose":
             names = ("x", "y", "z", "qw", "qx", "qy", "qz")
             pose = tuple(_need(n, v) for n, v in zip(names, (x, y, z, qw, qx, qy, qz)))
@@ -131,7 +146,8 @@ def make_render_router(get_render_inputs: Callable[[], RenderInputs], limits: Re
             raise HTTPException(429, f"{limits.max_concurrent} renders are in flight already; try again shortly",
                                 headers={"Retry-After": "1"})
         started = time.perf_counter()
-        job = asyncio.ensure_future(run_in_threadpool(render_in_slot, view, pose, width, height, fov_deg, format, quality))
+        job = asyncio.ensure_future(run_in_threadpool(render_in_slot, view, pose, width, height, fov_deg, format, quality,
+                                                        chosen))
         try:
             body = await asyncio.wait_for(asyncio.shield(job), timeout=limits.timeout_s)
         except TimeoutError:

@@ -27,7 +27,8 @@ import viser.transforms as vtf
 from rf.config import ViewerConfig
 from rf.links.base import Topic
 from rf.render.cameras import FollowCameraConfig
-from server.goals import GoalStatus, GoalTracker
+from rf.render.view import GOAL_RADIUS_M
+from server.goals import GoalStatus, GoalTracker, goal_markers
 from server.viewer.twin import BODY_CENTER_X_M, TwinMesh, burger_meshes
 
 log = logging.getLogger(__name__)
@@ -106,6 +107,10 @@ class Viewer:
             dark_mode=True, control_layout="floating", show_share_button=False, show_logo=False,
             brand_color=(230, 120, 30),
         )
+        # The console holds every control: viser's own panel (scene tree, canvas tools) stays
+        # minimised in the free strip right of the console's telemetry, covering none of its panels.
+        server.gui.main_panel.float(x=324, y=12)
+        server.gui.main_panel.minimize()
         self._grid = server.scene.add_grid(
             "/grid", width=8.0, height=8.0, cell_size=0.25, section_size=1.0, plane="xy",
             cell_color=(70, 72, 80), section_color=(110, 112, 120), position=(0.0, 0.0, -0.002),
@@ -219,16 +224,10 @@ class Viewer:
         self._goal_handles = []
         if status.active_route is None:
             return
-        for i, (x, y) in enumerate(status.routes[status.active_route]):
-            if status.next_index is None or i < status.next_index:
-                color = (70, 190, 110)  # reached
-            elif i == status.next_index:
-                color = (40, 120, 255)  # the paper's blue goal-state indicator
-            else:
-                color = (120, 130, 150)
+        for i, (x, y, color) in enumerate(goal_markers(status)):  # the same markers as /api/v1/render
             self._goal_handles.append(
                 self.server.scene.add_cylinder(
-                    f"/goals/T{i + 1}", radius=0.08, height=0.01, color=color, opacity=0.85,
+                    f"/goals/T{i + 1}", radius=GOAL_RADIUS_M, height=0.01, color=color, opacity=0.85,
                     position=(x, y, 0.005), wxyz=(1.0, 0.0, 0.0, 0.0), cast_shadow=False,
                     visible=self._layers["goals"],
                 )
@@ -312,7 +311,7 @@ class Viewer:
         self._show_twin(view, cut=False)
         dropdown = client.gui.add_dropdown("Camera", ("free", "follow"), initial_value="free", order=-1.0,
                                            hint="follow: behind the robot; free: orbit and fly")
-        dropdown.on_update(lambda _: self.set_camera_mode(client.client_id, dropdown.value))
+        dropdown.on_update(lambda _: self._apply_mode_dropdown(client.client_id, dropdown))
         view.mode_dropdown = dropdown
         # Learn which console page (if any) holds this view: the console writes a tag into
         # localStorage just before it opens the viser frame; reading it blocks, so off this thread.
@@ -325,6 +324,9 @@ class Viewer:
                 return
             try:
                 view.console_tag = view.client.local_storage.get_item("rf-console-tag", timeout=5.0)
+                if view.console_tag and view.mode_dropdown is not None:  # inside a console: its
+                    dropdown, view.mode_dropdown = view.mode_dropdown, None  # Follow/Free is the one
+                    dropdown.remove()  # camera control, not a second one in the viser panel
                 return
             except TimeoutError:
                 continue
@@ -357,7 +359,18 @@ class Viewer:
     def client_ids_for_tag(self, tag: str) -> list[int]:
         return [cid for cid, view in self.clients().items() if view.console_tag == tag]
 
+    def _apply_mode_dropdown(self, client_id: int, dropdown) -> None:
+        # viser does not hold a dropdown to its options: a client can send any value.
+        try:
+            self.set_camera_mode(client_id, dropdown.value)
+        except (KeyError, ValueError):
+            view = self.clients().get(client_id)
+            if view is not None:
+                dropdown.value = view.mode
+
     def set_camera_mode(self, client_id: int, mode: CameraMode) -> None:
+        if mode not in ("follow", "free"):
+            raise ValueError(f"camera mode must be 'follow' or 'free', not {mode!r}")
         with self._lock:
             view = self._clients.get(client_id)
         if view is None:
