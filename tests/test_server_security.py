@@ -206,9 +206,9 @@ def test_viser_panel_values_are_validated_like_rest(served) -> None:
     url = served.url.replace("http", "ws") + "/viewer/ws"
 
     async def send_updates() -> tuple[int, str]:
+        before = set(viewer.clients())
         async with websockets.connect(url, origin=own_origin(served), subprotocols=[VISER_SUBPROTOCOL],
                                       max_size=None) as ws:
-            before = set(viewer.clients())
             new = await asyncio.to_thread(wait_for, lambda: set(viewer.clients()) - before, 10, "the view to connect")
             client_id = next(iter(new))
             view = viewer.clients()[client_id]
