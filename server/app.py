@@ -18,8 +18,9 @@ from fastapi.responses import FileResponse, HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 
 from server.auth import AuthPolicy
-from server.routes import api, teleop_ws
+from server.routes import api, live_points, teleop_ws
 from server.routes.render import make_render_router
+from server.routes.xr import make_xr_router
 from server.runtime import Runtime
 from server.state import SharedState
 
@@ -53,6 +54,8 @@ def create_app(runtime: Runtime, auth: AuthPolicy, manage_runtime: bool = True) 
     app.include_router(api.router)
     app.include_router(teleop_ws.router)
     app.include_router(make_render_router(runtime.render_inputs))
+    app.include_router(make_xr_router(runtime, WEB_DIR))
+    app.include_router(live_points.router)
 
     @app.get("/", include_in_schema=False)
     def console() -> FileResponse:

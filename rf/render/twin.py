@@ -1,9 +1,6 @@
-"""A TurtleBot3 Burger proxy as dense coloured surface samples in the `base` (base_footprint) frame.
-
-Dimensions from the ROBOTIS URDF (turtlebot3_burger.urdf): 138 × 178 × 192 mm overall, body
-box 0.140 m square centred 0.032 m behind the wheel axle, wheels r = 0.033 m, 0.018 m wide,
-0.160 m apart, the LDS turret on top, plus the study's ZED Mini block at the camera mount
-(0.08 m forward, 0.16 m up). Samples carry normals so the renderer can shade them.
+"""The TurtleBot3 Burger (`rf.robot.burger_model`) as dense coloured surface samples in the `base`
+(base_footprint) frame, for the headless renderer. Samples carry normals so the renderer can shade
+them.
 """
 
 from __future__ import annotations
@@ -13,14 +10,9 @@ import functools
 
 import numpy as np
 
-SPACING_M = 0.005  # sample pitch on every surface
+from rf.robot.burger_model import Box, burger_parts
 
-PLATE_RGB = (0.22, 0.22, 0.24)
-CORE_RGB = (0.30, 0.45, 0.32)  # the OpenCR / Raspberry Pi boards between the plates
-WHEEL_RGB = (0.08, 0.08, 0.08)
-LIDAR_RGB = (0.15, 0.15, 0.17)
-LIDAR_TOP_RGB = (0.55, 0.55, 0.58)
-CAMERA_RGB = (0.30, 0.30, 0.34)
+SPACING_M = 0.005  # sample pitch on every surface
 
 
 @dataclasses.dataclass(frozen=True)
@@ -83,18 +75,16 @@ def _cylinder(center: tuple[float, float, float], radius: float, length: float, 
 
 @functools.cache
 def burger_points(spacing_m: float = SPACING_M) -> TwinPoints:
-    """The Burger proxy (cached: it is the same for every frame)."""
-    body_x = -0.032
-    parts: list[tuple[tuple[np.ndarray, np.ndarray], tuple[float, float, float]]] = []
-    for z in (0.012, 0.058, 0.104, 0.150):
-        parts.append((_box((body_x, 0.0, z), (0.138, 0.138, 0.004), spacing_m), PLATE_RGB))
-    parts.append((_box((body_x, 0.0, 0.081), (0.110, 0.100, 0.130), spacing_m), CORE_RGB))
-    for side in (-1.0, 1.0):
-        parts.append((_cylinder((0.0, side * 0.080, 0.033), 0.033, 0.018, 1, spacing_m), WHEEL_RGB))
-    parts.append((_cylinder((body_x, 0.0, 0.170), 0.035, 0.036, 2, spacing_m), LIDAR_RGB))
-    parts.append((_cylinder((body_x, 0.0, 0.190), 0.030, 0.004, 2, spacing_m), LIDAR_TOP_RGB))
-    parts.append((_box((0.08, 0.0, 0.16), (0.027, 0.125, 0.031), spacing_m), CAMERA_RGB))
-    points = np.concatenate([p for (p, _), _ in parts])
-    normals = np.concatenate([n for (_, n), _ in parts])
-    colors = np.concatenate([np.tile(np.asarray(c, np.float32), (len(p), 1)) for (p, _), c in parts])
-    return TwinPoints(points.astype(np.float32), normals.astype(np.float32), colors, spacing_m)
+    """The Burger's surfaces sampled every `spacing_m` (cached: it is the same for every frame)."""
+    points, normals, colors = [], [], []
+    for part in burger_parts():
+        for solid in part.solids:
+            if isinstance(solid, Box):
+                p, n = _box(solid.center_m, solid.size_m, spacing_m)
+            else:
+                p, n = _cylinder(solid.center_m, solid.radius_m, solid.length_m, "xyz".index(solid.axis), spacing_m)
+            points.append(p)
+            normals.append(n)
+            colors.append(np.tile(np.asarray(part.rgb, np.float32) / 255.0, (len(p), 1)))
+    return TwinPoints(np.concatenate(points).astype(np.float32), np.concatenate(normals).astype(np.float32),
+                      np.concatenate(colors).astype(np.float32), spacing_m)

@@ -27,8 +27,9 @@ import viser.transforms as vtf
 from rf.config import ViewerConfig
 from rf.links.base import Topic
 from rf.render.cameras import FollowCameraConfig
+from rf.robot.burger_mesh import TwinMesh, burger_meshes
+from rf.robot.burger_model import BODY_CENTER_X_M
 from server.goals import GoalStatus, GoalTracker
-from server.viewer.twin import BODY_CENTER_X_M, TwinMesh, burger_meshes
 
 log = logging.getLogger(__name__)
 

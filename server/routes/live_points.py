@@ -1,0 +1,104 @@
+"""/api/v1/live/points: the live fused cloud as binary messages (`rf.fusion.cloud_packet`).
+
+Watch-only, like the viewer: no token, nothing it receives moves the robot. Each connection
+gets the newest cloud when it is ready to take one (latest wins: a slow client skips frames, it
+never queues them), thinned to its point budget (`?max_points=`, default `DEFAULT_POINT_BUDGET`;
+a JSON text message `{"max_points": N}` changes it later). A bad budget is answered with a JSON
+error message and the close code 1008.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+
+from fastapi import APIRouter, WebSocket, WebSocketDisconnect
+
+from rf.fusion.cloud_packet import encode_cloud, select_points
+from rf.fusion.live_cloud import LiveCloud
+
+log = logging.getLogger(__name__)
+router = APIRouter()
+DEFAULT_POINT_BUDGET = 100_000
+MAX_POINT_BUDGET = 500_000
+
+
+def parse_budget(value: object) -> int:
+    """A point budget 1..MAX_POINT_BUDGET; ValueError naming the problem otherwise."""
+    if isinstance(value, str):
+        value = value.strip()
+        if not value.isdigit():
+            raise ValueError(f"max_points must be a whole number, got {value!r}")
+        value = int(value)
+    if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= MAX_POINT_BUDGET:
+        raise ValueError(f"max_points must be 1..{MAX_POINT_BUDGET}, got {value!r}")
+    return value
+
+
+def cloud_message(cloud: LiveCloud, budget: int, seq: int) -> bytes:
+    keep = select_points(cloud.age_frames, budget)
+    points, colors = (cloud.points_world, cloud.colors) if keep is None else (cloud.points_world[keep], cloud.colors[keep])
+    return encode_cloud(points, colors, cloud.stamp_s, seq)
+
+
+class _Client:
+    def __init__(self, websocket: WebSocket, budget: int) -> None:
+        self.ws = websocket
+        self.budget = budget
+        self.fresh = asyncio.Event()
+        self.latest: tuple[int, LiveCloud] | None = None
+        self._loop = asyncio.get_running_loop()
+        self._count = 0
+
+    def on_cloud(self, cloud: LiveCloud) -> None:
+        """From the fusion worker thread: keep only the newest and wake the sender."""
+        self._count += 1
+        self.latest = (self._count, cloud)
+        self._loop.call_soon_threadsafe(self.fresh.set)
+
+    async def send_loop(self) -> None:
+        while True:
+            await self.fresh.wait()
+            self.fresh.clear()
+            if self.latest is None:
+                continue
+            seq, cloud = self.latest
+            message = await asyncio.to_thread(cloud_message, cloud, self.budget, seq)
+            await self.ws.send_bytes(message)
+
+    async def receive_loop(self) -> None:
+        while True:
+            text = await self.ws.receive_text()
+            try:
+                raw = json.loads(text)
+                self.budget = parse_budget(raw.get("max_points") if isinstance(raw, dict) else None)
+            except (json.JSONDecodeError, ValueError) as exc:
+                await self.ws.send_text(json.dumps({"type": "error", "error": str(exc)}))
+
+
+@router.websocket("/api/v1/live/points")
+async def live_points(websocket: WebSocket) -> None:
+    await websocket.accept()
+    try:
+        budget = parse_budget(websocket.query_params.get("max_points", str(DEFAULT_POINT_BUDGET)))
+    except ValueError as exc:
+        await websocket.send_text(json.dumps({"type": "error", "error": str(exc)}))
+        await websocket.close(code=1008, reason=str(exc)[:120])
+        return
+    runtime = websocket.app.state.runtime
+    client = _Client(websocket, budget)
+    last = runtime.frames.last
+    if last is not None:
+        client.on_cloud(last)
+    unsubscribe = runtime.fusion.clouds.subscribe(client.on_cloud)
+    tasks = [asyncio.create_task(client.send_loop()), asyncio.create_task(client.receive_loop())]
+    try:
+        done, _ = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+        for task in done:
+            if task.exception() is not None and not isinstance(task.exception(), (WebSocketDisconnect, RuntimeError)):
+                log.error("live points websocket failed", exc_info=task.exception())
+    finally:
+        unsubscribe()
+        for task in tasks:
+            task.cancel()

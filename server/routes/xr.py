@@ -1,0 +1,88 @@
+"""The WebXR page and what it loads (all GET; nothing here changes state):
+
+    /xr/                    the page (web/xr/index.html)
+    /xr/xr.js               its bundle (three.js + Spark + the page, built by `make setup`)
+    /api/v1/xr/config       follow-camera placement, caps, watchdog, whether driving needs a token
+    /api/v1/robot/twin.json the Burger twin as triangle meshes (whole and cut in half), base frame
+    /api/v1/scene.spz       the registered scene in the world frame as `.spz` v3, with an ETag
+
+Driving goes through the teleop websocket and the live points through `live_points`.
+"""
+
+from __future__ import annotations
+
+import pathlib
+
+from fastapi import APIRouter, HTTPException, Request
+from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import FileResponse, Response
+
+from rf.robot.burger_mesh import burger_meshes
+from rf.robot.burger_model import BODY_CENTER_X_M
+from server.routes.live_points import DEFAULT_POINT_BUDGET, MAX_POINT_BUDGET
+from server.runtime import Runtime
+from server.scene_spz import SceneSpzCache
+
+NO_STORE = {"Cache-Control": "no-store"}
+
+
+def make_xr_router(runtime: Runtime, web_dir: pathlib.Path) -> APIRouter:
+    router = APIRouter(tags=["xr"])
+    xr_dir = web_dir / "xr"
+    bundle = xr_dir / "dist" / "xr.js"
+    spz_cache = SceneSpzCache()
+
+    @router.get("/xr/", include_in_schema=False)
+    def xr_page() -> FileResponse:
+        return FileResponse(xr_dir / "index.html", headers=NO_STORE)
+
+    @router.get("/xr/xr.js", include_in_schema=False)
+    def xr_bundle() -> FileResponse:
+        if not bundle.is_file():
+            raise HTTPException(503, f"the XR page's bundle {bundle} is missing: run `make setup` (npm ci, then the esbuild step)")
+        return FileResponse(bundle, media_type="text/javascript", headers={"Cache-Control": "no-cache"})
+
+    @router.get("/api/v1/xr/config")
+    def xr_config(request: Request) -> dict:
+        """What the XR page needs besides the telemetry stream."""
+        config = runtime.config
+        follow = config.viewer.follow
+        return {
+            "token_required": request.app.state.auth.required,
+            "max_linear_mps": config.teleop.max_linear_mps,
+            "max_angular_rps": config.teleop.max_angular_rps,
+            "watchdog_s": config.teleop.watchdog_s,
+            "follow": {"back_m": follow.back_m, "up_m": follow.up_m},
+            "scene": runtime.scene is not None,
+            "point_budget": DEFAULT_POINT_BUDGET,
+            "max_point_budget": MAX_POINT_BUDGET,
+        }
+
+    twin_json: dict = {}
+
+    @router.get("/api/v1/robot/twin.json")
+    def twin() -> dict:
+        """The Burger (`rf.robot.burger_model`) as meshes: `full`, and `cut` (x ≤ the body centre,
+        for the egocentric view). Vertices are base-frame metres (x forward, z up), flat lists."""
+        if not twin_json:
+            mount = runtime.config.robot.camera_mount
+            camera_xyz_m = (mount.forward_m, mount.left_m, mount.up_m)
+            twin_json["full"] = [m.as_json() for m in burger_meshes(camera_xyz_m)]
+            twin_json["cut"] = [m.as_json() for m in burger_meshes(camera_xyz_m, cut_x_m=BODY_CENTER_X_M)]
+            twin_json["frame"] = "base_footprint"
+        return twin_json
+
+    @router.get("/api/v1/scene.spz", responses={200: {"content": {"application/octet-stream": {}}}, 304: {}, 404: {}})
+    async def scene_spz(request: Request) -> Response:
+        """The registered 3DGS scene in the world frame (REP-103, z up; `.spz` stores it as RUB)."""
+        scene = runtime.scene
+        if scene is None:
+            raise HTTPException(404, "this server has no 3DGS scene (scene.enabled is false, or no scene.path "
+                                     "and no simulated maze)")
+        encoded = await run_in_threadpool(spz_cache.get, scene)
+        headers = {"ETag": encoded.etag, "Cache-Control": "no-cache"}
+        if encoded.etag in [t.strip() for t in request.headers.get("if-none-match", "").split(",")]:
+            return Response(status_code=304, headers=headers)
+        return Response(encoded.data, media_type="application/octet-stream", headers=headers)
+
+    return router
