@@ -73,7 +73,7 @@ async function main() {
   const layers = { splats: null, live: live.points, twin: twin.root, goals, trail: trail.line };
 
   const teleop = new Teleop(token, (s) => { xr.state = s; }, banner);
-  xr.teleop = teleop; xr.controls = controls; xr.rig = rig; xr.camera = camera; xr.renderer = renderer;
+  xr.teleop = teleop; xr.controls = controls; xr.orbit = orbit; xr.rig = rig; xr.camera = camera; xr.renderer = renderer;
   xr.setLayer = (name, visible) => { if (layers[name]) layers[name].visible = visible; };
   /** The viewer's eye in world coordinates [x_m, y_m, z_m] (the XR head inside a session). */
   xr.headWorld = () => toWorld((xr.session ? renderer.xr.getCamera() : camera).getWorldPosition(new THREE.Vector3()));
@@ -183,8 +183,8 @@ async function main() {
 function placeFlatCamera(camera, orbit, pose) {
   const p = pose || { x_m: 0, y_m: 0, yaw_rad: 0 };
   const c = Math.cos(p.yaw_rad), s = Math.sin(p.yaw_rad);
-  camera.position.copy(toThree(p.x_m - 1.6 * c, p.y_m - 1.6 * s, 1.4));
-  orbit.target.copy(toThree(p.x_m + 0.6 * c, p.y_m + 0.6 * s, 0.1));
+  camera.position.copy(toThree(p.x_m - 0.3 * c, p.y_m - 0.3 * s, 1.0));
+  orbit.target.copy(toThree(p.x_m + 1.2 * c, p.y_m + 1.2 * s, 0.0));
   camera.rotation.set(0, rigYaw(p.yaw_rad), 0);
   orbit.update();
 }

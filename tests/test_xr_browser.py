@@ -1,0 +1,325 @@
+"""The WebXR page (/xr/) in Debian's Chromium with IWER's emulated Meta Quest 3, against a real
+server driving the simulator: entering immersive-vr, the splats in the XR framebuffer, driving with
+the emulated Touch controller's stick and trigger, every stop condition, the e-stop gesture, the
+egocentric view, and the scene download's errors.
+
+One server and one browser for the module, the console tests' light config. Waits poll the
+server's own state or the page's, never fixed sleeps where a condition exists.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import pathlib
+import time
+
+import cv2
+import numpy as np
+import pytest
+
+from conftest import require
+from rf.config import parse_config
+from server.auth import AuthPolicy
+from server.runtime import Runtime
+from server.threaded import ThreadedServer as Served, free_port
+from support import wait_for
+from test_console_browser import CHROMIUM, CHROMIUM_ARGS
+
+pytestmark = pytest.mark.browser
+REPO = pathlib.Path(__file__).resolve().parent.parent
+IWER_BUNDLE = REPO / "web" / "xr" / "dist" / "iwer.js"
+XR_BUNDLE = REPO / "web" / "xr" / "dist" / "xr.js"
+# IWER's Quest 3, mono (one view fills the canvas, so a screenshot is the XR framebuffer).
+INSTALL_IWER = """
+    window.__xrDevice = new IWER.XRDevice(IWER.metaQuest3, { stereoEnabled: false });
+    window.__xrDevice.installRuntime({ forceInstall: true });
+"""
+BENIGN = ("GPU stall due to ReadPixels",)
+
+
+@pytest.fixture(scope="module")
+def served():
+    require("chromium", os.path.exists(CHROMIUM), "apt-get install chromium (make system-packages)")
+    require("the XR bundles", IWER_BUNDLE.is_file() and XR_BUNDLE.is_file(), "make setup (npm ci, npm run build)")
+    config = parse_config(
+        {
+            "link": {"type": "sim", "maze": "maze.yaml", "route": "A",
+                     "camera": {"width": 96, "height": 54, "rate_hz": 5}},
+            "robot": {"start_pose": {"x_m": -1.5, "y_m": 0.7, "yaw_rad": 0.0}},
+            "scene": {"maze": {"n_gaussians": 4000, "seed": 0}},
+            "viewer": {"cloud_rate_hz": 3, "camera_rate_hz": 10},
+            "teleop": {"lease_timeout_s": 10.0},  # software WebGL can stall the page for seconds
+            "server": {"viser_port": free_port()},
+        },
+        REPO / "configs",
+    )
+    runtime = Runtime(config)
+    server = Served(runtime, AuthPolicy(None, loopback=True))
+    yield server, runtime
+    server.close()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        yield browser
+        browser.close()
+
+
+def open_xr_page(browser, url: str, errors: list[str]):
+    page = browser.new_page(viewport={"width": 640, "height": 400})
+    page.add_init_script(path=str(IWER_BUNDLE))
+    page.add_init_script(INSTALL_IWER)
+    page.on("console", lambda m: errors.append(f"{m.text} @ {m.location}") if m.type == "error" else None)
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto(url + "/xr/")
+    return page
+
+
+@pytest.fixture(scope="module")
+def xr(served, browser):
+    server, runtime = served
+    errors: list[str] = []
+    page = open_xr_page(browser, server.url, errors)
+    page.wait_for_function("() => window.rfxr && window.rfxr.scene.status === 'loaded'", timeout=60_000)
+    page.wait_for_function("() => window.rfxr.state && window.rfxr.state.link_state === 'connected'", timeout=30_000)
+    enter_vr(page)
+    yield page, runtime, errors
+    page.close()
+
+
+def enter_vr(page) -> None:
+    if not page.evaluate("() => !!window.rfxr.session"):
+        page.locator("#enter-vr").click()
+    page.wait_for_function("() => window.rfxr.session && window.rfxr.sessionMode === 'immersive-vr'", timeout=30_000)
+    frames = page.evaluate("() => window.rfxr.xrFrames")
+    page.wait_for_function(f"() => window.rfxr.xrFrames > {frames + 3}", timeout=30_000)
+
+
+def controller(page, hand: str, *, stick: tuple[float, float] | None = None, **buttons: float) -> None:
+    """Set the emulated Touch controller's thumbstick and button values (trigger, squeeze, x_button)."""
+    calls = []
+    if stick is not None:
+        calls.append(f"c.updateAxes('thumbstick', {stick[0]}, {stick[1]});")
+    for name, value in buttons.items():
+        calls.append(f"c.updateButtonValue('{name.replace('_', '-')}', {value});")
+    page.evaluate("() => { const c = window.__xrDevice.controllers['%s']; %s }" % (hand, " ".join(calls)))
+
+
+def neutral(page) -> None:
+    controller(page, "left", stick=(0, 0), trigger=0, squeeze=0, x_button=0)
+    controller(page, "right", stick=(0, 0), trigger=0, squeeze=0)
+
+
+def pose(runtime: Runtime) -> tuple[float, float, float]:
+    p = runtime.pose_2d()
+    assert p is not None
+    return p
+
+
+def commanding(runtime: Runtime) -> bool:
+    return not runtime.arbiter.state().command.is_zero
+
+
+def wait_stopped(runtime: Runtime, timeout_s: float = 10.0) -> None:
+    wait_for(lambda: not commanding(runtime), timeout_s, "the commanded velocity to be zero")
+
+
+def drive_forward(page, runtime: Runtime) -> None:
+    """Left trigger held, stick forward, until the arbiter commands forward motion."""
+    controller(page, "left", trigger=0)
+    page.wait_for_function("() => !window.rfxr.controls.last.trigger", timeout=10_000)  # seen released: armed
+    controller(page, "left", stick=(0, -1), trigger=1)
+    wait_for(lambda: runtime.arbiter.state().command.linear_mps > 0, 30, "the XR controller to drive")
+
+
+def xr_shot(page, path: pathlib.Path) -> np.ndarray:
+    """(H, W, 3) RGB of the page while the emulated session fills it with the XR framebuffer."""
+    frames = page.evaluate("() => window.rfxr.xrFrames")
+    page.wait_for_function(f"() => window.rfxr.xrFrames > {frames + 3}", timeout=30_000)
+    page.screenshot(path=str(path))
+    return cv2.imread(str(path))[:, :, ::-1].astype(np.float32)
+
+
+def test_enters_immersive_vr_and_the_framebuffer_shows_the_splats(xr, tmp_path) -> None:
+    page, runtime, errors = xr
+    assert page.evaluate("() => window.rfxr.scene.count") == runtime.scene.count
+    page.evaluate("() => window.rfxr.setMode('exo')")
+    with_splats = xr_shot(page, tmp_path / "xr_exo.png")
+    assert with_splats.std() > 12.0, "the XR view looks blank"
+    page.evaluate("() => window.rfxr.setLayer('splats', false)")
+    try:
+        without = xr_shot(page, tmp_path / "xr_exo_no_splats.png")
+    finally:
+        page.evaluate("() => window.rfxr.setLayer('splats', true)")
+    changed = np.mean(np.abs(with_splats - without).sum(axis=2) > 60)
+    assert changed > 0.3, f"hiding the splats changed only {changed:.0%} of the XR view"
+    real = [e for e in errors if not any(b in e for b in BENIGN)]
+    assert real == []
+
+
+def test_live_points_reach_the_page(xr) -> None:
+    page, runtime, _ = xr
+    page.wait_for_function("() => window.rfxr.live.messages >= 2 && window.rfxr.live.points > 0", timeout=30_000)
+    assert page.evaluate("() => window.rfxr.live.error") is None
+
+
+def test_trigger_and_stick_drive_along_heading_and_release_stops(xr) -> None:
+    page, runtime, _ = xr
+    neutral(page)
+    wait_stopped(runtime)
+    x0, y0, yaw0 = pose(runtime)
+    try:
+        drive_forward(page, runtime)
+        wait_for(lambda: math.hypot(pose(runtime)[0] - x0, pose(runtime)[1] - y0) > 0.01, 30, "the robot to move")
+        assert runtime.arbiter.state().command.angular_rps == pytest.approx(0.0, abs=1e-6)
+        released = time.monotonic()
+        controller(page, "left", trigger=0)
+        wait_stopped(runtime, timeout_s=5.0)
+        # The page sends its stop on the next XR frame; the server's watchdog would zero it by 300 ms.
+        assert time.monotonic() - released < runtime.config.teleop.watchdog_s + 0.5
+    finally:
+        neutral(page)
+    x1, y1, _ = pose(runtime)
+    along = (x1 - x0) * math.cos(yaw0) + (y1 - y0) * math.sin(yaw0)
+    across = -(x1 - x0) * math.sin(yaw0) + (y1 - y0) * math.cos(yaw0)
+    assert along > 0.01 and abs(across) < 0.3 * along
+    time.sleep(0.3)  # stopped means stopped: the pose holds still
+    x2, y2, _ = pose(runtime)
+    assert math.hypot(x2 - x1, y2 - y1) < 0.003
+
+
+def test_stick_without_trigger_moves_the_viewer_not_the_robot(xr) -> None:
+    page, runtime, _ = xr
+    page.evaluate("() => window.rfxr.setMode('exo')")
+    neutral(page)
+    wait_stopped(runtime)
+    x0, y0, _ = pose(runtime)
+    head0 = np.array(page.evaluate("() => window.rfxr.headWorld()"))
+    try:
+        controller(page, "left", stick=(0, -1))
+        page.wait_for_function("""(h0) => { const h = window.rfxr.headWorld();
+                                            return Math.hypot(h[0] - h0[0], h[1] - h0[1]) > 0.2; }""",
+                               arg=head0.tolist(), timeout=30_000)
+        assert not commanding(runtime)
+    finally:
+        neutral(page)
+    x1, y1, _ = pose(runtime)
+    assert math.hypot(x1 - x0, y1 - y0) < 0.003
+    assert runtime.arbiter.state().lease_holder is None or not commanding(runtime)
+
+
+def test_ending_the_session_stops_the_robot(xr) -> None:
+    page, runtime, _ = xr
+    try:
+        drive_forward(page, runtime)
+        page.evaluate("() => window.rfxr.session.end()")
+        wait_stopped(runtime, timeout_s=2.0)
+        page.wait_for_function("() => !window.rfxr.session", timeout=10_000)
+    finally:
+        neutral(page)
+        enter_vr(page)
+    time.sleep(1.0)
+    assert not commanding(runtime), "the stick still held after re-entering resumed driving without a new trigger press"
+
+
+def test_a_hidden_session_stops_the_robot(xr) -> None:
+    page, runtime, _ = xr
+    try:
+        drive_forward(page, runtime)
+        page.evaluate("() => window.__xrDevice.updateVisibilityState('visible-blurred')")
+        wait_stopped(runtime, timeout_s=2.0)
+        time.sleep(1.0)
+        assert not commanding(runtime), "driving resumed while the session was not visible"
+    finally:
+        page.evaluate("() => window.__xrDevice.updateVisibilityState('visible')")
+        neutral(page)
+    wait_stopped(runtime)
+
+
+def test_a_hidden_page_stops_the_robot(xr) -> None:
+    page, runtime, _ = xr
+    try:
+        drive_forward(page, runtime)
+        page.evaluate("""() => { Object.defineProperty(document, 'hidden', {value: true, configurable: true});
+                                 document.dispatchEvent(new Event('visibilitychange')); }""")
+        wait_stopped(runtime, timeout_s=2.0)
+        time.sleep(1.0)
+        assert not commanding(runtime), "driving resumed while the page was hidden"
+    finally:
+        page.evaluate("() => { delete document.hidden; }")
+        neutral(page)
+    wait_stopped(runtime)
+
+
+def test_both_grips_latch_the_estop_and_one_grip_does_not(xr) -> None:
+    page, runtime, _ = xr
+    try:
+        controller(page, "left", squeeze=1)
+        time.sleep(1.0)
+        assert not runtime.arbiter.state().estop, "one grip alone latched the e-stop"
+        drive_forward(page, runtime)
+        controller(page, "right", squeeze=1)
+        wait_for(lambda: runtime.arbiter.state().estop, 10, "the e-stop to latch")
+        wait_stopped(runtime, timeout_s=2.0)
+    finally:
+        neutral(page)
+        runtime.arbiter.reset_estop()
+    assert not runtime.arbiter.state().estop
+
+
+def test_x_button_switches_to_egocentric_behind_the_twin(xr, tmp_path) -> None:
+    page, runtime, _ = xr
+    page.evaluate("() => window.rfxr.setMode('exo')")
+    try:
+        controller(page, "left", x_button=1)
+        page.wait_for_function("() => window.rfxr.mode === 'ego'", timeout=10_000)
+        controller(page, "left", x_button=0)
+        follow = runtime.config.viewer.follow
+
+        def behind() -> bool:
+            x, y, yaw = pose(runtime)
+            head = np.array(page.evaluate("() => window.rfxr.headWorld()"))
+            heading = np.array([math.cos(yaw), math.sin(yaw)])
+            back = float((head[:2] - np.array([x, y])) @ heading)
+            side = float((head[:2] - np.array([x, y])) @ np.array([-heading[1], heading[0]]))
+            return abs(back + follow.back_m) < 0.05 and abs(side) < 0.05 and abs(head[2] - follow.up_m) < 0.05
+
+        wait_for(behind, 20, "the egocentric head to sit behind and above the twin")
+        ego = xr_shot(page, tmp_path / "xr_ego.png")
+        assert ego.std() > 12.0
+    finally:
+        controller(page, "left", x_button=1)
+        page.wait_for_function("() => window.rfxr.mode === 'exo'", timeout=10_000)
+        neutral(page)
+
+
+@pytest.mark.parametrize("case", ["missing", "truncated"])
+def test_a_missing_or_truncated_scene_is_an_error_on_the_page(served, browser, case) -> None:
+    server, runtime = served
+    errors: list[str] = []
+    real = runtime.scene
+    from rf.scene.spz_writer import encode_spz
+
+    def fulfil(route) -> None:
+        if case == "missing":
+            route.fulfill(status=404, content_type="application/json", body='{"detail": "this server has no 3DGS scene"}')
+        else:
+            data = encode_spz(real)
+            route.fulfill(status=200, content_type="application/octet-stream", body=data[: len(data) // 2])
+
+    page = browser.new_page(viewport={"width": 640, "height": 400})
+    try:
+        page.route("**/api/v1/scene.spz", fulfil)
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        page.goto(server.url + "/xr/")
+        page.wait_for_function("() => window.rfxr && window.rfxr.scene.status === 'error'", timeout=30_000)
+        message = page.locator("#status").inner_text()
+        assert ("no scene: 404" in message) if case == "missing" else ("truncated" in message)
+        assert page.locator("#status").is_visible()
+    finally:
+        page.close()
