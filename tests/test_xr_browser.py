@@ -137,6 +137,15 @@ def drive_forward(page, runtime: Runtime) -> None:
     wait_for(lambda: runtime.arbiter.state().command.linear_mps > 0, 30, "the XR controller to drive")
 
 
+def press_trigger_again(page) -> None:
+    """Let go of the trigger and press it again (the stick still forward), then give it a second."""
+    controller(page, "left", trigger=0)
+    page.wait_for_function("() => !window.rfxr.controls.last.trigger", timeout=10_000)
+    controller(page, "left", trigger=1)
+    page.wait_for_function("() => window.rfxr.controls.last.trigger === 1", timeout=10_000)
+    time.sleep(1.0)
+
+
 def xr_shot(page, path: pathlib.Path) -> np.ndarray:
     """(H, W, 3) RGB of the page while the emulated session fills it with the XR framebuffer."""
     frames = page.evaluate("() => window.rfxr.xrFrames")
@@ -193,6 +202,23 @@ def test_trigger_and_stick_drive_along_heading_and_release_stops(xr) -> None:
     assert math.hypot(x2 - x1, y2 - y1) < 0.003
 
 
+def test_stick_right_with_trigger_turns_clockwise(xr) -> None:
+    page, runtime, _ = xr
+    neutral(page)
+    wait_stopped(runtime)
+    _, _, yaw0 = pose(runtime)
+    try:
+        controller(page, "left", trigger=0)
+        page.wait_for_function("() => !window.rfxr.controls.last.trigger", timeout=10_000)
+        controller(page, "left", stick=(1, 0), trigger=1)
+        wait_for(lambda: runtime.arbiter.state().command.angular_rps < 0, 30, "the XR controller to turn")
+        assert runtime.arbiter.state().command.linear_mps == pytest.approx(0.0, abs=1e-6)
+        wait_for(lambda: math.remainder(pose(runtime)[2] - yaw0, math.tau) < -0.02, 30, "the robot to turn clockwise")
+    finally:
+        neutral(page)
+    wait_stopped(runtime)
+
+
 def test_stick_without_trigger_moves_the_viewer_not_the_robot(xr) -> None:
     page, runtime, _ = xr
     page.evaluate("() => window.rfxr.setMode('exo')")
@@ -233,7 +259,7 @@ def test_a_hidden_session_stops_the_robot(xr) -> None:
         drive_forward(page, runtime)
         page.evaluate("() => window.__xrDevice.updateVisibilityState('visible-blurred')")
         wait_stopped(runtime, timeout_s=2.0)
-        time.sleep(1.0)
+        press_trigger_again(page)
         assert not commanding(runtime), "driving resumed while the session was not visible"
     finally:
         page.evaluate("() => window.__xrDevice.updateVisibilityState('visible')")
@@ -248,7 +274,7 @@ def test_a_hidden_page_stops_the_robot(xr) -> None:
         page.evaluate("""() => { Object.defineProperty(document, 'hidden', {value: true, configurable: true});
                                  document.dispatchEvent(new Event('visibilitychange')); }""")
         wait_stopped(runtime, timeout_s=2.0)
-        time.sleep(1.0)
+        press_trigger_again(page)
         assert not commanding(runtime), "driving resumed while the page was hidden"
     finally:
         page.evaluate("() => { delete document.hidden; }")
