@@ -1,0 +1,115 @@
+"""The XR page's server side against a real uvicorn server and the simulator: the scene as SPZ
+(ETag, 304, 404), the twin meshes, the bundle, and the binary live-points websocket."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import pathlib
+
+import numpy as np
+import pytest
+import websockets
+
+from conftest import require
+from rf.config import parse_config
+from rf.fusion.cloud_packet import decode_cloud
+from rf.robot.burger_model import BODY_CENTER_X_M
+from rf.scene.spz import read_spz
+from server.auth import AuthPolicy
+from server.runtime import Runtime
+from server.threaded import ThreadedServer
+from support import wait_for
+
+REPO = pathlib.Path(__file__).resolve().parent.parent
+CONFIG = {
+    "link": {"type": "sim", "maze": "maze.yaml", "camera": {"width": 96, "height": 54, "rate_hz": 10}},
+    "robot": {"start_pose": {"x_m": -1.5, "y_m": 0.7, "yaw_rad": 0.0}},
+    "scene": {"maze": {"n_gaussians": 3000, "seed": 0}},
+}
+
+
+@pytest.fixture(scope="module")
+def served():
+    s = ThreadedServer(Runtime(parse_config(CONFIG, REPO / "configs"), with_viewer=False), AuthPolicy(None, loopback=True))
+    yield s
+    s.close()
+
+
+def test_scene_spz_is_the_world_scene_with_an_etag(served, tmp_path) -> None:
+    r = served.http.get("/api/v1/scene.spz")
+    assert r.status_code == 200 and r.headers["content-type"] == "application/octet-stream"
+    etag = r.headers["etag"]
+    path = tmp_path / "scene.spz"
+    path.write_bytes(r.content)
+    scene, served_scene = read_spz(path), served.runtime.scene
+    assert scene.count == served_scene.count
+    assert np.abs(scene.means - served_scene.means).max() <= 0.5 / 4096 + 1e-6  # world frame, z up
+    again = served.http.get("/api/v1/scene.spz", headers={"If-None-Match": etag})
+    assert again.status_code == 304 and again.headers["etag"] == etag and not again.content
+    other = served.http.get("/api/v1/scene.spz", headers={"If-None-Match": '"something-else"'})
+    assert other.status_code == 200 and other.content == r.content
+
+
+def test_no_scene_is_a_404_that_says_so() -> None:
+    config = parse_config({**CONFIG, "scene": {"enabled": False}}, REPO / "configs")
+    s = ThreadedServer(Runtime(config, with_viewer=False), AuthPolicy(None, loopback=True))
+    try:
+        r = s.http.get("/api/v1/scene.spz")
+        assert r.status_code == 404 and "no 3DGS scene" in r.json()["detail"]
+        assert s.http.get("/api/v1/xr/config").json()["scene"] is False
+    finally:
+        s.close()
+
+
+def test_twin_meshes_whole_and_cut(served) -> None:
+    twin = served.http.get("/api/v1/robot/twin.json").json()
+    full = np.concatenate([np.reshape(m["vertices_m"], (-1, 3)) for m in twin["full"]])
+    cut = np.concatenate([np.reshape(m["vertices_m"], (-1, 3)) for m in twin["cut"]])
+    assert full[:, 0].max() > 0.09 and cut[:, 0].max() <= BODY_CENTER_X_M + 1e-6
+    assert full[:, 2].max() == pytest.approx(0.192, abs=2e-3)  # the Burger is 192 mm tall
+    for mesh in twin["full"]:
+        assert max(mesh["faces"]) < len(mesh["vertices_m"]) // 3
+
+
+def test_xr_page_and_bundle_are_served(served) -> None:
+    page = served.http.get("/xr/")
+    assert page.status_code == 200 and '<script type="module" src="/xr/xr.js">' in page.text
+    require("the XR bundle", (REPO / "web" / "xr" / "dist" / "xr.js").is_file(), "make setup (npm ci, npm run build)")
+    bundle = served.http.get("/xr/xr.js")
+    assert bundle.status_code == 200 and bundle.headers["content-type"].startswith("text/javascript")
+    assert "SparkRenderer" in bundle.text
+
+
+def live_url(served, query: str = "") -> str:
+    return served.url.replace("http://", "ws://") + "/api/v1/live/points" + query
+
+
+def test_live_points_arrive_as_binary_clouds_within_budget(served) -> None:
+    wait_for(lambda: served.runtime.frames.last is not None and len(served.runtime.frames.last) > 200, 30,
+             "a live cloud")
+
+    async def two(query: str) -> list[bytes]:
+        async with websockets.connect(live_url(served, query)) as ws:
+            return [await asyncio.wait_for(ws.recv(), 10) for _ in range(2)]
+
+    messages = asyncio.run(two(""))
+    points, colors, stamp_s, seq = decode_cloud(messages[-1])
+    latest = served.runtime.frames.last
+    assert len(points) > 200 and colors.dtype == np.uint8 and seq >= 1 and stamp_s > 0
+    lo, hi = latest.points_world.min(axis=0) - 0.5, latest.points_world.max(axis=0) + 0.5
+    assert np.all((points >= lo) & (points <= hi)), "decoded points are not where the clouds are"
+    small = asyncio.run(two("?max_points=100"))
+    assert all(len(decode_cloud(m)[0]) <= 100 for m in small)
+
+
+def test_live_points_refuse_a_bad_budget(served) -> None:
+    async def refused() -> tuple[dict, int]:
+        async with websockets.connect(live_url(served, "?max_points=lots")) as ws:
+            message = json.loads(await asyncio.wait_for(ws.recv(), 10))
+            with pytest.raises(websockets.ConnectionClosed) as closed:
+                await asyncio.wait_for(ws.recv(), 10)
+            return message, closed.value.rcvd.code
+
+    message, code = asyncio.run(refused())
+    assert "max_points must be a whole number" in message["error"] and code == 1008
