@@ -34,7 +34,8 @@ class SceneSpzCache:
         with self._lock:
             if self._encoded is None or self._scene_id != id(scene):
                 started = time.perf_counter()
-                data = encode_spz(scene)
+                # The first XR page waits for this: gzip level 1 is ~2.5x faster than 6 for ~5 % more bytes.
+                data = encode_spz(scene, compresslevel=1)
                 encode_s = time.perf_counter() - started
                 self._encoded = EncodedScene(data, '"' + hashlib.sha256(data).hexdigest()[:32] + '"', encode_s)
                 self._scene_id = id(scene)

@@ -24,6 +24,8 @@ import struct
 
 import numpy as np
 
+from rf.jit import jit
+
 MAGIC = b"RFLC"
 VERSION = 1
 HEADER = struct.Struct("<4sHHIId3ff")
@@ -48,18 +50,46 @@ def _even(n: int, k: int) -> np.ndarray:
     return (np.arange(k, dtype=np.int64) * n) // max(k, 1)
 
 
+@jit
+def _quantise(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """(N, 3) float32 → (origin (3,) float32, q (N, 3) int16, step): two passes, no temporaries
+    (numpy's axis-0 reductions and arithmetic over (N, 3) cost several times more here)."""
+    n = points.shape[0]
+    lo = np.empty(3, np.float32)
+    hi = np.empty(3, np.float32)
+    for k in range(3):
+        lo[k] = points[0, k]
+        hi[k] = points[0, k]
+    for i in range(1, n):
+        for k in range(3):
+            v = points[i, k]
+            if v < lo[k]:
+                lo[k] = v
+            elif v > hi[k]:
+                hi[k] = v
+    origin = np.empty(3, np.float32)
+    extent = 0.0
+    for k in range(3):
+        origin[k] = np.float32(0.5 * (lo[k] + hi[k]))
+        extent = max(extent, float(hi[k] - lo[k]))
+    step = max(extent / 65534.0, MIN_STEP_M)
+    inv = 1.0 / step
+    q = np.empty((n, 3), np.int16)
+    for i in range(n):
+        for k in range(3):
+            q[i, k] = np.int16(round((points[i, k] - origin[k]) * inv))
+    return origin, q, step
+
+
 def encode_cloud(points_world: np.ndarray, colors: np.ndarray, stamp_s: float, seq: int) -> bytes:
     """points_world (N, 3) float32 metres, colors (N, 3) uint8 → one message."""
     n = len(points_world)
     if n:
-        lo, hi = points_world.min(axis=0), points_world.max(axis=0)
-        origin = (0.5 * (lo + hi)).astype(np.float32)
-        step = max(float((hi - lo).max()) / 65534.0, MIN_STEP_M)
-        q = np.rint((points_world - origin) / np.float32(step)).astype(np.int16)
+        origin, q, step = _quantise(np.ascontiguousarray(points_world, np.float32))
     else:
-        origin, step, q = np.zeros(3, np.float32), MIN_STEP_M, np.zeros((0, 3), np.int16)
+        origin, q, step = np.zeros(3, np.float32), np.zeros((0, 3), np.int16), MIN_STEP_M
     header = HEADER.pack(MAGIC, VERSION, 0, n, seq & 0xFFFFFFFF, stamp_s, *origin.tolist(), step)
-    return header + q.astype("<i2").tobytes() + np.ascontiguousarray(colors, np.uint8).tobytes()
+    return header + q.astype("<i2", copy=False).tobytes() + np.ascontiguousarray(colors, np.uint8).tobytes()
 
 
 def decode_cloud(message: bytes) -> tuple[np.ndarray, np.ndarray, float, int]:

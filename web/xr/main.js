@@ -73,7 +73,7 @@ async function main() {
   const layers = { splats: null, live: live.points, twin: twin.root, goals, trail: trail.line };
 
   const teleop = new Teleop(token, (s) => { xr.state = s; }, banner);
-  xr.teleop = teleop; xr.controls = controls; xr.orbit = orbit; xr.rig = rig; xr.camera = camera; xr.renderer = renderer;
+  xr.teleop = teleop; xr.controls = controls; xr.orbit = orbit; xr.livePoints = live; xr.rig = rig; xr.camera = camera; xr.renderer = renderer;
   xr.setLayer = (name, visible) => { if (layers[name]) layers[name].visible = visible; };
   /** The viewer's eye in world coordinates [x_m, y_m, z_m] (the XR head inside a session). */
   xr.headWorld = () => toWorld((xr.session ? renderer.xr.getCamera() : camera).getWorldPosition(new THREE.Vector3()));
