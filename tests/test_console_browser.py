@@ -40,12 +40,9 @@ BENIGN = (
 )
 
 
-@pytest.fixture(scope="module")
-def console():
-    require("chromium", os.path.exists(CHROMIUM), "apt-get install chromium (make system-packages)")
-    from playwright.sync_api import sync_playwright
-
-    config = parse_config(
+def light_browser_config():
+    """The simulator with few Gaussians and a small camera, so software WebGL on 2 cores keeps up."""
+    return parse_config(
         {
             "link": {"type": "sim", "maze": "maze.yaml", "route": "A",
                      "camera": {"width": 96, "height": 54, "rate_hz": 5}},
@@ -57,7 +54,14 @@ def console():
         },
         REPO / "configs",
     )
-    runtime = Runtime(config)
+
+
+@pytest.fixture(scope="module")
+def console():
+    require("chromium", os.path.exists(CHROMIUM), "apt-get install chromium (make system-packages)")
+    from playwright.sync_api import sync_playwright
+
+    runtime = Runtime(light_browser_config())
     served = Served(runtime, AuthPolicy(None, loopback=True))
     errors: list[str] = []
     with sync_playwright() as p:

@@ -19,12 +19,11 @@ import numpy as np
 import pytest
 
 from conftest import require
-from rf.config import parse_config
 from server.auth import AuthPolicy
 from server.runtime import Runtime
-from server.threaded import ThreadedServer as Served, free_port
+from server.threaded import ThreadedServer as Served
 from support import wait_for
-from test_console_browser import CHROMIUM, CHROMIUM_ARGS
+from test_console_browser import CHROMIUM, CHROMIUM_ARGS, light_browser_config
 
 pytestmark = pytest.mark.browser
 REPO = pathlib.Path(__file__).resolve().parent.parent
@@ -42,19 +41,7 @@ BENIGN = ("GPU stall due to ReadPixels",)
 def served():
     require("chromium", os.path.exists(CHROMIUM), "apt-get install chromium (make system-packages)")
     require("the XR bundles", IWER_BUNDLE.is_file() and XR_BUNDLE.is_file(), "make setup (npm ci, npm run build)")
-    config = parse_config(
-        {
-            "link": {"type": "sim", "maze": "maze.yaml", "route": "A",
-                     "camera": {"width": 96, "height": 54, "rate_hz": 5}},
-            "robot": {"start_pose": {"x_m": -1.5, "y_m": 0.7, "yaw_rad": 0.0}},
-            "scene": {"maze": {"n_gaussians": 4000, "seed": 0}},
-            "viewer": {"cloud_rate_hz": 3, "camera_rate_hz": 10},
-            "teleop": {"lease_timeout_s": 10.0},  # software WebGL can stall the page for seconds
-            "server": {"viser_port": free_port()},
-        },
-        REPO / "configs",
-    )
-    runtime = Runtime(config)
+    runtime = Runtime(light_browser_config())
     server = Served(runtime, AuthPolicy(None, loopback=True))
     yield server, runtime
     server.close()
@@ -293,6 +280,7 @@ def test_both_grips_latch_the_estop_and_one_grip_does_not(xr) -> None:
         controller(page, "right", squeeze=1)
         wait_for(lambda: runtime.arbiter.state().estop, 10, "the e-stop to latch")
         wait_stopped(runtime, timeout_s=2.0)
+        page.wait_for_function("() => window.rfxr.hud.lines.some((l) => l.startsWith('E-STOP'))", timeout=10_000)
     finally:
         neutral(page)
         runtime.arbiter.reset_estop()

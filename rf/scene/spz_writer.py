@@ -22,6 +22,7 @@ import struct
 
 import numpy as np
 
+from rf.jit import jit
 from rf.scene.gaussians import GaussianScene
 from rf.scene.spz import COLOR_SCALE, MAGIC, _sh_signs_rub_to_rdf
 
@@ -49,11 +50,8 @@ def encode_spz(scene: GaussianScene, fractional_bits: int = FRACTIONAL_BITS, com
     scales = _u8((scene.log_scales.astype(np.float64) + 10.0) * 16.0)
     rotations = _smallest_three(scene.unit_quats_wxyz)
 
-    sh = scene.sh_rest.astype(np.float64) * _sh_signs_rub_to_rdf(k)[None, :, None]  # RDF → RUB: same signs
-    sh_u8 = np.empty((n, k, 3), np.uint8)
-    if k:
-        sh_u8[:, :3] = _sh_quantise(sh[:, :3], SH1_BITS)
-        sh_u8[:, 3:] = _sh_quantise(sh[:, 3:], SH_REST_BITS)
+    # RDF → RUB flips the same signs as the reader's RUB → RDF.
+    sh_u8 = _sh_quantise(np.ascontiguousarray(scene.sh_rest), _sh_signs_rub_to_rdf(k))
 
     degree = scene.sh_degree
     header = struct.pack("<IIIBBBB", MAGIC, VERSION, n, degree, fractional_bits, 0, 0)
@@ -65,12 +63,22 @@ def _u8(values: np.ndarray) -> np.ndarray:
     return np.round(values).clip(0, 255).astype(np.uint8)
 
 
-def _sh_quantise(values: np.ndarray, bits: int) -> np.ndarray:
-    """(u − 128)/128 coding rounded to multiples of 2^(8 − bits), as Niantic's writer does."""
-    bucket = 1 << (8 - bits)
-    q = np.round(values * 128.0) + 128.0
-    q = np.floor((q + bucket / 2) / bucket) * bucket
-    return q.clip(0, 255).astype(np.uint8)
+@jit
+def _sh_quantise(sh_rest: np.ndarray, signs: np.ndarray) -> np.ndarray:
+    """(N, K, 3) float32 → u8 in (u − 128)/128 coding, degree 1 rounded to multiples of
+    2^(8 − SH1_BITS), higher degrees to 2^(8 − SH_REST_BITS), as Niantic's writer does (one pass:
+    numpy's strided slices of a (N, 15, 3) array cost several times more)."""
+    n, k, _ = sh_rest.shape
+    out = np.empty((n, k, 3), np.uint8)
+    for j in range(k):
+        shift = 8 - (SH1_BITS if j < 3 else SH_REST_BITS)
+        half = (1 << shift) >> 1
+        for i in range(n):
+            for c in range(3):
+                q = int(round(sh_rest[i, j, c] * signs[j] * 128.0)) + 128
+                q = ((q + half) >> shift) << shift
+                out[i, j, c] = min(max(q, 0), 255)
+    return out
 
 
 def _smallest_three(quats_wxyz: np.ndarray) -> np.ndarray:

@@ -19,7 +19,7 @@ export class Hud {
     plane.position.set(0.0, 0.07, 0.06);
     plane.rotation.set(-Math.PI / 3, 0, 0);
     this.panel = plane;
-    this.lines = [];
+    this.lines = []; // the text last drawn (tests read it)
   }
 
   attachTo(grip) { grip.add(this.panel); }

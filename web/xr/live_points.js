@@ -6,9 +6,8 @@ const HEADER_BYTES = 40;
 const MAGIC = 0x434c4652; // "RFLC" little-endian
 
 export class LivePoints {
-  constructor(parent, budget, token, stats) {
+  constructor(parent, budget, stats) {
     this.budget = budget;
-    this.token = token;
     this.stats = stats; // {messages, points, ingestMs: [], bytes, lastSeq, skipped}
     this.positions = new Float32Array(3 * budget);
     this.colors = new Uint8Array(3 * budget);

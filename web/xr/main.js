@@ -65,7 +65,7 @@ async function main() {
   const orbit = new OrbitControls(camera, renderer.domElement);
 
   const twin = new Twin(world, twinModel);
-  const live = new LivePoints(world, config.point_budget, token, xr.live);
+  const live = new LivePoints(world, config.point_budget, xr.live);
   const controls = new XrControls(config.follow);
   const hud = new Hud($("hud-box"));
   const trail = makeTrail(world);
@@ -73,7 +73,7 @@ async function main() {
   const layers = { splats: null, live: live.points, twin: twin.root, goals, trail: trail.line };
 
   const teleop = new Teleop(token, (s) => { xr.state = s; }, banner);
-  xr.teleop = teleop; xr.controls = controls; xr.orbit = orbit; xr.livePoints = live; xr.rig = rig; xr.camera = camera; xr.renderer = renderer;
+  xr.teleop = teleop; xr.controls = controls; xr.orbit = orbit; xr.livePoints = live; xr.hud = hud; xr.rig = rig; xr.camera = camera; xr.renderer = renderer;
   xr.setLayer = (name, visible) => { if (layers[name]) layers[name].visible = visible; };
   /** The viewer's eye in world coordinates [x_m, y_m, z_m] (the XR head inside a session). */
   xr.headWorld = () => toWorld((xr.session ? renderer.xr.getCamera() : camera).getWorldPosition(new THREE.Vector3()));
@@ -100,7 +100,7 @@ async function main() {
     $("mode").textContent = mode === "ego" ? "Egocentric" : "Exocentric";
     orbit.enabled = mode === "exo" && !xr.session;
     if (mode === "exo" && xr.session) {
-      // Leave the operator where the ride put them.
+      // Stay where the ride left you, raised from the twin's 0.35 m to about standing eye height.
       rig.position.y = Math.max(rig.position.y, 1.2);
     }
   }
