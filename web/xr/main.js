@@ -42,7 +42,8 @@ async function main() {
   const config = await getJson("/api/v1/xr/config");
   const twinModel = await getJson("/api/v1/robot/twin.json");
 
-  const renderer = new THREE.WebGLRenderer({ antialias: false, preserveDrawingBuffer: true });
+  // alpha: in immersive-ar the clear colour must let the passthrough show.
+  const renderer = new THREE.WebGLRenderer({ antialias: false, alpha: true, preserveDrawingBuffer: true });
   renderer.setPixelRatio(Math.min(devicePixelRatio, 2));
   renderer.setSize(innerWidth, innerHeight);
   renderer.setClearColor(0x0c0d10);
@@ -118,10 +119,12 @@ async function main() {
   async function startSession(mode) {
     const session = await navigator.xr.requestSession(mode, { optionalFeatures: ["local-floor", "hand-tracking"] });
     xr.session = session; xr.sessionMode = mode;
+    renderer.setClearAlpha(mode === "immersive-ar" ? 0 : 1);
     session.addEventListener("visibilitychange", () => { if (session.visibilityState !== "visible") stopDriving("headset " + session.visibilityState); });
     session.addEventListener("end", () => {
       stopDriving("XR session ended");
       xr.session = null; xr.sessionMode = null;
+      renderer.setClearAlpha(1);
       rig.position.set(0, 0, 0); rig.rotation.set(0, 0, 0);
       camera.position.copy(xr.flatCamera.position); camera.quaternion.copy(xr.flatCamera.quaternion);
       setMode(xr.mode);

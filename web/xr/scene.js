@@ -52,5 +52,6 @@ export async function loadScene(parent, onProgress) {
   mesh.name = "splats";
   await mesh.initialized;
   parent.add(mesh);
-  return { mesh, count, bytes: bytes.byteLength };
+  // What Spark decoded, not what the header said.
+  return { mesh, count: mesh.packedSplats ? mesh.packedSplats.numSplats : 0, headerCount: count, bytes: bytes.byteLength };
 }
