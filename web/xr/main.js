@@ -43,7 +43,7 @@ async function main() {
   const twinModel = await getJson("/api/v1/robot/twin.json");
 
   // alpha: in immersive-ar the clear colour must let the passthrough show.
-  const renderer = new THREE.WebGLRenderer({ antialias: false, alpha: true, preserveDrawingBuffer: true });
+  const renderer = new THREE.WebGLRenderer({ antialias: false, alpha: true });
   renderer.setPixelRatio(Math.min(devicePixelRatio, 2));
   renderer.setSize(innerWidth, innerHeight);
   renderer.setClearColor(0x0c0d10);
