@@ -127,6 +127,7 @@ def browser_ingest(message: bytes, reps: int) -> dict:
     from test_console_browser import CHROMIUM_ARGS
 
     config = parse_config({"link": {"type": "sim", "maze": "maze.yaml", "camera": {"enabled": False}},
+                           "robot": {"start_pose": {"x_m": -1.5, "y_m": 0.7, "yaw_rad": 0.0}},
                            "scene": {"maze": {"n_gaussians": 2000, "seed": 0}},
                            "server": {"viser_port": free_port()}}, REPO / "configs")
     served = ThreadedServer(Runtime(config, with_viewer=False), AuthPolicy(None, loopback=True))

@@ -270,6 +270,20 @@ def test_a_hidden_page_stops_the_robot(xr) -> None:
     wait_stopped(runtime)
 
 
+def test_a_dropped_connection_stops_and_a_held_trigger_does_not_resume(xr) -> None:
+    page, runtime, _ = xr
+    try:
+        drive_forward(page, runtime)
+        page.evaluate("() => window.rfxr.teleop.ws.close()")
+        wait_stopped(runtime, timeout_s=2.0)
+        page.wait_for_function("() => window.rfxr.teleop.ws && window.rfxr.teleop.ws.readyState === 1", timeout=10_000)
+        time.sleep(1.5)  # reconnected, stick forward, trigger still held
+        assert not commanding(runtime), "a trigger held through the dropped connection resumed driving"
+    finally:
+        neutral(page)
+    wait_stopped(runtime)
+
+
 def test_both_grips_latch_the_estop_and_one_grip_does_not(xr) -> None:
     page, runtime, _ = xr
     try:

@@ -73,7 +73,8 @@ async function main() {
   const goals = new THREE.Group(); goals.name = "goals"; world.add(goals);
   const layers = { splats: null, live: live.points, twin: twin.root, goals, trail: trail.line };
 
-  const teleop = new Teleop(token, (s) => { xr.state = s; }, banner);
+  // A trigger held through a dropped connection must be let go before driving resumes.
+  const teleop = new Teleop(token, (s) => { xr.state = s; }, banner, () => stopDriving("connection lost"));
   xr.teleop = teleop; xr.controls = controls; xr.orbit = orbit; xr.livePoints = live; xr.hud = hud; xr.rig = rig; xr.camera = camera; xr.renderer = renderer;
   xr.setLayer = (name, visible) => { if (layers[name]) layers[name].visible = visible; };
   /** The viewer's eye in world coordinates [x_m, y_m, z_m] (the XR head inside a session). */

@@ -3,10 +3,11 @@
 // server's TeleopArbiter clamps, ramps and runs the 300 ms watchdog; this side never keeps a
 // command alive on its own.
 export class Teleop {
-  constructor(token, onState, onError) {
+  constructor(token, onState, onError, onClose) {
     this.token = token;
     this.onState = onState;
     this.onError = onError;
+    this.onClose = onClose;
     this.ws = null;
     this.seq = 0;
     this.leaseMine = false;
@@ -27,6 +28,7 @@ export class Teleop {
       // The server stopped the robot when the connection went; the deadman must be pressed again.
       this.driving = false; this.leaseMine = false; this.ws = null; this.state = null;
       this.onState(null);
+      this.onClose();
       setTimeout(() => this.connect(), 1000);
     };
   }
