@@ -30,7 +30,6 @@ import sys
 import tempfile
 import time
 
-import numpy as np
 import viser
 import viser.transforms as vtf
 

@@ -12,7 +12,7 @@ import dataclasses
 
 import numpy as np
 
-from rf.robot.burger_model import DEFAULT_CAMERA_XYZ_M, Box, Cylinder, Solid, burger_parts
+from rf.robot.burger_model import DEFAULT_CAMERA_XYZ_M, Box, Solid, burger_parts
 
 
 @dataclasses.dataclass(frozen=True)
