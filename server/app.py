@@ -22,8 +22,9 @@ from fastapi.staticfiles import StaticFiles
 
 from server.auth import COOKIE, AuthPolicy
 from server.models import ErrorBody, ValidationErrorBody
-from server.routes import api, teleop_ws, viewer_proxy
+from server.routes import api, live_points, teleop_ws, viewer_proxy
 from server.routes.render import RenderLimits, make_render_router
+from server.routes.xr import make_xr_router
 from server.runtime import Runtime
 from server.security import BrowserGuard, BrowserGuardMiddleware
 from server.state import SharedState
@@ -71,6 +72,8 @@ def create_app(runtime: Runtime, auth: AuthPolicy, manage_runtime: bool = True) 
     limits = RenderLimits(server_config.render_max_pixels, server_config.render_max_concurrent,
                           server_config.render_timeout_s)
     app.include_router(make_render_router(runtime.render_inputs, limits), responses=errors)
+    app.include_router(make_xr_router(runtime, WEB_DIR), responses=errors)
+    app.include_router(live_points.router)
 
     @app.get("/", include_in_schema=False)
     def console(request: Request, token: str | None = Query(None, max_length=256)) -> Response:

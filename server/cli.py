@@ -1,8 +1,9 @@
-"""`rf serve [--config PATH] [--host H] [--port P]`: the operator console, the 3D view and the control API.
+"""`rf serve [--config PATH] [--host H] [--port P] [--tls | --cert C --key K]`: the operator console,
+the WebXR page, the 3D view and the control API.
 
 Without `--config` it serves the shipped simulated maze (rf/configs/sim_maze.yaml). Everything a
-user can get wrong (the config, the token, the HTTP port, the scene file) is checked before the
-console is announced; each failure is one line on stderr and exit code 2.
+user can get wrong (the config, the token, the TLS files, the HTTP port, the scene file) is checked
+before the console is announced; each failure is one line on stderr and exit code 2.
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import pathlib
 import socket
 import sys
 import urllib.parse
@@ -50,6 +52,11 @@ def serve(args: argparse.Namespace) -> int:
         return 2
     host = config.server.host
     try:
+        tls = _tls_files(args, host)
+    except ValueError as exc:
+        print(f"rf serve: {exc}", file=sys.stderr)
+        return 2
+    try:
         sock = _listen(host, config.server.port)
     except OSError as exc:
         print(f"rf serve: cannot listen on {host}:{config.server.port}: {os.strerror(exc.errno) if exc.errno else exc}", file=sys.stderr)
@@ -65,13 +72,32 @@ def serve(args: argparse.Namespace) -> int:
     log.info("serving %s", config_path)
     # As Jupyter does: the printed link carries the token once; the page keeps it in a cookie.
     token = config.server.resolved_token()
-    link = f"http://{host}:{port}/" + (f"?token={urllib.parse.quote(token)}" if token else "")
-    log.info("console at %s  (API docs at /docs)", link)
+    link = f"{'https' if tls else 'http'}://{host}:{port}/" + (f"?token={urllib.parse.quote(token)}" if token else "")
+    log.info("console at %s  (headset page at /xr/, API docs at /docs)", link)
+    ssl = {"ssl_certfile": str(tls[0]), "ssl_keyfile": str(tls[1])} if tls else {}
     server = uvicorn.Server(uvicorn.Config(create_app(runtime, auth), log_level="warning",
                                            ws_ping_interval=config.server.ws_ping_interval_s,
-                                           ws_ping_timeout=config.server.ws_ping_timeout_s))
+                                           ws_ping_timeout=config.server.ws_ping_timeout_s, **ssl))
     server.run(sockets=[sock])
     return 0
+
+
+def _tls_files(args: argparse.Namespace, host: str) -> tuple[pathlib.Path, pathlib.Path] | None:
+    """(cert, key) paths to serve HTTPS with, or None for plain HTTP; ValueError naming a bad option."""
+    if (args.cert is None) != (args.key is None):
+        raise ValueError("--cert and --key go together")
+    if args.cert is not None:
+        for path in (args.cert, args.key):
+            if not pathlib.Path(path).is_file():
+                raise ValueError(f"no such file: {path}")
+        return pathlib.Path(args.cert), pathlib.Path(args.key)
+    if not args.tls:
+        return None
+    from server.tls import ensure_self_signed
+
+    cert, key = ensure_self_signed(host, pathlib.Path(args.tls_dir) if args.tls_dir else None)
+    log.info("TLS: self-signed certificate %s (accept it once in the headset's browser)", cert)
+    return cert, key
 
 
 def register(sub: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
@@ -83,4 +109,9 @@ def register(sub: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None
     p.add_argument("--port", type=int, default=None, help="console/API port (default: the config's, 8000)")
     p.add_argument("--viser-port", type=int, default=None,
                    help="viser's loopback port behind /viewer/ws (default: the config's, 0 = any free port)")
+    p.add_argument("--tls", action="store_true",
+                   help="serve HTTPS/WSS with a self-signed certificate generated once and kept (WebXR needs a secure context)")
+    p.add_argument("--tls-dir", default=None, help="where --tls keeps its certificate (default ~/.local/share/reality-fusion/tls)")
+    p.add_argument("--cert", default=None, help="PEM certificate to serve HTTPS with (with --key)")
+    p.add_argument("--key", default=None, help="PEM private key of --cert")
     p.set_defaults(func=serve)

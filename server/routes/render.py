@@ -33,7 +33,7 @@ from rf.render.cameras import RenderCamera
 from rf.render.errors import RenderError
 from rf.render.view import RENDER_LAYERS, RenderInputs, encode, render_view
 from server.models import ErrorBody
-from server.viewer.twin import BODY_CENTER_X_M
+from rf.robot.burger_model import BODY_CENTER_X_M
 
 MIN_SIDE_PX = 16
 MAX_SIDE_PX = 4096
