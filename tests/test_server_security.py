@@ -209,6 +209,11 @@ def test_viser_panel_values_are_validated_like_rest(served) -> None:
         before = set(viewer.clients())
         async with websockets.connect(url, origin=own_origin(served), subprotocols=[VISER_SUBPROTOCOL],
                                       max_size=None) as ws:
+            # viser counts a client as connected once it reports its camera, as the browser does.
+            await ws.send(msgspec.msgpack.encode({
+                "type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0], "position": [0.0, 0.0, 1.0],
+                "fov": 1.0, "near": 0.01, "far": 100.0, "image_height": 480, "image_width": 640,
+                "look_at": [1.0, 0.0, 0.0], "up_direction": [0.0, 0.0, 1.0]}))
             new = await asyncio.to_thread(wait_for, lambda: set(viewer.clients()) - before, 10, "the view to connect")
             client_id = next(iter(new))
             view = viewer.clients()[client_id]
