@@ -1,7 +1,7 @@
 """The whole app config: one YAML file composed of each subsystem's own section model.
 
 ```yaml
-link:   {type: sim | rosbridge | opencr, ...}   # that link's config model
+link:   {type: sim | rosbridge | opencr | replay, ...}   # that link's config model
 robot:  {camera_mount: {...}, start_pose: {...}}
 scene:  {path: ..., T_world_scene: {...}}        # or `maze:` to generate the sim maze as splats
 fusion: {...}                                    # rf.fusion.FusionConfig
@@ -9,6 +9,7 @@ teleop: {...}                                    # rf.robot.TeleopConfig
 viewer: {...}                                    # the viser view (follow camera, point size, ...)
 goals:  {radius_m: 0.12, routes: {name: [{x_m, y_m}, ...]}}
 server: {host: 127.0.0.1, port: 8000, viser_port: 8080, token: null}
+record: {dir: null, cloud_every_n: 10, ...}         # rf.record.RecordConfig (MCAP sessions)
 ```
 
 `load_config(path)` reads and validates it; every problem comes back as one `ConfigError` naming
@@ -30,7 +31,9 @@ from pydantic import BaseModel, ConfigDict, Field, SecretStr
 from rf.frames import Sim3, camera_mount, se2_to_se3
 from rf.fusion.config import FusionConfig
 from rf.links.opencr import OpencrLinkConfig
+from rf.links.replay import ReplayLinkConfig
 from rf.links.rosbridge import RosbridgeLinkConfig
+from rf.record.config import RecordConfig
 from rf.render.cameras import FollowCameraConfig
 from rf.robot.config import TeleopConfig
 from rf.sim.config import SimLinkConfig
@@ -129,7 +132,7 @@ class ViewerConfig(_Section):
 
 
 LinkConfig = Annotated[
-    Union[SimLinkConfig, RosbridgeLinkConfig, OpencrLinkConfig], Field(discriminator="type")
+    Union[SimLinkConfig, RosbridgeLinkConfig, OpencrLinkConfig, ReplayLinkConfig], Field(discriminator="type")
 ]
 
 
@@ -173,6 +176,7 @@ class AppConfig(_Section):
     viewer: ViewerConfig = ViewerConfig()
     goals: GoalsConfig = GoalsConfig()
     server: ServerConfig = ServerConfig()
+    record: RecordConfig = RecordConfig()
 
     @property
     def base_dir(self) -> pathlib.Path:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import pathlib
 import sys
 
 log = logging.getLogger(__name__)
@@ -24,6 +25,8 @@ def serve(args: argparse.Namespace) -> int:
         overrides["server"]["port"] = args.port
     if args.viser_port is not None:
         overrides["server"]["viser_port"] = args.viser_port
+    if args.record is not None:
+        overrides["record"] = {"dir": str(pathlib.Path(args.record).resolve())}
     try:
         config = load_config(args.config, overrides)
     except ConfigError as exc:
@@ -50,4 +53,5 @@ def register(sub: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None
     p.add_argument("--host", default=None, help="address to listen on (default: the config's, 127.0.0.1)")
     p.add_argument("--port", type=int, default=None, help="console/API port (default: the config's, 8000)")
     p.add_argument("--viser-port", type=int, default=None, help="3D view port (default: the config's, 8080)")
+    p.add_argument("--record", default=None, metavar="DIR", help="record the session as MCAP into DIR")
     p.set_defaults(func=serve)

@@ -23,6 +23,7 @@ from rf.fusion import FusionPipeline, LiveCloud, PoseBuffer, PoseUnavailable
 from rf.links.base import BatteryState, LinkEvent, Odometry, RobotLink
 from rf.robot import TeleopArbiter
 from server.goals import GoalTracker
+from server.recording import RecordingControl
 from rf.render.renderer import Renderer
 from rf.render.view import RenderInputs
 from rf.scene.gaussians import GaussianScene
@@ -61,6 +62,8 @@ class Runtime:
         self.T_world_odom = config.robot.start_pose.T_world_odom()
         self.link = link if link is not None else make_link(config, self.T_base_camera)
         link_T_world_odom = getattr(self.link, "T_world_odom", None)  # the simulator knows its start
+        if config.link.type == "replay":  # a recording carries the world → odom it was made with
+            self.T_world_odom = link_T_world_odom
         if link_T_world_odom is not None and not np.allclose(
             link_T_world_odom.as_matrix(), self.T_world_odom.as_matrix(), atol=1e-3
         ):
@@ -92,6 +95,7 @@ class Runtime:
         self.scene_load_s: float | None = None
         self._renderer: Renderer | None = None
         self._renderer_lock = threading.Lock()
+        self.recording = RecordingControl(self)
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
@@ -117,6 +121,8 @@ class Runtime:
         self._unsubscribe = subs
         self.fusion.start()
         self.arbiter.start()
+        if self.config.record.dir is not None:  # before the link starts: the file has the session's first message
+            self.recording.start()
         self.link.start()
 
     def close(self) -> None:
@@ -125,6 +131,7 @@ class Runtime:
             unsubscribe()
         self.link.close()
         self.fusion.close()
+        self.recording.stop()  # after the link and fusion: their last messages are in the file
         if self.viewer is not None:
             self.viewer.close()
 

@@ -21,6 +21,10 @@ def make_link(config: AppConfig, T_base_camera: vtf.SE3) -> RobotLink:
         from rf.sim.link import SimLink
 
         return SimLink(link, T_base_camera, maze=_maze(config))
+    if link.type == "replay":
+        from rf.links.replay import ReplayLink
+
+        return ReplayLink(link, link.file if link.file.is_absolute() else config.base_dir / link.file)
     if link.type == "rosbridge":
         from rf.links.rosbridge import RosbridgeLink
 
@@ -31,8 +35,10 @@ def make_link(config: AppConfig, T_base_camera: vtf.SE3) -> RobotLink:
 
 
 def _maze(config: AppConfig):
-    from rf.sim.maze import load_maze
+    from rf.sim.maze import DEFAULT_MAZE_PATH, load_maze
 
+    if config.link.type != "sim":  # e.g. a replay of a sim session showing the maze as splats
+        return load_maze(DEFAULT_MAZE_PATH)
     return load_maze(config.link.maze_path(config.base_dir))
 
 

@@ -187,6 +187,11 @@ class RobotLink(abc.ABC):
     def connected(self) -> bool:
         return self.status.state is LinkState.CONNECTED
 
+    @property
+    def drive_refusal(self) -> str | None:
+        """Why this link takes no drive input at all (a replayed recording), else None."""
+        return None
+
     @abc.abstractmethod
     def start(self) -> None:
         """Begin connecting (returns at once; the status tells when the robot is there)."""

@@ -26,7 +26,7 @@ import threading
 import time
 from typing import Callable
 
-from rf.links.base import LinkDown, LinkState, LinkStatus, RobotLink, Topic, VelocityCommand
+from rf.links.base import LinkDown, LinkEvent, LinkState, LinkStatus, RobotLink, Topic, VelocityCommand
 from rf.robot.config import TeleopConfig
 from rf.robot.lease import Lease, LeaseError, LeaseManager
 
@@ -125,6 +125,7 @@ class TeleopArbiter:
         self._send_failures = 0
         self.sent: Topic[SentCommand] = Topic("teleop.sent")
         self.targets: Topic[DriveInput] = Topic("teleop.targets")  # every input taken (listeners: quick)
+        self.events: Topic[LinkEvent] = Topic("teleop.events")  # lease and e-stop changes (listeners: quick)
         self._unsubscribe = link.status_changed.subscribe(self._on_link_status)
         self._stop = threading.Event()
         self._fresh_input = threading.Event()  # set by every input taken: forward it now
@@ -176,7 +177,12 @@ class TeleopArbiter:
     # ------------------------------------------------------------------ lease
     def acquire_lease(self, holder: str) -> Lease:
         with self._lock:
-            return dataclasses.replace(self._leases.acquire(holder, self._clock()))
+            lease = dataclasses.replace(self._leases.acquire(holder, self._clock()))
+        self._event("lease_acquired", f"{holder} holds the drive lease", holder=holder)
+        return lease
+
+    def _event(self, kind: str, message: str, **data: object) -> None:
+        self.events.publish(LinkEvent(time.time(), kind, message, dict(data)))
 
     def release_lease(self, lease_id: str) -> bool:
         """Release and stop; True when `lease_id` held the lease."""
@@ -187,6 +193,7 @@ class TeleopArbiter:
                 self._output = VelocityCommand.zero()
         if released:  # zero now, not at the next tick
             self._send_zero("released")
+            self._event("lease_released", "drive lease released")
         return released
 
     def touch_lease(self, lease_id: str) -> None:
@@ -222,6 +229,8 @@ class TeleopArbiter:
         status = self.link.status
         if status.state is not LinkState.CONNECTED:
             raise LinkUnavailable(f"robot link is {status.state.value}: {status.detail or 'no detail'}")
+        if self.link.drive_refusal is not None:
+            raise LinkUnavailable(self.link.drive_refusal)
         self._leases.check(lease_id, self._clock())
 
     def _set_input(self, drive: DriveInput) -> None:
@@ -294,6 +303,7 @@ class TeleopArbiter:
             self._output = VelocityCommand.zero()
         log.warning("e-stop latched: %s", reason)
         self._send_zero("estop")
+        self._event("estop", f"e-stop latched: {reason}", reason=reason)
 
     def reset_estop(self) -> None:
         """Unlatch; the robot stays still until a fresh input arrives."""
@@ -302,6 +312,7 @@ class TeleopArbiter:
             self._estop_reason = ""
             self._input = None
         log.info("e-stop reset")
+        self._event("estop_reset", "e-stop reset")
 
     @property
     def caps(self) -> tuple[float, float]:

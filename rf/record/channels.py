@@ -1,0 +1,251 @@
+"""The recording's channels and how our types become Foxglove messages (and back).
+
+Topics (frames REP-105: world → odom → base_link → camera, camera is the OpenCV optical frame):
+
+| topic                 | schema                        | what                                              |
+|-----------------------|-------------------------------|---------------------------------------------------|
+| /tf                   | foxglove.FrameTransforms      | world→odom, odom→base_link, base_link→camera      |
+| /odom                 | foxglove.Odometry             | base_link in odom, body twist (m/s, rad/s)        |
+| /robot/pose           | foxglove.PoseInFrame          | base_link in world (`T_world_base`)               |
+| /camera/depth         | foxglove.CompressedImage      | 16UC1 PNG, millimetres (0 = no reading)           |
+| /camera/color         | foxglove.CompressedImage      | JPEG                                              |
+| /camera/calibration   | foxglove.CameraCalibration    | intrinsics of the depth image                     |
+| /fusion/cloud         | foxglove.PointCloud           | fused live cloud in world, x y z f32 + r g b a u8 |
+| /scene                | foxglove.SceneUpdate          | the robot twin (in base_link) and the goals       |
+| /events               | foxglove.Log                  | lease, e-stop, link, collision, goal events       |
+| /teleop/command       | JSON                          | every command the arbiter handed to the link, why |
+| /teleop/input         | JSON                          | every drive input taken: seq, deadman, holder     |
+
+Message timestamps are capture times (`time.time()` seconds) as in `rf.links.base`; the MCAP log
+time is the same instant, so a replay paces itself by it.
+"""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import viser.transforms as vtf
+from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
+from foxglove_schemas_protobuf.Color_pb2 import Color
+from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+from foxglove_schemas_protobuf.CubePrimitive_pb2 import CubePrimitive
+from foxglove_schemas_protobuf.CylinderPrimitive_pb2 import CylinderPrimitive
+from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.Log_pb2 import Log
+from foxglove_schemas_protobuf.Odometry_pb2 import Odometry as FoxgloveOdometry
+from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
+from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
+from foxglove_schemas_protobuf.Pose_pb2 import Pose
+from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
+from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+from google.protobuf.timestamp_pb2 import Timestamp
+
+from rf.camera import PinholeCamera
+from rf.fusion.live_cloud import LiveCloud
+from rf.links.base import LinkEvent, Odometry
+
+TF, ODOM, ROBOT_POSE = "/tf", "/odom", "/robot/pose"
+DEPTH, COLOR, CALIBRATION = "/camera/depth", "/camera/color", "/camera/calibration"
+CLOUD, SCENE, EVENTS = "/fusion/cloud", "/scene", "/events"
+COMMAND, INPUT = "/teleop/command", "/teleop/input"
+
+WORLD, ODOM_FRAME, BASE, CAMERA = "world", "odom", "base_link", "camera"
+
+# JSON channels: (schema name, JSON schema) — Foxglove shows them in Raw Message and Plot panels.
+JSON_SCHEMAS: dict[str, tuple[str, dict]] = {
+    COMMAND: ("rf.SentCommand", {
+        "type": "object",
+        "properties": {
+            "stamp_s": {"type": "number"}, "linear_mps": {"type": "number"}, "angular_rps": {"type": "number"},
+            "reason": {"type": "string"}, "seq": {"type": ["integer", "null"]},
+        },
+    }),
+    INPUT: ("rf.DriveInput", {
+        "type": "object",
+        "properties": {
+            "stamp_s": {"type": "number"}, "linear_mps": {"type": "number"}, "angular_rps": {"type": "number"},
+            "deadman": {"type": "boolean"}, "seq": {"type": ["integer", "null"]},
+            "lease_holder": {"type": ["string", "null"]},
+        },
+    }),
+}
+
+LOG_LEVELS = {"estop": Log.Level.WARNING, "collision": Log.Level.WARNING, "link": Log.Level.WARNING}
+
+
+def stamp(t_s: float) -> Timestamp:
+    ts = Timestamp()
+    ts.FromNanoseconds(int(round(t_s * 1e9)))
+    return ts
+
+
+def stamp_ns(t_s: float) -> int:
+    return int(round(t_s * 1e9))
+
+
+def _pose(T: vtf.SE3) -> Pose:
+    pose = Pose()
+    x, y, z = (float(v) for v in T.translation())
+    w, qx, qy, qz = (float(v) for v in T.rotation().wxyz)
+    pose.position.x, pose.position.y, pose.position.z = x, y, z
+    pose.orientation.w, pose.orientation.x, pose.orientation.y, pose.orientation.z = w, qx, qy, qz
+    return pose
+
+
+def se3_of(pose: Pose) -> vtf.SE3:
+    q, p = pose.orientation, pose.position
+    return vtf.SE3.from_rotation_and_translation(vtf.SO3(np.array([q.w, q.x, q.y, q.z])), np.array([p.x, p.y, p.z]))
+
+
+def _transform(t_s: float, parent: str, child: str, T_parent_child: vtf.SE3) -> FrameTransform:
+    tf = FrameTransform(parent_frame_id=parent, child_frame_id=child)
+    tf.timestamp.CopyFrom(stamp(t_s))
+    pose = _pose(T_parent_child)
+    tf.translation.x, tf.translation.y, tf.translation.z = pose.position.x, pose.position.y, pose.position.z
+    tf.rotation.CopyFrom(pose.orientation)
+    return tf
+
+
+def transforms(odom: Odometry, T_world_odom: vtf.SE3, T_base_camera: vtf.SE3) -> FrameTransforms:
+    """The whole chain at the odometry's stamp (Foxglove's 3D panel needs no static-TF channel then)."""
+    t = odom.stamp_s
+    return FrameTransforms(transforms=[
+        _transform(t, WORLD, ODOM_FRAME, T_world_odom),
+        _transform(t, ODOM_FRAME, BASE, odom.T_odom_base),
+        _transform(t, BASE, CAMERA, T_base_camera),
+    ])
+
+
+def odometry(odom: Odometry) -> FoxgloveOdometry:
+    msg = FoxgloveOdometry(frame_id=ODOM_FRAME, body_frame_id=BASE)
+    msg.timestamp.CopyFrom(stamp(odom.stamp_s))
+    msg.pose.CopyFrom(_pose(odom.T_odom_base))
+    msg.linear_velocity.x = odom.linear_mps
+    msg.angular_velocity.z = odom.angular_rps
+    return msg
+
+
+def odometry_of(msg: FoxgloveOdometry) -> Odometry:
+    return Odometry(
+        msg.timestamp.ToNanoseconds() * 1e-9, se3_of(msg.pose), msg.linear_velocity.x, msg.angular_velocity.z
+    )
+
+
+def pose_in_world(t_s: float, T_world_base: vtf.SE3) -> PoseInFrame:
+    msg = PoseInFrame(frame_id=WORLD)
+    msg.timestamp.CopyFrom(stamp(t_s))
+    msg.pose.CopyFrom(_pose(T_world_base))
+    return msg
+
+
+def depth_png(t_s: float, depth: np.ndarray, depth_scale_m: float) -> CompressedImage:
+    """(H, W) depth (uint16 × scale or float32 metres) → 16UC1 PNG in millimetres (0 = no reading)."""
+    metres = depth.astype(np.float32) * np.float32(depth_scale_m) if depth.dtype != np.float32 else depth
+    mm = np.where(np.isfinite(metres) & (metres > 0), np.rint(metres * 1000.0), 0.0)
+    ok, png = cv2.imencode(".png", np.clip(mm, 0, 65535).astype(np.uint16), [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    if not ok:
+        raise ValueError("depth image could not be encoded as PNG")
+    msg = CompressedImage(frame_id=CAMERA, format="png", data=png.tobytes())
+    msg.timestamp.CopyFrom(stamp(t_s))
+    return msg
+
+
+def depth_of(msg: CompressedImage) -> np.ndarray:
+    """(H, W) uint16 millimetres."""
+    depth = cv2.imdecode(np.frombuffer(msg.data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if depth is None or depth.dtype != np.uint16 or depth.ndim != 2:
+        raise ValueError(f"{DEPTH} at {msg.timestamp.ToNanoseconds()} ns is not a 16-bit single-channel PNG")
+    return depth
+
+
+def color_jpeg(t_s: float, color: np.ndarray, color_order: str, quality: int) -> CompressedImage:
+    bgr = color[..., ::-1] if color_order == "rgb" else color
+    ok, jpg = cv2.imencode(".jpg", np.ascontiguousarray(bgr), [cv2.IMWRITE_JPEG_QUALITY, quality])
+    if not ok:
+        raise ValueError("colour image could not be encoded as JPEG")
+    msg = CompressedImage(frame_id=CAMERA, format="jpeg", data=jpg.tobytes())
+    msg.timestamp.CopyFrom(stamp(t_s))
+    return msg
+
+
+def color_of(msg: CompressedImage) -> np.ndarray:
+    """(h, w, 3) uint8 RGB."""
+    bgr = cv2.imdecode(np.frombuffer(msg.data, np.uint8), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise ValueError(f"{COLOR} at {msg.timestamp.ToNanoseconds()} ns is not a JPEG")
+    return np.ascontiguousarray(bgr[..., ::-1])
+
+
+def calibration(t_s: float, camera: PinholeCamera) -> CameraCalibration:
+    msg = CameraCalibration(frame_id=CAMERA, width=camera.width, height=camera.height, distortion_model="plumb_bob")
+    msg.timestamp.CopyFrom(stamp(t_s))
+    msg.D.extend([0.0] * 5)
+    msg.K.extend(camera.K.reshape(-1).tolist())
+    msg.R.extend(np.eye(3).reshape(-1).tolist())
+    msg.P.extend(np.hstack([camera.K, np.zeros((3, 1))]).reshape(-1).tolist())
+    return msg
+
+
+def camera_of(msg: CameraCalibration) -> PinholeCamera:
+    return PinholeCamera.from_K(np.asarray(msg.K, dtype=np.float64).reshape(3, 3), msg.width, msg.height)
+
+
+_CLOUD_DTYPE = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1"), ("alpha", "u1")])
+
+
+def point_cloud(cloud: LiveCloud) -> PointCloud:
+    packed = np.empty(len(cloud), _CLOUD_DTYPE)
+    for i, axis in enumerate("xyz"):
+        packed[axis] = cloud.points_world[:, i]
+    for i, channel in enumerate(("red", "green", "blue")):
+        packed[channel] = cloud.colors[:, i]
+    packed["alpha"] = 255
+    msg = PointCloud(frame_id=WORLD, point_stride=_CLOUD_DTYPE.itemsize, data=packed.tobytes())
+    msg.timestamp.CopyFrom(stamp(cloud.stamp_s))
+    msg.pose.orientation.w = 1.0
+    for name in _CLOUD_DTYPE.names:
+        numeric = PackedElementField.FLOAT32 if name in "xyz" else PackedElementField.UINT8
+        msg.fields.append(PackedElementField(name=name, offset=_CLOUD_DTYPE.fields[name][1], type=numeric))
+    return msg
+
+
+def cloud_size(msg: PointCloud) -> int:
+    return len(msg.data) // msg.point_stride if msg.point_stride else 0
+
+
+def event_log(event: LinkEvent) -> Log:
+    """An event as a Foxglove log line: `name` is the kind, the message the text plus its data (JSON)."""
+    text = event.message if not event.data else f"{event.message} {json.dumps(event.data, default=str)}"
+    msg = Log(level=LOG_LEVELS.get(event.kind, Log.Level.INFO), message=text, name=event.kind)
+    msg.timestamp.CopyFrom(stamp(event.stamp_s))
+    return msg
+
+
+def scene_update(t_s: float, goals: list[tuple[str, float, float, bool]], goal_radius_m: float) -> SceneUpdate:
+    """The Burger twin (a 0.14 × 0.178 × 0.192 m box in base_link) and each goal (reached: green)."""
+    update = SceneUpdate()
+    twin = SceneEntity(frame_id=BASE, id="twin", frame_locked=True)
+    twin.timestamp.CopyFrom(stamp(t_s))
+    body = CubePrimitive(color=Color(r=0.2, g=0.2, b=0.22, a=1.0))
+    body.pose.position.x, body.pose.position.z, body.pose.orientation.w = -0.032, 0.096, 1.0
+    body.size.x, body.size.y, body.size.z = 0.14, 0.178, 0.192
+    twin.cubes.append(body)
+    update.entities.append(twin)
+    for name, x_m, y_m, reached in goals:
+        goal = SceneEntity(frame_id=WORLD, id=f"goal/{name}")
+        goal.timestamp.CopyFrom(stamp(t_s))
+        marker = CylinderPrimitive(
+            bottom_scale=1.0, top_scale=1.0,
+            color=Color(r=0.2, g=0.8, b=0.3, a=0.6) if reached else Color(r=1.0, g=0.6, b=0.1, a=0.6),
+        )
+        marker.pose.position.x, marker.pose.position.y, marker.pose.position.z = x_m, y_m, 0.01
+        marker.pose.orientation.w = 1.0
+        marker.size.x = marker.size.y = 2 * goal_radius_m
+        marker.size.z = 0.02
+        goal.cylinders.append(marker)
+        update.entities.append(goal)
+    return update

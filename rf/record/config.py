@@ -1,0 +1,25 @@
+"""`record:` section of the app config: what a session recording keeps and how it is written."""
+
+from __future__ import annotations
+
+import pathlib
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class RecordConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    dir: pathlib.Path | None = Field(
+        None, description="record every session into this folder from the start (`rf serve --record DIR`)"
+    )
+    image_every_n: int = Field(1, ge=1, le=1000, description="keep every n-th depth/colour frame")
+    cloud_every_n: int = Field(10, ge=1, le=10_000, description="keep every n-th fused live cloud")
+    jpeg_quality: int = Field(85, ge=10, le=100, description="colour frames as JPEG of this quality")
+    frame_queue: int = Field(
+        8, ge=1, le=1000, description="frames (images, clouds) waiting for the writer; more are dropped and counted"
+    )
+    chunk_size_bytes: int = Field(1 << 20, ge=4096, le=1 << 28, description="MCAP chunk size before compression")
+    flush_interval_s: float = Field(
+        1.0, gt=0.0, le=60.0, description="a chunk is closed and flushed at least this often: a crash loses at most this"
+    )

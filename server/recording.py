@@ -1,0 +1,86 @@
+"""Start and stop a session recording on a running `Runtime` (`rf serve --record`, REST, study trials).
+
+One recording at a time. The recorder listens to the runtime's topics (odometry, camera frames,
+fused clouds, arbiter commands/inputs/events, link status and events, goal changes) and only
+queues; see `rf.record.recorder`.
+"""
+
+from __future__ import annotations
+
+import datetime
+import pathlib
+import threading
+
+from rf.record.recorder import SessionRecorder
+from server.goals import GoalStatus
+
+
+class RecordingBusy(RuntimeError):
+    """A recording is already running (stop it first)."""
+
+
+class RecordingControl:
+    def __init__(self, runtime) -> None:
+        self._runtime = runtime
+        self._lock = threading.Lock()
+        self._recorder: SessionRecorder | None = None
+        self._unsubscribe: list = []
+        self.last: dict | None = None  # stats of the last finished recording
+
+    @property
+    def default_dir(self) -> pathlib.Path:
+        configured = self._runtime.config.record.dir
+        base = self._runtime.config.base_dir
+        return (base / configured) if configured is not None else pathlib.Path.cwd() / "recordings"
+
+    def start(self, name: str | None = None, directory: pathlib.Path | None = None, metadata: dict | None = None) -> pathlib.Path:
+        """Begin recording into `directory/<name>.mcap` (default: `session-<UTC time>`)."""
+        rt = self._runtime
+        with self._lock:
+            if self._recorder is not None:
+                raise RecordingBusy(f"already recording to {self._recorder.path}")
+            stem = name or datetime.datetime.now(datetime.timezone.utc).strftime("session-%Y%m%d-%H%M%S-%f")
+            path = (directory or self.default_dir) / f"{stem}.mcap"
+            recorder = SessionRecorder(
+                path, rt.config.record, rt.T_world_odom, rt.T_base_camera, rt.goals.radius_m,
+                metadata={"link": rt.config.link.type, **{k: str(v) for k, v in (metadata or {}).items()}},
+            )
+            recorder.start()
+            self._unsubscribe = [
+                rt.link.odometry.subscribe(recorder.on_odometry),
+                rt.link.rgbd.subscribe(recorder.on_rgbd),
+                rt.link.events.subscribe(recorder.on_event),
+                rt.link.status_changed.subscribe(recorder.on_link_status),
+                rt.fusion.clouds.subscribe(recorder.on_cloud),
+                rt.arbiter.sent.subscribe(recorder.on_sent),
+                rt.arbiter.targets.subscribe(recorder.on_input),
+                rt.arbiter.events.subscribe(recorder.on_event),
+                rt.goals.changed.subscribe(lambda status: recorder.on_goals(_goal_marks(status))),
+            ]
+            recorder.on_goals(_goal_marks(rt.goals.status()))
+            self._recorder = recorder
+            return path
+
+    def stop(self) -> dict | None:
+        """Finish the recording (summary and footer written); its stats, or None when none ran."""
+        with self._lock:
+            recorder, self._recorder = self._recorder, None
+            for unsubscribe in self._unsubscribe:
+                unsubscribe()
+            self._unsubscribe = []
+        if recorder is None:
+            return None
+        self.last = recorder.close()
+        return self.last
+
+    def status(self) -> dict | None:
+        """Stats of the running recording, or None."""
+        recorder = self._recorder
+        return recorder.stats() if recorder is not None else None
+
+
+def _goal_marks(status: GoalStatus) -> list[tuple[str, float, float, bool]]:
+    if status.active_route is None:
+        return []
+    goals = status.routes[status.active_route]
+    return [(f"T{i + 1}", x, y, i < status.reached) for i, (x, y) in enumerate(goals)]
