@@ -69,10 +69,7 @@ class ReplayLink(RobotLink):
         for _, _, tfs in self.recording.messages(topics=[ch.TF]):
             for tf in tfs.transforms:
                 if tf.parent_frame_id == ch.WORLD and tf.child_frame_id == ch.ODOM_FRAME:
-                    q, p = tf.rotation, tf.translation
-                    return vtf.SE3.from_rotation_and_translation(
-                        vtf.SO3.from_quaternion_xyzw((q.x, q.y, q.z, q.w)), (p.x, p.y, p.z)
-                    )
+                    return ch.transform_of(tf)
         return vtf.SE3.identity()
 
     # -- RobotLink -------------------------------------------------------------------------------
@@ -109,7 +106,8 @@ class ReplayLink(RobotLink):
     def state(self) -> dict:
         with self._cond:
             return {
-                "file": str(self.recording.path), "position_s": (self._position_ns - self._start_ns) * 1e-9,
+                "file": str(self.recording.path),
+                "position_s": min(max(self._position_ns - self._start_ns, 0) * 1e-9, self.duration_s),
                 "duration_s": self.duration_s, "rate": self._rate, "paused": self._paused,
                 "finished": self._finished, "loop": self.config.loop,
             }

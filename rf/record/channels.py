@@ -101,6 +101,12 @@ def se3_of(pose: Pose) -> vtf.SE3:
     return vtf.SE3.from_rotation_and_translation(vtf.SO3(np.array([q.w, q.x, q.y, q.z])), np.array([p.x, p.y, p.z]))
 
 
+def transform_of(tf: FrameTransform) -> vtf.SE3:
+    """`T_parent_child` of one recorded transform."""
+    q, p = tf.rotation, tf.translation
+    return vtf.SE3.from_rotation_and_translation(vtf.SO3(np.array([q.w, q.x, q.y, q.z])), np.array([p.x, p.y, p.z]))
+
+
 def _transform(t_s: float, parent: str, child: str, T_parent_child: vtf.SE3) -> FrameTransform:
     tf = FrameTransform(parent_frame_id=parent, child_frame_id=child)
     tf.timestamp.CopyFrom(stamp(t_s))
