@@ -9,7 +9,7 @@ teleop: {...}                                    # rf.robot.TeleopConfig
 viewer: {...}                                    # the viser view (follow camera, point size, ...)
 goals:  {radius_m: 0.12, routes: {name: [{x_m, y_m}, ...]}}
 server: {host: 127.0.0.1, port: 8000, viser_port: 8080, token: null}
-record: {dir: null, cloud_every_n: 10, ...}         # rf.record.RecordConfig (MCAP sessions)
+record: {dir: null, on_start: false, ...}          # rf.record.RecordConfig (MCAP sessions)
 ```
 
 `load_config(path)` reads and validates it; every problem comes back as one `ConfigError` naming

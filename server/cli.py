@@ -26,7 +26,7 @@ def serve(args: argparse.Namespace) -> int:
     if args.viser_port is not None:
         overrides["server"]["viser_port"] = args.viser_port
     if args.record is not None:
-        overrides["record"] = {"dir": str(pathlib.Path(args.record).resolve())}
+        overrides["record"] = {"dir": str(pathlib.Path(args.record).resolve()), "on_start": True}
     try:
         config = load_config(args.config, overrides)
     except ConfigError as exc:

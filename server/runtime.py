@@ -121,7 +121,7 @@ class Runtime:
         self._unsubscribe = subs
         self.fusion.start()
         self.arbiter.start()
-        if self.config.record.dir is not None:  # before the link starts: the file has the session's first message
+        if self.config.record.on_start:  # before the link starts: the file has the session's first message
             self.recording.start()
         self.link.start()
 

@@ -60,8 +60,11 @@ class ReplayLink(RobotLink):
         self._thread: threading.Thread | None = None
 
     def _span(self) -> tuple[int, int]:
-        times = [t for _, t, _ in self.recording.messages(topics=[ch.ODOM])]
-        if not times:
+        times, odometry = [], 0
+        for topic, t_ns, _ in self.recording.messages(topics=_TOPICS):
+            times.append(t_ns)
+            odometry += topic == ch.ODOM
+        if not odometry:
             raise LinkDown(f"{self.recording.path} holds no odometry ({ch.ODOM}): nothing to replay")
         return min(times), max(times)
 

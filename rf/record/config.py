@@ -11,8 +11,9 @@ class RecordConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     dir: pathlib.Path | None = Field(
-        None, description="record every session into this folder from the start (`rf serve --record DIR`)"
+        None, description="folder of the recordings (relative: to the config's folder); null: ./recordings"
     )
+    on_start: bool = Field(False, description="record from the moment the server starts (`rf serve --record DIR`)")
     image_every_n: int = Field(1, ge=1, le=1000, description="keep every n-th depth/colour frame")
     cloud_every_n: int = Field(10, ge=1, le=10_000, description="keep every n-th fused live cloud")
     jpeg_quality: int = Field(85, ge=10, le=100, description="colour frames as JPEG of this quality")

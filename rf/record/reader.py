@@ -87,11 +87,11 @@ class Recording:
         topics = list(topics) if topics is not None else None
         with open(self.path, "rb") as f:
             if self.complete:
-                source = SeekingReader(f).iter_messages(topics=topics, start_time=start_ns, log_time_order=True)
+                source = SeekingReader(f).iter_messages(topics=topics, starting_at=start_ns, log_time_order=True)
                 for schema, channel, message in source:
                     yield channel.topic, message.log_time, self._decode(schema, channel.message_encoding, message.data)
                 return
-            source = NonSeekingReader(f).iter_messages(topics=topics, start_time=start_ns, log_time_order=False)
+            source = NonSeekingReader(f).iter_messages(topics=topics, starting_at=start_ns, log_time_order=False)
             try:
                 for schema, channel, message in source:
                     yield channel.topic, message.log_time, self._decode(schema, channel.message_encoding, message.data)

@@ -1,0 +1,289 @@
+"""Session recording (MCAP, Foxglove schemas), crash safety, replay through the pipeline, `rf record`.
+
+One 10 s sim session with driving is recorded through the REST API (module fixture); the tests
+read it back with the `mcap` reader, replay it through a second runtime and kill a recording
+process with SIGKILL.
+"""
+
+from __future__ import annotations
+
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+import viser.transforms as vtf
+
+from rf.camera import PinholeCamera
+from rf.cli import main as rf_main
+from rf.config import parse_config
+from rf.links.base import LinkEvent, Odometry, RgbdFrame
+from rf.record import channels as ch
+from rf.record.config import RecordConfig
+from rf.record.reader import Recording
+from rf.record.recorder import SessionRecorder
+from rf.robot.arbiter import SentCommand
+from rf.links.base import VelocityCommand
+from server.auth import AuthPolicy
+from server.runtime import Runtime
+from server.threaded import ThreadedServer
+from support import wait_for
+
+REPO = pathlib.Path(__file__).resolve().parent.parent
+CAMERA = {"width": 160, "height": 90, "rate_hz": 30.0}
+SESSION_S = 10.0
+
+
+def sim_config(record_dir: pathlib.Path, **extra) -> dict:
+    return {
+        "link": {"type": "sim", "maze": "maze.yaml", "camera": CAMERA},
+        "robot": {"start_pose": {"x_m": -1.5, "y_m": 0.7, "yaw_rad": 0.0}},
+        "scene": {"enabled": False},
+        "teleop": {"max_linear_mps": 0.2, "max_angular_rps": 1.0},
+        "record": {"dir": str(record_dir), "cloud_every_n": 5, "frame_queue": 64},
+        **extra,
+    }
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory):
+    """Record 10 s of driving (forward, then a left arc) via REST; the file and the stop reply."""
+    out = tmp_path_factory.mktemp("rec")
+    config = parse_config(sim_config(out), REPO / "configs")
+    server = ThreadedServer(Runtime(config, with_viewer=False), AuthPolicy(None, loopback=True))
+    try:
+        http = server.http
+        wait_for(lambda: server.runtime.link.connected, what="sim link")
+        fused_before = server.runtime.fusion.stats.fused
+        r = http.post("/api/v1/recording/start", json={"name": "drive"})
+        assert r.status_code == 200, r.text
+        assert http.post("/api/v1/recording/start", json={"name": "again"}).status_code == 409
+        lease_id = http.post("/api/v1/lease/acquire", json={"holder": "pytest"}).json()["lease_id"]
+        start = time.monotonic()
+        while (elapsed := time.monotonic() - start) < SESSION_S - 0.5:
+            angular = 0.0 if elapsed < 4.0 else 0.6
+            assert http.post("/api/v1/drive", json={"lease_id": lease_id, "linear_mps": 0.15,
+                                                    "angular_rps": angular, "lifetime_s": 0.3}).status_code == 200
+            time.sleep(0.1)
+        http.post("/api/v1/estop", json={"reason": "end of test drive"})
+        time.sleep(0.5)
+        stop = http.post("/api/v1/recording/stop", json={})
+        assert stop.status_code == 200, stop.text
+        assert http.post("/api/v1/recording/stop", json={}).status_code == 409
+        fused = server.runtime.fusion.stats.fused - fused_before
+    finally:
+        server.close()
+    path = pathlib.Path(stop.json()["path"])
+    return {"path": path, "stop": stop.json(), "fused": fused, "config": config}
+
+
+def test_recording_holds_every_channel_with_foxglove_schemas(session):
+    info = Recording(session["path"]).info()
+    assert info.complete
+    schemas = {c.topic: c.schema for c in info.channels}
+    assert schemas == {
+        ch.TF: "foxglove.FrameTransforms", ch.ODOM: "foxglove.Odometry", ch.ROBOT_POSE: "foxglove.PoseInFrame",
+        ch.DEPTH: "foxglove.CompressedImage", ch.COLOR: "foxglove.CompressedImage",
+        ch.CALIBRATION: "foxglove.CameraCalibration", ch.CLOUD: "foxglove.PointCloud",
+        ch.SCENE: "foxglove.SceneUpdate", ch.EVENTS: "foxglove.Log",
+        ch.COMMAND: "rf.SentCommand", ch.INPUT: "rf.DriveInput",
+    }
+    # What the writer says it wrote is what the reader finds.
+    assert {c.topic: c.count for c in info.channels} == session["stop"]["written"]
+    assert session["stop"]["dropped"] == {}
+    duration = info.duration_s
+    assert SESSION_S - 1.0 < duration < SESSION_S + 2.0
+    assert info.count(ch.ODOM) == pytest.approx(50 * duration, rel=0.15)  # sim odometry at 50 Hz
+    assert info.count(ch.TF) == info.count(ch.ROBOT_POSE) == info.count(ch.ODOM)
+    assert info.count(ch.DEPTH) == info.count(ch.COLOR) == info.count(ch.CALIBRATION)
+    assert info.count(ch.DEPTH) > 15 * duration  # 30 Hz camera, on a loaded machine at least half
+    assert info.count(ch.COMMAND) > 20 * duration  # the arbiter's 30 Hz stream (and forwarded inputs)
+    assert info.count(ch.CLOUD) == pytest.approx(session["fused"] / 5, abs=3)  # every 5th cloud
+    assert info.count(ch.INPUT) == pytest.approx((SESSION_S - 0.5) * 10, rel=0.3)
+    kinds = [kind for _, kind, _ in info.events]
+    assert "lease_acquired" in kinds and "estop" in kinds
+
+
+def test_recorded_messages_decode_to_the_session(session):
+    rec = Recording(session["path"])
+    reasons = [m["reason"] for _, _, m in rec.messages([ch.COMMAND])]
+    assert "drive" in reasons and reasons[-1] == "estop"
+    drives = [m for _, _, m in rec.messages([ch.COMMAND]) if m["reason"] == "drive"]
+    assert max(m["linear_mps"] for m in drives) == pytest.approx(0.15)
+    assert max(m["angular_rps"] for m in drives) == pytest.approx(0.6)
+    inputs = [m for _, _, m in rec.messages([ch.INPUT])]
+    assert {m["lease_holder"] for m in inputs} == {"pytest"}
+    # The robot drove: forward along +x first, then turned left (yaw grows).
+    poses = [m.pose for _, _, m in rec.messages([ch.ROBOT_POSE])]
+    x = [p.position.x for p in poses]
+    assert x[0] == pytest.approx(-1.5, abs=0.01) and x[-1] > x[0] + 0.5
+    yaws = np.unwrap([vtf.SO3(np.array([p.orientation.w, p.orientation.x, p.orientation.y, p.orientation.z]))
+                      .compute_yaw_radians() for p in poses])
+    assert yaws[0] == pytest.approx(0.0, abs=1e-6) and yaws[-1] > 2.0  # 0.6 rad/s for about 5 s
+    # The transform chain is world → odom → base_link → camera with the configured mount.
+    tfs = next(m for _, _, m in rec.messages([ch.TF]))
+    assert [(t.parent_frame_id, t.child_frame_id) for t in tfs.transforms] == [
+        ("world", "odom"), ("odom", "base_link"), ("base_link", "camera")]
+    assert tfs.transforms[0].translation.x == pytest.approx(-1.5)
+    assert tfs.transforms[2].translation.x == pytest.approx(0.08) and tfs.transforms[2].translation.z == pytest.approx(0.16)
+    # Depth is a 16UC1 PNG in millimetres inside the camera's range; intrinsics match the camera.
+    depth = ch.depth_of(next(m for _, _, m in rec.messages([ch.DEPTH])))
+    assert depth.shape == (90, 160) and depth.dtype == np.uint16
+    valid = depth[depth > 0]
+    assert valid.size > 0.3 * depth.size and 100 <= valid.min() and valid.max() <= 2500
+    calib = next(m for _, _, m in rec.messages([ch.CALIBRATION]))
+    assert (calib.width, calib.height) == (160, 90) and calib.K[2] == pytest.approx(79.5)
+    cloud = next(m for _, _, m in rec.messages([ch.CLOUD]))
+    assert cloud.frame_id == "world" and ch.cloud_size(cloud) > 1000
+
+
+def test_driving_is_refused_while_replaying_and_replay_controls(session):
+    config = parse_config({"link": {"type": "replay", "file": str(session["path"]), "rate": 1.0},
+                           "scene": {"enabled": False}}, REPO / "configs")
+    server = ThreadedServer(Runtime(config, with_viewer=False), AuthPolicy(None, loopback=True))
+    try:
+        http = server.http
+        wait_for(lambda: http.get("/api/v1/replay").json()["position_s"] > 0.5, what="replay playing")
+        r = http.post("/api/v1/lease/acquire", json={"holder": "pytest"})
+        assert r.status_code == 200, r.text
+        r = http.post("/api/v1/drive", json={"lease_id": r.json()["lease_id"], "linear_mps": 0.05, "angular_rps": 0.0})
+        assert r.status_code == 503 and "replaying the recording drive.mcap: driving is off" in r.json()["detail"]
+        assert http.post("/api/v1/recording/start", json={}).status_code == 200  # a replay can be re-recorded
+        http.post("/api/v1/recording/stop", json={})
+        paused = http.post("/api/v1/replay/pause", json={"paused": True}).json()
+        time.sleep(0.3)
+        assert paused["paused"] and http.get("/api/v1/replay").json()["position_s"] == pytest.approx(paused["position_s"], abs=0.05)
+        assert http.post("/api/v1/replay/seek", json={"position_s": 1e6}).status_code == 422
+        assert http.post("/api/v1/replay/seek", json={"position_s": 2.0}).json()["position_s"] == pytest.approx(2.0)
+        assert http.post("/api/v1/replay/rate", json={"rate": 0.0}).status_code == 422
+        assert http.post("/api/v1/replay/rate", json={"rate": 4.0}).json()["rate"] == 4.0
+        http.post("/api/v1/replay/pause", json={"paused": False})
+        wait_for(lambda: http.get("/api/v1/replay").json()["finished"], timeout_s=10, what="replay end")
+        assert server.runtime.link.state()["position_s"] == pytest.approx(server.runtime.link.duration_s, abs=0.1)
+    finally:
+        server.close()
+
+
+def test_replay_reproduces_the_trajectory_and_the_fused_clouds(session):
+    config = parse_config({"link": {"type": "replay", "file": str(session["path"]), "rate": 2.0},
+                           "scene": {"enabled": False}, "fusion": session["config"].fusion.model_dump()},
+                          REPO / "configs")
+    runtime = Runtime(config, with_viewer=False)
+    odoms, frames, clouds = [], [], []
+    runtime.link.odometry.subscribe(odoms.append)
+    runtime.link.rgbd.subscribe(lambda f: frames.append(f.stamp_s))
+    runtime.fusion.clouds.subscribe(clouds.append)
+    runtime.start()
+    try:
+        wait_for(lambda: runtime.link.state()["finished"], timeout_s=20, what="replay end")
+        time.sleep(0.5)  # the fusion worker's last frame
+    finally:
+        runtime.close()
+    rec = Recording(session["path"])
+    recorded = [ch.odometry_of(m) for _, _, m in rec.messages([ch.ODOM])]
+    assert len(odoms) == len(recorded)
+    replayed_xyz = np.array([o.T_odom_base.translation() for o in odoms])
+    recorded_xyz = np.array([o.T_odom_base.translation() for o in recorded])
+    np.testing.assert_allclose(replayed_xyz, recorded_xyz, atol=1e-9)
+    np.testing.assert_allclose(runtime.T_world_odom.translation(), [-1.5, 0.7, 0.0], atol=1e-9)
+    # Replayed stamps run at twice the recorded pace.
+    assert (odoms[-1].stamp_s - odoms[0].stamp_s) == pytest.approx((recorded[-1].stamp_s - recorded[0].stamp_s) / 2, rel=1e-6)
+    # Each recorded cloud (every 5th live cloud) against the replayed cloud of the same depth frame.
+    depth_stamps = [m.timestamp.ToNanoseconds() for _, _, m in rec.messages([ch.DEPTH])]
+    assert len(frames) == len(depth_stamps)
+    frame_of_stamp = {round(s, 6): depth_stamps[i] for i, s in enumerate(frames)}
+    replayed = {frame_of_stamp[round(c.stamp_s, 6)]: len(c) for c in clouds}
+    pairs = [(ch.cloud_size(m), replayed[m.timestamp.ToNanoseconds()]) for _, _, m in rec.messages([ch.CLOUD])
+             if m.timestamp.ToNanoseconds() in replayed]
+    assert len(pairs) >= 0.5 * rec.info().count(ch.CLOUD)  # fusion is latest-wins: a busy machine skips some
+    live, again = np.array(pairs, dtype=float).T
+    # Depth is stored in whole millimetres: up to half a millimetre along each ray moves points
+    # across 1 cm voxel faces, so a replayed frame keeps a few per cent more or fewer voxels.
+    # (Frames facing a wall up close hold a few dozen points: an absolute allowance for those.)
+    relative = np.abs(again - live) / np.maximum(live, 1.0)
+    assert np.median(relative) < 0.03, relative.round(3)
+    assert np.percentile(np.abs(again - live) / (live + 50), 90) < 0.1, np.c_[live, again]
+    assert np.corrcoef(live, again)[0, 1] > 0.95
+
+
+def test_writer_drops_only_frames_and_never_blocks_the_caller(tmp_path):
+    recorder = SessionRecorder(tmp_path / "burst.mcap", RecordConfig(frame_queue=2), vtf.SE3.identity(),
+                               vtf.SE3.identity())
+    recorder.start()
+    camera = PinholeCamera.from_fov(1.0, 1280, 720)
+    rng = np.random.default_rng(0)
+    depth = rng.uniform(0.2, 2.4, (720, 1280)).astype(np.float32)  # noise: slow to PNG-encode
+    t0 = time.time()
+    slowest_s = 0.0
+    for i in range(120):
+        begin = time.perf_counter()
+        recorder.on_rgbd(RgbdFrame(t0 + i / 30, depth, 1.0, camera))
+        recorder.on_sent(SentCommand(VelocityCommand(0.01 * i, 0.0), time.perf_counter(), "drive", None))
+        recorder.on_odometry(Odometry(t0 + i / 30, vtf.SE3.identity()))
+        recorder.on_event(LinkEvent(t0 + i / 30, "collision", f"bump {i}"))
+        slowest_s = max(slowest_s, time.perf_counter() - begin)
+    stats = recorder.close()
+    assert slowest_s < 0.05  # a queue put, not an encode
+    assert stats["written"][ch.COMMAND] == stats["written"][ch.ODOM] == stats["written"][ch.EVENTS] == 120
+    assert stats["dropped"][ch.DEPTH] > 0
+    assert stats["written"][ch.DEPTH] + stats["dropped"][ch.DEPTH] == 120
+    info = Recording(tmp_path / "burst.mcap").info()
+    assert info.count(ch.DEPTH) == stats["written"][ch.DEPTH] and info.count(ch.COMMAND) == 120
+
+
+KILLED_SCRIPT = """
+import pathlib, sys, time
+from rf.config import parse_config
+from server.runtime import Runtime
+config = parse_config({config!r}, pathlib.Path({configs!r}))
+runtime = Runtime(config, with_viewer=False)
+runtime.start()
+print("recording", flush=True)
+time.sleep(60)
+"""
+
+
+def test_a_recording_killed_with_sigkill_stays_readable(tmp_path):
+    config = sim_config(tmp_path)
+    config["record"] = {"dir": str(tmp_path), "on_start": True, "flush_interval_s": 0.5}
+    script = KILLED_SCRIPT.format(config=config, configs=str(REPO / "configs"))
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True, cwd=REPO,
+                            env={**os.environ, "PYTHONPATH": str(REPO)})
+    try:
+        assert proc.stdout.readline().strip() == "recording"
+        time.sleep(4.0)
+        path = next(tmp_path.glob("*.mcap"))
+        size_before_kill = path.stat().st_size
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+    assert proc.returncode == -signal.SIGKILL
+    assert size_before_kill > 10_000
+    rec = Recording(path)
+    assert not rec.complete  # no summary: the process never closed it
+    info = rec.info()
+    assert info.count(ch.ODOM) > 50 * 2.0  # at least 2 of the 4 s (flushed every 0.5 s; machine busy)
+    assert info.count(ch.DEPTH) > 0 and info.count(ch.TF) == info.count(ch.ODOM)
+    odom = [ch.odometry_of(m) for _, _, m in rec.messages([ch.ODOM])]
+    assert all(b.stamp_s > a.stamp_s for a, b in zip(odom, odom[1:]))
+
+
+def test_rf_record_info_and_export(session, tmp_path, capsys):
+    assert rf_main(["record", "info", str(session["path"])]) == 0
+    out = capsys.readouterr().out
+    assert "complete: yes" in out and "/camera/depth" in out and "foxglove.PointCloud" in out and "estop" in out
+    assert rf_main(["record", "export", str(session["path"]), "--csv", "--out", str(tmp_path)]) == 0
+    events = (tmp_path / "drive_events.csv").read_text().splitlines()
+    trajectory = np.loadtxt(tmp_path / "drive_trajectory.csv", delimiter=",", skiprows=1)
+    assert events[0] == "stamp_s,kind,message" and any(",estop," in line for line in events)
+    assert trajectory.shape[1] == 6 and trajectory[0, 1] == pytest.approx(-1.5, abs=0.01)
+    assert trajectory[-1, 1] > trajectory[0, 1] + 0.5
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"not an mcap")
+    assert rf_main(["record", "info", str(bad)]) == 2
+    assert "is not an MCAP file" in capsys.readouterr().err
