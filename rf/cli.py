@@ -10,6 +10,7 @@ from rf.record import cli as record_cli
 from rf.render import cli as render_cli
 from rf.scene import cli as scene_cli
 from rf.sim import cli as sim_cli
+from rf.study import cli as study_cli
 from server import cli as server_cli
 
 
@@ -17,7 +18,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="rf", description="Reality Fusion: 3DGS + live RGB-D teleoperation.")
     parser.add_argument("-v", "--verbose", action="store_true", help="log at DEBUG level")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for module in (scene_cli, sim_cli, render_cli, record_cli, server_cli):
+    for module in (scene_cli, sim_cli, render_cli, record_cli, study_cli, server_cli):
         module.register(sub)
     return parser
 

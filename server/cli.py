@@ -38,6 +38,15 @@ def serve(args: argparse.Namespace) -> int:
         print(f"rf serve: {exc}", file=sys.stderr)
         return 2
     runtime = Runtime(config)
+    if args.study is not None:
+        from rf.study.design import StudyError, load_study
+        from server.study import StudyRunner
+
+        try:
+            runtime.study = StudyRunner(runtime, load_study(args.study))
+        except StudyError as exc:
+            print(f"rf serve: {exc}", file=sys.stderr)
+            return 2
     app = create_app(runtime, auth)
     host, port = config.server.host, config.server.port
     log.info("console at http://%s:%d/  (API docs at /docs; 3D view on port %d)", host, port,
@@ -53,5 +62,6 @@ def register(sub: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None
     p.add_argument("--host", default=None, help="address to listen on (default: the config's, 127.0.0.1)")
     p.add_argument("--port", type=int, default=None, help="console/API port (default: the config's, 8000)")
     p.add_argument("--viser-port", type=int, default=None, help="3D view port (default: the config's, 8080)")
+    p.add_argument("--study", default=None, metavar="STUDY.yaml", help="run this study (e.g. configs/study_paper.yaml)")
     p.add_argument("--record", default=None, metavar="DIR", help="record the session as MCAP into DIR")
     p.set_defaults(func=serve)

@@ -96,6 +96,7 @@ class Runtime:
         self._renderer: Renderer | None = None
         self._renderer_lock = threading.Lock()
         self.recording = RecordingControl(self)
+        self.study = None  # a server.study.StudyRunner when serving a study (`rf serve --study`)
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:

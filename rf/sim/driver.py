@@ -20,8 +20,16 @@ def goal_command(
     if world.goal_index >= len(world.goals):
         return 0.0, 0.0
     goal = world.goals[world.goal_index]
-    x, y, yaw = world.true_pose_2d()
-    error = wrap_angle(math.atan2(goal.y_m - y, goal.x_m - x) - yaw)
+    return heading_command(world.true_pose_2d(), (goal.x_m, goal.y_m), max_linear_mps, max_angular_rps, gain)
+
+
+def heading_command(
+    pose: tuple[float, float, float], goal_xy: tuple[float, float],
+    max_linear_mps: float = 0.2, max_angular_rps: float = 1.5, gain: float = 3.0,
+) -> tuple[float, float]:
+    """(linear m/s, angular rad/s) from a world pose (x, y, yaw) towards a world point: turn, then drive."""
+    x, y, yaw = pose
+    error = wrap_angle(math.atan2(goal_xy[1] - y, goal_xy[0] - x) - yaw)
     angular = clamp(gain * error, max_angular_rps)
     linear = max_linear_mps * max(0.0, math.cos(error)) ** 4 if abs(error) < 0.6 else 0.0
     return linear, angular

@@ -88,6 +88,15 @@ class SimLink(RobotLink):
         with self._lock:
             self.world.select_route(name)
 
+    def place_at_route_start(self, name: str) -> None:
+        """Put the robot down at rest at the start of route `name` and make it the active route."""
+        with self._lock:
+            start = self.world.maze.routes[name].start if name in self.world.maze.routes else None
+            if start is None:
+                self.world.select_route(name)  # raises, naming the known routes
+            self.world.place_at(start.x_m, start.y_m, start.yaw_rad)
+            self.world.select_route(name)
+
     def goals(self) -> tuple[str, list[Goal], int]:
         """(route, its goals, index of the next one)."""
         with self._lock:

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 import viser.transforms as vtf
 
-from rf.frames import se2_to_se3
+from rf.frames import yaw_of, se2_to_se3
 from rf.links.base import BatteryState, LinkEvent, Odometry, RgbdFrame
 from rf.links.diff_drive_odometry import wrap_angle
 from rf.sim.camera import SimCamera
@@ -131,6 +131,19 @@ class SimWorld:
         self.goal_index = 0
         self._route_started_s = self.sim_time_s
         self._last_goal_s = self.sim_time_s
+
+    def place_at(self, x_m: float, y_m: float, yaw_rad: float) -> None:
+        """Put the robot down at rest at a world pose (the experimenter carrying it to a route's start).
+
+        The odometry takes the move as driven without error, so `T_world_odom` stays valid.
+        """
+        try:
+            self.robot = DiffDriveRobot(self.geometry, self.config.robot, x_m, y_m, yaw_rad)
+        except ValueError as exc:
+            raise SimConfigError(str(exc)) from exc
+        T_odom_base = self.T_world_odom.inverse() @ se2_to_se3(x_m, y_m, yaw_rad)
+        x, y = T_odom_base.translation()[:2]
+        self._odom = (float(x), float(y), yaw_of(T_odom_base))
 
     def _check_goal(self) -> LinkEvent | None:
         if self.goal_index >= len(self.goals):

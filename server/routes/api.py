@@ -141,6 +141,8 @@ def _viewer(request: Request):
 def set_camera(body: CameraModeRequest, request: Request) -> Ok:
     """Follow or free camera for one view: by viser `client_id` or by the console page's tag."""
     viewer = _viewer(request)
+    if viewer.camera_lock is not None and body.mode != viewer.camera_lock:
+        raise HTTPException(status.HTTP_409_CONFLICT, f"the camera is locked to {viewer.camera_lock} by the study's condition")
     if (body.client_id is None) == (body.console_tag is None):
         raise HTTPException(422, "give exactly one of client_id and console_tag")
     ids = [body.client_id] if body.client_id is not None else viewer.client_ids_for_tag(body.console_tag)

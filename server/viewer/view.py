@@ -83,6 +83,7 @@ class Viewer:
         self._threads: list[threading.Thread] = []
         self._layers = {name: True for name in LAYERS}
         self._point_size_m = config.point_size_m
+        self.camera_lock: CameraMode | None = None  # a study condition's mode: every view, no switching
         self._trail: list[np.ndarray] = []
         self.cloud_sent: Topic[CloudSent] = Topic("viewer.cloud_sent")
         self.server: viser.ViserServer | None = None
@@ -281,8 +282,10 @@ class Viewer:
         self._show_twin(view, cut=False)
         dropdown = client.gui.add_dropdown("Camera", ("free", "follow"), initial_value="free", order=-1.0,
                                            hint="follow: behind the robot; free: orbit and fly")
-        dropdown.on_update(lambda _: self.set_camera_mode(client.client_id, dropdown.value))
+        dropdown.on_update(lambda _: self._on_mode_picked(client.client_id, dropdown))
         view.mode_dropdown = dropdown
+        if self.camera_lock is not None:
+            self.set_camera_mode(client.client_id, self.camera_lock)
         # Learn which console page (if any) holds this view: the console writes a tag into
         # localStorage just before it opens the viser frame; reading it blocks, so off this thread.
         threading.Thread(target=self._read_console_tag, args=(view,), daemon=True).start()
@@ -325,6 +328,19 @@ class Viewer:
 
     def client_ids_for_tag(self, tag: str) -> list[int]:
         return [cid for cid, view in self.clients().items() if view.console_tag == tag]
+
+    def _on_mode_picked(self, client_id: int, dropdown) -> None:
+        if self.camera_lock is not None and dropdown.value != self.camera_lock:
+            dropdown.value = self.camera_lock  # locked by the study: the pick snaps back
+            return
+        self.set_camera_mode(client_id, dropdown.value)
+
+    def lock_camera(self, mode: CameraMode | None) -> None:
+        """Force `mode` on every view (now and on connect) and refuse switching; None unlocks."""
+        self.camera_lock = mode
+        if mode is not None:
+            for client_id in self.clients():
+                self.set_camera_mode(client_id, mode)
 
     def set_camera_mode(self, client_id: int, mode: CameraMode) -> None:
         with self._lock:
