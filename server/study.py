@@ -167,7 +167,7 @@ class StudyRunner:
 
     def _prepare(self) -> None:
         """Enforce the trial's condition and put the robot at its start; no goal shown yet."""
-        rt, trial = self._runtime, self.trial
+        rt, trial = self._runtime, self.sessions[self.participant - 1][self._position]
         condition = self.design.conditions[trial.condition]
         rt.arbiter.stop()
         rt.arbiter.set_caps(condition.max_linear_mps, condition.max_angular_rps)

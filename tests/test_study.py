@@ -1,0 +1,230 @@
+"""Study mode: counterbalanced assignment, the summary statistics, and a scripted participant
+driving a full three-condition session through the REST API against the simulator."""
+
+from __future__ import annotations
+
+import collections
+import csv
+import itertools
+import pathlib
+import threading
+import time
+
+import pytest
+import yaml
+from scipy import stats
+
+from rf.cli import main as rf_main
+from rf.config import parse_config
+from rf.record import channels as ch
+from rf.record.reader import Recording
+from rf.sim.driver import heading_command
+from rf.study.assignment import assign, balanced_latin_square
+from rf.study.design import StudyError, load_study
+from rf.study.summary import holm, summarise
+from server.auth import AuthPolicy
+from server.runtime import Runtime
+from server.threaded import ThreadedServer, free_port
+from support import wait_for
+
+REPO = pathlib.Path(__file__).resolve().parent.parent
+
+
+def test_the_paper_study_file_is_the_paper_design():
+    design = load_study(REPO / "configs" / "study_paper.yaml")
+    assert design.participants == 24 and design.routes == ["A", "B", "C", "D"]
+    c = design.conditions
+    assert list(c) == ["C1", "C2", "C3"]
+    assert (c["C1"].layers["splats"], c["C1"].camera) == (False, "free")  # live points only, exocentric
+    assert (c["C2"].layers["splats"], c["C2"].camera) == (True, "free")  # fusion, exocentric
+    assert (c["C3"].layers["splats"], c["C3"].camera) == (True, "follow")  # fusion, egocentric
+    assert all(x.layers["live"] for x in c.values())
+    assert {(x.max_linear_mps, x.max_angular_rps) for x in c.values()} == {(0.05, 0.5)}  # §V-C caps
+
+
+@pytest.mark.parametrize("n", [2, 3, 4, 5])
+def test_balanced_latin_square_is_latin_and_balances_carry_over(n):
+    rows = balanced_latin_square(n)
+    assert len(rows) == (n if n % 2 == 0 else 2 * n)
+    for row in rows:
+        assert sorted(row) == list(range(n))
+    for k in range(n):  # each condition equally often at each position
+        assert collections.Counter(row[k] for row in rows) == {c: len(rows) // n for c in range(n)}
+    pairs = collections.Counter((a, b) for row in rows for a, b in zip(row, row[1:]))
+    assert set(pairs) == {(a, b) for a in range(n) for b in range(n) if a != b}
+    assert len(set(pairs.values())) == 1  # every condition follows every other equally often
+
+
+def test_assignment_of_24_participants_balances_conditions_routes_and_carry_over():
+    design = load_study(REPO / "configs" / "study_paper.yaml")
+    sessions = assign(design.participants, list(design.conditions), design.routes)
+    assert len(sessions) == 24
+    position = collections.Counter((t.position, t.condition) for s in sessions for t in s)
+    assert set(position.values()) == {8}  # 24 participants / 3 conditions, at each of 3 positions
+    carry = collections.Counter((a.condition, b.condition) for s in sessions for a, b in zip(s, s[1:]))
+    assert len(carry) == 6 and set(carry.values()) == {8}  # 48 transitions over 6 ordered pairs
+    for s in sessions:
+        assert len({t.route for t in s}) == 3  # a different route per condition
+        assert sorted(t.condition for t in s) == ["C1", "C2", "C3"]
+    by_route = collections.Counter((t.condition, t.route) for s in sessions for t in s)
+    assert len(by_route) == 12 and set(by_route.values()) == {6}  # each condition on each route alike
+    by_position_route = collections.Counter((t.position, t.route) for s in sessions for t in s)
+    assert set(by_position_route.values()) == {6}
+
+
+def test_holm_and_the_summary_match_scipy(tmp_path):
+    assert holm([0.01, 0.04, 0.03]) == pytest.approx([0.03, 0.06, 0.06])
+    assert holm([0.5, 0.001]) == pytest.approx([0.5, 0.002])
+    times = {  # six participants, C1 clearly slower
+        "C1": [120.0, 131.0, 118.0, 140.0, 125.0, 150.0],
+        "C2": [100.0, 104.0, 99.0, 120.0, 101.0, 111.0],
+        "C3": [98.0, 107.0, 95.0, 118.0, 104.0, 109.0],
+    }
+    path = tmp_path / "results.csv"
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["participant", "condition", "status", "task_time_s"])
+        for cond, values in times.items():
+            for i, t in enumerate(values):
+                w.writerow([f"P{i + 1:02d}", cond, "completed", t])
+        w.writerow(["P01", "C1", "aborted", ""])  # ignored
+    conditions, tests = summarise(path)
+    c1 = next(c for c in conditions if c.condition == "C1")
+    assert (c1.n, c1.mean_s, c1.median_s) == (6, pytest.approx(130.6666, abs=1e-3), 128.0)
+    assert c1.sd_s == pytest.approx(stats.tstd(times["C1"]))
+    raw = {(a, b): stats.wilcoxon(times[a], times[b]).pvalue for a, b in itertools.combinations(times, 2)}
+    adjusted = dict(zip(raw, holm(list(raw.values()))))
+    assert {(t.a, t.b): (t.p, t.p_holm) for t in tests} == {k: (pytest.approx(raw[k]), pytest.approx(adjusted[k])) for k in raw}
+
+
+def test_a_study_file_with_too_few_routes_is_refused(tmp_path):
+    bad = yaml.safe_load((REPO / "configs" / "study_paper.yaml").read_text())
+    bad["routes"] = ["A", "B"]
+    (tmp_path / "s.yaml").write_text(yaml.safe_dump(bad))
+    with pytest.raises(StudyError, match="3 conditions need at least as many routes"):
+        load_study(tmp_path / "s.yaml")
+
+
+# ---------------------------------------------------------------------------- scripted session
+CAP_LINEAR, CAP_ANGULAR = 0.2, 1.5
+
+
+def scripted_study(tmp_path: pathlib.Path) -> pathlib.Path:
+    """The paper's design with faster caps (a scripted participant needs no safety margin)."""
+    data = yaml.safe_load((REPO / "configs" / "study_paper.yaml").read_text())
+    data["results_dir"] = str(tmp_path / "results")
+    for condition in data["conditions"].values():
+        condition["max_linear_mps"], condition["max_angular_rps"] = CAP_LINEAR, CAP_ANGULAR
+    path = tmp_path / "study.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+class ScriptedParticipant:
+    """Drives towards the goal the API shows next, reading the pose from the API (the sim's route law)."""
+
+    def __init__(self, http, lease_id: str) -> None:
+        self.http, self.lease_id = http, lease_id
+        self._stop = threading.Event()
+        self.refused: list[str] = []
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            goals = self.http.get("/api/v1/goals").json()
+            state = self.http.get("/api/v1/state").json()
+            if goals["active_route"] and goals["next_index"] is not None and state["pose_world"]:
+                gx, gy = goals["routes"][goals["active_route"]][goals["next_index"]]
+                pose = state["pose_world"]
+                linear, angular = heading_command((pose["x_m"], pose["y_m"], pose["yaw_rad"]), (gx, gy),
+                                                  CAP_LINEAR, CAP_ANGULAR)
+                r = self.http.post("/api/v1/drive", json={"lease_id": self.lease_id, "linear_mps": linear,
+                                                          "angular_rps": angular, "lifetime_s": 0.3})
+                if r.status_code != 200:
+                    self.refused.append(r.text)
+            time.sleep(0.02)
+
+    def close(self) -> None:
+        self._stop.set()
+        self.thread.join(timeout=5)
+
+
+def test_a_scripted_participant_runs_three_conditions_through_rest(tmp_path):
+    from rf.study.design import load_study as load
+    from server.study import StudyRunner
+
+    config = parse_config({
+        "link": {"type": "sim", "maze": "maze.yaml", "speed_factor": 2.0, "camera": {"enabled": False}},
+        "robot": {"start_pose": {"x_m": -1.5, "y_m": 0.7, "yaw_rad": 0.0}},
+        "scene": {"enabled": False},
+        "teleop": {"max_linear_mps": 0.22, "max_angular_rps": 2.0,
+                   "ramp_linear_mps_per_tick": 0.05, "ramp_angular_rps_per_tick": 0.5},
+        "server": {"viser_port": free_port()},
+    }, REPO / "configs")
+    runtime = Runtime(config, with_viewer=True)
+    runtime.study = StudyRunner(runtime, load(scripted_study(tmp_path)))
+    server = ThreadedServer(runtime, AuthPolicy(None, loopback=True))
+    http = server.http
+    participant = None
+    try:
+        wait_for(lambda: runtime.link.connected, what="sim link")
+        lease_id = http.post("/api/v1/lease/acquire", json={"holder": "P01"}).json()["lease_id"]
+        assert http.post("/api/v1/study/start", json={}).status_code == 409  # no participant yet
+        assert http.post("/api/v1/study/participant", json={"participant": 25}).status_code == 409
+        status = http.post("/api/v1/study/participant", json={"participant": 1}).json()
+        assert status["phase"] == "ready" and status["trial"]["condition"] == "C1"
+        participant = ScriptedParticipant(http, lease_id)
+        # A first attempt aborted, then repeated.
+        http.post("/api/v1/study/start", json={})
+        time.sleep(1.0)
+        assert http.post("/api/v1/study/abort", json={"reason": "participant asked to restart"}).json()["phase"] == "ready"
+        seen = []
+        for expected_condition, expected_route in (("C1", "A"), ("C2", "B"), ("C3", "C")):
+            status = http.get("/api/v1/study").json()
+            assert status["phase"] == "ready"
+            assert (status["trial"]["condition"], status["trial"]["route"]) == (expected_condition, expected_route)
+            layers = http.get("/api/v1/state").json()["layers"]
+            assert layers["splats"] is (expected_condition != "C1") and layers["live"] is True
+            camera = http.put("/api/v1/camera", json={"mode": "free", "console_tag": "no-such-view"})
+            if expected_condition == "C3":
+                assert runtime.viewer.camera_lock == "follow"
+                assert camera.status_code == 409 and "locked to follow" in camera.json()["detail"]
+            else:
+                assert runtime.viewer.camera_lock == "free" and camera.status_code == 404  # not locked away
+            state = http.get("/api/v1/state").json()
+            assert (state["max_linear_mps"], state["max_angular_rps"]) == (CAP_LINEAR, CAP_ANGULAR)
+            start = http.post("/api/v1/study/start", json={})
+            assert start.status_code == 200, start.text
+            assert http.get("/api/v1/goals").json()["active_route"] == expected_route  # the first goal shows
+            wait_for(lambda: http.get("/api/v1/study").json()["phase"] != "running", timeout_s=90,
+                     what=f"trial {expected_condition} on route {expected_route}", poll_s=0.2)
+            seen.append(http.get("/api/v1/study").json()["last_result"])
+        assert http.get("/api/v1/study").json()["phase"] == "done"
+        assert runtime.viewer.camera_lock is None
+    finally:
+        if participant is not None:
+            participant.close()
+        server.close()
+    assert participant.refused == []
+    rows = list(csv.DictReader(open(tmp_path / "results" / "results.csv")))
+    assert [(r["status"], r["condition"], r["route"]) for r in rows] == [
+        ("aborted", "C1", "A"), ("completed", "C1", "A"), ("completed", "C2", "B"), ("completed", "C3", "C")]
+    assert rows[0]["abort_reason"] == "participant asked to restart" and rows[0]["task_time_s"] == ""
+    for row in rows[1:]:
+        assert row["participant"] == "P01" and row["trial_id"] == f"P01-{row['order_index']}"
+        task_s = float(row["task_time_s"])
+        path_m = float(row["path_length_m"])
+        assert 3.5 < path_m < 6.0  # about 4.4 m of straight legs
+        # Wall seconds at speed_factor 2: no faster than the cap allows, not absurdly slow.
+        assert path_m / CAP_LINEAR / 2 < task_s < 60
+        splits = [float(row[f"split_T{k}_s"]) for k in (1, 2, 3)]
+        assert all(s > 0 for s in splits) and sum(splits) == pytest.approx(task_s, abs=0.05)
+        assert 0 < float(row["mean_speed_mps"]) <= float(row["max_speed_mps"]) <= CAP_LINEAR * 1.01
+        assert int(row["estops"]) == 0 and int(row["collisions"]) >= 0
+        recording = Recording(row["recording"])
+        assert recording.complete
+        events = [kind for _, kind, _ in recording.info().events]
+        assert events.count("goal_reached") >= 3  # the sim's own goal events, in the trial's MCAP
+    assert [r["task_time_s"] for r in seen] == [pytest.approx(float(r["task_time_s"]), abs=1e-3) for r in rows[1:]]
+    assert rf_main(["study", "summary", str(tmp_path / "results" / "results.csv")]) == 0
