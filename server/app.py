@@ -18,7 +18,7 @@ from fastapi.responses import FileResponse, HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 
 from server.auth import AuthPolicy
-from server.routes import api, recording, study, teleop_ws
+from server.routes import api, recording, session, study, teleop_ws
 from server.routes.render import make_render_router
 from server.runtime import Runtime
 from server.state import SharedState
@@ -54,6 +54,7 @@ def create_app(runtime: Runtime, auth: AuthPolicy, manage_runtime: bool = True) 
     app.include_router(teleop_ws.router)
     app.include_router(recording.router)
     app.include_router(study.router)
+    app.include_router(session.router)
     app.include_router(make_render_router(runtime.render_inputs))
 
     @app.get("/", include_in_schema=False)
