@@ -25,8 +25,11 @@ def serve(args: argparse.Namespace) -> int:
         overrides["server"]["port"] = args.port
     if args.viser_port is not None:
         overrides["server"]["viser_port"] = args.viser_port
+    overrides["record"] = {}
     if args.record is not None:
-        overrides["record"] = {"dir": str(pathlib.Path(args.record).resolve()), "on_start": True}
+        overrides["record"].update(dir=str(pathlib.Path(args.record).resolve()), on_start=True)
+    if args.foxglove is not None:
+        overrides["record"]["foxglove_port"] = args.foxglove
     try:
         config = load_config(args.config, overrides)
     except ConfigError as exc:
@@ -63,5 +66,7 @@ def register(sub: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None
     p.add_argument("--port", type=int, default=None, help="console/API port (default: the config's, 8000)")
     p.add_argument("--viser-port", type=int, default=None, help="3D view port (default: the config's, 8080)")
     p.add_argument("--study", default=None, metavar="STUDY.yaml", help="run this study (e.g. configs/study_paper.yaml)")
+    p.add_argument("--foxglove", type=int, nargs="?", const=8765, default=None, metavar="PORT",
+                   help="serve the session live to Foxglove on ws://127.0.0.1:PORT (default 8765)")
     p.add_argument("--record", default=None, metavar="DIR", help="record the session as MCAP into DIR")
     p.set_defaults(func=serve)

@@ -46,18 +46,7 @@ class RecordingControl:
                 metadata={"link": rt.config.link.type, **{k: str(v) for k, v in (metadata or {}).items()}},
             )
             recorder.start()
-            self._unsubscribe = [
-                rt.link.odometry.subscribe(recorder.on_odometry),
-                rt.link.rgbd.subscribe(recorder.on_rgbd),
-                rt.link.events.subscribe(recorder.on_event),
-                rt.link.status_changed.subscribe(recorder.on_link_status),
-                rt.fusion.clouds.subscribe(recorder.on_cloud),
-                rt.arbiter.sent.subscribe(recorder.on_sent),
-                rt.arbiter.targets.subscribe(recorder.on_input),
-                rt.arbiter.events.subscribe(recorder.on_event),
-                rt.goals.changed.subscribe(lambda status: recorder.on_goals(_goal_marks(status))),
-            ]
-            recorder.on_goals(_goal_marks(rt.goals.status()))
+            self._unsubscribe = attach(recorder, rt)
             self._recorder = recorder
             return path
 
@@ -77,6 +66,52 @@ class RecordingControl:
         """Stats of the running recording, or None."""
         recorder = self._recorder
         return recorder.stats() if recorder is not None else None
+
+
+def attach(recorder: SessionRecorder, rt) -> list:
+    """Subscribe `recorder` to everything the runtime publishes; returns the unsubscribers."""
+    unsubscribe = [
+        rt.link.odometry.subscribe(recorder.on_odometry),
+        rt.link.rgbd.subscribe(recorder.on_rgbd),
+        rt.link.events.subscribe(recorder.on_event),
+        rt.link.status_changed.subscribe(recorder.on_link_status),
+        rt.fusion.clouds.subscribe(recorder.on_cloud),
+        rt.arbiter.sent.subscribe(recorder.on_sent),
+        rt.arbiter.targets.subscribe(recorder.on_input),
+        rt.arbiter.events.subscribe(recorder.on_event),
+        rt.goals.changed.subscribe(lambda status: recorder.on_goals(_goal_marks(status))),
+    ]
+    recorder.on_goals(_goal_marks(rt.goals.status()))
+    return unsubscribe
+
+
+class FoxgloveLive:
+    """The recording's channels served live over foxglove-sdk's websocket (`record.foxglove_port`)."""
+
+    def __init__(self, runtime) -> None:
+        self._runtime = runtime
+        self._recorder: SessionRecorder | None = None
+        self._unsubscribe: list = []
+
+    def start(self, port: int) -> int:
+        """Serve on 127.0.0.1:`port` (0: any free port); returns the port."""
+        from rf.record.sinks import FoxgloveLiveSink
+
+        rt = self._runtime
+        sink = FoxgloveLiveSink("127.0.0.1", port)
+        self._recorder = SessionRecorder(None, rt.config.record, rt.T_world_odom, rt.T_base_camera,
+                                         rt.goals.radius_m, sink=sink)
+        self._recorder.start()
+        self._unsubscribe = attach(self._recorder, rt)
+        return sink.port
+
+    def stop(self) -> None:
+        for unsubscribe in self._unsubscribe:
+            unsubscribe()
+        self._unsubscribe = []
+        if self._recorder is not None:
+            self._recorder.close()
+            self._recorder = None
 
 
 def _goal_marks(status: GoalStatus) -> list[tuple[str, float, float, bool]]:

@@ -23,7 +23,7 @@ from rf.fusion import FusionPipeline, LiveCloud, PoseBuffer, PoseUnavailable
 from rf.links.base import BatteryState, LinkEvent, Odometry, RobotLink
 from rf.robot import TeleopArbiter
 from server.goals import GoalTracker
-from server.recording import RecordingControl
+from server.recording import FoxgloveLive, RecordingControl
 from rf.render.renderer import Renderer
 from rf.render.view import RenderInputs
 from rf.scene.gaussians import GaussianScene
@@ -96,6 +96,7 @@ class Runtime:
         self._renderer: Renderer | None = None
         self._renderer_lock = threading.Lock()
         self.recording = RecordingControl(self)
+        self.foxglove = FoxgloveLive(self)
         self.study = None  # a server.study.StudyRunner when serving a study (`rf serve --study`)
 
     # ------------------------------------------------------------------ lifecycle
@@ -122,6 +123,9 @@ class Runtime:
         self._unsubscribe = subs
         self.fusion.start()
         self.arbiter.start()
+        if self.config.record.foxglove_port is not None:
+            port = self.foxglove.start(self.config.record.foxglove_port)
+            log.info("Foxglove: open connection → Foxglove WebSocket → ws://127.0.0.1:%d", port)
         if self.config.record.on_start:  # before the link starts: the file has the session's first message
             self.recording.start()
         self.link.start()
@@ -133,6 +137,7 @@ class Runtime:
         self.link.close()
         self.fusion.close()
         self.recording.stop()  # after the link and fusion: their last messages are in the file
+        self.foxglove.stop()
         if self.viewer is not None:
             self.viewer.close()
 

@@ -27,6 +27,7 @@ from rf.record import channels as ch
 from rf.record.config import RecordConfig
 from rf.record.reader import Recording
 from rf.record.recorder import SessionRecorder
+from rf.record.sinks import McapSink
 from rf.robot.arbiter import SentCommand
 from rf.links.base import VelocityCommand
 from server.auth import AuthPolicy
@@ -64,11 +65,12 @@ def session(tmp_path_factory):
         assert r.status_code == 200, r.text
         assert http.post("/api/v1/recording/start", json={"name": "again"}).status_code == 409
         lease_id = http.post("/api/v1/lease/acquire", json={"holder": "pytest"}).json()["lease_id"]
-        start = time.monotonic()
+        start, inputs = time.monotonic(), 0
         while (elapsed := time.monotonic() - start) < SESSION_S - 0.5:
             angular = 0.0 if elapsed < 4.0 else 0.6
             assert http.post("/api/v1/drive", json={"lease_id": lease_id, "linear_mps": 0.15,
                                                     "angular_rps": angular, "lifetime_s": 0.3}).status_code == 200
+            inputs += 1
             time.sleep(0.1)
         http.post("/api/v1/estop", json={"reason": "end of test drive"})
         time.sleep(0.5)
@@ -79,7 +81,7 @@ def session(tmp_path_factory):
     finally:
         server.close()
     path = pathlib.Path(stop.json()["path"])
-    return {"path": path, "stop": stop.json(), "fused": fused, "config": config}
+    return {"path": path, "stop": stop.json(), "fused": fused, "config": config, "inputs": inputs}
 
 
 def test_recording_holds_every_channel_with_foxglove_schemas(session):
@@ -104,7 +106,7 @@ def test_recording_holds_every_channel_with_foxglove_schemas(session):
     assert info.count(ch.DEPTH) > 15 * duration  # 30 Hz camera, on a loaded machine at least half
     assert info.count(ch.COMMAND) > 20 * duration  # the arbiter's 30 Hz stream (and forwarded inputs)
     assert info.count(ch.CLOUD) == pytest.approx(session["fused"] / 5, abs=3)  # every 5th cloud
-    assert info.count(ch.INPUT) == pytest.approx((SESSION_S - 0.5) * 10, rel=0.3)
+    assert info.count(ch.INPUT) == session["inputs"]  # every drive input taken, none dropped
     kinds = [kind for _, kind, _ in info.events]
     assert "lease_acquired" in kinds and "estop" in kinds
 
@@ -211,29 +213,47 @@ def test_replay_reproduces_the_trajectory_and_the_fused_clouds(session):
     assert np.corrcoef(live, again)[0, 1] > 0.95
 
 
-def test_writer_drops_only_frames_and_never_blocks_the_caller(tmp_path):
-    recorder = SessionRecorder(tmp_path / "burst.mcap", RecordConfig(frame_queue=2), vtf.SE3.identity(),
-                               vtf.SE3.identity())
+class BlockedSink(McapSink):
+    """The MCAP sink with a writer that stalls (a full disk, a slow card) until `release` is set."""
+
+    def __init__(self, path: pathlib.Path) -> None:
+        super().__init__(path, chunk_size_bytes=1 << 20)
+        self.release = threading.Event()
+
+    def _write(self, channel, data, t_ns):
+        self.release.wait()
+        super()._write(channel, data, t_ns)
+
+
+def test_a_stalled_writer_drops_only_frames_and_never_blocks_the_callers(tmp_path):
+    sink = BlockedSink(tmp_path / "stall.mcap")
+    recorder = SessionRecorder(None, RecordConfig(frame_queue=4), vtf.SE3.identity(), vtf.SE3.identity(), sink=sink)
     recorder.start()
-    camera = PinholeCamera.from_fov(1.0, 1280, 720)
-    rng = np.random.default_rng(0)
-    depth = rng.uniform(0.2, 2.4, (720, 1280)).astype(np.float32)  # noise: slow to PNG-encode
+    camera = PinholeCamera.from_fov(1.0, 64, 36)
+    depth = np.full((36, 64), 1.5, np.float32)
     t0 = time.time()
-    slowest_s = 0.0
-    for i in range(120):
-        begin = time.perf_counter()
-        recorder.on_rgbd(RgbdFrame(t0 + i / 30, depth, 1.0, camera))
-        recorder.on_sent(SentCommand(VelocityCommand(0.01 * i, 0.0), time.perf_counter(), "drive", None))
-        recorder.on_odometry(Odometry(t0 + i / 30, vtf.SE3.identity()))
-        recorder.on_event(LinkEvent(t0 + i / 30, "collision", f"bump {i}"))
-        slowest_s = max(slowest_s, time.perf_counter() - begin)
+
+    def produce() -> None:  # the link, arbiter and fusion threads' calls, while the writer is stuck
+        for i in range(120):
+            recorder.on_rgbd(RgbdFrame(t0 + i / 30, depth, 1.0, camera))
+            recorder.on_sent(SentCommand(VelocityCommand(0.001 * i, 0.0), time.perf_counter(), "drive", None))
+            recorder.on_odometry(Odometry(t0 + i / 30, vtf.SE3.identity()))
+            recorder.on_event(LinkEvent(t0 + i / 30, "collision", f"bump {i}"))
+
+    producer = threading.Thread(target=produce)
+    producer.start()
+    producer.join(timeout=30)
+    assert not producer.is_alive()  # every call returned although nothing could be written
+    dropped = recorder.stats()["dropped"][ch.DEPTH]
+    assert dropped >= 120 - 4 - 1  # all but the queue (and a frame the writer may hold)
+    sink.release.set()
     stats = recorder.close()
-    assert slowest_s < 0.05  # a queue put, not an encode
     assert stats["written"][ch.COMMAND] == stats["written"][ch.ODOM] == stats["written"][ch.EVENTS] == 120
-    assert stats["dropped"][ch.DEPTH] > 0
     assert stats["written"][ch.DEPTH] + stats["dropped"][ch.DEPTH] == 120
-    info = Recording(tmp_path / "burst.mcap").info()
-    assert info.count(ch.DEPTH) == stats["written"][ch.DEPTH] and info.count(ch.COMMAND) == 120
+    info = Recording(tmp_path / "stall.mcap").info()
+    assert info.count(ch.COMMAND) == 120 and info.count(ch.DEPTH) == stats["written"][ch.DEPTH]
+    commands = [m["linear_mps"] for _, _, m in Recording(tmp_path / "stall.mcap").messages([ch.COMMAND])]
+    assert commands == pytest.approx([0.001 * i for i in range(120)])  # none lost, in order
 
 
 KILLED_SCRIPT = """
@@ -287,3 +307,51 @@ def test_rf_record_info_and_export(session, tmp_path, capsys):
     bad.write_bytes(b"not an mcap")
     assert rf_main(["record", "info", str(bad)]) == 2
     assert "is not an MCAP file" in capsys.readouterr().err
+
+
+def test_foxglove_live_serves_the_same_channels(tmp_path):
+    """A Foxglove WebSocket client (subprotocol foxglove.sdk.v1, as foxglove-sdk 0.30 speaks it) sees the channels and gets odometry."""
+    import asyncio
+    import json as jsonlib
+
+    import websockets
+    from google.protobuf.descriptor_pb2 import FileDescriptorSet
+
+    from server.threaded import free_port
+
+    port = free_port()
+    config = sim_config(tmp_path)
+    config["record"] = {"foxglove_port": port}
+    runtime = Runtime(parse_config(config, REPO / "configs"), with_viewer=False)
+    runtime.start()
+
+    async def client() -> tuple[dict, bytes]:
+        async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"]) as ws:
+            channels: dict[str, dict] = {}
+            deadline = time.monotonic() + 20
+            while not {ch.ODOM, ch.TF, ch.DEPTH, ch.CLOUD, ch.COMMAND} <= set(channels):
+                assert time.monotonic() < deadline, f"advertised only {sorted(channels)}"
+                msg = await asyncio.wait_for(ws.recv(), 10)
+                if isinstance(msg, str) and jsonlib.loads(msg)["op"] == "advertise":
+                    channels.update({c["topic"]: c for c in jsonlib.loads(msg)["channels"]})
+            await ws.send(jsonlib.dumps({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": channels[ch.ODOM]["id"]}]}))
+            while True:
+                msg = await asyncio.wait_for(ws.recv(), 10)
+                if isinstance(msg, bytes) and msg[0] == 1:  # MessageData: opcode, subscription id, log time, payload
+                    return channels, msg[1 + 4 + 8:]
+
+    try:
+        channels, payload = asyncio.run(client())
+    finally:
+        runtime.close()
+    odom = channels[ch.ODOM]
+    assert (odom["encoding"], odom["schemaName"], odom["schemaEncoding"]) == ("protobuf", "foxglove.Odometry", "protobuf")
+    assert channels[ch.COMMAND]["encoding"] == "json"
+    import base64
+
+    descriptors = FileDescriptorSet.FromString(base64.b64decode(odom["schema"]))
+    assert any(f.name.endswith("Odometry.proto") for f in descriptors.file)
+    from foxglove_schemas_protobuf.Odometry_pb2 import Odometry as FoxgloveOdometry
+
+    pose = ch.odometry_of(FoxgloveOdometry.FromString(payload))
+    np.testing.assert_allclose(pose.T_odom_base.translation(), [0.0, 0.0, 0.0], atol=1e-6)  # at rest at the start

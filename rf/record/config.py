@@ -20,6 +20,11 @@ class RecordConfig(BaseModel):
     frame_queue: int = Field(
         8, ge=1, le=1000, description="frames (images, clouds) waiting for the writer; more are dropped and counted"
     )
+    foxglove_port: int | None = Field(
+        None, ge=0, le=65535,
+        description="serve the same channels live to Foxglove (foxglove-sdk websocket) on 127.0.0.1:PORT; "
+        "null: off. Loopback only: the protocol has no token (tunnel it, e.g. ssh -L)",
+    )
     chunk_size_bytes: int = Field(1 << 20, ge=4096, le=1 << 28, description="MCAP chunk size before compression")
     flush_interval_s: float = Field(
         1.0, gt=0.0, le=60.0, description="a chunk is closed and flushed at least this often: a crash loses at most this"

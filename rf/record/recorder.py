@@ -1,4 +1,4 @@
-"""`SessionRecorder`: one session into one MCAP file, written by a thread of its own.
+"""`SessionRecorder`: one session into one MCAP file (or Foxglove live), by a thread of its own.
 
 The `on_*` listeners are called from the link's I/O threads, the arbiter's thread and the fusion
 worker; they only put the message on a queue and return. Commands, inputs, odometry and events go
@@ -14,7 +14,6 @@ the OS, so a process killed with SIGKILL leaves a file readable up to its last f
 from __future__ import annotations
 
 import collections
-import json
 import logging
 import pathlib
 import queue
@@ -23,33 +22,33 @@ import time
 from typing import Any, Callable
 
 import viser.transforms as vtf
-from mcap.well_known import MessageEncoding, SchemaEncoding
-from mcap.writer import CompressionType, Writer
-from mcap_protobuf.schema import register_schema
 
 from rf.fusion.live_cloud import LiveCloud
 from rf.links.base import LinkEvent, LinkStatus, Odometry, RgbdFrame
 from rf.record import channels as ch
 from rf.record.config import RecordConfig
+from rf.record.sinks import McapSink, Sink
 from rf.robot.arbiter import DriveInput, SentCommand
 
 log = logging.getLogger(__name__)
 
-PROFILE = "reality-fusion"
-
 
 class SessionRecorder:
+    """Messages of one session into a `Sink`; `path` names the MCAP file, or pass `sink` (Foxglove live)."""
+
     def __init__(
         self,
-        path: pathlib.Path,
+        path: pathlib.Path | None,
         config: RecordConfig,
         T_world_odom: vtf.SE3,
         T_base_camera: vtf.SE3,
         goal_radius_m: float = 0.1,
         metadata: dict[str, str] | None = None,
         clock: Callable[[], float] = time.time,
+        sink: Sink | None = None,
     ) -> None:
-        self.path = pathlib.Path(path)
+        self.path = pathlib.Path(path) if path is not None else None
+        self._sink = sink
         self.config = config
         self.T_world_odom = T_world_odom
         self.T_base_camera = T_base_camera
@@ -120,19 +119,12 @@ class SessionRecorder:
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.path, "xb")  # never overwrite a recording
-        self._writer = Writer(self._file, chunk_size=self.config.chunk_size_bytes, compression=CompressionType.ZSTD)
-        self._writer.start(profile=PROFILE, library="reality-fusion rf.record")
-        self._schemas: dict[str, int] = {}
-        self._channels: dict[str, int] = {}
+        if self._sink is None:
+            self._sink = McapSink(self.path, self.config.chunk_size_bytes, self._metadata)
         self._started_s = self._clock()
-        if self._metadata:
-            self._writer.add_metadata("session", self._metadata)
-        self._writer.flush()
-        self._thread = threading.Thread(target=self._run, name="mcap-recorder", daemon=True)
+        self._thread = threading.Thread(target=self._run, name="session-recorder", daemon=True)
         self._thread.start()
-        log.info("recording to %s", self.path)
+        log.info("recording to %s", self.path or type(self._sink).__name__)
 
     def close(self) -> dict:
         """Write what is queued, then the summary and footer; returns `stats()`."""
@@ -143,11 +135,8 @@ class SessionRecorder:
         self._thread.join()
         self._thread = None
         self._stopped_s = self._clock()
-        try:
-            self._writer.finish()
-        finally:
-            self._file.close()
-        log.info("recording %s closed: %s", self.path, dict(self._written))
+        self._sink.close()
+        log.info("recording %s closed: %s", self.path or type(self._sink).__name__, dict(self._written))
         return self.stats()
 
     @property
@@ -159,7 +148,7 @@ class SessionRecorder:
         with self._lock:
             end_s = self._stopped_s if self._stopped_s is not None else self._clock()
             return {
-                "path": str(self.path),
+                "path": str(self.path) if self.path is not None else None,
                 "recording": self._thread is not None,
                 "started_s": self._started_s,
                 "duration_s": (end_s - self._started_s) if self._started_s is not None else 0.0,
@@ -184,7 +173,7 @@ class SessionRecorder:
                     self._write_scene(self._clock())
                     last_scene_s = now_s
                 if now_s - last_flush_s >= self.config.flush_interval_s:
-                    self._writer.flush()
+                    self._sink.flush()
                     last_flush_s = now_s
             except Exception as exc:  # a full disk must not take the robot down; say so and stop writing
                 log.exception("recording %s failed; no more messages are written", self.path)
@@ -256,29 +245,14 @@ class SessionRecorder:
             self._proto(ch.COLOR, ch.color_jpeg(t_s, frame.color, frame.color_order, self.config.jpeg_quality), t_s)
         self._proto(ch.DEPTH, ch.depth_png(t_s, frame.depth, frame.depth_scale_m), t_s)
 
-    def _channel(self, topic: str, register: Callable[[], tuple[int, str]]) -> int:
-        channel_id = self._channels.get(topic)
-        if channel_id is None:
-            schema_id, encoding = register()
-            channel_id = self._writer.register_channel(topic=topic, message_encoding=encoding, schema_id=schema_id)
-            self._channels[topic] = channel_id
-        return channel_id
-
     def _proto(self, topic: str, message: Any, t_s: float) -> None:
-        channel_id = self._channel(topic, lambda: (register_schema(self._writer, type(message)), MessageEncoding.Protobuf))
-        self._add(topic, channel_id, message.SerializeToString(), t_s)
+        self._count(topic, self._sink.write_proto(topic, message, ch.stamp_ns(t_s)))
 
     def _json(self, topic: str, payload: dict, t_s: float) -> None:
-        def register() -> tuple[int, str]:
-            name, schema = ch.JSON_SCHEMAS[topic]
-            return self._writer.register_schema(name, SchemaEncoding.JSONSchema, json.dumps(schema).encode()), MessageEncoding.JSON
+        name, schema = ch.JSON_SCHEMAS[topic]
+        self._count(topic, self._sink.write_json(topic, name, schema, payload, ch.stamp_ns(t_s)))
 
-        channel_id = self._channel(topic, register)
-        self._add(topic, channel_id, json.dumps(payload).encode(), t_s)
-
-    def _add(self, topic: str, channel_id: int, data: bytes, t_s: float) -> None:
-        t_ns = ch.stamp_ns(t_s)
-        self._writer.add_message(channel_id=channel_id, log_time=t_ns, publish_time=t_ns, data=data)
+    def _count(self, topic: str, size: int) -> None:
         with self._lock:
             self._written[topic] += 1
-            self._bytes[topic] += len(data)
+            self._bytes[topic] += size
