@@ -26,10 +26,11 @@ def serve(args: argparse.Namespace) -> int:
     if args.viser_port is not None:
         overrides["server"]["viser_port"] = args.viser_port
     overrides["record"] = {}
-    if args.record is not None:
-        overrides["record"].update(dir=str(pathlib.Path(args.record).resolve()), on_start=True)
-    if args.foxglove is not None:
-        overrides["record"]["foxglove_port"] = args.foxglove
+    record_dir, foxglove_port, study = (getattr(args, k, None) for k in ("record", "foxglove", "study"))
+    if record_dir is not None:
+        overrides["record"].update(dir=str(pathlib.Path(record_dir).resolve()), on_start=True)
+    if foxglove_port is not None:
+        overrides["record"]["foxglove_port"] = foxglove_port
     try:
         config = load_config(args.config, overrides)
     except ConfigError as exc:
@@ -41,12 +42,12 @@ def serve(args: argparse.Namespace) -> int:
         print(f"rf serve: {exc}", file=sys.stderr)
         return 2
     runtime = Runtime(config)
-    if args.study is not None:
+    if study is not None:
         from rf.study.design import StudyError, load_study
         from server.study import StudyRunner
 
         try:
-            runtime.study = StudyRunner(runtime, load_study(args.study))
+            runtime.study = StudyRunner(runtime, load_study(study))
         except StudyError as exc:
             print(f"rf serve: {exc}", file=sys.stderr)
             return 2

@@ -70,6 +70,17 @@ class RecordingControl:
 
 def attach(recorder: SessionRecorder, rt) -> list:
     """Subscribe `recorder` to everything the runtime publishes; returns the unsubscribers."""
+    seen_s = [max((e.stamp_s for e in rt.goals.status().events), default=0.0)]
+
+    def on_goals(status: GoalStatus) -> None:
+        # The tracker's own events (route started, goal reached, route finished with its task
+        # time) come with its status: log the ones not logged yet.
+        for event in status.events:
+            if event.stamp_s > seen_s[0]:
+                recorder.on_event(event)
+        seen_s[0] = max([seen_s[0]] + [e.stamp_s for e in status.events])
+        recorder.on_goals(_goal_marks(status))
+
     unsubscribe = [
         rt.link.odometry.subscribe(recorder.on_odometry),
         rt.link.rgbd.subscribe(recorder.on_rgbd),
@@ -79,7 +90,7 @@ def attach(recorder: SessionRecorder, rt) -> list:
         rt.arbiter.sent.subscribe(recorder.on_sent),
         rt.arbiter.targets.subscribe(recorder.on_input),
         rt.arbiter.events.subscribe(recorder.on_event),
-        rt.goals.changed.subscribe(lambda status: recorder.on_goals(_goal_marks(status))),
+        rt.goals.changed.subscribe(on_goals),
     ]
     recorder.on_goals(_goal_marks(rt.goals.status()))
     return unsubscribe

@@ -224,7 +224,9 @@ def test_a_scripted_participant_runs_three_conditions_through_rest(tmp_path):
         assert int(row["estops"]) == 0 and int(row["collisions"]) >= 0
         recording = Recording(row["recording"])
         assert recording.complete
-        events = [kind for _, kind, _ in recording.info().events]
-        assert events.count("goal_reached") >= 3  # the sim's own goal events, in the trial's MCAP
+        events = recording.info().events
+        assert [k for _, k, _ in events].count("goal_reached") >= 6  # the sim's and the tracker's
+        finished = [m for _, k, m in events if k == "route_finished"]
+        assert len(finished) == 1 and f"route {row['route']} finished" in finished[0]
     assert [r["task_time_s"] for r in seen] == [pytest.approx(float(r["task_time_s"]), abs=1e-3) for r in rows[1:]]
     assert rf_main(["study", "summary", str(tmp_path / "results" / "results.csv")]) == 0
