@@ -16,7 +16,6 @@ from scipy import stats
 
 from rf.cli import main as rf_main
 from rf.config import parse_config
-from rf.record import channels as ch
 from rf.record.reader import Recording
 from rf.sim.driver import heading_command
 from rf.study.assignment import assign, balanced_latin_square
