@@ -135,7 +135,12 @@ class SessionRecorder:
         self._thread.join()
         self._thread = None
         self._stopped_s = self._clock()
-        self._sink.close()
+        try:
+            self._sink.close()
+        except Exception as exc:  # e.g. the disk filled up: the chunks written so far stay readable
+            log.exception("closing recording %s failed", self.path)
+            with self._lock:
+                self._error = self._error or str(exc)
         log.info("recording %s closed: %s", self.path or type(self._sink).__name__, dict(self._written))
         return self.stats()
 
