@@ -22,6 +22,7 @@ import viser.transforms as vtf
 from rf.camera import PinholeCamera
 from rf.cli import main as rf_main
 from rf.config import parse_config
+from rf.fusion import FusionPipeline, PoseBuffer
 from rf.links.base import LinkEvent, Odometry, RgbdFrame
 from rf.record import channels as ch
 from rf.record.config import RecordConfig
@@ -195,21 +196,35 @@ def test_replay_reproduces_the_trajectory_and_the_fused_clouds(session):
     np.testing.assert_allclose(runtime.T_world_odom.translation(), [-1.5, 0.7, 0.0], atol=1e-9)
     # Replayed stamps run at twice the recorded pace.
     assert (odoms[-1].stamp_s - odoms[0].stamp_s) == pytest.approx((recorded[-1].stamp_s - recorded[0].stamp_s) / 2, rel=1e-6)
-    # Each recorded cloud (every 5th live cloud) against the replayed cloud of the same depth frame.
+    # Which recorded depth frame each replayed cloud came from (replayed stamps are remapped).
     depth_stamps = [m.timestamp.ToNanoseconds() for _, _, m in rec.messages([ch.DEPTH])]
     assert len(frames) == len(depth_stamps)
     frame_of_stamp = {round(s, 6): depth_stamps[i] for i, s in enumerate(frames)}
     replayed = {frame_of_stamp[round(c.stamp_s, 6)]: len(c) for c in clouds}
+    assert len(replayed) >= 0.5 * len(depth_stamps)  # fusion is latest-wins: a busy machine skips some
+    # The replay is the recording: each replayed cloud is what fusing that recorded frame with the
+    # recorded odometry gives (up to float rounding of the remapped stamps at voxel faces).
+    poses = PoseBuffer(history_s=600.0)
+    for odom in recorded:
+        poses.add(odom)
+    offline = FusionPipeline(config.fusion, runtime.T_base_camera, runtime.T_world_odom, poses)
+    camera, expected = None, {}
+    for topic, _, m in rec.messages([ch.CALIBRATION, ch.DEPTH]):
+        if topic == ch.CALIBRATION:
+            camera = ch.camera_of(m)
+        elif m.timestamp.ToNanoseconds() in replayed:
+            t_ns = m.timestamp.ToNanoseconds()
+            expected[t_ns] = len(offline.fuse(RgbdFrame(t_ns * 1e-9, ch.depth_of(m), 0.001, camera)))
+    for t_ns, n in replayed.items():
+        assert abs(n - expected[t_ns]) <= 0.005 * expected[t_ns] + 2, (t_ns, n, expected[t_ns])
+    # Against the live session's clouds (every 5th was recorded): depth is stored in whole
+    # millimetres, and up to half a millimetre along each ray moves points across 1 cm voxel
+    # faces, so a replayed frame keeps a few per cent more or fewer voxels than it did live.
     pairs = [(ch.cloud_size(m), replayed[m.timestamp.ToNanoseconds()]) for _, _, m in rec.messages([ch.CLOUD])
              if m.timestamp.ToNanoseconds() in replayed]
-    assert len(pairs) >= 0.5 * rec.info().count(ch.CLOUD)  # fusion is latest-wins: a busy machine skips some
+    assert len(pairs) >= 0.5 * rec.info().count(ch.CLOUD)
     live, again = np.array(pairs, dtype=float).T
-    # Depth is stored in whole millimetres: up to half a millimetre along each ray moves points
-    # across 1 cm voxel faces, so a replayed frame keeps a few per cent more or fewer voxels.
-    # (Frames facing a wall up close hold a few dozen points: an absolute allowance for those.)
-    relative = np.abs(again - live) / np.maximum(live, 1.0)
-    assert np.median(relative) < 0.03, relative.round(3)
-    assert np.percentile(np.abs(again - live) / (live + 50), 90) < 0.1, np.c_[live, again]
+    assert np.median(np.abs(again - live) / (live + 50)) < 0.03, np.c_[live, again]
     assert np.corrcoef(live, again)[0, 1] > 0.95
 
 
@@ -259,6 +274,7 @@ def test_a_stalled_writer_drops_only_frames_and_never_blocks_the_callers(tmp_pat
 KILLED_SCRIPT = """
 import pathlib, sys, time
 from rf.config import parse_config
+from rf.fusion import FusionPipeline, PoseBuffer
 from server.runtime import Runtime
 config = parse_config({config!r}, pathlib.Path({configs!r}))
 runtime = Runtime(config, with_viewer=False)
