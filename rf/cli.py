@@ -13,9 +13,11 @@ import sys
 
 from rf import logs
 from rf.configs import cli as config_cli
+from rf.record import cli as record_cli
 from rf.render import cli as render_cli
 from rf.scene import cli as scene_cli
 from rf.sim import cli as sim_cli
+from rf.study import cli as study_cli
 from server import cli as server_cli
 
 
@@ -48,7 +50,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="rf", description="Reality Fusion: 3DGS + live RGB-D teleoperation.")
     parser.add_argument("--version", action="version", version=f"rf (reality-fusion) {version()}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for module in (scene_cli, sim_cli, render_cli, server_cli, config_cli):
+    for module in (scene_cli, sim_cli, render_cli, record_cli, study_cli, server_cli, config_cli):
         module.register(sub)
     for p in (parser, *_sub_parsers(parser)):  # `rf -v serve` and `rf serve -v` alike
         _add_logging_options(p)

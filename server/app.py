@@ -22,7 +22,7 @@ from fastapi.staticfiles import StaticFiles
 
 from server.auth import COOKIE, AuthPolicy
 from server.models import ErrorBody, ValidationErrorBody
-from server.routes import api, live_points, teleop_ws, viewer_proxy
+from server.routes import api, live_points, recording, session, study, teleop_ws, viewer_proxy
 from server.routes.render import RenderLimits, make_render_router
 from server.routes.xr import make_xr_router
 from server.runtime import Runtime
@@ -69,6 +69,9 @@ def create_app(runtime: Runtime, auth: AuthPolicy, manage_runtime: bool = True) 
     app.include_router(api.router, responses=errors)
     app.include_router(teleop_ws.router)
     app.include_router(viewer_proxy.router)
+    app.include_router(recording.router, responses=errors)
+    app.include_router(study.router, responses=errors)
+    app.include_router(session.router, responses=errors)
     limits = RenderLimits(server_config.render_max_pixels, server_config.render_max_concurrent,
                           server_config.render_timeout_s)
     app.include_router(make_render_router(runtime.render_inputs, limits), responses=errors)

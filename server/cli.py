@@ -43,6 +43,12 @@ def serve(args: argparse.Namespace) -> int:
         overrides["server"]["port"] = args.port
     if args.viser_port is not None:
         overrides["server"]["viser_port"] = args.viser_port
+    overrides["record"] = {}
+    record_dir, foxglove_port, study = (getattr(args, k, None) for k in ("record", "foxglove", "study"))
+    if record_dir is not None:
+        overrides["record"].update(dir=str(pathlib.Path(record_dir).resolve()), on_start=True)
+    if foxglove_port is not None:
+        overrides["record"]["foxglove_port"] = foxglove_port
     config_path = args.config if args.config is not None else configs.packaged(configs.DEFAULT_APP_CONFIG)
     try:
         config = load_config(config_path, overrides)
@@ -68,6 +74,16 @@ def serve(args: argparse.Namespace) -> int:
         sock.close()
         print(f"rf serve: {exc}", file=sys.stderr)
         return 2
+    if study is not None:
+        from rf.study.design import StudyError, load_study
+        from server.study import StudyRunner
+
+        try:
+            runtime.study = StudyRunner(runtime, load_study(study))
+        except StudyError as exc:
+            sock.close()
+            print(f"rf serve: {exc}", file=sys.stderr)
+            return 2
     port = sock.getsockname()[1]  # the one bound (port 0: the kernel's choice)
     log.info("serving %s", config_path)
     # As Jupyter does: the printed link carries the token once; the page keeps it in a cookie.
@@ -114,4 +130,8 @@ def register(sub: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None
     p.add_argument("--tls-dir", default=None, help="where --tls keeps its certificate (default ~/.local/share/reality-fusion/tls)")
     p.add_argument("--cert", default=None, help="PEM certificate to serve HTTPS with (with --key)")
     p.add_argument("--key", default=None, help="PEM private key of --cert")
+    p.add_argument("--study", default=None, metavar="STUDY.yaml", help="run this study (e.g. rf/configs/study_paper.yaml)")
+    p.add_argument("--foxglove", type=int, nargs="?", const=8765, default=None, metavar="PORT",
+                   help="serve the session live to Foxglove on ws://127.0.0.1:PORT (default 8765)")
+    p.add_argument("--record", default=None, metavar="DIR", help="record the session as MCAP into DIR")
     p.set_defaults(func=serve)

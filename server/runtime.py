@@ -23,6 +23,7 @@ from rf.fusion import FusionPipeline, LiveCloud, PoseBuffer, PoseUnavailable
 from rf.links.base import BatteryState, LinkEvent, Odometry, RobotLink
 from rf.robot import TeleopArbiter
 from server.goals import GoalTracker, goal_markers
+from server.recording import FoxgloveLive, RecordingControl
 from rf.render.renderer import Renderer
 from rf.render.view import RENDER_LAYERS, RenderInputs
 from rf.scene.gaussians import GaussianScene
@@ -60,6 +61,8 @@ class Runtime:
         self.T_world_odom = config.robot.start_pose.T_world_odom()
         self.link = link if link is not None else make_link(config, self.T_base_camera)
         link_T_world_odom = getattr(self.link, "T_world_odom", None)  # the simulator knows its start
+        if config.link.type == "replay":  # a recording carries the world → odom it was made with
+            self.T_world_odom = link_T_world_odom
         if link_T_world_odom is not None and not np.allclose(
             link_T_world_odom.as_matrix(), self.T_world_odom.as_matrix(), atol=1e-3
         ):
@@ -91,6 +94,9 @@ class Runtime:
         self.scene_load_s: float | None = None
         self._renderer: Renderer | None = None
         self._renderer_lock = threading.Lock()
+        self.recording = RecordingControl(self)
+        self.foxglove = FoxgloveLive(self)
+        self.study = None  # a server.study.StudyRunner when serving a study (`rf serve --study`)
 
     # ------------------------------------------------------------------ lifecycle
     def load_scene(self) -> None:
@@ -123,6 +129,11 @@ class Runtime:
         self._unsubscribe = subs
         self.fusion.start()
         self.arbiter.start()
+        if self.config.record.foxglove_port is not None:
+            port = self.foxglove.start(self.config.record.foxglove_port)
+            log.info("Foxglove: open connection → Foxglove WebSocket → ws://127.0.0.1:%d", port)
+        if self.config.record.on_start:  # before the link starts: the file has the session's first message
+            self.recording.start()
         self.link.start()
 
     def close(self) -> None:
@@ -131,6 +142,8 @@ class Runtime:
             unsubscribe()
         self.link.close()
         self.fusion.close()
+        self.recording.stop()  # after the link and fusion: their last messages are in the file
+        self.foxglove.stop()
         if self.viewer is not None:
             self.viewer.close()
 

@@ -173,6 +173,8 @@ def set_camera(body: CameraModeRequest, request: Request) -> Ok:
     """Follow or free camera for the views of one console page, named by the random tag that page
     gave them (viser's own client ids count up from 0, so anyone could guess them)."""
     viewer = _viewer(request)
+    if viewer.camera_lock is not None and body.mode != viewer.camera_lock:
+        raise HTTPException(status.HTTP_409_CONFLICT, f"the camera is locked to {viewer.camera_lock} by the study's condition")
     ids = viewer.client_ids_for_tag(body.console_tag)
     if not ids:
         raise HTTPException(status.HTTP_404_NOT_FOUND, "no connected 3D view has this console tag")

@@ -90,6 +90,7 @@ class Viewer:
         self._threads: list[threading.Thread] = []
         self._layers = {name: True for name in LAYERS}
         self._point_size_m = config.point_size_m
+        self.camera_lock: CameraMode | None = None  # a study condition's mode: every view, no switching
         self._trail: list[np.ndarray] = []
         self.cloud_sent: Topic[CloudSent] = Topic("viewer.cloud_sent")
         self.server: viser.ViserServer | None = None
@@ -314,6 +315,8 @@ class Viewer:
                                            hint="follow: behind the robot; free: orbit and fly")
         dropdown.on_update(lambda _: self._apply_mode_dropdown(client.client_id, dropdown))
         view.mode_dropdown = dropdown
+        if self.camera_lock is not None:
+            self.set_camera_mode(client.client_id, self.camera_lock)
         # Learn which console page (if any) holds this view: the console writes a tag into
         # localStorage just before it opens the viser frame; reading it blocks, so off this thread.
         threading.Thread(target=self._read_console_tag, args=(view,), daemon=True).start()
@@ -362,12 +365,22 @@ class Viewer:
 
     def _apply_mode_dropdown(self, client_id: int, dropdown) -> None:
         # viser does not hold a dropdown to its options: a client can send any value.
+        if self.camera_lock is not None and dropdown.value != self.camera_lock:
+            dropdown.value = self.camera_lock  # locked by the study: the pick snaps back
+            return
         try:
             self.set_camera_mode(client_id, dropdown.value)
         except (KeyError, ValueError):
             view = self.clients().get(client_id)
             if view is not None:
                 dropdown.value = view.mode
+
+    def lock_camera(self, mode: CameraMode | None) -> None:
+        """Force `mode` on every view (now and on connect) and refuse switching; None unlocks."""
+        self.camera_lock = mode
+        if mode is not None:
+            for client_id in self.clients():
+                self.set_camera_mode(client_id, mode)
 
     def set_camera_mode(self, client_id: int, mode: CameraMode) -> None:
         if mode not in ("follow", "free"):
