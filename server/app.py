@@ -69,8 +69,10 @@ def create_app(runtime: Runtime, auth: AuthPolicy, manage_runtime: bool = True) 
     app.include_router(api.router, responses=errors)
     app.include_router(teleop_ws.router)
     app.include_router(viewer_proxy.router)
-    app.include_router(recording.router, responses=errors)
-    app.include_router(study.router, responses=errors)
+    # Recording, replay and study refuse what the session is not doing (409) and need the token.
+    session_refusals = {**errors, **api.refusals(401, 409, 415)}
+    app.include_router(recording.router, responses=session_refusals)
+    app.include_router(study.router, responses=session_refusals)
     app.include_router(session.router, responses=errors)
     limits = RenderLimits(server_config.render_max_pixels, server_config.render_max_concurrent,
                           server_config.render_timeout_s)

@@ -38,10 +38,10 @@ def make_link(config: AppConfig, T_base_camera: vtf.SE3) -> RobotLink:
 
 
 def _maze(config: AppConfig):
-    from rf.sim.maze import DEFAULT_MAZE_PATH, load_maze
+    from rf.sim.maze import load_maze
 
     if config.link.type != "sim":  # e.g. a replay of a sim session showing the maze as splats
-        return load_maze(DEFAULT_MAZE_PATH)
+        return load_maze()  # the shipped maze
     return load_maze(config.link.maze_path(config.base_dir))
 
 

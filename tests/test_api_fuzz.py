@@ -48,6 +48,11 @@ OPERATIONS = [  # (method, path) of every operation in the spec; checked against
     ("POST", "/api/v1/estop/reset"), ("POST", "/api/v1/lease/acquire"), ("POST", "/api/v1/lease/release"),
     ("PUT", "/api/v1/teleop/caps"), ("PUT", "/api/v1/camera"), ("PUT", "/api/v1/view"), ("GET", "/api/v1/goals"),
     ("POST", "/api/v1/goals"), ("GET", "/api/v1/render"), ("GET", "/api/v1/config/console"),
+    ("GET", "/api/v1/recording"), ("POST", "/api/v1/recording/start"), ("POST", "/api/v1/recording/stop"),
+    ("GET", "/api/v1/replay"), ("POST", "/api/v1/replay/pause"), ("POST", "/api/v1/replay/seek"),
+    ("POST", "/api/v1/replay/rate"), ("GET", "/api/v1/study"), ("POST", "/api/v1/study/participant"),
+    ("POST", "/api/v1/study/start"), ("POST", "/api/v1/study/abort"), ("GET", "/api/v1/session"),
+    ("GET", "/api/v1/xr/config"), ("GET", "/api/v1/robot/twin.json"), ("GET", "/api/v1/scene.spz"),
 ]
 
 
