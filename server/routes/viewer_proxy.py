@@ -68,7 +68,7 @@ async def viewer_socket(websocket: WebSocket) -> None:
         await upstream.close()
         try:
             await websocket.close()
-        except RuntimeError:  # already closed by the browser
+        except (RuntimeError, WebSocketDisconnect):  # already closed by the browser
             pass
 
 
