@@ -25,3 +25,17 @@ def require(component: str, available: bool, how: str) -> None:
 def fixtures_dir() -> pathlib.Path:
     require("shared fixtures", FIXTURES.is_dir(), f"expected {FIXTURES} (set RF_FIXTURES)")
     return FIXTURES
+
+
+@pytest.fixture(autouse=True)
+def _root_logging_restored():
+    """Tests that run `rf.cli.main` configure the root logger with a handler on the captured
+    stderr; put the root logger back after each, so server threads of later tests do not log
+    into a closed capture stream."""
+    import logging
+
+    root = logging.getLogger()
+    handlers, level = list(root.handlers), root.level
+    yield
+    root.handlers[:] = handlers
+    root.setLevel(level)
