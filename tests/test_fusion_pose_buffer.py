@@ -182,3 +182,96 @@ def test_concurrent_adds_and_queries_stay_consistent() -> None:
     assert not errors
     assert len(buf) == 2000
     assert buf.span_s() == (0.0, pytest.approx(19.99))
+
+
+# ---------------------------------------------------------------------------------- edges, pinned
+def test_defaults_are_ten_seconds_of_history_a_one_second_gap_and_a_bounded_count() -> None:
+    buf = PoseBuffer()
+    assert (buf.history_s, buf.max_gap_s, buf.max_samples) == (10.0, 1.0, 100_000)
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"history_s": 0.0}, "history_s must be a positive number of seconds, not 0.0"),
+    ({"history_s": math.inf}, "history_s must be a positive number of seconds, not inf"),
+    ({"max_gap_s": 0.0}, "max_gap_s must be a positive number of seconds, not 0.0"),
+    ({"max_gap_s": -0.5}, "max_gap_s must be a positive number of seconds, not -0.5"),
+    ({"max_gap_s": math.inf}, "max_gap_s must be a positive number of seconds, not inf"),
+    ({"max_gap_s": math.nan}, "max_gap_s must be a positive number of seconds, not nan"),
+    ({"max_samples": 1}, "max_samples must be at least 2, not 1"),
+])
+def test_bad_settings_are_refused_by_name(kwargs: dict, message: str) -> None:
+    with pytest.raises(FusionInputError) as e:
+        PoseBuffer(**kwargs)
+    assert str(e.value) == message
+
+
+def test_two_samples_are_enough() -> None:
+    buf = PoseBuffer(max_samples=2)
+    for k in range(5):
+        buf.add(odom(float(k), float(k), 0.0, 0.0))
+    assert buf.span_s() == (3.0, 4.0)
+
+
+def test_refusals_say_what_and_by_how_much() -> None:
+    buf = PoseBuffer(history_s=5.0, max_gap_s=0.5)
+    with pytest.raises(PoseUnavailable, match="^no odometry received yet$"):
+        buf.pose_at(1.0)
+    with pytest.raises(FusionInputError, match="^query time must be finite, not nan$"):
+        buf.pose_at(math.nan)
+    with pytest.raises(FusionInputError, match="^odometry T_odom_base must be a viser SE3, not str$"):
+        buf.add(Odometry(1.0, "identity"))  # type: ignore[arg-type]
+    buf.add(odom(100.0, 0.0, 0.0, 0.0))
+    buf.add(odom(100.25, 0.0, 0.0, 0.0))
+    buf.add(odom(101.0, 0.0, 0.0, 0.0))
+    cases = [(99.9, "too_old", "t=99.900000 is 0.100 s before the oldest odometry kept"),
+             (101.05, "not_yet", "t=101.050000 is 0.050 s after the newest odometry"),
+             (100.5, "gap", "odometry has a 0.750 s gap around t=100.500000 (more than 0.5 s)")]
+    for t, reason, message in cases:
+        with pytest.raises(PoseUnavailable) as e:
+            buf.pose_at(t)
+        assert e.value.reason == reason and str(e.value) == message
+
+
+def test_empty_buffer_has_no_latest_and_no_span() -> None:
+    buf = PoseBuffer()
+    assert buf.latest() is None and buf.span_s() is None and len(buf) == 0
+
+
+def test_stamps_within_a_microsecond_are_the_same_instant() -> None:
+    buf = PoseBuffer()
+    first, again, later = odom(0.0, 0.0, 0.0, 0.0), odom(1e-6, 5.0, 0.0, 0.0), odom(1.0, 1.0, 0.0, 0.0)
+    buf.add(first)
+    buf.add(again)  # exactly 1 µs later: replaces
+    assert len(buf) == 1 and buf.latest() is again
+    buf.add(odom(-2.0, -2.0, 0.0, 0.0))
+    buf.add(later)
+    assert buf.pose_at(-1e-6) is again.T_odom_base  # 1 µs before a sample is that sample, not a blend
+    assert buf.pose_at(-2.0 - 1e-6) is buf._samples[0].T_odom_base  # … and before the oldest
+    assert buf.pose_at(1.0 + 1e-6) is later.T_odom_base  # … and after the newest
+    assert buf.pose_at(1.0) is later.T_odom_base  # at a sample: that sample itself
+
+
+def test_a_sample_exactly_history_s_older_than_the_newest_is_kept() -> None:
+    buf = PoseBuffer(history_s=1.0)
+    buf.add(odom(5.0, 5.0, 0.0, 0.0))
+    buf.add(odom(4.0, 4.0, 0.0, 0.0))  # late, and exactly at the edge of the history
+    assert buf.span_s() == (4.0, 5.0)
+    buf.add(odom(3.5, 3.5, 0.0, 0.0))  # beyond it: ignored
+    assert len(buf) == 2
+
+
+def test_trimming_keeps_the_newest_two_however_old() -> None:
+    buf = PoseBuffer(history_s=1.0)
+    for t in (0.0, 0.5, 5.0):  # 5.0 − 1.0 would drop both older ones; the newest interval stays
+        buf.add(odom(t, t, 0.0, 0.0))
+    assert buf.span_s() == (0.5, 5.0) and len(buf) == 2
+
+
+def test_coverage_includes_the_microsecond_tolerance_and_a_zero_timeout_does_not_wait() -> None:
+    buf = PoseBuffer()
+    buf.add(odom(0.0, 0.0, 0.0, 0.0))
+    assert buf.wait_until_covered(1e-6, timeout_s=0.0)  # the newest is within 1 µs of it
+    t0 = time.monotonic()
+    assert not buf.wait_until_covered(5.0, timeout_s=0.0)
+    assert not buf.wait_until_covered(5.0, timeout_s=-1.0)
+    assert time.monotonic() - t0 < 0.5
