@@ -37,10 +37,12 @@ class Console:
         self.ws.send_text(message if isinstance(message, str) else json.dumps(message))
 
     def reply(self) -> dict:
-        while True:
+        # The state stream (20 Hz) keeps arriving: 40 of them without a reply is 2 s of silence.
+        for _ in range(40):
             message = self.ws.receive_json()
             if message["type"] != "state":
                 return message
+        raise AssertionError("no reply within 40 state messages (2 s)")
 
     def joy(self, seq: int, linear: float = 1.0, client_time_ms: float | None = None) -> dict:
         stamp = time.perf_counter() * 1e3 if client_time_ms is None else client_time_ms
@@ -259,11 +261,11 @@ def test_the_state_stream_says_who_holds_the_lease(rig) -> None:
     client, runtime, link = rig
     with connect(client) as ws:
         ws.send_text(json.dumps({"type": "acquire", "holder": "desk"}))
-        while True:
+        for _ in range(40):
             message = ws.receive_json()
             if message["type"] == "state" and message["you_hold_lease"]:
                 break
-        assert message["lease_holder"] == "desk"
+        assert message["you_hold_lease"] and message["lease_holder"] == "desk"
 
 
 # ---------------------------------------------------------------------------------- REST refusals
