@@ -6,7 +6,7 @@ CONFIG ?= configs/sim_maze.yaml
 # Root installs Debian packages directly; anyone else goes through sudo.
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
-.PHONY: setup system-packages run test bench clean
+.PHONY: setup system-packages run test bench mutate clean
 
 setup: system-packages
 	$(PYTHON) -m venv $(VENV)
@@ -29,6 +29,11 @@ test:
 bench:
 	$(PY) -m pip install --quiet -e '.[test,bench]'
 	@for script in bench/bench_*.py; do echo "== $$script"; $(PY) $$script || exit 1; done
+
+# Mutation testing of the safety core (not in CI: ~10 min on 2 cores); writes bench/results/mutation.json.
+mutate:
+	$(PY) -m pip install --quiet -e '.[test,mutate]'
+	$(PY) bench/mutation.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache build *.egg-info

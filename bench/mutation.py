@@ -1,0 +1,240 @@
+"""Mutation testing of the safety core with mutmut: score, survivors and their triage.
+
+Each group is a few modules and the test files that hold them (per module, so a mutant of the
+arbiter does not wait for the API tests' live server and the run fits in minutes on 2 cores). A group runs in a staged copy of the tree under build/mutate/<group>/ with its own
+`[tool.mutmut]` section; mutmut copies that again into mutants/, swaps each function for a
+trampoline and runs, per mutant, only the selected tests that reach the mutated function.
+
+mutmut leaves decorated functions alone (FastAPI routes, properties): the routes are thin calls
+into the arbiter and the helpers below, which are mutated; tests/test_teleop_ws.py and
+tests/test_server_api.py hold the routes themselves.
+
+Every survivor needs a verdict in bench/mutation_triage.json — "test-missing" (then add the
+test) or "equivalent" with a one-line reason — keyed by mutant name and checked against the
+mutant's diff, so a verdict goes stale when the code under it changes. Writes
+bench/results/mutation.json (or --out).
+
+    python bench/mutation.py [--groups robot,teleop] [--tree DIR] [--out FILE] [--max-children 2] [--no-run]
+
+`--tree` scores another checkout (a `git archive` of an older commit, for a before/after).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime
+import fnmatch
+import json
+import os
+import pathlib
+import shutil
+import subprocess
+import sys
+import time
+
+REPO = pathlib.Path(__file__).resolve().parent.parent
+TRIAGE = REPO / "bench" / "mutation_triage.json"
+COPIED = ("rf", "server", "tests", "configs", "web", "pyproject.toml")
+# Lines whose only content is a log call or a schema description: not behaviour the tests hold.
+DO_NOT_MUTATE_PATTERNS = (r"^\s*log\.(debug|info|warning|exception)\(", r"description=")
+# mutmut's exit-code meanings (mutmut.stats.status_by_exit_code), grouped for the score.
+KILLED = {"killed", "timeout", "caught by type check"}
+
+
+@dataclasses.dataclass(frozen=True)
+class Group:
+    name: str
+    files: tuple[str, ...]  # modules to mutate, repository paths
+    tests: tuple[str, ...]  # test files that hold them
+    functions: tuple[str, ...]  # mutant-name globs: which functions of `files` count
+
+
+GROUPS = (
+    Group("robot", ("rf/robot/*",), ("tests/test_arbiter.py", "tests/test_lease.py"), ("rf.robot.*",)),
+    # (Before tests/test_command_watchdog.py, the watchdog's unit test lived in test_opencr.py.)
+    Group("watchdog", ("rf/links/command_watchdog.py",),
+          ("tests/test_command_watchdog.py", "tests/test_opencr.py::test_command_watchdog_fires_only_for_a_stale_moving_command"),
+          ("rf.links.command_watchdog.*",)),
+    Group("pose_buffer", ("rf/fusion/pose_buffer.py",), ("tests/test_fusion_pose_buffer.py",),
+          ("rf.fusion.pose_buffer.*",)),
+    # The teleop websocket's command path (not its telemetry loop) and, of the REST routes'
+    # helpers, the refusal codes and the e-stop reason. tests/test_server_api.py drives the same
+    # code against the simulator over a real socket; too slow to run per mutant.
+    Group("teleop", ("server/routes/teleop_ws.py", "server/routes/api.py"),
+          ("tests/test_teleop_ws.py",
+           "tests/test_server_api.py::test_transit_delay_learns_the_offset_and_flags_late_messages",
+           "tests/test_server_api.py::test_transit_delay_refuses_non_finite_stamps_and_keeps_checking"),
+          tuple(f"server.routes.teleop_ws.{f}__mutmut_*" for f in (
+              "x__first_error", "xǁTransitDelayǁ__init__", "xǁTransitDelayǁdelay_ms", "xǁ_Sessionǁ__init__",
+              "xǁ_Sessionǁsend", "xǁ_Sessionǁ_drive_allowed", "xǁ_Sessionǁhandle", "xǁ_Sessionǁclose"))
+          + ("server.routes.api.x_http_error__mutmut_*", "server.routes.api.x__estop_reason__mutmut_*")),
+)
+
+
+def toml_list(values: tuple[str, ...] | list[str]) -> str:
+    return "[" + ", ".join(json.dumps(v) for v in values) + "]"
+
+
+def present_tests(group: Group, tree: pathlib.Path) -> list[str]:
+    """The group's test files (and `file::test` ids) that `tree` has: a tree of another commit may lack some."""
+    present = []
+    for test in group.tests:
+        path, _, name = test.partition("::")
+        if (tree / path).is_file() and (not name or f"def {name}(" in (tree / path).read_text()):
+            present.append(test)
+    return present
+
+
+def stage(group: Group, tree: pathlib.Path, root: pathlib.Path) -> pathlib.Path:
+    """A fresh copy of `tree` with this group's mutmut config; returns its directory."""
+    where = root / group.name
+    shutil.rmtree(where, ignore_errors=True)
+    where.mkdir(parents=True)
+    for name in COPIED:
+        src = tree / name
+        if src.is_dir():
+            shutil.copytree(src, where / name, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+        elif src.is_file():
+            shutil.copy2(src, where / name)
+    tests = present_tests(group, tree)
+    if not tests:  # an empty selection would make mutmut run the whole suite
+        raise SystemExit(f"group {group.name}: none of its tests {group.tests} is in {tree}")
+    config = "\n".join([
+        "", "[tool.mutmut]",
+        f'source_paths = {toml_list(["rf", "server"])}',
+        f"only_mutate = {toml_list(group.files)}",
+        f'also_copy = {toml_list(["configs", "web"])}',
+        f"pytest_add_cli_args_test_selection = {toml_list(tests)}",
+        "do_not_mutate_patterns = [" + ", ".join("'" + p + "'" for p in DO_NOT_MUTATE_PATTERNS) + "]",
+        "",
+    ])
+    with open(where / "pyproject.toml", "a", encoding="utf-8") as f:
+        f.write(config)
+    return where
+
+
+def mutmut(where: pathlib.Path, *args: str, log: pathlib.Path | None = None) -> subprocess.CompletedProcess:
+    env = {k: v for k, v in os.environ.items() if k != "CI"} | {"PYTHONDONTWRITEBYTECODE": "1"}
+    out = open(log, "w", encoding="utf-8") if log else subprocess.PIPE
+    try:
+        return subprocess.run([sys.executable, "-m", "mutmut", *args], cwd=where, env=env, text=True,
+                              stdout=out, stderr=subprocess.STDOUT)
+    finally:
+        if log:
+            out.close()
+
+
+def statuses(where: pathlib.Path, group: Group) -> dict[str, str]:
+    """mutant name → mutmut status, for the mutants of the group's functions."""
+    from mutmut.stats import status_by_exit_code
+
+    found: dict[str, str] = {}
+    for meta in sorted((where / "mutants").rglob("*.py.meta")):
+        for name, code in json.loads(meta.read_text())["exit_code_by_key"].items():
+            if any(fnmatch.fnmatchcase(name, pattern) for pattern in group.functions):
+                found[name] = status_by_exit_code[code]
+    return found
+
+
+def diff_of(where: pathlib.Path, name: str) -> str:
+    """The mutant's changed lines (mutmut's own diff, without the file header and context)."""
+    from mutmut.configuration import reset_config
+    from mutmut.mutation.diff_apply import get_diff_for_mutant
+
+    cwd = os.getcwd()
+    os.chdir(where)  # mutmut reads its config and the mutants from the working directory
+    try:
+        reset_config()
+        shown = get_diff_for_mutant(name)
+    finally:
+        os.chdir(cwd)
+    return "\n".join(line for line in shown.splitlines()
+                     if line[:1] in "-+" and not line.startswith(("---", "+++"))).strip()
+
+
+def run_group(group: Group, tree: pathlib.Path, root: pathlib.Path, max_children: int,
+              triage: dict[str, dict], run: bool = True) -> dict:
+    where = root / group.name
+    seconds = None
+    if run:
+        where = stage(group, tree, root)
+        t0 = time.monotonic()
+        done = mutmut(where, "run", "--max-children", str(max_children), *group.functions, log=where / "mutmut.log")
+        seconds = round(time.monotonic() - t0, 1)
+        if done.returncode != 0:
+            raise SystemExit(f"mutmut failed for group {group.name} (exit {done.returncode}); see {where / 'mutmut.log'}")
+    found = {name: status for name, status in statuses(where, group).items() if status != "not checked"}
+    if not found:
+        raise SystemExit(f"group {group.name}: no mutants found for {group.functions}")
+    counts: dict[str, int] = {}
+    for status in found.values():
+        counts[status] = counts.get(status, 0) + 1
+    survivors = []
+    for name, status in sorted(found.items()):
+        if status in KILLED:
+            continue
+        diff = diff_of(where, name)
+        verdict = triage.get(name)
+        if verdict is None or verdict.get("diff") != diff:
+            verdict = {"verdict": "untriaged", "reason": "no verdict in bench/mutation_triage.json for this diff"}
+        survivors.append({"mutant": name, "status": status, "diff": diff,
+                          "verdict": verdict["verdict"], "reason": verdict["reason"]})
+    killed = sum(n for s, n in counts.items() if s in KILLED)
+    return {
+        "files": list(group.files), "tests": present_tests(group, tree), "functions": list(group.functions),
+        "mutants": len(found), "killed": killed, "counts": counts,
+        "score": killed / len(found), "seconds": seconds, "survivors": survivors,
+    }
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--groups", default=",".join(g.name for g in GROUPS), help="comma-separated group names")
+    parser.add_argument("--tree", type=pathlib.Path, default=REPO, help="the source tree to test (default: this one)")
+    parser.add_argument("--out", type=pathlib.Path, default=REPO / "bench" / "results" / "mutation.json")
+    parser.add_argument("--max-children", type=int, default=2)
+    parser.add_argument("--no-run", action="store_true", help="re-score the last run's results under build/mutate")
+    args = parser.parse_args()
+    by_name = {g.name: g for g in GROUPS}
+    unknown = [n for n in args.groups.split(",") if n not in by_name]
+    if unknown:
+        parser.error(f"unknown group(s) {unknown}; known: {sorted(by_name)}")
+    triage = {k: v for k, v in json.loads(TRIAGE.read_text()).items() if not k.startswith("_")} if TRIAGE.exists() else {}
+    root = args.tree.resolve() / "build" / "mutate"
+    # A run of some groups keeps the other groups' last results in the report.
+    results = json.loads(args.out.read_text())["groups"] if args.out.exists() else {}
+    for name in args.groups.split(","):
+        print(f"== {name}", flush=True)
+        results[name] = run_group(by_name[name], args.tree.resolve(), root, args.max_children, triage,
+                                  run=not args.no_run)
+        r = results[name]
+        print(f"   {r['killed']}/{r['mutants']} killed ({100 * r['score']:.1f} %) in {r['seconds']} s; "
+              f"{len(r['survivors'])} survivors", flush=True)
+    results = {g.name: results[g.name] for g in GROUPS if g.name in results}
+    total = sum(r["mutants"] for r in results.values())
+    killed = sum(r["killed"] for r in results.values())
+    survivors = [s for r in results.values() for s in r["survivors"]]
+    by_verdict: dict[str, int] = {}
+    for s in survivors:
+        by_verdict[s["verdict"]] = by_verdict.get(s["verdict"], 0) + 1
+    import mutmut as mutmut_package
+
+    report = {
+        "tool": f"mutmut {mutmut_package.__version__}",
+        "when_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "machine": "2-core shared dev box",
+        "score": killed / total, "killed": killed, "mutants": total,
+        "survivors_by_verdict": by_verdict,
+        "not_mutated": "decorated functions (FastAPI routes, properties): mutmut skips them; "
+                       "log lines and schema descriptions (do_not_mutate_patterns)",
+        "groups": results,
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(report, indent=2, ensure_ascii=False) + "\n")
+    print(f"score {100 * killed / total:.1f} % ({killed}/{total}); survivors by verdict {by_verdict}; wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
