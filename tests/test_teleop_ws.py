@@ -298,3 +298,30 @@ def test_rest_estop_takes_its_reason_from_any_body(rig, body: str | None, reason
     assert r.status_code == 200 and r.json() == {"ok": True, "detail": "e-stop latched"}
     state = runtime.arbiter.state()
     assert state.estop and state.estop_reason == reason and link.sent[-1].is_zero
+
+
+def test_a_failing_handler_stops_the_robot_and_closes_with_1011(rig, monkeypatch) -> None:
+    from starlette.websockets import WebSocketDisconnect
+
+    from server.routes import teleop_ws
+
+    client, runtime, link = rig
+    handle = teleop_ws._Session.handle
+
+    async def failing(self, text: str, received_s: float) -> None:
+        if "boom" in text:
+            raise RuntimeError("handler bug")
+        await handle(self, text, received_s)
+
+    monkeypatch.setattr(teleop_ws._Session, "handle", failing)
+    with connect(client) as ws:
+        console = Console(ws)
+        console.send({"type": "acquire", "holder": "desk"})
+        console.reply()
+        console.joy(1)
+        console.send("boom")
+        with pytest.raises(WebSocketDisconnect) as closed:
+            for _ in range(40):
+                ws.receive_json()
+        assert closed.value.code == 1011
+    assert runtime.arbiter.lease_holder is None and link.sent[-1].is_zero

@@ -13,6 +13,7 @@ most one lease; when it closes, the lease is released and the robot stopped.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import logging
 import math
@@ -179,6 +180,7 @@ async def teleop(websocket: WebSocket) -> None:
     await websocket.accept()
     session = _Session(websocket, websocket.app.state.runtime, websocket.app.state.shared_state)
     state_task = asyncio.create_task(session.state_loop())
+    failed = False
     try:
         while True:
             text = await websocket.receive_text()
@@ -187,6 +189,10 @@ async def teleop(websocket: WebSocket) -> None:
         pass
     except Exception:
         log.exception("teleop websocket failed")
+        failed = True
     finally:
         await asyncio.to_thread(session.close)  # zero and release before anything else
         state_task.cancel()
+    if failed:  # tell the console the server gave up on it (1011) rather than leave it waiting
+        with contextlib.suppress(Exception):
+            await websocket.close(code=1011)
