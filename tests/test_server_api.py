@@ -447,40 +447,6 @@ def test_transit_delay_refuses_non_finite_stamps_and_keeps_checking(bad: float) 
         assert transit.delay_ms(1060.0 - 1000.0, 10.06) == pytest.approx(1000.0, abs=0.1)  # still flagged late
 
 
-def test_non_finite_client_time_is_refused_and_the_late_check_stays_on(served, lease) -> None:
-    arbiter = served.runtime.arbiter
-
-    async def run() -> list[dict]:
-        replies = []
-        async with websockets.connect(served.ws_url) as ws:
-            await ws.send(json.dumps({"type": "acquire", "holder": "pytest"}))
-            now_ms = time.perf_counter() * 1e3
-            # json.dumps writes NaN / Infinity, which Python's json (the server's) reads back as floats.
-            for seq, sent_ms in enumerate([math.nan, math.inf, -math.inf, now_ms, now_ms - 1500.0]):
-                await ws.send(json.dumps({"type": "joy", "seq": seq, "client_time_ms": sent_ms, "linear": 1.0,
-                                          "angular": 0.0, "deadman": True}))
-            while len(replies) < 5:
-                m = json.loads(await ws.recv())
-                if m.get("type") in ("ack", "error"):
-                    replies.append(m)
-            await ws.send(json.dumps({"type": "release"}))
-        return replies
-
-    served.http.post("/api/v1/lease/release", json={"lease_id": lease})
-    taken: list = []
-    unsubscribe = arbiter.targets.subscribe(taken.append)
-    try:
-        replies = asyncio.run(run())
-    finally:
-        unsubscribe()
-    assert [r["seq"] for r in replies] == [0, 1, 2, 3, 4]
-    assert all(r["type"] == "error" and "client_time_ms" in r["error"] for r in replies[:3]), replies
-    assert replies[3]["type"] == "ack" and replies[3]["ok"] is True, replies
-    assert replies[4]["ok"] is False and "late" in replies[4]["error"], replies
-    assert [t.seq for t in taken] == [3]
-    wait_for(lambda: arbiter.state().command.is_zero, 2.0, "the robot to be stopped")
-
-
 def test_release_with_a_wrong_lease_id_is_409_and_changes_nothing(served, lease) -> None:
     arbiter = served.runtime.arbiter
     r = served.http.post("/api/v1/drive", json={"lease_id": lease, "linear_mps": 0.05, "angular_rps": 0.0,

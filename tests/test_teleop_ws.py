@@ -44,6 +44,10 @@ class Console:
                 return message
         raise AssertionError("no reply within 40 state messages (2 s)")
 
+    def acquire(self, holder: str = "desk") -> dict:
+        self.send({"type": "acquire", "holder": holder})
+        return self.reply()
+
     def joy(self, seq: int, linear: float = 1.0, client_time_ms: float | None = None) -> dict:
         stamp = time.perf_counter() * 1e3 if client_time_ms is None else client_time_ms
         self.send({"type": "joy", "seq": seq, "client_time_ms": stamp, "linear": linear, "angular": 0.0,
@@ -124,8 +128,7 @@ def test_closing_the_connection_releases_and_stops(rig) -> None:
     client, runtime, link = rig
     with connect(client) as ws:
         console = Console(ws)
-        console.send({"type": "acquire", "holder": "desk"})
-        console.reply()
+        console.acquire()
         console.joy(1)
         sent_before = len(link.sent)
     deadline = time.monotonic() + 5.0
@@ -139,8 +142,7 @@ def test_a_watcher_disconnecting_leaves_the_driver_alone(rig) -> None:
     client, runtime, link = rig
     with connect(client) as driver_ws:
         driver = Console(driver_ws)
-        driver.send({"type": "acquire", "holder": "driver"})
-        driver.reply()
+        driver.acquire("driver")
         with connect(client) as watcher_ws:
             Console(watcher_ws).send({"type": "ping", "seq": 1})
             Console(watcher_ws).reply()
@@ -155,8 +157,7 @@ def test_stop_and_estop_act_before_any_validation(rig) -> None:
     runtime.arbiter.sent.subscribe(sent.append)
     with connect(client) as ws:
         console = Console(ws)
-        console.send({"type": "acquire", "holder": "desk"})
-        console.reply()
+        console.acquire()
         console.joy(1)
         console.send({"type": "stop", "seq": "not-a-number", "extra": True})
         console.send({"type": "ping", "seq": 2})
@@ -197,8 +198,7 @@ def test_malformed_messages_answer_an_error_naming_the_problem(rig, text: str, e
     runtime.arbiter.targets.subscribe(taken.append)
     with connect(client) as ws:
         console = Console(ws)
-        console.send({"type": "acquire", "holder": "desk"})
-        console.reply()
+        console.acquire()
         console.send(text)
         reply = console.reply()
         assert reply["type"] == "error" and reply["error"].startswith(error), reply
@@ -213,8 +213,7 @@ def test_late_input_is_refused_and_the_check_survives_bad_stamps(rig) -> None:
     runtime.arbiter.targets.subscribe(taken.append)
     with connect(client) as ws:
         console = Console(ws)
-        console.send({"type": "acquire", "holder": "desk"})
-        console.reply()
+        console.acquire()
         now_ms = time.perf_counter() * 1e3
         assert console.joy(1, client_time_ms=now_ms)["ok"] is True
         console.send(json.dumps({"type": "joy", "seq": 2, "client_time_ms": math.nan, "linear": 1.0,
@@ -316,8 +315,7 @@ def test_a_failing_handler_stops_the_robot_and_closes_with_1011(rig, monkeypatch
     monkeypatch.setattr(teleop_ws._Session, "handle", failing)
     with connect(client) as ws:
         console = Console(ws)
-        console.send({"type": "acquire", "holder": "desk"})
-        console.reply()
+        console.acquire()
         console.joy(1)
         console.send("boom")
         with pytest.raises(WebSocketDisconnect) as closed:
