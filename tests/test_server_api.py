@@ -427,6 +427,10 @@ def test_transit_delay_learns_the_offset_and_flags_late_messages() -> None:
     assert max(delays) < 10.0  # jitter of a few ms is not lateness
     # A message sent 1 s ago (held up in a stalled link) arriving now.
     assert transit.delay_ms(base_ms + 20.0 * 50 - 1000.0, 100.0 + 0.020 * 50) == pytest.approx(1000.0, abs=10.0)
+    # The minimum creeps up by exactly 1 ms per second of the server's clock.
+    creeping = TransitDelay()
+    creeping.delay_ms(0.0, 0.0)
+    assert creeping.delay_ms(1000.0 * 1e3 - 2000.0, 1000.0) == pytest.approx(1000.0, abs=0.01)
     # A client clock running 0.05 % slow never turns fresh messages late (the minimum creeps up).
     slow = TransitDelay()
     assert max(slow.delay_ms(i * 20.0 * 0.9995, i * 0.020) for i in range(20_000)) < 5.0

@@ -96,6 +96,7 @@ def test_acquire_joy_ack_and_release(rig) -> None:
         ack = console.joy(4, client_time_ms=1234.5)
         assert ack == {"type": "ack", "seq": 4, "client_time_ms": 1234.5, "ok": True}
         assert [t.seq for t in taken] == [4] and taken[0].linear_mps > 0 and taken[0].received_s > 0
+        assert taken[0].deadman is True
         console.send({"type": "acquire", "holder": "desk-again"})  # a repeated ask: still ours
         assert console.reply() == {"type": "lease", "holder": "desk-again", "ok": True, "timeout_s": 3.0}
         assert runtime.arbiter.lease_holder == "desk"
@@ -323,3 +324,62 @@ def test_a_failing_handler_stops_the_robot_and_closes_with_1011(rig, monkeypatch
                 ws.receive_json()
         assert closed.value.code == 1011
     assert runtime.arbiter.lease_holder is None and link.sent[-1].is_zero
+
+
+def test_the_handler_refuses_a_non_finite_stamp_without_relying_on_the_schema(rig, monkeypatch) -> None:
+    """Were the schema ever to let NaN through, the late-input check still refuses it."""
+    from server.models import JoystickMessage
+    from server.routes import teleop_ws
+
+    class Lenient(JoystickMessage):
+        model_config = {**JoystickMessage.model_config, "allow_inf_nan": True}
+
+    monkeypatch.setitem(teleop_ws._MESSAGES, "joy", Lenient)
+    client, runtime, link = rig
+    with connect(client) as ws:
+        console = Console(ws)
+        console.acquire()
+        console.send(json.dumps({"type": "joy", "seq": 1, "client_time_ms": math.nan, "linear": 1.0,
+                                 "angular": 0.0, "deadman": True}))
+        ack = console.ws.receive_text()  # NaN in the echoed stamp: not JSON that receive_json reads
+        while '"state"' in ack[:20]:
+            ack = console.ws.receive_text()
+        assert '"ok": false' in ack and "client_time_ms must be a finite number of milliseconds, not nan" in ack
+        now_ms = time.perf_counter() * 1e3
+        assert console.joy(2, client_time_ms=now_ms)["ok"] is True
+        assert console.joy(3, client_time_ms=now_ms - 1000.0)["ok"] is False  # the check is still on
+
+
+class FakeSocket:
+    """Just enough of a Starlette WebSocket for `_Session.handle`: replies land in `sent`."""
+
+    def __init__(self, app) -> None:
+        self.app = app
+        self.query_params: dict = {}
+        self.sent: list[dict] = []
+
+    async def send_text(self, text: str) -> None:
+        self.sent.append(json.loads(text))
+
+
+def test_late_means_more_than_the_watchdog_to_the_tenth_of_a_millisecond(app_of) -> None:
+    import asyncio
+
+    from server.routes.teleop_ws import _Session
+
+    app, runtime, link = app_of()
+    socket = FakeSocket(app)
+    session = _Session(socket, runtime, app.state.shared_state)  # type: ignore[arg-type]
+
+    async def run() -> None:
+        await session.handle(json.dumps({"type": "acquire", "holder": "desk"}), 10.0)
+        joy = {"type": "joy", "linear": 1.0, "angular": 0.0, "deadman": True}
+        await session.handle(json.dumps({**joy, "seq": 1, "client_time_ms": 0.0}), 10.0)  # offset 10 000 ms
+        # Arrival − stamp, above the least so far (+1 ms per s of creep): 300.2 ms is late, 297.8 ms is not.
+        await session.handle(json.dumps({**joy, "seq": 2, "client_time_ms": 698.8}), 11.0)
+        await session.handle(json.dumps({**joy, "seq": 3, "client_time_ms": 1700.2}), 12.0)
+
+    asyncio.run(run())
+    acks = [m for m in socket.sent if m["type"] == "ack"]
+    assert [a["ok"] for a in acks] == [True, False, True], acks
+    assert acks[1]["error"] == "input arrived 300 ms late (beyond the 300 ms watchdog): ignored"
