@@ -206,8 +206,11 @@ def main() -> int:
     results = json.loads(args.out.read_text())["groups"] if args.out.exists() else {}
     for name in args.groups.split(","):
         print(f"== {name}", flush=True)
+        seconds = results.get(name, {}).get("seconds")
         results[name] = run_group(by_name[name], args.tree.resolve(), root, args.max_children, triage,
                                   run=not args.no_run)
+        if args.no_run:  # re-scored, not re-run: the run's time still stands
+            results[name]["seconds"] = seconds
         r = results[name]
         print(f"   {r['killed']}/{r['mutants']} killed ({100 * r['score']:.1f} %) in {r['seconds']} s; "
               f"{len(r['survivors'])} survivors", flush=True)

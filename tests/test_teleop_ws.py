@@ -375,11 +375,13 @@ def test_late_means_more_than_the_watchdog_to_the_tenth_of_a_millisecond(app_of)
         await session.handle(json.dumps({"type": "acquire", "holder": "desk"}), 10.0)
         joy = {"type": "joy", "linear": 1.0, "angular": 0.0, "deadman": True}
         await session.handle(json.dumps({**joy, "seq": 1, "client_time_ms": 0.0}), 10.0)  # offset 10 000 ms
-        # Arrival − stamp, above the least so far (+1 ms per s of creep): 300.2 ms is late, 297.8 ms is not.
-        await session.handle(json.dumps({**joy, "seq": 2, "client_time_ms": 698.8}), 11.0)
-        await session.handle(json.dumps({**joy, "seq": 3, "client_time_ms": 1700.2}), 12.0)
+        # Arrival − stamp, above the least so far (+1 ms per s of creep): exactly 300 ms is still in
+        # time (like the arbiter's own expiry), 300.2 ms is late, 297.8 ms is not.
+        await session.handle(json.dumps({**joy, "seq": 2, "client_time_ms": 699.0}), 11.0)
+        await session.handle(json.dumps({**joy, "seq": 3, "client_time_ms": 1697.8}), 12.0)
+        await session.handle(json.dumps({**joy, "seq": 4, "client_time_ms": 2699.2}), 13.0)
 
     asyncio.run(run())
     acks = [m for m in socket.sent if m["type"] == "ack"]
-    assert [a["ok"] for a in acks] == [True, False, True], acks
-    assert acks[1]["error"] == "input arrived 300 ms late (beyond the 300 ms watchdog): ignored"
+    assert [a["ok"] for a in acks] == [True, True, False, True], acks
+    assert acks[2]["error"] == "input arrived 300 ms late (beyond the 300 ms watchdog): ignored"
