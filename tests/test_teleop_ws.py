@@ -37,10 +37,16 @@ class Console:
         self.ws.send_text(message if isinstance(message, str) else json.dumps(message))
 
     def reply(self) -> dict:
-        while True:
+        # The state stream (20 Hz) keeps arriving: 40 of them without a reply is 2 s of silence.
+        for _ in range(40):
             message = self.ws.receive_json()
             if message["type"] != "state":
                 return message
+        raise AssertionError("no reply within 40 state messages (2 s)")
+
+    def acquire(self, holder: str = "desk") -> dict:
+        self.send({"type": "acquire", "holder": holder})
+        return self.reply()
 
     def joy(self, seq: int, linear: float = 1.0, client_time_ms: float | None = None) -> dict:
         stamp = time.perf_counter() * 1e3 if client_time_ms is None else client_time_ms
@@ -91,6 +97,7 @@ def test_acquire_joy_ack_and_release(rig) -> None:
         ack = console.joy(4, client_time_ms=1234.5)
         assert ack == {"type": "ack", "seq": 4, "client_time_ms": 1234.5, "ok": True}
         assert [t.seq for t in taken] == [4] and taken[0].linear_mps > 0 and taken[0].received_s > 0
+        assert taken[0].deadman is True
         console.send({"type": "acquire", "holder": "desk-again"})  # a repeated ask: still ours
         assert console.reply() == {"type": "lease", "holder": "desk-again", "ok": True, "timeout_s": 3.0}
         assert runtime.arbiter.lease_holder == "desk"
@@ -123,8 +130,7 @@ def test_closing_the_connection_releases_and_stops(rig) -> None:
     client, runtime, link = rig
     with connect(client) as ws:
         console = Console(ws)
-        console.send({"type": "acquire", "holder": "desk"})
-        console.reply()
+        console.acquire()
         console.joy(1)
         sent_before = len(link.sent)
     deadline = time.monotonic() + 5.0
@@ -138,8 +144,7 @@ def test_a_watcher_disconnecting_leaves_the_driver_alone(rig) -> None:
     client, runtime, link = rig
     with connect(client) as driver_ws:
         driver = Console(driver_ws)
-        driver.send({"type": "acquire", "holder": "driver"})
-        driver.reply()
+        driver.acquire("driver")
         with connect(client) as watcher_ws:
             Console(watcher_ws).send({"type": "ping", "seq": 1})
             Console(watcher_ws).reply()
@@ -154,8 +159,7 @@ def test_stop_and_estop_act_before_any_validation(rig) -> None:
     runtime.arbiter.sent.subscribe(sent.append)
     with connect(client) as ws:
         console = Console(ws)
-        console.send({"type": "acquire", "holder": "desk"})
-        console.reply()
+        console.acquire()
         console.joy(1)
         console.send({"type": "stop", "seq": "not-a-number", "extra": True})
         console.send({"type": "ping", "seq": 2})
@@ -196,8 +200,7 @@ def test_malformed_messages_answer_an_error_naming_the_problem(rig, text: str, e
     runtime.arbiter.targets.subscribe(taken.append)
     with connect(client) as ws:
         console = Console(ws)
-        console.send({"type": "acquire", "holder": "desk"})
-        console.reply()
+        console.acquire()
         console.send(text)
         reply = console.reply()
         assert reply["type"] == "error" and reply["error"].startswith(error), reply
@@ -212,8 +215,7 @@ def test_late_input_is_refused_and_the_check_survives_bad_stamps(rig) -> None:
     runtime.arbiter.targets.subscribe(taken.append)
     with connect(client) as ws:
         console = Console(ws)
-        console.send({"type": "acquire", "holder": "desk"})
-        console.reply()
+        console.acquire()
         now_ms = time.perf_counter() * 1e3
         assert console.joy(1, client_time_ms=now_ms)["ok"] is True
         console.send(json.dumps({"type": "joy", "seq": 2, "client_time_ms": math.nan, "linear": 1.0,
@@ -260,11 +262,11 @@ def test_the_state_stream_says_who_holds_the_lease(rig) -> None:
     client, runtime, link = rig
     with connect(client) as ws:
         ws.send_text(json.dumps({"type": "acquire", "holder": "desk"}))
-        while True:
+        for _ in range(40):
             message = ws.receive_json()
             if message["type"] == "state" and message["you_hold_lease"]:
                 break
-        assert message["lease_holder"] == "desk"
+        assert message["you_hold_lease"] and message["lease_holder"] == "desk"
 
 
 # ---------------------------------------------------------------------------------- REST refusals
@@ -297,3 +299,90 @@ def test_rest_estop_takes_its_reason_from_any_body(rig, body: str | None, reason
     assert r.status_code == 200 and r.json() == {"ok": True, "detail": "e-stop latched"}
     state = runtime.arbiter.state()
     assert state.estop and state.estop_reason == reason and link.sent[-1].is_zero
+
+
+def test_a_failing_handler_stops_the_robot_and_closes_with_1011(rig, monkeypatch) -> None:
+    from starlette.websockets import WebSocketDisconnect
+
+    from server.routes import teleop_ws
+
+    client, runtime, link = rig
+    handle = teleop_ws._Session.handle
+
+    async def failing(self, text: str, received_s: float) -> None:
+        if "boom" in text:
+            raise RuntimeError("handler bug")
+        await handle(self, text, received_s)
+
+    monkeypatch.setattr(teleop_ws._Session, "handle", failing)
+    with connect(client) as ws:
+        console = Console(ws)
+        console.acquire()
+        console.joy(1)
+        console.send("boom")
+        with pytest.raises(WebSocketDisconnect) as closed:
+            for _ in range(40):
+                ws.receive_json()
+        assert closed.value.code == 1011
+    assert runtime.arbiter.lease_holder is None and link.sent[-1].is_zero
+
+
+def test_the_handler_refuses_a_non_finite_stamp_without_relying_on_the_schema(rig, monkeypatch) -> None:
+    """Were the schema ever to let NaN through, the late-input check still refuses it."""
+    from server.models import JoystickMessage
+    from server.routes import teleop_ws
+
+    class Lenient(JoystickMessage):
+        model_config = {**JoystickMessage.model_config, "allow_inf_nan": True}
+
+    monkeypatch.setitem(teleop_ws._MESSAGES, "joy", Lenient)
+    client, runtime, link = rig
+    with connect(client) as ws:
+        console = Console(ws)
+        console.acquire()
+        console.send(json.dumps({"type": "joy", "seq": 1, "client_time_ms": math.nan, "linear": 1.0,
+                                 "angular": 0.0, "deadman": True}))
+        ack = console.ws.receive_text()  # NaN in the echoed stamp: not JSON that receive_json reads
+        while '"state"' in ack[:20]:
+            ack = console.ws.receive_text()
+        assert '"ok": false' in ack and "client_time_ms must be a finite number of milliseconds, not nan" in ack
+        now_ms = time.perf_counter() * 1e3
+        assert console.joy(2, client_time_ms=now_ms)["ok"] is True
+        assert console.joy(3, client_time_ms=now_ms - 1000.0)["ok"] is False  # the check is still on
+
+
+class FakeSocket:
+    """Just enough of a Starlette WebSocket for `_Session.handle`: replies land in `sent`."""
+
+    def __init__(self, app) -> None:
+        self.app = app
+        self.query_params: dict = {}
+        self.sent: list[dict] = []
+
+    async def send_text(self, text: str) -> None:
+        self.sent.append(json.loads(text))
+
+
+def test_late_means_more_than_the_watchdog_to_the_tenth_of_a_millisecond(app_of) -> None:
+    import asyncio
+
+    from server.routes.teleop_ws import _Session
+
+    app, runtime, link = app_of()
+    socket = FakeSocket(app)
+    session = _Session(socket, runtime, app.state.shared_state)  # type: ignore[arg-type]
+
+    async def run() -> None:
+        await session.handle(json.dumps({"type": "acquire", "holder": "desk"}), 10.0)
+        joy = {"type": "joy", "linear": 1.0, "angular": 0.0, "deadman": True}
+        await session.handle(json.dumps({**joy, "seq": 1, "client_time_ms": 0.0}), 10.0)  # offset 10 000 ms
+        # Arrival − stamp, above the least so far (+1 ms per s of creep): exactly 300 ms is still in
+        # time (like the arbiter's own expiry), 300.2 ms is late, 297.8 ms is not.
+        await session.handle(json.dumps({**joy, "seq": 2, "client_time_ms": 699.0}), 11.0)
+        await session.handle(json.dumps({**joy, "seq": 3, "client_time_ms": 1697.8}), 12.0)
+        await session.handle(json.dumps({**joy, "seq": 4, "client_time_ms": 2699.2}), 13.0)
+
+    asyncio.run(run())
+    acks = [m for m in socket.sent if m["type"] == "ack"]
+    assert [a["ok"] for a in acks] == [True, True, False, True], acks
+    assert acks[2]["error"] == "input arrived 300 ms late (beyond the 300 ms watchdog): ignored"
