@@ -1,6 +1,6 @@
 """Depth frames → coloured world points, placed with the robot's pose at each frame's capture time.
 
-    p_world = T_world_odom · T_odom_base(t_frame) · T_base_camera · p_camera
+    p_world = T_world_odom(t_frame) · T_odom_base(t_frame) · T_base_camera · p_camera
 
 (or `frame.T_world_camera · p_camera` when the camera tracks itself). A frame whose pose the
 `PoseBuffer` cannot give is dropped with a reason, never placed with a guessed pose.
@@ -71,13 +71,24 @@ def transform_points(points: np.ndarray, T_a_b: np.ndarray) -> np.ndarray:
 class FusionPipeline:
     """Turns `RgbdFrame`s and `PointCloudFrame`s into `LiveCloud`s in the world frame."""
 
-    def __init__(self, config: FusionConfig, T_base_camera: vtf.SE3, T_world_odom: vtf.SE3, poses: PoseBuffer) -> None:
-        for name, T in (("T_base_camera", T_base_camera), ("T_world_odom", T_world_odom)):
-            if not isinstance(T, vtf.SE3):
-                raise FusionInputError(f"{name} must be a viser SE3, not {type(T).__name__}")
+    def __init__(
+        self,
+        config: FusionConfig,
+        T_base_camera: vtf.SE3,
+        T_world_odom: vtf.SE3 | Callable[[float], vtf.SE3],
+        poses: PoseBuffer,
+    ) -> None:
+        """`T_world_odom`: a fixed map → odom pose, or a provider of it at a capture time (the localiser's)."""
+        if not isinstance(T_base_camera, vtf.SE3):
+            raise FusionInputError(f"T_base_camera must be a viser SE3, not {type(T_base_camera).__name__}")
+        if isinstance(T_world_odom, vtf.SE3):
+            fixed = T_world_odom
+            T_world_odom = lambda stamp_s: fixed  # noqa: E731
+        elif not callable(T_world_odom):
+            raise FusionInputError(f"T_world_odom must be a viser SE3 or a callable, not {type(T_world_odom).__name__}")
         self.config = config
         self.T_base_camera = T_base_camera
-        self.T_world_odom = T_world_odom
+        self.T_world_odom_at: Callable[[float], vtf.SE3] = T_world_odom
         self.poses = poses
         self.clouds: Topic[LiveCloud] = Topic("live_cloud")
         self._trail = Trail(config.trail_frames, config.trail_fade)
@@ -132,7 +143,7 @@ class FusionPipeline:
             T_odom_base = self.poses.pose_at(frame.stamp_s)
         except PoseUnavailable as e:
             raise FrameDropped(f"pose_{e.reason}", f"frame at t={frame.stamp_s:.6f} not placed: {e}") from e
-        return self.T_world_odom @ T_odom_base @ self.T_base_camera
+        return self.T_world_odom_at(frame.stamp_s) @ T_odom_base @ self.T_base_camera
 
     def _process(self, frame: RgbdFrame | PointCloudFrame) -> LiveCloud:
         t0 = time.perf_counter()

@@ -60,6 +60,29 @@ class SimCameraConfig(_Model):
         return PinholeCamera.from_fov(math.radians(self.vertical_fov_deg), self.width, self.height)
 
 
+class ExtraBox(_Model):
+    """A solid in the simulated world that the splat scene lacks (a chair left in a passage).
+
+    The camera sees it and the robot bumps into it; the generated 3DGS scene does not hold it, so
+    change highlighting must find it. With `move_at_s` it jumps to `move_to_min_xy` (same size)
+    that many simulated seconds after the start: something moved during the run.
+    """
+
+    name: str
+    min_xy: tuple[float, float]
+    max_xy: tuple[float, float]
+    height_m: float = pydantic.Field(gt=0)
+    color: tuple[float, float, float] = (0.9, 0.9, 0.9)
+    move_at_s: float | None = pydantic.Field(None, ge=0)
+    move_to_min_xy: tuple[float, float] | None = None
+
+    @pydantic.model_validator(mode="after")
+    def _move(self) -> "ExtraBox":
+        if (self.move_at_s is None) != (self.move_to_min_xy is None):
+            raise ValueError(f"extra box {self.name!r}: give move_at_s and move_to_min_xy together")
+        return self
+
+
 class BatteryModel(_Model):
     full_v: float = pydantic.Field(12.4, gt=0)
     empty_v: float = pydantic.Field(11.0, gt=0)
@@ -85,6 +108,9 @@ class SimLinkConfig(_Model):
     odometry: OdometryModel = OdometryModel()
     camera: SimCameraConfig = SimCameraConfig()
     battery: BatteryModel = BatteryModel()
+    extra_boxes: list[ExtraBox] = pydantic.Field(
+        default_factory=list, description="solids in the world but not in the splat scene (change highlighting)"
+    )
 
     def maze_path(self, base_dir: str | pathlib.Path | None = None) -> pathlib.Path:
         """The maze file: absolute as given, else under `base_dir` if it exists there, else under the repo."""

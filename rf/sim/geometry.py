@@ -95,8 +95,13 @@ class MazeGeometry:
 
     def distance_to_surfaces(self, points_world: np.ndarray, chunk: int = 4096) -> np.ndarray:
         """(N, 3) points → (N,) float64 distance to the nearest visible surface rectangle, metres."""
+        return self.nearest_surface(points_world, chunk)[0]
+
+    def nearest_surface(self, points_world: np.ndarray, chunk: int = 4096) -> tuple[np.ndarray, np.ndarray]:
+        """(N, 3) points → (N,) float64 distance to the nearest visible surface, and (N,) its surface id."""
         ids = np.flatnonzero(self.visible)
         out = np.empty(points_world.shape[0])
+        which = np.empty(points_world.shape[0], dtype=np.int64)
         for start in range(0, points_world.shape[0], chunk):
             p = np.asarray(points_world[start : start + chunk], dtype=np.float64)  # (n, 3)
             dn = p[:, self.normal_axis[ids]] - self.offset[ids]  # (n, S)
@@ -104,8 +109,11 @@ class MazeGeometry:
             pv = p[:, self.v_axis[ids]]
             du = np.maximum(np.maximum(self.u_range[ids, 0] - pu, pu - self.u_range[ids, 1]), 0.0)
             dv = np.maximum(np.maximum(self.v_range[ids, 0] - pv, pv - self.v_range[ids, 1]), 0.0)
-            out[start : start + chunk] = np.sqrt(dn**2 + du**2 + dv**2).min(axis=1)
-        return out
+            d = np.sqrt(dn**2 + du**2 + dv**2)  # (n, S)
+            nearest = d.argmin(axis=1)
+            out[start : start + chunk] = d[np.arange(d.shape[0]), nearest]
+            which[start : start + chunk] = ids[nearest]
+        return out, which
 
     def circle_clearance(self, x_m: float, y_m: float, radius_m: float) -> float:
         """Gap between a floor circle and the nearest box (negative when they overlap), metres.

@@ -19,6 +19,7 @@ import math
 from typing import Any
 
 import numpy as np
+import pydantic
 import viser.transforms as vtf
 
 from rf.frames import se2_to_se3
@@ -27,7 +28,7 @@ from rf.links.diff_drive_odometry import wrap_angle
 from rf.sim.camera import SimCamera
 from rf.sim.config import SimLinkConfig
 from rf.sim.geometry import MazeGeometry, build_geometry
-from rf.sim.maze import Goal, MazeConfig, Pose2D, SimConfigError, load_maze
+from rf.sim.maze import Box, Goal, MazeConfig, Pose2D, SimConfigError, describe_validation_error, load_maze
 from rf.sim.robot import DiffDriveRobot, Segment, advance
 from rf.sim.texture import SurfaceTexture
 
@@ -54,15 +55,12 @@ class SimWorld:
         inline_camera: bool = True,
     ) -> None:
         self.config = config
-        self.maze = maze if maze is not None else load_maze(config.maze_path())
-        if config.route not in self.maze.routes:
-            raise SimConfigError(f"route {config.route!r} is not in the maze (routes: {sorted(self.maze.routes)})")
-        self.geometry: MazeGeometry = build_geometry(self.maze)
-        self.texture = SurfaceTexture(self.geometry)
+        self.scene_maze = maze if maze is not None else load_maze(config.maze_path())  # what the splats show
+        if config.route not in self.scene_maze.routes:
+            raise SimConfigError(f"route {config.route!r} is not in the maze (routes: {sorted(self.scene_maze.routes)})")
         self.T_base_camera = T_base_camera
-        self.camera = SimCamera(
-            self.geometry, self.texture, config.camera.intrinsics(), config.camera.min_depth_m, config.camera.max_depth_m
-        )
+        self._moves = sorted((b.move_at_s, b.name) for b in config.extra_boxes if b.move_at_s is not None)
+        self._build_world({b.name: b.min_xy for b in config.extra_boxes})
         start = config.start_pose or self.maze.routes[config.route].start
         try:
             self.robot = DiffDriveRobot(self.geometry, config.robot, start.x_m, start.y_m, start.yaw_rad)
@@ -84,6 +82,42 @@ class SimWorld:
         self._next_camera_s = 0.0
         self._next_battery_s = 0.0
         self.select_route(config.route)
+
+    def _build_world(self, extra_min_xy: dict[str, tuple[float, float]]) -> None:
+        """The maze plus the extra boxes at `extra_min_xy`, and everything derived from it."""
+        extras = []
+        for b in self.config.extra_boxes:
+            x0, y0 = extra_min_xy[b.name]
+            size = (b.max_xy[0] - b.min_xy[0], b.max_xy[1] - b.min_xy[1])
+            extras.append(Box(name=b.name, kind="obstacle", min_xy=(x0, y0), max_xy=(x0 + size[0], y0 + size[1]),
+                              height_m=b.height_m, color=b.color))
+        try:
+            self.maze = MazeConfig.model_validate({**self.scene_maze.model_dump(), "boxes": [*self.scene_maze.boxes, *extras]})
+        except pydantic.ValidationError as exc:
+            raise SimConfigError(f"link.extra_boxes: {describe_validation_error(exc)}") from exc
+        self.extra_min_xy = dict(extra_min_xy)
+        self.geometry: MazeGeometry = build_geometry(self.maze)
+        self.texture = SurfaceTexture(self.geometry)
+        self.camera = SimCamera(
+            self.geometry, self.texture, self.config.camera.intrinsics(), self.config.camera.min_depth_m,
+            self.config.camera.max_depth_m,
+        )
+        if hasattr(self, "robot"):
+            self.robot.geometry = self.geometry
+
+    def on_extra_box(self, points_world: np.ndarray, tolerance_m: float = 0.01) -> np.ndarray:
+        """(N, 3) world points → (N,) bool: the point lies on an extra box (the truth for change highlighting)."""
+        d, surface = self.geometry.nearest_surface(points_world)
+        box = self.geometry.box_index[surface]
+        return (d <= tolerance_m) & (box >= len(self.scene_maze.boxes)) & (box < len(self.maze.boxes))
+
+    def _move_boxes(self) -> None:
+        moved = dict(self.extra_min_xy)
+        while self._moves and self._moves[0][0] <= self.sim_time_s + 1e-9:
+            _, name = self._moves.pop(0)
+            moved[name] = next(b.move_to_min_xy for b in self.config.extra_boxes if b.name == name)
+        if moved != self.extra_min_xy:
+            self._build_world(moved)
 
     # -- clock and state -------------------------------------------------------------------------
     @property
@@ -216,6 +250,8 @@ class SimWorld:
         x0, y0 = self.robot.x_m, self.robot.y_m
         result = self.robot.step(dt_s)
         self.sim_time_s += dt_s
+        if self._moves and self._moves[0][0] <= self.sim_time_s + 1e-9:
+            self._move_boxes()
         self._distance_m += math.hypot(self.robot.x_m - x0, self.robot.y_m - y0)
         for seg in result.segments:
             self._odom = advance(*self._odom, self._measure(seg, dt_s if seg is result.segments[0] else 0.0))

@@ -1,0 +1,270 @@
+"""`Localiser`: registers fused live frames to the splat map and owns `T_world_odom(t)` (map → odom).
+
+Each accepted frame (at most `rate_hz`): its newest points are taken back into the odom frame
+(`T_odom_camera · T_world_camera⁻¹`, both known from the cloud and the pose buffer), thinned, given
+covariances, and aligned by GICP (small_gicp) to the target, seeded with the current estimate. The
+result is projected onto the ground plane (x, y, yaw) and gated before it moves the estimate:
+
+- refused (status `lost`, the last good correction kept) when GICP did not converge, the inlier
+  share (points within `inlier_m` of the map after alignment) is below `min_fitness`, there are
+  too few points, or the robot would jump more than `max_jump_m`;
+- along a horizontal direction whose registration information (eigenvalue of the Hessian's
+  translation block) is below `min_information` — a blank wall, a corridor — the estimate does not
+  move (status `degenerate`), and yaw does not move when its information is too small;
+- otherwise the estimate takes the registration (status `tracking`).
+
+What everyone sees, `T_world_odom()`, follows the estimate with a first-order lag of `smoothing_s`,
+its motion at the robot bounded by `max_rate_mps` and `max_rate_rps`: no teleporting twin.
+
+`submit(cloud)` hands a cloud to a latest-wins worker (a `Topic` listener: it returns at once, so
+neither the fusion worker nor any command waits for a registration); `process(cloud)` does the
+same synchronously (tests, benchmarks).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import threading
+import time
+from typing import Literal
+
+import numpy as np
+import small_gicp
+import viser.transforms as vtf
+
+from rf.frames import yaw_of
+from rf.fusion.errors import PoseUnavailable
+from rf.fusion.live_cloud import LiveCloud
+from rf.fusion.pipeline import transform_points
+from rf.fusion.pose_buffer import PoseBuffer
+from rf.localise.config import LocaliseConfig
+from rf.localise.planar import RobotDelta, apply_at, delta_at, limit, planar
+from rf.localise.target import RegistrationTarget
+
+log = logging.getLogger(__name__)
+
+Status = Literal["tracking", "degenerate", "lost", "off"]
+
+
+@dataclasses.dataclass(frozen=True)
+class Registration:
+    """One registration's outcome (before the smoothing)."""
+
+    stamp_s: float
+    status: Status
+    reason: str  # why it was refused or held back; "" when tracking
+    fitness: float | None  # inlier share after alignment, 0..1
+    information_min: float | None  # smallest eigenvalue of the horizontal translation information, 1/m²
+    points: int  # thinned source points
+    duration_s: float
+
+
+@dataclasses.dataclass(frozen=True)
+class LocaliserState:
+    """What the state API shows. `T_world_odom` is the correction everyone uses."""
+
+    status: Status
+    reason: str
+    T_world_odom: vtf.SE3
+    fitness: float | None
+    information_min: float | None
+    last_good_stamp_s: float | None
+    registrations: int
+    accepted: int
+    last_duration_s: float | None
+
+
+class Localiser:
+    def __init__(
+        self,
+        config: LocaliseConfig,
+        target: RegistrationTarget | None,
+        T_world_odom_start: vtf.SE3,
+        T_base_camera: vtf.SE3,
+        poses: PoseBuffer,
+    ) -> None:
+        self.config = config
+        self.target = target
+        self.T_start = planar(T_world_odom_start)
+        self.T_base_camera = T_base_camera
+        self.poses = poses
+        self._lock = threading.Lock()  # guards the estimate, the shown correction and the counters
+        self._T_est = self.T_start
+        self._T_shown = self.T_start
+        self._last_stamp_s: float | None = None  # last frame registered
+        self._last_good_s: float | None = None
+        self._last: Registration | None = None
+        self._registrations = 0
+        self._accepted = 0
+        self._cond = threading.Condition()
+        self._pending: LiveCloud | None = None
+        self._thread: threading.Thread | None = None
+        self._closed = False
+
+    @property
+    def active(self) -> bool:
+        return self.config.enabled and self.target is not None
+
+    # ------------------------------------------------------------------ what everyone reads
+    def T_world_odom(self, stamp_s: float | None = None) -> vtf.SE3:
+        """The map → odom correction to place the robot and its points with (stamp: any; the
+        correction moves slowly, so the newest one serves every recent capture time)."""
+        return self._T_shown
+
+    def state(self) -> LocaliserState:
+        with self._lock:
+            last = self._last
+            status: Status = "off" if not self.active else (last.status if last else "lost")
+            reason = "localise.enabled is false" if not self.config.enabled else (
+                "no splat map to register to" if self.target is None else (last.reason if last else "no frame registered yet"))
+            return LocaliserState(
+                status=status,
+                reason=reason,
+                T_world_odom=self._T_shown,
+                fitness=last.fitness if last else None,
+                information_min=last.information_min if last else None,
+                last_good_stamp_s=self._last_good_s,
+                registrations=self._registrations,
+                accepted=self._accepted,
+                last_duration_s=last.duration_s if last else None,
+            )
+
+    def reset(self) -> None:
+        """Back to the configured start pose (the operator put the robot back, or tracking went wrong)."""
+        with self._lock:
+            self._T_est = self._T_shown = self.T_start
+            self._last_good_s = None
+            self._last = None
+            self._last_stamp_s = None
+
+    # ------------------------------------------------------------------ registration
+    def process(self, cloud: LiveCloud) -> Registration | None:
+        """Register `cloud`'s newest frame now; None when skipped (off, decimated, no pose)."""
+        if not self.active:
+            return None
+        with self._lock:
+            last = self._last_stamp_s
+        if last is not None and 0.0 <= cloud.stamp_s - last < 1.0 / self.config.rate_hz:
+            return None
+        try:
+            T_odom_base = self.poses.pose_at(cloud.stamp_s)
+        except PoseUnavailable:
+            return None
+        t0 = time.perf_counter()
+        with self._lock:
+            T_est = self._T_est
+        result, T_new = self._register(cloud, T_odom_base, T_est)
+        result = dataclasses.replace(result, duration_s=time.perf_counter() - t0)
+        p_xy = (T_est @ T_odom_base).translation()[:2]
+        with self._lock:
+            self._registrations += 1
+            self._last = result
+            dt = 0.0 if self._last_stamp_s is None else min(max(cloud.stamp_s - self._last_stamp_s, 0.0), 1.0)
+            self._last_stamp_s = cloud.stamp_s
+            if T_new is not None and self._T_est is T_est:  # not reset meanwhile
+                self._T_est = T_new
+                self._accepted += 1
+                self._last_good_s = cloud.stamp_s
+            self._T_shown = self._follow(self._T_shown, self._T_est, p_xy, dt)
+        return result
+
+    def _follow(self, T_shown: vtf.SE3, T_est: vtf.SE3, p_xy: np.ndarray, dt_s: float) -> vtf.SE3:
+        """One smoothing step of the shown correction toward the estimate, rate-bounded at the robot."""
+        cfg = self.config
+        fraction = 1.0 if cfg.smoothing_s == 0 else 1.0 - math.exp(-dt_s / cfg.smoothing_s)
+        step = limit(delta_at(T_est, T_shown, p_xy), fraction, cfg.max_rate_mps * dt_s, cfg.max_rate_rps * dt_s)
+        return apply_at(step, T_shown, p_xy)
+
+    def _register(
+        self, cloud: LiveCloud, T_odom_base: vtf.SE3, T_est: vtf.SE3
+    ) -> tuple[Registration, vtf.SE3 | None]:
+        cfg, target = self.config, self.target
+
+        def refused(reason: str, **kw) -> tuple[Registration, None]:
+            return Registration(cloud.stamp_s, "lost", reason, kw.get("fitness"), kw.get("information"), kw.get("n", 0), 0.0), None
+
+        newest = cloud.points_world[cloud.age_frames == 0]  # (N, 3) world, this frame only
+        T_odom_world = T_odom_base @ self.T_base_camera @ cloud.T_world_camera.inverse()
+        source = small_gicp.voxelgrid_sampling(
+            transform_points(newest, T_odom_world.as_matrix()).astype(np.float64), cfg.source_voxel_m, cfg.threads
+        )
+        n = source.size()
+        if n < cfg.min_points:
+            return refused(f"{n} points after thinning (need {cfg.min_points})", n=n)
+        small_gicp.estimate_covariances(source, num_neighbors=cfg.target.neighbours, num_threads=cfg.threads)
+        result = small_gicp.align(
+            target.cloud, source, target.tree, T_est.as_matrix(), "GICP",
+            max_correspondence_distance=cfg.max_correspondence_m, num_threads=cfg.threads,
+            max_iterations=cfg.max_iterations,
+        )
+        T_meas = planar(vtf.SE3.from_matrix(result.T_target_source))
+        aligned = transform_points(np.asarray(source.points())[:, :3].astype(np.float32), T_meas.as_matrix())
+        _, sq = target.tree.batch_nearest_neighbor_search(aligned.astype(np.float64), num_threads=cfg.threads)
+        fitness = float(np.mean(np.asarray(sq) <= cfg.inlier_m**2))
+        # Horizontal translation information, turned from odom (GICP's right-hand perturbation)
+        # into world axes; the Hessian is ordered (rotation xyz, translation xyz).
+        H = np.asarray(result.H)
+        yaw = yaw_of(T_est)
+        R = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
+        values, vectors = np.linalg.eigh(R @ H[3:5, 3:5] @ R.T)  # ascending, columns are directions
+        info = float(values[0])
+        if not result.converged:
+            return refused(f"GICP did not converge in {result.iterations} iterations", fitness=fitness, information=info, n=n)
+        if fitness < cfg.min_fitness:
+            return refused(f"fitness {fitness:.2f} below {cfg.min_fitness}", fitness=fitness, information=info, n=n)
+        p_xy = (T_est @ T_odom_base).translation()[:2]
+        delta = delta_at(T_meas, T_est, p_xy)
+        if delta.distance_m > cfg.max_jump_m:
+            return refused(f"registration would move the robot {delta.distance_m:.2f} m", fitness=fitness, information=info, n=n)
+        d, held = delta.d_m.copy(), []
+        for value, direction in zip(values, vectors.T):
+            if value < cfg.min_information:
+                d -= float(d @ direction) * direction  # no move along an unobserved direction
+                held.append(f"({direction[0]:+.2f}, {direction[1]:+.2f})")
+        dyaw = delta.dyaw_rad
+        if H[2, 2] < cfg.min_yaw_information:
+            dyaw = 0.0
+            held.append("yaw")
+        status: Status = "degenerate" if held else "tracking"
+        reason = f"held along {', '.join(held)}: information {info:.0f} < {cfg.min_information:.0f}" if held else ""
+        T_new = apply_at(RobotDelta(d, dyaw), T_est, p_xy)
+        return Registration(cloud.stamp_s, status, reason, fitness, info, n, 0.0), T_new
+
+    # ------------------------------------------------------------------ latest-wins worker
+    def start(self) -> None:
+        with self._cond:
+            if self._thread is None and not self._closed and self.active:
+                self._thread = threading.Thread(target=self._run, name="localiser", daemon=True)
+                self._thread.start()
+
+    def submit(self, cloud: LiveCloud) -> None:
+        """Hand a cloud to the worker (returns at once); the newest one waiting wins."""
+        with self._cond:
+            if self._closed or self._thread is None:
+                return
+            self._pending = cloud
+            self._cond.notify_all()
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        with self._cond:
+            self._closed = True
+            self._pending = None
+            self._cond.notify_all()
+            thread = self._thread
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(timeout_s)
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                self._cond.wait_for(lambda: self._pending is not None or self._closed)
+                if self._closed:
+                    return
+                cloud, self._pending = self._pending, None
+            try:
+                self.process(cloud)
+            except Exception:  # a bug must not stop localisation for good: log it, keep the last correction
+                log.exception("registration of a frame failed")
+
