@@ -5,6 +5,16 @@ link:
   maze: maze.yaml              # relative to this file
   route: A
   camera: {width: 1280, height: 720, rate_hz: 30.0}   # ZED Mini HD720 (the paper), ~85° x 54°
+  odometry:                    # wheel odometry that drifts (the paper's limitation), for the localiser to correct
+    linear_scale_error: 0.05
+    angular_scale_error: 0.03
+    yaw_drift_rps: 0.002
+    linear_noise_m_per_sqrt_m: 0.005
+    angular_noise_rad_per_sqrt_rad: 0.005
+  extra_boxes:                 # in the world but not in the splat scene: change highlighting shows them
+    - {name: chair, min_xy: [-0.33, -0.15], max_xy: [-0.13, 0.15], height_m: 0.45, color: [0.55, 0.36, 0.22]}   # in the west passage
+    - {name: crate, min_xy: [0.35, -1.05], max_xy: [0.65, -0.85], height_m: 0.3, color: [0.85, 0.85, 0.80],
+       move_at_s: 60.0, move_to_min_xy: [0.35, -0.45]}   # moved during the run, beside route A's last leg
 robot:
   camera_mount: {forward_m: 0.08, left_m: 0.0, up_m: 0.16, pitch_down_rad: 0.0}   # the paper's ZED Mini mount
   start_pose: {x_m: -1.5, y_m: 0.7, yaw_rad: 0.0}   # route A's start: where odom's origin sits in the world
@@ -15,6 +25,9 @@ fusion:
   max_range_m: 2.5
   voxel_size_m: 0.01
   max_points: 60000
+localise:                      # register live depth to the splats: the map → odom correction (rf.localise)
+  enabled: true
+  changes: {enabled: true, threshold_m: 0.05}   # live points farther than this from the splats light up
 teleop:                        # the paper's study settings
   rate_hz: 30
   max_linear_mps: 0.05

@@ -5,6 +5,7 @@ link:   {type: sim | rosbridge | opencr, ...}   # that link's config model
 robot:  {camera_mount: {...}, start_pose: {...}}
 scene:  {path: ..., T_world_scene: {...}}        # or `maze:` to generate the sim maze as splats
 fusion: {...}                                    # rf.fusion.FusionConfig
+localise: {enabled: true, ...}                   # rf.localise.LocaliseConfig (map → odom)
 teleop: {...}                                    # rf.robot.TeleopConfig
 viewer: {...}                                    # the viser view (follow camera, point size, ...)
 goals:  {radius_m: 0.12, routes: {name: [{x_m, y_m}, ...]}}
@@ -30,6 +31,7 @@ from pydantic import BaseModel, ConfigDict, Field, SecretStr
 from rf.frames import Sim3, camera_mount, se2_to_se3
 from rf.fusion.config import FusionConfig
 from rf.links.opencr import OpencrLinkConfig
+from rf.localise.config import LocaliseConfig
 from rf.links.rosbridge import RosbridgeLinkConfig
 from rf.render.cameras import FollowCameraConfig
 from rf.robot.config import TeleopConfig
@@ -169,6 +171,7 @@ class AppConfig(_Section):
     robot: RobotConfig = RobotConfig()
     scene: SceneConfig = SceneConfig()
     fusion: FusionConfig = FusionConfig()
+    localise: LocaliseConfig = LocaliseConfig()
     teleop: TeleopConfig = TeleopConfig()
     viewer: ViewerConfig = ViewerConfig()
     goals: GoalsConfig = GoalsConfig()

@@ -11,6 +11,9 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+import viser.transforms as vtf
+
+from rf.frames import yaw_of
 from rf.links.base import LinkEvent
 
 
@@ -57,7 +60,7 @@ class CameraModeRequest(_Request):
 
 
 class ViewRequest(_Request):
-    layers: dict[Literal["splats", "live", "twin", "goals", "trail", "grid"], bool] = Field(default_factory=dict)
+    layers: dict[Literal["splats", "live", "changes", "twin", "goals", "trail", "grid"], bool] = Field(default_factory=dict)
     point_size_m: float | None = Field(None, gt=0.0, le=0.2)
 
 
@@ -70,6 +73,33 @@ class Pose2D(BaseModel):
     y_m: float
     yaw_rad: float
 
+    @classmethod
+    def of(cls, T: vtf.SE3 | None) -> "Pose2D | None":
+        """The planar pose (x, y, yaw about +z) of `T`, or None."""
+        if T is None:
+            return None
+        x, y = T.translation()[:2]
+        return cls(x_m=float(x), y_m=float(y), yaw_rad=yaw_of(T))
+
+
+class LocaliseStatus(BaseModel):
+    """The localiser (rf.localise): REP-105's map → odom correction and whether to trust it."""
+
+    status: Literal["tracking", "degenerate", "lost", "off"] = Field(
+        description="tracking: corrected; degenerate: held along a direction the view does not "
+        "constrain (a blank wall); lost: registrations refused, the last good correction kept; off"
+    )
+    reason: str
+    T_world_odom: Pose2D = Field(description="the correction in use: where odom's origin sits in the world")
+    correction_m: float | None = Field(description="corrected minus odometry-only robot position, metres")
+    correction_rad: float | None = Field(description="corrected minus odometry-only heading, radians")
+    fitness: float | None = Field(description="share of the last registration's points on the map (0..1)")
+    information_min: float | None = Field(description="smallest horizontal translation information, 1/m²")
+    last_good_age_s: float | None = Field(description="now − capture time of the last accepted registration")
+    registration_ms: float | None
+    registrations: int
+    accepted: int
+
 
 class FrameStats(BaseModel):
     frames_fused: int
@@ -77,6 +107,7 @@ class FrameStats(BaseModel):
     rate_hz: float | None
     age_s: float | None = Field(description="now − capture time of the newest live cloud")
     points: int | None
+    new_points: int | None = Field(description="points of the newest cloud the splat map does not explain")
     processing_ms: float | None
 
 
@@ -94,7 +125,10 @@ class GoalEvent(BaseModel):
 
 class State(BaseModel):
     stamp_s: float
-    pose_world: Pose2D | None
+    pose_world: Pose2D | None = Field(description="the pose the operator sees: odometry placed by the localiser's correction")
+    odom_pose_world: Pose2D | None = Field(description="odometry alone: the configured start pose × odometry")
+    truth_pose_world: Pose2D | None = Field(description="the simulator's ground truth (sim link only)")
+    localise: LocaliseStatus
     linear_mps: float | None = Field(description="measured (odometry)")
     angular_rps: float | None
     commanded_linear_mps: float

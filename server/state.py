@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 
+from server.localise_state import localise_status, truth_pose
 from server.models import FrameStats, GoalEvent, Pose2D, State
 from server.runtime import Runtime
 
@@ -21,6 +22,9 @@ def build_state(runtime: Runtime) -> State:
     return State(
         stamp_s=now_s,
         pose_world=Pose2D(x_m=pose[0], y_m=pose[1], yaw_rad=pose[2]) if pose else None,
+        odom_pose_world=Pose2D.of(runtime.raw_pose_now()),
+        truth_pose_world=truth_pose(runtime),
+        localise=localise_status(runtime, now_s),
         linear_mps=latest.linear_mps if latest else None,
         angular_rps=latest.angular_rps if latest else None,
         commanded_linear_mps=arbiter.command.linear_mps,
@@ -42,6 +46,7 @@ def build_state(runtime: Runtime) -> State:
             rate_hz=runtime.frames.rate_hz(),
             age_s=(now_s - cloud.stamp_s) if cloud else None,
             points=len(cloud) if cloud else None,
+            new_points=int(cloud.new_mask.sum()) if cloud is not None and cloud.new_mask is not None else None,
             processing_ms=cloud.processing_s * 1e3 if cloud else None,
         ),
         viewers=len(viewer.clients()) if viewer else 0,

@@ -146,7 +146,7 @@ class Localiser:
             return None
         with self._lock:
             last = self._last_stamp_s
-        if last is not None and 0.0 <= cloud.stamp_s - last < 1.0 / self.config.rate_hz:
+        if last is not None and 0.0 <= cloud.stamp_s - last < 0.95 / self.config.rate_hz:  # 5 %: stamp jitter
             return None
         try:
             T_odom_base = self.poses.pose_at(cloud.stamp_s)

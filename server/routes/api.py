@@ -102,6 +102,13 @@ def estop_reset(request: Request) -> Ok:
     return Ok(detail="e-stop reset")
 
 
+@router.post("/localise/reset", response_model=Ok, dependencies=auth)
+def localise_reset(request: Request) -> Ok:
+    """Put the map → odom correction back to the configured start pose."""
+    runtime_of(request).localiser.reset()
+    return Ok(detail="localisation reset to the start pose")
+
+
 @router.post("/lease/acquire", response_model=LeaseResponse, dependencies=auth,
              responses={409: {"description": "held by another client"}})
 def lease_acquire(request: Request, body: LeaseAcquireRequest | None = None) -> LeaseResponse:

@@ -33,7 +33,7 @@ from server.viewer.twin import BODY_CENTER_X_M, TwinMesh, burger_meshes
 log = logging.getLogger(__name__)
 
 CameraMode = Literal["follow", "free"]
-LAYERS = ("splats", "live", "twin", "goals", "trail", "grid")
+LAYERS = ("splats", "live", "changes", "twin", "goals", "trail", "grid")  # changes: new points highlighted
 
 
 @dataclasses.dataclass(frozen=True)
@@ -181,7 +181,7 @@ class Viewer:
 
     def _send_cloud(self, cloud) -> None:
         points = np.ascontiguousarray(cloud.points_world, dtype=np.float32)  # (N, 3)
-        colors = np.ascontiguousarray(cloud.colors, dtype=np.uint8)  # (N, 3)
+        colors = np.ascontiguousarray(cloud.display_colors(self._layers["changes"]), dtype=np.uint8)  # (N, 3)
         if len(points) == 0:  # nothing in range: show nothing (three.js cannot bound an empty cloud)
             if self._live is not None:
                 self._live.remove()
