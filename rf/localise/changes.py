@@ -27,7 +27,7 @@ class ChangeMarker:
     def new_mask(self, points_world: np.ndarray) -> np.ndarray:
         """(N, 3) world points → (N,) bool: the map does not explain the point."""
         cfg = self.config
-        far = ~np.isfinite(self.target.distance_m(points_world, cfg.threshold_m))  # beyond the bound: inf
+        far = self.target.distance_m(points_world) > cfg.threshold_m
         idx = np.flatnonzero(far)
         if cfg.min_neighbours > 0 and idx.shape[0]:
             candidates = points_world[idx]

@@ -47,11 +47,8 @@ class LocaliseConfig(_Model):
     min_points: int = Field(50, ge=6, le=100_000, description="thinned source points a registration needs")
     min_information: float = Field(
         1000.0, ge=0.0,
-        description="smallest eigenvalue of the registration Hessian's horizontal translation block (1/m²) "
-        "below which the correction is not moved along that direction (a corridor, a blank wall)",
-    )
-    min_yaw_information: float = Field(
-        100.0, ge=0.0, description="the Hessian's yaw entry (1/rad²) below which yaw is not corrected"
+        description="eigenvalue of the (x, y, yaw at 1 m) registration Hessian below which the correction "
+        "does not move along that direction (a corridor, a blank wall); 1/m²",
     )
     max_jump_m: float = Field(0.3, gt=0.0, le=5.0, description="a registration moving the robot further than this is refused")
     smoothing_s: float = Field(0.3, ge=0.0, le=10.0, description="time constant the shown correction follows the estimate with")

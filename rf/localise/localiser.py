@@ -1,16 +1,15 @@
 """`Localiser`: registers fused live frames to the splat map and owns `T_world_odom(t)` (map → odom).
 
 Each accepted frame (at most `rate_hz`): its newest points are taken back into the odom frame
-(`T_odom_camera · T_world_camera⁻¹`, both known from the cloud and the pose buffer), thinned, given
-covariances, and aligned by GICP (small_gicp) to the target, seeded with the current estimate. The
-result is projected onto the ground plane (x, y, yaw) and gated before it moves the estimate:
+(`T_odom_camera · T_world_camera⁻¹`, both known from the cloud and the pose buffer), thinned and
+given covariances by small_gicp, and aligned to the target over (x, y, yaw) by the ground-plane
+GICP of `planar_gicp`, seeded with the current estimate. Then it is gated:
 
-- refused (status `lost`, the last good correction kept) when GICP did not converge, the inlier
+- refused (status `lost`, the last good correction kept) when the fit did not converge, the inlier
   share (points within `inlier_m` of the map after alignment) is below `min_fitness`, there are
   too few points, or the robot would jump more than `max_jump_m`;
-- along a horizontal direction whose registration information (eigenvalue of the Hessian's
-  translation block) is below `min_information` — a blank wall, a corridor — the estimate does not
-  move (status `degenerate`), and yaw does not move when its information is too small;
+- along a direction whose registration information is below `min_information` — a blank wall, a
+  corridor — the estimate does not move (status `degenerate`);
 - otherwise the estimate takes the registration (status `tracking`).
 
 What everyone sees, `T_world_odom()`, follows the estimate with a first-order lag of `smoothing_s`,
@@ -34,13 +33,13 @@ import numpy as np
 import small_gicp
 import viser.transforms as vtf
 
-from rf.frames import yaw_of
 from rf.fusion.errors import PoseUnavailable
 from rf.fusion.live_cloud import LiveCloud
 from rf.fusion.pipeline import transform_points
 from rf.fusion.pose_buffer import PoseBuffer
 from rf.localise.config import LocaliseConfig
-from rf.localise.planar import RobotDelta, apply_at, delta_at, limit, planar
+from rf.localise.planar import apply_at, delta_at, limit, planar
+from rf.localise.planar_gicp import align_planar
 from rf.localise.target import RegistrationTarget
 
 log = logging.getLogger(__name__)
@@ -182,8 +181,8 @@ class Localiser:
     ) -> tuple[Registration, vtf.SE3 | None]:
         cfg, target = self.config, self.target
 
-        def refused(reason: str, **kw) -> tuple[Registration, None]:
-            return Registration(cloud.stamp_s, "lost", reason, kw.get("fitness"), kw.get("information"), kw.get("n", 0), 0.0), None
+        def refused(reason: str, fitness=None, information=None, n=0) -> tuple[Registration, None]:
+            return Registration(cloud.stamp_s, "lost", reason, fitness, information, n, 0.0), None
 
         newest = cloud.points_world[cloud.age_frames == 0]  # (N, 3) world, this frame only
         T_odom_world = T_odom_base @ self.T_base_camera @ cloud.T_world_camera.inverse()
@@ -194,43 +193,28 @@ class Localiser:
         if n < cfg.min_points:
             return refused(f"{n} points after thinning (need {cfg.min_points})", n=n)
         small_gicp.estimate_covariances(source, num_neighbors=cfg.target.neighbours, num_threads=cfg.threads)
-        result = small_gicp.align(
-            target.cloud, source, target.tree, T_est.as_matrix(), "GICP",
-            max_correspondence_distance=cfg.max_correspondence_m, num_threads=cfg.threads,
-            max_iterations=cfg.max_iterations,
+        source_odom = np.asarray(source.points())[:, :3]
+        pivot_xy = (T_est @ T_odom_base).translation()[:2]  # the robot, where the operator looks
+        fit = align_planar(
+            target, source_odom, np.asarray(source.covs())[:, :3, :3], T_est, pivot_xy,
+            cfg.max_correspondence_m, cfg.max_iterations, cfg.min_information, cfg.threads,
         )
-        T_meas = planar(vtf.SE3.from_matrix(result.T_target_source))
-        aligned = transform_points(np.asarray(source.points())[:, :3].astype(np.float32), T_meas.as_matrix())
-        _, sq = target.tree.batch_nearest_neighbor_search(aligned.astype(np.float64), num_threads=cfg.threads)
+        aligned = source_odom @ fit.T_world_odom.rotation().as_matrix().T + fit.T_world_odom.translation()
+        _, sq = target.tree.batch_nearest_neighbor_search(aligned, num_threads=cfg.threads)
         fitness = float(np.mean(np.asarray(sq) <= cfg.inlier_m**2))
-        # Horizontal translation information, turned from odom (GICP's right-hand perturbation)
-        # into world axes; the Hessian is ordered (rotation xyz, translation xyz).
-        H = np.asarray(result.H)
-        yaw = yaw_of(T_est)
-        R = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
-        values, vectors = np.linalg.eigh(R @ H[3:5, 3:5] @ R.T)  # ascending, columns are directions
-        info = float(values[0])
-        if not result.converged:
-            return refused(f"GICP did not converge in {result.iterations} iterations", fitness=fitness, information=info, n=n)
+        info = float(fit.information[0])
+        if not fit.converged:
+            return refused(f"no convergence in {fit.iterations} iterations ({fit.pairs} pairs)", fitness, info, n)
         if fitness < cfg.min_fitness:
-            return refused(f"fitness {fitness:.2f} below {cfg.min_fitness}", fitness=fitness, information=info, n=n)
-        p_xy = (T_est @ T_odom_base).translation()[:2]
-        delta = delta_at(T_meas, T_est, p_xy)
-        if delta.distance_m > cfg.max_jump_m:
-            return refused(f"registration would move the robot {delta.distance_m:.2f} m", fitness=fitness, information=info, n=n)
-        d, held = delta.d_m.copy(), []
-        for value, direction in zip(values, vectors.T):
-            if value < cfg.min_information:
-                d -= float(d @ direction) * direction  # no move along an unobserved direction
-                held.append(f"({direction[0]:+.2f}, {direction[1]:+.2f})")
-        dyaw = delta.dyaw_rad
-        if H[2, 2] < cfg.min_yaw_information:
-            dyaw = 0.0
-            held.append("yaw")
-        status: Status = "degenerate" if held else "tracking"
-        reason = f"held along {', '.join(held)}: information {info:.0f} < {cfg.min_information:.0f}" if held else ""
-        T_new = apply_at(RobotDelta(d, dyaw), T_est, p_xy)
-        return Registration(cloud.stamp_s, status, reason, fitness, info, n, 0.0), T_new
+            return refused(f"fitness {fitness:.2f} below {cfg.min_fitness}", fitness, info, n)
+        jump = delta_at(fit.T_world_odom, T_est, pivot_xy).distance_m
+        if jump > cfg.max_jump_m:
+            return refused(f"registration would move the robot {jump:.2f} m", fitness, info, n)
+        if fit.held.shape[0]:
+            held = ", ".join(f"({v[0]:+.2f}, {v[1]:+.2f}, {v[2]:+.2f})" for v in fit.held)
+            reason = f"held along (x, y, yaw) {held}: information {info:.0f} < {cfg.min_information:.0f}"
+            return Registration(cloud.stamp_s, "degenerate", reason, fitness, info, n, 0.0), fit.T_world_odom
+        return Registration(cloud.stamp_s, "tracking", "", fitness, info, n, 0.0), fit.T_world_odom
 
     # ------------------------------------------------------------------ latest-wins worker
     def start(self) -> None:

@@ -3,7 +3,7 @@
 From the registered `GaussianScene` (world frame) keep the centres of opaque, small Gaussians
 (surfaces, not fog or floaters), thin them on a voxel grid and estimate each point's covariance
 from its neighbours (small_gicp), with a KD-tree for GICP's correspondences. A finer copy (1 cm)
-with a scipy KD-tree answers "how far is this live point from the map" for change highlighting.
+with its own KD-tree answers "how far is this live point from the map" for change highlighting.
 
 `build_target(scene, cfg, cache_path)` stores the thinned points in an .npz beside the scene file
 (keyed by the file's size and time, the scene transform and the target settings), so a restart
@@ -22,7 +22,6 @@ import time
 
 import numpy as np
 import small_gicp
-from scipy.spatial import cKDTree
 
 from rf.localise.config import TargetConfig
 from rf.scene.gaussians import GaussianScene
@@ -34,23 +33,25 @@ CHANGE_VOXEL_M = 0.01  # the distance map's grid: well under the 5 cm change thr
 
 @dataclasses.dataclass(frozen=True)
 class RegistrationTarget:
-    """points_world: (N, 3) float64 thinned surface points; cloud/tree: small_gicp's view of them.
+    """points_world: (N, 3) float64 thinned surface points; covs: (N, 3, 3) their covariances
+    (small_gicp's, plane-like); cloud/tree: small_gicp's view of them.
 
-    change_points_world: (M, 3) float64 on a 1 cm grid; change_tree: their scipy KD-tree.
+    change_points_world: (M, 3) float64 on a 1 cm grid; change_tree: their KD-tree.
     """
 
     points_world: np.ndarray
+    covs: np.ndarray
     cloud: small_gicp.PointCloud
     tree: small_gicp.KdTree
     change_points_world: np.ndarray
-    change_tree: cKDTree
+    change_tree: small_gicp.KdTree
     build_s: float
     from_cache: bool
 
-    def distance_m(self, points_world: np.ndarray, upper_bound_m: float = np.inf) -> np.ndarray:
-        """(N, 3) world points → (N,) float64 distance to the nearest map point (inf beyond the bound)."""
-        d, _ = self.change_tree.query(points_world, k=1, distance_upper_bound=upper_bound_m)
-        return d
+    def distance_m(self, points_world: np.ndarray, threads: int = 1) -> np.ndarray:
+        """(N, 3) world points → (N,) float64 distance to the nearest map point (1 cm grid), metres."""
+        _, sq = self.change_tree.batch_nearest_neighbor_search(np.asarray(points_world, dtype=np.float64), num_threads=threads)
+        return np.sqrt(np.asarray(sq))
 
 
 def surface_centres(scene: GaussianScene, cfg: TargetConfig) -> np.ndarray:
@@ -127,8 +128,9 @@ def build_target(
     cloud = small_gicp.PointCloud(points)
     tree = small_gicp.KdTree(cloud, num_threads=threads)
     small_gicp.estimate_covariances(cloud, tree, num_neighbors=cfg.neighbours, num_threads=threads)
-    change_tree = cKDTree(change_points)
+    change_tree = small_gicp.KdTree(change_points, num_threads=threads)
     build_s = time.perf_counter() - t0
     log.info("registration target: %d points (%d for changes) in %.2f s%s", points.shape[0],
              change_points.shape[0], build_s, " (cached)" if cached is not None else "")
-    return RegistrationTarget(points, cloud, tree, change_points, change_tree, build_s, cached is not None)
+    covs = np.ascontiguousarray(np.asarray(cloud.covs())[:, :3, :3])
+    return RegistrationTarget(points, covs, cloud, tree, change_points, change_tree, build_s, cached is not None)
