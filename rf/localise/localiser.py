@@ -156,7 +156,6 @@ class Localiser:
             T_est = self._T_est
         result, T_new = self._register(cloud, T_odom_base, T_est)
         result = dataclasses.replace(result, duration_s=time.perf_counter() - t0)
-        p_xy = (T_est @ T_odom_base).translation()[:2]
         with self._lock:
             self._registrations += 1
             self._last = result
@@ -166,7 +165,8 @@ class Localiser:
                 self._T_est = T_new
                 self._accepted += 1
                 self._last_good_s = cloud.stamp_s
-            self._T_shown = self._follow(self._T_shown, self._T_est, p_xy, dt)
+            shown_xy = (self._T_shown @ T_odom_base).translation()[:2]  # the twin, as the operator sees it
+            self._T_shown = self._follow(self._T_shown, self._T_est, shown_xy, dt)
         return result
 
     def _follow(self, T_shown: vtf.SE3, T_est: vtf.SE3, p_xy: np.ndarray, dt_s: float) -> vtf.SE3:
