@@ -75,6 +75,14 @@ class LocaliserState:
     last_duration_s: float | None
 
 
+def prepare_source(points: np.ndarray, cfg: LocaliseConfig) -> small_gicp.PointCloud:
+    """(N, 3) live points → small_gicp's cloud: thinned on `source_voxel_m`, with covariances."""
+    source = small_gicp.voxelgrid_sampling(np.asarray(points, dtype=np.float64), cfg.source_voxel_m, cfg.threads)
+    if source.size() >= cfg.target.neighbours:
+        small_gicp.estimate_covariances(source, num_neighbors=cfg.target.neighbours, num_threads=cfg.threads)
+    return source
+
+
 class Localiser:
     def __init__(
         self,
@@ -186,13 +194,10 @@ class Localiser:
 
         newest = cloud.points_world[cloud.age_frames == 0]  # (N, 3) world, this frame only
         T_odom_world = T_odom_base @ self.T_base_camera @ cloud.T_world_camera.inverse()
-        source = small_gicp.voxelgrid_sampling(
-            transform_points(newest, T_odom_world.as_matrix()).astype(np.float64), cfg.source_voxel_m, cfg.threads
-        )
+        source = prepare_source(transform_points(newest, T_odom_world.as_matrix()), cfg)
         n = source.size()
         if n < cfg.min_points:
             return refused(f"{n} points after thinning (need {cfg.min_points})", n=n)
-        small_gicp.estimate_covariances(source, num_neighbors=cfg.target.neighbours, num_threads=cfg.threads)
         source_odom = np.asarray(source.points())[:, :3]
         pivot_xy = (T_est @ T_odom_base).translation()[:2]  # the robot, where the operator looks
         fit = align_planar(
