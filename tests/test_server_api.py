@@ -291,6 +291,7 @@ def test_token_required_beyond_loopback(guarded) -> None:
     assert s.http.post("/api/v1/lease/acquire", json={"holder": "x"}, headers=bad).status_code == 401
     assert s.http.post("/api/v1/estop").status_code == 200  # e-stop is always allowed
     assert s.http.post("/api/v1/estop/reset").status_code == 401
+    assert s.http.post("/api/v1/localise/reset").status_code == 401
     assert s.http.get("/api/v1/state").json()["estop"]
     good = {"Authorization": "Bearer s3cret-token"}
     assert s.http.post("/api/v1/estop/reset", headers=good).status_code == 200

@@ -182,6 +182,7 @@ $("estop").addEventListener("click", async () => {
   try { await api("POST", "estop", { reason: "console e-stop button" }); } catch (e) { banner(e.message); }
 });
 $("estop-reset").addEventListener("click", () => api("POST", "estop/reset").catch((e) => banner(e.message)));
+$("loc-reset").addEventListener("click", () => api("POST", "localise/reset").catch((e) => banner(e.message)));
 $("lease-btn").addEventListener("click", () => {
   if (rf.leaseMine) { stopAll(); rf.wantLease = false; send({ type: "release" }); } else acquire();
 });
@@ -229,7 +230,8 @@ function render() {
   $("t-rtt").textContent = fmt(rf.rttMs, 1);
   $("t-age").textContent = s.frames.age_s === null ? "—" : (s.frames.age_s * 1000).toFixed(0);
   $("t-rate").textContent = fmt(s.frames.rate_hz, 1);
-  $("t-points").textContent = s.frames.points === null ? "—" : s.frames.points.toLocaleString("en");
+  $("t-points").textContent = s.frames.points === null ? "—" : s.frames.points.toLocaleString("en") +
+    (s.frames.new_points ? ` · ${s.frames.new_points.toLocaleString("en")} new` : "");
   const ev = s.link_events && s.link_events[s.link_events.length - 1];
   $("t-event").textContent = ev ? ev.kind : "—";
   $("t-event").title = ev ? ev.message : "";
@@ -239,6 +241,11 @@ function render() {
   $("t-v").textContent = fmt(s.linear_mps, 3);
   $("t-w").textContent = fmt(s.angular_rps, 2);
   $("t-pose").textContent = s.pose_world ? `${s.pose_world.x_m.toFixed(2)}, ${s.pose_world.y_m.toFixed(2)}, ${(s.pose_world.yaw_rad * 180 / Math.PI).toFixed(0)}°` : "—";
+  const loc = s.localise;  // map → odom correction: status, fit, how far it moved the twin from odometry
+  $("t-loc").textContent = loc.status === "off" ? "off" :
+    `${loc.status} · fit ${fmt(loc.fitness, 2)} · Δ ${loc.correction_m === null ? "—" : (loc.correction_m * 100).toFixed(1)} cm`;
+  $("t-loc").dataset.status = loc.status;
+  $("t-loc").title = loc.reason + (loc.last_good_age_s === null ? "" : ` (last good ${loc.last_good_age_s.toFixed(1)} s ago)`);
   $("t-reason").textContent = s.estop ? "E-STOP" : s.command_reason;
   document.body.classList.toggle("estopped", s.estop);
   $("estop-reset").hidden = !s.estop;
