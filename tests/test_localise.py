@@ -15,10 +15,9 @@ import pytest
 from localise_support import SMALL_CAMERA, maze_target
 from rf.frames import se2_to_se3
 from rf.fusion import FusionConfig, FusionPipeline, LiveCloud, PoseBuffer
-from rf.fusion.errors import FrameDropped
 from rf.links.base import Odometry
 from rf.localise import LocaliseConfig, Localiser, TargetConfig, build_target
-from rf.localise.evaluate import DRIFT, MOUNT, run_route
+from rf.localise.evaluate import DRIFT, MOUNT, fused_frames, run_route
 from rf.localise.planar import RobotDelta, apply_at, delta_at, limit
 from rf.localise.target import cache_path_for, surface_centres
 from rf.scene.gaussians import GaussianScene
@@ -110,17 +109,9 @@ def _stand(start: tuple[float, float, float], error: tuple[float, float, float],
     localiser = Localiser(config, maze_target(), se2_to_se3(*error) @ world.T_world_odom, MOUNT, poses)
     pipeline = FusionPipeline(FusionConfig(max_points=60_000), MOUNT, localiser.T_world_odom, poses)
     out = []
-    while world.sim_time_s < seconds:
-        for item in world.step(0.01):
-            if item.topic == "odometry":
-                poses.add(item.message)
-            elif item.topic == "rgbd":
-                try:
-                    cloud = pipeline.fuse(item.message)
-                except FrameDropped:
-                    continue
-                result = localiser.process(cloud)
-                out.append((result, localiser.T_world_odom() @ poses.pose_at(item.message.stamp_s), world.true_pose()))
+    for frame, cloud in fused_frames(world, poses, pipeline, seconds):
+        result = localiser.process(cloud)
+        out.append((result, localiser.T_world_odom() @ poses.pose_at(frame.stamp_s), world.true_pose()))
     return localiser, out
 
 
@@ -194,16 +185,7 @@ def test_submit_never_waits_for_a_registration() -> None:
     poses = PoseBuffer()
     localiser = Localiser(LocaliseConfig(rate_hz=60), maze_target(), world.T_world_odom, MOUNT, poses)
     pipeline = FusionPipeline(FusionConfig(), MOUNT, localiser.T_world_odom, poses)
-    clouds = []
-    while len(clouds) < 20:
-        for item in world.step(0.01):
-            if item.topic == "odometry":
-                poses.add(item.message)
-            elif item.topic == "rgbd" and poses.latest() is not None:
-                try:
-                    clouds.append(pipeline.fuse(item.message))
-                except FrameDropped:
-                    pass
+    clouds = [cloud for _, cloud in fused_frames(world, poses, pipeline, 2.05)]  # 20 frames at 10 Hz
     localiser.start()
     try:
         worst = 0.0

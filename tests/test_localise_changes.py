@@ -10,10 +10,9 @@ import pytest
 
 from localise_support import SMALL_CAMERA, maze_target
 from rf.fusion import FusionConfig, FusionPipeline, PoseBuffer
-from rf.fusion.errors import FrameDropped
 from rf.fusion.live_cloud import HIGHLIGHT_RGB
 from rf.localise import ChangeConfig, ChangeMarker
-from rf.localise.evaluate import MOUNT
+from rf.localise.evaluate import MOUNT, fused_frames
 from rf.sim.config import SimLinkConfig
 from rf.sim.maze import SimConfigError
 from rf.sim.world import SimWorld
@@ -27,17 +26,7 @@ def _clouds(sim: SimLinkConfig, seconds: float, turn_rps: float = 0.0):
     poses = PoseBuffer()
     pipeline = FusionPipeline(FusionConfig(max_points=60_000), MOUNT, world.T_world_odom, poses)
     world.command(0.0, turn_rps)
-    out = []
-    while world.sim_time_s < seconds:
-        for item in world.step(0.01):
-            if item.topic == "odometry":
-                poses.add(item.message)
-            elif item.topic == "rgbd":
-                try:
-                    out.append(pipeline.fuse(item.message))
-                except FrameDropped:
-                    pass
-    return world, out
+    return world, [cloud for _, cloud in fused_frames(world, poses, pipeline, seconds)]
 
 
 def test_extra_box_lights_up_and_the_maze_does_not() -> None:

@@ -8,39 +8,28 @@ It must recover trajectory.log's relative pose within 1 cm and 0.5°.
 
 from __future__ import annotations
 
-import json
 import math
-import pathlib
 
-import cv2
 import numpy as np
 import pytest
 import small_gicp
 import viser.transforms as vtf
 
-from rf.camera import PinholeCamera
 from rf.fusion import FusionConfig, FusionPipeline, PoseBuffer
 from rf.links.base import RgbdFrame
 from rf.localise import LocaliseConfig, TargetConfig, build_target
 from rf.localise.localiser import prepare_source
 from rf.scene.gaussians import GaussianScene
+from test_fusion_real_data import redwood  # noqa: F401  (the fixture: intrinsics, poses, depth images)
 
 
 @pytest.fixture(scope="module")
-def redwood(fixtures_dir: pathlib.Path) -> dict:
-    root = fixtures_dir / "rgbd" / "redwood"
-    info = json.loads((root / "camera_primesense.json").read_text())
-    K = np.asarray(info["intrinsic_matrix"], dtype=np.float64).reshape(3, 3).T  # stored column-major
-    cam = PinholeCamera.from_K(K, info["width"], info["height"])
-    rows = [line.split() for line in (root / "trajectory.log").read_text().splitlines() if line.strip()]
-    poses = [np.array(rows[5 * k + 1 : 5 * k + 5], dtype=np.float64) for k in range(len(rows) // 5)]
+def clouds(redwood: dict) -> list[np.ndarray]:
+    """Each Redwood frame's points in its own camera frame."""
     pipeline = FusionPipeline(FusionConfig(max_points=1_000_000, max_range_m=3.0), vtf.SE3.identity(),
                               vtf.SE3.identity(), PoseBuffer())
-    clouds = []
-    for i in range(2):  # each frame in its own camera frame
-        depth = cv2.imread(str(root / "depth" / f"0000{i}.png"), cv2.IMREAD_UNCHANGED)
-        clouds.append(pipeline.fuse(RgbdFrame(1.0, depth, 0.001, cam, None, "rgb", vtf.SE3.identity())).points_world)
-    return {"poses": poses, "clouds": clouds}
+    return [pipeline.fuse(RgbdFrame(1.0, d, 0.001, redwood["cam"], None, "rgb", vtf.SE3.identity())).points_world
+            for d in redwood["depth"]]
 
 
 def _as_scene(points: np.ndarray) -> GaussianScene:
@@ -56,12 +45,12 @@ def _as_scene(points: np.ndarray) -> GaussianScene:
 
 
 @pytest.mark.parametrize("sign", [1.0, -1.0])
-def test_redwood_frame1_registers_to_frame0(redwood: dict, sign: float) -> None:
+def test_redwood_frame1_registers_to_frame0(redwood: dict, clouds: list[np.ndarray], sign: float) -> None:
     P0, P1 = redwood["poses"]
     T_0_1 = vtf.SE3.from_matrix(np.linalg.inv(P0) @ P1)  # camera 1 in camera 0, from trajectory.log
     config = LocaliseConfig()
-    target = build_target(_as_scene(redwood["clouds"][0]), TargetConfig())
-    source = prepare_source(redwood["clouds"][1], config)
+    target = build_target(_as_scene(clouds[0]), TargetConfig())
+    source = prepare_source(clouds[1], config)
     assert source.size() > 500
     perturb = vtf.SE3.from_rotation_and_translation(
         vtf.SO3.from_rpy_radians(0.01 * sign, -0.015 * sign, 0.02 * sign), np.array([0.03, -0.02, 0.01]) * sign

@@ -17,12 +17,14 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from typing import Callable, Iterator
 
 import numpy as np
 
 from rf.frames import camera_mount, yaw_of
-from rf.fusion import FusionConfig, FusionPipeline, PoseBuffer
+from rf.fusion import FusionConfig, FusionPipeline, LiveCloud, PoseBuffer
 from rf.fusion.errors import FrameDropped
+from rf.links.base import RgbdFrame
 from rf.links.diff_drive_odometry import wrap_angle
 from rf.localise.changes import ChangeMarker
 from rf.localise.config import LocaliseConfig
@@ -89,6 +91,27 @@ class RouteResult:
         return out
 
 
+def fused_frames(
+    world: SimWorld, poses: PoseBuffer, pipeline: FusionPipeline, until_s: float,
+    before_step: Callable[[SimWorld], bool] | None = None,
+) -> Iterator[tuple[RgbdFrame, LiveCloud]]:
+    """Step `world` at its physics rate until `until_s` (or `before_step` says False), feeding its
+    odometry to `poses`; yield each camera frame with its fused cloud (frames without a pose skipped)."""
+    dt = 1.0 / world.config.physics_hz
+    while world.sim_time_s < until_s:
+        if before_step is not None and not before_step(world):
+            return
+        for item in world.step(dt):
+            if item.topic == "odometry":
+                poses.add(item.message)
+            elif item.topic == "rgbd":
+                try:
+                    cloud = pipeline.fuse(item.message)
+                except FrameDropped:
+                    continue
+                yield item.message, cloud
+
+
 def run_route(
     sim: SimLinkConfig,
     target: RegistrationTarget,
@@ -109,41 +132,34 @@ def run_route(
     pose_err, yaw_err, point_err, reg_s = [], [], [], []
     statuses: dict[str, int] = {}
     tp = fp = fn = unchanged = 0
-    dt = 1.0 / sim.physics_hz
-    done_s = None
-    while world.sim_time_s < max_sim_s:
-        if done_s is None and world.goal_index >= len(world.goals):
-            done_s = world.sim_time_s
-        if done_s is not None and world.sim_time_s > done_s + settle_s:
-            break
+    done_s: list[float] = []
+
+    def drive(world: SimWorld) -> bool:
+        if not done_s and world.goal_index >= len(world.goals):
+            done_s.append(world.sim_time_s)
         world.command(*goal_command(world, linear_mps, angular_rps))
-        for item in world.step(dt):
-            if item.topic == "odometry":
-                poses.add(item.message)
-            elif item.topic == "rgbd":
-                try:
-                    cloud = pipeline.fuse(item.message)
-                except FrameDropped:
-                    continue
-                T_truth = world.true_pose()
-                T_twin = localiser.T_world_odom() @ poses.pose_at(item.message.stamp_s)
-                pose_err.append(float(np.linalg.norm((T_twin.translation() - T_truth.translation())[:2])))
-                yaw_err.append(abs(wrap_angle(yaw_of(T_twin) - yaw_of(T_truth))))
-                if len(cloud):
-                    sample = cloud.points_world[:: max(1, len(cloud) // 2000)]
-                    point_err.append(float(np.median(world.geometry.distance_to_surfaces(sample))))
-                t0 = time.perf_counter()
-                result = localiser.process(cloud)
-                if result is not None:
-                    reg_s.append(time.perf_counter() - t0)
-                    statuses[result.status] = statuses.get(result.status, 0) + 1
-                if marker is not None and len(cloud):
-                    new = marker.new_mask(cloud.points_world)
-                    truth = world.on_extra_box(cloud.points_world)
-                    tp += int(np.count_nonzero(new & truth))
-                    fp += int(np.count_nonzero(new & ~truth))
-                    fn += int(np.count_nonzero(~new & truth))
-                    unchanged += int(np.count_nonzero(~truth))
+        return not done_s or world.sim_time_s <= done_s[0] + settle_s
+
+    for frame, cloud in fused_frames(world, poses, pipeline, max_sim_s, drive):
+        T_truth = world.true_pose()
+        T_twin = localiser.T_world_odom() @ poses.pose_at(frame.stamp_s)
+        pose_err.append(float(np.linalg.norm((T_twin.translation() - T_truth.translation())[:2])))
+        yaw_err.append(abs(wrap_angle(yaw_of(T_twin) - yaw_of(T_truth))))
+        if len(cloud):
+            sample = cloud.points_world[:: max(1, len(cloud) // 2000)]
+            point_err.append(float(np.median(world.geometry.distance_to_surfaces(sample))))
+        t0 = time.perf_counter()
+        result = localiser.process(cloud)
+        if result is not None:
+            reg_s.append(time.perf_counter() - t0)
+            statuses[result.status] = statuses.get(result.status, 0) + 1
+        if marker is not None and len(cloud):
+            new = marker.new_mask(cloud.points_world)
+            truth = world.on_extra_box(cloud.points_world)
+            tp += int(np.count_nonzero(new & truth))
+            fp += int(np.count_nonzero(new & ~truth))
+            fn += int(np.count_nonzero(~new & truth))
+            unchanged += int(np.count_nonzero(~truth))
     return RouteResult(
         localise=localise.enabled,
         sim_s=world.sim_time_s,
