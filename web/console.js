@@ -243,7 +243,7 @@ function render() {
   $("t-pose").textContent = s.pose_world ? `${s.pose_world.x_m.toFixed(2)}, ${s.pose_world.y_m.toFixed(2)}, ${(s.pose_world.yaw_rad * 180 / Math.PI).toFixed(0)}°` : "—";
   const loc = s.localise;  // map → odom correction: status, fit, how far it moved the twin from odometry
   $("t-loc").textContent = loc.status === "off" ? "off" :
-    `${loc.status} · fit ${fmt(loc.fitness, 2)} · Δ ${loc.correction_m === null ? "—" : (loc.correction_m * 100).toFixed(1)} cm`;
+    `${loc.status} · ${fmt(loc.fitness, 2)} · ${loc.correction_m === null ? "—" : (loc.correction_m * 100).toFixed(1)} cm`;
   $("t-loc").dataset.status = loc.status;
   $("t-loc").title = loc.reason + (loc.last_good_age_s === null ? "" : ` (last good ${loc.last_good_age_s.toFixed(1)} s ago)`);
   $("t-reason").textContent = s.estop ? "E-STOP" : s.command_reason;
