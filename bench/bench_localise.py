@@ -170,10 +170,19 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--routes", nargs="*", default=["A", "B", "C", "D"])
     parser.add_argument("--quick", action="store_true", help="40 s of each route, 20 cost frames")
+    parser.add_argument("--cost-only", action="store_true",
+                        help="re-measure the 720p cost and the target build only (a quieter moment), into the existing results")
     args = parser.parse_args()
     load_before = os.getloadavg()
     scene = build_maze_scene(load_maze(), 200_000, seed=0)
     target, build = target_build(scene)
+    if args.cost_only:
+        results = json.loads(RESULTS.read_text())
+        results["target_build"] = build
+        results["cost_720p"] = {**cost(target, 60), "load_average_before_after": [load_before, os.getloadavg()]}
+        RESULTS.write_text(json.dumps(results, indent=2))
+        print(f"updated {RESULTS}")
+        return
     results = {
         "machine": {"cpus": os.cpu_count(), "load_average_before": load_before},
         "target_build": build,
