@@ -1,7 +1,7 @@
 """The whole app config: one YAML file composed of each subsystem's own section model.
 
 ```yaml
-link:   {type: sim | rosbridge | opencr, ...}   # that link's config model
+link:   {type: sim | rosbridge | opencr | replay, ...}   # that link's config model
 robot:  {camera_mount: {...}, start_pose: {...}}
 scene:  {path: ..., T_world_scene: {...}}        # or `maze:` to generate the sim maze as splats
 fusion: {...}                                    # rf.fusion.FusionConfig
@@ -9,7 +9,8 @@ localise: {enabled: true, ...}                   # rf.localise.LocaliseConfig (m
 teleop: {...}                                    # rf.robot.TeleopConfig
 viewer: {...}                                    # the viser view (follow camera, point size, ...)
 goals:  {radius_m: 0.12, routes: {name: [{x_m, y_m}, ...]}}
-server: {host: 127.0.0.1, port: 8000, viser_port: 8080, token: null}
+server: {host: 127.0.0.1, port: 8000, token: null}
+record: {dir: null, on_start: false, ...}          # rf.record.RecordConfig (MCAP sessions)
 ```
 
 `load_config(path)` reads and validates it; every problem comes back as one `ConfigError` naming
@@ -21,6 +22,7 @@ from __future__ import annotations
 import ipaddress
 import os
 import pathlib
+import urllib.parse
 from typing import Annotated, Any, Mapping, Union
 
 import pydantic
@@ -31,8 +33,10 @@ from pydantic import BaseModel, ConfigDict, Field, SecretStr
 from rf.frames import Sim3, camera_mount, se2_to_se3
 from rf.fusion.config import FusionConfig
 from rf.links.opencr import OpencrLinkConfig
-from rf.localise.config import LocaliseConfig
+from rf.links.replay import ReplayLinkConfig
 from rf.links.rosbridge import RosbridgeLinkConfig
+from rf.localise.config import LocaliseConfig
+from rf.record.config import RecordConfig
 from rf.render.cameras import FollowCameraConfig
 from rf.robot.config import TeleopConfig
 from rf.sim.config import SimLinkConfig
@@ -106,8 +110,26 @@ class SceneConfig(_Section):
         return self
 
 
+class GamepadMapping(_Section):
+    """Axis and button indices for a gamepad whose browser mapping is not the W3C "standard" one.
+
+    A pad the browser maps as "standard" always drives with its left stick (axes 1 and 0) and right
+    trigger (button 7, the deadman); any other pad drives only with this mapping configured.
+    """
+
+    linear_axis: int = Field(1, ge=0, le=31, description="axis for forward/back")
+    angular_axis: int = Field(0, ge=0, le=31, description="axis for turning")
+    deadman_button: int = Field(7, ge=0, le=63, description="button held to drive (value > 0.5)")
+    invert_linear: bool = Field(True, description="true: pushing forward reads negative, as on most pads")
+    invert_angular: bool = Field(True, description="true: pushing left reads negative")
+
+
 class ViewerConfig(_Section):
     """The viser 3D view hosted by the server."""
+
+    gamepad: GamepadMapping | None = Field(
+        None, description="mapping for non-standard gamepads; null: such a pad shows a message and never drives"
+    )
 
     follow: FollowCameraConfig = FollowCameraConfig()
     follow_smoothing_s: float = Field(
@@ -131,7 +153,7 @@ class ViewerConfig(_Section):
 
 
 LinkConfig = Annotated[
-    Union[SimLinkConfig, RosbridgeLinkConfig, OpencrLinkConfig], Field(discriminator="type")
+    Union[SimLinkConfig, RosbridgeLinkConfig, OpencrLinkConfig, ReplayLinkConfig], Field(discriminator="type")
 ]
 
 
@@ -147,11 +169,46 @@ def _is_loopback(host: str) -> bool:
 class ServerConfig(_Section):
     host: str = "127.0.0.1"
     port: int = Field(8000, ge=0, le=65535)
-    viser_port: int = Field(8080, ge=0, le=65535)
+    viser_port: int = Field(
+        0, ge=0, le=65535,
+        description="viser's own port, on loopback only (browsers reach it through /viewer/ws); 0 = any free one",
+    )
     token: SecretStr | None = Field(
         None, description="required for driving, the lease and e-stop reset beyond loopback; or env RF_TOKEN"
     )
     state_rate_hz: float = Field(10.0, ge=1.0, le=60.0, description="telemetry pushes to each console")
+    ws_ping_interval_s: float = Field(
+        5.0, gt=0.0, le=60.0,
+        description="websocket keepalive: a client that does not answer a ping within ws_ping_timeout_s (one "
+                    "that stopped reading, or whose network stalled) is disconnected and its robot stopped",
+    )
+    ws_ping_timeout_s: float = Field(5.0, gt=0.0, le=60.0)
+    render_max_pixels: int = Field(
+        1920 * 1080, ge=16 * 16, le=4096 * 4096, description="largest GET /render image, width × height"
+    )
+    render_max_concurrent: int = Field(
+        2, ge=1, le=16, description="renders in flight at once; one more is answered 429 with Retry-After"
+    )
+    render_timeout_s: float = Field(20.0, gt=0.0, le=600.0, description="a render slower than this is 503")
+    allowed_hosts: list[str] = Field(
+        default_factory=list,
+        description="host names (or '*.suffix') the server answers to besides loopback, IP literals and this "
+                    "machine's name; any other Host header is refused (DNS rebinding)",
+    )
+    allowed_origins: list[str] = Field(
+        default_factory=list,
+        description="browser origins besides the server's own that may drive or change state, e.g. "
+                    "'https://ops.example.org'",
+    )
+
+    @pydantic.field_validator("allowed_origins")
+    @classmethod
+    def _origins_are_origins(cls, origins: list[str]) -> list[str]:
+        for origin in origins:
+            parts = urllib.parse.urlsplit(origin)
+            if parts.scheme not in ("http", "https") or not parts.hostname or parts.path not in ("", "/"):
+                raise ValueError(f"{origin!r} is not an origin (scheme://host[:port], http or https)")
+        return origins
 
     @property
     def loopback(self) -> bool:
@@ -176,6 +233,7 @@ class AppConfig(_Section):
     viewer: ViewerConfig = ViewerConfig()
     goals: GoalsConfig = GoalsConfig()
     server: ServerConfig = ServerConfig()
+    record: RecordConfig = RecordConfig()
 
     @property
     def base_dir(self) -> pathlib.Path:
@@ -239,6 +297,7 @@ __all__ = [
     "AppConfig",
     "CameraMountConfig",
     "ConfigError",
+    "GamepadMapping",
     "LinkConfig",
     "MazeSceneConfig",
     "RobotConfig",

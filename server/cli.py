@@ -1,18 +1,37 @@
-"""`rf serve --config PATH [--host H] [--port P]`: the operator console, the 3D view and the control API."""
+"""`rf serve [--config PATH] [--host H] [--port P] [--tls | --cert C --key K]`: the operator console,
+the WebXR page, the 3D view and the control API.
+
+Without `--config` it serves the shipped simulated maze (rf/configs/sim_maze.yaml). Everything a
+user can get wrong (the config, the token, the TLS files, the HTTP port, the scene file) is checked
+before the console is announced; each failure is one line on stderr and exit code 2.
+"""
 
 from __future__ import annotations
 
 import argparse
 import logging
+import os
+import pathlib
+import socket
 import sys
+import urllib.parse
 
 log = logging.getLogger(__name__)
+
+
+def _listen(host: str, port: int) -> socket.socket:
+    """The HTTP socket, bound now so that a port in use is reported before anything else starts."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    return socket.create_server((host, port), family=family)
 
 
 def serve(args: argparse.Namespace) -> int:
     import uvicorn
 
+    from rf import configs
     from rf.config import ConfigError, load_config
+    from rf.scene.errors import SceneFileError
+    from rf.sim.maze import SimConfigError
     from server.app import create_app
     from server.auth import AuthPolicy
     from server.runtime import Runtime
@@ -24,30 +43,95 @@ def serve(args: argparse.Namespace) -> int:
         overrides["server"]["port"] = args.port
     if args.viser_port is not None:
         overrides["server"]["viser_port"] = args.viser_port
+    overrides["record"] = {}
+    record_dir, foxglove_port, study = (getattr(args, k, None) for k in ("record", "foxglove", "study"))
+    if record_dir is not None:
+        overrides["record"].update(dir=str(pathlib.Path(record_dir).resolve()), on_start=True)
+    if foxglove_port is not None:
+        overrides["record"]["foxglove_port"] = foxglove_port
+    config_path = args.config if args.config is not None else configs.packaged(configs.DEFAULT_APP_CONFIG)
     try:
-        config = load_config(args.config, overrides)
-    except ConfigError as exc:
+        config = load_config(config_path, overrides)
+        auth = AuthPolicy(config.server.resolved_token(), config.server.loopback)
+    except (ConfigError, ValueError) as exc:
         print(f"rf serve: {exc}", file=sys.stderr)
         return 2
+    host = config.server.host
     try:
-        auth = AuthPolicy(config.server.resolved_token(), config.server.loopback)
+        tls = _tls_files(args, host)
     except ValueError as exc:
         print(f"rf serve: {exc}", file=sys.stderr)
         return 2
-    runtime = Runtime(config)
-    app = create_app(runtime, auth)
-    host, port = config.server.host, config.server.port
-    log.info("console at http://%s:%d/  (API docs at /docs; 3D view on port %d)", host, port,
-             config.server.viser_port)
-    uvicorn.run(app, host=host, port=port, log_level="warning", ws_ping_interval=5.0, ws_ping_timeout=5.0)
+    try:
+        sock = _listen(host, config.server.port)
+    except OSError as exc:
+        print(f"rf serve: cannot listen on {host}:{config.server.port}: {os.strerror(exc.errno) if exc.errno else exc}", file=sys.stderr)
+        return 2
+    try:
+        runtime = Runtime(config)
+        runtime.load_scene()
+    except (SceneFileError, SimConfigError, ConfigError) as exc:
+        sock.close()
+        print(f"rf serve: {exc}", file=sys.stderr)
+        return 2
+    if study is not None:
+        from rf.study.design import StudyError, load_study
+        from server.study import StudyRunner
+
+        try:
+            runtime.study = StudyRunner(runtime, load_study(study))
+        except StudyError as exc:
+            sock.close()
+            print(f"rf serve: {exc}", file=sys.stderr)
+            return 2
+    port = sock.getsockname()[1]  # the one bound (port 0: the kernel's choice)
+    log.info("serving %s", config_path)
+    # As Jupyter does: the printed link carries the token once; the page keeps it in a cookie.
+    token = config.server.resolved_token()
+    link = f"{'https' if tls else 'http'}://{host}:{port}/" + (f"?token={urllib.parse.quote(token)}" if token else "")
+    log.info("console at %s  (headset page at /xr/, API docs at /docs)", link)
+    ssl = {"ssl_certfile": str(tls[0]), "ssl_keyfile": str(tls[1])} if tls else {}
+    server = uvicorn.Server(uvicorn.Config(create_app(runtime, auth), log_level="warning",
+                                           ws_ping_interval=config.server.ws_ping_interval_s,
+                                           ws_ping_timeout=config.server.ws_ping_timeout_s, **ssl))
+    server.run(sockets=[sock])
     return 0
+
+
+def _tls_files(args: argparse.Namespace, host: str) -> tuple[pathlib.Path, pathlib.Path] | None:
+    """(cert, key) paths to serve HTTPS with, or None for plain HTTP; ValueError naming a bad option."""
+    if (args.cert is None) != (args.key is None):
+        raise ValueError("--cert and --key go together")
+    if args.cert is not None:
+        for path in (args.cert, args.key):
+            if not pathlib.Path(path).is_file():
+                raise ValueError(f"no such file: {path}")
+        return pathlib.Path(args.cert), pathlib.Path(args.key)
+    if not args.tls:
+        return None
+    from server.tls import ensure_self_signed
+
+    cert, key = ensure_self_signed(host, pathlib.Path(args.tls_dir) if args.tls_dir else None)
+    log.info("TLS: self-signed certificate %s (accept it once in the headset's browser)", cert)
+    return cert, key
 
 
 def register(sub: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
     """Add `rf serve` to the `rf` parser."""
     p = sub.add_parser("serve", help="serve the operator console, the 3D view and the control API")
-    p.add_argument("--config", required=True, help="app config YAML (e.g. configs/sim_maze.yaml)")
+    p.add_argument("--config", default=None,
+                   help="app config YAML (default: the shipped simulated maze, rf/configs/sim_maze.yaml)")  # fmt: skip
     p.add_argument("--host", default=None, help="address to listen on (default: the config's, 127.0.0.1)")
     p.add_argument("--port", type=int, default=None, help="console/API port (default: the config's, 8000)")
-    p.add_argument("--viser-port", type=int, default=None, help="3D view port (default: the config's, 8080)")
+    p.add_argument("--viser-port", type=int, default=None,
+                   help="viser's loopback port behind /viewer/ws (default: the config's, 0 = any free port)")
+    p.add_argument("--tls", action="store_true",
+                   help="serve HTTPS/WSS with a self-signed certificate generated once and kept (WebXR needs a secure context)")
+    p.add_argument("--tls-dir", default=None, help="where --tls keeps its certificate (default ~/.local/share/reality-fusion/tls)")
+    p.add_argument("--cert", default=None, help="PEM certificate to serve HTTPS with (with --key)")
+    p.add_argument("--key", default=None, help="PEM private key of --cert")
+    p.add_argument("--study", default=None, metavar="STUDY.yaml", help="run this study (e.g. rf/configs/study_paper.yaml)")
+    p.add_argument("--foxglove", type=int, nargs="?", const=8765, default=None, metavar="PORT",
+                   help="serve the session live to Foxglove on ws://127.0.0.1:PORT (default 8765)")
+    p.add_argument("--record", default=None, metavar="DIR", help="record the session as MCAP into DIR")
     p.set_defaults(func=serve)

@@ -24,13 +24,13 @@ from rf.fusion import FusionPipeline, LiveCloud, PoseBuffer, PoseUnavailable
 from rf.links.base import BatteryState, LinkEvent, Odometry, RobotLink, Topic
 from rf.localise import ChangeMarker, Localiser, build_target
 from rf.robot import TeleopArbiter
-from server.goals import GoalTracker
+from server.goals import GoalTracker, goal_markers
+from server.recording import FoxgloveLive, RecordingControl
 from rf.render.renderer import Renderer
-from rf.render.view import RenderInputs
+from rf.render.view import RENDER_LAYERS, RenderInputs
 from rf.scene.gaussians import GaussianScene
 from rf.scene.viser_arrays import to_viser
 from server.scene_source import load_world_scene, make_link, routes_for
-from server.viewer.gui import build_shared_gui
 from server.viewer.view import Viewer
 
 log = logging.getLogger(__name__)
@@ -63,6 +63,8 @@ class Runtime:
         self.T_world_odom_start = config.robot.start_pose.T_world_odom()  # odom's origin in the world, uncorrected
         self.link = link if link is not None else make_link(config, self.T_base_camera)
         link_T_world_odom = getattr(self.link, "T_world_odom", None)  # the simulator knows its start
+        if config.link.type == "replay":  # a recording carries the world → odom it was made with
+            self.T_world_odom_start = link_T_world_odom
         if link_T_world_odom is not None and not np.allclose(
             link_T_world_odom.as_matrix(), self.T_world_odom_start.as_matrix(), atol=1e-3
         ):
@@ -80,6 +82,9 @@ class Runtime:
         self.target_build_s: float | None = None
         self.arbiter = TeleopArbiter(self.link, config.teleop)
         self.goals = GoalTracker(routes_for(config))
+        configured_route = getattr(config.link, "route", None)  # the simulator drives a study route
+        if configured_route in self.goals.status().routes:
+            self.goals.select(configured_route)  # active from the start, not only after POST /goals
         self.frames = FrameMeter()
         self.battery: BatteryState | None = None
         self.events: collections.deque[LinkEvent] = collections.deque(maxlen=100)
@@ -87,20 +92,33 @@ class Runtime:
         if with_viewer:
             mount = config.robot.camera_mount
             self.viewer = Viewer(
-                config.viewer, config.server.host, config.server.viser_port, self.pose_now, self.goals,
+                # viser checks no Origin, Host or token: loopback only, reached through /viewer/ws.
+                config.viewer, "127.0.0.1", config.server.viser_port, self.pose_now, self.goals,
                 camera_xyz_m=(mount.forward_m, mount.left_m, mount.up_m),
             )
-            # The viser panel has no token check: it may reset the e-stop and change caps only where
-            # the REST API needs no token either (loopback with no token configured).
-            open_admin = config.server.loopback and not config.server.resolved_token()
-            self.viewer.gui_hooks.append(lambda server, viewer: build_shared_gui(server, viewer, self.arbiter, open_admin))
         self._unsubscribe: list = []
         self.scene: GaussianScene | None = None
         self.scene_load_s: float | None = None
         self._renderer: Renderer | None = None
         self._renderer_lock = threading.Lock()
+        self.recording = RecordingControl(self)
+        self.foxglove = FoxgloveLive(self)
+        self.study = None  # a server.study.StudyRunner when serving a study (`rf serve --study`)
 
     # ------------------------------------------------------------------ lifecycle
+    def load_scene(self) -> None:
+        """Read (or generate) the configured scene, once; `rf serve` calls it before announcing
+        anything, so a missing or corrupt scene file is a one-line error, not a failed start-up."""
+        if self.scene_load_s is not None:
+            return
+        started = time.perf_counter()
+        self.scene = load_world_scene(self.config)
+        self.scene_load_s = time.perf_counter() - started
+        if self.scene is not None:
+            log.info("scene: %d Gaussians ready in %.1f s", self.scene.count, self.scene_load_s)
+            if self.config.localise.enabled:
+                self._build_target()
+
     def start(self) -> None:
         subs = [
             self.link.odometry.subscribe(self._on_odometry),
@@ -112,13 +130,7 @@ class Runtime:
             self.fusion.clouds.subscribe(self.localiser.submit),
             self.clouds.subscribe(self.frames.add),
         ]
-        started = time.perf_counter()
-        self.scene = load_world_scene(self.config)
-        self.scene_load_s = time.perf_counter() - started
-        if self.scene is not None:
-            log.info("scene: %d Gaussians ready in %.1f s", self.scene.count, self.scene_load_s)
-            if self.config.localise.enabled:
-                self._build_target()
+        self.load_scene()
         if self.viewer is not None:
             self.viewer.start()
             subs.append(self.clouds.subscribe(self.viewer.submit_cloud))
@@ -129,6 +141,11 @@ class Runtime:
         self.fusion.start()
         self.localiser.start()
         self.arbiter.start()
+        if self.config.record.foxglove_port is not None:
+            port = self.foxglove.start(self.config.record.foxglove_port)
+            log.info("Foxglove: open connection → Foxglove WebSocket → ws://127.0.0.1:%d", port)
+        if self.config.record.on_start:  # before the link starts: the file has the session's first message
+            self.recording.start()
         self.link.start()
 
     def close(self) -> None:
@@ -138,6 +155,8 @@ class Runtime:
         self.link.close()
         self.fusion.close()
         self.localiser.close()
+        self.recording.stop()  # after the link and fusion: their last messages are in the file
+        self.foxglove.stop()
         if self.viewer is not None:
             self.viewer.close()
 
@@ -166,6 +185,11 @@ class Runtime:
         self.battery = battery
 
     # ------------------------------------------------------------------ queries
+    @property
+    def T_world_odom(self) -> vtf.SE3:
+        """The map → odom correction in use now (the localiser's; the start pose while it is off)."""
+        return self.localiser.T_world_odom()
+
     def odom_pose_now(self) -> vtf.SE3 | None:
         """`T_odom_base` interpolated to now (the newest sample when now is past it: no extrapolation)."""
         try:
@@ -190,12 +214,15 @@ class Runtime:
             if self._renderer is None and self.scene is not None:
                 self._renderer = Renderer(self.scene)
         cloud = self.frames.last
+        shown = self.viewer.layers if self.viewer is not None else {}  # the 3D view's switches
         return RenderInputs(
             renderer=self._renderer,
             points_world=cloud.points_world if cloud else None,
             point_colors=cloud.display_colors(self.viewer is None or self.viewer.layers["changes"]) if cloud else None,
             T_world_base=self.pose_now(),
             follow=self.config.viewer.follow,
+            layers=frozenset(name for name in RENDER_LAYERS if shown.get(name, True)),
+            goals=goal_markers(self.goals.status()),
         )
 
     def pose_2d(self) -> tuple[float, float, float] | None:

@@ -21,9 +21,16 @@ def make_link(config: AppConfig, T_base_camera: vtf.SE3) -> RobotLink:
         from rf.sim.link import SimLink
 
         return SimLink(link, T_base_camera, maze=_maze(config))
+    if link.type == "replay":
+        from rf.links.replay import ReplayLink
+
+        return ReplayLink(link, link.file if link.file.is_absolute() else config.base_dir / link.file)
     if link.type == "rosbridge":
         from rf.links.rosbridge import RosbridgeLink
 
+        if "camera_mount" in config.robot.model_fields_set and link.tf_static_topic is not None:
+            log.info("robot.camera_mount is configured: it overrides the robot's %s", link.tf_static_topic)
+            link = link.model_copy(update={"tf_static_topic": None})
         return RosbridgeLink(link)
     from rf.links.opencr import OpencrLink
 
@@ -33,6 +40,8 @@ def make_link(config: AppConfig, T_base_camera: vtf.SE3) -> RobotLink:
 def _maze(config: AppConfig):
     from rf.sim.maze import load_maze
 
+    if config.link.type != "sim":  # e.g. a replay of a sim session showing the maze as splats
+        return load_maze()  # the shipped maze
     return load_maze(config.link.maze_path(config.base_dir))
 
 

@@ -150,10 +150,24 @@ def test_discovers_type_zero_first_and_odometry_follows_the_drive(server_factory
     x, _, _ = odom[-1].T_odom_base.translation()
     assert 0.05 < x < 0.2  # ~0.2 m/s for ~0.5 s
     assert abs(odom[-1].stamp_s - time.time()) < 2.0  # stamps are on the wall clock
-    link.close()
-    assert server.cmd_log()[-1]["linear"] == 0.0  # close commands zero
+    link.close()  # its own zero: test_close_commands_zero_on_its_own (here zero was sent just before)
     with pytest.raises(LinkDown):
         link.send_velocity(VelocityCommand(0.1, 0.0))
+
+
+def test_close_commands_zero_on_its_own(server_factory, open_link) -> None:
+    """The last command before close() is a moving one; close() alone must stop the robot.
+
+    The link's own command watchdog is off, so the zero can only come from close().
+    """
+    server = server_factory()
+    link = open_link(server.url, command_timeout_ms=None)
+    wait_for(lambda: link.connected, what="connected")
+    link.send_velocity(VelocityCommand(0.1, -0.3))
+    wait_for(lambda: server.cmd_log()[-1]["linear"] == 0.1, what="the moving command")
+    link.close()
+    log = [(c["linear"], c["angular"]) for c in server.cmd_log()]
+    assert log[-2:] == [(0.1, -0.3), (0.0, 0.0)]  # the moving command, then close()'s zero
 
 
 @pytest.mark.parametrize("ros_version", ["1", "2"])
@@ -370,3 +384,22 @@ def test_link_commands_zero_when_commands_stop_coming(shared_server, open_link) 
     wait_for(lambda: server.cmd_log()[-1]["linear"] == 0.07, what="the moving command")
     wait_for(lambda: any(e.kind == "command_timeout" for e in events), timeout_s=3.0, what="the link's own stop")
     assert server.cmd_log()[-1]["linear"] == 0.0
+
+
+def test_idle_link_leaves_cmd_vel_alone(shared_server, open_link) -> None:
+    """With nobody driving the arbiter streams zeros; only a short burst of them reaches /cmd_vel."""
+    server = shared_server
+    link = open_link(server.url, idle_zero_count=3)
+    wait_for(lambda: link.connected)
+    wait_for(lambda: bool(server.cmd_log()) and server.cmd_log()[-1]["linear"] == 0.0, what="the zero on connect")
+    connected_at = len(server.cmd_log())
+    drive(link, VelocityCommand.zero(), 1.0, hz=30)  # idle: the arbiter's steady zeros
+    assert len(server.cmd_log()) == connected_at  # the connect zero was the last thing published
+    drive(link, VelocityCommand(0.05, -0.2), 0.3, hz=30)
+    stopped_at = time.time()
+    drive(link, VelocityCommand.zero(), 5.0, hz=30)  # stopped: 150 zeros from the arbiter in 5 s
+    after_stop = [c for c in server.cmd_log() if c["t"] >= stopped_at]
+    assert [(c["linear"], c["angular"]) for c in after_stop] == [(0.0, 0.0)] * 3
+    assert all(c["t"] - stopped_at < 0.3 for c in after_stop)  # the burst, then 4.7 s of silence
+    drive(link, VelocityCommand(-0.05, 0.2), 0.2, hz=30)  # driving again publishes at once, reverse too
+    wait_for(lambda: server.cmd_log()[-1]["linear"] == -0.05, what="the reverse command")

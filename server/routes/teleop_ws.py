@@ -15,12 +15,14 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import math
 import time
 
 import pydantic
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
 from rf.robot import CommandRejected, EStopLatched, LeaseError, LinkUnavailable
+from server.audit import record
 from server.auth import websocket_authorised
 from server.models import AcquireMessage, JoystickMessage, SimpleMessage
 from server.runtime import Runtime
@@ -28,6 +30,11 @@ from server.state import SharedState
 
 log = logging.getLogger(__name__)
 router = APIRouter()
+SEND_TIMEOUT_S = 5.0  # a console that does not read for this long is disconnected (and its robot stopped)
+
+
+class SlowConsole(Exception):
+    """The client stopped reading: its send buffer stayed full past `SEND_TIMEOUT_S`."""
 _MESSAGES = {"joy": JoystickMessage, "acquire": AcquireMessage}
 REFUSALS = (CommandRejected, EStopLatched, LeaseError, LinkUnavailable)
 
@@ -53,7 +60,13 @@ class TransitDelay:
         self._last_received_s = 0.0
 
     def delay_ms(self, client_time_ms: float, received_s: float) -> float:
-        """received_s: server perf_counter seconds; client_time_ms: the client's own clock, ms."""
+        """received_s: server perf_counter seconds; client_time_ms: the client's own clock, ms.
+
+        Raises ValueError for a non-finite stamp and learns nothing from it: a NaN minimum would
+        make every later delay NaN, and NaN > limit is never true (the check would be off for good).
+        """
+        if not (math.isfinite(client_time_ms) and math.isfinite(received_s)):
+            raise ValueError(f"client_time_ms must be a finite number of milliseconds, not {client_time_ms!r}")
         offset_ms = received_s * 1e3 - client_time_ms
         if self._min_offset_ms is None:
             self._min_offset_ms = offset_ms
@@ -70,13 +83,19 @@ class _Session:
         self.runtime = runtime
         self.shared = shared
         self.lease_id: str | None = None
+        self.holder: str | None = None  # the label this connection asked the lease for
+        self._driving = False  # the last accepted input moved the robot (audited on each change)
         self.authorised = websocket_authorised(websocket)
         self._send_lock = asyncio.Lock()
         self._transit = TransitDelay()
 
     async def send(self, message: dict) -> None:
+        text = json.dumps(message, allow_nan=False)  # a NaN is not JSON: fail here, not in the browser
         async with self._send_lock:
-            await self.ws.send_text(json.dumps(message))
+            try:
+                await asyncio.wait_for(self.ws.send_text(text), timeout=SEND_TIMEOUT_S)
+            except TimeoutError:
+                raise SlowConsole() from None
 
     async def state_loop(self) -> None:
         period_s = 1.0 / self.runtime.config.server.state_rate_hz
@@ -88,8 +107,12 @@ class _Session:
                 await asyncio.sleep(period_s)
         except (WebSocketDisconnect, RuntimeError, asyncio.CancelledError):
             return  # the connection is gone; the receive loop cleans up
+        except SlowConsole:
+            log.warning("a console stopped reading its telemetry for %.0f s: disconnected", SEND_TIMEOUT_S)
+            await self.ws.close(code=1008, reason="not reading")
         except Exception:
             log.exception("telemetry stream to a console failed")
+            await self.ws.close(code=1011, reason="telemetry failed")
 
     def _drive_allowed(self) -> str | None:
         return None if self.authorised else "a valid ?token= is required to drive from this address"
@@ -106,9 +129,11 @@ class _Session:
         # link) is sent off the event loop so other consoles' messages keep flowing.
         if kind == "stop":
             await asyncio.to_thread(arbiter.stop)
+            record(self.ws, "stop", self.holder)
             return
         if kind == "estop":
             await asyncio.to_thread(arbiter.estop, "console e-stop")
+            record(self.ws, "estop", self.holder, reason="console e-stop")
             return
         model = _MESSAGES.get(kind, SimpleMessage)
         try:
@@ -121,9 +146,13 @@ class _Session:
             reply = {"type": "ack", "seq": message.seq, "client_time_ms": message.client_time_ms, "ok": True}
             refusal = self._drive_allowed()
             # Input held up in transit longer than the watchdog is stale however fresh it arrives.
-            delay_ms = self._transit.delay_ms(message.client_time_ms, received_s)
-            if refusal is None and delay_ms > arbiter.config.watchdog_s * 1e3:
-                refusal = f"input arrived {delay_ms:.0f} ms late (beyond the {arbiter.config.watchdog_s * 1e3:.0f} ms watchdog): ignored"
+            try:
+                delay_ms = self._transit.delay_ms(message.client_time_ms, received_s)
+            except ValueError as exc:  # the schema refuses NaN already; this layer must not rely on it
+                refusal = refusal or str(exc)
+            else:
+                if refusal is None and delay_ms > arbiter.config.watchdog_s * 1e3:
+                    refusal = f"input arrived {delay_ms:.0f} ms late (beyond the {arbiter.config.watchdog_s * 1e3:.0f} ms watchdog): ignored"
             if refusal is None:
                 try:
                     arbiter.set_joystick(self.lease_id, message.linear, message.angular, message.deadman,
@@ -132,6 +161,7 @@ class _Session:
                     refusal = str(exc)
             if refusal is not None:
                 reply.update(ok=False, error=refusal)
+            self._audit_motion(refusal is None and message.deadman and (message.linear != 0 or message.angular != 0))
             await self.send(reply)
         elif isinstance(message, AcquireMessage):
             refusal = self._drive_allowed()
@@ -143,23 +173,36 @@ class _Session:
             if refusal is None:
                 try:
                     lease = arbiter.acquire_lease(message.holder)
-                    self.lease_id = lease.lease_id
+                    self.lease_id, self.holder = lease.lease_id, lease.holder
+                    record(self.ws, "lease.acquire", lease.holder)
                     await self.send({"type": "lease", "holder": lease.holder, "ok": True,
                                      "timeout_s": arbiter.config.lease_timeout_s})
                     return
                 except LeaseError as exc:
                     refusal = str(exc)
+            record(self.ws, "lease.acquire", message.holder, f"refused: {refusal}")
             await self.send({"type": "lease", "ok": False, "error": refusal})
         elif message.type == "release":
             if self.lease_id is not None:
                 await asyncio.to_thread(arbiter.release_lease, self.lease_id)  # its zero may block on the link
+                self._audit_motion(False)
+                record(self.ws, "lease.release", self.holder)
             self.lease_id = None
             await self.send({"type": "lease", "ok": False, "released": True})
         else:  # ping: the round-trip probe that works without a lease
             await self.send({"type": "pong", "seq": message.seq, "client_time_ms": message.client_time_ms})
 
+    def _audit_motion(self, moving: bool) -> None:
+        """Audit the edges of console driving (start, stop), not each of its 30 messages a second."""
+        if moving != self._driving:
+            self._driving = moving
+            record(self.ws, "drive.start" if moving else "drive.stop", self.holder)
+
     def close(self) -> None:
         self.runtime.arbiter.client_gone(self.lease_id)
+        if self.lease_id is not None:
+            self._audit_motion(False)
+            record(self.ws, "lease.release", self.holder, "client gone")
         self.lease_id = None
 
 
@@ -172,7 +215,9 @@ async def teleop(websocket: WebSocket) -> None:
         while True:
             text = await websocket.receive_text()
             await session.handle(text, time.perf_counter())
-    except WebSocketDisconnect:
+    except (WebSocketDisconnect, SlowConsole):
+        pass
+    except RuntimeError:  # closed by the state stream (a console that stopped reading)
         pass
     except Exception:
         log.exception("teleop websocket failed")

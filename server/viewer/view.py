@@ -27,13 +27,16 @@ import viser.transforms as vtf
 from rf.config import ViewerConfig
 from rf.links.base import Topic
 from rf.render.cameras import FollowCameraConfig
-from server.goals import GoalStatus, GoalTracker
-from server.viewer.twin import BODY_CENTER_X_M, TwinMesh, burger_meshes
+from rf.render.view import GOAL_RADIUS_M
+from rf.robot.burger_mesh import TwinMesh, burger_meshes
+from rf.robot.burger_model import BODY_CENTER_X_M
+from server.goals import GoalStatus, GoalTracker, goal_markers
 
 log = logging.getLogger(__name__)
 
 CameraMode = Literal["follow", "free"]
 LAYERS = ("splats", "live", "changes", "twin", "goals", "trail", "grid")  # changes: new points highlighted
+MAX_POINT_SIZE_M = 0.2
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,6 +79,10 @@ class Viewer:
         self._twin_full = burger_meshes(camera_xyz_m)
         self._twin_cut = burger_meshes(camera_xyz_m, cut_x_m=BODY_CENTER_X_M)
         self._lock = threading.Lock()
+        # Held around every change of the shared scene nodes (the live cloud replaced by its sender
+        # thread, goals, trail) and of the layer/point-size state, so a view change from REST or
+        # the panel never meets a node being replaced, and applies as a whole.
+        self._scene_lock = threading.RLock()
         self._clients: dict[int, _ClientView] = {}
         self._latest_cloud = None
         self._cloud_ready = threading.Event()
@@ -83,6 +90,7 @@ class Viewer:
         self._threads: list[threading.Thread] = []
         self._layers = {name: True for name in LAYERS}
         self._point_size_m = config.point_size_m
+        self.camera_lock: CameraMode | None = None  # a study condition's mode: every view, no switching
         self._trail: list[np.ndarray] = []
         self.cloud_sent: Topic[CloudSent] = Topic("viewer.cloud_sent")
         self.server: viser.ViserServer | None = None
@@ -101,6 +109,10 @@ class Viewer:
             dark_mode=True, control_layout="floating", show_share_button=False, show_logo=False,
             brand_color=(230, 120, 30),
         )
+        # The console holds every control: viser's own panel (scene tree, canvas tools) stays
+        # minimised in the free strip right of the console's telemetry, covering none of its panels.
+        server.gui.main_panel.float(x=324, y=12)
+        server.gui.main_panel.minimize()
         self._grid = server.scene.add_grid(
             "/grid", width=8.0, height=8.0, cell_size=0.25, section_size=1.0, plane="xy",
             cell_color=(70, 72, 80), section_color=(110, 112, 120), position=(0.0, 0.0, -0.002),
@@ -175,7 +187,8 @@ class Viewer:
                 continue
             last_s = time.perf_counter()
             try:
-                self._send_cloud(cloud)
+                with self._scene_lock:
+                    self._send_cloud(cloud)
             except Exception:
                 log.exception("sending the live cloud failed")
 
@@ -202,6 +215,10 @@ class Viewer:
 
     # ------------------------------------------------------------------ goals and trail
     def _draw_goals(self, status: GoalStatus) -> None:
+        with self._scene_lock:
+            self._draw_goals_locked(status)
+
+    def _draw_goals_locked(self, status: GoalStatus) -> None:
         if self.server is None:
             return
         for handle in self._goal_handles:
@@ -209,16 +226,10 @@ class Viewer:
         self._goal_handles = []
         if status.active_route is None:
             return
-        for i, (x, y) in enumerate(status.routes[status.active_route]):
-            if status.next_index is None or i < status.next_index:
-                color = (70, 190, 110)  # reached
-            elif i == status.next_index:
-                color = (40, 120, 255)  # the paper's blue goal-state indicator
-            else:
-                color = (120, 130, 150)
+        for i, (x, y, color) in enumerate(goal_markers(status)):  # the same markers as /api/v1/render
             self._goal_handles.append(
                 self.server.scene.add_cylinder(
-                    f"/goals/T{i + 1}", radius=0.08, height=0.01, color=color, opacity=0.85,
+                    f"/goals/T{i + 1}", radius=GOAL_RADIUS_M, height=0.01, color=color, opacity=0.85,
                     position=(x, y, 0.005), wxyz=(1.0, 0.0, 0.0, 0.0), cast_shadow=False,
                     visible=self._layers["goals"],
                 )
@@ -239,15 +250,33 @@ class Viewer:
             return
         path = np.asarray(self._trail, dtype=np.float32) + np.array([0, 0, 0.004], np.float32)  # (T, 3)
         segments = np.stack([path[:-1], path[1:]], axis=1)  # (T-1, 2, 3)
-        self._trail_handle = self.server.scene.add_line_segments(
-            "/trail", segments, colors=(255, 160, 60), thickness=3.0, thickness_units="screen",
-            visible=self._layers["trail"],
-        )
+        with self._scene_lock:
+            self._trail_handle = self.server.scene.add_line_segments(
+                "/trail", segments, colors=(255, 160, 60), thickness=3.0, thickness_units="screen",
+                visible=self._layers["trail"],
+            )
 
     # ------------------------------------------------------------------ layers and GUI state
+    def update_view(self, layers: dict[str, bool], point_size_m: float | None = None) -> None:
+        """Apply layer visibility and point size together (all checked first: all or nothing)."""
+        for name in layers:
+            if name not in LAYERS:
+                raise KeyError(f"no layer {name!r}; layers: {list(LAYERS)}")
+        if point_size_m is not None:
+            _check_point_size(point_size_m)
+        with self._scene_lock:
+            for name, visible in layers.items():
+                self.set_layer(name, visible)
+            if point_size_m is not None:
+                self.set_point_size(point_size_m)
+
     def set_layer(self, name: str, visible: bool) -> None:
         if name not in LAYERS:
             raise KeyError(f"no layer {name!r}; layers: {list(LAYERS)}")
+        with self._scene_lock:
+            self._set_layer_locked(name, bool(visible))
+
+    def _set_layer_locked(self, name: str, visible: bool) -> None:
         self._layers[name] = visible
         handles = {
             "splats": [self._splats], "live": [self._live], "grid": [self._grid],
@@ -268,9 +297,12 @@ class Viewer:
         return self._point_size_m
 
     def set_point_size(self, size_m: float) -> None:
-        self._point_size_m = size_m
-        if self._live is not None:
-            self._live.point_size = size_m
+        """Live point size in metres, finite and in (0, MAX_POINT_SIZE_M]; anything else is refused."""
+        _check_point_size(size_m)
+        with self._scene_lock:
+            self._point_size_m = float(size_m)
+            if self._live is not None:
+                self._live.point_size = self._point_size_m
 
     # ------------------------------------------------------------------ clients and cameras
     def _on_connect(self, client: viser.ClientHandle) -> None:
@@ -281,8 +313,10 @@ class Viewer:
         self._show_twin(view, cut=False)
         dropdown = client.gui.add_dropdown("Camera", ("free", "follow"), initial_value="free", order=-1.0,
                                            hint="follow: behind the robot; free: orbit and fly")
-        dropdown.on_update(lambda _: self.set_camera_mode(client.client_id, dropdown.value))
+        dropdown.on_update(lambda _: self._apply_mode_dropdown(client.client_id, dropdown))
         view.mode_dropdown = dropdown
+        if self.camera_lock is not None:
+            self.set_camera_mode(client.client_id, self.camera_lock)
         # Learn which console page (if any) holds this view: the console writes a tag into
         # localStorage just before it opens the viser frame; reading it blocks, so off this thread.
         threading.Thread(target=self._read_console_tag, args=(view,), daemon=True).start()
@@ -294,6 +328,9 @@ class Viewer:
                 return
             try:
                 view.console_tag = view.client.local_storage.get_item("rf-console-tag", timeout=5.0)
+                if view.console_tag and view.mode_dropdown is not None:  # inside a console: its
+                    dropdown, view.mode_dropdown = view.mode_dropdown, None  # Follow/Free is the one
+                    dropdown.remove()  # camera control, not a second one in the viser panel
                 return
             except TimeoutError:
                 continue
@@ -326,7 +363,28 @@ class Viewer:
     def client_ids_for_tag(self, tag: str) -> list[int]:
         return [cid for cid, view in self.clients().items() if view.console_tag == tag]
 
+    def _apply_mode_dropdown(self, client_id: int, dropdown) -> None:
+        # viser does not hold a dropdown to its options: a client can send any value.
+        if self.camera_lock is not None and dropdown.value != self.camera_lock:
+            dropdown.value = self.camera_lock  # locked by the study: the pick snaps back
+            return
+        try:
+            self.set_camera_mode(client_id, dropdown.value)
+        except (KeyError, ValueError):
+            view = self.clients().get(client_id)
+            if view is not None:
+                dropdown.value = view.mode
+
+    def lock_camera(self, mode: CameraMode | None) -> None:
+        """Force `mode` on every view (now and on connect) and refuse switching; None unlocks."""
+        self.camera_lock = mode
+        if mode is not None:
+            for client_id in self.clients():
+                self.set_camera_mode(client_id, mode)
+
     def set_camera_mode(self, client_id: int, mode: CameraMode) -> None:
+        if mode not in ("follow", "free"):
+            raise ValueError(f"camera mode must be 'follow' or 'free', not {mode!r}")
         with self._lock:
             view = self._clients.get(client_id)
         if view is None:
@@ -368,3 +426,8 @@ class Viewer:
                         view.client.camera.look_at = view.target
             except Exception:  # one bad frame of the view must not end the loop
                 log.exception("viewer camera update failed")
+
+
+def _check_point_size(size_m: float) -> None:
+    if not (isinstance(size_m, (int, float)) and math.isfinite(size_m) and 0.0 < size_m <= MAX_POINT_SIZE_M):
+        raise ValueError(f"point size must be a finite number of metres in (0, {MAX_POINT_SIZE_M}], not {size_m!r}")

@@ -15,7 +15,7 @@ const rf = {
   keys: new Set(), stick: null, pad: null, padArmed: false, mode: "free",
   tag: sessionStorage.getItem("rf-console-tag") || Math.random().toString(36).slice(2) + Date.now().toString(36),
   token: sessionStorage.getItem("rf-token") || "",
-  wasDriving: false, lastAcquire: -1e9,
+  wasDriving: false, lastAcquire: -1e9, lastKeepAlive: -1e9,
 };
 sessionStorage.setItem("rf-console-tag", rf.tag);
 window.rf = rf; // for tests and the curious
@@ -84,17 +84,39 @@ function keyAxes() {
   return [Math.max(-1, Math.min(1, v)), Math.max(-1, Math.min(1, w))];
 }
 
+// The W3C "standard" layout: left stick (axes 0, 1; forward and left read negative), right trigger
+// (button 7) as the deadman. Any other pad's indices mean something else: it needs viewer.gamepad.
+const STANDARD_PAD = { linear_axis: 1, angular_axis: 0, deadman_button: 7, invert_linear: true, invert_angular: true };
+
+function padMapping(p) {
+  return p.mapping === "standard" ? STANDARD_PAD : (rf.cfg && rf.cfg.gamepad) || null;
+}
+
+function padNote(p) {
+  const note = $("pad-note");
+  note.hidden = !p;
+  if (p) note.textContent = `Gamepad "${p.id || "unnamed"}" has no standard button layout, so it does not drive. ` +
+    "Set viewer.gamepad (linear_axis, angular_axis, deadman_button) in the server config to use it.";
+}
+
 function pollGamepad() {
   // A hidden or unfocused console never drives; after any stop the trigger must be let go and
   // pressed again (a trigger still held through a blur or a stop does not resume the motion).
   const pads = navigator.getGamepads && !document.hidden && document.hasFocus() ? navigator.getGamepads() : [];
+  let unmapped = null;
   for (const p of pads) {
     if (!p) continue;
-    const held = (p.buttons[7] ? p.buttons[7].value : 0) > 0.5; // right trigger: deadman
+    const m = padMapping(p);
+    if (!m) { unmapped = p; continue; }
+    const button = p.buttons[m.deadman_button];
+    const held = (button ? button.value : 0) > 0.5;
     if (!held) rf.padArmed = true;
-    rf.pad = { v: -(p.axes[1] || 0), w: -(p.axes[0] || 0), deadman: held && rf.padArmed };
+    const axis = (i, invert) => (invert ? -1 : 1) * (p.axes[i] || 0);
+    rf.pad = { v: axis(m.linear_axis, m.invert_linear), w: axis(m.angular_axis, m.invert_angular), deadman: held && rf.padArmed };
+    padNote(null);
     return;
   }
+  padNote(unmapped);
   rf.pad = null;
 }
 
@@ -129,7 +151,19 @@ function tick() {
   } else if (rf.seq % 15 === 0) {
     send({ type: "ping", seq: rf.seq, client_time_ms: now });
   }
+  // Holding control while connected and visible keeps the lease (a repeated acquire refreshes it);
+  // a hidden page releases it (see visibilitychange) and a closed one lets it lapse.
+  if (rf.leaseMine && !document.hidden && now - rf.lastKeepAlive > 1000) {
+    rf.lastKeepAlive = now;
+    send({ type: "acquire", holder: "console" });
+  }
   if (!input) rf.seq++;
+}
+
+function releaseLease(why) {
+  stopAll(why);
+  rf.wantLease = false;
+  if (rf.leaseMine) send({ type: "release" });
 }
 
 function acquire() { rf.wantLease = true; rf.lastAcquire = performance.now(); send({ type: "acquire", holder: "console" }); }
@@ -184,7 +218,7 @@ $("estop").addEventListener("click", async () => {
 $("estop-reset").addEventListener("click", () => api("POST", "estop/reset").catch((e) => banner(e.message)));
 $("loc-reset").addEventListener("click", () => api("POST", "localise/reset").catch((e) => banner(e.message)));
 $("lease-btn").addEventListener("click", () => {
-  if (rf.leaseMine) { stopAll(); rf.wantLease = false; send({ type: "release" }); } else acquire();
+  if (rf.leaseMine) releaseLease(); else acquire();
 });
 for (const b of document.querySelectorAll(".seg button")) b.addEventListener("click", () => setMode(b.dataset.mode));
 $("route").addEventListener("change", (e) => api("POST", "goals", { route: e.target.value || null }).catch((err) => banner(err.message)));
@@ -278,16 +312,19 @@ async function refreshGoals() {
 async function main() {
   rf.cfg = await api("GET", "config/console");
   $("cap-v").max = rf.cfg.max_linear_mps; $("cap-w").max = rf.cfg.max_angular_rps;
-  if (rf.cfg.token_required) { $("token").hidden = false; $("token").value = rf.token; }
+  // A token from the start-up link lives in an HttpOnly cookie that every request carries.
+  if (rf.cfg.token_required && !rf.cfg.token_cookie) { $("token").hidden = false; $("token").value = rf.token; }
   // Tell the 3D view which console holds it (viser reads this key on connect), then open it.
   localStorage.setItem("viser-user:rf-console-tag", rf.tag);
   const view = $("view");
-  if (rf.cfg.viser_port) {
-    view.src = `/viewer/?websocket=${encodeURIComponent(`ws://${location.hostname}:${rf.cfg.viser_port}`)}&darkMode`;
+  if (rf.cfg.viewer) {
+    // The 3D view's websocket goes through this server (same origin, same checks), never to viser directly.
+    const wsProto = location.protocol === "https:" ? "wss:" : "ws:";
+    view.src = `/viewer/?websocket=${encodeURIComponent(`${wsProto}//${location.host}/viewer/ws`)}&darkMode`;
     view.addEventListener("load", () => { try { watchWindow(view.contentWindow); } catch (e) { /* other origin */ } });
   }
   watchWindow(window);
-  document.addEventListener("visibilitychange", () => { if (document.hidden) stopAll("tab hidden"); });
+  document.addEventListener("visibilitychange", () => { if (document.hidden) releaseLease("tab hidden"); });
   window.addEventListener("pagehide", () => stopAll());
   connect();
   setInterval(tick, 1000 / SEND_HZ);

@@ -1,5 +1,5 @@
 # Reality Fusion default: the simulated TurtleBot3 Burger in the paper's study maze, served on
-# loopback. `make run` = `rf serve --config configs/sim_maze.yaml`, then open http://127.0.0.1:8000/
+# loopback. `rf serve` with no --config (and `make run`) serves this; open http://127.0.0.1:8000/
 link:
   type: sim
   maze: maze.yaml              # relative to this file
@@ -41,5 +41,6 @@ viewer:                        # follow camera: rf.render FollowCameraConfig's d
 server:
   host: 127.0.0.1
   port: 8000
-  viser_port: 8080
   token: null                  # or env RF_TOKEN; required when host is not loopback
+  allowed_hosts: []            # names besides loopback/IP/this machine's that browsers use to reach it
+  allowed_origins: []          # other web origins that may drive (same origin is always allowed)
