@@ -53,6 +53,7 @@ OPERATIONS = [  # (method, path) of every operation in the spec; checked against
     ("POST", "/api/v1/replay/rate"), ("GET", "/api/v1/study"), ("POST", "/api/v1/study/participant"),
     ("POST", "/api/v1/study/start"), ("POST", "/api/v1/study/abort"), ("GET", "/api/v1/session"),
     ("GET", "/api/v1/xr/config"), ("GET", "/api/v1/robot/twin.json"), ("GET", "/api/v1/scene.spz"),
+    ("POST", "/api/v1/localise/reset"),
 ]
 
 
