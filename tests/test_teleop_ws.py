@@ -342,10 +342,9 @@ def test_the_handler_refuses_a_non_finite_stamp_without_relying_on_the_schema(ri
         console.acquire()
         console.send(json.dumps({"type": "joy", "seq": 1, "client_time_ms": math.nan, "linear": 1.0,
                                  "angular": 0.0, "deadman": True}))
-        ack = console.ws.receive_text()  # NaN in the echoed stamp: not JSON that receive_json reads
-        while '"state"' in ack[:20]:
-            ack = console.ws.receive_text()
-        assert '"ok": false' in ack and "client_time_ms must be a finite number of milliseconds, not nan" in ack
+        ack = console.reply()  # valid JSON: the non-finite stamp is echoed as null
+        assert ack["ok"] is False and ack["client_time_ms"] is None
+        assert "client_time_ms must be a finite number of milliseconds, not nan" in ack["error"]
         now_ms = time.perf_counter() * 1e3
         assert console.joy(2, client_time_ms=now_ms)["ok"] is True
         assert console.joy(3, client_time_ms=now_ms - 1000.0)["ok"] is False  # the check is still on
@@ -357,6 +356,8 @@ class FakeSocket:
     def __init__(self, app) -> None:
         self.app = app
         self.query_params: dict = {}
+        self.cookies: dict = {}
+        self.client = None  # no peer address (the audit log says "unknown")
         self.sent: list[dict] = []
 
     async def send_text(self, text: str) -> None:

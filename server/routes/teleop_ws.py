@@ -34,6 +34,12 @@ router = APIRouter()
 SEND_TIMEOUT_S = 5.0  # a console that does not read for this long is disconnected (and its robot stopped)
 
 
+def _echo(client_time_ms: float | None) -> float | None:
+    """The client's stamp sent back for its round-trip measurement; a non-finite one as null
+    (a NaN is not JSON, and the browser could not parse the reply)."""
+    return client_time_ms if client_time_ms is not None and math.isfinite(client_time_ms) else None
+
+
 class SlowConsole(Exception):
     """The client stopped reading: its send buffer stayed full past `SEND_TIMEOUT_S`."""
 _MESSAGES = {"joy": JoystickMessage, "acquire": AcquireMessage}
@@ -89,6 +95,7 @@ class _Session:
         self.authorised = websocket_authorised(websocket)
         self._send_lock = asyncio.Lock()
         self._transit = TransitDelay()
+        self.closed_by_server = False  # the state stream closed the socket (set before it closes)
 
     async def send(self, message: dict) -> None:
         text = json.dumps(message, allow_nan=False)  # a NaN is not JSON: fail here, not in the browser
@@ -110,9 +117,11 @@ class _Session:
             return  # the connection is gone; the receive loop cleans up
         except SlowConsole:
             log.warning("a console stopped reading its telemetry for %.0f s: disconnected", SEND_TIMEOUT_S)
+            self.closed_by_server = True
             await self.ws.close(code=1008, reason="not reading")
         except Exception:
             log.exception("telemetry stream to a console failed")
+            self.closed_by_server = True
             await self.ws.close(code=1011, reason="telemetry failed")
 
     def _drive_allowed(self) -> str | None:
@@ -144,7 +153,7 @@ class _Session:
                              "error": _first_error(exc)})
             return
         if isinstance(message, JoystickMessage):
-            reply = {"type": "ack", "seq": message.seq, "client_time_ms": message.client_time_ms, "ok": True}
+            reply = {"type": "ack", "seq": message.seq, "client_time_ms": _echo(message.client_time_ms), "ok": True}
             refusal = self._drive_allowed()
             # Input held up in transit longer than the watchdog is stale however fresh it arrives.
             try:
@@ -191,7 +200,7 @@ class _Session:
             self.lease_id = None
             await self.send({"type": "lease", "ok": False, "released": True})
         else:  # ping: the round-trip probe that works without a lease
-            await self.send({"type": "pong", "seq": message.seq, "client_time_ms": message.client_time_ms})
+            await self.send({"type": "pong", "seq": message.seq, "client_time_ms": _echo(message.client_time_ms)})
 
     def _audit_motion(self, moving: bool) -> None:
         """Audit the edges of console driving (start, stop), not each of its 30 messages a second."""
@@ -219,8 +228,10 @@ async def teleop(websocket: WebSocket) -> None:
             await session.handle(text, time.perf_counter())
     except (WebSocketDisconnect, SlowConsole):
         pass
-    except RuntimeError:  # closed by the state stream (a console that stopped reading)
-        pass
+    except RuntimeError:
+        if not session.closed_by_server:  # else: the state stream closed it (a console that stopped reading)
+            log.exception("teleop websocket failed")
+            failed = True
     except Exception:
         log.exception("teleop websocket failed")
         failed = True

@@ -96,7 +96,6 @@ class Viewer:
         self.server: viser.ViserServer | None = None
         self._splats = None
         self._live = None
-        self.gui_hooks: list[Callable[[viser.ViserServer, "Viewer"], None]] = []
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
@@ -124,8 +123,6 @@ class Viewer:
         self._draw_goals(self._goals.status())
         server.on_client_connect(self._on_connect)
         server.on_client_disconnect(self._on_disconnect)
-        for hook in self.gui_hooks:
-            hook(server, self)
         for target, name in ((self._camera_loop, "viewer-camera"), (self._cloud_loop, "viewer-cloud")):
             thread = threading.Thread(target=target, name=name, daemon=True)
             thread.start()
