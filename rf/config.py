@@ -62,6 +62,11 @@ class CameraMountConfig(_Section):
     def T_base_camera(self) -> vtf.SE3:
         return camera_mount(self.forward_m, self.left_m, self.up_m, self.pitch_down_rad)
 
+    @property
+    def xyz_m(self) -> tuple[float, float, float]:
+        """Where the camera sits on the base (forward, left, up), for drawing it on the twin."""
+        return (self.forward_m, self.left_m, self.up_m)
+
 
 class StartPoseConfig(_Section):
     """`T_world_odom`: where the odometry origin (the robot's start) sits in the world."""

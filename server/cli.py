@@ -86,10 +86,13 @@ def serve(args: argparse.Namespace) -> int:
             return 2
     port = sock.getsockname()[1]  # the one bound (port 0: the kernel's choice)
     log.info("serving %s", config_path)
-    # As Jupyter does: the printed link carries the token once; the page keeps it in a cookie.
-    token = config.server.resolved_token()
-    link = f"{'https' if tls else 'http'}://{host}:{port}/" + (f"?token={urllib.parse.quote(token)}" if token else "")
+    link = f"{'https' if tls else 'http'}://{host}:{port}/"
     log.info("console at %s  (headset page at /xr/, API docs at /docs)", link)
+    # As Jupyter does, the link printed for the operator carries the token once (the page keeps it
+    # in a cookie); it goes to the terminal only, never into the log or the JSON-lines audit file.
+    token = config.server.resolved_token()
+    if token:
+        print(f"rf serve: open {link}?token={urllib.parse.quote(token)}", file=sys.stderr, flush=True)
     ssl = {"ssl_certfile": str(tls[0]), "ssl_keyfile": str(tls[1])} if tls else {}
     server = uvicorn.Server(uvicorn.Config(create_app(runtime, auth), log_level="warning",
                                            ws_ping_interval=config.server.ws_ping_interval_s,

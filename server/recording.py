@@ -25,7 +25,6 @@ class RecordingControl:
         self._lock = threading.Lock()
         self._recorder: SessionRecorder | None = None
         self._unsubscribe: list = []
-        self.last: dict | None = None  # stats of the last finished recording
 
     @property
     def default_dir(self) -> pathlib.Path:
@@ -59,8 +58,7 @@ class RecordingControl:
             self._unsubscribe = []
         if recorder is None:
             return None
-        self.last = recorder.close()
-        return self.last
+        return recorder.close()
 
     def status(self) -> dict | None:
         """Stats of the running recording, or None."""

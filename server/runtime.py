@@ -65,7 +65,7 @@ class Runtime:
         link_T_world_odom = getattr(self.link, "T_world_odom", None)  # the simulator knows its start
         if config.link.type == "replay":  # a recording carries the world → odom it was made with
             self.T_world_odom_start = link_T_world_odom
-        if link_T_world_odom is not None and not np.allclose(
+        elif link_T_world_odom is not None and not np.allclose(
             link_T_world_odom.as_matrix(), self.T_world_odom_start.as_matrix(), atol=1e-3
         ):
             log.warning(
@@ -79,7 +79,6 @@ class Runtime:
         self.fusion = FusionPipeline(config.fusion, self.T_base_camera, self.localiser.T_world_odom, self.poses)
         self.changes: ChangeMarker | None = None
         self.clouds: Topic[LiveCloud] = Topic("marked_clouds")  # fused clouds, new points marked
-        self.target_build_s: float | None = None
         self.arbiter = TeleopArbiter(self.link, config.teleop)
         self.goals = GoalTracker(routes_for(config))
         configured_route = getattr(config.link, "route", None)  # the simulator drives a study route
@@ -90,11 +89,10 @@ class Runtime:
         self.events: collections.deque[LinkEvent] = collections.deque(maxlen=100)
         self.viewer: Viewer | None = None
         if with_viewer:
-            mount = config.robot.camera_mount
             self.viewer = Viewer(
                 # viser checks no Origin, Host or token: loopback only, reached through /viewer/ws.
                 config.viewer, "127.0.0.1", config.server.viser_port, self.pose_now, self.goals,
-                camera_xyz_m=(mount.forward_m, mount.left_m, mount.up_m),
+                camera_xyz_m=config.robot.camera_mount.xyz_m,
             )
         self._unsubscribe: list = []
         self.scene: GaussianScene | None = None
@@ -163,12 +161,10 @@ class Runtime:
     def _build_target(self) -> None:
         """The localiser's registration target from the scene (cached beside a scene file)."""
         cfg = self.config.localise
-        started = time.perf_counter()
         target = build_target(self.scene, cfg.target, self.config.scene.path, self.config.scene.T_world_scene, cfg.threads)
-        self.target_build_s = time.perf_counter() - started
         self.localiser.target = target  # before localiser.start(): its worker reads it from then on
         if cfg.changes.enabled:
-            self.changes = ChangeMarker(target, cfg.changes)
+            self.changes = ChangeMarker(target, cfg.changes, cfg.threads)
 
     # ------------------------------------------------------------------ listeners
     def _on_cloud(self, cloud: LiveCloud) -> None:
@@ -208,6 +204,11 @@ class Runtime:
         T_odom_base = self.odom_pose_now()
         return None if T_odom_base is None else self.T_world_odom_start @ T_odom_base
 
+    def highlight_changes(self) -> bool:
+        """Whether live points the map does not explain are drawn highlighted (the 3D view's
+        `changes` layer; on without a view)."""
+        return self.viewer is None or self.viewer.layers["changes"]
+
     def render_inputs(self) -> RenderInputs:
         """The latest scene, live cloud and pose for the headless render route (no copies)."""
         with self._renderer_lock:  # the renderer's tensors are built on the first render only
@@ -218,11 +219,12 @@ class Runtime:
         return RenderInputs(
             renderer=self._renderer,
             points_world=cloud.points_world if cloud else None,
-            point_colors=cloud.display_colors(self.viewer is None or self.viewer.layers["changes"]) if cloud else None,
+            point_colors=cloud.display_colors(self.highlight_changes()) if cloud else None,
             T_world_base=self.pose_now(),
             follow=self.config.viewer.follow,
             layers=frozenset(name for name in RENDER_LAYERS if shown.get(name, True)),
             goals=goal_markers(self.goals.status()),
+            camera_xyz_m=self.config.robot.camera_mount.xyz_m,
         )
 
     def pose_2d(self) -> tuple[float, float, float] | None:

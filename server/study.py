@@ -125,7 +125,7 @@ class StudyRunner:
                 raise StudyError(f"no trial is ready to start (phase {self.phase}); choose a participant")
             trial = self.trial
             stem = f"{self.design.name}_P{trial.participant:02d}_t{trial.position}_{trial.condition}_{trial.route}"
-            stem += datetime.datetime.now(datetime.timezone.utc).strftime("_%Y%m%dT%H%M%S")
+            stem += datetime.datetime.now(datetime.timezone.utc).strftime("_%Y%m%dT%H%M%S%f")  # an abort and restart in one second get two files
             recording = ""
             if rt.recording.status() is None:  # an operator's own recording keeps running instead
                 recording = str(rt.recording.start(stem, self.design.results_dir, metadata={

@@ -91,6 +91,18 @@ def wait_stopped(runtime: Runtime, timeout_s: float = 10.0) -> None:
     wait_for(lambda: runtime.arbiter.state().command.is_zero, timeout_s, "the commanded velocity to be zero")
 
 
+def assert_drove_along_heading_then_held(runtime: Runtime, x0: float, y0: float, yaw0: float) -> None:
+    """Since (x0, y0, yaw0) the robot moved forward along its heading (not sideways), and now,
+    stopped, its pose holds still."""
+    x1, y1, _ = pose(runtime)
+    along = (x1 - x0) * math.cos(yaw0) + (y1 - y0) * math.sin(yaw0)
+    across = -(x1 - x0) * math.sin(yaw0) + (y1 - y0) * math.cos(yaw0)
+    assert along > 0.01 and abs(across) < 0.3 * along
+    time.sleep(0.3)  # stopped means stopped: the pose holds still
+    x2, y2, _ = pose(runtime)
+    assert math.hypot(x2 - x1, y2 - y1) < 0.003
+
+
 @contextlib.contextmanager
 def driving_with_key(page, runtime: Runtime, key: str) -> Iterator[None]:
     """Focus the console, hold `key` until the arbiter drives; the key is let go on exit."""
@@ -122,13 +134,7 @@ def test_holding_w_drives_forward_and_release_stops(console) -> None:
     finally:
         page.keyboard.up("w")
     wait_stopped(runtime)
-    x1, y1, _ = pose(runtime)
-    along = (x1 - x0) * math.cos(yaw0) + (y1 - y0) * math.sin(yaw0)
-    across = -(x1 - x0) * math.sin(yaw0) + (y1 - y0) * math.cos(yaw0)
-    assert along > 0.01 and abs(across) < 0.3 * along
-    time.sleep(0.3)  # stopped means stopped: the pose holds still
-    x2, y2, _ = pose(runtime)
-    assert math.hypot(x2 - x1, y2 - y1) < 0.003
+    assert_drove_along_heading_then_held(runtime, x0, y0, yaw0)
 
 
 def test_estop_button_stops_robot(console) -> None:

@@ -217,6 +217,8 @@ def test_viser_panel_values_are_validated_like_rest(served) -> None:
             new = await asyncio.to_thread(wait_for, lambda: set(viewer.clients()) - before, 10, "the view to connect")
             client_id = next(iter(new))
             view = viewer.clients()[client_id]
+            # The view is listed a moment before its connect handler has added the dropdown.
+            await asyncio.to_thread(wait_for, lambda: view.mode_dropdown is not None, 10, "the camera dropdown")
             uuid = view.mode_dropdown._impl.uuid
             for value in ("warp", math.nan, None, 5):
                 await ws.send(msgspec.msgpack.encode({"type": "GuiUpdateMessage", "uuid": uuid, "updates": {"value": value}}))

@@ -23,7 +23,8 @@ from server.auth import AuthPolicy
 from server.runtime import Runtime
 from server.threaded import ThreadedServer as Served
 from support import wait_for
-from test_console_browser import CHROMIUM, CHROMIUM_ARGS, light_browser_config
+from test_console_browser import (CHROMIUM, CHROMIUM_ARGS, assert_drove_along_heading_then_held,
+                                  light_browser_config, pose, wait_stopped)
 
 pytestmark = pytest.mark.browser
 REPO = pathlib.Path(__file__).resolve().parent.parent
@@ -102,18 +103,8 @@ def neutral(page) -> None:
     controller(page, "right", stick=(0, 0), trigger=0, squeeze=0)
 
 
-def pose(runtime: Runtime) -> tuple[float, float, float]:
-    p = runtime.pose_2d()
-    assert p is not None
-    return p
-
-
 def commanding(runtime: Runtime) -> bool:
     return not runtime.arbiter.state().command.is_zero
-
-
-def wait_stopped(runtime: Runtime, timeout_s: float = 10.0) -> None:
-    wait_for(lambda: not commanding(runtime), timeout_s, "the commanded velocity to be zero")
 
 
 def drive_forward(page, runtime: Runtime) -> None:
@@ -180,13 +171,7 @@ def test_trigger_and_stick_drive_along_heading_and_release_stops(xr) -> None:
         assert time.monotonic() - released < runtime.config.teleop.watchdog_s + 0.5
     finally:
         neutral(page)
-    x1, y1, _ = pose(runtime)
-    along = (x1 - x0) * math.cos(yaw0) + (y1 - y0) * math.sin(yaw0)
-    across = -(x1 - x0) * math.sin(yaw0) + (y1 - y0) * math.cos(yaw0)
-    assert along > 0.01 and abs(across) < 0.3 * along
-    time.sleep(0.3)  # stopped means stopped: the pose holds still
-    x2, y2, _ = pose(runtime)
-    assert math.hypot(x2 - x1, y2 - y1) < 0.003
+    assert_drove_along_heading_then_held(runtime, x0, y0, yaw0)
 
 
 def test_stick_right_with_trigger_turns_clockwise(xr) -> None:

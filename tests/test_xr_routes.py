@@ -96,11 +96,12 @@ def test_live_points_arrive_as_binary_clouds_within_budget(served) -> None:
     messages = asyncio.run(two(""))
     points, colors, stamp_s, seq = decode_cloud(messages[-1])
     latest = served.runtime.frames.last
-    assert len(points) > 200 and colors.dtype == np.uint8 and seq >= 1 and stamp_s > 0
+    assert len(points) > 200 and colors.dtype == np.uint8 and stamp_s > 0
+    assert seq > decode_cloud(messages[0])[3]  # a newer cloud than the seed, numbered on
     lo, hi = latest.points_world.min(axis=0) - 0.5, latest.points_world.max(axis=0) + 0.5
     assert np.all((points >= lo) & (points <= hi)), "decoded points are not where the clouds are"
     small = asyncio.run(two("?max_points=100"))
-    assert all(len(decode_cloud(m)[0]) <= 100 for m in small)
+    assert all(len(decode_cloud(m)[0]) == 100 for m in small)  # the clouds hold > 200: thinned to the budget
 
 
 def test_live_points_refuse_a_bad_budget(served) -> None:

@@ -47,8 +47,7 @@ class ReplayLink(RobotLink):
         super().__init__()
         self.config = config
         self.recording = Recording(path or config.file)
-        info_span = self._span()
-        self._start_ns, self._end_ns = info_span
+        self._start_ns, self._end_ns = self._span()
         self.T_world_odom = self._recorded_T_world_odom()
         self._cond = threading.Condition()
         self._rate = config.rate
@@ -70,9 +69,9 @@ class ReplayLink(RobotLink):
 
     def _recorded_T_world_odom(self) -> vtf.SE3:
         for _, _, tfs in self.recording.messages(topics=[ch.TF]):
-            for tf in tfs.transforms:
-                if tf.parent_frame_id == ch.WORLD and tf.child_frame_id == ch.ODOM_FRAME:
-                    return ch.transform_of(tf)
+            T_world_odom = ch.world_odom_of(tfs)
+            if T_world_odom is not None:
+                return T_world_odom
         return vtf.SE3.identity()
 
     # -- RobotLink -------------------------------------------------------------------------------

@@ -20,14 +20,15 @@ from rf.localise.target import RegistrationTarget
 
 
 class ChangeMarker:
-    def __init__(self, target: RegistrationTarget, config: ChangeConfig) -> None:
+    def __init__(self, target: RegistrationTarget, config: ChangeConfig, threads: int = 1) -> None:
         self.target = target
         self.config = config
+        self.threads = threads  # for the distance search, on the fusion worker every frame
 
     def new_mask(self, points_world: np.ndarray) -> np.ndarray:
         """(N, 3) world points → (N,) bool: the map does not explain the point."""
         cfg = self.config
-        far = self.target.distance_m(points_world) > cfg.threshold_m
+        far = self.target.distance_m(points_world, self.threads) > cfg.threshold_m
         idx = np.flatnonzero(far)
         if cfg.min_neighbours > 0 and idx.shape[0]:
             candidates = points_world[idx]

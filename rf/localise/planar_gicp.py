@@ -30,12 +30,12 @@ from rf.localise.target import RegistrationTarget
 
 @dataclasses.dataclass(frozen=True)
 class PlanarFit:
-    """T_world_odom: the fitted correction (planar). H: (3, 3) information over (x m, y m, yaw rad at
-    the pivot, as m at 1 m) in world axes at the last step. held: directions not solved for, (K, 3)."""
+    """T_world_odom: the fitted correction (planar). information: the (3,) eigenvalues, ascending, of
+    the (3, 3) information matrix over (x m, y m, yaw rad at the pivot, as m at 1 m) in world axes at
+    the last step. held: directions not solved for, (K, 3)."""
 
     T_world_odom: vtf.SE3
-    H: np.ndarray
-    information: np.ndarray  # (3,) eigenvalues of H, ascending
+    information: np.ndarray
     held: np.ndarray
     converged: bool
     iterations: int
@@ -91,4 +91,4 @@ def align_planar(
         if np.hypot(step[0], step[1]) < 1e-4 and abs(step[2]) < 1e-4:
             converged = True
             break
-    return PlanarFit(T, H, values, held, converged, iterations, pairs)
+    return PlanarFit(T, values, held, converged, iterations, pairs)

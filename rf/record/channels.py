@@ -77,14 +77,14 @@ JSON_SCHEMAS: dict[str, tuple[str, dict]] = {
 LOG_LEVELS = {"estop": Log.Level.WARNING, "collision": Log.Level.WARNING, "link": Log.Level.WARNING}
 
 
-def stamp(t_s: float) -> Timestamp:
-    ts = Timestamp()
-    ts.FromNanoseconds(int(round(t_s * 1e9)))
-    return ts
-
-
 def stamp_ns(t_s: float) -> int:
     return int(round(t_s * 1e9))
+
+
+def stamp(t_s: float) -> Timestamp:
+    ts = Timestamp()
+    ts.FromNanoseconds(stamp_ns(t_s))
+    return ts
 
 
 def _pose(T: vtf.SE3) -> Pose:
@@ -96,15 +96,24 @@ def _pose(T: vtf.SE3) -> Pose:
     return pose
 
 
-def se3_of(pose: Pose) -> vtf.SE3:
-    q, p = pose.orientation, pose.position
+def _se3(q, p) -> vtf.SE3:
+    """From a protobuf quaternion (w, x, y, z) and vector (x, y, z)."""
     return vtf.SE3.from_rotation_and_translation(vtf.SO3(np.array([q.w, q.x, q.y, q.z])), np.array([p.x, p.y, p.z]))
+
+
+def se3_of(pose: Pose) -> vtf.SE3:
+    return _se3(pose.orientation, pose.position)
 
 
 def transform_of(tf: FrameTransform) -> vtf.SE3:
     """`T_parent_child` of one recorded transform."""
-    q, p = tf.rotation, tf.translation
-    return vtf.SE3.from_rotation_and_translation(vtf.SO3(np.array([q.w, q.x, q.y, q.z])), np.array([p.x, p.y, p.z]))
+    return _se3(tf.rotation, tf.translation)
+
+
+def world_odom_of(transforms: FrameTransforms) -> vtf.SE3 | None:
+    """`T_world_odom` from one recorded `/tf` message, if it carries that pair."""
+    return next((transform_of(t) for t in transforms.transforms
+                 if (t.parent_frame_id, t.child_frame_id) == (WORLD, ODOM_FRAME)), None)
 
 
 def _transform(t_s: float, parent: str, child: str, T_parent_child: vtf.SE3) -> FrameTransform:

@@ -25,10 +25,7 @@ def export_csv(recording: Recording, out_dir: pathlib.Path) -> tuple[pathlib.Pat
             if topic == ch.EVENTS:
                 events.writerow([f"{msg.timestamp.ToNanoseconds() * 1e-9:.6f}", msg.name, msg.message])
             elif topic == ch.TF and T_world_odom is None:
-                T_world_odom = next(
-                    (ch.transform_of(t) for t in msg.transforms if (t.parent_frame_id, t.child_frame_id) == (ch.WORLD, ch.ODOM_FRAME)),
-                    None,
-                )
+                T_world_odom = ch.world_odom_of(msg)
             elif topic == ch.ODOM and T_world_odom is not None:
                 odom = ch.odometry_of(msg)
                 T = T_world_odom @ odom.T_odom_base

@@ -144,10 +144,6 @@ class SessionRecorder:
         log.info("recording %s closed: %s", self.path or type(self._sink).__name__, dict(self._written))
         return self.stats()
 
-    @property
-    def recording(self) -> bool:
-        return self._thread is not None
-
     def stats(self) -> dict:
         """Messages written and frames dropped per topic, bytes per topic (before compression)."""
         with self._lock:

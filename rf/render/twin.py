@@ -10,7 +10,7 @@ import functools
 
 import numpy as np
 
-from rf.robot.burger_model import Box, burger_parts
+from rf.robot.burger_model import DEFAULT_CAMERA_XYZ_M, Box, burger_parts
 
 SPACING_M = 0.005  # sample pitch on every surface
 
@@ -74,10 +74,12 @@ def _cylinder(center: tuple[float, float, float], radius: float, length: float, 
 
 
 @functools.cache
-def burger_points(spacing_m: float = SPACING_M) -> TwinPoints:
-    """The Burger's surfaces sampled every `spacing_m` (cached: it is the same for every frame)."""
+def burger_points(spacing_m: float = SPACING_M,
+                  camera_xyz_m: tuple[float, float, float] = DEFAULT_CAMERA_XYZ_M) -> TwinPoints:
+    """The Burger's surfaces, its camera at `camera_xyz_m`, sampled every `spacing_m` (cached: it is
+    the same for every frame)."""
     points, normals, colors = [], [], []
-    for part in burger_parts():
+    for part in burger_parts(camera_xyz_m):
         for solid in part.solids:
             if isinstance(solid, Box):
                 p, n = _box(solid.center_m, solid.size_m, spacing_m)

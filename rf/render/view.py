@@ -15,6 +15,7 @@ from rf.render.errors import RenderError
 from rf.render.points import draw_points
 from rf.render.renderer import Renderer
 from rf.render.twin import burger_points
+from rf.robot.burger_model import DEFAULT_CAMERA_XYZ_M
 
 # Splat depth occludes overlays only where the splats are mostly opaque: a faint fringe at the
 # edge of a wall should not swallow the live points seen past it.
@@ -35,6 +36,7 @@ class RenderInputs:
     twin_cut_x_m:  draw only the twin's part at x ≤ this (base frame), as the follow view does so
                    the twin never hides the live points; None: the whole twin.
     goals:         goal markers (x_m, y_m, rgb 0..255) on the floor, as the 3D view draws them.
+    camera_xyz_m:  where the twin's camera block sits on its base (the configured mount).
     """
 
     renderer: Renderer | None
@@ -47,6 +49,7 @@ class RenderInputs:
     layers: frozenset[str] = frozenset(("splats", "live", "twin", "goals"))
     twin_cut_x_m: float | None = None
     goals: tuple[tuple[float, float, tuple[int, int, int]], ...] = ()
+    camera_xyz_m: tuple[float, float, float] = DEFAULT_CAMERA_XYZ_M
 
 
 RENDER_LAYERS = ("splats", "live", "twin", "goals")
@@ -82,15 +85,15 @@ def render_view(inputs: RenderInputs, camera: RenderCamera) -> Frame:
     if inputs.goals and "goals" in inputs.layers:
         _draw_goals(rgb, depth, camera, inputs.goals)
     if inputs.T_world_base is not None and "twin" in inputs.layers:
-        _draw_twin(rgb, depth, camera, inputs.T_world_base, inputs.twin_cut_x_m)
+        _draw_twin(rgb, depth, camera, inputs.T_world_base, inputs.twin_cut_x_m, inputs.camera_xyz_m)
     return Frame(rgb=(rgb.numpy() * 255.0 + 0.5).astype(np.uint8), depth=depth.numpy())
 
 
 def _draw_twin(rgb: torch.Tensor, depth: torch.Tensor, camera: RenderCamera, T_world_base: vtf.SE3,
-               cut_x_m: float | None) -> None:  # fmt: skip
+               cut_x_m: float | None, camera_xyz_m: tuple[float, float, float]) -> None:  # fmt: skip
     """The Burger proxy at `T_world_base` (only x ≤ `cut_x_m` when given), headlight-shaded, discs
     sized to close its surfaces."""
-    twin = burger_points()
+    twin = burger_points(camera_xyz_m=camera_xyz_m)
     keep = twin.points_base[:, 0] <= cut_x_m if cut_x_m is not None else slice(None)
     M = T_world_base.as_matrix()
     p_world = twin.points_base[keep] @ M[:3, :3].T + M[:3, 3]  # (N, 3)

@@ -36,15 +36,18 @@ def parse_budget(value: object) -> int:
     return value
 
 
-def cloud_message(cloud: LiveCloud, budget: int, seq: int) -> bytes:
+def cloud_message(cloud: LiveCloud, budget: int, seq: int, highlight_changes: bool = True) -> bytes:
+    """The binary message of `cloud` within `budget` points; new points highlighted when asked."""
     keep = select_points(cloud.age_frames, budget)
-    points, colors = (cloud.points_world, cloud.colors) if keep is None else (cloud.points_world[keep], cloud.colors[keep])
+    colors = cloud.display_colors(highlight_changes)
+    points, colors = (cloud.points_world, colors) if keep is None else (cloud.points_world[keep], colors[keep])
     return encode_cloud(points, colors, cloud.stamp_s, seq)
 
 
 class _Client:
-    def __init__(self, websocket: WebSocket, budget: int) -> None:
+    def __init__(self, websocket: WebSocket, budget: int, highlight_changes) -> None:
         self.ws = websocket
+        self.highlight_changes = highlight_changes  # () -> bool, asked per message
         self.budget = budget
         self.fresh = asyncio.Event()
         self.latest: tuple[int, LiveCloud] | None = None
@@ -64,7 +67,7 @@ class _Client:
             if self.latest is None:
                 continue
             seq, cloud = self.latest
-            message = await asyncio.to_thread(cloud_message, cloud, self.budget, seq)
+            message = await asyncio.to_thread(cloud_message, cloud, self.budget, seq, self.highlight_changes())
             await self.ws.send_bytes(message)
 
     async def receive_loop(self) -> None:
@@ -87,11 +90,11 @@ async def live_points(websocket: WebSocket) -> None:
         await websocket.close(code=1008, reason=str(exc)[:120])
         return
     runtime = websocket.app.state.runtime
-    client = _Client(websocket, budget)
+    client = _Client(websocket, budget, runtime.highlight_changes)
     last = runtime.frames.last
     if last is not None:
         client.on_cloud(last)
-    unsubscribe = runtime.fusion.clouds.subscribe(client.on_cloud)
+    unsubscribe = runtime.clouds.subscribe(client.on_cloud)  # marked: new points known, as frames.last
     tasks = [asyncio.create_task(client.send_loop()), asyncio.create_task(client.receive_loop())]
     try:
         done, _ = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)

@@ -29,6 +29,7 @@ from fastapi import APIRouter, HTTPException, Query
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import Response
 
+from rf.config import ServerConfig
 from rf.render.cameras import RenderCamera
 from rf.render.errors import RenderError
 from rf.render.view import RENDER_LAYERS, RenderInputs, encode, render_view
@@ -44,9 +45,14 @@ MEDIA_TYPES = {"png": "image/png", "jpeg": "image/jpeg"}
 
 @dataclasses.dataclass(frozen=True)
 class RenderLimits:
-    max_pixels: int = 1920 * 1080
-    max_concurrent: int = 2
-    timeout_s: float = 20.0
+    max_pixels: int
+    max_concurrent: int
+    timeout_s: float
+
+    @classmethod
+    def from_config(cls, server: ServerConfig = ServerConfig()) -> "RenderLimits":
+        """`server.render_*` (the config's defaults when none is given)."""
+        return cls(server.render_max_pixels, server.render_max_concurrent, server.render_timeout_s)
 
 
 def _coordinate(description: str):
@@ -64,7 +70,8 @@ def _need(name: str, value: float | None) -> float:
     return value  # finite and bounded: the Query bounds refuse NaN, infinities and overflowing values
 
 
-def make_render_router(get_render_inputs: Callable[[], RenderInputs], limits: RenderLimits = RenderLimits()) -> APIRouter:
+def make_render_router(get_render_inputs: Callable[[], RenderInputs],
+                       limits: RenderLimits = RenderLimits.from_config()) -> APIRouter:
     """The render route; `get_render_inputs` returns the latest scene/cloud/pose (no copies)."""
     router = APIRouter(tags=["render"])
     lock = threading.Lock()
@@ -151,6 +158,7 @@ def make_render_router(get_render_inputs: Callable[[], RenderInputs], limits: Re
         try:
             body = await asyncio.wait_for(asyncio.shield(job), timeout=limits.timeout_s)
         except TimeoutError:
+            job.add_done_callback(lambda t: t.cancelled() or t.exception())  # collected: no "never retrieved"
             raise HTTPException(503, f"the render took longer than {limits.timeout_s:g} s", headers={"Retry-After": "5"}) from None
         except RenderError as exc:
             raise HTTPException(422, str(exc)) from None

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 from fastapi import APIRouter, Depends, HTTPException, Request, status
+
+from server.recording import RecordingBusy
 from pydantic import BaseModel, Field
 
 from rf.robot import CommandRejected
@@ -49,7 +51,7 @@ def _runner(request: Request) -> StudyRunner:
 def _act(action) -> StudyStatus:
     try:
         return StudyStatus(**action())
-    except (StudyError, CommandRejected) as exc:
+    except (StudyError, CommandRejected, RecordingBusy) as exc:  # (a trial records: a busy recorder refuses)
         raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from None
 
 

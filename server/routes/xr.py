@@ -65,8 +65,7 @@ def make_xr_router(runtime: Runtime, web_dir: pathlib.Path) -> APIRouter:
         """The Burger (`rf.robot.burger_model`) as meshes: `full`, and `cut` (x ≤ the body centre,
         for the egocentric view). Vertices are base-frame metres (x forward, z up), flat lists."""
         if not twin_json:
-            mount = runtime.config.robot.camera_mount
-            camera_xyz_m = (mount.forward_m, mount.left_m, mount.up_m)
+            camera_xyz_m = runtime.config.robot.camera_mount.xyz_m
             twin_json["full"] = [m.as_json() for m in burger_meshes(camera_xyz_m)]
             twin_json["cut"] = [m.as_json() for m in burger_meshes(camera_xyz_m, cut_x_m=BODY_CENTER_X_M)]
             twin_json["frame"] = "base_footprint"

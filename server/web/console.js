@@ -31,7 +31,7 @@ async function api(method, path, body) {
   if (!res.ok) {
     let msg = res.status + "";
     try { const j = await res.json(); msg = typeof j.detail === "string" ? j.detail : JSON.stringify(j.detail); } catch (e) { /* keep status */ }
-    throw new Error(msg);
+    throw Object.assign(new Error(msg), { status: res.status });
   }
   return res.json();
 }
@@ -212,6 +212,8 @@ function moveStick(e) {
 
 // ---------------------------------------------------------------- controls
 $("estop").addEventListener("click", async () => {
+  // Both ways on purpose: a websocket that looks open may be stalled, and a second latch is harmless
+  // (the audit log shows the press twice).
   stopAll(); send({ type: "estop" });
   try { await api("POST", "estop", { reason: "console e-stop button" }); } catch (e) { banner(e.message); }
 });
@@ -230,8 +232,10 @@ async function setMode(mode, attempt = 0) {
     rf.mode = mode;
     for (const b of document.querySelectorAll(".seg button")) b.classList.toggle("on", b.dataset.mode === mode);
   } catch (e) {
-    // The 3D view may not have told the server its tag yet: try again for a few seconds.
-    if (attempt < 60) setTimeout(() => setMode(mode, attempt + 1), 500); else banner("camera: " + e.message);
+    // The 3D view may not have told the server its tag yet (404): try again for a few seconds.
+    // Anything else (no token, a study's camera lock) is final.
+    if (e.status === 404 && attempt < 60) setTimeout(() => setMode(mode, attempt + 1), 500);
+    else banner("camera: " + e.message);
   }
 }
 
