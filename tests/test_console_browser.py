@@ -308,6 +308,12 @@ def test_a_console_holding_control_keeps_it_while_visible_and_drops_it_when_hidd
     leases = runtime.arbiter._leases
     configured_s, leases.timeout_s = leases.timeout_s, 3.0  # the default; this fixture allows stalls
     try:
+        # The earlier driving tests leave the lease with this console (a visible console keeps it):
+        # the button then reads "Release". Start from a free lease so the click below takes it.
+        if page.evaluate("() => window.rf.leaseMine"):
+            page.locator("#lease-btn").click()
+            wait_for(lambda: runtime.arbiter.lease_holder is None, 20, "the console to release control")
+        page.wait_for_function("() => document.querySelector('#lease-btn').textContent === 'Take control'")
         page.locator("#lease-btn").click()
         wait_for(lambda: runtime.arbiter.lease_holder == "console", 20, "the console to take control")
         time.sleep(2 * leases.timeout_s)  # idle, connected and visible: not driving at all
