@@ -90,7 +90,7 @@ def live_cloud(reps: int) -> tuple[dict, bytes]:
     cloud = pipeline.fuse(frame)
     pipeline.close()
     n = len(cloud)
-    message = cloud_message(cloud, DEFAULT_POINT_BUDGET, 1)
+    message, _ = cloud_message(cloud, DEFAULT_POINT_BUDGET, 1)
     ours_ms = median_ms(lambda: cloud_message(cloud, DEFAULT_POINT_BUDGET, 1), reps)
 
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)

@@ -142,6 +142,20 @@ class ViewerConfig(_Section):
     )
     camera_rate_hz: float = Field(30.0, ge=1.0, le=120.0, description="twin and follow-camera updates")
     cloud_rate_hz: float = Field(30.0, ge=1.0, le=120.0, description="most live clouds sent per second")
+    max_mbps: float = Field(
+        12.0, gt=0.0, le=10_000.0,
+        description="most Mbit/s of live cloud to each viewer (a 20 Mbit/s link keeps room for commands); "
+        "a slower link to a viewer lowers its own budget, measured from its sends",
+    )
+    min_cloud_rate_hz: float = Field(
+        10.0, ge=0.5, le=120.0,
+        description="a viewer short of budget gets fewer points per frame before its frame rate drops below this",
+    )
+    near_field_m: float = Field(1.5, gt=0.0, le=20.0, description="points this close to the camera are thinned last")
+    near_field_points: int = Field(
+        12_000, ge=100, le=1_000_000,
+        description="points per frame kept before a viewer short of budget gets a lower frame rate instead",
+    )
     point_size_m: float = Field(0.012, gt=0.0, le=0.2)
     splat_pack_scale: float = Field(
         100.0,

@@ -7,7 +7,7 @@ checked by the arbiter and answered 422 the same way — never clamped into moti
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -51,12 +51,41 @@ class CapsRequest(_Request):
     max_angular_rps: float = Field(ge=0.0)
 
 
+ConsoleTag = Annotated[str, Field(
+    min_length=8, max_length=64, pattern=r"^[A-Za-z0-9_-]+$",
+    description="the random tag the console page gave its 3D view",
+)]
+
+
 class CameraModeRequest(_Request):
     mode: Literal["follow", "free"]
-    console_tag: str = Field(
-        min_length=8, max_length=64, pattern=r"^[A-Za-z0-9_-]+$",
-        description="the random tag the console page gave its 3D view",
+    console_tag: ConsoleTag
+
+
+class StreamBudgetRequest(_Request):
+    console_tag: ConsoleTag
+    max_mbps: float | None = Field(
+        gt=0.0, le=10_000.0,
+        description="this console's own ceiling for its live view, Mbit/s (the configured viewer.max_mbps "
+        "still holds above it); null: the configured one",
     )
+
+
+class StreamReport(BaseModel):
+    """What one 3D view gets of the live cloud (`rf.fusion.view_budget.BudgetReport`)."""
+
+    ceiling_mbps: float = Field(description="the configured viewer.max_mbps")
+    override_mbps: float | None = Field(description="this console's own ceiling, if it set one")
+    link_mbps: float | None = Field(description="the link rate its sends measured; null while the link has room")
+    budget_mbps: float = Field(description="what the live cloud may use now: the smallest of the three")
+    delivered_mbps: float = Field(description="bytes handed to its network over the last 2 s")
+    rate_hz: float = Field(description="clouds sent to it over the last 2 s")
+    points_per_frame: int | None
+    far_voxel_m: float | None = Field(description="the far field's voxel in the last cloud; null: not thinned")
+
+
+class StreamResponse(BaseModel):
+    views: list[StreamReport] = Field(description="one per 3D view with this console tag (usually one)")
 
 
 class ViewRequest(_Request):

@@ -87,12 +87,14 @@ class Runtime:
         self.frames = FrameMeter()
         self.battery: BatteryState | None = None
         self.events: collections.deque[LinkEvent] = collections.deque(maxlen=100)
+        # A viewer short of budget gets the far field thinned from twice the fusion's own voxel upward.
+        self.far_voxel_start_m = 2 * max(config.fusion.voxel_size_m, 0.005)
         self.viewer: Viewer | None = None
         if with_viewer:
             self.viewer = Viewer(
                 # viser checks no Origin, Host or token: loopback only, reached through /viewer/ws.
                 config.viewer, "127.0.0.1", config.server.viser_port, self.pose_now, self.goals,
-                camera_xyz_m=config.robot.camera_mount.xyz_m,
+                camera_xyz_m=config.robot.camera_mount.xyz_m, far_voxel_start_m=self.far_voxel_start_m,
             )
         self._unsubscribe: list = []
         self.scene: GaussianScene | None = None

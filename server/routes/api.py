@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import json
 
 from fastapi import APIRouter, Depends, HTTPException, Request, status
@@ -14,6 +15,7 @@ from server.goals import UnknownRoute
 from server.models import (
     CameraModeRequest,
     CapsRequest,
+    ConsoleTag,
     DriveRequest,
     EStopRequest,
     ErrorBody,
@@ -25,6 +27,9 @@ from server.models import (
     LeaseResponse,
     Ok,
     State,
+    StreamBudgetRequest,
+    StreamReport,
+    StreamResponse,
     ViewRequest,
 )
 from server.runtime import Runtime
@@ -182,9 +187,7 @@ def set_camera(body: CameraModeRequest, request: Request) -> Ok:
     viewer = _viewer(request)
     if viewer.camera_lock is not None and body.mode != viewer.camera_lock:
         raise HTTPException(status.HTTP_409_CONFLICT, f"the camera is locked to {viewer.camera_lock} by the study's condition")
-    ids = viewer.client_ids_for_tag(body.console_tag)
-    if not ids:
-        raise HTTPException(status.HTTP_404_NOT_FOUND, "no connected 3D view has this console tag")
+    ids = _views_of(viewer, body.console_tag)
     for cid in ids:
         try:
             viewer.set_camera_mode(cid, body.mode)
@@ -197,6 +200,29 @@ def set_camera(body: CameraModeRequest, request: Request) -> Ok:
 def set_view(body: ViewRequest, request: Request) -> Ok:
     """Layer visibility and live point size, shared by every view."""
     _viewer(request).update_view(body.layers, body.point_size_m)
+    return Ok()
+
+
+def _views_of(viewer, console_tag: str) -> list[int]:
+    ids = viewer.client_ids_for_tag(console_tag)
+    if not ids:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, "no connected 3D view has this console tag")
+    return ids
+
+
+@router.get("/view/stream", response_model=StreamResponse, responses=refusals(404, 503))
+def get_stream(console_tag: ConsoleTag, request: Request) -> StreamResponse:
+    """The live cloud's budget, rate and points per frame as delivered to one console's 3D view."""
+    viewer = _viewer(request)
+    reports = viewer.budget_reports(_views_of(viewer, console_tag))
+    return StreamResponse(views=[StreamReport(**dataclasses.asdict(r)) for r in reports.values()])
+
+
+@router.put("/view/stream", response_model=Ok, dependencies=auth, responses=refusals(401, 404, 415, 503))
+def set_stream(body: StreamBudgetRequest, request: Request) -> Ok:
+    """One console's own ceiling for its live view (the quality slider); null restores the configured one."""
+    viewer = _viewer(request)
+    viewer.set_budget_override(_views_of(viewer, body.console_tag), body.max_mbps)
     return Ok()
 
 

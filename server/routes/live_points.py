@@ -2,21 +2,28 @@
 
 Watch-only, like the viewer: no token, nothing it receives moves the robot. Each connection
 gets the newest cloud when it is ready to take one (latest wins: a slow client skips frames, it
-never queues them), thinned to its point budget (`?max_points=`, default `DEFAULT_POINT_BUDGET`;
-a JSON text message `{"max_points": N}` changes it later). A bad budget is answered with a JSON
-error message and the close code 1008.
+never queues them), within two budgets: its own point budget (`?max_points=`, default
+`DEFAULT_POINT_BUDGET`, newest frame first: what the headset can draw; a JSON text message
+`{"max_points": N}` changes it later), and its link's bytes per second (`rf.fusion.view_budget`,
+as the 3D view's: `viewer.max_mbps` at most, less when its sends show a slower link; near field
+first). A bad budget is answered with a JSON error message and the close code 1008.
 """
 
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import json
 import logging
+
+import numpy as np
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
 from rf.fusion.cloud_packet import encode_cloud, select_points
 from rf.fusion.live_cloud import LiveCloud
+from rf.fusion.view_budget import ViewBudget
+from rf.fusion.view_thinning import thin_near_first
 
 log = logging.getLogger(__name__)
 router = APIRouter()
@@ -36,19 +43,37 @@ def parse_budget(value: object) -> int:
     return value
 
 
-def cloud_message(cloud: LiveCloud, budget: int, seq: int, highlight_changes: bool = True) -> bytes:
-    """The binary message of `cloud` within `budget` points; new points highlighted when asked."""
+@dataclasses.dataclass(frozen=True)
+class LinkThinning:
+    """The byte budget's cut: at most `max_points`, near field (`near_m` of the camera) first."""
+
+    max_points: int
+    near_m: float
+    far_voxel_start_m: float
+
+
+def cloud_message(cloud: LiveCloud, budget: int, seq: int, highlight_changes: bool = True,
+                  link: LinkThinning | None = None) -> tuple[bytes, int]:
+    """The binary message of `cloud` within `budget` points (and `link`'s cut), new points
+    highlighted when asked; and how many points it holds."""
     keep = select_points(cloud.age_frames, budget)
     colors = cloud.display_colors(highlight_changes)
     points, colors = (cloud.points_world, colors) if keep is None else (cloud.points_world[keep], colors[keep])
-    return encode_cloud(points, colors, cloud.stamp_s, seq)
+    if link is not None:
+        camera_world = np.asarray(cloud.T_world_camera.translation(), np.float32)
+        cut = thin_near_first(points, camera_world, link.max_points, link.near_m, link.far_voxel_start_m).keep
+        points, colors = (points, colors) if cut is None else (points[cut], colors[cut])
+    return encode_cloud(points, colors, cloud.stamp_s, seq), len(points)
 
 
 class _Client:
-    def __init__(self, websocket: WebSocket, budget: int, highlight_changes) -> None:
+    def __init__(self, websocket: WebSocket, budget: int, highlight_changes, link_budget: ViewBudget,
+                 near_m: float, far_voxel_start_m: float) -> None:
         self.ws = websocket
         self.highlight_changes = highlight_changes  # () -> bool, asked per message
         self.budget = budget
+        self.link_budget = link_budget
+        self._near_m, self._far_voxel_start_m = near_m, far_voxel_start_m
         self.fresh = asyncio.Event()
         self.latest: tuple[int, LiveCloud] | None = None
         self._loop = asyncio.get_running_loop()
@@ -67,8 +92,14 @@ class _Client:
             if self.latest is None:
                 continue
             seq, cloud = self.latest
-            message = await asyncio.to_thread(cloud_message, cloud, self.budget, seq, self.highlight_changes())
+            plan = self.link_budget.plan(min(len(cloud), self.budget))
+            link = LinkThinning(plan.max_points, self._near_m, self._far_voxel_start_m)
+            message, n = await asyncio.to_thread(cloud_message, cloud, self.budget, seq, self.highlight_changes(), link)
+            self.link_budget.send_started()
             await self.ws.send_bytes(message)
+            self.link_budget.send_finished(len(message))
+            self.link_budget.sent(n, None)
+            await asyncio.sleep(plan.period_s)  # what arrives meanwhile replaces `latest`
 
     async def receive_loop(self) -> None:
         while True:
@@ -90,7 +121,10 @@ async def live_points(websocket: WebSocket) -> None:
         await websocket.close(code=1008, reason=str(exc)[:120])
         return
     runtime = websocket.app.state.runtime
-    client = _Client(websocket, budget, runtime.highlight_changes)
+    viewer = runtime.config.viewer
+    link_budget = ViewBudget(viewer.max_mbps, viewer.cloud_rate_hz, viewer.min_cloud_rate_hz, viewer.near_field_points)
+    client = _Client(websocket, budget, runtime.highlight_changes, link_budget, viewer.near_field_m,
+                     runtime.far_voxel_start_m)
     last = runtime.frames.last
     if last is not None:
         client.on_cloud(last)

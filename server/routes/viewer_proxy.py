@@ -7,9 +7,12 @@ handshake, and so not even the scene. Viewing needs no token (as `GET /state`); 
 admin controls exist only where the API needs no token either.
 
 Each browser connection gets its own upstream connection to viser (viser's per-client state —
-camera, follow mode, twin variant — stays per browser). Messages are relayed as they are. A browser
-that stops reading is cut off after `SEND_TIMEOUT_S` instead of holding the relay (and viser's
-buffers) open forever.
+camera, follow mode, twin variant, live-cloud budget — stays per browser). Messages are relayed as
+they are, and each send to the browser is reported to that client's `ViewBudget`: how long the
+network took to take it is how the live cloud learns this browser's link. While a send waits, the
+relay reads nothing more from viser, whose per-client buffer keeps only the newest of each node.
+A browser that stops reading is cut off after `SEND_TIMEOUT_S` instead of holding the relay (and
+viser's buffers) open forever.
 """
 
 from __future__ import annotations
@@ -17,12 +20,14 @@ from __future__ import annotations
 import asyncio
 import logging
 import pathlib
+from typing import Callable
 
 import viser
 import websockets
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from fastapi.responses import HTMLResponse
 
+from rf.fusion.view_budget import ViewBudget
 from server.runtime import Runtime
 
 log = logging.getLogger(__name__)
@@ -58,7 +63,8 @@ async def viewer_socket(websocket: WebSocket) -> None:
         await websocket.close(code=1011, reason="the 3D view is not reachable")
         return
     await websocket.accept(subprotocol=upstream.subprotocol)
-    to_browser = asyncio.create_task(_relay_to_browser(upstream, websocket))
+    upstream_port = upstream.local_address[1]
+    to_browser = asyncio.create_task(_relay_to_browser(upstream, websocket, lambda: viewer.budget_for_relay(upstream_port)))
     to_viser = asyncio.create_task(_relay_to_viser(websocket, upstream))
     try:
         await asyncio.wait({to_browser, to_viser}, return_when=asyncio.FIRST_COMPLETED)
@@ -72,11 +78,17 @@ async def viewer_socket(websocket: WebSocket) -> None:
             pass
 
 
-async def _relay_to_browser(upstream, websocket: WebSocket) -> None:
+async def _relay_to_browser(upstream, websocket: WebSocket, find_budget: Callable[[], ViewBudget | None]) -> None:
+    budget = None
     try:
         async for message in upstream:
+            budget = budget or find_budget()  # viser registers the client just after its handshake
             send = websocket.send_bytes(message) if isinstance(message, bytes) else websocket.send_text(message)
+            if budget is not None:
+                budget.send_started()
             await asyncio.wait_for(send, timeout=SEND_TIMEOUT_S)
+            if budget is not None:
+                budget.send_finished(len(message))
     except TimeoutError:
         log.warning("a 3D view stopped reading for %.0f s: disconnected", SEND_TIMEOUT_S)
     except (websockets.ConnectionClosed, WebSocketDisconnect, RuntimeError):

@@ -7,8 +7,11 @@ One `viser.ViserServer` hosted in the app's process. Per connected client it kee
   part behind the body's centre) so it does not hide the live points ahead;
 - free: viser's own orbit/fly controls; switching to it leaves the camera where it was.
 
-The live cloud is ONE point-cloud node replaced per frame by a sender thread that takes only the
-latest cloud (latest wins, never a queue) at most `cloud_rate_hz` times a second.
+The live cloud is a point-cloud node per client, replaced by a sender thread that takes only the
+latest cloud (latest wins, never a queue). Each client has its own `ViewBudget`: the cloud it gets
+is thinned near field first to the points that fit its budget and sent at most at the rate the
+budget allows (`cloud_rate_hz` at most), and not while the previous send to it still waits for its
+network (the `/viewer/ws` relay reports each send to the client's budget).
 """
 
 from __future__ import annotations
@@ -25,6 +28,8 @@ import viser
 import viser.transforms as vtf
 
 from rf.config import ViewerConfig
+from rf.fusion.view_budget import BYTES_PER_POINT, BudgetReport, ViewBudget
+from rf.fusion.view_thinning import thin_for_view
 from rf.links.base import Topic
 from rf.render.cameras import FollowCameraConfig
 from rf.render.view import GOAL_RADIUS_M
@@ -45,8 +50,9 @@ class CloudSent:
 
     stamp_s: float  # capture time of the frame it came from
     handed_s: float  # perf_counter when `add_point_cloud` returned
+    client_id: int
     n_points: int
-    payload_bytes: int  # point and colour bytes sent to each client
+    payload_bytes: int  # point and colour bytes sent to this client
 
 
 @dataclasses.dataclass
@@ -59,6 +65,10 @@ class _ClientView:
     twin_handles: list = dataclasses.field(default_factory=list)
     console_tag: str | None = None
     mode_dropdown: object | None = None
+    budget: ViewBudget | None = None
+    live: object | None = None  # this client's live point-cloud handle
+    last_cloud_s: float = -math.inf  # perf_counter of its last cloud
+    last_cloud_seq: int = -1
 
 
 class Viewer:
@@ -70,8 +80,10 @@ class Viewer:
         pose_now: Callable[[], vtf.SE3 | None],
         goals: GoalTracker,
         camera_xyz_m: tuple[float, float, float],
+        far_voxel_start_m: float,
     ) -> None:
         self.config = config
+        self._far_voxel_start_m = far_voxel_start_m
         self.follow: FollowCameraConfig = config.follow
         self._host, self._port = host, port
         self._pose_now = pose_now
@@ -85,6 +97,7 @@ class Viewer:
         self._scene_lock = threading.RLock()
         self._clients: dict[int, _ClientView] = {}
         self._latest_cloud = None
+        self._cloud_seq = 0
         self._cloud_ready = threading.Event()
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -95,7 +108,7 @@ class Viewer:
         self.cloud_sent: Topic[CloudSent] = Topic("viewer.cloud_sent")
         self.server: viser.ViserServer | None = None
         self._splats = None
-        self._live = None
+        self._budget_by_port: dict[int, ViewBudget] = {}  # the relay's upstream port → that client's budget
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
@@ -166,49 +179,85 @@ class Viewer:
 
     def submit_cloud(self, cloud) -> None:
         """Take a `LiveCloud` (points_world (N, 3) float32, colors (N, 3) uint8); latest wins."""
-        self._latest_cloud = cloud
+        with self._lock:
+            self._latest_cloud = cloud
+            self._cloud_seq += 1
         self._cloud_ready.set()
 
     def _cloud_loop(self) -> None:
-        min_period_s = 1.0 / self.config.cloud_rate_hz
-        last_s = 0.0
         while not self._stop.is_set():
-            if not self._cloud_ready.wait(timeout=0.5):
-                continue
-            wait_s = last_s + min_period_s - time.perf_counter()
-            if wait_s > 0:  # throttle: what arrives meanwhile replaces the waiting cloud
-                self._stop.wait(wait_s)
+            wait_s = self._send_due_clouds()
+            # Woken by a new cloud, or when the next client's period is up (a client short of budget
+            # or still busy is asked again then).
+            self._cloud_ready.wait(timeout=wait_s)
             self._cloud_ready.clear()
-            cloud, self._latest_cloud = self._latest_cloud, None
-            if cloud is None or self.server is None:
+
+    def _send_due_clouds(self) -> float:
+        """Send the latest cloud to every client that is due and not busy; seconds until the next check."""
+        with self._lock:
+            cloud, seq = self._latest_cloud, self._cloud_seq
+        if cloud is None or self.server is None:
+            return 0.5
+        next_s = 0.5
+        for view in self.clients().values():
+            if view.last_cloud_seq == seq or view.budget is None:
                 continue
-            last_s = time.perf_counter()
+            if view.budget.busy():
+                next_s = min(next_s, 0.005)
+                continue
+            plan = view.budget.plan(len(cloud))
+            due_in_s = view.last_cloud_s + plan.period_s - time.perf_counter()
+            if due_in_s > 0:
+                next_s = min(next_s, due_in_s)
+                continue
             try:
                 with self._scene_lock:
-                    self._send_cloud(cloud)
+                    self._send_cloud(view, cloud, seq, plan.max_points)
             except Exception:
-                log.exception("sending the live cloud failed")
+                log.exception("sending the live cloud to client %d failed", view.client.client_id)
+        return next_s
 
-    def _send_cloud(self, cloud) -> None:
-        points = np.ascontiguousarray(cloud.points_world, dtype=np.float32)  # (N, 3)
-        colors = np.ascontiguousarray(cloud.display_colors(self._layers["changes"]), dtype=np.uint8)  # (N, 3)
-        if len(points) == 0:  # nothing in range: show nothing (three.js cannot bound an empty cloud)
-            if self._live is not None:
-                self._live.remove()
-                self._live = None
-            self.cloud_sent.publish(CloudSent(cloud.stamp_s, time.perf_counter(), 0, 0))
-            return
-        self._live = self.server.scene.add_point_cloud(
-            "/live",
-            points=points,
-            colors=colors,
-            point_size=self._point_size_m,
-            point_shape="rounded",
-            precision="float16",
-            visible=self._layers["live"],
-        )
+    def _send_cloud(self, view: _ClientView, cloud, seq: int, max_points: int) -> None:
+        thinned = thin_for_view(cloud, max_points, self.config.near_field_m, self._far_voxel_start_m)
+        colors = cloud.display_colors(self._layers["changes"])  # (N, 3) uint8
+        points = cloud.points_world if thinned.keep is None else cloud.points_world[thinned.keep]
+        colors = colors if thinned.keep is None else colors[thinned.keep]
+        view.last_cloud_s, view.last_cloud_seq = time.perf_counter(), seq
         n = len(points)
-        self.cloud_sent.publish(CloudSent(cloud.stamp_s, time.perf_counter(), n, n * (3 * 2 + 3)))
+        if n == 0:  # nothing in range: show nothing (three.js cannot bound an empty cloud)
+            if view.live is not None:
+                view.live.remove()
+                view.live = None
+        else:
+            view.live = view.client.scene.add_point_cloud(
+                "/live",
+                points=np.ascontiguousarray(points, dtype=np.float32),
+                colors=np.ascontiguousarray(colors, dtype=np.uint8),
+                point_size=self._point_size_m,
+                point_shape="rounded",
+                precision="float16",
+                visible=self._layers["live"],
+            )
+        view.budget.sent(n, thinned.far_voxel_m)
+        self.cloud_sent.publish(CloudSent(cloud.stamp_s, time.perf_counter(), view.client.client_id, n, n * BYTES_PER_POINT))
+
+    # ------------------------------------------------------------------ per-client budgets
+    def budget_for_relay(self, upstream_port: int) -> ViewBudget | None:
+        """The budget of the client the relay reaches viser from `upstream_port`; None until viser
+        has taken that connection (or if it never does)."""
+        with self._lock:
+            return self._budget_by_port.get(upstream_port)
+
+    def budget_reports(self, client_ids: list[int]) -> dict[int, BudgetReport]:
+        views = self.clients()
+        return {cid: views[cid].budget.report() for cid in client_ids if cid in views and views[cid].budget is not None}
+
+    def set_budget_override(self, client_ids: list[int], mbps: float | None) -> None:
+        """The operator's own ceiling for these clients' live clouds (Mbit/s); None: the configured one."""
+        views = self.clients()
+        for cid in client_ids:
+            if cid in views and views[cid].budget is not None:
+                views[cid].budget.set_override(mbps)
 
     # ------------------------------------------------------------------ goals and trail
     def _draw_goals(self, status: GoalStatus) -> None:
@@ -276,7 +325,7 @@ class Viewer:
     def _set_layer_locked(self, name: str, visible: bool) -> None:
         self._layers[name] = visible
         handles = {
-            "splats": [self._splats], "live": [self._live], "grid": [self._grid],
+            "splats": [self._splats], "live": [view.live for view in self.clients().values()], "grid": [self._grid],
             "trail": [self._trail_handle], "goals": self._goal_handles,
         }
         if name == "twin":
@@ -298,14 +347,20 @@ class Viewer:
         _check_point_size(size_m)
         with self._scene_lock:
             self._point_size_m = float(size_m)
-            if self._live is not None:
-                self._live.point_size = self._point_size_m
+            for view in self.clients().values():
+                if view.live is not None:
+                    view.live.point_size = self._point_size_m
 
     # ------------------------------------------------------------------ clients and cameras
     def _on_connect(self, client: viser.ClientHandle) -> None:
-        view = _ClientView(client)
+        config = self.config
+        view = _ClientView(client, budget=ViewBudget(config.max_mbps, config.cloud_rate_hz, config.min_cloud_rate_hz,
+                                                     config.near_field_points))
+        port = _client_port(self.server, client.client_id)
         with self._lock:
             self._clients[client.client_id] = view
+            if port is not None:
+                self._budget_by_port[port] = view.budget
         client.camera.up_direction = (0.0, 0.0, 1.0)
         self._show_twin(view, cut=False)
         dropdown = client.gui.add_dropdown("Camera", ("free", "follow"), initial_value="free", order=-1.0,
@@ -336,7 +391,9 @@ class Viewer:
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         with self._lock:
-            self._clients.pop(client.client_id, None)
+            view = self._clients.pop(client.client_id, None)
+            if view is not None:
+                self._budget_by_port = {p: b for p, b in self._budget_by_port.items() if b is not view.budget}
 
     def _show_twin(self, view: _ClientView, cut: bool) -> None:
         if view.twin_cut == cut:
@@ -423,6 +480,18 @@ class Viewer:
                         view.client.camera.look_at = view.target
             except Exception:  # one bad frame of the view must not end the loop
                 log.exception("viewer camera update failed")
+
+
+def _client_port(server: viser.ViserServer | None, client_id: int) -> int | None:
+    """The TCP port a viser client connected from (the relay's upstream socket), or None.
+
+    viser (1.1) hands callbacks no address; its websocket server keeps the connection per client id
+    privately. tests/test_view_budget.py fails if this stops finding it."""
+    try:
+        connection = server._websock_server._live_connections[client_id]  # noqa: SLF001
+        return int(connection.remote_address[1])
+    except (AttributeError, KeyError, TypeError, IndexError):
+        return None
 
 
 def _check_point_size(size_m: float) -> None:

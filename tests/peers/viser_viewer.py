@@ -1,0 +1,65 @@
+"""A stand-in 3D view (test peer, not product code): a websocket client that speaks enough of
+viser's protocol to be a viewer, and records what it receives.
+
+It connects (through the server's `/viewer/ws` relay or straight to viser), tells viser its
+camera (viser calls a new client's connect callbacks only once it knows its camera), and then
+reads every message: arrival time, size, and which scene nodes each carries. viser's wire format
+(viser/infra/_infra.py `_message_producer`): 8 bytes decompressed size, 8 bytes compressed size, a
+zstd-compressed msgpack `{"messages": [...]}`, then the raw binary buffers.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import time
+
+import msgspec
+import viser
+import websockets
+import zstandard
+
+
+@dataclasses.dataclass(frozen=True)
+class Received:
+    t_s: float  # time.monotonic() at arrival
+    nbytes: int
+    kinds: tuple[str, ...]  # e.g. "PointCloudMessage:/live", "GaussianSplatsMessage:/scene/splats"
+
+
+def kinds_of(frame: bytes) -> tuple[str, ...]:
+    """The message types (and node names) in one viser frame."""
+    inner_size = int.from_bytes(frame[:8], "little")
+    compressed_size = int.from_bytes(frame[8:16], "little")
+    inner = zstandard.ZstdDecompressor().decompress(frame[16:16 + compressed_size], max_output_size=inner_size)
+    messages = msgspec.msgpack.decode(inner)["messages"]
+    return tuple(f"{m['type']}:{m.get('name', '')}" for m in messages)
+
+
+def camera_message() -> bytes:
+    """A ViewerCameraMessage, as the browser sends it once it has a canvas."""
+    return msgspec.msgpack.encode({
+        "type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0], "position": [-1.7, -1.7, 1.3], "fov": 1.0,
+        "near": 0.01, "far": 100.0, "image_height": 480, "image_width": 800, "look_at": [0.0, 0.0, 0.0],
+        "up_direction": [0.0, 0.0, 1.0],
+    })
+
+
+async def watch(url: str, seconds: float, origin: str | None = None, on_open=None) -> list[Received]:
+    """Be a 3D view at `url` for `seconds`; every frame received, in order. `on_open` (an async
+    callable) runs once connected, while frames keep being read."""
+    got: list[Received] = []
+    async with websockets.connect(url, subprotocols=[f"viser-v{viser.__version__}"], max_size=None,
+                                  origin=origin, compression=None) as ws:
+        await ws.send(camera_message())
+        task = asyncio.create_task(on_open()) if on_open is not None else None
+        end = time.monotonic() + seconds
+        while (left := end - time.monotonic()) > 0:
+            try:
+                frame = await asyncio.wait_for(ws.recv(), left)
+            except TimeoutError:
+                break
+            got.append(Received(time.monotonic(), len(frame), kinds_of(frame)))
+        if task is not None:
+            await task
+    return got

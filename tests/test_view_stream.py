@@ -1,0 +1,103 @@
+"""Per-viewer live clouds through the real relay (`/viewer/ws` → viser): each 3D view gets its own
+cloud within its own budget, the relay's sends reach that view's budget, and the console reads
+and sets it over REST."""
+
+from __future__ import annotations
+
+import asyncio
+import pathlib
+import time
+
+import pytest
+
+from peers import viser_viewer
+from peers.viser_viewer import Received
+from rf.config import parse_config
+from server.auth import AuthPolicy
+from server.runtime import Runtime
+from server.threaded import ThreadedServer, free_port
+from support import wait_for
+
+REPO = pathlib.Path(__file__).resolve().parent.parent
+MEASURE_S = 3.0
+
+
+@pytest.fixture(scope="module")
+def served():
+    config = parse_config(
+        {
+            "link": {"type": "sim", "maze": "maze.yaml", "camera": {"width": 320, "height": 180, "rate_hz": 15}},
+            "robot": {"start_pose": {"x_m": -1.5, "y_m": 0.7, "yaw_rad": 0.0}},
+            "scene": {"maze": {"n_gaussians": 3000, "seed": 0}},
+            "viewer": {"max_mbps": 4.0, "cloud_rate_hz": 15, "min_cloud_rate_hz": 5},
+            "server": {"viser_port": free_port()},
+        },
+        REPO / "rf" / "configs",
+    )
+    s = ThreadedServer(Runtime(config), AuthPolicy(None, loopback=True))
+    yield s
+    s.close()
+
+
+def watch(served, seconds: float, on_open=None) -> list[Received]:
+    url = served.url.replace("http://", "ws://") + "/viewer/ws"
+    return viser_viewer.watch(url, seconds, origin=served.url, on_open=on_open)
+
+
+def mbps(frames: list[Received], since_s: float) -> float:
+    return sum(f.nbytes for f in frames if f.t_s >= since_s) * 8 / 1e6 / MEASURE_S
+
+
+def test_each_view_gets_its_own_cloud_within_its_own_budget(served) -> None:
+    runtime = served.runtime
+    wait_for(lambda: runtime.frames.last is not None and len(runtime.frames.last) > 5_000, 30, "large live clouds")
+    settle_s = 3.0  # the scene, the twin and the first clouds
+
+    async def two_views():
+        def throttle_second():  # the newest client is the second view
+            wait_for(lambda: len(runtime.viewer.clients()) >= 2, 10, "both views")
+            runtime.viewer.set_budget_override([max(runtime.viewer.clients())], 0.5)
+
+        first = asyncio.create_task(watch(served, settle_s + MEASURE_S))
+        await asyncio.sleep(0.2)
+        second = asyncio.create_task(watch(served, settle_s + MEASURE_S, on_open=lambda: asyncio.to_thread(throttle_second)))
+        return await first, await second
+
+    started = time.monotonic()
+    full, throttled = asyncio.run(two_views())
+    since = started + settle_s + 0.2
+    full_mbps, throttled_mbps = mbps(full, since), mbps(throttled, since)
+    # The configured 4 Mbit/s holds (plus viser's framing and the twin's pose updates) ...
+    assert 1.0 < full_mbps < 4.0 * 1.25, full_mbps
+    # ... and one view's own 0.5 Mbit/s holds for that view only.
+    assert throttled_mbps < 0.5 * 1.5, throttled_mbps
+    assert full_mbps > 3 * throttled_mbps
+
+
+def test_the_relay_reports_sends_to_the_views_budget_and_rest_reads_it(served) -> None:
+    runtime = served.runtime
+    seen = {}
+
+    async def look():
+        await asyncio.sleep(2.5)
+        await asyncio.to_thread(tag_and_ask)
+
+    def tag_and_ask():
+        view = next(iter(runtime.viewer.clients().values()))
+        view.console_tag = "test-console-tag"  # as the console's page would tell it
+        seen["report"] = served.http.get("/api/v1/view/stream", params={"console_tag": "test-console-tag"})
+        seen["set"] = served.http.put("/api/v1/view/stream", json={"console_tag": "test-console-tag", "max_mbps": 1.5})
+        seen["after"] = served.http.get("/api/v1/view/stream", params={"console_tag": "test-console-tag"})
+        seen["unknown"] = served.http.get("/api/v1/view/stream", params={"console_tag": "nobody-has-this"})
+        seen["bad"] = served.http.put("/api/v1/view/stream", json={"console_tag": "test-console-tag", "max_mbps": -1})
+
+    asyncio.run(watch(served, 3.0, on_open=look))
+    report = seen["report"].json()["views"][0]
+    assert report["delivered_mbps"] > 0.1  # the relay's sends reached this view's budget
+    assert report["ceiling_mbps"] == pytest.approx(4.0) and report["budget_mbps"] <= 4.0
+    assert report["points_per_frame"] > 0 and report["rate_hz"] > 1.0
+    assert seen["set"].status_code == 200
+    after = seen["after"].json()["views"][0]
+    assert after["override_mbps"] == pytest.approx(1.5) and after["budget_mbps"] <= 1.5
+    assert seen["unknown"].status_code == 404 and "console tag" in seen["unknown"].json()["detail"]
+    assert seen["bad"].status_code == 422
