@@ -103,6 +103,13 @@ def assert_drove_along_heading_then_held(runtime: Runtime, x0: float, y0: float,
     assert math.hypot(x2 - x1, y2 - y1) < 0.003
 
 
+def wait_view_frames(page, n: int) -> None:
+    """Until the 3D view has drawn `n` more frames (view_governor.js counts them)."""
+    frames = "() => document.getElementById('view').contentWindow.rfViewGovernor.frames"
+    start = page.evaluate(frames)
+    page.wait_for_function(f"() => ({frames})() >= {start + n}", timeout=30_000)
+
+
 @contextlib.contextmanager
 def driving_with_key(page, runtime: Runtime, key: str) -> Iterator[None]:
     """Focus the console, hold `key` until the arbiter drives; the key is let go on exit."""
@@ -281,7 +288,7 @@ def test_follow_moves_view_behind_robot_and_shows_splats(console, tmp_path) -> N
 
     wait_for(behind, 40, "the follow camera to sit at its place behind and above the robot")
     assert page.locator("#cam-follow").get_attribute("class") == "on"
-    time.sleep(1.5)  # let the view render the new camera
+    wait_view_frames(page, 3)  # let the view render the new camera (a slow view renders seldom)
     shot = tmp_path / "follow.png"
     page.screenshot(path=str(shot))
     image = cv2.imread(str(shot))[:, :, ::-1]  # (H, W, 3) RGB
@@ -292,7 +299,7 @@ def test_follow_moves_view_behind_robot_and_shows_splats(console, tmp_path) -> N
     # What fills the view is the splat scene: hiding only that layer changes most of the picture.
     viewer.set_layer("splats", False)
     try:
-        time.sleep(1.5)
+        wait_view_frames(page, 3)
         page.screenshot(path=str(shot))
         without = cv2.imread(str(shot))[:, :, ::-1][60:330, 330:560].astype(np.float32)
     finally:

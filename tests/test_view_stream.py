@@ -89,6 +89,7 @@ def test_the_relay_reports_sends_to_the_views_budget_and_rest_reads_it(served) -
         seen["set"] = served.http.put("/api/v1/view/stream", json={"console_tag": "test-console-tag", "max_mbps": 1.5})
         seen["after"] = served.http.get("/api/v1/view/stream", params={"console_tag": "test-console-tag"})
         seen["unknown"] = served.http.get("/api/v1/view/stream", params={"console_tag": "nobody-has-this"})
+        seen["unknown_put"] = served.http.put("/api/v1/view/stream", json={"console_tag": "nobody-has-this", "max_mbps": 1.0})
         seen["bad"] = served.http.put("/api/v1/view/stream", json={"console_tag": "test-console-tag", "max_mbps": -1})
 
     asyncio.run(watch(served, 3.0, on_open=look))
@@ -99,5 +100,6 @@ def test_the_relay_reports_sends_to_the_views_budget_and_rest_reads_it(served) -
     assert seen["set"].status_code == 200
     after = seen["after"].json()["views"][0]
     assert after["override_mbps"] == pytest.approx(1.5) and after["budget_mbps"] <= 1.5
-    assert seen["unknown"].status_code == 404 and "console tag" in seen["unknown"].json()["detail"]
+    assert seen["unknown"].status_code == 200 and seen["unknown"].json()["views"] == []
+    assert seen["unknown_put"].status_code == 404 and "console tag" in seen["unknown_put"].json()["detail"]
     assert seen["bad"].status_code == 422

@@ -210,11 +210,12 @@ def _views_of(viewer, console_tag: str) -> list[int]:
     return ids
 
 
-@router.get("/view/stream", response_model=StreamResponse, responses=refusals(404, 503))
+@router.get("/view/stream", response_model=StreamResponse, responses=refusals(503))
 def get_stream(console_tag: ConsoleTag, request: Request) -> StreamResponse:
-    """The live cloud's budget, rate and points per frame as delivered to one console's 3D view."""
+    """The live cloud's budget, rate and points per frame as delivered to one console's 3D views
+    (none yet while its view is still connecting)."""
     viewer = _viewer(request)
-    reports = viewer.budget_reports(_views_of(viewer, console_tag))
+    reports = viewer.budget_reports(viewer.client_ids_for_tag(console_tag))
     return StreamResponse(views=[StreamReport(**dataclasses.asdict(r)) for r in reports.values()])
 
 

@@ -40,9 +40,14 @@ MAX_MESSAGE_BYTES = 50 * 1024 * 1024  # viser's own limit (large scenes arrive a
 VISER_CLIENT = pathlib.Path(viser.__file__).resolve().parent / "client" / "build" / "index.html"
 
 
+# The console caps the view's frame rate through this, loaded before viser's scripts (see the file).
+GOVERNOR_TAG = '<script src="/static/view_governor.js"></script>'
+
+
 @router.get("/viewer/")
 def viewer_client() -> HTMLResponse:
-    return HTMLResponse(VISER_CLIENT.read_text(), headers={"Cache-Control": "no-store"})
+    page = VISER_CLIENT.read_text().replace("<head>", "<head>" + GOVERNOR_TAG, 1)
+    return HTMLResponse(page, headers={"Cache-Control": "no-store"})
 
 
 @router.websocket("/viewer/ws")

@@ -1,21 +1,22 @@
-// Reality Fusion operator console: drives through the /api/v1/teleop websocket, shows telemetry,
-// holds the viser 3D view. Every way an input can end (key/stick/trigger release, window blur,
-// hidden tab, dropped connection) sends a stop; the server's 300 ms watchdog backs this up.
+// Reality Fusion operator console: samples keys, stick and gamepad, shows telemetry, holds the viser
+// 3D view. The teleop websocket runs in teleop_worker.js, on a thread the 3D view cannot hold up;
+// this page posts it every input change. Every way an input can end (key/stick/trigger release,
+// window blur, hidden tab, dropped connection) sends a stop; the server's 300 ms watchdog backs
+// this up. When the 3D view leaves this page too little time, the view is degraded (governView).
 "use strict";
 
 const $ = (id) => document.getElementById(id);
-const SEND_HZ = 30;
+const SAMPLE_HZ = 30;
 const DRIVE_KEYS = {
   KeyW: [1, 0], ArrowUp: [1, 0], KeyS: [-1, 0], ArrowDown: [-1, 0],
   KeyA: [0, 1], ArrowLeft: [0, 1], KeyD: [0, -1], ArrowRight: [0, -1],
 };
 
 const rf = {
-  ws: null, seq: 0, leaseMine: false, wantLease: false, rttMs: null, state: null, cfg: null,
-  keys: new Set(), stick: null, pad: null, padArmed: false, mode: "free",
+  teleop: null, leaseMine: false, rttMs: null, state: null, cfg: null, stream: null,
+  keys: new Set(), stick: null, pad: null, padArmed: false, mode: "free", viewStep: 0, viewLateMs: 0,
   tag: sessionStorage.getItem("rf-console-tag") || Math.random().toString(36).slice(2) + Date.now().toString(36),
   token: sessionStorage.getItem("rf-token") || "",
-  wasDriving: false, lastAcquire: -1e9, lastKeepAlive: -1e9,
 };
 sessionStorage.setItem("rf-console-tag", rf.tag);
 window.rf = rf; // for tests and the curious
@@ -43,38 +44,28 @@ function banner(text, kind) {
   clearTimeout(banner.t); banner.t = setTimeout(() => { b.hidden = true; }, 4000);
 }
 
-// ---------------------------------------------------------------- websocket
-function connect() {
+// ---------------------------------------------------------------- teleop worker
+function teleopUrl() {
   const proto = location.protocol === "https:" ? "wss:" : "ws:";
   const q = rf.token ? "?token=" + encodeURIComponent(rf.token) : "";
-  const ws = new WebSocket(proto + "//" + location.host + "/api/v1/teleop" + q);
-  rf.ws = ws;
-  ws.onopen = () => { if (rf.wantLease) send({ type: "acquire", holder: "console" }); };
-  ws.onmessage = (ev) => onMessage(JSON.parse(ev.data));
-  ws.onclose = () => {
-    // The server has already stopped the robot; a held key must be pressed again after reconnecting.
-    stopAll("connection lost");
-    rf.leaseMine = false; rf.ws = null; rf.state = null;
-    setLink("offline", "console offline");
-    setTimeout(connect, 1000);
-  };
+  return proto + "//" + location.host + "/api/v1/teleop" + q;
 }
 
-function send(msg) {
-  if (rf.ws && rf.ws.readyState === WebSocket.OPEN) { rf.ws.send(JSON.stringify(msg)); return true; }
-  return false;
+function startTeleop() {
+  rf.teleop = new Worker("/static/teleop_worker.js");
+  rf.teleop.onmessage = (ev) => onTeleop(ev.data);
+  rf.teleop.onerror = (e) => banner("the teleop worker failed: " + e.message);
+  rf.teleop.postMessage({ type: "start", url: teleopUrl() });
 }
 
-function onMessage(m) {
-  if (m.type === "state") { rf.state = m; rf.leaseMine = !!m.you_hold_lease; render(); }
-  else if (m.type === "ack" || m.type === "pong") {
-    rf.rttMs = performance.now() - m.client_time_ms;
-    if (m.type === "ack" && !m.ok) { rf.leaseMine = false; if (rf.wasDriving) banner(m.error); }
-  } else if (m.type === "lease") {
-    rf.leaseMine = !!m.ok;
-    if (!m.ok && m.error) { banner(m.error); rf.wantLease = false; }
-    render();
-  } else if (m.type === "error") banner(m.error);
+function toTeleop(msg) { if (rf.teleop) rf.teleop.postMessage(msg); }
+
+function onTeleop(m) {
+  if (m.type === "state") { rf.state = m.state; rf.leaseMine = m.leaseMine; rf.rttMs = m.rttMs; render(); }
+  else if (m.type === "lease") { rf.leaseMine = m.leaseMine; render(); }
+  else if (m.type === "stopped") { dropInputs(); if (m.why) banner("stopped: " + m.why, "info"); }
+  else if (m.type === "banner") banner(m.text, m.kind);
+  else if (m.type === "link" && !m.online) { rf.leaseMine = false; rf.state = null; setLink("offline", "console offline"); }
 }
 
 // ---------------------------------------------------------------- inputs
@@ -127,46 +118,20 @@ function currentInput() {
   return null;
 }
 
-function stopAll(why) {
-  rf.keys.clear(); rf.stick = null; rf.padArmed = false; resetKnob();
-  send({ type: "stop" });
-  if (rf.wasDriving && why) banner("stopped: " + why, "info");
-  rf.wasDriving = false;
-}
+function dropInputs() { rf.keys.clear(); rf.stick = null; rf.padArmed = false; resetKnob(); }
 
-function tick() {
+function stopAll(why) { dropInputs(); toTeleop({ type: "stop", why }); }
+
+// The latest input (and whether the page is hidden) to the worker: on every change, and every tick
+// (an input it has not heard about for a moment is stale to it: this page may have frozen).
+function sample() {
   pollGamepad();
-  const input = currentInput();
-  const now = performance.now();
-  if (input) {
-    if (!rf.leaseMine && now - rf.lastAcquire > 500) acquire();
-    if (rf.leaseMine) {
-      const clamp = (x) => Math.max(-1, Math.min(1, x));
-      send({ type: "joy", seq: rf.seq++, client_time_ms: now, linear: clamp(input.v), angular: clamp(input.w), deadman: true });
-      rf.wasDriving = true;
-    }
-  } else if (rf.wasDriving) {
-    send({ type: "joy", seq: rf.seq++, client_time_ms: now, linear: 0, angular: 0, deadman: false });
-    stopAll();
-  } else if (rf.seq % 15 === 0) {
-    send({ type: "ping", seq: rf.seq, client_time_ms: now });
-  }
-  // Holding control while connected and visible keeps the lease (a repeated acquire refreshes it);
-  // a hidden page releases it (see visibilitychange) and a closed one lets it lapse.
-  if (rf.leaseMine && !document.hidden && now - rf.lastKeepAlive > 1000) {
-    rf.lastKeepAlive = now;
-    send({ type: "acquire", holder: "console" });
-  }
-  if (!input) rf.seq++;
+  toTeleop({ type: "input", input: currentInput(), hidden: document.hidden });
 }
 
-function releaseLease(why) {
-  stopAll(why);
-  rf.wantLease = false;
-  if (rf.leaseMine) send({ type: "release" });
-}
+function releaseLease(why) { dropInputs(); toTeleop({ type: "release", why }); }
 
-function acquire() { rf.wantLease = true; rf.lastAcquire = performance.now(); send({ type: "acquire", holder: "console" }); }
+function acquire() { toTeleop({ type: "acquire" }); }
 
 function onKeyDown(e) {
   if (e.target && e.target.tagName === "INPUT" && e.target.type !== "range") return;
@@ -175,14 +140,14 @@ function onKeyDown(e) {
   if (DRIVE_KEYS[e.code]) {
     e.preventDefault(); e.stopImmediatePropagation();
     // Auto-repeat of a key held through a stop (blur, reconnect, Space) must not restart driving.
-    if (!e.repeat || rf.keys.has(e.code)) rf.keys.add(e.code);
+    if (!e.repeat || rf.keys.has(e.code)) { rf.keys.add(e.code); sample(); }
   }
 }
 
 function onKeyUp(e) {
   if (DRIVE_KEYS[e.code]) {
     rf.keys.delete(e.code); e.preventDefault(); e.stopImmediatePropagation();
-    if (!rf.keys.size) stopAll();
+    if (!rf.keys.size) stopAll(); else sample();
   }
 }
 
@@ -208,13 +173,14 @@ function moveStick(e) {
   if (d > lim) { dx *= lim / d; dy *= lim / d; }
   knob.style.transform = `translate(${dx}px, ${dy}px)`;
   rf.stick = { v: -dy / lim, w: -dx / lim };
+  sample();
 }
 
 // ---------------------------------------------------------------- controls
 $("estop").addEventListener("click", async () => {
   // Both ways on purpose: a websocket that looks open may be stalled, and a second latch is harmless
   // (the audit log shows the press twice).
-  stopAll(); send({ type: "estop" });
+  dropInputs(); toTeleop({ type: "estop" });
   try { await api("POST", "estop", { reason: "console e-stop button" }); } catch (e) { banner(e.message); }
 });
 $("estop-reset").addEventListener("click", () => api("POST", "estop/reset").catch((e) => banner(e.message)));
@@ -224,7 +190,9 @@ $("lease-btn").addEventListener("click", () => {
 });
 for (const b of document.querySelectorAll(".seg button")) b.addEventListener("click", () => setMode(b.dataset.mode));
 $("route").addEventListener("change", (e) => api("POST", "goals", { route: e.target.value || null }).catch((err) => banner(err.message)));
-$("token").addEventListener("change", (e) => { rf.token = e.target.value; sessionStorage.setItem("rf-token", rf.token); if (rf.ws) rf.ws.close(); });
+$("token").addEventListener("change", (e) => {
+  rf.token = e.target.value; sessionStorage.setItem("rf-token", rf.token); toTeleop({ type: "reconnect", url: teleopUrl() });
+});
 
 async function setMode(mode, attempt = 0) {
   try {
@@ -248,6 +216,11 @@ function slider(id, fmt, onChange) {
 const showCapV = slider("cap-v", (x) => x.toFixed(3) + " m/s", () => putCaps());
 const showCapW = slider("cap-w", (x) => x.toFixed(2) + " rad/s", () => putCaps());
 const showPsize = slider("psize", (x) => (x * 1000).toFixed(0) + " mm", (x) => api("PUT", "view", { point_size_m: x }).catch((e) => banner(e.message)));
+// The live view's budget: the slider's top is the configured ceiling, which means "no own ceiling".
+const showBudget = slider("budget", (x) => x.toFixed(1) + " Mbit/s", (x) => {
+  const top = +$("budget").max;
+  api("PUT", "view/stream", { console_tag: rf.tag, max_mbps: x >= top ? null : x }).catch((e) => banner(e.message));
+});
 function putCaps() {
   api("PUT", "teleop/caps", { max_linear_mps: +$("cap-v").value, max_angular_rps: +$("cap-w").value }).catch((e) => banner(e.message));
 }
@@ -300,6 +273,55 @@ function render() {
   for (const box of layers.querySelectorAll("input")) box.checked = !!s.layers[box.dataset.layer];
 }
 
+async function refreshStream() {
+  let views;
+  try { views = (await api("GET", "view/stream?console_tag=" + encodeURIComponent(rf.tag))).views; } catch (e) { return; }
+  const v = views[0];
+  rf.stream = v || null;
+  if (!v) return;
+  $("t-stream").textContent = `${v.delivered_mbps.toFixed(1)} / ${v.budget_mbps.toFixed(1)} Mbit/s · ${v.rate_hz.toFixed(0)} Hz · ` +
+    (v.points_per_frame === null ? "—" : v.points_per_frame.toLocaleString("en") + " pts") +
+    (rf.viewStep > 0 ? ` · view ≤ ${(1000 / VIEW_STEPS_MS[rf.viewStep]).toFixed(0)} fps` : "");
+  $("t-stream").title = (v.link_mbps === null ? "the link has room" : `the link measured ${v.link_mbps.toFixed(1)} Mbit/s`) +
+    (v.far_voxel_m === null ? "" : ` · far field thinned to ${(v.far_voxel_m * 100).toFixed(0)} cm voxels`) +
+    (rf.viewStep > 0 ? " · the view renders slowly here: its frame rate is capped so that driving keeps its time" : "");
+  $("budget").max = v.ceiling_mbps;
+  showBudget(v.override_mbps === null ? v.ceiling_mbps : v.override_mbps);
+}
+
+// ---------------------------------------------------------------- a slow 3D view
+// The view renders on this page's main thread. How late this page's own TICK_MS timer fires says
+// how much of the thread the view leaves. Later than LATE_MS on average, the view steps down to a
+// lower frame rate (view_governor.js in the view's page spaces its frames) and the panels drop their
+// backdrop blur, which software compositing redraws every frame; on time for a while, it steps back
+// up. (A lower render resolution is not on offer: three.js in viser clamps its pixel ratio to ≥ 1,
+// and scaling the frame would scale viser's own panels with it.) Driving runs in the worker.
+const VIEW_STEPS_MS = [0, 100, 250, 500, 1000];  // least time between the view's frames
+const TICK_MS = 100, LATE_MS = 40, ON_TIME_MS = 10, DECIDE_MS = 1500;
+
+function setViewStep(step, win) {
+  rf.viewStep = step;
+  document.body.classList.toggle("slow-view", step > 0);
+  if (win.rfViewGovernor) win.rfViewGovernor.minIntervalMs = VIEW_STEPS_MS[step];
+}
+
+function governView(win) {
+  let expected = performance.now() + TICK_MS, decided = performance.now(), calmSince = null;
+  setInterval(() => {
+    const now = performance.now();
+    rf.viewLateMs = 0.8 * rf.viewLateMs + 0.2 * Math.max(0, now - expected);
+    expected = now + TICK_MS;
+    if (now - decided < DECIDE_MS) return;
+    if (rf.viewLateMs > LATE_MS && rf.viewStep < VIEW_STEPS_MS.length - 1) {
+      const steps = rf.viewLateMs > 10 * LATE_MS ? 2 : 1;  // far behind: two steps at once
+      setViewStep(Math.min(rf.viewStep + steps, VIEW_STEPS_MS.length - 1), win); decided = now; calmSince = null;
+    } else if (rf.viewLateMs < ON_TIME_MS && rf.viewStep > 0) {
+      calmSince = calmSince === null ? now : calmSince;
+      if (now - calmSince > 4 * DECIDE_MS) { setViewStep(rf.viewStep - 1, win); decided = now; calmSince = null; }
+    } else calmSince = null;
+  }, TICK_MS);
+}
+
 async function refreshGoals() {
   try {
     const g = await api("GET", "goals");
@@ -325,14 +347,20 @@ async function main() {
     // The 3D view's websocket goes through this server (same origin, same checks), never to viser directly.
     const wsProto = location.protocol === "https:" ? "wss:" : "ws:";
     view.src = `/viewer/?websocket=${encodeURIComponent(`${wsProto}//${location.host}/viewer/ws`)}&darkMode`;
-    view.addEventListener("load", () => { try { watchWindow(view.contentWindow); } catch (e) { /* other origin */ } });
+    view.addEventListener("load", () => {
+      try { watchWindow(view.contentWindow); governView(view.contentWindow); } catch (e) { /* other origin */ }
+    });
   }
   watchWindow(window);
-  document.addEventListener("visibilitychange", () => { if (document.hidden) releaseLease("tab hidden"); });
+  document.addEventListener("visibilitychange", () => {
+    toTeleop({ type: "visibility", hidden: document.hidden });
+    if (document.hidden) releaseLease("tab hidden");
+  });
   window.addEventListener("pagehide", () => stopAll());
-  connect();
-  setInterval(tick, 1000 / SEND_HZ);
+  startTeleop();
+  setInterval(sample, 1000 / SAMPLE_HZ);
   setInterval(refreshGoals, 1000);
+  setInterval(refreshStream, 1000);
   refreshGoals();
 }
 main().catch((e) => banner("console start failed: " + e.message));
