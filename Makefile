@@ -25,6 +25,10 @@ system-packages:
 	@if ! command -v npm >/dev/null; then \
 		$(SUDO) apt-get update -qq && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq nodejs npm; \
 	fi
+	@# tc and unshare shape a private loopback for the remote-link test (tests/test_remote_link.py).
+	@if ! command -v tc >/dev/null || ! command -v unshare >/dev/null; then \
+		$(SUDO) apt-get update -qq && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq iproute2 util-linux; \
+	fi
 
 run:
 	$(VENV)/bin/rf serve --config $(CONFIG)

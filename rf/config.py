@@ -144,8 +144,9 @@ class ViewerConfig(_Section):
     cloud_rate_hz: float = Field(30.0, ge=1.0, le=120.0, description="most live clouds sent per second")
     max_mbps: float = Field(
         12.0, gt=0.0, le=10_000.0,
-        description="most Mbit/s of live cloud to each viewer (a 20 Mbit/s link keeps room for commands); "
-        "a slower link to a viewer lowers its own budget, measured from its sends",
+        description="most Mbit/s of live cloud to each remote viewer (a 20 Mbit/s link keeps room for "
+        "commands; a browser on this machine's loopback has no ceiling); a slower link to a viewer lowers "
+        "its own budget, measured from its sends",
     )
     min_cloud_rate_hz: float = Field(
         10.0, ge=0.5, le=120.0,
@@ -201,7 +202,11 @@ class ServerConfig(_Section):
         description="websocket keepalive: a client that does not answer a ping within ws_ping_timeout_s (one "
                     "that stopped reading, or whose network stalled) is disconnected and its robot stopped",
     )
-    ws_ping_timeout_s: float = Field(5.0, gt=0.0, le=60.0)
+    ws_ping_timeout_s: float = Field(
+        20.0, gt=0.0, le=120.0,
+        description="a ping waits behind what is already queued to the client: on a 20 Mbit/s link the 3D "
+                    "view's 727k-Gaussian scene alone takes ~10 s (the robot's own watchdog stops it within 0.3 s)",
+    )
     render_max_pixels: int = Field(
         1920 * 1080, ge=16 * 16, le=4096 * 4096, description="largest GET /render image, width × height"
     )

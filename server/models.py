@@ -74,10 +74,10 @@ class StreamBudgetRequest(_Request):
 class StreamReport(BaseModel):
     """What one 3D view gets of the live cloud (`rf.fusion.view_budget.BudgetReport`)."""
 
-    ceiling_mbps: float = Field(description="the configured viewer.max_mbps")
+    ceiling_mbps: float | None = Field(description="the configured viewer.max_mbps; null for a view on the server's loopback")
     override_mbps: float | None = Field(description="this console's own ceiling, if it set one")
     link_mbps: float | None = Field(description="the link rate its sends measured; null while the link has room")
-    budget_mbps: float = Field(description="what the live cloud may use now: the smallest of the three")
+    budget_mbps: float | None = Field(description="what the live cloud may use now, the smallest of the three; null: unlimited")
     delivered_mbps: float = Field(description="bytes handed to its network over the last 2 s")
     rate_hz: float = Field(description="clouds sent to it over the last 2 s")
     points_per_frame: int | None

@@ -184,3 +184,13 @@ async def _refuse_websocket(receive: Receive, send: Send, refusal: tuple[int, st
         await send({"type": "websocket.http.response.body", "body": body})
     except RuntimeError:
         await send({"type": "websocket.close", "code": 1008, "reason": detail[:120]})
+
+
+def is_loopback_client(connection) -> bool:
+    """The peer of a request or websocket (`starlette.requests.HTTPConnection`) is on this machine's
+    loopback (127.0.0.0/8, ::1): a browser on the server's own machine."""
+    client = connection.client
+    try:
+        return client is not None and ipaddress.ip_address(client.host).is_loopback
+    except ValueError:  # not an address (a test client's name)
+        return False

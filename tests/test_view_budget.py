@@ -135,3 +135,13 @@ def test_a_far_field_too_big_for_the_coarsest_grid_keeps_its_nearest_voxels() ->
     near = int((dist <= 1.0).sum())
     thinned = thin_near_first(points, camera, near + 5, 1.0, 0.02)
     assert len(thinned.keep) == near + 5 and thinned.far_voxel_m <= MAX_FAR_VOXEL_M
+
+
+def test_a_lifted_ceiling_sends_everything_at_full_rate_until_the_operator_or_the_link_says_otherwise() -> None:
+    b = budget(1.0)
+    b.lift_ceiling()
+    plan = b.plan(50_000)
+    assert plan.max_points == 50_000 and plan.period_s == pytest.approx(1 / 30)
+    assert b.report().ceiling_mbps is None and b.report().budget_mbps is None
+    b.set_override(2.0)
+    assert b.plan(50_000).max_points < 50_000 and b.report().budget_mbps == pytest.approx(2.0)

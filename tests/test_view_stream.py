@@ -1,6 +1,7 @@
 """Per-viewer live clouds through the real relay (`/viewer/ws` → viser): each 3D view gets its own
 cloud within its own budget, the relay's sends reach that view's budget, and the console reads
-and sets it over REST."""
+and sets it over REST. These views are on loopback, which has no configured ceiling; the ceiling
+over a real (shaped) link is tests/test_remote_link.py's."""
 
 from __future__ import annotations
 
@@ -67,11 +68,10 @@ def test_each_view_gets_its_own_cloud_within_its_own_budget(served) -> None:
     full, throttled = asyncio.run(two_views())
     since = started + settle_s + 0.2
     full_mbps, throttled_mbps = mbps(full, since), mbps(throttled, since)
-    # The configured 4 Mbit/s holds (plus viser's framing and the twin's pose updates) ...
-    assert 1.0 < full_mbps < 4.0 * 1.25, full_mbps
-    # ... and one view's own 0.5 Mbit/s holds for that view only.
+    # One view's own 0.5 Mbit/s holds (plus viser's framing and the twin's pose updates), for that
+    # view only: the other, on loopback, is not held to the configured 4 Mbit/s either.
     assert throttled_mbps < 0.5 * 1.5, throttled_mbps
-    assert full_mbps > 3 * throttled_mbps
+    assert full_mbps > 4.0 and full_mbps > 5 * throttled_mbps, (full_mbps, throttled_mbps)
 
 
 def test_the_relay_reports_sends_to_the_views_budget_and_rest_reads_it(served) -> None:
@@ -95,7 +95,7 @@ def test_the_relay_reports_sends_to_the_views_budget_and_rest_reads_it(served) -
     asyncio.run(watch(served, 3.0, on_open=look))
     report = seen["report"].json()["views"][0]
     assert report["delivered_mbps"] > 0.1  # the relay's sends reached this view's budget
-    assert report["ceiling_mbps"] == pytest.approx(4.0) and report["budget_mbps"] <= 4.0
+    assert report["ceiling_mbps"] is None and report["budget_mbps"] is None  # loopback: unlimited
     assert report["points_per_frame"] > 0 and report["rate_hz"] > 1.0
     assert seen["set"].status_code == 200
     after = seen["after"].json()["views"][0]

@@ -2,8 +2,9 @@
 its link's bytes per second.
 
 Every viewer (a console's 3D view, an XR page) has its own `ViewBudget`. Its rate is the smallest
-of three: the configured ceiling (`viewer.max_mbps`), the operator's own choice for this viewer
-(the console's quality slider), and what the link to this viewer has been seen to carry.
+of three: the configured ceiling (`viewer.max_mbps`; none for a viewer on the server's own
+loopback, whose link is memory), the operator's own choice for this viewer (the console's quality
+slider), and what the link to this viewer has been seen to carry.
 
 The link estimate comes from the sends themselves (`send_started`, `send_finished`). A websocket
 send waits until the network has taken the message before it (uvicorn's send blocks while the
@@ -49,10 +50,10 @@ class StreamPlan:
 class BudgetReport:
     """Telemetry of one viewer's stream (what the console shows)."""
 
-    ceiling_mbps: float
+    ceiling_mbps: float | None  # None: no ceiling (a viewer on the server's loopback)
     override_mbps: float | None
     link_mbps: float | None  # None: the link has not limited this viewer
-    budget_mbps: float
+    budget_mbps: float | None  # None: unlimited (no ceiling, no override, the link has room)
     delivered_mbps: float  # bytes that reached the network over the last WINDOW_S
     rate_hz: float  # clouds sent over the last WINDOW_S
     points_per_frame: int | None  # of the last cloud
@@ -66,7 +67,7 @@ class ViewBudget:
     def __init__(self, ceiling_mbps: float, max_rate_hz: float, min_rate_hz: float, near_field_points: int) -> None:
         if not (ceiling_mbps > 0 and max_rate_hz > 0 and min_rate_hz > 0 and near_field_points > 0):
             raise ValueError("a view budget needs ceiling_mbps, max_rate_hz, min_rate_hz and near_field_points > 0")
-        self.ceiling_bps = ceiling_mbps * 1e6 / 8
+        self.ceiling_bps: float = ceiling_mbps * 1e6 / 8  # math.inf: no ceiling (lift_ceiling)
         # A floor above the ceiling rate means: never slower than the ceiling rate.
         self.max_rate_hz, self.min_rate_hz = max_rate_hz, min(min_rate_hz, max_rate_hz)
         self.near_field_points = near_field_points
@@ -80,6 +81,12 @@ class ViewBudget:
         self._frames: list[float] = []  # monotonic s per cloud handed over
         self._last_points: int | None = None
         self._last_far_voxel_m: float | None = None
+
+    def lift_ceiling(self) -> None:
+        """No configured ceiling for this viewer (it is on the server's loopback); the link estimate
+        and the operator's choice still hold."""
+        with self._lock:
+            self.ceiling_bps = math.inf
 
     # ------------------------------------------------------------------ the operator's choice
     def set_override(self, mbps: float | None) -> None:
@@ -135,6 +142,8 @@ class ViewBudget:
     def plan(self, available_points: int) -> StreamPlan:
         """The next cloud's period and size, for a cloud of `available_points` points."""
         bps = self.budget_bps()
+        if math.isinf(bps):
+            return StreamPlan(1.0 / self.max_rate_hz, max(1, available_points), bps)
         points_per_s = bps / BYTES_PER_POINT
         wanted = max(1, min(available_points, self.near_field_points))
         # Full rate while a frame of `wanted` points fits; slower (not below min_rate_hz) otherwise.
@@ -157,10 +166,10 @@ class ViewBudget:
             _trim(self._frames, now_s)
             to_mbps = 8 / 1e6
             return BudgetReport(
-                ceiling_mbps=self.ceiling_bps * to_mbps,
+                ceiling_mbps=None if math.isinf(self.ceiling_bps) else self.ceiling_bps * to_mbps,
                 override_mbps=None if self._override_bps is None else self._override_bps * to_mbps,
                 link_mbps=None if self._link_bps is None else self._link_bps * to_mbps,
-                budget_mbps=self._budget_bps_locked() * to_mbps,
+                budget_mbps=None if math.isinf(budget := self._budget_bps_locked()) else budget * to_mbps,
                 delivered_mbps=sum(n for _, n in self._delivered) / WINDOW_S * to_mbps,
                 rate_hz=len(self._frames) / WINDOW_S,
                 points_per_frame=self._last_points,

@@ -5,8 +5,8 @@ gets the newest cloud when it is ready to take one (latest wins: a slow client s
 never queues them), within two budgets: its own point budget (`?max_points=`, default
 `DEFAULT_POINT_BUDGET`, newest frame first: what the headset can draw; a JSON text message
 `{"max_points": N}` changes it later), and its link's bytes per second (`rf.fusion.view_budget`,
-as the 3D view's: `viewer.max_mbps` at most, less when its sends show a slower link; near field
-first). A bad budget is answered with a JSON error message and the close code 1008.
+as the 3D view's: `viewer.max_mbps` at most (beyond loopback), less when its sends show a slower
+link; near field first). A bad budget is answered with a JSON error message and the close code 1008.
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ from rf.fusion.cloud_packet import encode_cloud, select_points
 from rf.fusion.live_cloud import LiveCloud
 from rf.fusion.view_budget import ViewBudget
 from rf.fusion.view_thinning import thin_near_first
+from server.security import is_loopback_client
 
 log = logging.getLogger(__name__)
 router = APIRouter()
@@ -123,6 +124,8 @@ async def live_points(websocket: WebSocket) -> None:
     runtime = websocket.app.state.runtime
     viewer = runtime.config.viewer
     link_budget = ViewBudget(viewer.max_mbps, viewer.cloud_rate_hz, viewer.min_cloud_rate_hz, viewer.near_field_points)
+    if is_loopback_client(websocket):
+        link_budget.lift_ceiling()  # a headset page on this machine: its link is memory
     client = _Client(websocket, budget, runtime.highlight_changes, link_budget, viewer.near_field_m,
                      runtime.far_voxel_start_m)
     last = runtime.frames.last

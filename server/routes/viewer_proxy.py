@@ -29,11 +29,13 @@ from fastapi.responses import HTMLResponse
 
 from rf.fusion.view_budget import ViewBudget
 from server.runtime import Runtime
+from server.security import is_loopback_client
 
 log = logging.getLogger(__name__)
 router = APIRouter(include_in_schema=False)
 
-SEND_TIMEOUT_S = 10.0  # a browser not draining the 3D view for this long is disconnected
+SEND_TIMEOUT_S = 10.0  # a browser not draining the 3D view for this long is disconnected...
+MIN_BROWSER_BPS = 250_000  # ...plus the time a large message (the scene) takes at 2 Mbit/s
 MAX_MESSAGE_BYTES = 50 * 1024 * 1024  # viser's own limit (large scenes arrive as one message)
 
 
@@ -85,17 +87,21 @@ async def viewer_socket(websocket: WebSocket) -> None:
 
 async def _relay_to_browser(upstream, websocket: WebSocket, find_budget: Callable[[], ViewBudget | None]) -> None:
     budget = None
+    previous_bytes = 0  # a send waits for the message before it to drain
+    on_loopback = is_loopback_client(websocket)
     try:
         async for message in upstream:
-            budget = budget or find_budget()  # viser registers the client just after its handshake
+            if budget is None and (budget := find_budget()) is not None and on_loopback:
+                budget.lift_ceiling()  # a browser on this machine: its link is memory
             send = websocket.send_bytes(message) if isinstance(message, bytes) else websocket.send_text(message)
             if budget is not None:
                 budget.send_started()
-            await asyncio.wait_for(send, timeout=SEND_TIMEOUT_S)
+            await asyncio.wait_for(send, timeout=SEND_TIMEOUT_S + previous_bytes / MIN_BROWSER_BPS)
+            previous_bytes = len(message)
             if budget is not None:
                 budget.send_finished(len(message))
     except TimeoutError:
-        log.warning("a 3D view stopped reading for %.0f s: disconnected", SEND_TIMEOUT_S)
+        log.warning("a 3D view stopped reading: disconnected")
     except (websockets.ConnectionClosed, WebSocketDisconnect, RuntimeError):
         pass
 

@@ -216,7 +216,9 @@ function slider(id, fmt, onChange) {
 const showCapV = slider("cap-v", (x) => x.toFixed(3) + " m/s", () => putCaps());
 const showCapW = slider("cap-w", (x) => x.toFixed(2) + " rad/s", () => putCaps());
 const showPsize = slider("psize", (x) => (x * 1000).toFixed(0) + " mm", (x) => api("PUT", "view", { point_size_m: x }).catch((e) => banner(e.message)));
-// The live view's budget: the slider's top is the configured ceiling, which means "no own ceiling".
+// The live view's budget: the slider's top is the configured ceiling (or, for a view on the server's
+// loopback, which has none, UNLIMITED_SLIDER_MBPS), and means "no own ceiling".
+const UNLIMITED_SLIDER_MBPS = 50;
 const showBudget = slider("budget", (x) => x.toFixed(1) + " Mbit/s", (x) => {
   const top = +$("budget").max;
   api("PUT", "view/stream", { console_tag: rf.tag, max_mbps: x >= top ? null : x }).catch((e) => banner(e.message));
@@ -279,14 +281,16 @@ async function refreshStream() {
   const v = views[0];
   rf.stream = v || null;
   if (!v) return;
-  $("t-stream").textContent = `${v.delivered_mbps.toFixed(1)} / ${v.budget_mbps.toFixed(1)} Mbit/s · ${v.rate_hz.toFixed(0)} Hz · ` +
+  const budget = v.budget_mbps === null ? "∞" : v.budget_mbps.toFixed(1);
+  $("t-stream").textContent = `${v.delivered_mbps.toFixed(1)} / ${budget} Mbit/s · ${v.rate_hz.toFixed(0)} Hz · ` +
     (v.points_per_frame === null ? "—" : v.points_per_frame.toLocaleString("en") + " pts") +
     (rf.viewStep > 0 ? ` · view ≤ ${(1000 / VIEW_STEPS_MS[rf.viewStep]).toFixed(0)} fps` : "");
   $("t-stream").title = (v.link_mbps === null ? "the link has room" : `the link measured ${v.link_mbps.toFixed(1)} Mbit/s`) +
     (v.far_voxel_m === null ? "" : ` · far field thinned to ${(v.far_voxel_m * 100).toFixed(0)} cm voxels`) +
     (rf.viewStep > 0 ? " · the view renders slowly here: its frame rate is capped so that driving keeps its time" : "");
-  $("budget").max = v.ceiling_mbps;
-  showBudget(v.override_mbps === null ? v.ceiling_mbps : v.override_mbps);
+  const top = v.ceiling_mbps === null ? UNLIMITED_SLIDER_MBPS : v.ceiling_mbps;  // on loopback: no ceiling
+  $("budget").max = top;
+  showBudget(v.override_mbps === null ? top : Math.min(v.override_mbps, top));
 }
 
 // ---------------------------------------------------------------- a slow 3D view

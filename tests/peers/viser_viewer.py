@@ -50,7 +50,7 @@ async def watch(url: str, seconds: float, origin: str | None = None, on_open=Non
     callable) runs once connected, while frames keep being read."""
     got: list[Received] = []
     async with websockets.connect(url, subprotocols=[f"viser-v{viser.__version__}"], max_size=None,
-                                  origin=origin, compression=None) as ws:
+                                  origin=origin, compression=None, ping_interval=None) as ws:  # a browser never pings
         await ws.send(camera_message())
         task = asyncio.create_task(on_open()) if on_open is not None else None
         end = time.monotonic() + seconds

@@ -1,0 +1,211 @@
+"""A remote operator: the live view and driving over a 20 Mbit/s link with a 50 ms round trip.
+
+Runs in a private user + network namespace (`unshare -rn`, re-executed automatically), so the
+shaping touches nothing else. There, on the loopback: the server with the default config
+(rf/configs/sim_maze.yaml), a delaying TCP proxy in front of it (tests/peers/delay_proxy.py:
+25 ms each way; the kernel has no `netem`), and `tc` (htb) limiting the proxy's traffic to
+20 Mbit/s each way with a 100-packet queue (MTU 1500). Through the proxy, at once:
+
+- a 3D view (tests/peers/viser_viewer.py: viser's protocol over /viewer/ws): when the scene
+  arrives after connecting, live clouds a second, their age (capture → arrival), bytes a second;
+- a console's teleop socket: joystick messages at 30 Hz, the command round trip from their acks.
+
+The far end has its own address (REMOTE_IP on the namespace's loopback): the server sees a remote
+browser, not one on its own loopback (which has no ceiling). Links: "shaped" (the above),
+"remote" (the same address, no delay, no shaping) and "loopback" (127.0.0.1 straight to the
+server). Cases: the 200k-Gaussian maze on each, and before per-viewer budgets ("remote" with
+viewer.max_mbps 10 000: every point of every frame to every viewer); a 727k maze (the paper's
+room size) shaped. Packet loss is not emulated (a user-space proxy cannot drop TCP segments).
+
+    python bench/bench_remote_link.py [--seconds 20] [--quick]   → bench/results/remote_link.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import pathlib
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import websockets
+
+REPO = pathlib.Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "tests"))
+
+from peers import viser_viewer  # noqa: E402
+from peers.delay_proxy import DelayProxy  # noqa: E402
+from rf.config import load_config  # noqa: E402
+from server.auth import AuthPolicy  # noqa: E402
+from server.runtime import Runtime  # noqa: E402
+from server.threaded import ThreadedServer, free_port  # noqa: E402
+
+REMOTE_IP = "10.200.0.1"
+RATE = "20mbit"
+ONE_WAY_S = 0.025
+QUEUE_PACKETS = 100
+CONFIG = REPO / "rf" / "configs" / "sim_maze.yaml"
+
+
+def shape_loopback(port: int) -> None:
+    """tc on this namespace's loopback: traffic from and to `port` at RATE, the rest unshaped."""
+    for cmd in (
+        "ip link set lo mtu 1500 up",
+        "tc qdisc add dev lo root handle 1: htb default 10",
+        "tc class add dev lo parent 1: classid 1:10 htb rate 10gbit",
+        f"tc class add dev lo parent 1: classid 1:20 htb rate {RATE} ceil {RATE}",
+        f"tc class add dev lo parent 1: classid 1:30 htb rate {RATE} ceil {RATE}",
+        f"tc qdisc add dev lo parent 1:20 pfifo limit {QUEUE_PACKETS}",
+        f"tc qdisc add dev lo parent 1:30 pfifo limit {QUEUE_PACKETS}",
+        f"tc filter add dev lo parent 1: protocol ip prio 1 u32 match ip sport {port} 0xffff flowid 1:20",
+        f"tc filter add dev lo parent 1: protocol ip prio 1 u32 match ip dport {port} 0xffff flowid 1:30",
+    ):
+        subprocess.run(cmd.split(), check=True, capture_output=True)
+
+
+def pct(values, q) -> float | None:
+    return float(np.percentile(values, q)) if len(values) else None
+
+
+async def drive(url: str, seconds: float) -> list[tuple[float, float]]:
+    """A console's teleop socket: take the lease, send joystick messages at 30 Hz, time the acks:
+    (time.monotonic() sent, round trip ms) of each."""
+    rtts: list[tuple[float, float]] = []
+    async with websockets.connect(url, ping_interval=None) as ws:  # as a browser: no pings of its own
+        await ws.send(json.dumps({"type": "acquire", "holder": "remote-bench"}))
+        sent: dict[int, float] = {}
+        end = time.monotonic() + seconds
+
+        async def reader() -> None:
+            async for raw in ws:
+                m = json.loads(raw)
+                if m.get("type") == "ack" and m.get("seq") in sent:
+                    t = sent.pop(m["seq"])
+                    rtts.append((t, (time.monotonic() - t) * 1e3))
+
+        task = asyncio.create_task(reader())
+        seq = 0
+        while time.monotonic() < end:
+            sent[seq] = time.monotonic()
+            await ws.send(json.dumps({"type": "joy", "seq": seq, "client_time_ms": time.monotonic() * 1e3,
+                                      "linear": 0.0, "angular": 0.6, "deadman": True}))  # turn in place
+            seq += 1
+            await asyncio.sleep(1 / 30)
+        await ws.send(json.dumps({"type": "stop"}))
+        task.cancel()
+    return rtts
+
+
+def one_case(n_gaussians: int, link: str, max_mbps: float | None, seconds: float) -> dict:
+    overrides = {"server": {"viser_port": free_port()}, "scene": {"maze": {"n_gaussians": n_gaussians}}}
+    if max_mbps is not None:
+        overrides["viewer"] = {"max_mbps": max_mbps}
+    runtime = Runtime(load_config(CONFIG, overrides))
+    served = ThreadedServer(runtime, AuthPolicy(None, loopback=True))
+    sent = []  # CloudSent (stamp_s, n_points) of every cloud handed to viser
+    runtime.viewer.cloud_sent.subscribe(sent.append)
+    port = int(served.url.rsplit(":", 1)[1])
+    try:
+        async def run() -> tuple[list, dict]:
+            proxy = None
+            host, target = "127.0.0.1", port
+            if link != "loopback":
+                host, target = REMOTE_IP, free_port()
+                proxy = DelayProxy(REMOTE_IP, target, port, ONE_WAY_S if link == "shaped" else 0.0)
+                await proxy.start()
+            if link == "shaped":
+                shape_loopback(target)
+            t0 = time.monotonic()
+            frames, teleop = await asyncio.gather(
+                viser_viewer.watch(f"ws://{host}:{target}/viewer/ws", seconds),
+                drive(f"ws://{host}:{target}/api/v1/teleop", seconds),
+            )
+            if proxy is not None:
+                await proxy.close()
+            if link == "shaped":
+                subprocess.run("tc qdisc del dev lo root".split(), check=False, capture_output=True)
+            return [(f, f.t_s - t0) for f in frames], [(t - t0, rtt) for t, rtt in teleop]
+
+        frames, teleop = asyncio.run(run())
+    finally:
+        served.close()
+    view = view_figures(frames, sent, seconds)
+    steady = [rtt for t, rtt in teleop if view["first_scene_s"] is not None and t > view["first_scene_s"] + 1.0]
+    every = [rtt for _, rtt in teleop]
+    return {"gaussians": n_gaussians, "link": link, "max_mbps": runtime.config.viewer.max_mbps, **view,
+            "rtt_p50_ms": pct(steady, 50), "rtt_p99_ms": pct(steady, 99),
+            "rtt_p99_ms_while_scene_loads": pct([rtt for t, rtt in teleop if t <= (view["first_scene_s"] or 0) + 1.0], 99),
+            "rtt_p99_ms_whole_run": pct(every, 99), "acks": len(every)}
+
+
+def view_figures(frames: list, sent: list, seconds: float) -> dict:
+    scene_s = next((t for f, t in frames if any(k.startswith("GaussianSplatsMessage") for k in f.kinds)), None)
+    after = [(f, t) for f, t in frames if scene_s is not None and t > scene_s + 1.0]  # steady state
+    window_s = max(1e-6, seconds - (scene_s or seconds) - 1.0)
+    clouds = [(f, t) for f, t in after if "PointCloudMessage:/live" in f.kinds]
+    # A cloud's age: from its capture (the stamp of the newest cloud handed to viser before it
+    # arrived) to its arrival. Arrivals are time.monotonic(), hand-overs perf_counter(), stamps time.time().
+    to_perf, to_wall = time.perf_counter() - time.monotonic(), time.time() - time.monotonic()
+    handed = np.array([c.handed_s for c in sent])
+    ages_ms = []
+    for f, _ in clouds:
+        i = int(np.searchsorted(handed, f.t_s + to_perf, side="right")) - 1
+        if i >= 0:
+            ages_ms.append((f.t_s + to_wall - sent[i].stamp_s) * 1e3)
+    points = [c.n_points for c in sent[-max(1, len(clouds)):]]
+    return {
+        "first_scene_s": scene_s,
+        "cloud_hz": len(clouds) / window_s,
+        "view_mbps": sum(f.nbytes for f, _ in after) * 8 / 1e6 / window_s,
+        "bytes_per_s_per_viewer": sum(f.nbytes for f, _ in after) / window_s,
+        "cloud_age_p50_ms": pct(ages_ms, 50), "cloud_age_p99_ms": pct(ages_ms, 99),
+        "points_per_frame_mean": float(np.mean(points)) if points else None,
+    }
+
+
+def main() -> None:
+    if os.environ.get("RF_BENCH_NETNS") != "1":  # into a private namespace: shaping touches nothing else
+        os.execvpe("unshare", ["unshare", "-rn", sys.executable, *sys.argv],
+                   {**os.environ, "RF_BENCH_NETNS": "1"})
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=20.0)
+    parser.add_argument("--quick", action="store_true", help="the 200k maze on the shaped link only (the test)")
+    parser.add_argument("--out", type=pathlib.Path, default=REPO / "bench" / "results" / "remote_link.json")
+    args = parser.parse_args()
+    subprocess.run("ip link set lo up".split(), check=True)
+    subprocess.run(f"ip addr add {REMOTE_IP}/32 dev lo".split(), check=True)
+    cases = [(200_000, "shaped", None)] if args.quick else [
+        (200_000, "loopback", None), (200_000, "remote", 10_000.0), (200_000, "remote", None),
+        (200_000, "shaped", None), (727_019, "shaped", None),
+    ]
+    load_at_start = os.getloadavg()[0]
+    results = []
+    for n, link, max_mbps in cases:
+        r = one_case(n, link, max_mbps, args.seconds)
+        results.append(r)
+        print(f"  {n:>7} Gaussians {link:8s} max {r['max_mbps']:>7.0f} Mbit/s: "
+              f"scene {r['first_scene_s']:.1f} s, {r['cloud_hz']:.1f} Hz, {r['view_mbps']:.1f} Mbit/s, "
+              f"age p50 {r['cloud_age_p50_ms']:.0f} ms, RTT p50/p99 {r['rtt_p50_ms']:.0f}/{r['rtt_p99_ms']:.0f} ms "
+              f"(p99 {r['rtt_p99_ms_while_scene_loads']:.0f} ms while the scene loads)")
+    out = {
+        "link": f"{RATE} each way (tc htb, {QUEUE_PACKETS}-packet queue, MTU 1500) + {2 * ONE_WAY_S * 1e3:.0f} ms "
+                "round trip (delaying proxy); no loss",
+        "config": "rf/configs/sim_maze.yaml (sim camera 1280x720 @ 30 Hz); scene size per case",
+        "seconds_per_case": args.seconds,
+        "machine": f"{os.cpu_count()} cores (shared, noisy); the simulator's rendering competes for them",
+        "load_average_1min_at_start": load_at_start, "load_average_1min_at_end": os.getloadavg()[0],
+        "cases": results,
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(out, indent=2))
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
