@@ -4,7 +4,9 @@ The default config (rf/configs/sim_maze.yaml: the simulator's HD720 RGB-D camera
 the viser view with the maze splats) running in-process, the robot turning slowly so every frame
 differs. Stamps (perf_counter): a listener subscribed to `link.rgbd` before the runtime's own
 (so it runs first) marks each frame out of the link; the viewer's `cloud_sent` marks the cloud
-handed to viser (`add_point_cloud` returned). Also: the share of that spent in fusion
+handed to viser (`add_point_cloud` returned) for one connected view (tests/peers/viser_viewer.py,
+straight to viser on loopback; with no ceiling, as the relay gives a browser on loopback: every
+point of every frame). Also: the share of that spent in fusion
 (`processing_s`), the frames that never reached viser (latest wins: superseded or throttled), and
 the point/colour payload bytes per frame sent to each client. Median of 3 repetitions.
 Writes bench/results/live_latency.json.
@@ -12,6 +14,7 @@ Writes bench/results/live_latency.json.
 
 from __future__ import annotations
 
+import asyncio
 import json
 import os
 import pathlib
@@ -23,10 +26,12 @@ import numpy as np
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "tests"))
 
 from rf.config import load_config  # noqa: E402
 from server.runtime import Runtime  # noqa: E402
 from server.threaded import free_port  # noqa: E402
+from peers.viser_viewer import watch  # noqa: E402
 
 SECONDS = 8.0
 WARMUP_S = 2.0
@@ -57,6 +62,13 @@ def one_run() -> dict:
 
     runtime.link.rgbd.subscribe(on_frame)  # before runtime.start: called before fusion.submit
     runtime.start()
+    view = threading.Thread(target=lambda: asyncio.run(watch(f"ws://127.0.0.1:{runtime.viewer.port}", WARMUP_S + SECONDS + 2)),
+                            daemon=True)
+    view.start()
+    while not runtime.viewer.clients():
+        time.sleep(0.05)
+    for client in runtime.viewer.clients().values():
+        client.budget.lift_ceiling()
     runtime.viewer.cloud_sent.subscribe(lambda c: sent.append(c) if recording.is_set() else None)
     lease = runtime.arbiter.acquire_lease("bench")
     try:

@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import multiprocessing
 import os
 import pathlib
 import subprocess
@@ -102,6 +103,29 @@ async def drive(url: str, seconds: float) -> list[tuple[float, float]]:
     return rtts
 
 
+def far_end(link: str, server_port: int, target: int, seconds: float, results) -> None:
+    """The operator's side, in its own process (as a browser is: not under the server's GIL): the
+    delaying proxy (unless `link` is loopback), the 3D view and the teleop socket. Puts
+    ([(Received, s since start)], [(s since start, rtt ms)]) on `results`."""
+    async def run() -> tuple[list, list]:
+        proxy = None
+        host = "127.0.0.1"
+        if link != "loopback":
+            host = REMOTE_IP
+            proxy = DelayProxy(REMOTE_IP, target, server_port, ONE_WAY_S if link == "shaped" else 0.0)
+            await proxy.start()
+        t0 = time.monotonic()
+        frames, teleop = await asyncio.gather(
+            viser_viewer.watch(f"ws://{host}:{target}/viewer/ws", seconds),
+            drive(f"ws://{host}:{target}/api/v1/teleop", seconds),
+        )
+        if proxy is not None:
+            await proxy.close()
+        return [(f, f.t_s - t0) for f in frames], [(t - t0, rtt) for t, rtt in teleop]
+
+    results.put(asyncio.run(run()))
+
+
 def one_case(n_gaussians: int, link: str, max_mbps: float | None, seconds: float) -> dict:
     overrides = {"server": {"viser_port": free_port()}, "scene": {"maze": {"n_gaussians": n_gaussians}}}
     if max_mbps is not None:
@@ -111,30 +135,19 @@ def one_case(n_gaussians: int, link: str, max_mbps: float | None, seconds: float
     sent = []  # CloudSent (stamp_s, n_points) of every cloud handed to viser
     runtime.viewer.cloud_sent.subscribe(sent.append)
     port = int(served.url.rsplit(":", 1)[1])
+    target = port if link == "loopback" else free_port()
+    if link == "shaped":
+        shape_loopback(target)
+    results = multiprocessing.get_context("spawn").Queue()
+    far = multiprocessing.get_context("spawn").Process(target=far_end, args=(link, port, target, seconds, results))
     try:
-        async def run() -> tuple[list, dict]:
-            proxy = None
-            host, target = "127.0.0.1", port
-            if link != "loopback":
-                host, target = REMOTE_IP, free_port()
-                proxy = DelayProxy(REMOTE_IP, target, port, ONE_WAY_S if link == "shaped" else 0.0)
-                await proxy.start()
-            if link == "shaped":
-                shape_loopback(target)
-            t0 = time.monotonic()
-            frames, teleop = await asyncio.gather(
-                viser_viewer.watch(f"ws://{host}:{target}/viewer/ws", seconds),
-                drive(f"ws://{host}:{target}/api/v1/teleop", seconds),
-            )
-            if proxy is not None:
-                await proxy.close()
-            if link == "shaped":
-                subprocess.run("tc qdisc del dev lo root".split(), check=False, capture_output=True)
-            return [(f, f.t_s - t0) for f in frames], [(t - t0, rtt) for t, rtt in teleop]
-
-        frames, teleop = asyncio.run(run())
+        far.start()
+        frames, teleop = results.get(timeout=seconds + 60)
+        far.join(timeout=10)
     finally:
         served.close()
+        if link == "shaped":
+            subprocess.run("tc qdisc del dev lo root".split(), check=False, capture_output=True)
     view = view_figures(frames, sent, seconds)
     steady = [rtt for t, rtt in teleop if view["first_scene_s"] is not None and t > view["first_scene_s"] + 1.0]
     every = [rtt for _, rtt in teleop]

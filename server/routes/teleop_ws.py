@@ -21,6 +21,7 @@ import time
 
 import pydantic
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
+from starlette.websockets import WebSocketState
 
 from rf.robot import CommandRejected, EStopLatched, LeaseError, LinkUnavailable
 from server.audit import record
@@ -229,7 +230,10 @@ async def teleop(websocket: WebSocket) -> None:
     except (WebSocketDisconnect, SlowConsole):
         pass
     except RuntimeError:
-        if not session.closed_by_server:  # else: the state stream closed it (a console that stopped reading)
+        # Not a failure: the state stream closed it (a console that stopped reading), or the client
+        # went away between two receives (starlette then raises its WebSocketDisconnected, a RuntimeError).
+        gone = WebSocketState.DISCONNECTED in (websocket.client_state, websocket.application_state)
+        if not (session.closed_by_server or gone):
             log.exception("teleop websocket failed")
             failed = True
     except Exception:

@@ -13,7 +13,7 @@ const DRIVE_KEYS = {
 };
 
 const rf = {
-  teleop: null, leaseMine: false, rttMs: null, state: null, cfg: null, stream: null,
+  teleop: null, leaseMine: false, rtt: null, state: null, cfg: null, stream: null,
   keys: new Set(), stick: null, pad: null, padArmed: false, mode: "free", viewStep: 0, viewLateMs: 0,
   tag: sessionStorage.getItem("rf-console-tag") || Math.random().toString(36).slice(2) + Date.now().toString(36),
   token: sessionStorage.getItem("rf-token") || "",
@@ -61,7 +61,7 @@ function startTeleop() {
 function toTeleop(msg) { if (rf.teleop) rf.teleop.postMessage(msg); }
 
 function onTeleop(m) {
-  if (m.type === "state") { rf.state = m.state; rf.leaseMine = m.leaseMine; rf.rttMs = m.rttMs; render(); }
+  if (m.type === "state") { rf.state = m.state; rf.leaseMine = m.leaseMine; rf.rtt = m.rtt; render(); }
   else if (m.type === "lease") { rf.leaseMine = m.leaseMine; render(); }
   else if (m.type === "stopped") { dropInputs(); if (m.why) banner("stopped: " + m.why, "info"); }
   else if (m.type === "banner") banner(m.text, m.kind);
@@ -240,7 +240,7 @@ function render() {
   $("lease-state").textContent = rf.leaseMine ? "you" : (s.lease_holder || "free");
   $("lease-pill").dataset.mine = rf.leaseMine ? "yes" : "no";
   $("lease-btn").textContent = rf.leaseMine ? "Release" : "Take control";
-  $("t-rtt").textContent = fmt(rf.rttMs, 1);
+  $("t-rtt").textContent = rf.rtt ? `${rf.rtt.last.toFixed(0)} · p99 ${rf.rtt.p99.toFixed(0)}` : "—";
   $("t-age").textContent = s.frames.age_s === null ? "—" : (s.frames.age_s * 1000).toFixed(0);
   $("t-rate").textContent = fmt(s.frames.rate_hz, 1);
   $("t-points").textContent = s.frames.points === null ? "—" : s.frames.points.toLocaleString("en") +

@@ -11,9 +11,10 @@
 const SEND_HZ = 30;
 const INPUT_HOLD_MS = 250;  // just under the server's 300 ms watchdog
 const KEEPALIVE_MS = 1000;
+const RTT_SAMPLES = 300;  // the round trips the telemetry's percentiles are over (10 s of driving)
 
 const t = {
-  ws: null, url: null, seq: 0, leaseMine: false, wantLease: false, rttMs: null, hidden: false,
+  ws: null, url: null, seq: 0, leaseMine: false, wantLease: false, rtts: [], hidden: false,
   input: null, inputAt: -1e9, wasDriving: false, lastAcquire: -1e9, lastKeepAlive: -1e9,
 };
 
@@ -39,15 +40,26 @@ function connect() {
 }
 
 function onMessage(m) {
-  if (m.type === "state") { t.leaseMine = !!m.you_hold_lease; post({ type: "state", state: m, leaseMine: t.leaseMine, rttMs: t.rttMs }); }
+  if (m.type === "state") { t.leaseMine = !!m.you_hold_lease; post({ type: "state", state: m, leaseMine: t.leaseMine, rtt: rttSummary() }); }
   else if (m.type === "ack" || m.type === "pong") {
-    t.rttMs = performance.now() - m.client_time_ms;
+    if (typeof m.client_time_ms === "number") {
+      t.rtts.push(performance.now() - m.client_time_ms);
+      if (t.rtts.length > RTT_SAMPLES) t.rtts.shift();
+    }
     if (m.type === "ack" && !m.ok) { t.leaseMine = false; if (t.wasDriving) post({ type: "banner", text: m.error }); }
   } else if (m.type === "lease") {
     t.leaseMine = !!m.ok;
     if (!m.ok && m.error) { post({ type: "banner", text: m.error }); t.wantLease = false; }
     post({ type: "lease", leaseMine: t.leaseMine });
   } else if (m.type === "error") post({ type: "banner", text: m.error });
+}
+
+// Command round trip (ms): the last, and the median and 99th percentile of the last RTT_SAMPLES.
+function rttSummary() {
+  if (!t.rtts.length) return null;
+  const sorted = [...t.rtts].sort((a, b) => a - b);
+  const at = (q) => sorted[Math.min(sorted.length - 1, Math.floor(q * sorted.length))];
+  return { last: t.rtts[t.rtts.length - 1], p50: at(0.5), p99: at(0.99), n: sorted.length };
 }
 
 function acquire() { t.wantLease = true; t.lastAcquire = performance.now(); send({ type: "acquire", holder: "console" }); }

@@ -36,8 +36,12 @@ class DelayProxy:
         except OSError:
             client_writer.close()
             return
-        await asyncio.gather(self._pipe(client_reader, server_writer), self._pipe(server_reader, client_writer),
-                             return_exceptions=True)
+        try:
+            await asyncio.gather(self._pipe(client_reader, server_writer), self._pipe(server_reader, client_writer),
+                                 return_exceptions=True)
+        except asyncio.CancelledError:  # the event loop ends with connections still open
+            client_writer.close()
+            server_writer.close()
 
     async def _pipe(self, reader, writer) -> None:
         loop = asyncio.get_running_loop()
