@@ -105,9 +105,9 @@ def assert_drove_along_heading_then_held(runtime: Runtime, x0: float, y0: float,
 
 def wait_view_frames(page, n: int) -> None:
     """Until the 3D view has drawn `n` more frames (view_governor.js counts them)."""
-    frames = "() => document.getElementById('view').contentWindow.rfViewGovernor.frames"
-    start = page.evaluate(frames)
-    page.wait_for_function(f"() => ({frames})() >= {start + n}", timeout=30_000)
+    view = next(f for f in page.frames if "/viewer/" in f.url)  # another origin: evaluated in its own frame
+    start = view.evaluate("() => window.rfViewGovernor.frames")
+    view.wait_for_function(f"() => window.rfViewGovernor.frames >= {start + n}", timeout=30_000)
 
 
 @contextlib.contextmanager

@@ -20,6 +20,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import pathlib
+import re
 from typing import Callable
 
 import viser
@@ -36,6 +37,7 @@ router = APIRouter(include_in_schema=False)
 
 SEND_TIMEOUT_S = 10.0  # a browser not draining the 3D view for this long is disconnected...
 MIN_BROWSER_BPS = 250_000  # ...plus the time a large message (the scene) takes at 2 Mbit/s
+CONSOLE_TAG = re.compile(r"[A-Za-z0-9_-]{8,64}")  # as server.models.ConsoleTag
 MAX_MESSAGE_BYTES = 50 * 1024 * 1024  # viser's own limit (large scenes arrive as one message)
 
 
@@ -71,7 +73,9 @@ async def viewer_socket(websocket: WebSocket) -> None:
         return
     await websocket.accept(subprotocol=upstream.subprotocol)
     upstream_port = upstream.local_address[1]
-    to_browser = asyncio.create_task(_relay_to_browser(upstream, websocket, lambda: viewer.budget_for_relay(upstream_port)))
+    tag = websocket.query_params.get("rfTag")  # the console page holding this view, if any
+    tag = tag if tag and CONSOLE_TAG.fullmatch(tag) else None
+    to_browser = asyncio.create_task(_relay_to_browser(upstream, websocket, lambda: viewer.attach_relay(upstream_port, tag)))
     to_viser = asyncio.create_task(_relay_to_viser(websocket, upstream))
     try:
         await asyncio.wait({to_browser, to_viser}, return_when=asyncio.FIRST_COMPLETED)

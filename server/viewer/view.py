@@ -108,7 +108,7 @@ class Viewer:
         self.cloud_sent: Topic[CloudSent] = Topic("viewer.cloud_sent")
         self.server: viser.ViserServer | None = None
         self._splats = None
-        self._budget_by_port: dict[int, ViewBudget] = {}  # the relay's upstream port → that client's budget
+        self._view_by_port: dict[int, _ClientView] = {}  # the relay's upstream port → that client's view
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
@@ -242,11 +242,20 @@ class Viewer:
         self.cloud_sent.publish(CloudSent(cloud.stamp_s, time.perf_counter(), view.client.client_id, n, n * BYTES_PER_POINT))
 
     # ------------------------------------------------------------------ per-client budgets
-    def budget_for_relay(self, upstream_port: int) -> ViewBudget | None:
-        """The budget of the client the relay reaches viser from `upstream_port`; None until viser
-        has taken that connection (or if it never does)."""
+    def attach_relay(self, upstream_port: int, console_tag: str | None) -> ViewBudget | None:
+        """The budget of the view the relay reaches viser from `upstream_port`, None until viser has
+        taken that connection. `console_tag` (from the view's URL) marks the view as that console's:
+        the console's Follow/Free is then its one camera control, not a second one in viser's panel."""
         with self._lock:
-            return self._budget_by_port.get(upstream_port)
+            view = self._view_by_port.get(upstream_port)
+        if view is None:
+            return None
+        if console_tag and view.console_tag is None:
+            view.console_tag = console_tag
+            dropdown, view.mode_dropdown = view.mode_dropdown, None
+            if dropdown is not None:
+                dropdown.remove()
+        return view.budget
 
     def budget_reports(self, client_ids: list[int]) -> dict[int, BudgetReport]:
         views = self.clients()
@@ -360,7 +369,7 @@ class Viewer:
         with self._lock:
             self._clients[client.client_id] = view
             if port is not None:
-                self._budget_by_port[port] = view.budget
+                self._view_by_port[port] = view
         client.camera.up_direction = (0.0, 0.0, 1.0)
         self._show_twin(view, cut=False)
         dropdown = client.gui.add_dropdown("Camera", ("free", "follow"), initial_value="free", order=-1.0,
@@ -369,31 +378,11 @@ class Viewer:
         view.mode_dropdown = dropdown
         if self.camera_lock is not None:
             self.set_camera_mode(client.client_id, self.camera_lock)
-        # Learn which console page (if any) holds this view: the console writes a tag into
-        # localStorage just before it opens the viser frame; reading it blocks, so off this thread.
-        threading.Thread(target=self._read_console_tag, args=(view,), daemon=True).start()
-
-    def _read_console_tag(self, view: _ClientView) -> None:
-        # A browser busy with its first frames (software WebGL) may answer late: ask a few times.
-        for _ in range(6):
-            if self._stop.is_set() or view.client.client_id not in self.clients():
-                return
-            try:
-                view.console_tag = view.client.local_storage.get_item("rf-console-tag", timeout=5.0)
-                if view.console_tag and view.mode_dropdown is not None:  # inside a console: its
-                    dropdown, view.mode_dropdown = view.mode_dropdown, None  # Follow/Free is the one
-                    dropdown.remove()  # camera control, not a second one in the viser panel
-                return
-            except TimeoutError:
-                continue
-            except Exception:  # disconnected, or the browser blocks localStorage: no console tag
-                return
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         with self._lock:
             view = self._clients.pop(client.client_id, None)
-            if view is not None:
-                self._budget_by_port = {p: b for p, b in self._budget_by_port.items() if b is not view.budget}
+            self._view_by_port = {p: v for p, v in self._view_by_port.items() if v is not view}
 
     def _show_twin(self, view: _ClientView, cut: bool) -> None:
         if view.twin_cut == cut:

@@ -13,8 +13,8 @@ const DRIVE_KEYS = {
 };
 
 const rf = {
-  teleop: null, leaseMine: false, rtt: null, state: null, cfg: null, stream: null,
-  keys: new Set(), stick: null, pad: null, padArmed: false, mode: "free", viewStep: 0, viewLateMs: 0,
+  teleop: null, leaseMine: false, rtt: null, state: null, cfg: null, stream: null, viewOrigin: null,
+  keys: new Set(), stick: null, pad: null, padArmed: false, mode: "free", viewStep: 0, viewLateMs: null,
   tag: sessionStorage.getItem("rf-console-tag") || Math.random().toString(36).slice(2) + Date.now().toString(36),
   token: sessionStorage.getItem("rf-token") || "",
 };
@@ -154,11 +154,31 @@ function onKeyUp(e) {
 function watchWindow(win) {
   win.addEventListener("keydown", onKeyDown, true);
   win.addEventListener("keyup", onKeyUp, true);
-  win.addEventListener("blur", () => setTimeout(() => {
-    // Focus moving between the console and its own 3D view is not leaving the console.
-    if (!document.hasFocus()) stopAll("window lost focus");
-  }, 0));
+  win.addEventListener("blur", checkFocus);
 }
+
+// Focus moving between the console and its own 3D view is not leaving the console.
+function checkFocus() { setTimeout(() => { if (!document.hasFocus()) stopAll("window lost focus"); }, 0); }
+
+// ---------------------------------------------------------------- the 3D view
+// On a loopback name the view opens from the other one (127.0.0.1 ↔ localhost): another site, so
+// the browser renders it in a process of its own and a slow view cannot hold up this page's inputs.
+// Elsewhere it opens from this origin. Either way the two talk by postMessage (view_governor.js).
+function viewOrigin() {
+  const other = { "127.0.0.1": "localhost", "localhost": "127.0.0.1" }[location.hostname];
+  return other ? `${location.protocol}//${other}${location.port ? ":" + location.port : ""}` : location.origin;
+}
+
+function onViewMessage(ev) {
+  if (ev.origin !== rf.viewOrigin || ev.source !== $("view").contentWindow) return;
+  const m = ev.data || {};
+  if (m.type === "rf-view-key") {  // a key pressed while the view has focus
+    const e = { code: m.code, repeat: m.repeat, target: null, preventDefault() {}, stopImmediatePropagation() {} };
+    (m.kind === "keydown" ? onKeyDown : onKeyUp)(e);
+  } else if (m.type === "rf-view-blur") checkFocus();
+}
+
+function toView(msg) { const w = $("view").contentWindow; if (w && rf.viewOrigin) w.postMessage(msg, rf.viewOrigin); }
 
 // Virtual joystick (pointer events cover mouse, pen and touch).
 const joy = $("joystick"), knob = $("knob");
@@ -301,15 +321,19 @@ async function refreshStream() {
 // up. (A lower render resolution is not on offer: three.js in viser clamps its pixel ratio to ≥ 1,
 // and scaling the frame would scale viser's own panels with it.) Driving runs in the worker.
 const VIEW_STEPS_MS = [0, 100, 250, 500, 1000];  // least time between the view's frames
-const TICK_MS = 100, LATE_MS = 40, ON_TIME_MS = 10, DECIDE_MS = 1500;
+const SAME_PROCESS_START_STEP = 2;
+const TICK_MS = 100, LATE_MS = 40, ON_TIME_MS = 10, DECIDE_MS = 1500, CALM_MS = 2500;
 
-function setViewStep(step, win) {
+function setViewStep(step) {
   rf.viewStep = step;
   document.body.classList.toggle("slow-view", step > 0);
-  if (win.rfViewGovernor) win.rfViewGovernor.minIntervalMs = VIEW_STEPS_MS[step];
+  toView({ type: "rf-view-governor", minIntervalMs: VIEW_STEPS_MS[step] });
 }
 
-function governView(win) {
+function governView() {
+  // A view in this page's own process, loading its scene, must not lock the page out: start held back.
+  setViewStep(rf.viewOrigin === location.origin ? SAME_PROCESS_START_STEP : 0);
+  rf.viewLateMs = 0;
   let expected = performance.now() + TICK_MS, decided = performance.now(), calmSince = null;
   setInterval(() => {
     const now = performance.now();
@@ -318,10 +342,10 @@ function governView(win) {
     if (now - decided < DECIDE_MS) return;
     if (rf.viewLateMs > LATE_MS && rf.viewStep < VIEW_STEPS_MS.length - 1) {
       const steps = rf.viewLateMs > 10 * LATE_MS ? 2 : 1;  // far behind: two steps at once
-      setViewStep(Math.min(rf.viewStep + steps, VIEW_STEPS_MS.length - 1), win); decided = now; calmSince = null;
+      setViewStep(Math.min(rf.viewStep + steps, VIEW_STEPS_MS.length - 1)); decided = now; calmSince = null;
     } else if (rf.viewLateMs < ON_TIME_MS && rf.viewStep > 0) {
       calmSince = calmSince === null ? now : calmSince;
-      if (now - calmSince > 4 * DECIDE_MS) { setViewStep(rf.viewStep - 1, win); decided = now; calmSince = null; }
+      if (now - calmSince > CALM_MS) { setViewStep(rf.viewStep - 1); decided = now; calmSince = null; }
     } else calmSince = null;
   }, TICK_MS);
 }
@@ -344,16 +368,16 @@ async function main() {
   $("cap-v").max = rf.cfg.max_linear_mps; $("cap-w").max = rf.cfg.max_angular_rps;
   // A token from the start-up link lives in an HttpOnly cookie that every request carries.
   if (rf.cfg.token_required && !rf.cfg.token_cookie) { $("token").hidden = false; $("token").value = rf.token; }
-  // Tell the 3D view which console holds it (viser reads this key on connect), then open it.
-  localStorage.setItem("viser-user:rf-console-tag", rf.tag);
   const view = $("view");
   if (rf.cfg.viewer) {
-    // The 3D view's websocket goes through this server (same origin, same checks), never to viser directly.
-    const wsProto = location.protocol === "https:" ? "wss:" : "ws:";
-    view.src = `/viewer/?websocket=${encodeURIComponent(`${wsProto}//${location.host}/viewer/ws`)}&darkMode`;
-    view.addEventListener("load", () => {
-      try { watchWindow(view.contentWindow); governView(view.contentWindow); } catch (e) { /* other origin */ }
-    });
+    // The 3D view's websocket goes through this server (same checks), never to viser directly; its
+    // rfTag tells the server which console holds the view.
+    rf.viewOrigin = viewOrigin();
+    const ws = rf.viewOrigin.replace(/^http/, "ws") + "/viewer/ws?rfTag=" + encodeURIComponent(rf.tag);
+    window.addEventListener("message", onViewMessage);
+    view.src = `${rf.viewOrigin}/viewer/?websocket=${encodeURIComponent(ws)}&darkMode&rfConsole=${encodeURIComponent(location.origin)}`;
+    // A reloaded view starts uncapped: tell it the current step; the governing loop starts once.
+    view.addEventListener("load", () => { if (rf.viewLateMs === null) governView(); else setViewStep(rf.viewStep); });
   }
   watchWindow(window);
   document.addEventListener("visibilitychange", () => {

@@ -57,7 +57,7 @@ async def watch(url: str, seconds: float, origin: str | None = None, on_open=Non
         while (left := end - time.monotonic()) > 0:
             try:
                 frame = await asyncio.wait_for(ws.recv(), left)
-            except TimeoutError:
+            except (TimeoutError, websockets.ConnectionClosed):  # the time is up, or the server went away
                 break
             got.append(Received(time.monotonic(), len(frame), kinds_of(frame)))
         if task is not None:
