@@ -131,8 +131,9 @@ def test_console_loads_without_errors(console) -> None:
     assert real == []
 
 
-def test_holding_w_drives_forward_and_release_stops(console) -> None:
-    page, runtime, _ = console
+def hold_w_until_it_moves_then_release(page, runtime: Runtime, stop_within_s: float = 10.0) -> None:
+    """Focus the console, hold W until the robot has moved 1 cm, let go: it stops within
+    `stop_within_s`, having driven along its heading, and holds still."""
     page.locator("body").click(position={"x": 400, "y": 20})  # focus the console, not a control
     x0, y0, yaw0 = pose(runtime)
     page.keyboard.down("w")
@@ -140,8 +141,13 @@ def test_holding_w_drives_forward_and_release_stops(console) -> None:
         wait_for(lambda: math.hypot(pose(runtime)[0] - x0, pose(runtime)[1] - y0) > 0.01, 30, "the robot to move")
     finally:
         page.keyboard.up("w")
-    wait_stopped(runtime)
+    wait_stopped(runtime, stop_within_s)
     assert_drove_along_heading_then_held(runtime, x0, y0, yaw0)
+
+
+def test_holding_w_drives_forward_and_release_stops(console) -> None:
+    page, runtime, _ = console
+    hold_w_until_it_moves_then_release(page, runtime)
 
 
 def test_estop_button_stops_robot(console) -> None:

@@ -18,7 +18,7 @@ from server.auth import AuthPolicy
 from server.runtime import Runtime
 from server.threaded import ThreadedServer, free_port
 from support import wait_for
-from test_console_browser import CHROMIUM, CHROMIUM_ARGS, assert_drove_along_heading_then_held, pose, wait_stopped
+from test_console_browser import CHROMIUM, CHROMIUM_ARGS, hold_w_until_it_moves_then_release
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(300)]
 REPO = pathlib.Path(__file__).resolve().parent.parent
@@ -40,15 +40,7 @@ def test_a_console_in_software_webgl_takes_control_drives_and_stops_with_the_ful
                                    timeout=60_000)
             page.locator("#lease-btn").click()
             wait_for(lambda: runtime.arbiter.lease_holder == "console", 20, "the console to take control")
-            page.locator("body").click(position={"x": 640, "y": 20})  # focus the console, not a control
-            x0, y0, yaw0 = pose(runtime)
-            page.keyboard.down("w")
-            try:
-                wait_for(lambda: math.hypot(pose(runtime)[0] - x0, pose(runtime)[1] - y0) > 0.01, 30, "the robot to move")
-            finally:
-                page.keyboard.up("w")
-            wait_stopped(runtime, timeout_s=2.0)
-            assert_drove_along_heading_then_held(runtime, x0, y0, yaw0)
+            hold_w_until_it_moves_then_release(page, runtime, stop_within_s=2.0)
             assert runtime.arbiter.lease_holder == "console", "the console lost control while its view was slow"
             rtt = page.evaluate("() => window.rf.rtt")
             step = page.evaluate("() => window.rf.viewStep")

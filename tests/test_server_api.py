@@ -413,7 +413,12 @@ def test_console_page_and_viewer_client_are_served(served) -> None:
     assert page.status_code == 200 and "E-STOP" in page.text and "/static/console.js" in page.text
     assert served.http.get("/static/console.js").status_code == 200
     assert served.http.get("/static/console.css").status_code == 200
-    assert "<html" in served.http.get("/viewer/").text.lower()
+    viewer = served.http.get("/viewer/")  # served.url is http://127.0.0.1:PORT
+    assert "<html" in viewer.text.lower() and '<script src="/static/view_governor.js">' in viewer.text
+    port = served.url.rsplit(":", 1)[1]
+    assert viewer.headers["content-security-policy"] == f"frame-ancestors 'self' http://localhost:{port}"
+    assert served.http.get("/static/view_governor.js").status_code == 200
+    assert served.http.get("/static/teleop_worker.js").status_code == 200
     cfg = served.http.get("/api/v1/config/console").json()
     assert cfg["token_required"] is False and cfg["max_linear_mps"] == 0.05
 

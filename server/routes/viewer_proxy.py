@@ -25,7 +25,7 @@ from typing import Callable
 
 import viser
 import websockets
-from fastapi import APIRouter, WebSocket, WebSocketDisconnect
+from fastapi import APIRouter, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import HTMLResponse
 
 from rf.fusion.view_budget import ViewBudget
@@ -48,10 +48,19 @@ VISER_CLIENT = pathlib.Path(viser.__file__).resolve().parent / "client" / "build
 GOVERNOR_TAG = '<script src="/static/view_governor.js"></script>'
 
 
+LOOPBACK_PAIR = {"127.0.0.1": "localhost", "localhost": "127.0.0.1"}  # the console opens the view from the other
+
+
 @router.get("/viewer/")
-def viewer_client() -> HTMLResponse:
+def viewer_client(request: Request) -> HTMLResponse:
     page = VISER_CLIENT.read_text().replace("<head>", "<head>" + GOVERNOR_TAG, 1)
-    return HTMLResponse(page, headers={"Cache-Control": "no-store"})
+    # Framed only by this server's own console: its origin, or its other loopback name.
+    ancestors = ["'self'"]
+    host, port = request.url.hostname or "", request.url.port
+    if host in LOOPBACK_PAIR:
+        ancestors.append(f"{request.url.scheme}://{LOOPBACK_PAIR[host]}" + (f":{port}" if port else ""))
+    return HTMLResponse(page, headers={"Cache-Control": "no-store",
+                                       "Content-Security-Policy": "frame-ancestors " + " ".join(ancestors)})
 
 
 @router.websocket("/viewer/ws")

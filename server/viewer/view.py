@@ -58,6 +58,7 @@ class CloudSent:
 @dataclasses.dataclass
 class _ClientView:
     client: viser.ClientHandle
+    budget: ViewBudget  # this client's live-cloud budget
     mode: CameraMode = "free"
     eye: np.ndarray | None = None  # smoothed follow camera, (3,) world metres
     target: np.ndarray | None = None
@@ -65,7 +66,6 @@ class _ClientView:
     twin_handles: list = dataclasses.field(default_factory=list)
     console_tag: str | None = None
     mode_dropdown: object | None = None
-    budget: ViewBudget | None = None
     live: object | None = None  # this client's live point-cloud handle
     last_cloud_s: float = -math.inf  # perf_counter of its last cloud
     last_cloud_seq: int = -1
@@ -200,7 +200,7 @@ class Viewer:
             return 0.5
         next_s = 0.5
         for view in self.clients().values():
-            if view.last_cloud_seq == seq or view.budget is None:
+            if view.last_cloud_seq == seq:
                 continue
             if view.budget.busy():
                 next_s = min(next_s, 0.005)
@@ -259,13 +259,13 @@ class Viewer:
 
     def budget_reports(self, client_ids: list[int]) -> dict[int, BudgetReport]:
         views = self.clients()
-        return {cid: views[cid].budget.report() for cid in client_ids if cid in views and views[cid].budget is not None}
+        return {cid: views[cid].budget.report() for cid in client_ids if cid in views}
 
     def set_budget_override(self, client_ids: list[int], mbps: float | None) -> None:
         """The operator's own ceiling for these clients' live clouds (Mbit/s); None: the configured one."""
         views = self.clients()
         for cid in client_ids:
-            if cid in views and views[cid].budget is not None:
+            if cid in views:
                 views[cid].budget.set_override(mbps)
 
     # ------------------------------------------------------------------ goals and trail
@@ -363,8 +363,8 @@ class Viewer:
     # ------------------------------------------------------------------ clients and cameras
     def _on_connect(self, client: viser.ClientHandle) -> None:
         config = self.config
-        view = _ClientView(client, budget=ViewBudget(config.max_mbps, config.cloud_rate_hz, config.min_cloud_rate_hz,
-                                                     config.near_field_points))
+        view = _ClientView(client, ViewBudget(config.max_mbps, config.cloud_rate_hz, config.min_cloud_rate_hz,
+                                              config.near_field_points))
         port = _client_port(self.server, client.client_id)
         with self._lock:
             self._clients[client.client_id] = view

@@ -2,7 +2,8 @@
 // 3D view. The teleop websocket runs in teleop_worker.js, on a thread the 3D view cannot hold up;
 // this page posts it every input change. Every way an input can end (key/stick/trigger release,
 // window blur, hidden tab, dropped connection) sends a stop; the server's 300 ms watchdog backs
-// this up. When the 3D view leaves this page too little time, the view is degraded (governView).
+// this up. The 3D view runs in a process of its own where the browser allows (viewOrigin); when it
+// still leaves this page too little time, the view is degraded, not the driving (governView).
 "use strict";
 
 const $ = (id) => document.getElementById(id);
