@@ -240,7 +240,8 @@ const showPsize = slider("psize", (x) => (x * 1000).toFixed(0) + " mm", (x) => a
 // The live view's budget: the slider's top is the configured ceiling (or, for a view on the server's
 // loopback, which has none, UNLIMITED_SLIDER_MBPS), and means "no own ceiling".
 const UNLIMITED_SLIDER_MBPS = 50;
-const showBudget = slider("budget", (x) => x.toFixed(1) + " Mbit/s", (x) => {
+const showBudget = slider("budget", (x) => (rf.stream && rf.stream.ceiling_mbps === null && x >= UNLIMITED_SLIDER_MBPS
+  ? "no limit" : x.toFixed(1) + " Mbit/s"), (x) => {
   const top = +$("budget").max;
   api("PUT", "view/stream", { console_tag: rf.tag, max_mbps: x >= top ? null : x }).catch((e) => banner(e.message));
 });
@@ -303,10 +304,11 @@ async function refreshStream() {
   rf.stream = v || null;
   if (!v) return;
   const budget = v.budget_mbps === null ? "∞" : v.budget_mbps.toFixed(1);
-  $("t-stream").textContent = `${v.delivered_mbps.toFixed(1)} / ${budget} Mbit/s · ${v.rate_hz.toFixed(0)} Hz · ` +
-    (v.points_per_frame === null ? "—" : v.points_per_frame.toLocaleString("en") + " pts") +
-    (rf.viewStep > 0 ? ` · view ≤ ${(1000 / VIEW_STEPS_MS[rf.viewStep]).toFixed(0)} fps` : "");
-  $("t-stream").title = (v.link_mbps === null ? "the link has room" : `the link measured ${v.link_mbps.toFixed(1)} Mbit/s`) +
+  $("t-stream").textContent = `${v.delivered_mbps.toFixed(1)}/${budget} Mbit/s · ${v.rate_hz.toFixed(0)} Hz` +
+    (rf.viewStep > 0 ? ` · ≤ ${(1000 / VIEW_STEPS_MS[rf.viewStep]).toFixed(0)} fps` : "");
+  $("t-stream").title = "delivered / budget · clouds a second · " +
+    (v.points_per_frame === null ? "" : `${v.points_per_frame.toLocaleString("en")} points a cloud · `) +
+    (v.link_mbps === null ? "the link has room" : `the link measured ${v.link_mbps.toFixed(1)} Mbit/s`) +
     (v.far_voxel_m === null ? "" : ` · far field thinned to ${(v.far_voxel_m * 100).toFixed(0)} cm voxels`) +
     (rf.viewStep > 0 ? " · the view renders slowly here: its frame rate is capped so that driving keeps its time" : "");
   const top = v.ceiling_mbps === null ? UNLIMITED_SLIDER_MBPS : v.ceiling_mbps;  // on loopback: no ceiling
