@@ -9,10 +9,12 @@ server's own state or the page's, never fixed sleeps where a condition exists.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import pathlib
 import time
+from collections.abc import Iterator
 
 import cv2
 import numpy as np
@@ -113,6 +115,17 @@ def drive_forward(page, runtime: Runtime) -> None:
     page.wait_for_function("() => !window.rfxr.controls.last.trigger", timeout=10_000)  # seen released: armed
     controller(page, "left", stick=(0, -1), trigger=1)
     wait_for(lambda: runtime.arbiter.state().command.linear_mps > 0, 30, "the XR controller to drive")
+
+
+@contextlib.contextmanager
+def driving_forward(page, runtime: Runtime) -> Iterator[None]:
+    """Drive forward (`drive_forward`); on leaving, the controllers go neutral and the robot stops."""
+    try:
+        drive_forward(page, runtime)
+        yield
+    finally:
+        neutral(page)
+    wait_stopped(runtime)
 
 
 def press_trigger_again(page) -> None:
@@ -227,46 +240,38 @@ def test_ending_the_session_stops_the_robot(xr) -> None:
 
 def test_a_hidden_session_stops_the_robot(xr) -> None:
     page, runtime, _ = xr
-    try:
-        drive_forward(page, runtime)
-        page.evaluate("() => window.__xrDevice.updateVisibilityState('visible-blurred')")
-        wait_stopped(runtime, timeout_s=2.0)
-        # IWER, as the spec asks, withholds the controllers while the session is not visible.
-        time.sleep(1.0)
-        assert not commanding(runtime), "driving resumed while the session was not visible"
-    finally:
-        page.evaluate("() => window.__xrDevice.updateVisibilityState('visible')")
-        neutral(page)
-    wait_stopped(runtime)
+    with driving_forward(page, runtime):
+        try:
+            page.evaluate("() => window.__xrDevice.updateVisibilityState('visible-blurred')")
+            wait_stopped(runtime, timeout_s=2.0)
+            # IWER, as the spec asks, withholds the controllers while the session is not visible.
+            time.sleep(1.0)
+            assert not commanding(runtime), "driving resumed while the session was not visible"
+        finally:
+            page.evaluate("() => window.__xrDevice.updateVisibilityState('visible')")
 
 
 def test_a_hidden_page_stops_the_robot(xr) -> None:
     page, runtime, _ = xr
-    try:
-        drive_forward(page, runtime)
-        page.evaluate("""() => { Object.defineProperty(document, 'hidden', {value: true, configurable: true});
-                                 document.dispatchEvent(new Event('visibilitychange')); }""")
-        wait_stopped(runtime, timeout_s=2.0)
-        press_trigger_again(page)
-        assert not commanding(runtime), "driving resumed while the page was hidden"
-    finally:
-        page.evaluate("() => { delete document.hidden; }")
-        neutral(page)
-    wait_stopped(runtime)
+    with driving_forward(page, runtime):
+        try:
+            page.evaluate("""() => { Object.defineProperty(document, 'hidden', {value: true, configurable: true});
+                                     document.dispatchEvent(new Event('visibilitychange')); }""")
+            wait_stopped(runtime, timeout_s=2.0)
+            press_trigger_again(page)
+            assert not commanding(runtime), "driving resumed while the page was hidden"
+        finally:
+            page.evaluate("() => { delete document.hidden; }")
 
 
 def test_a_dropped_connection_stops_and_a_held_trigger_does_not_resume(xr) -> None:
     page, runtime, _ = xr
-    try:
-        drive_forward(page, runtime)
+    with driving_forward(page, runtime):
         page.evaluate("() => window.rfxr.teleop.ws.close()")
         wait_stopped(runtime, timeout_s=2.0)
         page.wait_for_function("() => window.rfxr.teleop.ws && window.rfxr.teleop.ws.readyState === 1", timeout=10_000)
         time.sleep(1.5)  # reconnected, stick forward, trigger still held
         assert not commanding(runtime), "a trigger held through the dropped connection resumed driving"
-    finally:
-        neutral(page)
-    wait_stopped(runtime)
 
 
 def test_both_grips_latch_the_estop_and_one_grip_does_not(xr) -> None:

@@ -64,6 +64,11 @@ class ViewBudget:
     """One viewer's live-cloud budget. Thread-safe: the network side reports sends, the cloud
     sender asks for plans."""
 
+    @classmethod
+    def of(cls, viewer) -> "ViewBudget":
+        """The budget `viewer` (an `rf.config.ViewerConfig`) sets for one viewer."""
+        return cls(viewer.max_mbps, viewer.cloud_rate_hz, viewer.min_cloud_rate_hz, viewer.near_field_points)
+
     def __init__(self, ceiling_mbps: float, max_rate_hz: float, min_rate_hz: float, near_field_points: int) -> None:
         if not (ceiling_mbps > 0 and max_rate_hz > 0 and min_rate_hz > 0 and near_field_points > 0):
             raise ValueError("a view budget needs ceiling_mbps, max_rate_hz, min_rate_hz and near_field_points > 0")

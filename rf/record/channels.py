@@ -164,7 +164,12 @@ def depth_png(t_s: float, depth: np.ndarray, depth_scale_m: float) -> Compressed
     ok, png = cv2.imencode(".png", np.clip(mm, 0, 65535).astype(np.uint16), [cv2.IMWRITE_PNG_COMPRESSION, 1])
     if not ok:
         raise ValueError("depth image could not be encoded as PNG")
-    msg = CompressedImage(frame_id=CAMERA, format="png", data=png.tobytes())
+    return _compressed(t_s, "png", png)
+
+
+def _compressed(t_s: float, image_format: str, data: np.ndarray) -> CompressedImage:
+    """A foxglove CompressedImage of the camera, stamped `t_s`, holding the encoded bytes `data`."""
+    msg = CompressedImage(frame_id=CAMERA, format=image_format, data=data.tobytes())
     msg.timestamp.CopyFrom(stamp(t_s))
     return msg
 
@@ -182,9 +187,7 @@ def color_jpeg(t_s: float, color: np.ndarray, color_order: str, quality: int) ->
     ok, jpg = cv2.imencode(".jpg", np.ascontiguousarray(bgr), [cv2.IMWRITE_JPEG_QUALITY, quality])
     if not ok:
         raise ValueError("colour image could not be encoded as JPEG")
-    msg = CompressedImage(frame_id=CAMERA, format="jpeg", data=jpg.tobytes())
-    msg.timestamp.CopyFrom(stamp(t_s))
-    return msg
+    return _compressed(t_s, "jpeg", jpg)
 
 
 def color_of(msg: CompressedImage) -> np.ndarray:

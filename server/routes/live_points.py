@@ -122,11 +122,10 @@ async def live_points(websocket: WebSocket) -> None:
         await websocket.close(code=1008, reason=str(exc)[:120])
         return
     runtime = websocket.app.state.runtime
-    viewer = runtime.config.viewer
-    link_budget = ViewBudget(viewer.max_mbps, viewer.cloud_rate_hz, viewer.min_cloud_rate_hz, viewer.near_field_points)
+    link_budget = ViewBudget.of(runtime.config.viewer)
     if is_loopback_client(websocket):
         link_budget.lift_ceiling()  # a headset page on this machine: its link is memory
-    client = _Client(websocket, budget, runtime.highlight_changes, link_budget, viewer.near_field_m,
+    client = _Client(websocket, budget, runtime.highlight_changes, link_budget, runtime.config.viewer.near_field_m,
                      runtime.far_voxel_start_m)
     last = runtime.frames.last
     if last is not None:

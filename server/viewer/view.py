@@ -362,9 +362,7 @@ class Viewer:
 
     # ------------------------------------------------------------------ clients and cameras
     def _on_connect(self, client: viser.ClientHandle) -> None:
-        config = self.config
-        view = _ClientView(client, ViewBudget(config.max_mbps, config.cloud_rate_hz, config.min_cloud_rate_hz,
-                                              config.near_field_points))
+        view = _ClientView(client, ViewBudget.of(self.config))
         port = _client_port(self.server, client.client_id)
         with self._lock:
             self._clients[client.client_id] = view
