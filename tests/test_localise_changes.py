@@ -36,10 +36,16 @@ def test_extra_box_lights_up_and_the_maze_does_not() -> None:
     world, clouds = _clouds(sim, 2.0)
     marker = ChangeMarker(maze_target(), ChangeConfig())
     scene_geometry_distance = SimWorld(sim.model_copy(update={"extra_boxes": []}), MOUNT).geometry.distance_to_surfaces
-    tp = fp = fn = unexplained = found = unchanged = 0
+    ungrown = ChangeMarker(maze_target(), ChangeConfig(grow_fraction=1.0))
+    tp = fp = fn = unexplained = found = unchanged = foot = foot_found = foot_found_ungrown = 0
     for cloud in clouds:
         new = marker.new_mask(cloud.points_world)
         on_box = world.on_extra_box(cloud.points_world)
+        # The box's foot: 2-5 cm up its sides, within the threshold of the floor's splats.
+        on_foot = on_box & (cloud.points_world[:, 2] > 0.02) & (cloud.points_world[:, 2] < 0.05)
+        foot += int(on_foot.sum())
+        foot_found += int(np.sum(new & on_foot))
+        foot_found_ungrown += int(np.sum(ungrown.new_mask(cloud.points_world) & on_foot))
         tp += int(np.sum(new & on_box))
         fp += int(np.sum(new & ~on_box))
         fn += int(np.sum(~new & on_box))
@@ -50,7 +56,10 @@ def test_extra_box_lights_up_and_the_maze_does_not() -> None:
         found += int(np.sum(new & far))
     assert tp + fn > 2000  # the chair is in view
     assert found / unexplained >= 0.95
-    assert tp / (tp + fn) >= 0.85  # all box points, the ones within 5 cm of the floor included
+    assert tp / (tp + fn) >= 0.9  # all box points, the ones within 5 cm of the floor included
+    assert foot > 200
+    assert foot_found / foot >= 0.8  # grown from the box above it
+    assert foot_found_ungrown / foot <= 0.3  # without growing, the floor's splats explain it
     assert tp / (tp + fp) >= 0.98
     assert fp / unchanged <= 0.01
 
