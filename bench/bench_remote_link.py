@@ -6,8 +6,8 @@ shaping touches nothing else. There, on the loopback: the server with the defaul
 25 ms each way; the kernel has no `netem`), and `tc` (htb) limiting the proxy's traffic to
 20 Mbit/s each way with a 100-packet queue (MTU 1500). Through the proxy, at once:
 
-- a 3D view (tests/peers/viser_viewer.py: viser's protocol over /viewer/ws): when the scene
-  arrives after connecting, live clouds a second, their age (capture → arrival), bytes a second;
+- a 3D view (tests/peers/viser_viewer.py: viser's protocol over /viewer/ws): when the scene's
+  preview and the whole scene arrive after connecting, live clouds a second, their age (capture → arrival), bytes a second;
 - a console's teleop socket: joystick messages at 30 Hz, the command round trip from their acks.
 
 The far end has its own address (REMOTE_IP on the namespace's loopback): the server sees a remote
@@ -126,10 +126,8 @@ def far_end(link: str, server_port: int, target: int, seconds: float, results) -
     results.put(asyncio.run(run()))
 
 
-def one_case(n_gaussians: int, link: str, max_mbps: float | None, seconds: float) -> dict:
-    overrides = {"server": {"viser_port": free_port()}, "scene": {"maze": {"n_gaussians": n_gaussians}}}
-    if max_mbps is not None:
-        overrides["viewer"] = {"max_mbps": max_mbps}
+def one_case(n_gaussians: int, link: str, viewer: dict, seconds: float) -> dict:
+    overrides = {"server": {"viser_port": free_port()}, "scene": {"maze": {"n_gaussians": n_gaussians}}, "viewer": viewer}
     runtime = Runtime(load_config(CONFIG, overrides))
     served = ThreadedServer(runtime, AuthPolicy(None, loopback=True))
     sent = []  # CloudSent (stamp_s, n_points) of every cloud handed to viser
@@ -149,18 +147,22 @@ def one_case(n_gaussians: int, link: str, max_mbps: float | None, seconds: float
         if link == "shaped":
             subprocess.run("tc qdisc del dev lo root".split(), check=False, capture_output=True)
     view = view_figures(frames, sent, seconds)
-    steady = [rtt for t, rtt in teleop if view["first_scene_s"] is not None and t > view["first_scene_s"] + 1.0]
+    loaded_s = view["full_scene_s"]
+    steady = [rtt for t, rtt in teleop if loaded_s is not None and t > loaded_s + 1.0]
     every = [rtt for _, rtt in teleop]
-    return {"gaussians": n_gaussians, "link": link, "max_mbps": runtime.config.viewer.max_mbps, **view,
+    return {"gaussians": n_gaussians, "link": link, "max_mbps": runtime.config.viewer.max_mbps,
+            "scene_preview_gaussians": runtime.config.viewer.scene_preview_gaussians, **view,
             "rtt_p50_ms": pct(steady, 50), "rtt_p99_ms": pct(steady, 99),
-            "rtt_p99_ms_while_scene_loads": pct([rtt for t, rtt in teleop if t <= (view["first_scene_s"] or 0) + 1.0], 99),
+            "rtt_p99_ms_while_scene_loads": pct([rtt for t, rtt in teleop if t <= (loaded_s or 0) + 1.0], 99),
             "rtt_p99_ms_whole_run": pct(every, 99), "acks": len(every)}
 
 
 def view_figures(frames: list, sent: list, seconds: float) -> dict:
-    scene_s = next((t for f, t in frames if any(k.startswith("GaussianSplatsMessage") for k in f.kinds)), None)
-    after = [(f, t) for f, t in frames if scene_s is not None and t > scene_s + 1.0]  # steady state
-    window_s = max(1e-6, seconds - (scene_s or seconds) - 1.0)
+    scenes = [(f, t) for f, t in frames if any(k.startswith("GaussianSplatsMessage") for k in f.kinds)]
+    scene_s = scenes[0][1] if scenes else None  # the preview, or the whole scene when there is none
+    full_s = scenes[-1][1] if scenes else None
+    after = [(f, t) for f, t in frames if full_s is not None and t > full_s + 1.0]  # steady state
+    window_s = max(1e-6, seconds - (full_s or seconds) - 1.0)
     clouds = [(f, t) for f, t in after if "PointCloudMessage:/live" in f.kinds]
     # A cloud's age: from its capture (the stamp of the newest cloud handed to viser before it
     # arrived) to its arrival. Arrivals are time.monotonic(), hand-overs perf_counter(), stamps time.time().
@@ -174,6 +176,8 @@ def view_figures(frames: list, sent: list, seconds: float) -> dict:
     points = [c.n_points for c in sent[-max(1, len(clouds)):]]
     return {
         "first_scene_s": scene_s,
+        "full_scene_s": full_s,
+        "scene_messages_bytes": [f.nbytes for f, _ in scenes],
         "cloud_hz": len(clouds) / window_s,
         "view_mbps": sum(f.nbytes for f, _ in after) * 8 / 1e6 / window_s,
         "bytes_per_s_per_viewer": sum(f.nbytes for f, _ in after) / window_s,
@@ -193,17 +197,18 @@ def main() -> None:
     args = parser.parse_args()
     subprocess.run("ip link set lo up".split(), check=True)
     subprocess.run(f"ip addr add {REMOTE_IP}/32 dev lo".split(), check=True)
-    cases = [(200_000, "shaped", None)] if args.quick else [
-        (200_000, "loopback", None), (200_000, "remote", 10_000.0), (200_000, "remote", None),
-        (200_000, "shaped", None), (727_019, "shaped", None),
+    no_budget, no_preview = {"max_mbps": 10_000.0}, {"scene_preview_gaussians": 0}  # the behaviour before
+    cases = [(200_000, "shaped", {})] if args.quick else [
+        (200_000, "loopback", {}), (200_000, "remote", no_budget), (200_000, "remote", {}),
+        (200_000, "shaped", {}), (727_019, "shaped", no_preview), (727_019, "shaped", {}),
     ]
     load_at_start = os.getloadavg()[0]
     results = []
-    for n, link, max_mbps in cases:
-        r = one_case(n, link, max_mbps, args.seconds)
+    for n, link, viewer in cases:
+        r = one_case(n, link, viewer, args.seconds)
         results.append(r)
-        print(f"  {n:>7} Gaussians {link:8s} max {r['max_mbps']:>7.0f} Mbit/s: "
-              f"scene {r['first_scene_s']:.1f} s, {r['cloud_hz']:.1f} Hz, {r['view_mbps']:.1f} Mbit/s, "
+        print(f"  {n:>7} Gaussians {link:8s} max {r['max_mbps']:>7.0f} Mbit/s preview {r['scene_preview_gaussians']:>6}: "
+              f"scene {r['first_scene_s']:.1f} s (whole {r['full_scene_s']:.1f} s), {r['cloud_hz']:.1f} Hz, {r['view_mbps']:.1f} Mbit/s, "
               f"age p50 {r['cloud_age_p50_ms']:.0f} ms, RTT p50/p99 {r['rtt_p50_ms']:.0f}/{r['rtt_p99_ms']:.0f} ms "
               f"(p99 {r['rtt_p99_ms_while_scene_loads']:.0f} ms while the scene loads)")
     out = {

@@ -165,6 +165,11 @@ class ViewerConfig(_Section):
         description="scene scaled up by this before viser packs covariances as float16 (tiny "
         "covariances would round to zero) and the node scaled back down by it",
     )
+    scene_preview_gaussians: int = Field(
+        80_000, ge=0, le=100_000_000,
+        description="a new view first gets this many of the scene's most important Gaussians (opacity × volume; "
+        "32 B each, 80k is a second of a 20 Mbit/s link), then the whole scene; 0: the whole scene at once",
+    )
     trail_length: int = Field(600, ge=0, le=10_000, description="poses kept in the driven-path trail")
     initial_eye_m: tuple[float, float, float] = Field(
         (-1.7, -1.7, 1.3), description="where a new view's free camera starts (world; inside the scanned room)"

@@ -135,8 +135,7 @@ class Runtime:
             self.viewer.start()
             subs.append(self.clouds.subscribe(self.viewer.submit_cloud))
             if self.scene is not None:
-                arrays = to_viser(self.scene)
-                self.viewer.set_scene(arrays.centers, arrays.covariances, arrays.rgbs, arrays.opacities)
+                self.viewer.set_scene(to_viser(self.scene))
         self._unsubscribe = subs
         self.fusion.start()
         self.localiser.start()

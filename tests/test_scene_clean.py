@@ -12,7 +12,7 @@ from rf.scene.gaussians import GaussianScene
 from rf.scene.synthetic import random_scene
 from rf.scene.transform import transform_scene
 from rf.scene.up_axis import estimate_up_axis
-from rf.scene.viser_arrays import covariances, to_viser
+from rf.scene.viser_arrays import covariances, importance, preview, to_viser
 
 
 def test_crop_box_keeps_exactly_the_centres_inside() -> None:
@@ -72,6 +72,21 @@ def test_viser_arrays_match_a_per_gaussian_reference() -> None:
         assert np.allclose(splats.covariances[i], expected, rtol=1e-4, atol=1e-6 * np.abs(expected).max())
     eig = np.linalg.eigvalsh(covariances(scene).astype(np.float64))  # (N, 3) ascending
     assert np.allclose(eig, np.sort(scene.scales.astype(np.float64) ** 2, axis=1), rtol=1e-3)
+
+
+def test_preview_keeps_the_most_opaque_times_largest_gaussians_in_order() -> None:
+    scene = random_scene(1000, 0, seed=7)
+    splats = to_viser(scene)
+    volume = np.prod(scene.scales.astype(np.float64), axis=1)  # ∝ √det Σ
+    expected = np.sort(np.argsort(-(scene.opacities.astype(np.float64) * volume))[:100])
+    np.testing.assert_allclose(importance(splats), splats.opacities[:, 0] * volume, rtol=1e-3)
+    small = preview(splats, 100)
+    assert len(small) == 100
+    np.testing.assert_array_equal(small.centers, splats.centers[expected])
+    np.testing.assert_array_equal(small.covariances, splats.covariances[expected])
+    np.testing.assert_array_equal(small.rgbs, splats.rgbs[expected])
+    np.testing.assert_array_equal(small.opacities, splats.opacities[expected])
+    assert preview(splats, 1000) is splats and preview(splats, 5000) is splats
 
 
 def _room(up_axis_frame: Sim3 | None = None) -> GaussianScene:

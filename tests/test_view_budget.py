@@ -52,6 +52,26 @@ def test_a_send_that_waits_measures_the_link_and_lowers_the_budget_then_it_grows
     assert b.report(t).link_mbps is None and b.budget_bps() == pytest.approx(12e6 / 8)
 
 
+def test_without_a_ceiling_the_link_estimate_ends_once_it_carries_every_point_at_full_rate() -> None:
+    b = budget()
+    b.lift_ceiling()  # on loopback
+    b.send_started(0.0)
+    b.send_finished(100_000, 0.0)
+    b.send_started(0.0)
+    b.send_finished(1_000, 0.1)  # one slow drain: 8 Mbit/s
+    assert b.report(0.1).link_mbps == pytest.approx(8.0)
+    demand_bps = 10_000 * BYTES_PER_POINT * 30  # 10k-point clouds at 30 Hz: 21.6 Mbit/s
+    t = 0.2
+    while b.report(t).link_mbps is not None:  # large messages drained at once: it grows until...
+        assert b.plan(10_000).budget_bps < demand_bps  # ...it would no longer limit
+        b.send_started(t)
+        b.send_finished(2 * MIN_SAMPLE_BYTES, t + 0.001)
+        t += 0.1
+        assert t < 10.0
+    plan = b.plan(10_000)
+    assert b.report(t).budget_mbps is None and plan.max_points == 10_000 and plan.period_s == pytest.approx(1 / 30)
+
+
 def test_small_messages_time_nothing() -> None:
     b = budget()
     b.send_started(0.0)

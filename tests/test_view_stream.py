@@ -21,6 +21,7 @@ from support import wait_for
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
 MEASURE_S = 3.0
+SCENE, PREVIEW = 3000, 1000  # Gaussians in the scene, in its preview
 
 
 @pytest.fixture(scope="module")
@@ -29,8 +30,8 @@ def served():
         {
             "link": {"type": "sim", "maze": "maze.yaml", "camera": {"width": 320, "height": 180, "rate_hz": 15}},
             "robot": {"start_pose": {"x_m": -1.5, "y_m": 0.7, "yaw_rad": 0.0}},
-            "scene": {"maze": {"n_gaussians": 3000, "seed": 0}},
-            "viewer": {"max_mbps": 4.0, "cloud_rate_hz": 15, "min_cloud_rate_hz": 5},
+            "scene": {"maze": {"n_gaussians": SCENE, "seed": 0}},
+            "viewer": {"max_mbps": 4.0, "cloud_rate_hz": 15, "min_cloud_rate_hz": 5, "scene_preview_gaussians": PREVIEW},
             "server": {"viser_port": free_port()},
         },
         REPO / "rf" / "configs",
@@ -103,3 +104,28 @@ def test_the_relay_reports_sends_to_the_views_budget_and_rest_reads_it(served) -
     assert seen["unknown"].status_code == 200 and seen["unknown"].json()["views"] == []
     assert seen["unknown_put"].status_code == 404 and "console tag" in seen["unknown_put"].json()["detail"]
     assert seen["bad"].status_code == 422
+
+
+def test_a_new_view_gets_a_preview_of_the_splats_then_the_whole_scene(served) -> None:
+    frames = asyncio.run(watch(served, 3.0))
+    scenes = [f for f in frames if "GaussianSplatsMessage:/scene/splats" in f.kinds]
+    assert len(scenes) == 2, [f.kinds for f in frames]
+    first, whole = scenes
+    assert first.splat_counts == (PREVIEW,) and whole.splat_counts == (SCENE,)
+    # The whole scene only after this view confirmed the preview (its answer to the storage read).
+    requests = [i for i, f in enumerate(frames) if "LocalStorageGetItemRequestMessage:" in f.kinds]
+    assert requests and frames.index(first) <= requests[0] < frames.index(whole)
+
+
+def test_the_splats_layer_hides_every_views_splats(served) -> None:
+    viewer = served.runtime.viewer
+
+    async def toggle():
+        wait_for(lambda: viewer._splats.handles(), 5, "a view's splats")  # noqa: SLF001
+        viewer.set_layer("splats", False)
+        await asyncio.sleep(0.5)
+        viewer.set_layer("splats", True)
+
+    frames = asyncio.run(watch(served, 2.5, on_open=lambda: toggle()))
+    visibility = [f for f in frames if "SetSceneNodeVisibilityMessage:/scene/splats" in f.kinds]
+    assert len(visibility) >= 2, [f.kinds for f in frames]

@@ -86,6 +86,7 @@ class ViewBudget:
         self._frames: list[float] = []  # monotonic s per cloud handed over
         self._last_points: int | None = None
         self._last_far_voxel_m: float | None = None
+        self._demand_bps = math.inf  # every point of the latest cloud at the full rate (set by `plan`)
 
     def lift_ceiling(self) -> None:
         """No configured ceiling for this viewer (it is on the server's loopback); the link estimate
@@ -123,8 +124,8 @@ class ViewBudget:
                     (1 - SAMPLE_WEIGHT) * self._link_bps + SAMPLE_WEIGHT * sample)
             elif self._link_bps is not None:
                 self._link_bps *= GROWTH_PER_SEND
-                if LINK_SHARE * self._link_bps > self.ceiling_bps:
-                    self._link_bps = None  # the ceiling limits again, not the link
+                if LINK_SHARE * self._link_bps > min(self.ceiling_bps, self._demand_bps):
+                    self._link_bps = None  # the ceiling limits again, or nothing does: not the link
 
     def busy(self) -> bool:
         """A send to this viewer is still waiting for the network."""
@@ -146,7 +147,9 @@ class ViewBudget:
 
     def plan(self, available_points: int) -> StreamPlan:
         """The next cloud's period and size, for a cloud of `available_points` points."""
-        bps = self.budget_bps()
+        with self._lock:
+            self._demand_bps = available_points * BYTES_PER_POINT * self.max_rate_hz
+            bps = self._budget_bps_locked()
         if math.isinf(bps):
             return StreamPlan(1.0 / self.max_rate_hz, max(1, available_points), bps)
         points_per_s = bps / BYTES_PER_POINT

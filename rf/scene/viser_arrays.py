@@ -44,3 +44,18 @@ def to_viser(scene: GaussianScene) -> ViserSplats:
         rgbs=scene.rgb.astype(np.float32),
         opacities=scene.opacities[:, None],
     )
+
+
+def importance(splats: ViserSplats) -> np.ndarray:
+    """(N,) float64 opacity × volume (∝ √det Σ): how much of the picture each Gaussian makes."""
+    det = np.linalg.det(splats.covariances.astype(np.float64))  # (N,) m⁶
+    return splats.opacities[:, 0].astype(np.float64) * np.sqrt(np.clip(det, 0.0, None))
+
+
+def preview(splats: ViserSplats, count: int) -> ViserSplats:
+    """The `count` most important Gaussians (`importance`), in their original order: the scene
+    as a slow link can carry it in a second or two, shown until the whole one has arrived."""
+    if count >= len(splats):
+        return splats
+    keep = np.sort(np.argpartition(-importance(splats), count)[:count])  # (count,)
+    return ViserSplats(splats.centers[keep], splats.covariances[keep], splats.rgbs[keep], splats.opacities[keep])

@@ -1,5 +1,7 @@
 """The viser 3D view: registered splats, the live fused cloud, the Burger twin, goals, trail.
 
+The splats go to each client on its own, a preview first (`server/viewer/splat_stream.py`).
+
 One `viser.ViserServer` hosted in the app's process. Per connected client it keeps a camera mode:
 
 - follow: the camera rides behind and above the robot along its heading (`FollowCameraConfig`),
@@ -35,7 +37,9 @@ from rf.render.cameras import FollowCameraConfig
 from rf.render.view import GOAL_RADIUS_M
 from rf.robot.burger_mesh import TwinMesh, burger_meshes
 from rf.robot.burger_model import BODY_CENTER_X_M
+from rf.scene.viser_arrays import ViserSplats
 from server.goals import GoalStatus, GoalTracker, goal_markers
+from server.viewer.splat_stream import SplatStream
 
 log = logging.getLogger(__name__)
 
@@ -107,7 +111,8 @@ class Viewer:
         self._trail: list[np.ndarray] = []
         self.cloud_sent: Topic[CloudSent] = Topic("viewer.cloud_sent")
         self.server: viser.ViserServer | None = None
-        self._splats = None
+        self._splats = SplatStream(config.scene_preview_gaussians, config.splat_pack_scale,
+                                   visible=lambda: self._layers["splats"])
         self._view_by_port: dict[int, _ClientView] = {}  # the relay's upstream port → that client's view
 
     # ------------------------------------------------------------------ lifecycle
@@ -155,27 +160,9 @@ class Viewer:
         return self.server.get_port()
 
     # ------------------------------------------------------------------ scene
-    def set_scene(
-        self,
-        centers: np.ndarray,  # (N, 3) float32 world
-        covariances: np.ndarray,  # (N, 3, 3) float32 world
-        rgbs: np.ndarray,  # (N, 3) float32 in [0, 1]
-        opacities: np.ndarray,  # (N, 1) float32 in [0, 1]
-    ) -> None:
-        """Show the registered splats. viser packs covariances as float16, whose smallest normal
-        value (6e-5 m²) would zero centimetre-sized Gaussians: pack them scaled up by `s` and let
-        the node scale them back down by 1/s."""
-        assert self.server is not None
-        s = self.config.splat_pack_scale
-        self._splats = self.server.scene.add_gaussian_splats(
-            "/scene/splats",
-            centers=(centers * s).astype(np.float32),
-            covariances=(covariances * (s * s)).astype(np.float32),
-            rgbs=rgbs,
-            opacities=opacities,
-            scale=1.0 / s,
-            visible=self._layers["splats"],
-        )
+    def set_scene(self, splats: ViserSplats) -> None:
+        """Show the registered splats (world frame) in every view: a preview first, then all of them."""
+        self._splats.set_scene(splats)
 
     def submit_cloud(self, cloud) -> None:
         """Take a `LiveCloud` (points_world (N, 3) float32, colors (N, 3) uint8); latest wins."""
@@ -334,7 +321,7 @@ class Viewer:
     def _set_layer_locked(self, name: str, visible: bool) -> None:
         self._layers[name] = visible
         handles = {
-            "splats": [self._splats], "live": [view.live for view in self.clients().values()], "grid": [self._grid],
+            "splats": self._splats.handles(), "live": [view.live for view in self.clients().values()], "grid": [self._grid],
             "trail": [self._trail_handle], "goals": self._goal_handles,
         }
         if name == "twin":
@@ -376,8 +363,10 @@ class Viewer:
         view.mode_dropdown = dropdown
         if self.camera_lock is not None:
             self.set_camera_mode(client.client_id, self.camera_lock)
+        self._splats.add_client(client)
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
+        self._splats.remove_client(client.client_id)
         with self._lock:
             view = self._clients.pop(client.client_id, None)
             self._view_by_port = {p: v for p, v in self._view_by_port.items() if v is not view}

@@ -25,15 +25,36 @@ class Received:
     t_s: float  # time.monotonic() at arrival
     nbytes: int
     kinds: tuple[str, ...]  # e.g. "PointCloudMessage:/live", "GaussianSplatsMessage:/scene/splats"
+    splat_counts: tuple[int, ...] = ()  # Gaussians in each GaussianSplatsMessage of the frame
 
 
-def kinds_of(frame: bytes) -> tuple[str, ...]:
-    """The message types (and node names) in one viser frame."""
+BYTES_PER_GAUSSIAN = 32  # viser's packed splat: 8 uint32
+
+
+def decode(frame: bytes) -> tuple[list[dict], tuple[int, ...]]:
+    """The messages in one viser frame (binary buffers as placeholders) and the buffers' lengths."""
     inner_size = int.from_bytes(frame[:8], "little")
     compressed_size = int.from_bytes(frame[8:16], "little")
-    inner = zstandard.ZstdDecompressor().decompress(frame[16:16 + compressed_size], max_output_size=inner_size)
-    messages = msgspec.msgpack.decode(inner)["messages"]
+    inner = msgspec.msgpack.decode(
+        zstandard.ZstdDecompressor().decompress(frame[16:16 + compressed_size], max_output_size=inner_size))
+    return inner["messages"], tuple(inner["binaryBufferLengths"])
+
+
+def splat_counts(messages: list[dict], buffer_lengths: tuple[int, ...]) -> tuple[int, ...]:
+    """Gaussians in each GaussianSplatsMessage (its buffer placeholder names the buffer)."""
+    return tuple(buffer_lengths[m["props"]["buffer"]["__binary_index"]] // BYTES_PER_GAUSSIAN
+                 for m in messages if m["type"] == "GaussianSplatsMessage")
+
+
+def kinds_of(messages: list[dict]) -> tuple[str, ...]:
+    """The message types (and node names), e.g. "GaussianSplatsMessage:/scene/splats"."""
     return tuple(f"{m['type']}:{m.get('name', '')}" for m in messages)
+
+
+def storage_answer(request: dict) -> bytes:
+    """The browser's answer to a localStorage read (the server's "has the view got this yet")."""
+    return msgspec.msgpack.encode({"type": "LocalStorageGetItemResponseMessage", "value": None, "error": None,
+                                   "request_uuid": request["request_uuid"]})
 
 
 def camera_message() -> bytes:
@@ -59,7 +80,10 @@ async def watch(url: str, seconds: float, origin: str | None = None, on_open=Non
                 frame = await asyncio.wait_for(ws.recv(), left)
             except (TimeoutError, websockets.ConnectionClosed):  # the time is up, or the server went away
                 break
-            got.append(Received(time.monotonic(), len(frame), kinds_of(frame)))
+            messages, buffer_lengths = decode(frame)
+            got.append(Received(time.monotonic(), len(frame), kinds_of(messages), splat_counts(messages, buffer_lengths)))
+            for request in (m for m in messages if m["type"] == "LocalStorageGetItemRequestMessage"):
+                await ws.send(storage_answer(request))
         if task is not None:
             await task
     return got
