@@ -167,8 +167,9 @@ class ViewerConfig(_Section):
     )
     scene_preview_gaussians: int = Field(
         80_000, ge=0, le=100_000_000,
-        description="a new view first gets this many of the scene's most important Gaussians (opacity × volume; "
-        "32 B each, 80k is a second of a 20 Mbit/s link), then the whole scene; 0: the whole scene at once",
+        description="a new view first gets the scene in at most this many Gaussians (per voxel the most opaque × "
+        "largest, grown for the ones it stands for; 32 B each, 80k is a second of a 20 Mbit/s link), then the "
+        "whole scene; 0: the whole scene at once",
     )
     trail_length: int = Field(600, ge=0, le=10_000, description="poses kept in the driven-path trail")
     initial_eye_m: tuple[float, float, float] = Field(

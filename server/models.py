@@ -82,6 +82,8 @@ class StreamReport(BaseModel):
     rate_hz: float = Field(description="clouds sent to it over the last 2 s")
     points_per_frame: int | None
     far_voxel_m: float | None = Field(description="the far field's voxel in the last cloud; null: not thinned")
+    scene_gaussians: int = Field(description="splats this view has confirmed: the preview's until the whole scene arrives")
+    scene_total_gaussians: int = Field(description="splats in the scene")
 
 
 class StreamResponse(BaseModel):

@@ -50,7 +50,9 @@ def light_browser_config():
                      "camera": {"width": 96, "height": 54, "rate_hz": 5}},
             "robot": {"start_pose": {"x_m": -1.5, "y_m": 0.7, "yaw_rad": 0.0}},
             "scene": {"maze": {"n_gaussians": 4000, "seed": 0}},
-            "viewer": {"cloud_rate_hz": 3, "camera_rate_hz": 10, "gamepad": NONSTANDARD_PAD},
+            # The view gets a quarter of the splats first, then the rest (as a 200k+ scene would).
+            "viewer": {"cloud_rate_hz": 3, "camera_rate_hz": 10, "gamepad": NONSTANDARD_PAD,
+                       "scene_preview_gaussians": 1000},
             "teleop": {"lease_timeout_s": 10.0},  # software WebGL can stall the page for seconds
             "server": {"viser_port": free_port()},
         },
@@ -273,6 +275,17 @@ def test_layout_has_no_overlaps_and_one_place_per_control(console, tmp_path, siz
         assert cv2.imread(str(shot)).shape[:2] == (height, width)
     finally:
         context.close()
+
+
+def test_the_view_confirms_the_splat_preview_and_gets_the_whole_scene(console) -> None:
+    """viser's own client answers the server's "do you have it" (a localStorage read) from the
+    console's cross-site frame, where its storage is blocked: the whole scene follows the preview."""
+    page, runtime, _ = console
+    viewer = runtime.viewer
+    wait_for(lambda: all(viewer.scene_progress(cid) == (4000, 4000) for cid in viewer.clients()), 20,
+             "the whole scene confirmed by the view")
+    page.wait_for_function("() => window.rf.stream && window.rf.stream.scene_gaussians === 4000", timeout=10_000)
+    assert "preview" not in page.locator("#t-stream").inner_text()
 
 
 def test_follow_moves_view_behind_robot_and_shows_splats(console, tmp_path) -> None:

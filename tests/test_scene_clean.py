@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 import viser.transforms as vtf
 
 from rf.frames import Sim3
@@ -12,7 +15,12 @@ from rf.scene.gaussians import GaussianScene
 from rf.scene.synthetic import random_scene
 from rf.scene.transform import transform_scene
 from rf.scene.up_axis import estimate_up_axis
-from rf.scene.viser_arrays import covariances, importance, preview, to_viser
+from rf.camera import PinholeCamera
+from rf.render.cameras import RenderCamera
+from rf.render.renderer import Renderer
+from rf.scene.viser_arrays import MAX_GROWTH, covariances, importance, preview, preview_selection, to_viser
+from rf.sim.maze import load_maze
+from rf.sim.maze_scene import build_maze_scene
 
 
 def test_crop_box_keeps_exactly_the_centres_inside() -> None:
@@ -74,19 +82,37 @@ def test_viser_arrays_match_a_per_gaussian_reference() -> None:
     assert np.allclose(eig, np.sort(scene.scales.astype(np.float64) ** 2, axis=1), rtol=1e-3)
 
 
-def test_preview_keeps_the_most_opaque_times_largest_gaussians_in_order() -> None:
+def test_importance_is_opacity_times_volume() -> None:
     scene = random_scene(1000, 0, seed=7)
-    splats = to_viser(scene)
     volume = np.prod(scene.scales.astype(np.float64), axis=1)  # ∝ √det Σ
-    expected = np.sort(np.argsort(-(scene.opacities.astype(np.float64) * volume))[:100])
-    np.testing.assert_allclose(importance(splats), splats.opacities[:, 0] * volume, rtol=1e-3)
-    small = preview(splats, 100)
-    assert len(small) == 100
-    np.testing.assert_array_equal(small.centers, splats.centers[expected])
-    np.testing.assert_array_equal(small.covariances, splats.covariances[expected])
-    np.testing.assert_array_equal(small.rgbs, splats.rgbs[expected])
-    np.testing.assert_array_equal(small.opacities, splats.opacities[expected])
-    assert preview(splats, 1000) is splats and preview(splats, 5000) is splats
+    np.testing.assert_allclose(importance(to_viser(scene)), scene.opacities * volume, rtol=1e-3)
+
+
+def test_preview_keeps_each_voxels_most_important_gaussian_grown_for_the_ones_it_stands_for() -> None:
+    scene = build_maze_scene(load_maze(), 40_000, seed=0)
+    splats = to_viser(scene)
+    keep, growth = preview_selection(splats, 4_000)
+    assert 3_600 <= keep.shape[0] <= 4_000 and np.all(np.diff(keep) > 0)
+    assert growth.min() >= 1.0 and growth.max() <= MAX_GROWTH
+    small = preview(splats, 4_000)
+    np.testing.assert_array_equal(small.centers, splats.centers[keep])
+    np.testing.assert_allclose(small.covariances, splats.covariances[keep] * growth[:, None, None], rtol=1e-6)
+    # Every Gaussian of the scene has one of the preview's near it (within its voxel: 8 cm at 4000).
+    gaps, _ = cKDTree(small.centers).query(splats.centers)
+    assert np.percentile(gaps, 99) < 0.14
+    # It looks like the scene: rendered from the free camera's start, close to the whole one; the
+    # most important 4000 alone (the room's big wall splats) miss the maze.
+    camera = RenderCamera.look_at((-1.7, -1.7, 1.3), (0.2, 0.2, 0.0), PinholeCamera(250, 250, 160, 100, 320, 200))
+
+    def rgb(s: GaussianScene) -> np.ndarray:
+        return np.clip(Renderer(s, device="cpu").render(camera, (0.05, 0.05, 0.06)).rgb, 0, 1) * 255
+
+    whole = rgb(scene)
+    grown = dataclasses.replace(scene.subset(keep), log_scales=scene.log_scales[keep] + 0.5 * np.log(growth)[:, None])
+    largest = scene.subset(np.argsort(-importance(splats))[:4_000])
+    grown_error, largest_error = np.abs(rgb(grown) - whole).mean(), np.abs(rgb(largest) - whole).mean()
+    assert grown_error < 25.0 and largest_error > 2 * grown_error
+    assert preview(splats, 40_000) is splats and preview(splats, 50_000) is splats
 
 
 def _room(up_axis_frame: Sim3 | None = None) -> GaussianScene:

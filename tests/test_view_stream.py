@@ -41,9 +41,9 @@ def served():
     s.close()
 
 
-def watch(served, seconds: float, on_open=None) -> list[Received]:
+def watch(served, seconds: float, on_open=None, answer_delay_s: float = 0.0) -> list[Received]:
     url = served.url.replace("http://", "ws://") + "/viewer/ws"
-    return viser_viewer.watch(url, seconds, origin=served.url, on_open=on_open)
+    return viser_viewer.watch(url, seconds, origin=served.url, on_open=on_open, answer_delay_s=answer_delay_s)
 
 
 def mbps(frames: list[Received], since_s: float) -> float:
@@ -107,14 +107,19 @@ def test_the_relay_reports_sends_to_the_views_budget_and_rest_reads_it(served) -
 
 
 def test_a_new_view_gets_a_preview_of_the_splats_then_the_whole_scene(served) -> None:
-    frames = asyncio.run(watch(served, 3.0))
+    frames = asyncio.run(watch(served, 4.0, answer_delay_s=0.5))  # as a view behind a slow link
     scenes = [f for f in frames if "GaussianSplatsMessage:/scene/splats" in f.kinds]
     assert len(scenes) == 2, [f.kinds for f in frames]
     first, whole = scenes
-    assert first.splat_counts == (PREVIEW,) and whole.splat_counts == (SCENE,)
+    assert 0.8 * PREVIEW <= first.splat_counts[0] <= PREVIEW and whole.splat_counts == (SCENE,)
     # The whole scene only after this view confirmed the preview (its answer to the storage read).
     requests = [i for i, f in enumerate(frames) if "LocalStorageGetItemRequestMessage:" in f.kinds]
     assert requests and frames.index(first) <= requests[0] < frames.index(whole)
+    # No live cloud while the splats load (here over a second, at 15 clouds/s): it would queue
+    # behind them on a slow link.
+    between = frames[frames.index(first):frames.index(whole) + 1]
+    assert whole.t_s - first.t_s >= 0.5 and not any("PointCloudMessage:/live" in f.kinds for f in between)
+    assert any("PointCloudMessage:/live" in f.kinds for f in frames[frames.index(whole) + 1:])
 
 
 def test_the_splats_layer_hides_every_views_splats(served) -> None:

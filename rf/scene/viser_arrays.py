@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -52,10 +53,47 @@ def importance(splats: ViserSplats) -> np.ndarray:
     return splats.opacities[:, 0].astype(np.float64) * np.sqrt(np.clip(det, 0.0, None))
 
 
+MAX_GROWTH = 16.0  # most Gaussians one preview Gaussian stands for (its covariance × that: 4× its size)
+
+
 def preview(splats: ViserSplats, count: int) -> ViserSplats:
-    """The `count` most important Gaussians (`importance`), in their original order: the scene
-    as a slow link can carry it in a second or two, shown until the whole one has arrived."""
+    """The scene in about `count` Gaussians (at most `count`), shown until the whole one arrives.
+
+    Most important alone (`importance`) would be the room's large wall splats and nothing of what
+    is in it. So: a voxel grid sized to have about `count` occupied voxels; from each, its most
+    important Gaussian, grown to cover the surface of the k it stands for (covariance × k: a
+    surface's k splats spread over about k times one's area)."""
     if count >= len(splats):
         return splats
-    keep = np.sort(np.argpartition(-importance(splats), count)[:count])  # (count,)
-    return ViserSplats(splats.centers[keep], splats.covariances[keep], splats.rgbs[keep], splats.opacities[keep])
+    keep, growth = preview_selection(splats, count)
+    return ViserSplats(splats.centers[keep], splats.covariances[keep] * growth[:, None, None],
+                       splats.rgbs[keep], splats.opacities[keep])
+
+
+def preview_selection(splats: ViserSplats, count: int) -> tuple[np.ndarray, np.ndarray]:
+    """`preview`'s choice: (M,) int64 indices of the kept Gaussians, ascending, and (M,) float32
+    the factor each one's covariance grows by; M ≤ count."""
+    centres = splats.centers.astype(np.float64)  # (N, 3)
+    low = centres.min(axis=0)
+    voxel_m = float(np.ptp(centres, axis=0).max()) / math.sqrt(count)  # a surface: voxels ∝ 1/size²
+    for _ in range(20):
+        voxel_of, occupied = _voxels(centres, low, voxel_m)
+        if occupied <= count and (occupied > 0.9 * count or occupied == len(splats)):
+            break
+        voxel_m *= math.sqrt(occupied / count) if occupied > count else 0.97 * math.sqrt(occupied / count)
+    # Sort by voxel, most important first within each: the first of each run is its voxel's pick.
+    order = np.lexsort((-importance(splats), voxel_of))  # (N,)
+    first = np.ones(order.shape[0], dtype=bool)
+    first[1:] = voxel_of[order[1:]] != voxel_of[order[:-1]]
+    keep = np.sort(order[first])  # (M,) M = occupied voxels
+    growth = np.minimum(np.bincount(voxel_of)[voxel_of[keep]], MAX_GROWTH).astype(np.float32)  # (M,)
+    return keep, growth
+
+
+def _voxels(centres: np.ndarray, low: np.ndarray, voxel_m: float) -> tuple[np.ndarray, int]:
+    """(N,) int64 voxel index of each centre (0..M-1) on a `voxel_m` grid, and M."""
+    # (N, 3) ≥ 0; a far floater may share the last cell of its axis with others: harmless here
+    cells = np.minimum(np.floor((centres - low) / voxel_m), (1 << 21) - 1).astype(np.int64)
+    keys = (cells[:, 0] << 42) | (cells[:, 1] << 21) | cells[:, 2]  # 21 bits an axis
+    _, voxel_of = np.unique(keys, return_inverse=True)
+    return voxel_of, int(voxel_of.max()) + 1

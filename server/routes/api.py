@@ -213,10 +213,14 @@ def _views_of(viewer, console_tag: str) -> list[int]:
 @router.get("/view/stream", response_model=StreamResponse, responses=refusals(503))
 def get_stream(console_tag: ConsoleTag, request: Request) -> StreamResponse:
     """The live cloud's budget, rate and points per frame as delivered to one console's 3D views
-    (none yet while its view is still connecting)."""
+    (none yet while its view is still connecting), and how much of the scene each has."""
     viewer = _viewer(request)
     reports = viewer.budget_reports(viewer.client_ids_for_tag(console_tag))
-    return StreamResponse(views=[StreamReport(**dataclasses.asdict(r)) for r in reports.values()])
+    views = []
+    for client_id, report in reports.items():
+        have, total = viewer.scene_progress(client_id)
+        views.append(StreamReport(**dataclasses.asdict(report), scene_gaussians=have, scene_total_gaussians=total))
+    return StreamResponse(views=views)
 
 
 @router.put("/view/stream", response_model=Ok, dependencies=auth, responses=refusals(401, 404, 415, 503))

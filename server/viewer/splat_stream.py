@@ -2,14 +2,17 @@
 
 A 727k-Gaussian scene is one 23 MB viser message (32 B per Gaussian): nine seconds of a 20 Mbit/s
 link before a new or reconnecting view shows anything. So each client gets its own splat node:
-first the `scene_preview_gaussians` most important Gaussians (opacity × volume; 80k is 2.6 MB),
-then, once the browser has them, the whole scene under the same node name, which replaces the
-preview. "Once the browser has them" is a round trip behind the preview on the same websocket: a
+first a preview of `scene_preview_gaussians` (80k is 2.6 MB: each voxel's most important Gaussian,
+grown to cover the ones it stands for, `rf.scene.viser_arrays.preview`), then, once the browser
+has it, the whole scene under the same node name, which replaces the preview. "Once the browser
+has it" is a round trip behind the preview on the same websocket: a
 localStorage read (viser's `LocalStorageHandle.get_item`), which the browser answers even where
 its storage is blocked, and only after every message before it has arrived.
 
 Each client is served by a short-lived thread (the wait is the client's network, seconds on a slow
-link), which never touches another client's node.
+link), which never touches another client's node. Until the whole scene has arrived, the client
+gets no live cloud (`loading`): one sent behind the scene would sit in the socket buffers and
+arrive seconds old, with more queued behind it.
 """
 
 from __future__ import annotations
@@ -39,6 +42,8 @@ class SplatStream:
         self._generation = 0  # bumped by every new scene: a send for an older one stops
         self._clients: dict[int, viser.ClientHandle] = {}
         self._handles: dict[int, viser.GaussianSplatHandle] = {}
+        self._loading: dict[int, int] = {}  # client id → sends of splats on their way to it
+        self._arrived: dict[int, int] = {}  # client id → Gaussians its browser has confirmed
 
     def set_scene(self, splats: ViserSplats) -> None:
         """Show `splats` (world frame) in every view, now and on connect. viser packs covariances as
@@ -62,7 +67,19 @@ class SplatStream:
     def remove_client(self, client_id: int) -> None:
         with self._lock:
             self._clients.pop(client_id, None)
-            self._handles.pop(client_id, None)
+            self._handles.pop(client_id, None)  # its send, if any, ends at its next check
+            self._arrived.pop(client_id, None)
+
+    def loading(self, client_id: int) -> bool:
+        """Splats are on their way to this client: a live cloud sent now would wait behind them in
+        the socket buffers (seconds on a slow link) and arrive stale."""
+        with self._lock:
+            return self._loading.get(client_id, 0) > 0
+
+    def progress(self, client_id: int) -> tuple[int, int]:
+        """(Gaussians this client's browser has confirmed, Gaussians in the scene)."""
+        with self._lock:
+            return self._arrived.get(client_id, 0), 0 if self._full is None else len(self._full)
 
     def handles(self) -> list[viser.GaussianSplatHandle]:
         """Every view's splat node now (for the layer toggle)."""
@@ -71,18 +88,18 @@ class SplatStream:
 
     def _start(self, client: viser.ClientHandle) -> None:
         with self._lock:
-            generation = self._generation
-        if self._full is None:
+            generation, scene = self._generation, self._full
+        if scene is None:
             return
         threading.Thread(target=self._send, args=(client, generation), name=f"viewer-splats-{client.client_id}",
                          daemon=True).start()
 
     def _send(self, client: viser.ClientHandle, generation: int) -> None:
+        with self._lock:
+            self._loading[client.client_id] = self._loading.get(client.client_id, 0) + 1
         try:
             stages = (self._preview, self._full) if self._preview is not self._full else (self._full,)
-            for i, splats in enumerate(stages):
-                if i > 0 and not self._delivered(client):
-                    return
+            for splats in stages:
                 with self._lock:
                     if generation != self._generation or client.client_id not in self._clients:
                         return  # a newer scene, or the view is gone
@@ -92,16 +109,25 @@ class SplatStream:
                     )
                     self._handles[client.client_id] = handle
                 client.flush()
+                if not self._delivered(client):
+                    return
+                with self._lock:
+                    if generation == self._generation:
+                        self._arrived[client.client_id] = len(splats)
         except Exception:  # a view that went away mid-send, or a bad scene: that view only
             log.exception("sending the splats to view %d failed", client.client_id)
+        finally:
+            with self._lock:
+                left = self._loading.pop(client.client_id, 1) - 1
+                if left > 0:
+                    self._loading[client.client_id] = left
 
     def _delivered(self, client: viser.ClientHandle) -> bool:
         """Wait until the browser has every message sent to it so far; False if it left."""
         try:
             client.local_storage.get_item("rf-scene-delivered", timeout=DELIVERY_TIMEOUT_S)
         except TimeoutError:
-            log.warning("view %d did not confirm the scene preview in %.0f s: sending the whole scene",
-                        client.client_id, DELIVERY_TIMEOUT_S)
+            log.warning("view %d did not confirm its splats in %.0f s: going on", client.client_id, DELIVERY_TIMEOUT_S)
         except RuntimeError:  # it answered that storage is blocked (still an answer), or it left
             pass
         with self._lock:

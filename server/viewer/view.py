@@ -189,7 +189,7 @@ class Viewer:
         for view in self.clients().values():
             if view.last_cloud_seq == seq:
                 continue
-            if view.budget.busy():
+            if view.budget.busy() or self._splats.loading(view.client.client_id):
                 next_s = min(next_s, 0.005)
                 continue
             plan = view.budget.plan(len(cloud))
@@ -247,6 +247,10 @@ class Viewer:
     def budget_reports(self, client_ids: list[int]) -> dict[int, BudgetReport]:
         views = self.clients()
         return {cid: views[cid].budget.report() for cid in client_ids if cid in views}
+
+    def scene_progress(self, client_id: int) -> tuple[int, int]:
+        """(Gaussians this view has, Gaussians in the scene): fewer while it shows the preview."""
+        return self._splats.progress(client_id)
 
     def set_budget_override(self, client_ids: list[int], mbps: float | None) -> None:
         """The operator's own ceiling for these clients' live clouds (Mbit/s); None: the configured one."""

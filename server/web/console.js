@@ -304,9 +304,12 @@ async function refreshStream() {
   rf.stream = v || null;
   if (!v) return;
   const budget = v.budget_mbps === null ? "∞" : v.budget_mbps.toFixed(1);
+  const preview = v.scene_gaussians < v.scene_total_gaussians;  // the scene's preview, the rest on its way
   $("t-stream").textContent = `${v.delivered_mbps.toFixed(1)}/${budget} Mbit/s · ${v.rate_hz.toFixed(0)} Hz` +
-    (rf.viewStep > 0 ? ` · ≤ ${(1000 / VIEW_STEPS_MS[rf.viewStep]).toFixed(0)} fps` : "");
+    (rf.viewStep > 0 ? ` · ≤ ${(1000 / VIEW_STEPS_MS[rf.viewStep]).toFixed(0)} fps` : "") + (preview ? " · preview" : "");
   $("t-stream").title = "delivered / budget · clouds a second · " +
+    (preview ? `the scene's ${v.scene_gaussians.toLocaleString("en")} most important splats of ` +
+      `${v.scene_total_gaussians.toLocaleString("en")} while the rest loads (no live cloud meanwhile) · ` : "") +
     (v.points_per_frame === null ? "" : `${v.points_per_frame.toLocaleString("en")} points a cloud · `) +
     (v.link_mbps === null ? "the link has room" : `the link measured ${v.link_mbps.toFixed(1)} Mbit/s`) +
     (v.far_voxel_m === null ? "" : ` · far field thinned to ${(v.far_voxel_m * 100).toFixed(0)} cm voxels`) +

@@ -66,13 +66,20 @@ def camera_message() -> bytes:
     })
 
 
-async def watch(url: str, seconds: float, origin: str | None = None, on_open=None) -> list[Received]:
+async def watch(url: str, seconds: float, origin: str | None = None, on_open=None,
+                answer_delay_s: float = 0.0) -> list[Received]:
     """Be a 3D view at `url` for `seconds`; every frame received, in order. `on_open` (an async
-    callable) runs once connected, while frames keep being read."""
+    callable) runs once connected, while frames keep being read. `answer_delay_s`: how long its
+    answers to localStorage reads take (as behind a slow link), frames still read meanwhile."""
     got: list[Received] = []
     async with websockets.connect(url, subprotocols=[f"viser-v{viser.__version__}"], max_size=None,
                                   origin=origin, compression=None, ping_interval=None) as ws:  # a browser never pings
         await ws.send(camera_message())
+        answers: list[asyncio.Task] = []
+
+        async def answer_later(answer: bytes) -> None:
+            await asyncio.sleep(answer_delay_s)
+            await ws.send(answer)
         task = asyncio.create_task(on_open()) if on_open is not None else None
         end = time.monotonic() + seconds
         while (left := end - time.monotonic()) > 0:
@@ -83,7 +90,9 @@ async def watch(url: str, seconds: float, origin: str | None = None, on_open=Non
             messages, buffer_lengths = decode(frame)
             got.append(Received(time.monotonic(), len(frame), kinds_of(messages), splat_counts(messages, buffer_lengths)))
             for request in (m for m in messages if m["type"] == "LocalStorageGetItemRequestMessage"):
-                await ws.send(storage_answer(request))
+                answers.append(asyncio.create_task(answer_later(storage_answer(request))))
         if task is not None:
             await task
+        for answer in answers:
+            answer.cancel()
     return got
