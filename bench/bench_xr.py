@@ -10,7 +10,13 @@
    HD720 RGB-D frame fused with the served config (1 cm voxels, 0.1–2.5 m, 60k points cap), against
    what viser sends for the same cloud (float16 positions + u8 colours through
    `scene.add_point_cloud`), and what that is at 30 Hz.
-3. In Debian's Chromium (software WebGL is no GPU: CPU-side figures only): JavaScript time to
+3. On the wire, bytes per point, for that frame and a real Redwood RGB-D frame (../shared/fixtures):
+   our message now (version 2: delta-coded int16 planes + RGB565; plain to a page on loopback,
+   deflated at level 1 in the route's worker thread beyond it) against before, the named baseline:
+   the version-1 layout (int16 + u8 RGB) through the websocket's permessage-deflate, which the
+   server accepted then (12-bit window, memLevel 5, on the event loop), and viser's payload
+   (float16 + u8) the same way.
+4. In Debian's Chromium (software WebGL is no GPU: CPU-side figures only): JavaScript time to
    ingest one such message into the page's THREE.Points (decode + buffer update, measured in the
    page with performance.now()).
 
@@ -29,7 +35,10 @@ import statistics
 import sys
 import tempfile
 import time
+import zlib
 
+import cv2
+import numpy as np
 import viser
 import viser.transforms as vtf
 
@@ -37,8 +46,10 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent / "tests"))
 from bench_fusion import synth_room_frame  # noqa: E402  (the same realistic HD720 frame)
 
+from rf.camera import PinholeCamera  # noqa: E402
 from rf.config import load_config, parse_config  # noqa: E402
 from rf.fusion import FusionPipeline, PoseBuffer  # noqa: E402
+from rf.links.base import RgbdFrame  # noqa: E402
 from rf.scene.io import load_scene, save_scene  # noqa: E402
 from rf.scene.spz_writer import encode_spz  # noqa: E402
 from rf.scene.synthetic import random_scene  # noqa: E402
@@ -111,10 +122,63 @@ def live_cloud(reps: int) -> tuple[dict, bytes]:
                   "add_point_cloud_ms": round(viser_ms, 3)},
         "encode_speedup_vs_viser": round(viser_ms / ours_ms, 1),
     }
+    row["on_the_wire_bytes_per_point"] = {"synthetic_room_720p": wire_sizes(cloud, reps)}
+    redwood = redwood_cloud(config)
+    if redwood is not None:
+        row["on_the_wire_bytes_per_point"]["redwood_real_frame"] = wire_sizes(redwood, reps)
+    for name, w in row["on_the_wire_bytes_per_point"].items():
+        print(f"  on the wire, {name} ({w['points']} points), B/pt: now {w['now']['loopback_page']} on loopback, "
+              f"{w['now']['remote_page_deflated']} remote (+{w['now']['deflate_ms']} ms); before "
+              f"{w['before']['version_1_socket_deflate']} (viser's {w['before']['viser_payload_socket_deflate']})")
     print(f"live cloud {n} points: ours {len(message)} B/message ({30 * len(message) / 1e6:.2f} MB/s at 30 Hz), encode "
           f"{ours_ms:.2f} ms;  viser {viser_bytes} B payload, add_point_cloud {viser_ms:.2f} ms  "
           f"(ours {viser_ms / ours_ms:.1f}x faster)")
     return row, message
+
+
+def socket_deflated(message: bytes) -> int:
+    """Bytes of `message` through the websocket's permessage-deflate as uvicorn offered it before
+    `server.app.uvicorn_config` turned it off (websockets' server factory: 12-bit window, memLevel 5,
+    zlib's default level; one message, a fresh context)."""
+    compressor = zlib.compressobj(zlib.Z_DEFAULT_COMPRESSION, zlib.DEFLATED, -12, 5)
+    return len(compressor.compress(message) + compressor.flush(zlib.Z_SYNC_FLUSH)) - 4  # the 00 00 ff ff tail is not sent
+
+
+def wire_sizes(cloud, reps: int) -> dict:
+    """Bytes a point on the wire: ours now (plain to a page on loopback, deflated in the worker
+    thread beyond it) against before (the version-1 layout, and viser's payload, through the
+    socket's deflate on the event loop)."""
+    n = len(cloud)
+    plain, _ = cloud_message(cloud, n, 1)
+    deflated, _ = cloud_message(cloud, n, 1, deflate=True)
+    points = cloud.points_world.astype(np.float64)
+    origin = 0.5 * (points.min(0) + points.max(0))
+    step = max(np.ptp(points, axis=0).max() / 65534, 1e-5)
+    version_1 = (bytes(40) + np.round((points - origin) / step).astype("<i2").tobytes()
+                 + np.ascontiguousarray(cloud.colors, np.uint8).tobytes())
+    viser_payload = cloud.points_world.astype("<f2").tobytes() + np.ascontiguousarray(cloud.colors, np.uint8).tobytes()
+    return {
+        "points": n,
+        "now": {"loopback_page": round(len(plain) / n, 2), "remote_page_deflated": round(len(deflated) / n, 2),
+                "deflate_ms": round(median_ms(lambda: cloud_message(cloud, n, 1, deflate=True), reps)
+                                    - median_ms(lambda: cloud_message(cloud, n, 1), reps), 2)},
+        "before": {"version_1_socket_deflate": round(socket_deflated(version_1) / n, 2),
+                   "viser_payload_socket_deflate": round(socket_deflated(viser_payload) / n, 2)},
+    }
+
+
+def redwood_cloud(config):
+    """Frame 0 of the Redwood fixture (PrimeSense, 640×480, mm depth) fused with the served config."""
+    root = FIXTURES / "rgbd" / "redwood"
+    if not root.is_dir():
+        return None
+    info = json.loads((root / "camera_primesense.json").read_text())
+    K = np.asarray(info["intrinsic_matrix"], dtype=np.float64).reshape(3, 3).T  # stored column-major
+    camera = PinholeCamera.from_K(K, info["width"], info["height"])
+    depth = cv2.imread(str(root / "depth" / "00000.png"), cv2.IMREAD_UNCHANGED)
+    rgb = np.ascontiguousarray(cv2.imread(str(root / "color" / "00000.jpg"), cv2.IMREAD_COLOR)[:, :, ::-1])
+    pipeline = FusionPipeline(config.fusion, vtf.SE3.identity(), vtf.SE3.identity(), PoseBuffer())
+    return pipeline.fuse(RgbdFrame(0.0, depth, 0.001, camera, rgb, "rgb", vtf.SE3.identity()))
 
 
 def browser_ingest(message: bytes, reps: int) -> dict:
@@ -159,7 +223,7 @@ def browser_ingest(message: bytes, reps: int) -> dict:
     ms = statistics.median(times)
     print(f"Chromium {version}: ingest one {len(message)}-byte message in {ms:.2f} ms (median of {reps})")
     return {"chromium": version, "ingest_ms_median": round(ms, 3), "ingest_ms_max": round(max(times), 3), "reps": reps,
-            "note": "decode int16 → float32 positions, copy u8 colours, mark the buffer ranges; the GPU upload "
+            "note": "undo the int16 deltas → float32 positions, RGB565 → u8 colours, mark the buffer ranges; the GPU upload "
                     "happens at the next render and is not included (software WebGL)"}
 
 

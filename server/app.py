@@ -1,9 +1,9 @@
 """The FastAPI app: control API, teleop websocket, the console page, the viser client.
 
 The console (server/web/, shipped as package data) is served at /, the viser web client (from the
-installed viser package) at /viewer/ — same origin as the console, so the console can see keys pressed while the 3D view has
-focus and tell a focus move into the view from the window losing focus. The viser client's
-websocket goes through `/viewer/ws` to viser on loopback (`server.routes.viewer_proxy`).
+installed viser package) at /viewer/, which the console frames from its other loopback name so
+that the browser renders the view in a process of its own. The viser client's websocket goes
+through `/viewer/ws` to viser on loopback (`server.routes.viewer_proxy`).
 
 Every request, whatever its route, passes the browser guard first (`server.security`: Host,
 Origin, JSON bodies).
@@ -14,6 +14,8 @@ from __future__ import annotations
 import contextlib
 import importlib.resources
 import pathlib
+
+import uvicorn
 
 from fastapi import FastAPI, Query, Request
 from fastapi.exceptions import RequestValidationError
@@ -30,6 +32,19 @@ from server.security import BrowserGuard, BrowserGuardMiddleware
 from server.state import SharedState
 
 WEB_DIR = pathlib.Path(str(importlib.resources.files("server") / "web"))  # pip installs unzipped
+
+
+def uvicorn_config(runtime: Runtime, auth: AuthPolicy, **kwargs) -> uvicorn.Config:
+    """uvicorn's settings for this app (`kwargs`: where to listen, TLS, log level).
+
+    No permessage-deflate, although browsers offer it: uvicorn compresses on the event loop, where
+    the teleop socket's commands are handled too, and deflating one 23 MB scene message for a 3D
+    view held the loop, and every command behind it, for up to a second (bench_remote_link: RTT
+    p99 0.8-1.0 s while a 727k scene loaded, against 0.2-0.3 s without). The XR stream deflates
+    its own messages in a worker thread (`rf.fusion.cloud_packet`)."""
+    server = runtime.config.server
+    return uvicorn.Config(create_app(runtime, auth), ws_ping_interval=server.ws_ping_interval_s,
+                          ws_ping_timeout=server.ws_ping_timeout_s, ws_per_message_deflate=False, **kwargs)
 
 
 def create_app(runtime: Runtime, auth: AuthPolicy, manage_runtime: bool = True) -> FastAPI:

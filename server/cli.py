@@ -32,7 +32,7 @@ def serve(args: argparse.Namespace) -> int:
     from rf.config import ConfigError, load_config
     from rf.scene.errors import SceneFileError
     from rf.sim.maze import SimConfigError
-    from server.app import create_app
+    from server.app import uvicorn_config
     from server.auth import AuthPolicy
     from server.runtime import Runtime
 
@@ -94,9 +94,7 @@ def serve(args: argparse.Namespace) -> int:
     if token:
         print(f"rf serve: open {link}?token={urllib.parse.quote(token)}", file=sys.stderr, flush=True)
     ssl = {"ssl_certfile": str(tls[0]), "ssl_keyfile": str(tls[1])} if tls else {}
-    server = uvicorn.Server(uvicorn.Config(create_app(runtime, auth), log_level="warning",
-                                           ws_ping_interval=config.server.ws_ping_interval_s,
-                                           ws_ping_timeout=config.server.ws_ping_timeout_s, **ssl))
+    server = uvicorn.Server(uvicorn_config(runtime, auth, log_level="warning", **ssl))
     server.run(sockets=[sock])
     return 0
 

@@ -9,7 +9,7 @@ import time
 import httpx
 import uvicorn
 
-from server.app import create_app
+from server.app import uvicorn_config
 from server.auth import AuthPolicy
 from server.runtime import Runtime
 
@@ -29,11 +29,7 @@ class ThreadedServer:
         port = free_port()
         self.url = f"http://127.0.0.1:{port}"
         self.ws_url = f"ws://127.0.0.1:{port}/api/v1/teleop"
-        server_config = runtime.config.server
-        config = uvicorn.Config(create_app(runtime, auth), host="127.0.0.1", port=port, log_level="warning",
-                                ws_ping_interval=server_config.ws_ping_interval_s,
-                                ws_ping_timeout=server_config.ws_ping_timeout_s)
-        self.server = uvicorn.Server(config)
+        self.server = uvicorn.Server(uvicorn_config(runtime, auth, host="127.0.0.1", port=port, log_level="warning"))
         self.thread = threading.Thread(target=self.server.run, name="uvicorn", daemon=True)
         self.thread.start()
         deadline = time.monotonic() + start_timeout_s

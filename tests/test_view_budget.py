@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rf.fusion.view_budget import BYTES_PER_POINT, LINK_SHARE, MIN_SAMPLE_BYTES, ViewBudget
+from rf.fusion.view_budget import LINK_SHARE, MIN_SAMPLE_BYTES, VISER_BYTES_PER_POINT, ViewBudget
 from rf.fusion.view_thinning import MAX_FAR_VOXEL_M, thin_near_first
 
 
@@ -20,7 +20,7 @@ def test_all_points_at_full_rate_while_they_fit() -> None:
 
 
 def test_short_of_budget_fewer_points_first_then_a_lower_rate_never_below_the_floor() -> None:
-    points_per_s = 12e6 / 8 / BYTES_PER_POINT
+    points_per_s = 12e6 / 8 / VISER_BYTES_PER_POINT
     small = budget().plan(4_000)  # 4k points fit 30 Hz
     assert small.period_s == pytest.approx(1 / 30) and small.max_points == int(points_per_s / 30)
     big = budget().plan(30_000)  # the near-field floor (12k) sets the rate: 13.9 Hz
@@ -28,8 +28,8 @@ def test_short_of_budget_fewer_points_first_then_a_lower_rate_never_below_the_fl
     assert big.max_points == pytest.approx(12_000, abs=1)
     starved = budget(1.0).plan(30_000)  # at the 10 Hz floor: fewer points instead
     assert starved.period_s == pytest.approx(0.1)
-    assert starved.max_points == int(1e6 / 8 / BYTES_PER_POINT / 10)
-    assert starved.max_points * BYTES_PER_POINT / starved.period_s <= 1e6 / 8
+    assert starved.max_points == int(1e6 / 8 / VISER_BYTES_PER_POINT / 10)
+    assert starved.max_points * VISER_BYTES_PER_POINT / starved.period_s <= 1e6 / 8
 
 
 def test_a_send_that_waits_measures_the_link_and_lowers_the_budget_then_it_grows_back() -> None:
@@ -60,7 +60,7 @@ def test_without_a_ceiling_the_link_estimate_ends_once_it_carries_every_point_at
     b.send_started(0.0)
     b.send_finished(1_000, 0.1)  # one slow drain: 8 Mbit/s
     assert b.report(0.1).link_mbps == pytest.approx(8.0)
-    demand_bps = 10_000 * BYTES_PER_POINT * 30  # 10k-point clouds at 30 Hz: 21.6 Mbit/s
+    demand_bps = 10_000 * VISER_BYTES_PER_POINT * 30  # 10k-point clouds at 30 Hz: 21.6 Mbit/s
     t = 0.2
     while b.report(t).link_mbps is not None:  # large messages drained at once: it grows until...
         assert b.plan(10_000).budget_bps < demand_bps  # ...it would no longer limit

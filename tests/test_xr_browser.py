@@ -9,6 +9,7 @@ server's own state or the page's, never fixed sleeps where a condition exists.
 
 from __future__ import annotations
 
+import base64
 import contextlib
 import math
 import os
@@ -21,6 +22,7 @@ import numpy as np
 import pytest
 
 from conftest import require
+from rf.fusion.cloud_packet import decode_cloud, encode_cloud
 from server.auth import AuthPolicy
 from server.runtime import Runtime
 from server.threaded import ThreadedServer as Served
@@ -166,6 +168,56 @@ def test_live_points_reach_the_page(xr) -> None:
     page, runtime, _ = xr
     page.wait_for_function("() => window.rfxr.live.messages >= 2 && window.rfxr.live.points > 0", timeout=30_000)
     assert page.evaluate("() => window.rfxr.live.error") is None
+
+
+def test_the_page_decodes_the_live_cloud_as_the_server_encoded_it(xr) -> None:
+    """The JavaScript decoder (deltas, planes, RGB565) against rf.fusion.cloud_packet's, on the
+    very messages the page received (read off its websocket), and on a deflated one; the server
+    declines the websocket's own permessage-deflate, which Chromium offers."""
+    page, _, _ = xr
+    received: dict[int, bytes] = {}  # seq → message
+    extensions: list[str] = []
+    cdp = page.context.new_cdp_session(page)
+    cdp.send("Network.enable")
+    cdp.on("Network.webSocketHandshakeResponseReceived", lambda e: extensions.append(
+        {k.lower(): v for k, v in e["response"]["headers"].items()}.get("sec-websocket-extensions", "")))
+
+    def on_socket(ws) -> None:
+        if "/api/v1/live/points" in ws.url:
+            ws.on("framereceived", lambda payload: isinstance(payload, bytes) and received.update(
+                {decode_cloud(payload)[3]: payload}))
+
+    page.on("websocket", on_socket)
+    try:
+        page.evaluate("() => window.rfxr.livePoints.ws.close()")  # it reconnects, now watched
+        wait_for(lambda: page.evaluate("() => window.rfxr.live.lastSeq") in received, 30, "a watched cloud decoded")
+    finally:
+        page.remove_listener("websocket", on_socket)
+        cdp.detach()
+    assert extensions and not any("permessage-deflate" in e for e in extensions), extensions
+    shown = page.evaluate("""() => {
+        const s = window.rfxr.live, lp = window.rfxr.livePoints;
+        return {seq: s.lastSeq, p: Array.from(lp.positions.subarray(0, 3 * s.points)),
+                c: Array.from(lp.colors.subarray(0, 3 * s.points))};
+    }""")
+    points, colors, _, _ = decode_cloud(received[shown["seq"]])
+    assert len(points) > 100
+    np.testing.assert_allclose(np.array(shown["p"], np.float32).reshape(-1, 3), points, atol=1e-6)
+    np.testing.assert_array_equal(np.array(shown["c"], np.uint8).reshape(-1, 3), colors)
+
+    # A remote page's messages come deflated (this one is on loopback): the same cloud, deflated
+    # here, through the page's own receive path (DecompressionStream), shows the same points.
+    deflated = encode_cloud(points, colors, 1.0, 1, deflate_level=1)
+    inflated = page.evaluate("""async (b64) => {
+        const lp = window.rfxr.livePoints, s = window.rfxr.live;
+        lp.receive(Uint8Array.from(atob(b64), (c) => c.charCodeAt(0)).buffer);
+        await lp.inflating;  // read in the same task: no socket message in between
+        return {error: s.error, bytes: s.bytes, p: Array.from(lp.positions.subarray(0, 3 * s.points)),
+                c: Array.from(lp.colors.subarray(0, 3 * s.points))};
+    }""", base64.b64encode(deflated).decode())
+    assert inflated["error"] is None and inflated["bytes"] == len(deflated)
+    np.testing.assert_allclose(np.array(inflated["p"], np.float32).reshape(-1, 3), points, atol=1e-6)
+    np.testing.assert_array_equal(np.array(inflated["c"], np.uint8).reshape(-1, 3), colors)
 
 
 def test_trigger_and_stick_drive_along_heading_and_release_stops(xr) -> None:

@@ -10,12 +10,14 @@ import pathlib
 import numpy as np
 import pytest
 import websockets
+from fastapi.testclient import TestClient
 
 from conftest import require
 from rf.config import parse_config
-from rf.fusion.cloud_packet import decode_cloud
+from rf.fusion.cloud_packet import DEFLATED, HEADER, decode_cloud
 from rf.robot.burger_model import BODY_CENTER_X_M
 from rf.scene.spz import read_spz
+from server.app import create_app
 from server.auth import AuthPolicy
 from server.runtime import Runtime
 from server.threaded import ThreadedServer
@@ -102,6 +104,26 @@ def test_live_points_arrive_as_binary_clouds_within_budget(served) -> None:
     assert np.all((points >= lo) & (points <= hi)), "decoded points are not where the clouds are"
     small = asyncio.run(two("?max_points=100"))
     assert all(len(decode_cloud(m)[0]) == 100 for m in small)  # the clouds hold > 200: thinned to the budget
+
+
+def test_a_page_beyond_loopback_gets_deflated_clouds_and_one_on_loopback_plain(served) -> None:
+    def flags(message: bytes) -> int:
+        return HEADER.unpack_from(message)[2]
+
+    async def one() -> bytes:
+        async with websockets.connect(live_url(served, "")) as ws:
+            return await asyncio.wait_for(ws.recv(), 10)
+
+    plain = asyncio.run(one())
+    assert flags(plain) & DEFLATED == 0
+    # Starlette's test client is a peer called "testclient": not this machine's loopback.
+    app = create_app(served.runtime, AuthPolicy(None, loopback=True), manage_runtime=False)
+    with TestClient(app) as client, client.websocket_connect("ws://127.0.0.1/api/v1/live/points") as ws:
+        deflated = ws.receive_bytes()
+    assert flags(deflated) & DEFLATED
+    points, colors, _, _ = decode_cloud(deflated)
+    n = len(points)
+    assert n > 200 and len(deflated) < 0.8 * (HEADER.size + 8 * n)  # 8 B a point before deflate
 
 
 def test_live_points_refuse_a_bad_budget(served) -> None:

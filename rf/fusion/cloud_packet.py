@@ -3,31 +3,44 @@
 Layout (little-endian), 40-byte header then two arrays:
 
     0  4s   magic b"RFLC"
-    4  u16  version (1)
-    6  u16  flags (0)
+    4  u16  version (2)
+    6  u16  flags: bit 0 DEFLATED, the arrays after the header are one raw deflate stream
     8  u32  count N
     12 u32  seq (the server's cloud counter: a gap means frames were skipped, latest wins)
     16 f64  stamp_s (capture time of the newest frame, `time.time()` seconds)
     24 3f32 origin_world_m (centre of the points' bounding box)
     36 f32  step_m (quantisation step)
-    40      positions (N, 3) int16: p_world = origin + step · q
-    40+6N   colours (N, 3) uint8 RGB
+    40      positions (3, N) int16, one plane per axis, each delta-coded (wrapping):
+            q[i] = Σ d[0..i], p_world = origin + step · q
+    40+6N   colours (N,) uint16 RGB565
 
 Positions are quantised relative to the frame's own origin: a depth camera's frame spans a few
 metres, so 16 bits give sub-millimetre steps where float16 world coordinates (viser's) lose
-millimetres a few metres from the world origin. Nine bytes a point, as viser's float16 + u8.
+millimetres a few metres from the world origin. Eight bytes a point (version 1: nine, with u8
+RGB). The planes and deltas are for the websocket's permessage-deflate, which browsers negotiate:
+the fusion's points come in image-row order, so neighbours differ by a few steps, and a real
+Redwood frame deflates to 3.7 B a point (version 1: 5.5; bench/bench_xr.py). Sorting the points
+first would save another 4 % for a millisecond a frame; not done.
+
+The server does not let the websocket deflate (`server.app.uvicorn_config`: that runs on its event
+loop); the XR route deflates a remote page's messages itself, in a worker thread (`deflate_level`,
+zlib releases the GIL), and the page inflates them with the browser's DecompressionStream.
 """
 
 from __future__ import annotations
 
 import struct
+import zlib
 
 import numpy as np
 
 from rf.jit import jit
 
 MAGIC = b"RFLC"
-VERSION = 1
+VERSION = 2
+BYTES_PER_POINT = 8  # before deflate
+DEFLATED = 1  # flags bit
+MAX_POINTS = 1 << 22  # refused above this when inflating (a deflate bomb would claim more)
 HEADER = struct.Struct("<4sHHIId3ff")
 MIN_STEP_M = 1e-5
 
@@ -81,27 +94,58 @@ def _quantise(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     return origin, q, step
 
 
-def encode_cloud(points_world: np.ndarray, colors: np.ndarray, stamp_s: float, seq: int) -> bytes:
-    """points_world (N, 3) float32 metres, colors (N, 3) uint8 → one message."""
+def encode_cloud(points_world: np.ndarray, colors: np.ndarray, stamp_s: float, seq: int,
+                 deflate_level: int | None = None) -> bytes:
+    """points_world (N, 3) float32 metres, colors (N, 3) uint8 → one message; with a zlib
+    `deflate_level` (1 fastest .. 9), its arrays deflated."""
     n = len(points_world)
     if n:
         origin, q, step = _quantise(np.ascontiguousarray(points_world, np.float32))
     else:
         origin, q, step = np.zeros(3, np.float32), np.zeros((0, 3), np.int16), MIN_STEP_M
-    header = HEADER.pack(MAGIC, VERSION, 0, n, seq & 0xFFFFFFFF, stamp_s, *origin.tolist(), step)
-    return header + q.astype("<i2", copy=False).tobytes() + np.ascontiguousarray(colors, np.uint8).tobytes()
+    deltas = np.diff(q.T, axis=1, prepend=np.zeros((3, 1), np.int16))  # (3, N); int16 arithmetic wraps
+    body = deltas.astype("<i2", copy=False).tobytes() + _to_rgb565(colors).astype("<u2").tobytes()
+    flags = 0
+    if deflate_level is not None:
+        compressor = zlib.compressobj(deflate_level, zlib.DEFLATED, -15)  # raw: DecompressionStream("deflate-raw")
+        body, flags = compressor.compress(body) + compressor.flush(), DEFLATED
+    return HEADER.pack(MAGIC, VERSION, flags, n, seq & 0xFFFFFFFF, stamp_s, *origin.tolist(), step) + body
 
 
 def decode_cloud(message: bytes) -> tuple[np.ndarray, np.ndarray, float, int]:
     """(points_world (N, 3) float32, colors (N, 3) uint8, stamp_s, seq); ValueError if malformed."""
     if len(message) < HEADER.size:
         raise ValueError(f"a cloud message of {len(message)} bytes is shorter than its {HEADER.size}-byte header")
-    magic, version, _, n, seq, stamp_s, ox, oy, oz, step = HEADER.unpack_from(message)
+    magic, version, flags, n, seq, stamp_s, ox, oy, oz, step = HEADER.unpack_from(message)
     if magic != MAGIC or version != VERSION:
         raise ValueError(f"not a version-{VERSION} cloud message (magic {magic!r}, version {version})")
-    if len(message) != HEADER.size + 9 * n:
-        raise ValueError(f"a cloud message of {n} points needs {HEADER.size + 9 * n} bytes, got {len(message)}")
-    q = np.frombuffer(message, "<i2", 3 * n, HEADER.size).reshape(n, 3)
-    colors = np.frombuffer(message, np.uint8, 3 * n, HEADER.size + 6 * n).reshape(n, 3)
+    body = memoryview(message)[HEADER.size:]
+    if flags & DEFLATED:
+        if n > MAX_POINTS:
+            raise ValueError(f"a cloud message claims {n} points, more than {MAX_POINTS}")
+        inflater = zlib.decompressobj(-15)
+        try:
+            body = inflater.decompress(body, BYTES_PER_POINT * n + 1)
+        except zlib.error as exc:
+            raise ValueError(f"a deflated cloud message does not inflate: {exc}") from None
+    if len(body) != BYTES_PER_POINT * n:
+        raise ValueError(f"a cloud message of {n} points needs {BYTES_PER_POINT * n} bytes of arrays, got {len(body)}")
+    deltas = np.frombuffer(body, "<i2", 3 * n).reshape(3, n)
+    q = np.cumsum(deltas, axis=1, dtype=np.int64).astype(np.int16).T  # (N, 3): wrapping, as encoded
+    rgb565 = np.frombuffer(body, "<u2", n, 6 * n)
     points = (q.astype(np.float32) * np.float32(step) + np.array([ox, oy, oz], np.float32)).astype(np.float32)
-    return points, colors, stamp_s, seq
+    return points, _from_rgb565(rgb565), stamp_s, seq
+
+
+def _to_rgb565(colors: np.ndarray) -> np.ndarray:
+    """(N, 3) uint8 RGB → (N,) uint16: 5 bits red, 6 green, 5 blue, each rounded (back from
+    `_from_rgb565` within 4 of 255 in red and blue, 2 in green; truncating would be 7 and 3)."""
+    c = colors.astype(np.uint32)
+    r, g, b = ((c[:, 0] * 31 + 127) // 255, (c[:, 1] * 63 + 127) // 255, (c[:, 2] * 31 + 127) // 255)
+    return ((r << 11) | (g << 5) | b).astype(np.uint16)
+
+
+def _from_rgb565(v: np.ndarray) -> np.ndarray:
+    """(N,) uint16 → (N, 3) uint8 RGB, each channel's top bits repeated into its low ones."""
+    r, g, b = (v >> 11) & 31, (v >> 5) & 63, v & 31
+    return np.stack([(r << 3) | (r >> 2), (g << 2) | (g >> 4), (b << 3) | (b >> 2)], axis=1).astype(np.uint8)

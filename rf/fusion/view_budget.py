@@ -19,6 +19,10 @@ viewer gets no new cloud: latest wins, nothing queues behind a slow link.
 The budget is spent in this order (`plan`): full frame rate with every point while they fit; then
 fewer points per frame (the caller thins the far field first, `rf.fusion.view_thinning`); and only
 when a frame would drop below `near_field_points`, a lower frame rate, down to `min_rate_hz`.
+
+Bytes are the messages' own, before the websocket's permessage-deflate (which browsers negotiate
+and the server accepts): on the wire a cloud is smaller (bench/results/xr.json), so the ceiling
+errs on the safe side, and the link estimate counts what the link carries of uncompressed bytes.
 """
 
 from __future__ import annotations
@@ -28,12 +32,13 @@ import math
 import threading
 import time
 
-BYTES_PER_POINT = 9  # viser's float16 xyz + uint8 rgb, as the XR stream's int16 xyz + uint8 rgb
+VISER_BYTES_PER_POINT = 9  # viser's float16 xyz + uint8 rgb (the XR stream's is rf.fusion.cloud_packet's)
 LINK_SHARE = 0.8  # of the measured link rate, the rest left for commands and telemetry
 BLOCKED_S = 0.005  # a send that took longer than this waited for the network
 MIN_SAMPLE_BYTES = 16_384  # smaller sends fit in socket buffers and time nothing
 GROWTH_PER_SEND = 1.1
-SAMPLE_WEIGHT = 0.3  # of a new link sample in the running estimate
+SAMPLE_WEIGHT = 0.3  # of a new sample (link rate, bytes per point) in its running estimate
+MIN_POINTS_FOR_SIZE = 100  # smaller clouds are mostly header: they say nothing of a point's size
 WINDOW_S = 2.0  # delivered figures are over this window
 
 
@@ -65,17 +70,20 @@ class ViewBudget:
     sender asks for plans."""
 
     @classmethod
-    def of(cls, viewer) -> "ViewBudget":
+    def of(cls, viewer, bytes_per_point: int = VISER_BYTES_PER_POINT) -> "ViewBudget":
         """The budget `viewer` (an `rf.config.ViewerConfig`) sets for one viewer."""
-        return cls(viewer.max_mbps, viewer.cloud_rate_hz, viewer.min_cloud_rate_hz, viewer.near_field_points)
+        return cls(viewer.max_mbps, viewer.cloud_rate_hz, viewer.min_cloud_rate_hz, viewer.near_field_points,
+                   bytes_per_point)
 
-    def __init__(self, ceiling_mbps: float, max_rate_hz: float, min_rate_hz: float, near_field_points: int) -> None:
+    def __init__(self, ceiling_mbps: float, max_rate_hz: float, min_rate_hz: float, near_field_points: int,
+                 bytes_per_point: int = VISER_BYTES_PER_POINT) -> None:
         if not (ceiling_mbps > 0 and max_rate_hz > 0 and min_rate_hz > 0 and near_field_points > 0):
             raise ValueError("a view budget needs ceiling_mbps, max_rate_hz, min_rate_hz and near_field_points > 0")
         self.ceiling_bps: float = ceiling_mbps * 1e6 / 8  # math.inf: no ceiling (lift_ceiling)
         # A floor above the ceiling rate means: never slower than the ceiling rate.
         self.max_rate_hz, self.min_rate_hz = max_rate_hz, min(min_rate_hz, max_rate_hz)
         self.near_field_points = near_field_points
+        self.bytes_per_point: float = bytes_per_point  # of the viewer's messages (learnt by `sent` when they vary)
         self._override_bps: float | None = None
         self._link_bps: float | None = None
         self._sending_since_s: float | None = None
@@ -148,24 +156,28 @@ class ViewBudget:
     def plan(self, available_points: int) -> StreamPlan:
         """The next cloud's period and size, for a cloud of `available_points` points."""
         with self._lock:
-            self._demand_bps = available_points * BYTES_PER_POINT * self.max_rate_hz
+            self._demand_bps = available_points * self.bytes_per_point * self.max_rate_hz
             bps = self._budget_bps_locked()
         if math.isinf(bps):
             return StreamPlan(1.0 / self.max_rate_hz, max(1, available_points), bps)
-        points_per_s = bps / BYTES_PER_POINT
+        points_per_s = bps / self.bytes_per_point
         wanted = max(1, min(available_points, self.near_field_points))
         # Full rate while a frame of `wanted` points fits; slower (not below min_rate_hz) otherwise.
         rate_hz = min(self.max_rate_hz, max(self.min_rate_hz, points_per_s / wanted))
         max_points = max(1, int(points_per_s / rate_hz))
         return StreamPlan(1.0 / rate_hz, max_points, bps)
 
-    def sent(self, n_points: int, far_voxel_m: float | None, now_s: float | None = None) -> None:
-        """A cloud of `n_points` went to this viewer."""
+    def sent(self, n_points: int, far_voxel_m: float | None, message_bytes: int | None = None,
+             now_s: float | None = None) -> None:
+        """A cloud of `n_points` went to this viewer; with `message_bytes` (a compressed format, whose
+        bytes per point vary with the scene) the plans follow what its points have been costing."""
         now_s = time.monotonic() if now_s is None else now_s
         with self._lock:
             self._frames.append(now_s)
             _trim(self._frames, now_s)
             self._last_points, self._last_far_voxel_m = n_points, far_voxel_m
+            if message_bytes is not None and n_points >= MIN_POINTS_FOR_SIZE:
+                self.bytes_per_point += SAMPLE_WEIGHT * (message_bytes / n_points - self.bytes_per_point)
 
     def report(self, now_s: float | None = None) -> BudgetReport:
         now_s = time.monotonic() if now_s is None else now_s

@@ -6,7 +6,9 @@ never queues them), within two budgets: its own point budget (`?max_points=`, de
 `DEFAULT_POINT_BUDGET`, newest frame first: what the headset can draw; a JSON text message
 `{"max_points": N}` changes it later), and its link's bytes per second (`rf.fusion.view_budget`,
 as the 3D view's: `viewer.max_mbps` at most (beyond loopback), less when its sends show a slower
-link; near field first). A bad budget is answered with a JSON error message and the close code 1008.
+link; near field first). A page beyond loopback gets its messages deflated (`DEFLATE_LEVEL`, in
+the worker thread that encodes them). A bad budget is answered with a JSON error message and the
+close code 1008.
 """
 
 from __future__ import annotations
@@ -20,13 +22,14 @@ import numpy as np
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
-from rf.fusion.cloud_packet import encode_cloud, select_points
+from rf.fusion.cloud_packet import BYTES_PER_POINT, encode_cloud, select_points
 from rf.fusion.live_cloud import LiveCloud
 from rf.fusion.view_budget import ViewBudget
 from rf.fusion.view_thinning import thin_near_first
 from server.security import is_loopback_client
 
 log = logging.getLogger(__name__)
+DEFLATE_LEVEL = 1  # for a remote page: 8 → 3.9 B a point on a real frame, ~8 ms a 60k-point frame (bench_xr)
 router = APIRouter()
 DEFAULT_POINT_BUDGET = 100_000
 MAX_POINT_BUDGET = 500_000
@@ -54,9 +57,9 @@ class LinkThinning:
 
 
 def cloud_message(cloud: LiveCloud, budget: int, seq: int, highlight_changes: bool = True,
-                  link: LinkThinning | None = None) -> tuple[bytes, int]:
+                  link: LinkThinning | None = None, deflate: bool = False) -> tuple[bytes, int]:
     """The binary message of `cloud` within `budget` points (and `link`'s cut), new points
-    highlighted when asked; and how many points it holds."""
+    highlighted when asked, deflated when asked; and how many points it holds."""
     keep = select_points(cloud.age_frames, budget)
     colors = cloud.display_colors(highlight_changes)
     points, colors = (cloud.points_world, colors) if keep is None else (cloud.points_world[keep], colors[keep])
@@ -64,13 +67,14 @@ def cloud_message(cloud: LiveCloud, budget: int, seq: int, highlight_changes: bo
         camera_world = np.asarray(cloud.T_world_camera.translation(), np.float32)
         cut = thin_near_first(points, camera_world, link.max_points, link.near_m, link.far_voxel_start_m).keep
         points, colors = (points, colors) if cut is None else (points[cut], colors[cut])
-    return encode_cloud(points, colors, cloud.stamp_s, seq), len(points)
+    return encode_cloud(points, colors, cloud.stamp_s, seq, DEFLATE_LEVEL if deflate else None), len(points)
 
 
 class _Client:
     def __init__(self, websocket: WebSocket, budget: int, highlight_changes, link_budget: ViewBudget,
-                 near_m: float, far_voxel_start_m: float) -> None:
+                 near_m: float, far_voxel_start_m: float, deflate: bool) -> None:
         self.ws = websocket
+        self.deflate = deflate
         self.highlight_changes = highlight_changes  # () -> bool, asked per message
         self.budget = budget
         self.link_budget = link_budget
@@ -95,11 +99,12 @@ class _Client:
             seq, cloud = self.latest
             plan = self.link_budget.plan(min(len(cloud), self.budget))
             link = LinkThinning(plan.max_points, self._near_m, self._far_voxel_start_m)
-            message, n = await asyncio.to_thread(cloud_message, cloud, self.budget, seq, self.highlight_changes(), link)
+            message, n = await asyncio.to_thread(cloud_message, cloud, self.budget, seq, self.highlight_changes(), link,
+                                                 self.deflate)
             self.link_budget.send_started()
             await self.ws.send_bytes(message)
             self.link_budget.send_finished(len(message))
-            self.link_budget.sent(n, None)
+            self.link_budget.sent(n, None, len(message) if self.deflate else None)
             await asyncio.sleep(plan.period_s)  # what arrives meanwhile replaces `latest`
 
     async def receive_loop(self) -> None:
@@ -122,11 +127,12 @@ async def live_points(websocket: WebSocket) -> None:
         await websocket.close(code=1008, reason=str(exc)[:120])
         return
     runtime = websocket.app.state.runtime
-    link_budget = ViewBudget.of(runtime.config.viewer)
-    if is_loopback_client(websocket):
+    link_budget = ViewBudget.of(runtime.config.viewer, BYTES_PER_POINT)
+    on_loopback = is_loopback_client(websocket)
+    if on_loopback:
         link_budget.lift_ceiling()  # a headset page on this machine: its link is memory
     client = _Client(websocket, budget, runtime.highlight_changes, link_budget, runtime.config.viewer.near_field_m,
-                     runtime.far_voxel_start_m)
+                     runtime.far_voxel_start_m, deflate=not on_loopback)  # deflating for memory only costs time
     last = runtime.frames.last
     if last is not None:
         client.on_cloud(last)

@@ -30,7 +30,7 @@ import viser
 import viser.transforms as vtf
 
 from rf.config import ViewerConfig
-from rf.fusion.view_budget import BYTES_PER_POINT, BudgetReport, ViewBudget
+from rf.fusion.view_budget import VISER_BYTES_PER_POINT, BudgetReport, ViewBudget
 from rf.fusion.view_thinning import thin_for_view
 from rf.links.base import Topic
 from rf.render.cameras import FollowCameraConfig
@@ -226,7 +226,7 @@ class Viewer:
                 visible=self._layers["live"],
             )
         view.budget.sent(n, thinned.far_voxel_m)
-        self.cloud_sent.publish(CloudSent(cloud.stamp_s, time.perf_counter(), view.client.client_id, n, n * BYTES_PER_POINT))
+        self.cloud_sent.publish(CloudSent(cloud.stamp_s, time.perf_counter(), view.client.client_id, n, n * VISER_BYTES_PER_POINT))
 
     # ------------------------------------------------------------------ per-client budgets
     def attach_relay(self, upstream_port: int, console_tag: str | None) -> ViewBudget | None:

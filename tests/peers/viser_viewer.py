@@ -72,8 +72,9 @@ async def watch(url: str, seconds: float, origin: str | None = None, on_open=Non
     callable) runs once connected, while frames keep being read. `answer_delay_s`: how long its
     answers to localStorage reads take (as behind a slow link), frames still read meanwhile."""
     got: list[Received] = []
+    # As a browser: it offers permessage-deflate (which the server accepts) and never pings.
     async with websockets.connect(url, subprotocols=[f"viser-v{viser.__version__}"], max_size=None,
-                                  origin=origin, compression=None, ping_interval=None) as ws:  # a browser never pings
+                                  origin=origin, compression="deflate", ping_interval=None) as ws:
         await ws.send(camera_message())
         answers: list[asyncio.Task] = []
 

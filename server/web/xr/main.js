@@ -17,7 +17,7 @@ const $ = (id) => document.getElementById(id);
 const token = new URLSearchParams(location.search).get("token") || sessionStorage.getItem("rf-token") || "";
 const xr = {
   state: null, mode: "exo", session: null, sessionMode: null, scene: { status: "loading", error: null, count: 0 },
-  live: { messages: 0, points: 0, bytes: 0, ingestMs: [], lastSeq: null, skipped: 0, error: null, stamp_s: null },
+  live: { messages: 0, points: 0, bytes: 0, ingestMs: [], inflateMs: [], lastSeq: null, skipped: 0, error: null, stamp_s: null },
   frames: 0, xrFrames: 0, goals: null, errors: [],
 };
 window.rfxr = xr; // for tests and the curious
