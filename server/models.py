@@ -71,6 +71,14 @@ class StreamBudgetRequest(_Request):
     )
 
 
+class SplatDetailRequest(_Request):
+    console_tag: ConsoleTag
+    detail: Literal["whole", "preview"] = Field(
+        description="whole: every splat of the scene; preview: only the preview's fewer, larger splats, "
+        "which a slow link carries in a second or two",
+    )
+
+
 class StreamReport(BaseModel):
     """What one 3D view gets of the live cloud (`rf.fusion.view_budget.BudgetReport`)."""
 
@@ -84,6 +92,7 @@ class StreamReport(BaseModel):
     far_voxel_m: float | None = Field(description="the far field's voxel in the last cloud; null: not thinned")
     scene_gaussians: int = Field(description="splats this view has confirmed: the preview's until the whole scene arrives")
     scene_total_gaussians: int = Field(description="splats in the scene")
+    splat_detail: Literal["whole", "preview"] = Field(description="what this view is to show (PUT view/splats)")
 
 
 class StreamResponse(BaseModel):

@@ -145,6 +145,7 @@ class Runtime:
             log.info("Foxglove: open connection → Foxglove WebSocket → ws://127.0.0.1:%d", port)
         if self.config.record.on_start:  # before the link starts: the file has the session's first message
             self.recording.start()
+        self.link.provide_map_to_odom(self.localiser.T_world_odom)  # world is REP-105's map
         self.link.start()
 
     def close(self) -> None:

@@ -277,7 +277,7 @@ def test_layout_has_no_overlaps_and_one_place_per_control(console, tmp_path, siz
         context.close()
 
 
-def test_the_view_confirms_the_splat_preview_and_gets_the_whole_scene(console) -> None:
+def test_the_view_confirms_the_splat_preview_gets_the_whole_scene_and_can_keep_the_preview(console) -> None:
     """viser's own client answers the server's "do you have it" (a localStorage read) from the
     console's cross-site frame, where its storage is blocked: the whole scene follows the preview."""
     page, runtime, _ = console
@@ -286,6 +286,15 @@ def test_the_view_confirms_the_splat_preview_and_gets_the_whole_scene(console) -
              "the whole scene confirmed by the view")
     page.wait_for_function("() => window.rf.stream && window.rf.stream.scene_gaussians === 4000", timeout=10_000)
     assert "preview" not in page.locator("#t-stream").inner_text()
+    # "whole scene" off (for a slow link): the view goes back to the preview, and on again: the whole.
+    box = page.locator("#whole-scene")
+    (cid,) = viewer.client_ids_for_tag(page.evaluate("() => window.rf.tag"))
+    box.uncheck()
+    wait_for(lambda: viewer.splat_detail(cid) == "preview" and 0 < viewer.scene_progress(cid)[0] < 4000, 20,
+             "the view on the preview")
+    page.wait_for_function("() => document.getElementById('t-stream').textContent.includes('preview')", timeout=10_000)
+    box.check()
+    wait_for(lambda: viewer.scene_progress(cid) == (4000, 4000), 20, "the whole scene again")
 
 
 def test_follow_moves_view_behind_robot_and_shows_splats(console, tmp_path) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import pathlib
 import select
 import signal
@@ -15,6 +16,7 @@ from typing import Any, Callable, Iterator
 
 import numpy as np
 import pytest
+import viser.transforms as vtf
 from websockets.sync.client import connect
 
 from conftest import require
@@ -153,6 +155,38 @@ def test_discovers_type_zero_first_and_odometry_follows_the_drive(server_factory
     link.close()  # its own zero: test_close_commands_zero_on_its_own (here zero was sent just before)
     with pytest.raises(LinkDown):
         link.send_velocity(VelocityCommand(0.1, 0.0))
+
+
+@pytest.mark.parametrize("ros_version", ["2", "1"])
+def test_publishes_the_localisers_map_to_odom_on_tf_when_asked(server_factory, ros_version: str) -> None:
+    server = server_factory("--ros-version", ros_version)
+    T_map_odom = vtf.SE3.from_rotation_and_translation(vtf.SO3.from_z_radians(0.3), np.array([1.5, -0.25, 0.0]))
+    link = RosbridgeLink(RosbridgeLinkConfig(url=server.url, map_to_odom_topic="/tf", map_to_odom_rate_hz=20.0,
+                                             reconnect_min_s=0.05, connect_timeout_s=1.0))
+    link.provide_map_to_odom(lambda: T_map_odom)
+    link.start()
+    try:
+        wait_for(lambda: len(server.call("/fake_robot/get_tf_log")["values"]["transforms"]) >= 10, 10, "map → odom on /tf")
+        start = time.time()
+        transforms = server.call("/fake_robot/get_tf_log")["values"]["transforms"]
+    finally:
+        link.close()
+    for t in transforms:
+        assert (t["parent"], t["child"]) == ("map", "odom")
+        np.testing.assert_allclose(t["xyz"], [1.5, -0.25, 0.0], atol=1e-9)
+        np.testing.assert_allclose(t["xyzw"], [0.0, 0.0, math.sin(0.15), math.cos(0.15)], atol=1e-9)
+        assert abs(t["stamp_s"] - start) < 5.0  # on the wall clock
+    gaps = np.diff([t["stamp_s"] for t in transforms])
+    assert 0.03 < float(np.median(gaps)) < 0.1  # 20 Hz asked
+
+
+def test_without_a_map_to_odom_topic_nothing_goes_to_tf(server_factory, open_link) -> None:
+    server = server_factory()
+    link = open_link(server.url)
+    link.provide_map_to_odom(lambda: vtf.SE3.identity())
+    wait_for(lambda: link.connected, what="connected")
+    time.sleep(0.3)
+    assert server.call("/fake_robot/get_tf_log")["values"]["transforms"] == []
 
 
 def test_close_commands_zero_on_its_own(server_factory, open_link) -> None:

@@ -134,3 +134,38 @@ def test_the_splats_layer_hides_every_views_splats(served) -> None:
     frames = asyncio.run(watch(served, 2.5, on_open=lambda: toggle()))
     visibility = [f for f in frames if "SetSceneNodeVisibilityMessage:/scene/splats" in f.kinds]
     assert len(visibility) >= 2, [f.kinds for f in frames]
+
+
+def test_a_console_keeps_its_view_on_the_preview_and_gets_the_whole_scene_back(served) -> None:
+    """PUT view/splats: the console asks for the preview when its view renders slowly."""
+    runtime = served.runtime
+    seen = {}
+
+    def put(detail: str, tag: str = "slow-view-console"):
+        return served.http.put("/api/v1/view/splats", json={"console_tag": tag, "detail": detail})
+
+    def report() -> dict:
+        return served.http.get("/api/v1/view/stream", params={"console_tag": "slow-view-console"}).json()["views"][0]
+
+    def steps():
+        wait_for(lambda: runtime.viewer.clients(), 5, "the view")
+        view = next(iter(runtime.viewer.clients().values()))
+        view.console_tag = "slow-view-console"
+        wait_for(lambda: report()["scene_gaussians"] == SCENE, 5, "the whole scene")
+        seen["preview"] = put("preview")
+        wait_for(lambda: report()["scene_gaussians"] < SCENE, 5, "back to the preview")
+        seen["on_preview"] = report()
+        seen["whole"] = put("whole")
+        wait_for(lambda: report()["scene_gaussians"] == SCENE, 5, "the whole scene again")
+        seen["bad"] = put("half")
+        seen["unknown"] = put("preview", tag="nobody-has-this")
+
+    async def look():
+        await asyncio.to_thread(steps)
+
+    frames = asyncio.run(watch(served, 6.0, on_open=look))
+    counts = [c for f in frames for c in f.splat_counts]
+    assert counts == [counts[0], SCENE, counts[0], SCENE] and counts[0] < SCENE  # preview, whole, preview, whole
+    assert seen["preview"].status_code == 200 and seen["whole"].status_code == 200
+    assert seen["on_preview"]["splat_detail"] == "preview" and seen["on_preview"]["scene_gaussians"] == counts[0]
+    assert seen["bad"].status_code == 422 and seen["unknown"].status_code == 404

@@ -30,6 +30,11 @@ link:
   pair_max_dt_ms: 50
   reconnect_min_s: 0.25
   reconnect_max_s: 3.0
+  # The localiser's map -> odom correction for the robot's own TF tree (Nav2, RViz see the robot where
+  # the operator does): set to /tf. Leave null while the robot runs a localiser of its own (AMCL).
+  map_to_odom_topic: null
+  map_frame: map
+  odom_frame: odom
 robot:
   # Only if the robot publishes no TF for the camera: the paper's ZED Mini mount, placed at the left
   # sensor (the depth image's frame), 31.5 mm left of the centre line (63 mm baseline).

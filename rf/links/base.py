@@ -196,6 +196,10 @@ class RobotLink(abc.ABC):
         """Why this link takes no drive input at all (a replayed recording), else None."""
         return None
 
+    def provide_map_to_odom(self, T_map_odom: Callable[[], vtf.SE3]) -> None:
+        """Where the localiser's map → odom correction (REP-105) can be read, for a link whose robot
+        keeps a TF tree of its own (rosbridge publishes it when configured). Others have no use for it."""
+
     @abc.abstractmethod
     def start(self) -> None:
         """Begin connecting (returns at once; the status tells when the robot is there)."""

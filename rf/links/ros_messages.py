@@ -301,6 +301,19 @@ def twist_msg(command: VelocityCommand, stamped: bool, ros_version: int, stamp_s
     return {"header": header, "twist": twist}
 
 
+def tf_message(T_parent_child: vtf.SE3, parent: str, child: str, stamp_s: float, ros_version: int) -> dict:
+    """`tf2_msgs/TFMessage` holding one `geometry_msgs/TransformStamped`: `child`'s pose in `parent`."""
+    x, y, z = (float(v) for v in T_parent_child.translation())
+    qw, qx, qy, qz = (float(v) for v in T_parent_child.rotation().wxyz)
+    header: dict[str, Any] = {"stamp": ros_stamp(stamp_s, ros_version), "frame_id": parent}
+    if ros_version == 1:
+        header["seq"] = 0
+    return {"transforms": [{
+        "header": header, "child_frame_id": child,
+        "transform": {"translation": {"x": x, "y": y, "z": z}, "rotation": {"x": qx, "y": qy, "z": qz, "w": qw}},
+    }]}
+
+
 def velocity_from_twist(msg: Mapping[str, Any]) -> VelocityCommand:
     """The inverse of `twist_msg` (accepts Twist or TwistStamped); used by the test robot."""
     twist = msg["twist"] if isinstance(msg, Mapping) and "twist" in msg else msg

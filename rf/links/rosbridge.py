@@ -8,7 +8,10 @@ synchronous and thread-safe. Per connection:
   2. advertise cmd_vel and publish zero velocity,
   3. subscribe odometry, battery, `/tf_static` (the camera mount), camera (heavy topics with
      queue_length 1 and throttle_rate),
-  4. report CONNECTED — only now does `send_velocity` pass commands.
+  4. report CONNECTED — only now does `send_velocity` pass commands,
+  5. with `map_to_odom_topic` set (e.g. `/tf`), advertise it and publish the localiser's map → odom
+     correction there at `map_to_odom_rate_hz` (`tf2_msgs/TFMessage`, `map_frame` → `odom_frame`),
+     for a robot whose own stack (Nav2, RViz) wants to see the robot where the operator does.
 A command is bound to the connection it was accepted on: if that connection dies before the
 command is written, the command is dropped, never replayed on the next connection. Reconnects use
 exponential backoff; `close()` publishes zero before hanging up.
@@ -30,6 +33,7 @@ import threading
 import time
 from typing import Any, Callable, Literal, Union
 
+import viser.transforms as vtf
 import websockets
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -95,6 +99,12 @@ class RosbridgeLinkConfig(BaseModel):
     # After the last moving command, this many zeros go out (a lost message must not leave the robot
     # moving), then the link falls quiet until the next moving command.
     idle_zero_count: int = Field(5, ge=1, le=100)
+    # The localiser's correction for the robot's TF tree; null: not published (the robot may run a
+    # localiser of its own, which owns map → odom).
+    map_to_odom_topic: str | None = None
+    map_frame: str = "map"
+    odom_frame: str = "odom"
+    map_to_odom_rate_hz: float = Field(10.0, gt=0, le=100)
 
     @model_validator(mode="after")
     def _depth_needs_intrinsics(self) -> "RosbridgeLinkConfig":
@@ -208,6 +218,7 @@ class RosbridgeLink(RobotLink):
             role: next(iter(_candidates(getattr(self.config, role))), None) for role in _CAMERA_ROLES
         }
         self._handlers: dict[str, Callable[[dict], None]] = self._build_handlers()
+        self._T_map_odom: Callable[[], vtf.SE3] | None = None
         self.bad_messages = 0  # frames or messages that could not be understood (logged, survived)
         self.depth_without_camera_info = 0  # depth frames dropped while no CameraInfo had arrived yet
         self.status_messages: collections.deque = collections.deque(maxlen=50)  # rosbridge "status" ops
@@ -229,6 +240,9 @@ class RosbridgeLink(RobotLink):
         }
 
     # ---- RobotLink -----------------------------------------------------------------------------
+    def provide_map_to_odom(self, T_map_odom: Callable[[], vtf.SE3]) -> None:
+        self._T_map_odom = T_map_odom
+
     def start(self) -> None:
         if self._thread is not None:
             return
@@ -319,6 +333,7 @@ class RosbridgeLink(RobotLink):
     async def _session(self, ws: Any) -> None:
         reader = asyncio.create_task(self._read(ws))
         watchdog: asyncio.Task | None = None
+        tf_publisher: asyncio.Task | None = None
         try:
             await self._setup(ws)
             if self._closing:
@@ -326,14 +341,17 @@ class RosbridgeLink(RobotLink):
             self._ws = ws
             self._watchdog.reset()
             watchdog = asyncio.create_task(self._command_watchdog(ws))
+            if self.config.map_to_odom_topic and self._T_map_odom is not None:
+                tf_publisher = asyncio.create_task(self._publish_map_to_odom(ws))
             self._set_status(LinkState.CONNECTED, f"{self.config.url} ({self._cmd_type})", reconnected=self._ever_connected)
             self._ever_connected = True
             await reader
         finally:
             self._ws = None
             reader.cancel()
-            if watchdog is not None:
-                watchdog.cancel()
+            for task in (watchdog, tf_publisher):
+                if task is not None:
+                    task.cancel()
 
     async def _setup(self, ws: Any) -> None:
         cfg = self.config
@@ -342,6 +360,9 @@ class RosbridgeLink(RobotLink):
         await ws.send(json.dumps({"op": "advertise", "topic": cfg.cmd_vel_topic, "type": self._cmd_type}))
         await ws.send(self._publish_frame(VelocityCommand.zero()))  # zero first, on every (re)connect
         self._idle.quiet()
+        if cfg.map_to_odom_topic and self._T_map_odom is not None:
+            tf_type = ros_type("tf2_msgs", "TFMessage", self._ros_version)
+            await ws.send(json.dumps({"op": "advertise", "topic": cfg.map_to_odom_topic, "type": tf_type}))
         v = self._ros_version
         heavy = {"queue_length": 1, "throttle_rate": cfg.throttle_ms}
         topics = self.topics
@@ -560,6 +581,17 @@ class RosbridgeLink(RobotLink):
                 log.warning("rosbridge %s: %s", self.config.url, event.message)
                 self.events.publish(event)
 
+    async def _publish_map_to_odom(self, ws: Any) -> None:
+        cfg = self.config
+        assert cfg.map_to_odom_topic and self._T_map_odom is not None
+        while True:
+            msg = rm.tf_message(self._T_map_odom(), cfg.map_frame, cfg.odom_frame, time.time(), self._ros_version)
+            try:
+                await ws.send(json.dumps({"op": "publish", "topic": cfg.map_to_odom_topic, "msg": msg}))
+            except websockets.exceptions.ConnectionClosed:
+                return  # the session ends; the next one advertises again
+            await asyncio.sleep(1.0 / cfg.map_to_odom_rate_hz)
+
     async def _shutdown(self) -> None:
         ws = self._ws
         self._ws = None
@@ -567,6 +599,8 @@ class RosbridgeLink(RobotLink):
             try:
                 await ws.send(self._publish_frame(VelocityCommand.zero()))
                 await ws.send(json.dumps({"op": "unadvertise", "topic": self.config.cmd_vel_topic}))
+                if self.config.map_to_odom_topic and self._T_map_odom is not None:
+                    await ws.send(json.dumps({"op": "unadvertise", "topic": self.config.map_to_odom_topic}))
                 await ws.close()
             except websockets.exceptions.WebSocketException as exc:
                 log.warning("could not command zero on close: %s", exc)

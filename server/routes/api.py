@@ -26,6 +26,7 @@ from server.models import (
     LeaseReleaseRequest,
     LeaseResponse,
     Ok,
+    SplatDetailRequest,
     State,
     StreamBudgetRequest,
     StreamReport,
@@ -219,7 +220,8 @@ def get_stream(console_tag: ConsoleTag, request: Request) -> StreamResponse:
     views = []
     for client_id, report in reports.items():
         have, total = viewer.scene_progress(client_id)
-        views.append(StreamReport(**dataclasses.asdict(report), scene_gaussians=have, scene_total_gaussians=total))
+        views.append(StreamReport(**dataclasses.asdict(report), scene_gaussians=have, scene_total_gaussians=total,
+                                  splat_detail=viewer.splat_detail(client_id)))
     return StreamResponse(views=views)
 
 
@@ -228,6 +230,15 @@ def set_stream(body: StreamBudgetRequest, request: Request) -> Ok:
     """One console's own ceiling for its live view (the quality slider); null restores the configured one."""
     viewer = _viewer(request)
     viewer.set_budget_override(_views_of(viewer, body.console_tag), body.max_mbps)
+    return Ok()
+
+
+@router.put("/view/splats", response_model=Ok, dependencies=auth, responses=refusals(401, 404, 415, 503))
+def set_splats(body: SplatDetailRequest, request: Request) -> Ok:
+    """One console's 3D view shows the whole scene or only its preview (the console's "whole scene"
+    box: off on a slow link, so the view is never sent the whole scene)."""
+    viewer = _viewer(request)
+    viewer.set_splat_detail(_views_of(viewer, body.console_tag), body.detail)
     return Ok()
 
 

@@ -5,9 +5,14 @@ link before a new or reconnecting view shows anything. So each client gets its o
 first a preview of `scene_preview_gaussians` (80k is 2.6 MB: each voxel's most important Gaussian,
 grown to cover the ones it stands for, `rf.scene.viser_arrays.preview`), then, once the browser
 has it, the whole scene under the same node name, which replaces the preview. "Once the browser
-has it" is a round trip behind the preview on the same websocket: a
-localStorage read (viser's `LocalStorageHandle.get_item`), which the browser answers even where
-its storage is blocked, and only after every message before it has arrived.
+has it" is a round trip behind the preview on the same websocket: a localStorage read (viser's
+`LocalStorageHandle.get_item`), which the browser answers even where its storage is blocked, and
+only after every message before it has arrived.
+
+A view may also be kept on the preview (`set_detail`, the console's "whole scene" box): on a slow
+link it then never waits for the whole scene. (It does not render faster: in software WebGL a
+frame of the 200k maze took 2.1-3.7 s whole and 3.1-5.9 s on the preview, whose larger splats
+cover as many pixels.)
 
 Each client is served by a short-lived thread (the wait is the client's network, seconds on a slow
 link), which never touches another client's node. Until the whole scene has arrived, the client
@@ -19,7 +24,7 @@ from __future__ import annotations
 
 import logging
 import threading
-from typing import Callable
+from typing import Callable, Literal
 
 import viser
 
@@ -28,7 +33,8 @@ from rf.scene.viser_arrays import ViserSplats, preview
 log = logging.getLogger(__name__)
 
 NODE = "/scene/splats"
-DELIVERY_TIMEOUT_S = 60.0  # a view that never confirms the preview gets the whole scene after this
+DELIVERY_TIMEOUT_S = 60.0  # a view that never confirms its splats is sent the next stage after this
+Detail = Literal["whole", "preview"]
 
 
 class SplatStream:
@@ -39,11 +45,12 @@ class SplatStream:
         self._lock = threading.Lock()
         self._full: ViserSplats | None = None  # packed for viser (see `set_scene`)
         self._preview: ViserSplats | None = None
-        self._generation = 0  # bumped by every new scene: a send for an older one stops
         self._clients: dict[int, viser.ClientHandle] = {}
+        self._detail: dict[int, Detail] = {}  # what each client is to show
+        self._shown: dict[int, ViserSplats] = {}  # what its browser has confirmed (of the current scene)
         self._handles: dict[int, viser.GaussianSplatHandle] = {}
+        self._latest_send: dict[int, int] = {}  # client id → number of its newest send: older ones stop
         self._loading: dict[int, int] = {}  # client id → sends of splats on their way to it
-        self._arrived: dict[int, int] = {}  # client id → Gaussians its browser has confirmed
 
     def set_scene(self, splats: ViserSplats) -> None:
         """Show `splats` (world frame) in every view, now and on connect. viser packs covariances as
@@ -54,7 +61,7 @@ class SplatStream:
         first = preview(packed, self._preview_gaussians) if self._preview_gaussians > 0 else packed
         with self._lock:
             self._full, self._preview = packed, first
-            self._generation += 1
+            self._shown.clear()
             clients = list(self._clients.values())
         for client in clients:
             self._start(client)
@@ -62,13 +69,29 @@ class SplatStream:
     def add_client(self, client: viser.ClientHandle) -> None:
         with self._lock:
             self._clients[client.client_id] = client
+            self._detail[client.client_id] = "whole"
         self._start(client)
 
     def remove_client(self, client_id: int) -> None:
         with self._lock:
-            self._clients.pop(client_id, None)
-            self._handles.pop(client_id, None)  # its send, if any, ends at its next check
-            self._arrived.pop(client_id, None)
+            for per_client in (self._clients, self._detail, self._shown, self._handles):
+                per_client.pop(client_id, None)  # its send, if any, ends at its next check
+
+    def set_detail(self, client_id: int, detail: Detail) -> None:
+        """Show this client the whole scene, or only the preview (which a slow link carries in a
+        second or two). KeyError for a client not connected."""
+        if detail not in ("whole", "preview"):
+            raise ValueError(f"splat detail must be 'whole' or 'preview', not {detail!r}")
+        with self._lock:
+            client = self._clients[client_id]
+            if self._detail[client_id] == detail:
+                return
+            self._detail[client_id] = detail
+        self._start(client)
+
+    def detail(self, client_id: int) -> Detail:
+        with self._lock:
+            return self._detail.get(client_id, "whole")
 
     def loading(self, client_id: int) -> bool:
         """Splats are on their way to this client: a live cloud sent now would wait behind them in
@@ -79,7 +102,8 @@ class SplatStream:
     def progress(self, client_id: int) -> tuple[int, int]:
         """(Gaussians this client's browser has confirmed, Gaussians in the scene)."""
         with self._lock:
-            return self._arrived.get(client_id, 0), 0 if self._full is None else len(self._full)
+            shown = self._shown.get(client_id)
+            return 0 if shown is None else len(shown), 0 if self._full is None else len(self._full)
 
     def handles(self) -> list[viser.GaussianSplatHandle]:
         """Every view's splat node now (for the layer toggle)."""
@@ -87,40 +111,45 @@ class SplatStream:
             return list(self._handles.values())
 
     def _start(self, client: viser.ClientHandle) -> None:
+        cid = client.client_id
         with self._lock:
-            generation, scene = self._generation, self._full
-        if scene is None:
-            return
-        threading.Thread(target=self._send, args=(client, generation), name=f"viewer-splats-{client.client_id}",
-                         daemon=True).start()
+            if self._full is None or cid not in self._clients:
+                return
+            shown, first, full = self._shown.get(cid), self._preview, self._full
+            if self._detail[cid] == "preview":
+                stages = [] if shown is first else [first]
+            else:  # the preview first while nothing shows yet: something within seconds on a slow link
+                stages = ([first] if shown is None and first is not full else []) + ([] if shown is full else [full])
+            send = self._latest_send[cid] = self._latest_send.get(cid, 0) + 1  # older sends stop
+            if not stages:
+                return
+            self._loading[cid] = self._loading.get(cid, 0) + 1
+        threading.Thread(target=self._send, args=(client, send, stages), name=f"viewer-splats-{cid}", daemon=True).start()
 
-    def _send(self, client: viser.ClientHandle, generation: int) -> None:
-        with self._lock:
-            self._loading[client.client_id] = self._loading.get(client.client_id, 0) + 1
+    def _send(self, client: viser.ClientHandle, send: int, stages: list[ViserSplats]) -> None:
+        cid = client.client_id
         try:
-            stages = (self._preview, self._full) if self._preview is not self._full else (self._full,)
             for splats in stages:
                 with self._lock:
-                    if generation != self._generation or client.client_id not in self._clients:
-                        return  # a newer scene, or the view is gone
-                    handle = client.scene.add_gaussian_splats(
+                    if self._latest_send.get(cid) != send or cid not in self._clients:
+                        return  # a newer send for this view (another scene or detail), or the view is gone
+                    self._handles[cid] = client.scene.add_gaussian_splats(
                         NODE, centers=splats.centers, covariances=splats.covariances, rgbs=splats.rgbs,
                         opacities=splats.opacities, scale=1.0 / self._pack_scale, visible=self._visible(),
                     )
-                    self._handles[client.client_id] = handle
                 client.flush()
                 if not self._delivered(client):
                     return
                 with self._lock:
-                    if generation == self._generation:
-                        self._arrived[client.client_id] = len(splats)
+                    if self._latest_send.get(cid) == send:
+                        self._shown[cid] = splats
         except Exception:  # a view that went away mid-send, or a bad scene: that view only
-            log.exception("sending the splats to view %d failed", client.client_id)
+            log.exception("sending the splats to view %d failed", cid)
         finally:
             with self._lock:
-                left = self._loading.pop(client.client_id, 1) - 1
+                left = self._loading.pop(cid, 1) - 1
                 if left > 0:
-                    self._loading[client.client_id] = left
+                    self._loading[cid] = left
 
     def _delivered(self, client: viser.ClientHandle) -> bool:
         """Wait until the browser has every message sent to it so far; False if it left."""

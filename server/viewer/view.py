@@ -252,6 +252,17 @@ class Viewer:
         """(Gaussians this view has, Gaussians in the scene): fewer while it shows the preview."""
         return self._splats.progress(client_id)
 
+    def splat_detail(self, client_id: int) -> str:
+        return self._splats.detail(client_id)
+
+    def set_splat_detail(self, client_ids: list[int], detail: str) -> None:
+        """These views show the whole scene, or only its preview (`SplatStream.set_detail`)."""
+        for cid in client_ids:
+            try:
+                self._splats.set_detail(cid, detail)
+            except KeyError:  # gone meanwhile
+                pass
+
     def set_budget_override(self, client_ids: list[int], mbps: float | None) -> None:
         """The operator's own ceiling for these clients' live clouds (Mbit/s); None: the configured one."""
         views = self.clients()

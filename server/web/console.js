@@ -179,6 +179,13 @@ function onViewMessage(ev) {
   } else if (m.type === "rf-view-blur") checkFocus();
 }
 
+// "whole scene" off: this view keeps the scene's preview (80k splats, 2.6 MB) and is never sent the
+// whole scene (23 MB for a 727k-splat room: ten seconds of a 20 Mbit/s link, with the commands'
+// round trip doubled meanwhile).
+$("whole-scene").addEventListener("change", (e) => {
+  api("PUT", "view/splats", { console_tag: rf.tag, detail: e.target.checked ? "whole" : "preview" }).catch((err) => banner(err.message));
+});
+
 function toView(msg) { const w = $("view").contentWindow; if (w && rf.viewOrigin) w.postMessage(msg, rf.viewOrigin); }
 
 // Virtual joystick (pointer events cover mouse, pen and touch).
@@ -308,12 +315,14 @@ async function refreshStream() {
   $("t-stream").textContent = `${v.delivered_mbps.toFixed(1)}/${budget} Mbit/s · ${v.rate_hz.toFixed(0)} Hz` +
     (rf.viewStep > 0 ? ` · ≤ ${(1000 / VIEW_STEPS_MS[rf.viewStep]).toFixed(0)} fps` : "") + (preview ? " · preview" : "");
   $("t-stream").title = "delivered / budget · clouds a second · " +
-    (preview ? `the scene's ${v.scene_gaussians.toLocaleString("en")} most important splats of ` +
-      `${v.scene_total_gaussians.toLocaleString("en")} while the rest loads (no live cloud meanwhile) · ` : "") +
+    (preview ? `the scene's preview, ${v.scene_gaussians.toLocaleString("en")} splats for its ` +
+      `${v.scene_total_gaussians.toLocaleString("en")}` + (v.splat_detail === "preview"
+        ? " (\"whole scene\" is off) · " : " while the rest loads (no live cloud meanwhile) · ") : "") +
     (v.points_per_frame === null ? "" : `${v.points_per_frame.toLocaleString("en")} points a cloud · `) +
     (v.link_mbps === null ? "the link has room" : `the link measured ${v.link_mbps.toFixed(1)} Mbit/s`) +
     (v.far_voxel_m === null ? "" : ` · far field thinned to ${(v.far_voxel_m * 100).toFixed(0)} cm voxels`) +
     (rf.viewStep > 0 ? " · the view renders slowly here: its frame rate is capped so that driving keeps its time" : "");
+  if (document.activeElement !== $("whole-scene")) $("whole-scene").checked = v.splat_detail === "whole";
   const top = v.ceiling_mbps === null ? UNLIMITED_SLIDER_MBPS : v.ceiling_mbps;  // on loopback: no ceiling
   $("budget").max = top;
   showBudget(v.override_mbps === null ? top : Math.min(v.override_mbps, top));

@@ -13,6 +13,8 @@ with); `/rosapi/topics` lists its topics.
 Side channel for tests, over the same protocol:
 - service `/fake_robot/get_cmd_log` → `{"commands": [{"t", "linear", "angular"}, ...]}`: every
   command this process received on cmd_vel, in order;
+- service `/fake_robot/get_tf_log` → `{"transforms": [{"t", "stamp_s", "parent", "child", "xyz",
+  "xyzw"}, ...]}`: every transform published to it on `/tf` (checked as a TFMessage), in order;
 - publish `{"data": KIND}` on `/fake_robot/inject` → the server sends a malformed frame of that
   KIND to every other client (invalid_json, unknown_op, wrong_types, bad_image, garbage_binary,
   oversized, unsubscribed_topic).
@@ -43,6 +45,7 @@ MAX_LINEAR_MPS = 0.22
 MAX_ANGULAR_RPS = 2.84
 INJECT_TOPIC = "/fake_robot/inject"
 CMD_LOG_SERVICE = "/fake_robot/get_cmd_log"
+TF_LOG_SERVICE = "/fake_robot/get_tf_log"
 
 
 def to_json(value: Any) -> Any:
@@ -113,6 +116,7 @@ class FakeTurtlebot:
         self.x = self.y = self.yaw = 0.0
         self.cmd = (0.0, 0.0)
         self.cmd_log: list[dict] = []
+        self.tf_log: list[dict] = []
         cmd_name = "TwistStamped" if args.stamped else "Twist"
         self.types = {
             "/cmd_vel": self.t("geometry_msgs", cmd_name),
@@ -124,6 +128,7 @@ class FakeTurtlebot:
             "/camera/color/image/compressed": self.t("sensor_msgs", "CompressedImage"),
             "/camera/points": self.t("sensor_msgs", "PointCloud2"),
             "/tf_static": self.t("tf2_msgs", "TFMessage"),
+            "/tf": self.t("tf2_msgs", "TFMessage"),
             INJECT_TOPIC: self.t("std_msgs", "String"),
         }
         self.clients: dict[ServerConnection, dict[str, Subscription]] = {}
@@ -231,11 +236,14 @@ class FakeTurtlebot:
         if topic == INJECT_TOPIC:
             await self.inject(ws, str(msg["data"]))
             return
-        if topic != "/cmd_vel":
+        if topic not in ("/cmd_vel", "/tf"):
             await self.status(ws, "error", f"publish: this robot does not listen on {topic!r}")
             return
         if topic not in self.advertised[ws]:
             await self.status(ws, "error", f"publish {topic}: not advertised by this client")
+            return
+        if topic == "/tf":
+            self.tf_log.extend(self.transforms(msg))
             return
         if self.args.stamped and "header" not in msg:
             raise rm.RosMessageError("TwistStamped needs a header")
@@ -244,6 +252,18 @@ class FakeTurtlebot:
             raise rm.RosMessageError("velocity must be finite")
         self.cmd = (command.linear_mps, command.angular_rps)
         self.cmd_log.append({"t": time.time(), "linear": command.linear_mps, "angular": command.angular_rps})
+
+    def transforms(self, msg: Any) -> list[dict]:
+        """The TransformStamped entries of a TFMessage, RosMessageError when it is not one."""
+        out = []
+        for t in rm.field(msg, "transforms"):
+            q = [rm.number(t, f"transform.rotation.{k}") for k in "xyzw"]
+            if abs(math.hypot(*q) - 1.0) > 1e-6:
+                raise rm.RosMessageError(f"rotation {q} is not a unit quaternion")
+            out.append({"t": time.time(), "stamp_s": rm.header_stamp_s(t), "parent": str(rm.field(t, "header.frame_id")),
+                        "child": str(rm.field(t, "child_frame_id")),
+                        "xyz": [rm.number(t, f"transform.translation.{k}") for k in "xyz"], "xyzw": q})
+        return out
 
     async def on_call(self, ws: ServerConnection, m: dict) -> None:
         service, args = m["service"], m.get("args") or {}
@@ -256,6 +276,8 @@ class FakeTurtlebot:
             response.update(result=True, values={"topics": list(self.types), "types": list(self.types.values())})
         elif service == CMD_LOG_SERVICE:
             response.update(result=True, values={"commands": self.cmd_log})
+        elif service == TF_LOG_SERVICE:
+            response.update(result=True, values={"transforms": self.tf_log})
         else:
             response.update(result=False, values=f"service {service} does not exist")
         await ws.send(json.dumps(response))
