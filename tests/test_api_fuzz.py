@@ -47,7 +47,7 @@ OPERATIONS = [  # (method, path) of every operation in the spec; checked against
     ("GET", "/api/v1/state"), ("POST", "/api/v1/drive"), ("POST", "/api/v1/stop"), ("POST", "/api/v1/estop"),
     ("POST", "/api/v1/estop/reset"), ("POST", "/api/v1/lease/acquire"), ("POST", "/api/v1/lease/release"),
     ("PUT", "/api/v1/teleop/caps"), ("PUT", "/api/v1/camera"), ("PUT", "/api/v1/view"), ("GET", "/api/v1/goals"),
-    ("GET", "/api/v1/view/stream"), ("PUT", "/api/v1/view/stream"),
+    ("GET", "/api/v1/view/stream"), ("PUT", "/api/v1/view/stream"), ("PUT", "/api/v1/view/splats"),
     ("POST", "/api/v1/goals"), ("GET", "/api/v1/render"), ("GET", "/api/v1/config/console"),
     ("GET", "/api/v1/recording"), ("POST", "/api/v1/recording/start"), ("POST", "/api/v1/recording/stop"),
     ("GET", "/api/v1/replay"), ("POST", "/api/v1/replay/pause"), ("POST", "/api/v1/replay/seek"),

@@ -95,14 +95,18 @@ def wait_stopped(runtime: Runtime, timeout_s: float = 10.0) -> None:
 
 def assert_drove_along_heading_then_held(runtime: Runtime, x0: float, y0: float, yaw0: float) -> None:
     """Since (x0, y0, yaw0) the robot moved forward along its heading (not sideways), and now,
-    stopped, its pose holds still."""
+    stopped, it holds still: its odometry does (the pose shown may still take a localiser
+    correction, at most 0.1 m/s: 3 mm a camera frame)."""
     x1, y1, _ = pose(runtime)
     along = (x1 - x0) * math.cos(yaw0) + (y1 - y0) * math.sin(yaw0)
     across = -(x1 - x0) * math.sin(yaw0) + (y1 - y0) * math.cos(yaw0)
     assert along > 0.01 and abs(across) < 0.3 * along
-    time.sleep(0.3)  # stopped means stopped: the pose holds still
-    x2, y2, _ = pose(runtime)
-    assert math.hypot(x2 - x1, y2 - y1) < 0.003
+    # Odometry lags the command by a sample or two: once it says the wheels stand still, they stay.
+    wait_for(lambda: (o := runtime.poses.latest()) is not None and o.linear_mps == 0.0 and o.angular_rps == 0.0, 5,
+             "the odometry to report the wheels at rest")
+    before = runtime.raw_pose_now().translation()
+    time.sleep(0.3)  # stopped means stopped
+    assert np.linalg.norm(runtime.raw_pose_now().translation()[:2] - before[:2]) < 0.001
 
 
 def wait_view_frames(page, n: int) -> None:

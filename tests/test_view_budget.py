@@ -100,7 +100,7 @@ def test_report_counts_the_last_two_seconds() -> None:
     for i in range(20):
         b.send_started(i * 0.1)
         b.send_finished(50_000, i * 0.1)
-        b.sent(5_000, 0.04, i * 0.1)
+        b.sent(5_000, 0.04, now_s=i * 0.1)
     report = b.report(1.95)
     assert report.rate_hz == pytest.approx(10.0) and report.delivered_mbps == pytest.approx(20 * 50_000 * 8 / 2 / 1e6)
     assert report.points_per_frame == 5_000 and report.far_voxel_m == 0.04

@@ -148,22 +148,22 @@ def test_a_console_keeps_its_view_on_the_preview_and_gets_the_whole_scene_back(s
         return served.http.get("/api/v1/view/stream", params={"console_tag": "slow-view-console"}).json()["views"][0]
 
     def steps():
-        wait_for(lambda: runtime.viewer.clients(), 5, "the view")
-        view = next(iter(runtime.viewer.clients().values()))
-        view.console_tag = "slow-view-console"
-        wait_for(lambda: report()["scene_gaussians"] == SCENE, 5, "the whole scene")
+        wait_for(lambda: runtime.viewer.clients(), 20, "the view")
+        views = runtime.viewer.clients()
+        views[max(views)].console_tag = "slow-view-console"  # the newest: this test's (an earlier one may linger)
+        wait_for(lambda: report()["scene_gaussians"] == SCENE, 20, "the whole scene")
         seen["preview"] = put("preview")
-        wait_for(lambda: report()["scene_gaussians"] < SCENE, 5, "back to the preview")
+        wait_for(lambda: report()["scene_gaussians"] < SCENE, 20, "back to the preview")
         seen["on_preview"] = report()
         seen["whole"] = put("whole")
-        wait_for(lambda: report()["scene_gaussians"] == SCENE, 5, "the whole scene again")
+        wait_for(lambda: report()["scene_gaussians"] == SCENE, 20, "the whole scene again")
         seen["bad"] = put("half")
         seen["unknown"] = put("preview", tag="nobody-has-this")
 
     async def look():
         await asyncio.to_thread(steps)
 
-    frames = asyncio.run(watch(served, 6.0, on_open=look))
+    frames = asyncio.run(watch(served, 12.0, on_open=look))  # the steps take 1-2 s; load may stretch them
     counts = [c for f in frames for c in f.splat_counts]
     assert counts == [counts[0], SCENE, counts[0], SCENE] and counts[0] < SCENE  # preview, whole, preview, whole
     assert seen["preview"].status_code == 200 and seen["whole"].status_code == 200

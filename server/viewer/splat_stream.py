@@ -130,13 +130,18 @@ class SplatStream:
         cid = client.client_id
         try:
             for splats in stages:
+                if not self._current(cid, send):
+                    return  # a newer send for this view (another scene or detail), or the view is gone
+                # Packing 23 MB takes a while: not under the lock, which the live-cloud sender asks.
+                handle = client.scene.add_gaussian_splats(
+                    NODE, centers=splats.centers, covariances=splats.covariances, rgbs=splats.rgbs,
+                    opacities=splats.opacities, scale=1.0 / self._pack_scale, visible=self._visible(),
+                )
                 with self._lock:
-                    if self._latest_send.get(cid) != send or cid not in self._clients:
-                        return  # a newer send for this view (another scene or detail), or the view is gone
-                    self._handles[cid] = client.scene.add_gaussian_splats(
-                        NODE, centers=splats.centers, covariances=splats.covariances, rgbs=splats.rgbs,
-                        opacities=splats.opacities, scale=1.0 / self._pack_scale, visible=self._visible(),
-                    )
+                    if cid in self._clients:
+                        self._handles[cid] = handle
+                if handle.visible != self._visible():  # the layer toggled while it was packed
+                    handle.visible = self._visible()
                 client.flush()
                 if not self._delivered(client):
                     return
@@ -150,6 +155,10 @@ class SplatStream:
                 left = self._loading.pop(cid, 1) - 1
                 if left > 0:
                     self._loading[cid] = left
+
+    def _current(self, cid: int, send: int) -> bool:
+        with self._lock:
+            return self._latest_send.get(cid) == send and cid in self._clients
 
     def _delivered(self, client: viser.ClientHandle) -> bool:
         """Wait until the browser has every message sent to it so far; False if it left."""
