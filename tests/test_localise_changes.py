@@ -64,10 +64,14 @@ def test_extra_box_lights_up_and_the_maze_does_not() -> None:
     assert fp / unchanged <= 0.01
 
 
-def test_unchanged_maze_with_noisy_depth_stays_dark() -> None:
-    """A full turn on the spot with depth noise and dropout: speckle must not light up."""
-    sim = SimLinkConfig(camera={**SMALL_CAMERA, "depth_noise_m_at_1m": 0.004, "dropout_fraction": 0.05})
-    _, clouds = _clouds(sim, 7.0, turn_rps=1.0)
+@pytest.mark.parametrize("camera, seconds", [(SMALL_CAMERA, 7.0), ({"width": 1280, "height": 720, "rate_hz": 10}, 2.0)],
+                         ids=["320x180 full turn", "720p"])
+def test_unchanged_maze_with_noisy_depth_stays_dark(camera: dict, seconds: float) -> None:
+    """Turning on the spot with depth noise and dropout: speckle must not light up. At 720p the
+    far-range noise past the growing threshold forms a connected carpet, which growing from
+    speckle (or growing on from grown points) would light."""
+    sim = SimLinkConfig(camera={**camera, "depth_noise_m_at_1m": 0.004, "dropout_fraction": 0.05})
+    _, clouds = _clouds(sim, seconds, turn_rps=1.0)
     marker = ChangeMarker(maze_target(), ChangeConfig())
     new = sum(int(marker.new_mask(c.points_world).sum()) for c in clouds)
     total = sum(len(c) for c in clouds)

@@ -6,10 +6,13 @@ detector does:
 - a point farther than `threshold_m` from every map point is a seed candidate; it seeds only with
   at least `min_neighbours` other candidates within `cluster_radius_m`, so isolated depth speckle
   does not light up;
-- a point farther than `grow_fraction × threshold_m` joins when it is connected, by steps of at most
-  `cluster_radius_m` through such points, to a seed. This is what lights the foot of a new box:
-  the bottom 5 cm of its sides lie within `threshold_m` of the floor's splats, but they hang
-  together with the box above them, while floor depth noise does not reach a seed.
+- a point farther than `grow_fraction × threshold_m` joins when it lies within `threshold_m` of a
+  seed of an object: a cluster of at least `grow_min_seeds` seeds. This is what lights the foot of
+  a new box: the bottom 5 cm of its sides lie within `threshold_m` of the floor's splats, but
+  within as much of the seeds on the box above them. Floor depth noise stays dark: it is not near
+  an object's seeds, and speckle clusters are too small to grow (at 720p, growing from them lit
+  2.5 % of an unchanged maze's points, against 0.15 % without growing). Growing on from grown
+  points would flood: far-range noise past 2 cm forms a connected carpet.
 
 The mask rides on the `LiveCloud` (`new_mask`); the viewer and the renderer paint those points in
 the highlight colour while the "changes" layer is on.
@@ -40,23 +43,28 @@ class ChangeMarker:
         cfg = self.config
         distance = self.target.distance_m(points_world, self.threads)  # (N,)
         mask = np.zeros(distance.shape[0], dtype=bool)
-        loose = np.flatnonzero(distance > cfg.grow_fraction * cfg.threshold_m)  # (L,) indices into the cloud
-        if loose.shape[0] == 0:
+        far = np.flatnonzero(distance > cfg.threshold_m)  # (F,) seed candidates, few in a known scene
+        if far.shape[0] == 0:
             return mask
-        far = distance[loose] > cfg.threshold_m  # (L,) seed candidates among the loose points
-        if not far.any():
+        candidates = points_world[far]
+        # Speckle filter: a seed needs min_neighbours other candidates near it (counts include itself).
+        counts = cKDTree(candidates).query_ball_point(candidates, cfg.cluster_radius_m, return_length=True)
+        seeds = far[counts - 1 >= cfg.min_neighbours]
+        if seeds.shape[0] == 0:
             return mask
-        pairs = cKDTree(points_world[loose]).query_pairs(cfg.cluster_radius_m, output_type="ndarray")  # (P, 2)
-        both_far = far[pairs[:, 0]] & far[pairs[:, 1]]
-        far_neighbours = np.bincount(pairs[both_far].ravel(), minlength=loose.shape[0])  # (L,)
-        seeds = far & (far_neighbours >= cfg.min_neighbours)
-        if not seeds.any():
+        mask[seeds] = True
+        # Grow from the seeds of objects (clusters of at least grow_min_seeds; depth speckle comes in
+        # a few points): points past the lower threshold within threshold_m of such a seed. One step,
+        # not chained: at 720p far-range depth noise past 2 cm forms a connected carpet.
+        pairs = cKDTree(points_world[seeds]).query_pairs(cfg.cluster_radius_m, output_type="ndarray")  # (P, 2)
+        graph = coo_matrix((np.ones(pairs.shape[0], dtype=bool), (pairs[:, 0], pairs[:, 1])), shape=(seeds.shape[0],) * 2)
+        _, cluster = connected_components(graph, directed=False)  # (S,) cluster of each seed
+        growers = seeds[np.bincount(cluster)[cluster] >= cfg.grow_min_seeds]
+        if growers.shape[0] == 0:
             return mask
-        graph = coo_matrix((np.ones(pairs.shape[0], dtype=bool), (pairs[:, 0], pairs[:, 1])), shape=(loose.shape[0],) * 2)
-        _, component = connected_components(graph, directed=False)  # (L,) label per loose point
-        seeded = np.zeros(component.max() + 1, dtype=bool)
-        seeded[component[seeds]] = True
-        mask[loose[seeded[component]]] = True
+        loose = np.flatnonzero(distance > cfg.grow_fraction * cfg.threshold_m)  # (L,)
+        gap, _ = cKDTree(points_world[growers]).query(points_world[loose], distance_upper_bound=cfg.threshold_m)
+        mask[loose[np.isfinite(gap)]] = True
         return mask
 
     def mark(self, cloud: LiveCloud) -> LiveCloud:

@@ -28,8 +28,12 @@ class ChangeConfig(_Model):
     threshold_m: float = Field(0.05, gt=0.0, le=1.0, description="a point farther than this from every splat is new")
     grow_fraction: float = Field(
         0.4, gt=0.0, le=1.0,
-        description="a point farther than this share of threshold_m from every splat is new when it hangs together "
-        "with new points (hysteresis: the foot of a box lies within threshold_m of the floor); 1 turns growing off",
+        description="a point farther than this share of threshold_m from every splat is new when it lies within "
+        "threshold_m of a new point (hysteresis: the foot of a box lies within threshold_m of the floor); 1 turns "
+        "growing off",
+    )
+    grow_min_seeds: int = Field(
+        50, ge=1, le=100_000, description="new points a cluster needs before its neighbours past grow_fraction join it",
     )
     cluster_radius_m: float = Field(0.03, gt=0.0, le=0.5, description="radius in which a new point's new neighbours are counted")
     min_neighbours: int = Field(3, ge=0, le=100, description="new neighbours a new point needs (speckle filter)")
