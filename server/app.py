@@ -16,7 +16,6 @@ import importlib.resources
 import pathlib
 
 import uvicorn
-
 from fastapi import FastAPI, Query, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse, RedirectResponse, Response

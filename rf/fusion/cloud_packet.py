@@ -17,14 +17,13 @@ Layout (little-endian), 40-byte header then two arrays:
 Positions are quantised relative to the frame's own origin: a depth camera's frame spans a few
 metres, so 16 bits give sub-millimetre steps where float16 world coordinates (viser's) lose
 millimetres a few metres from the world origin. Eight bytes a point (version 1: nine, with u8
-RGB). The planes and deltas are for the websocket's permessage-deflate, which browsers negotiate:
-the fusion's points come in image-row order, so neighbours differ by a few steps, and a real
-Redwood frame deflates to 3.7 B a point (version 1: 5.5; bench/bench_xr.py). Sorting the points
-first would save another 4 % for a millisecond a frame; not done.
-
-The server does not let the websocket deflate (`server.app.uvicorn_config`: that runs on its event
-loop); the XR route deflates a remote page's messages itself, in a worker thread (`deflate_level`,
-zlib releases the GIL), and the page inflates them with the browser's DecompressionStream.
+RGB). The planes and deltas are for deflate: the fusion's points come in image-row order, so
+neighbours differ by a few steps. The XR route deflates a remote page's messages (`deflate_level`,
+in its worker thread: zlib releases the GIL) and the page inflates them with the browser's
+DecompressionStream; the server declines the websocket's own permessage-deflate, which would run
+on its event loop (`server.app.uvicorn_config`). A real Redwood frame deflates at level 1 to 3.9 B
+a point (version 1 through the socket's deflate: 5.5; bench/bench_xr.py). Sorting the points first
+would save another 4 % for a millisecond a frame; not done.
 """
 
 from __future__ import annotations

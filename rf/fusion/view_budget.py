@@ -20,9 +20,9 @@ The budget is spent in this order (`plan`): full frame rate with every point whi
 fewer points per frame (the caller thins the far field first, `rf.fusion.view_thinning`); and only
 when a frame would drop below `near_field_points`, a lower frame rate, down to `min_rate_hz`.
 
-Bytes are the messages' own, before the websocket's permessage-deflate (which browsers negotiate
-and the server accepts): on the wire a cloud is smaller (bench/results/xr.json), so the ceiling
-errs on the safe side, and the link estimate counts what the link carries of uncompressed bytes.
+Bytes are the messages' as sent (the server declines the websocket's permessage-deflate). A
+viser cloud costs 9 B a point; the XR stream's deflated messages cost what the scene lets them,
+which `sent` learns from the messages themselves.
 """
 
 from __future__ import annotations

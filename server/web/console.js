@@ -179,9 +179,9 @@ function onViewMessage(ev) {
   } else if (m.type === "rf-view-blur") checkFocus();
 }
 
-// "whole scene" off: this view keeps the scene's preview (80k splats, 2.6 MB) and is never sent the
+// "whole scene" off: this view keeps the scene's preview (80k splats, 2.5 MB) and is never sent the
 // whole scene (23 MB for a 727k-splat room: ten seconds of a 20 Mbit/s link, with the commands'
-// round trip doubled meanwhile).
+// round-trip p99 at 240-450 ms meanwhile, bench_remote_link).
 $("whole-scene").addEventListener("change", (e) => {
   api("PUT", "view/splats", { console_tag: rf.tag, detail: e.target.checked ? "whole" : "preview" }).catch((err) => banner(err.message));
 });
