@@ -115,6 +115,14 @@ def test_preview_keeps_each_voxels_most_important_gaussian_grown_for_the_ones_it
     assert preview(splats, 40_000) is splats and preview(splats, 50_000) is splats
 
 
+def test_a_scene_too_spread_out_to_voxel_gets_no_preview() -> None:
+    splats = to_viser(random_scene(5000, 0, seed=8))
+    far = splats.centers.copy()
+    far[0] = (1e6, 0.0, 0.0)  # a floater 1000 km out
+    spread = dataclasses.replace(splats, centers=far)
+    assert preview(spread, 500) is spread
+
+
 def _room(up_axis_frame: Sim3 | None = None) -> GaussianScene:
     """A 6 × 5 × 2.5 m room, z up: dense floor, sparser walls and ceiling, furniture on the floor."""
     rng = np.random.default_rng(6)

@@ -132,8 +132,9 @@ def test_the_splats_layer_hides_every_views_splats(served) -> None:
         viewer.set_layer("splats", True)
 
     frames = asyncio.run(watch(served, 2.5, on_open=lambda: toggle()))
-    visibility = [f for f in frames if "SetSceneNodeVisibilityMessage:/scene/splats" in f.kinds]
-    assert len(visibility) >= 2, [f.kinds for f in frames]
+    splats = [visible for f in frames for name, visible in f.visibility if name == "/scene/splats"]
+    # Shown when added (preview, whole), then hidden and shown again by the layer.
+    assert splats[-2:] == [False, True] and all(splats[:-2]), splats
 
 
 def test_a_console_keeps_its_view_on_the_preview_and_gets_the_whole_scene_back(served) -> None:

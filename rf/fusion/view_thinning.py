@@ -12,8 +12,9 @@ import dataclasses
 
 import numpy as np
 
+from rf.fusion.voxel import voxel_first, voxel_keys
+
 MAX_FAR_VOXEL_M = 0.5
-_KEY_OFFSET = 1 << 20  # voxel indices in ±1e6 (10 km at 1 cm) packed 21 bits an axis
 
 
 @dataclasses.dataclass(frozen=True)
@@ -40,20 +41,12 @@ def thin_near_first(
     room = max_points - len(near)
     voxel_m = max(far_voxel_start_m, 1e-3)
     while True:
-        kept = far[_one_per_voxel(points_world[far], voxel_m)]
+        kept = far[voxel_first(voxel_keys(points_world[far], voxel_m))]  # one point a voxel
         if len(kept) <= room:
             return Thinned(np.sort(np.concatenate([near, kept])), voxel_m)
         if voxel_m * np.sqrt(2.0) > MAX_FAR_VOXEL_M:
             return Thinned(np.sort(np.concatenate([near, _nearest(dist, kept, room)])), voxel_m)
         voxel_m *= np.sqrt(2.0)
-
-
-def _one_per_voxel(points: np.ndarray, voxel_m: float) -> np.ndarray:
-    """Indices of the first point in each occupied voxel of edge `voxel_m` (points (M, 3))."""
-    cells = np.floor(points / voxel_m).astype(np.int64) + _KEY_OFFSET  # (M, 3)
-    keys = (cells[:, 0] << 42) | (cells[:, 1] << 21) | cells[:, 2]  # (M,)
-    _, first = np.unique(keys, return_index=True)
-    return first
 
 
 def _nearest(dist: np.ndarray, candidates: np.ndarray, k: int) -> np.ndarray:

@@ -3,12 +3,17 @@
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 
 import numpy as np
 
+from rf.fusion.errors import FusionInputError
+from rf.fusion.voxel import voxel_keys
 from rf.scene.gaussians import GaussianScene
 from rf.scene.quat import rotation_entries
+
+log = logging.getLogger(__name__)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,7 +70,11 @@ def preview(splats: ViserSplats, count: int) -> ViserSplats:
     surface's k splats spread over about k times one's area)."""
     if count >= len(splats):
         return splats
-    keep, growth = preview_selection(splats, count)
+    try:
+        keep, growth = preview_selection(splats, count)
+    except FusionInputError as exc:  # floaters kilometres out: too spread out for a voxel key
+        log.warning("no scene preview: %s", exc)
+        return splats
     return ViserSplats(splats.centers[keep], splats.covariances[keep] * growth[:, None, None],
                        splats.rgbs[keep], splats.opacities[keep])
 
@@ -73,11 +82,10 @@ def preview(splats: ViserSplats, count: int) -> ViserSplats:
 def preview_selection(splats: ViserSplats, count: int) -> tuple[np.ndarray, np.ndarray]:
     """`preview`'s choice: (M,) int64 indices of the kept Gaussians, ascending, and (M,) float32
     the factor each one's covariance grows by; M ≤ count."""
-    centres = splats.centers.astype(np.float64)  # (N, 3)
-    low = centres.min(axis=0)
+    centres = splats.centers  # (N, 3) float32
     voxel_m = float(np.ptp(centres, axis=0).max()) / math.sqrt(count)  # a surface: voxels ∝ 1/size²
     for _ in range(20):
-        voxel_of, occupied = _voxels(centres, low, voxel_m)
+        voxel_of, occupied = _voxels(centres, voxel_m)
         if occupied <= count and (occupied > 0.9 * count or occupied == len(splats)):
             break
         voxel_m *= math.sqrt(occupied / count) if occupied > count else 0.97 * math.sqrt(occupied / count)
@@ -90,10 +98,7 @@ def preview_selection(splats: ViserSplats, count: int) -> tuple[np.ndarray, np.n
     return keep, growth
 
 
-def _voxels(centres: np.ndarray, low: np.ndarray, voxel_m: float) -> tuple[np.ndarray, int]:
+def _voxels(centres: np.ndarray, voxel_m: float) -> tuple[np.ndarray, int]:
     """(N,) int64 voxel index of each centre (0..M-1) on a `voxel_m` grid, and M."""
-    # (N, 3) ≥ 0; a far floater may share the last cell of its axis with others: harmless here
-    cells = np.minimum(np.floor((centres - low) / voxel_m), (1 << 21) - 1).astype(np.int64)
-    keys = (cells[:, 0] << 42) | (cells[:, 1] << 21) | cells[:, 2]  # 21 bits an axis
-    _, voxel_of = np.unique(keys, return_inverse=True)
+    _, voxel_of = np.unique(voxel_keys(centres, voxel_m), return_inverse=True)
     return voxel_of, int(voxel_of.max()) + 1

@@ -18,17 +18,19 @@ viser's buffers) open forever.
 from __future__ import annotations
 
 import asyncio
+import functools
 import logging
 import pathlib
-import re
 from typing import Callable
 
+import pydantic
 import viser
 import websockets
 from fastapi import APIRouter, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import HTMLResponse
 
 from rf.fusion.view_budget import ViewBudget
+from server.models import ConsoleTag
 from server.runtime import Runtime
 from server.security import is_loopback_client
 
@@ -37,7 +39,7 @@ router = APIRouter(include_in_schema=False)
 
 SEND_TIMEOUT_S = 10.0  # a browser not draining the 3D view for this long is disconnected...
 MIN_BROWSER_BPS = 250_000  # ...plus the time a large message (the scene) takes at 2 Mbit/s
-CONSOLE_TAG = re.compile(r"[A-Za-z0-9_-]{8,64}")  # as server.models.ConsoleTag
+CONSOLE_TAG = pydantic.TypeAdapter(ConsoleTag)
 MAX_MESSAGE_BYTES = 50 * 1024 * 1024  # viser's own limit (large scenes arrive as one message)
 
 
@@ -51,9 +53,14 @@ GOVERNOR_TAG = '<script src="/static/view_governor.js"></script>'
 LOOPBACK_PAIR = {"127.0.0.1": "localhost", "localhost": "127.0.0.1"}  # the console opens the view from the other
 
 
+@functools.cache
+def _viser_page() -> str:
+    return VISER_CLIENT.read_text().replace("<head>", "<head>" + GOVERNOR_TAG, 1)
+
+
 @router.get("/viewer/")
 def viewer_client(request: Request) -> HTMLResponse:
-    page = VISER_CLIENT.read_text().replace("<head>", "<head>" + GOVERNOR_TAG, 1)
+    page = _viser_page()
     # Framed only by this server's own console: its origin, or its other loopback name.
     ancestors = ["'self'"]
     host, port = request.url.hostname or "", request.url.port
@@ -82,8 +89,7 @@ async def viewer_socket(websocket: WebSocket) -> None:
         return
     await websocket.accept(subprotocol=upstream.subprotocol)
     upstream_port = upstream.local_address[1]
-    tag = websocket.query_params.get("rfTag")  # the console page holding this view, if any
-    tag = tag if tag and CONSOLE_TAG.fullmatch(tag) else None
+    tag = _console_tag(websocket.query_params.get("rfTag"))  # the console page holding this view, if any
     to_browser = asyncio.create_task(_relay_to_browser(upstream, websocket, lambda: viewer.attach_relay(upstream_port, tag)))
     to_viser = asyncio.create_task(_relay_to_viser(websocket, upstream))
     try:
@@ -96,6 +102,13 @@ async def viewer_socket(websocket: WebSocket) -> None:
             await websocket.close()
         except (RuntimeError, WebSocketDisconnect):  # already closed by the browser
             pass
+
+
+def _console_tag(value: str | None) -> str | None:
+    try:
+        return CONSOLE_TAG.validate_python(value) if value is not None else None
+    except pydantic.ValidationError:
+        return None
 
 
 async def _relay_to_browser(upstream, websocket: WebSocket, find_budget: Callable[[], ViewBudget | None]) -> None:

@@ -74,7 +74,7 @@ class SplatStream:
 
     def remove_client(self, client_id: int) -> None:
         with self._lock:
-            for per_client in (self._clients, self._detail, self._shown, self._handles):
+            for per_client in (self._clients, self._detail, self._shown, self._handles, self._latest_send):
                 per_client.pop(client_id, None)  # its send, if any, ends at its next check
 
     def set_detail(self, client_id: int, detail: Detail) -> None:

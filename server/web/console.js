@@ -329,8 +329,9 @@ async function refreshStream() {
 }
 
 // ---------------------------------------------------------------- a slow 3D view
-// The view renders on this page's main thread. How late this page's own TICK_MS timer fires says
-// how much of the thread the view leaves. Later than LATE_MS on average, the view steps down to a
+// Where the view shares this page's process (a host name that is not loopback, or a browser that
+// keeps cross-site frames together), it renders on this page's main thread. How late this page's
+// own TICK_MS timer fires says how much of the thread the view leaves. Later than LATE_MS on average, the view steps down to a
 // lower frame rate (view_governor.js in the view's page spaces its frames) and the panels drop their
 // backdrop blur, which software compositing redraws every frame; on time for a while, it steps back
 // up. (A lower render resolution is not on offer: three.js in viser clamps its pixel ratio to ≥ 1,

@@ -26,6 +26,7 @@ class Received:
     nbytes: int
     kinds: tuple[str, ...]  # e.g. "PointCloudMessage:/live", "GaussianSplatsMessage:/scene/splats"
     splat_counts: tuple[int, ...] = ()  # Gaussians in each GaussianSplatsMessage of the frame
+    visibility: tuple[tuple[str, bool], ...] = ()  # (node, visible) of each SetSceneNodeVisibilityMessage
 
 
 BYTES_PER_GAUSSIAN = 32  # viser's packed splat: 8 uint32
@@ -89,7 +90,9 @@ async def watch(url: str, seconds: float, origin: str | None = None, on_open=Non
             except (TimeoutError, websockets.ConnectionClosed):  # the time is up, or the server went away
                 break
             messages, buffer_lengths = decode(frame)
-            got.append(Received(time.monotonic(), len(frame), kinds_of(messages), splat_counts(messages, buffer_lengths)))
+            visibility = tuple((m["name"], bool(m["visible"])) for m in messages if m["type"] == "SetSceneNodeVisibilityMessage")
+            got.append(Received(time.monotonic(), len(frame), kinds_of(messages), splat_counts(messages, buffer_lengths),
+                                visibility))
             for request in (m for m in messages if m["type"] == "LocalStorageGetItemRequestMessage"):
                 answers.append(asyncio.create_task(answer_later(storage_answer(request))))
         if task is not None:
