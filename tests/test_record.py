@@ -203,18 +203,21 @@ def test_replay_reproduces_the_trajectory_and_the_fused_clouds(session):
     replayed = {frame_of_stamp[round(c.stamp_s, 6)]: len(c) for c in clouds}
     assert len(replayed) >= 0.5 * len(depth_stamps)  # fusion is latest-wins: a busy machine skips some
     # The replay is the recording: each replayed cloud is what fusing that recorded frame with the
-    # recorded odometry gives (up to float rounding of the remapped stamps at voxel faces).
+    # replayed odometry gives, at the stamps the replay gave them. (At the recorded stamps, float
+    # rounding of the remapped times moves the points of a wall at a round coordinate, which lies
+    # on voxel faces, across them: up to ~1 % of a frame.)
     poses = PoseBuffer(history_s=600.0)
-    for odom in recorded:
+    for odom in odoms:
         poses.add(odom)
     offline = FusionPipeline(config.fusion, runtime.T_base_camera, runtime.T_world_odom, poses)
+    replayed_stamp = {recorded_ns: s for s, recorded_ns in zip(frames, depth_stamps)}
     camera, expected = None, {}
     for topic, _, m in rec.messages([ch.CALIBRATION, ch.DEPTH]):
         if topic == ch.CALIBRATION:
             camera = ch.camera_of(m)
         elif m.timestamp.ToNanoseconds() in replayed:
             t_ns = m.timestamp.ToNanoseconds()
-            expected[t_ns] = len(offline.fuse(RgbdFrame(t_ns * 1e-9, ch.depth_of(m), 0.001, camera)))
+            expected[t_ns] = len(offline.fuse(RgbdFrame(replayed_stamp[t_ns], ch.depth_of(m), 0.001, camera)))
     for t_ns, n in replayed.items():
         assert abs(n - expected[t_ns]) <= 0.005 * expected[t_ns] + 2, (t_ns, n, expected[t_ns])
     # Against the live session's clouds (every 5th was recorded): depth is stored in whole
