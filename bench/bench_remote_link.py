@@ -154,7 +154,8 @@ def one_case(n_gaussians: int, link: str, viewer: dict, seconds: float) -> dict:
             "scene_preview_gaussians": runtime.config.viewer.scene_preview_gaussians, **view,
             "rtt_p50_ms": pct(steady, 50), "rtt_p99_ms": pct(steady, 99),
             "rtt_p99_ms_while_scene_loads": pct([rtt for t, rtt in teleop if t <= (loaded_s or 0) + 1.0], 99),
-            "rtt_p99_ms_whole_run": pct(every, 99), "acks": len(every)}
+            "rtt_p99_ms_whole_run": pct(every, 99), "acks": len(every),
+            "rtt_worst_ms": [(round(t, 2), round(rtt, 1)) for t, rtt in sorted(teleop, key=lambda e: -e[1])[:8]]}
 
 
 def view_figures(frames: list, sent: list, seconds: float) -> dict:

@@ -12,6 +12,7 @@ Origin, JSON bodies).
 from __future__ import annotations
 
 import contextlib
+import gc
 import importlib.resources
 import pathlib
 
@@ -53,10 +54,16 @@ def create_app(runtime: Runtime, auth: AuthPolicy, manage_runtime: bool = True) 
     async def lifespan(app: FastAPI):
         if manage_runtime:
             runtime.start()
+            # Hide what start-up made (torch, the scene, the maze: ~330k objects) from the cycle
+            # collector: a full collection scanned them all in ~140 ms with the GIL held, and every
+            # teleop ack in that window waited (the remote-link bench's steady RTT p99). Objects
+            # made later are still collected; closing hands the frozen ones back.
+            gc.freeze()
         try:
             yield
         finally:
             if manage_runtime:
+                gc.unfreeze()
                 runtime.close()
 
     app = FastAPI(
