@@ -1,7 +1,7 @@
 """A remote operator on a shaped link: 20 Mbit/s each way, 50 ms round trip (bench/bench_remote_link.py
 --quick, in its own network namespace): with the default config, a 3D view and a console's teleop
-socket at once. The live view keeps ≥ 10 Hz within its budget, commands keep their round trip,
-the scene arrives within seconds."""
+socket at once. The live view keeps ≥ 10 Hz within its budget, commands keep their round trip
+while the scene loads and after, the scene arrives within seconds."""
 
 from __future__ import annotations
 
@@ -39,6 +39,6 @@ def test_the_default_config_over_a_20_mbit_50_ms_link(tmp_path) -> None:
     assert case["cloud_hz"] >= 10.0, case
     assert case["view_mbps"] <= case["max_mbps"] * 1.15, case  # the budget holds (viser framing aside)
     assert case["points_per_frame_mean"] > 5_000, case  # a readable near field, not a trickle
-    # The 50 ms path plus queueing behind the view: steady p99 under 150 ms is the target; allow
-    # this shared 2-core machine (server, simulator, proxy and clients in one process) some slack.
-    assert case["rtt_p50_ms"] < 100 and case["rtt_p99_ms"] < 200, case
+    # The issue's target, over the whole run: the scene loading too. The view's connection is paced
+    # below the link (server.pacing), so neither the scene nor a cloud queues ahead of the acks.
+    assert case["rtt_p50_ms"] < 100 and case["rtt_p99_ms_whole_run"] < 150, case

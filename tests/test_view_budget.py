@@ -95,6 +95,30 @@ def test_the_operators_choice_lowers_the_budget_and_bad_values_change_nothing() 
     assert b.report().override_mbps is None
 
 
+def test_pacing_follows_the_ceiling_or_the_operators_lower_choice_over_the_link_share() -> None:
+    b = budget(12.0)
+    assert b.pacing_bps() == pytest.approx(12e6 / 8 / LINK_SHARE)
+    b.set_override(4.0)
+    assert b.pacing_bps() == pytest.approx(4e6 / 8 / LINK_SHARE)
+    b.set_override(40.0)
+    assert b.pacing_bps() == pytest.approx(12e6 / 8 / LINK_SHARE)
+    b.lift_ceiling()
+    assert b.pacing_bps() == pytest.approx(40e6 / 8 / LINK_SHARE)  # on loopback only the operator's choice
+    b.set_override(None)
+    assert b.pacing_bps() == float("inf")
+
+
+def test_paced_sends_keep_the_budget_at_the_ceiling() -> None:
+    """Sends that wait for the pace sample it as the link: the budget stays at the ceiling."""
+    b = budget(12.0)
+    pace_bps, t = b.pacing_bps(), 0.0
+    for _ in range(20):
+        b.send_started(t)
+        t += 60_000 / pace_bps  # the message before took its paced time to drain
+        b.send_finished(60_000, t)
+    assert b.budget_bps() == pytest.approx(12e6 / 8, rel=1e-6)
+
+
 def test_report_counts_the_last_two_seconds() -> None:
     b = budget()
     for i in range(20):

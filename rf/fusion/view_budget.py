@@ -153,6 +153,15 @@ class ViewBudget:
             bps = min(bps, LINK_SHARE * self._link_bps)
         return bps
 
+    def pacing_bps(self) -> float:
+        """The rate bytes to this viewer may leave the server at (math.inf: any): its ceiling, or
+        the operator's lower choice, over `LINK_SHARE`. Paced so, a scene or a cloud goes out no
+        faster than the link this budget assumes, and queues nowhere on the way; and the link
+        estimate, which times the sends, sees the pace as a link that fits the ceiling exactly."""
+        with self._lock:
+            bps = self.ceiling_bps if self._override_bps is None else min(self.ceiling_bps, self._override_bps)
+        return bps / LINK_SHARE
+
     def plan(self, available_points: int) -> StreamPlan:
         """The next cloud's period and size, for a cloud of `available_points` points."""
         with self._lock:

@@ -6,7 +6,7 @@ never queues them), within two budgets: its own point budget (`?max_points=`, de
 `DEFAULT_POINT_BUDGET`, newest frame first: what the headset can draw; a JSON text message
 `{"max_points": N}` changes it later), and its link's bytes per second (`rf.fusion.view_budget`,
 as the 3D view's: `viewer.max_mbps` at most (beyond loopback), less when its sends show a slower
-link; near field first). A page beyond loopback gets its messages deflated (`DEFLATE_LEVEL`, in
+link; near field first; the connection paced to it). A page beyond loopback gets its messages deflated (`DEFLATE_LEVEL`, in
 the worker thread that encodes them). A bad budget is answered with a JSON error message and the
 close code 1008.
 """
@@ -26,6 +26,7 @@ from rf.fusion.cloud_packet import BYTES_PER_POINT, encode_cloud, select_points
 from rf.fusion.live_cloud import LiveCloud
 from rf.fusion.view_budget import ViewBudget
 from rf.fusion.view_thinning import thin_near_first
+from server.pacing import pacing_of
 from server.security import is_loopback_client
 
 log = logging.getLogger(__name__)
@@ -78,6 +79,7 @@ class _Client:
         self.highlight_changes = highlight_changes  # () -> bool, asked per message
         self.budget = budget
         self.link_budget = link_budget
+        self.pacing = pacing_of(websocket)  # the connection paced to the link budget (server.pacing)
         self._near_m, self._far_voxel_start_m = near_m, far_voxel_start_m
         self.fresh = asyncio.Event()
         self.latest: tuple[int, LiveCloud] | None = None
@@ -101,6 +103,8 @@ class _Client:
             link = LinkThinning(plan.max_points, self._near_m, self._far_voxel_start_m)
             message, n = await asyncio.to_thread(cloud_message, cloud, self.budget, seq, self.highlight_changes(), link,
                                                  self.deflate)
+            if self.pacing is not None:
+                self.pacing.set(self.link_budget.pacing_bps())
             self.link_budget.send_started()
             await self.ws.send_bytes(message)
             self.link_budget.send_finished(len(message))

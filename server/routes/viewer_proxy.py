@@ -9,7 +9,9 @@ admin controls exist only where the API needs no token either.
 Each browser connection gets its own upstream connection to viser (viser's per-client state —
 camera, follow mode, twin variant, live-cloud budget — stays per browser). Messages are relayed as
 they are, and each send to the browser is reported to that client's `ViewBudget`: how long the
-network took to take it is how the live cloud learns this browser's link. While a send waits, the
+network took to take it is how the live cloud learns this browser's link, and the connection is
+paced to that budget (`server.pacing`): the scene, megabytes in one message, leaves no faster than
+the link the budget assumes and does not fill a slow link's queue ahead of the console's commands. While a send waits, the
 relay reads nothing more from viser, whose per-client buffer keeps only the newest of each node.
 A browser that stops reading is cut off after `SEND_TIMEOUT_S` instead of holding the relay (and
 viser's buffers) open forever.
@@ -31,6 +33,7 @@ from fastapi.responses import HTMLResponse
 
 from rf.fusion.view_budget import ViewBudget
 from server.models import ConsoleTag
+from server.pacing import pacing_of
 from server.runtime import Runtime
 from server.security import is_loopback_client
 
@@ -115,12 +118,15 @@ async def _relay_to_browser(upstream, websocket: WebSocket, find_budget: Callabl
     budget = None
     previous_bytes = 0  # a send waits for the message before it to drain
     on_loopback = is_loopback_client(websocket)
+    pacing = pacing_of(websocket)
     try:
         async for message in upstream:
             if budget is None and (budget := find_budget()) is not None and on_loopback:
                 budget.lift_ceiling()  # a browser on this machine: its link is memory
             send = websocket.send_bytes(message) if isinstance(message, bytes) else websocket.send_text(message)
             if budget is not None:
+                if pacing is not None:
+                    pacing.set(budget.pacing_bps())  # follows the operator's budget for this view
                 budget.send_started()
             await asyncio.wait_for(send, timeout=SEND_TIMEOUT_S + previous_bytes / MIN_BROWSER_BPS)
             previous_bytes = len(message)
