@@ -17,7 +17,7 @@ server). Cases: the 200k-Gaussian maze on each, and before per-viewer budgets ("
 viewer.max_mbps 10 000: every point of every frame to every viewer); a 727k maze (the paper's
 room size) shaped. Packet loss is not emulated (a user-space proxy cannot drop TCP segments).
 
-    python bench/bench_remote_link.py [--seconds 20] [--quick]   → bench/results/remote_link.json
+    python bench/bench_remote_link.py [--seconds 30] [--quick]   → bench/results/remote_link.json
 """
 
 from __future__ import annotations
@@ -192,7 +192,7 @@ def main() -> None:
         os.execvpe("unshare", ["unshare", "-rn", sys.executable, *sys.argv],
                    {**os.environ, "RF_BENCH_NETNS": "1"})
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=20.0)
+    parser.add_argument("--seconds", type=float, default=30.0)
     parser.add_argument("--quick", action="store_true", help="the 200k maze on the shaped link only (the test)")
     parser.add_argument("--out", type=pathlib.Path, default=REPO / "bench" / "results" / "remote_link.json")
     args = parser.parse_args()
