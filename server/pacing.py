@@ -10,16 +10,20 @@ qdisc), the same bytes leave evenly, the queue stays short and the acks pass.
 uvicorn gives the app no socket, so `PacedWebSocketsProtocol` (uvicorn's own websocket protocol)
 offers each connection's `SocketPacing` to the app as the ASGI extension `PACING_EXTENSION`;
 `pacing_of(websocket)` finds it. Where the platform has no such option, or the socket refuses it,
-a connection is simply not paced.
+a connection is simply not paced. An HTTP body (the headset page's scene file) is paced by the
+app instead (`paced_chunks`): small chunks, each when its share of the rate is due.
 """
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import math
 import socket
 import struct
 import sys
+
+from collections.abc import AsyncIterator
 
 from starlette.websockets import WebSocket
 from uvicorn.protocols.websockets.websockets_sansio_impl import WebSocketsSansIOProtocol
@@ -72,3 +76,15 @@ def pacing_of(websocket: WebSocket) -> SocketPacing | None:
     if not sys.platform.startswith("linux"):
         return None
     return (websocket.scope.get("extensions") or {}).get(PACING_EXTENSION)
+
+
+async def paced_chunks(data: bytes, bytes_per_s: float, chunk_bytes: int = 16_384) -> AsyncIterator[bytes]:
+    """`data` in `chunk_bytes` pieces, on average no faster than `bytes_per_s` (a piece leaves at
+    line rate: 16 kB is 6.5 ms of a 20 Mbit/s link, all a command may wait behind it)."""
+    loop = asyncio.get_running_loop()
+    start_s = loop.time()
+    for offset in range(0, len(data), chunk_bytes):
+        wait_s = start_s + offset / bytes_per_s - loop.time()
+        if wait_s > 0:
+            await asyncio.sleep(wait_s)
+        yield data[offset:offset + chunk_bytes]

@@ -15,7 +15,7 @@ import uvicorn
 import websockets
 from fastapi import FastAPI, WebSocket
 
-from server.pacing import SO_MAX_PACING_RATE, UNPACED, PacedWebSocketsProtocol, SocketPacing, pacing_of
+from server.pacing import SO_MAX_PACING_RATE, UNPACED, PacedWebSocketsProtocol, SocketPacing, paced_chunks, pacing_of
 from server.threaded import free_port
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="SO_MAX_PACING_RATE is Linux's")
@@ -98,3 +98,16 @@ def test_uvicorn_offers_each_websocket_its_pacing() -> None:
     finally:
         server.should_exit = True
         thread.join(timeout=10)
+
+
+def test_paced_chunks_keep_every_byte_and_their_rate() -> None:
+    data = bytes(range(256)) * 800  # 204.8 kB
+
+    async def collect() -> tuple[bytes, float]:
+        start = time.monotonic()
+        chunks = [c async for c in paced_chunks(data, 1_000_000.0, chunk_bytes=16_384)]
+        return b"".join(chunks), time.monotonic() - start
+
+    joined, elapsed_s = asyncio.run(collect())
+    assert joined == data
+    assert elapsed_s >= (len(data) - 16_384) / 1_000_000.0 - 0.005  # the last chunk leaves at its due time

@@ -6,6 +6,7 @@ from __future__ import annotations
 import asyncio
 import json
 import pathlib
+import time
 
 import numpy as np
 import pytest
@@ -15,6 +16,7 @@ from fastapi.testclient import TestClient
 from conftest import require
 from rf.config import parse_config
 from rf.fusion.cloud_packet import DEFLATED, HEADER, decode_cloud
+from rf.fusion.view_budget import LINK_SHARE
 from rf.robot.burger_model import BODY_CENTER_X_M
 from rf.scene.spz import read_spz
 from server.app import create_app
@@ -51,6 +53,23 @@ def test_scene_spz_is_the_world_scene_with_an_etag(served, tmp_path) -> None:
     assert again.status_code == 304 and again.headers["etag"] == etag and not again.content
     other = served.http.get("/api/v1/scene.spz", headers={"If-None-Match": '"something-else"'})
     assert other.status_code == 200 and other.content == r.content
+
+
+def test_a_page_beyond_loopback_gets_the_same_scene_at_the_view_budgets_pace(served) -> None:
+    on_loopback = served.http.get("/api/v1/scene.spz")
+    # 0.1 Mbit/s: paced at 0.125 (over LINK_SHARE), 15.6 kB/s; the ~19 kB scene's second 16 kB
+    # chunk is due after ~1 s.
+    config = parse_config({**CONFIG, "viewer": {"max_mbps": 0.1}}, REPO / "rf" / "configs")
+    app = create_app(Runtime(config, with_viewer=False), AuthPolicy(None, loopback=True))
+    with TestClient(app) as client:  # a peer called "testclient": beyond loopback
+        start = time.monotonic()
+        remote = client.get("http://127.0.0.1/api/v1/scene.spz")
+        elapsed_s = time.monotonic() - start
+    assert remote.status_code == 200 and remote.content == on_loopback.content
+    assert remote.headers["content-length"] == str(len(on_loopback.content))
+    assert remote.headers["etag"] == on_loopback.headers["etag"]
+    assert len(remote.content) > 16_384
+    assert elapsed_s >= 16_384 / (0.1e6 / 8 / LINK_SHARE) - 0.01
 
 
 def test_no_scene_is_a_404_that_says_so() -> None:

@@ -4,7 +4,8 @@
     /xr/xr.js               its bundle (three.js + Spark + the page, built by `make setup`)
     /api/v1/xr/config       follow-camera placement, caps, watchdog, whether driving needs a token
     /api/v1/robot/twin.json the Burger twin as triangle meshes (whole and cut in half), base frame
-    /api/v1/scene.spz       the registered scene in the world frame as `.spz` v3, with an ETag
+    /api/v1/scene.spz       the registered scene in the world frame as `.spz` v3, with an ETag (paced
+                            beyond loopback)
 
 Driving goes through the teleop websocket and the live points through `live_points`.
 """
@@ -15,13 +16,16 @@ import pathlib
 
 from fastapi import APIRouter, HTTPException, Request
 from fastapi.concurrency import run_in_threadpool
-from fastapi.responses import FileResponse, Response
+from fastapi.responses import FileResponse, Response, StreamingResponse
 
+from rf.fusion.view_budget import ViewBudget
 from rf.robot.burger_mesh import burger_meshes
 from rf.robot.burger_model import BODY_CENTER_X_M
+from server.pacing import paced_chunks
 from server.routes.live_points import DEFAULT_POINT_BUDGET, MAX_POINT_BUDGET
 from server.runtime import Runtime
 from server.scene_spz import SceneSpzCache
+from server.security import is_loopback_client
 
 NO_STORE = {"Cache-Control": "no-store"}
 
@@ -82,6 +86,12 @@ def make_xr_router(runtime: Runtime, web_dir: pathlib.Path) -> APIRouter:
         headers = {"ETag": encoded.etag, "Cache-Control": "no-cache"}
         if encoded.etag in [t.strip() for t in request.headers.get("if-none-match", "").split(",")]:
             return Response(status_code=304, headers=headers)
-        return Response(encoded.data, media_type="application/octet-stream", headers=headers)
+        if is_loopback_client(request):
+            return Response(encoded.data, media_type="application/octet-stream", headers=headers)
+        # Beyond loopback, at the view budget's pace: megabytes at once would fill a slow link's
+        # queue ahead of the page's own drive commands (server.pacing).
+        rate = ViewBudget.of(runtime.config.viewer).pacing_bps()
+        return StreamingResponse(paced_chunks(encoded.data, rate), media_type="application/octet-stream",
+                                 headers={**headers, "Content-Length": str(len(encoded.data))})
 
     return router
