@@ -57,7 +57,9 @@ CONFIG = REPO / "rf" / "configs" / "sim_maze.yaml"
 def shape_loopback(port: int) -> None:
     """tc on this namespace's loopback: traffic from and to `port` at RATE, the rest unshaped."""
     for cmd in (
-        "ip link set lo mtu 1500 up",
+        # Segments of one MTU: with GSO a loopback skb is up to 64 kB, and the 100-"packet" queue
+        # would hold 6 MB (2.6 s at 20 Mbit/s) instead of a router's 150 kB.
+        "ip link set lo mtu 1500 gso_max_size 1500 up",
         "tc qdisc add dev lo root handle 1: htb default 10",
         "tc class add dev lo parent 1: classid 1:10 htb rate 10gbit",
         f"tc class add dev lo parent 1: classid 1:20 htb rate {RATE} ceil {RATE}",
