@@ -59,8 +59,10 @@ def create_app(runtime: Runtime, auth: AuthPolicy, manage_runtime: bool = True) 
             runtime.start()
             # Hide what start-up made (torch, the scene, the maze: ~330k objects) from the cycle
             # collector: a full collection scanned them all in ~140 ms with the GIL held, and every
-            # teleop ack in that window waited (the remote-link bench's steady RTT p99). Objects
-            # made later are still collected; closing hands the frozen ones back.
+            # teleop ack in that window waited (the remote-link bench's steady RTT p99). Collected
+            # first, so no garbage is frozen with them; objects made later are still collected;
+            # closing hands the frozen ones back.
+            gc.collect()
             gc.freeze()
         try:
             yield
