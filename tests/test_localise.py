@@ -7,6 +7,7 @@ bench/bench_localise.py.
 from __future__ import annotations
 
 import math
+import threading
 import time
 
 import numpy as np
@@ -70,6 +71,36 @@ def test_maze_target_lies_on_the_maze_surfaces() -> None:
 
 
 # ---------------------------------------------------------------------------------- planar algebra
+def test_the_distance_map_answers_exactly_and_lets_other_threads_run() -> None:
+    """Change marking queries it on the fusion worker every frame: holding the GIL meanwhile held
+    the event loop and the teleop acks (tens of ms a frame)."""
+    target = maze_target()
+    rng = np.random.default_rng(0)
+    map_points = target.change_points_world
+    queries = map_points[rng.integers(0, len(map_points), 300_000)] + rng.normal(0, 0.03, (300_000, 3))
+    distance = target.distance_m(queries)
+    sample = rng.integers(0, len(queries), 50)
+    brute = np.linalg.norm(queries[sample, None, :] - map_points[None, :, :], axis=2).min(axis=1)
+    assert np.allclose(distance[sample], brute)
+    ticks, done = [0], threading.Event()
+
+    def other_thread() -> None:
+        while not done.is_set():
+            ticks[0] += 1
+            time.sleep(0.001)
+
+    thread = threading.Thread(target=other_thread)
+    thread.start()
+    start = time.monotonic()
+    for _ in range(3):
+        target.distance_m(queries)
+    elapsed_s = time.monotonic() - start
+    done.set()
+    thread.join()
+    # Holding the GIL, the other thread ran a handful of times in ~0.3 s; released, once a ms or so.
+    assert ticks[0] >= 0.2 * elapsed_s * 1e3, (ticks[0], elapsed_s)
+
+
 def test_delta_at_and_apply_at_are_inverse() -> None:
     T_old = se2_to_se3(-1.2, 0.4, 0.3)
     p = np.array([0.5, -0.7])
