@@ -18,6 +18,8 @@ network (the `/viewer/ws` relay reports each send to the client's budget).
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import dataclasses
 import logging
 import math
@@ -26,6 +28,7 @@ import time
 from typing import Callable, Literal
 
 import numpy as np
+import uvloop
 import viser
 import viser.transforms as vtf
 
@@ -46,6 +49,20 @@ log = logging.getLogger(__name__)
 CameraMode = Literal["follow", "free"]
 LAYERS = ("splats", "live", "changes", "twin", "goals", "trail", "grid")  # changes: new points highlighted
 MAX_POINT_SIZE_M = 0.2
+
+
+@contextlib.contextmanager
+def _uvloop_for_new_loops():
+    """Loops made meanwhile are uvloop's. Python 3.11's own socket transport buffers a write in one
+    bytearray and deletes what each send took from its front: a 23 MB scene message cost viser's
+    loop ~0.1 s of GIL-held copying, a stall of the teleop socket's loop too (bench_remote_link,
+    727k scene: the worst event-loop stall 180-270 → 95-115 ms). uvloop queues writes in libuv."""
+    previous = asyncio.get_event_loop_policy()
+    asyncio.set_event_loop_policy(uvloop.EventLoopPolicy())
+    try:
+        yield
+    finally:
+        asyncio.set_event_loop_policy(previous)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -117,7 +134,8 @@ class Viewer:
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
-        server = viser.ViserServer(host=self._host, port=self._port, label="Reality Fusion", verbose=False)
+        with _uvloop_for_new_loops():  # viser makes its event loop in its own thread, and waits for it
+            server = viser.ViserServer(host=self._host, port=self._port, label="Reality Fusion", verbose=False)
         self.server = server
         server.scene.set_up_direction("+z")
         server.initial_camera.position = self.config.initial_eye_m
