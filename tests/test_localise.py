@@ -72,8 +72,8 @@ def test_maze_target_lies_on_the_maze_surfaces() -> None:
 
 # ---------------------------------------------------------------------------------- planar algebra
 def test_the_distance_map_answers_exactly_and_lets_other_threads_run() -> None:
-    """Change marking queries it on the fusion worker every frame: holding the GIL meanwhile held
-    the event loop and the teleop acks (tens of ms a frame)."""
+    """Change marking queries it on the fusion worker every frame; the search holds the GIL, and a
+    long hold held the event loop and the teleop acks (tens of ms a frame)."""
     target = maze_target()
     rng = np.random.default_rng(0)
     map_points = target.change_points_world
@@ -82,11 +82,12 @@ def test_the_distance_map_answers_exactly_and_lets_other_threads_run() -> None:
     sample = rng.integers(0, len(queries), 50)
     brute = np.linalg.norm(queries[sample, None, :] - map_points[None, :, :], axis=2).min(axis=1)
     assert np.allclose(distance[sample], brute)
-    ticks, done = [0], threading.Event()
+    ticks: list[float] = []
+    done = threading.Event()
 
     def other_thread() -> None:
         while not done.is_set():
-            ticks[0] += 1
+            ticks.append(time.monotonic())
             time.sleep(0.001)
 
     thread = threading.Thread(target=other_thread)
@@ -97,8 +98,9 @@ def test_the_distance_map_answers_exactly_and_lets_other_threads_run() -> None:
     elapsed_s = time.monotonic() - start
     done.set()
     thread.join()
-    # Holding the GIL, the other thread ran a handful of times in ~0.3 s; released, once a ms or so.
-    assert ticks[0] >= 0.2 * elapsed_s * 1e3, (ticks[0], elapsed_s)
+    longest_gap_s = float(np.max(np.diff([start, *ticks])))
+    # Asked whole, one query held the GIL for its whole ~0.1-0.3 s.
+    assert longest_gap_s < 0.05, (longest_gap_s, elapsed_s, len(ticks))
 
 
 def test_delta_at_and_apply_at_are_inverse() -> None:

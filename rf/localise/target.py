@@ -3,10 +3,11 @@
 From the registered `GaussianScene` (world frame) keep the centres of opaque, small Gaussians
 (surfaces, not fog or floaters), thin them on a voxel grid and estimate each point's covariance
 from its neighbours (small_gicp), with a KD-tree for GICP's correspondences. A finer copy (1 cm)
-with its own KD-tree answers "how far is this live point from the map" for change highlighting:
-scipy's, whose queries release the GIL (small_gicp's hold it: on the fusion worker, every frame,
-that was ~13 ms the event loop and the teleop acks waited for, over half the GIL's time with a
-727k scene).
+with its own KD-tree answers "how far is this live point from the map" for change highlighting.
+small_gicp's search holds the GIL, so it is asked in chunks of `DISTANCE_CHUNK_POINTS`: whole, a
+720p frame's query held it ~13 ms at a time on the fusion worker, and the event loop and the
+teleop acks waited (over half the GIL's time with a 727k scene). scipy's cKDTree releases the
+GIL but took twice as long (23.6 against 11.9 ms a frame, bench_localise).
 
 `build_target(scene, cfg, cache_path)` stores the thinned points in an .npz beside the scene file
 (keyed by the file's size and time, the scene transform and the target settings), so a restart
@@ -25,7 +26,6 @@ import time
 
 import numpy as np
 import small_gicp
-from scipy.spatial import cKDTree
 
 from rf.localise.config import TargetConfig
 from rf.scene.gaussians import GaussianScene
@@ -33,6 +33,7 @@ from rf.scene.gaussians import GaussianScene
 log = logging.getLogger(__name__)
 
 CHANGE_VOXEL_M = 0.01  # the distance map's grid: well under the 5 cm change threshold
+DISTANCE_CHUNK_POINTS = 8192  # ~2.5 ms of small_gicp's search, GIL held; other threads run between
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,14 +49,18 @@ class RegistrationTarget:
     cloud: small_gicp.PointCloud
     tree: small_gicp.KdTree
     change_points_world: np.ndarray
-    change_tree: cKDTree
+    change_tree: small_gicp.KdTree
     build_s: float
     from_cache: bool
 
     def distance_m(self, points_world: np.ndarray, threads: int = 1) -> np.ndarray:
         """(N, 3) world points → (N,) float64 distance to the nearest map point (1 cm grid), metres."""
-        distance, _ = self.change_tree.query(np.asarray(points_world, dtype=np.float64), k=1, workers=threads)
-        return distance
+        points = np.asarray(points_world, dtype=np.float64)
+        sq = np.empty(points.shape[0])  # (N,) squared metres
+        for start in range(0, points.shape[0], DISTANCE_CHUNK_POINTS):
+            chunk = slice(start, start + DISTANCE_CHUNK_POINTS)
+            _, sq[chunk] = self.change_tree.batch_nearest_neighbor_search(points[chunk], num_threads=threads)
+        return np.sqrt(sq)
 
 
 def surface_centres(scene: GaussianScene, cfg: TargetConfig) -> np.ndarray:
@@ -132,7 +137,7 @@ def build_target(
     cloud = small_gicp.PointCloud(points)
     tree = small_gicp.KdTree(cloud, num_threads=threads)
     small_gicp.estimate_covariances(cloud, tree, num_neighbors=cfg.neighbours, num_threads=threads)
-    change_tree = cKDTree(change_points, balanced_tree=False, compact_nodes=False)  # 0.04 s for 400k
+    change_tree = small_gicp.KdTree(change_points, num_threads=threads)
     build_s = time.perf_counter() - t0
     log.info("registration target: %d points (%d for changes) in %.2f s%s", points.shape[0],
              change_points.shape[0], build_s, " (cached)" if cached is not None else "")
