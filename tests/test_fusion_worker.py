@@ -74,7 +74,9 @@ def test_worker_drops_with_reasons_after_waiting() -> None:
     assert s.last_points == len(got[0]) and s.last_processing_s is not None
 
 
-def test_the_waiting_queue_is_bounded_and_fused_in_stamp_order() -> None:
+def test_the_waiting_queue_is_bounded_and_a_backlog_is_superseded_by_its_newest_frames() -> None:
+    """A worker held up (here by a slow listener) meets a full queue of ready frames: it fuses the
+    newest `MAX_BACKLOG_S` of them, in stamp order, not a second of old ones."""
     pipe, _, got = make()
     release = threading.Event()
     busy = threading.Event()
@@ -85,20 +87,24 @@ def test_the_waiting_queue_is_bounded_and_fused_in_stamp_order() -> None:
 
     pipe.clouds.subscribe(slow_viewer)
     pipe.start()
+    period_s = 1 / 30
+    stamps = [1.0 + k * period_s for k in range(1, 1 + pipeline.MAX_WAITING_FRAMES + 3)]  # a camera at 30 Hz
     try:
         pipe.submit(frame(1.0, tracked=True))
         assert busy.wait(5.0)  # the worker is inside frame 1's publish
-        for stamp in range(2, 2 + pipeline.MAX_WAITING_FRAMES + 3):  # queue while the worker is busy
-            pipe.submit(frame(float(stamp), tracked=True))
+        for stamp in stamps:  # queue while the worker is busy
+            pipe.submit(frame(stamp, tracked=True))
         assert pipe.stats.superseded == 3  # beyond the queue's bound the oldest waiting frames go
         release.set()
-        assert wait_for(lambda: len(got) == 1 + pipeline.MAX_WAITING_FRAMES)
+        current = [t for t in stamps[3:] if t >= stamps[-1] - pipeline.MAX_BACKLOG_S]
+        assert 3 <= len(current) <= 4
+        assert wait_for(lambda: len(got) == 1 + len(current))
         time.sleep(0.05)
     finally:
         pipe.close()
-    assert [c.stamp_s for c in got] == [1.0] + [float(t) for t in range(5, 5 + pipeline.MAX_WAITING_FRAMES)]
+    assert [c.stamp_s for c in got] == [1.0] + current
     s = pipe.stats
-    assert (s.fused, s.superseded) == (1 + pipeline.MAX_WAITING_FRAMES, 3)
+    assert (s.fused, s.superseded) == (1 + len(current), len(stamps) - len(current))
 
 
 def test_close_drops_the_waiting_frame_and_later_submissions() -> None:

@@ -16,8 +16,10 @@ stamp-ordered queue of frames waiting for their pose (tf2's message filter): odo
 camera delays each frame by the lag, not the frame rate by it. Each frame is fused as soon as the
 odometry covers its capture time; one that waits longer than `wait_for_pose_s` goes to `pose_at`
 anyway, which drops it with a reason. The queue holds at most `MAX_WAITING_FRAMES` (beyond, the
-oldest is "superseded"), so no backlog builds up; what is shown stays latest-wins (the viewer
-sends only the newest cloud).
+oldest is "superseded"). A worker slower than the camera (a big scene's change marking on two
+busy cores) would still fuse every frame of that queue, a second behind: of the frames ready at
+once, those more than `MAX_BACKLOG_S` older than the newest are superseded too, so what is fused
+stays current; what is shown stays latest-wins (the viewer sends only the newest cloud).
 """
 
 from __future__ import annotations
@@ -44,6 +46,7 @@ from rf.links.base import PointCloudFrame, RgbdFrame, Topic
 log = logging.getLogger(__name__)
 
 MAX_WAITING_FRAMES = 32  # ~1 s of camera at 30 Hz; beyond it the oldest waiting frame is superseded
+MAX_BACKLOG_S = 0.1  # ready frames this much older than the newest ready one are superseded
 POLL_S = 0.02  # the worker re-checks its queue this often while the oldest frame waits for odometry
 
 
@@ -355,7 +358,11 @@ class FusionPipeline:
                 while self._waiting and (self._covered(self._waiting[0]) or now_s >= self._waiting[0].deadline_s):
                     ready.append(self._waiting.pop(0).frame)
             if ready:
-                return ready
+                current = [f for f in ready if f.stamp_s >= ready[-1].stamp_s - MAX_BACKLOG_S]
+                if len(current) < len(ready):
+                    with self._stats_lock:
+                        self._superseded += len(ready) - len(current)
+                return current
 
     def _run(self) -> None:
         while True:
