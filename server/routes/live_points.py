@@ -6,9 +6,9 @@ never queues them), within two budgets: its own point budget (`?max_points=`, de
 `DEFAULT_POINT_BUDGET`, newest frame first: what the headset can draw; a JSON text message
 `{"max_points": N}` changes it later), and its link's bytes per second (`rf.fusion.view_budget`,
 as the 3D view's: `viewer.max_mbps` at most (beyond loopback), less when its sends show a slower
-link; near field first; the connection paced to it). A page beyond loopback gets its messages deflated (`DEFLATE_LEVEL`, in
-the worker thread that encodes them). A bad budget is answered with a JSON error message and the
-close code 1008.
+link; near field first; the connection paced to it). A page beyond loopback gets its messages
+deflated (`DEFLATE_LEVEL`, in the worker thread that encodes them). A bad budget is answered with
+a JSON error message and the close code 1008.
 """
 
 from __future__ import annotations

@@ -11,8 +11,9 @@ camera, follow mode, twin variant, live-cloud budget — stays per browser). Mes
 they are, and each send to the browser is reported to that client's `ViewBudget`: how long the
 network took to take it is how the live cloud learns this browser's link, and the connection is
 paced to that budget (`server.pacing`): the scene, megabytes in one message, leaves no faster than
-the link the budget assumes and does not fill a slow link's queue ahead of the console's commands. While a send waits, the
-relay reads nothing more from viser, whose per-client buffer keeps only the newest of each node.
+the link the budget assumes and does not fill a slow link's queue ahead of the console's
+commands. While a send waits, the relay reads nothing more from viser, whose per-client buffer
+keeps only the newest of each node.
 A browser that stops reading is cut off after `SEND_TIMEOUT_S` instead of holding the relay (and
 viser's buffers) open forever.
 """
