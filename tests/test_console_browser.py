@@ -267,6 +267,19 @@ def test_layout_has_no_overlaps_and_one_place_per_control(console, tmp_path, siz
             for b in shown[i + 1:]:
                 apart = a["r"] <= b["l"] or b["r"] <= a["l"] or a["b"] <= b["t"] or b["b"] <= a["t"]
                 assert apart, f"{a['s']} overlaps {b['s']} at {size}"
+        # The widest values the telemetry writes stay inside its panel (they once pushed its value
+        # column 50 px past the edge). Written and measured in one task: no update comes between.
+        outside = tab.evaluate("""() => {
+            const widest = {"t-loc": "degenerate · 0.96 · 12.3 cm", "t-points": "123,456 · 12,345 new",
+                            "t-stream": "12.0/12.0 Mbit/s · 30 Hz · ≤ 8 fps · preview", "t-battery": "12.39 V · 100 %"};
+            for (const [id, text] of Object.entries(widest)) document.getElementById(id).textContent = text;
+            const panel = document.querySelector(".telemetry").getBoundingClientRect();
+            return [...document.querySelectorAll(".telemetry dt, .telemetry dd, .telemetry button")]
+                .map((el) => [el.id || el.textContent.slice(0, 20), el.getBoundingClientRect()])
+                .filter(([, r]) => r.left < panel.left - 0.5 || r.right > panel.right + 0.5)
+                .map(([name, r]) => `${name}: ${r.left.toFixed(0)}-${r.right.toFixed(0)} px`);
+        }""")
+        assert not outside, f"telemetry values leave their panel at {size}: {outside}"
         # The 3D view's own panel repeats none of the console's controls.
         wait_for(lambda: len(runtime.viewer.clients()) >= 2, 30, "the tab's 3D view to connect")
         time.sleep(2.0)  # the view's panel settles (its camera dropdown goes once the console tag is read)
