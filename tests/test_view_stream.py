@@ -133,8 +133,10 @@ def test_the_splats_layer_hides_every_views_splats(served) -> None:
 
     frames = asyncio.run(watch(served, 2.5, on_open=lambda: toggle()))
     splats = [visible for f in frames for name, visible in f.visibility if name == "/scene/splats"]
-    # Shown when added (preview, whole), then hidden and shown again by the layer.
-    assert splats[-2:] == [False, True] and all(splats[:-2]), splats
+    # Shown when added, then hidden and shown again by the layer: the whole scene, when it follows
+    # the preview while the layer is off, is added hidden. Repeats merged: shown, hidden, shown.
+    runs = [v for i, v in enumerate(splats) if i == 0 or v != splats[i - 1]]
+    assert runs == [True, False, True], splats
 
 
 def test_a_console_keeps_its_view_on_the_preview_and_gets_the_whole_scene_back(served) -> None:
