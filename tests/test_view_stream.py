@@ -140,7 +140,7 @@ def test_the_splats_layer_hides_every_views_splats(served) -> None:
 
 
 def test_a_console_keeps_its_view_on_the_preview_and_gets_the_whole_scene_back(served) -> None:
-    """PUT view/splats: the console asks for the preview when its view renders slowly."""
+    """PUT view/splats: the console keeps its view on the preview (a slow link), and back."""
     runtime = served.runtime
     seen = {}
 

@@ -243,6 +243,10 @@ class RosbridgeLink(RobotLink):
     def provide_map_to_odom(self, T_map_odom: Callable[[], vtf.SE3]) -> None:
         self._T_map_odom = T_map_odom
 
+    @property
+    def _publishes_map_to_odom(self) -> bool:
+        return bool(self.config.map_to_odom_topic) and self._T_map_odom is not None
+
     def start(self) -> None:
         if self._thread is not None:
             return
@@ -341,7 +345,7 @@ class RosbridgeLink(RobotLink):
             self._ws = ws
             self._watchdog.reset()
             watchdog = asyncio.create_task(self._command_watchdog(ws))
-            if self.config.map_to_odom_topic and self._T_map_odom is not None:
+            if self._publishes_map_to_odom:
                 tf_publisher = asyncio.create_task(self._publish_map_to_odom(ws))
             self._set_status(LinkState.CONNECTED, f"{self.config.url} ({self._cmd_type})", reconnected=self._ever_connected)
             self._ever_connected = True
@@ -360,7 +364,7 @@ class RosbridgeLink(RobotLink):
         await ws.send(json.dumps({"op": "advertise", "topic": cfg.cmd_vel_topic, "type": self._cmd_type}))
         await ws.send(self._publish_frame(VelocityCommand.zero()))  # zero first, on every (re)connect
         self._idle.quiet()
-        if cfg.map_to_odom_topic and self._T_map_odom is not None:
+        if self._publishes_map_to_odom:
             tf_type = ros_type("tf2_msgs", "TFMessage", self._ros_version)
             await ws.send(json.dumps({"op": "advertise", "topic": cfg.map_to_odom_topic, "type": tf_type}))
         v = self._ros_version
@@ -583,7 +587,7 @@ class RosbridgeLink(RobotLink):
 
     async def _publish_map_to_odom(self, ws: Any) -> None:
         cfg = self.config
-        assert cfg.map_to_odom_topic and self._T_map_odom is not None
+        assert self._publishes_map_to_odom and self._T_map_odom is not None
         while True:
             msg = rm.tf_message(self._T_map_odom(), cfg.map_frame, cfg.odom_frame, time.time(), self._ros_version)
             try:
@@ -599,7 +603,7 @@ class RosbridgeLink(RobotLink):
             try:
                 await ws.send(self._publish_frame(VelocityCommand.zero()))
                 await ws.send(json.dumps({"op": "unadvertise", "topic": self.config.cmd_vel_topic}))
-                if self.config.map_to_odom_topic and self._T_map_odom is not None:
+                if self._publishes_map_to_odom:
                     await ws.send(json.dumps({"op": "unadvertise", "topic": self.config.map_to_odom_topic}))
                 await ws.close()
             except websockets.exceptions.WebSocketException as exc:

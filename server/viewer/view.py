@@ -42,7 +42,7 @@ from rf.robot.burger_mesh import TwinMesh, burger_meshes
 from rf.robot.burger_model import BODY_CENTER_X_M
 from rf.scene.viser_arrays import ViserSplats
 from server.goals import GoalStatus, GoalTracker, goal_markers
-from server.viewer.splat_stream import SplatStream
+from server.viewer.splat_stream import Detail, SplatStream
 
 log = logging.getLogger(__name__)
 
@@ -270,10 +270,10 @@ class Viewer:
         """(Gaussians this view has, Gaussians in the scene): fewer while it shows the preview."""
         return self._splats.progress(client_id)
 
-    def splat_detail(self, client_id: int) -> str:
+    def splat_detail(self, client_id: int) -> Detail:
         return self._splats.detail(client_id)
 
-    def set_splat_detail(self, client_ids: list[int], detail: str) -> None:
+    def set_splat_detail(self, client_ids: list[int], detail: Detail) -> None:
         """These views show the whole scene, or only its preview (`SplatStream.set_detail`)."""
         for cid in client_ids:
             try:

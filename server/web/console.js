@@ -180,8 +180,8 @@ function onViewMessage(ev) {
 }
 
 // "whole scene" off: this view keeps the scene's preview (80k splats, 2.5 MB) and is never sent the
-// whole scene (23 MB for a 727k-splat room: ten seconds of a 20 Mbit/s link, with the commands'
-// round-trip p99 at 240-450 ms meanwhile, bench_remote_link).
+// whole scene (23 MB for a 727k-splat room: about 13 s at the view's paced 15 Mbit/s,
+// bench_remote_link).
 $("whole-scene").addEventListener("change", (e) => {
   api("PUT", "view/splats", { console_tag: rf.tag, detail: e.target.checked ? "whole" : "preview" }).catch((err) => banner(err.message));
 });
@@ -331,10 +331,10 @@ async function refreshStream() {
 // ---------------------------------------------------------------- a slow 3D view
 // Where the view shares this page's process (a host name that is not loopback, or a browser that
 // keeps cross-site frames together), it renders on this page's main thread. How late this page's
-// own TICK_MS timer fires says how much of the thread the view leaves. Later than LATE_MS on average, the view steps down to a
-// lower frame rate (view_governor.js in the view's page spaces its frames) and the panels drop their
-// backdrop blur, which software compositing redraws every frame; on time for a while, it steps back
-// up. (A lower render resolution is not on offer: three.js in viser clamps its pixel ratio to ≥ 1,
+// own TICK_MS timer fires says how much of the thread the view leaves. Later than LATE_MS on
+// average, the view steps down to a lower frame rate (view_governor.js in the view's page spaces
+// its frames) and the panels drop their backdrop blur, which software compositing redraws every
+// frame; on time for a while, it steps back up. (A lower render resolution is not on offer: three.js in viser clamps its pixel ratio to ≥ 1,
 // and scaling the frame would scale viser's own panels with it.) Driving runs in the worker.
 const VIEW_STEPS_MS = [0, 100, 250, 500, 1000];  // least time between the view's frames
 const SAME_PROCESS_START_STEP = 2;
