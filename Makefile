@@ -2,13 +2,13 @@
 PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
-CONFIG ?= rf/configs/sim_maze.yaml
+CONFIG ?= configs/sim_maze.yaml
 # Root installs Debian packages directly; anyone else goes through sudo.
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
-.PHONY: setup system-packages run test bench mutate clean
+.PHONY: setup system-packages stale-folders run test bench mutate clean
 
-setup: system-packages
+setup: system-packages stale-folders
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -c constraints.txt -e '.[test]'
@@ -21,7 +21,7 @@ system-packages:
 		$(SUDO) apt-get update -qq && \
 		DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq chromium fonts-dejavu-core; \
 	fi
-	@# Node and npm install and bundle the WebXR page's JavaScript (server/web/xr/, package-lock.json).
+	@# Node and npm install and bundle the WebXR page's JavaScript (web/xr/, package-lock.json).
 	@if ! command -v npm >/dev/null; then \
 		$(SUDO) apt-get update -qq && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq nodejs npm; \
 	fi
@@ -29,6 +29,16 @@ system-packages:
 	@if ! command -v tc >/dev/null || ! command -v unshare >/dev/null; then \
 		$(SUDO) apt-get update -qq && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq iproute2 util-linux; \
 	fi
+
+# web/ and configs/ were server/web/ and rf/configs/. A folder left there holding only ignored files
+# (an old bundle, __pycache__) would be imported as a namespace package in their place: remove it.
+stale-folders:
+	@rm -rf server/web/xr/dist  # the old bundle's place
+	@for d in server/web rf/configs; do \
+		if [ -d $$d ] && [ -e .git ] && [ -z "$$(git ls-files --cached --others --exclude-standard -- $$d)" ]; then \
+			echo "removing $$d/ (only ignored files; it moved to the top level)"; rm -rf $$d; \
+		fi; \
+	done
 
 run:
 	$(VENV)/bin/rf serve --config $(CONFIG)
@@ -46,4 +56,4 @@ mutate:
 	$(PY) bench/mutation.py
 
 clean:
-	rm -rf $(VENV) .pytest_cache build *.egg-info node_modules server/web/xr/dist
+	rm -rf $(VENV) .pytest_cache build *.egg-info node_modules web/xr/dist

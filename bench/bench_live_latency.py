@@ -1,6 +1,6 @@
 """Live-cloud latency: camera frame out of the link → point-cloud message handed to viser.
 
-The default config (rf/configs/sim_maze.yaml: the simulator's HD720 RGB-D camera at 30 Hz, fusion,
+The default config (configs/sim_maze.yaml: the simulator's HD720 RGB-D camera at 30 Hz, fusion,
 the viser view with the maze splats) running in-process, the robot turning slowly so every frame
 differs. Stamps (perf_counter): a listener subscribed to `link.rgbd` before the runtime's own
 (so it runs first) marks each frame out of the link; the viewer's `cloud_sent` marks the cloud
@@ -39,16 +39,16 @@ REPS = 3
 
 
 def describe_config() -> str:
-    config = load_config(REPO / "rf" / "configs" / "sim_maze.yaml")
+    config = load_config(REPO / "configs" / "sim_maze.yaml")
     camera = config.link.camera
     return (
-        f"rf/configs/sim_maze.yaml (sim camera {camera.width}x{camera.height} @ {camera.rate_hz:g} Hz, "
+        f"configs/sim_maze.yaml (sim camera {camera.width}x{camera.height} @ {camera.rate_hz:g} Hz, "
         f"{config.scene.maze.n_gaussians}-Gaussian maze, fusion max_points {config.fusion.max_points})"
     )
 
 
 def one_run() -> dict:
-    config = load_config(REPO / "rf" / "configs" / "sim_maze.yaml", {"server": {"viser_port": free_port()}})
+    config = load_config(REPO / "configs" / "sim_maze.yaml", {"server": {"viser_port": free_port()}})
     runtime = Runtime(config)
     out_s: dict[float, float] = {}
     lock = threading.Lock()

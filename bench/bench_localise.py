@@ -2,7 +2,7 @@
 
 - Routes A–D driven end to end at the study's speed (0.05 m/s, 0.5 rad/s) by the scripted driver
   with the issue's odometry errors (linear scale 5 %, angular scale 3 %, gyro bias 0.002 rad/s,
-  noise on), in the world of rf/configs/sim_maze.yaml (a chair in the west passage and a crate moved
+  noise on), in the world of configs/sim_maze.yaml (a chair in the west passage and a crate moved
   at 60 s, neither in the splats): the twin's pose error against the simulator's truth and the
   median distance of each frame's live points to the true surfaces, localisation off vs on; the
   precision and recall of "new" points on the extra boxes and the false-positive share on the rest.
@@ -50,7 +50,7 @@ CAMERA = {"width": 320, "height": 180, "rate_hz": 10, "depth_noise_m_at_1m": 0.0
 
 
 def routes(target, names: list[str], max_sim_s: float) -> dict:
-    app = load_config(REPO / "rf" / "configs" / "sim_maze.yaml")
+    app = load_config(REPO / "configs" / "sim_maze.yaml")
     out = {}
     for name in names:
         sim = app.link.model_copy(update={"route": name, "maze": "maze.yaml", "odometry": app.link.odometry,

@@ -36,7 +36,7 @@ def run(record: bool, out_dir: pathlib.Path) -> dict:
         "robot": {"start_pose": {"x_m": -1.5, "y_m": 0.7, "yaw_rad": 0.0}},
         "scene": {"enabled": False},
         "record": {"dir": str(out_dir)},
-    }, REPO / "rf" / "configs")
+    }, REPO / "configs")
     runtime = Runtime(config, with_viewer=False)
     latencies_ms: list[float] = []
     runtime.arbiter.sent.subscribe(

@@ -2,7 +2,7 @@
 
 Runs in a private user + network namespace (`unshare -rn`, re-executed automatically), so the
 shaping touches nothing else. There, on the loopback: the server with the default config
-(rf/configs/sim_maze.yaml), a delaying TCP proxy in front of it (tests/peers/delay_proxy.py:
+(configs/sim_maze.yaml), a delaying TCP proxy in front of it (tests/peers/delay_proxy.py:
 25 ms each way; the kernel has no `netem`), and `tc` (htb) limiting the proxy's traffic to
 20 Mbit/s each way with a 100-packet queue (MTU 1500). Through the proxy, at once:
 
@@ -51,7 +51,7 @@ REMOTE_IP = "10.200.0.1"
 RATE = "20mbit"
 ONE_WAY_S = 0.025
 QUEUE_PACKETS = 100
-CONFIG = REPO / "rf" / "configs" / "sim_maze.yaml"
+CONFIG = REPO / "configs" / "sim_maze.yaml"
 
 
 def shape_loopback(port: int) -> None:
@@ -217,7 +217,7 @@ def main() -> None:
     out = {
         "link": f"{RATE} each way (tc htb, {QUEUE_PACKETS}-packet queue, MTU 1500) + {2 * ONE_WAY_S * 1e3:.0f} ms "
                 "round trip (delaying proxy); no loss",
-        "config": "rf/configs/sim_maze.yaml (sim camera 1280x720 @ 30 Hz); scene size per case",
+        "config": "configs/sim_maze.yaml (sim camera 1280x720 @ 30 Hz); scene size per case",
         "seconds_per_case": args.seconds,
         "machine": f"{os.cpu_count()} cores (shared, noisy); the simulator's rendering competes for them",
         "load_average_1min_at_start": load_at_start, "load_average_1min_at_end": os.getloadavg()[0],

@@ -78,7 +78,7 @@ async def session(ws_url: str) -> list[float]:
 
 
 def one_run(camera: bool) -> dict:
-    config = load_config(REPO / "rf" / "configs" / "sim_maze.yaml", {
+    config = load_config(REPO / "configs" / "sim_maze.yaml", {
         "link": {"camera": {"enabled": camera}}, "scene": {"enabled": False},
     })
     runtime = Runtime(config, with_viewer=False)

@@ -94,7 +94,7 @@ def median_ms(fn, reps: int) -> float:
 
 
 def live_cloud(reps: int) -> tuple[dict, bytes]:
-    config = load_config(REPO / "rf" / "configs" / "sim_maze.yaml")
+    config = load_config(REPO / "configs" / "sim_maze.yaml")
     frame, _ = synth_room_frame()
     pipeline = FusionPipeline(config.fusion, vtf.SE3.identity(), vtf.SE3.identity(), PoseBuffer())
     pipeline.start()
@@ -114,7 +114,7 @@ def live_cloud(reps: int) -> tuple[dict, bytes]:
         server.stop()
     viser_bytes = n * (3 * 2 + 3)  # float16 xyz + u8 rgb, the payload viser's message carries
     row = {
-        "frame": f"{frame.camera.width}x{frame.camera.height} synthetic room (bench_fusion), fused with rf/configs/sim_maze.yaml",
+        "frame": f"{frame.camera.width}x{frame.camera.height} synthetic room (bench_fusion), fused with configs/sim_maze.yaml",
         "points": n,
         "ours": {"bytes_per_message": len(message), "bytes_per_point": round(len(message) / n, 2),
                  "MB_per_s_at_30Hz": round(30 * len(message) / 1e6, 2), "encode_ms": round(ours_ms, 3)},
@@ -192,7 +192,7 @@ def browser_ingest(message: bytes, reps: int) -> dict:
     config = parse_config({"link": {"type": "sim", "maze": "maze.yaml", "camera": {"enabled": False}},
                            "robot": {"start_pose": {"x_m": -1.5, "y_m": 0.7, "yaw_rad": 0.0}},
                            "scene": {"maze": {"n_gaussians": 2000, "seed": 0}},
-                           "server": {"viser_port": free_port()}}, REPO / "rf" / "configs")
+                           "server": {"viser_port": free_port()}}, REPO / "configs")
     served = ThreadedServer(Runtime(config, with_viewer=False), AuthPolicy(None, loopback=True))
     try:
         with sync_playwright() as p:
@@ -241,7 +241,7 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory() as tmp:
         tmp = pathlib.Path(tmp)
-        maze = build_maze_scene(load_maze(REPO / "rf" / "configs" / "maze.yaml"), 200_000, 0)
+        maze = build_maze_scene(load_maze(REPO / "configs" / "maze.yaml"), 200_000, 0)
         results["scenes"]["maze_200k"] = scene_sizes("maze_200k", maze, tmp)
         guitar = FIXTURES / "splats" / "guitar.compressed.ply"
         if guitar.is_file():

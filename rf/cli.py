@@ -12,7 +12,7 @@ import pathlib
 import sys
 
 from rf import logs
-from rf.configs import cli as config_cli
+from rf import config_cli
 from rf.record import cli as record_cli
 from rf.render import cli as render_cli
 from rf.scene import cli as scene_cli

@@ -1,6 +1,6 @@
 """The FastAPI app: control API, teleop websocket, the console page, the viser client.
 
-The console (server/web/, shipped as package data) is served at /, the viser web client (from the
+The console (web/, shipped as the package `server.web`) is served at /, the viser web client (from the
 installed viser package) at /viewer/, which the console frames from its other loopback name so
 that the browser renders the view in a process of its own. The viser client's websocket goes
 through `/viewer/ws` to viser on loopback (`server.routes.viewer_proxy`).
@@ -32,7 +32,18 @@ from server.runtime import Runtime
 from server.security import BrowserGuard, BrowserGuardMiddleware
 from server.state import SharedState
 
-WEB_DIR = pathlib.Path(str(importlib.resources.files("server") / "web"))  # pip installs unzipped
+
+
+def _web_dir() -> pathlib.Path:
+    """The pages' folder: the repository's web/, installed as the package `server.web` (unzipped)."""
+    root = importlib.resources.files("server.web")
+    if not isinstance(root, pathlib.Path):  # a namespace: a stale server/web/ folder shadows web/
+        raise RuntimeError(f"server.web is not one folder on the file system ({root!r}): "
+                           "install the package unzipped, and remove a stale server/web/ left from before web/ moved")
+    return root
+
+
+WEB_DIR = _web_dir()
 
 
 def uvicorn_config(runtime: Runtime, auth: AuthPolicy, **kwargs) -> uvicorn.Config:

@@ -1,7 +1,7 @@
 """`rf serve [--config PATH] [--host H] [--port P] [--tls | --cert C --key K]`: the operator console,
 the WebXR page, the 3D view and the control API.
 
-Without `--config` it serves the shipped simulated maze (rf/configs/sim_maze.yaml). Everything a
+Without `--config` it serves the shipped simulated maze (configs/sim_maze.yaml). Everything a
 user can get wrong (the config, the token, the TLS files, the HTTP port, the scene file) is checked
 before the console is announced; each failure is one line on stderr and exit code 2.
 """
@@ -28,7 +28,7 @@ def _listen(host: str, port: int) -> socket.socket:
 def serve(args: argparse.Namespace) -> int:
     import uvicorn
 
-    from rf import configs
+    from rf import config_files
     from rf.config import ConfigError, load_config
     from rf.scene.errors import SceneFileError
     from rf.sim.maze import SimConfigError
@@ -49,7 +49,7 @@ def serve(args: argparse.Namespace) -> int:
         overrides["record"].update(dir=str(pathlib.Path(record_dir).resolve()), on_start=True)
     if foxglove_port is not None:
         overrides["record"]["foxglove_port"] = foxglove_port
-    config_path = args.config if args.config is not None else configs.packaged(configs.DEFAULT_APP_CONFIG)
+    config_path = args.config if args.config is not None else config_files.packaged(config_files.DEFAULT_APP_CONFIG)
     try:
         config = load_config(config_path, overrides)
         auth = AuthPolicy(config.server.resolved_token(), config.server.loopback)
@@ -121,7 +121,7 @@ def register(sub: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None
     """Add `rf serve` to the `rf` parser."""
     p = sub.add_parser("serve", help="serve the operator console, the 3D view and the control API")
     p.add_argument("--config", default=None,
-                   help="app config YAML (default: the shipped simulated maze, rf/configs/sim_maze.yaml)")  # fmt: skip
+                   help="app config YAML (default: the shipped simulated maze, configs/sim_maze.yaml)")  # fmt: skip
     p.add_argument("--host", default=None, help="address to listen on (default: the config's, 127.0.0.1)")
     p.add_argument("--port", type=int, default=None, help="console/API port (default: the config's, 8000)")
     p.add_argument("--viser-port", type=int, default=None,
@@ -131,7 +131,7 @@ def register(sub: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None
     p.add_argument("--tls-dir", default=None, help="where --tls keeps its certificate (default ~/.local/share/reality-fusion/tls)")
     p.add_argument("--cert", default=None, help="PEM certificate to serve HTTPS with (with --key)")
     p.add_argument("--key", default=None, help="PEM private key of --cert")
-    p.add_argument("--study", default=None, metavar="STUDY.yaml", help="run this study (e.g. rf/configs/study_paper.yaml)")
+    p.add_argument("--study", default=None, metavar="STUDY.yaml", help="run this study (e.g. configs/study_paper.yaml)")
     p.add_argument("--foxglove", type=int, nargs="?", const=8765, default=None, metavar="PORT",
                    help="serve the session live to Foxglove on ws://127.0.0.1:PORT (default 8765)")
     p.add_argument("--record", default=None, metavar="DIR", help="record the session as MCAP into DIR")

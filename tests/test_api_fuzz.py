@@ -33,7 +33,7 @@ def served():
         "scene": {"maze": {"n_gaussians": 2000, "seed": 0}},
         "teleop": {"lease_timeout_s": 60.0},
         "server": {"render_max_pixels": 96 * 96, "state_rate_hz": 5},
-    }, REPO / "rf" / "configs")
+    }, REPO / "configs")
     s = ThreadedServer(Runtime(config), AuthPolicy(None, loopback=True))
     # Someone holds the lease throughout, so generated lease ids are compared with a real one.
     r = s.http.post("/api/v1/lease/acquire", json={"holder": "fuzz-holder"})

@@ -20,7 +20,7 @@ from test_server_api import REPO, SIM_CONFIG
 
 @pytest.fixture
 def served():
-    s = ThreadedServer(Runtime(parse_config(SIM_CONFIG, REPO / "rf" / "configs"), with_viewer=False),
+    s = ThreadedServer(Runtime(parse_config(SIM_CONFIG, REPO / "configs"), with_viewer=False),
                        AuthPolicy(None, loopback=True))  # fmt: skip
     yield s
     s.close()

@@ -13,7 +13,7 @@ import sys
 import numpy as np
 import pytest
 
-from rf import configs
+from rf import config_files
 from rf.cli import main
 from rf.scene.io import load_scene, save_scene
 from rf.scene.synthetic import random_scene
@@ -117,19 +117,19 @@ def test_written_scenes_respect_the_umask(tmp_path: pathlib.Path, umask: int, mo
 def test_shipped_configs_load() -> None:
     from rf.config import load_config
 
-    assert configs.names() == ["maze.yaml", "sim_maze.yaml", "study_paper.yaml", "turtlebot3_opencr.yaml",
+    assert config_files.names() == ["maze.yaml", "sim_maze.yaml", "study_paper.yaml", "turtlebot3_opencr.yaml",
                                "turtlebot3_rosbridge.yaml"]
-    config = load_config(configs.packaged(configs.DEFAULT_APP_CONFIG))
+    config = load_config(config_files.packaged(config_files.DEFAULT_APP_CONFIG))
     assert config.link.type == "sim"
-    assert config.link.maze_path(config.base_dir) == configs.packaged("maze.yaml")
+    assert config.link.maze_path(config.base_dir) == config_files.packaged("maze.yaml")
     with pytest.raises(KeyError, match="shipped: maze.yaml"):
-        configs.packaged("nope.yaml")
+        config_files.packaged("nope.yaml")
 
 
 def test_config_copy_writes_a_shipped_config_once(tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str]) -> None:
     dest = tmp_path / "robot.yaml"
     assert main(["config", "copy", "turtlebot3_rosbridge.yaml", str(dest)]) == 0
-    assert dest.read_text() == configs.packaged("turtlebot3_rosbridge.yaml").read_text()
+    assert dest.read_text() == config_files.packaged("turtlebot3_rosbridge.yaml").read_text()
     dest.write_text("# edited\n")
     assert main(["config", "copy", "turtlebot3_rosbridge.yaml", str(dest)]) == 2
     assert dest.read_text() == "# edited\n"  # never overwritten

@@ -56,7 +56,7 @@ def light_browser_config():
             "teleop": {"lease_timeout_s": 10.0},  # software WebGL can stall the page for seconds
             "server": {"viser_port": free_port()},
         },
-        REPO / "rf" / "configs",
+        REPO / "configs",
     )
 
 

@@ -1,5 +1,5 @@
 """A slow browser still drives: the console in Chromium with software WebGL (swiftshader) against the
-default, full config (rf/configs/sim_maze.yaml: the 200k-Gaussian maze, the simulator's HD720
+default, full config (configs/sim_maze.yaml: the 200k-Gaussian maze, the simulator's HD720
 camera at 30 Hz, fusion and the localiser), on this 2-core machine. The 3D view renders a frame
 in hundreds of milliseconds here; the console takes control, drives with W and stops on release,
 and reports its command round trip."""
@@ -28,7 +28,7 @@ def test_a_console_in_software_webgl_takes_control_drives_and_stops_with_the_ful
     require("chromium", os.path.exists(CHROMIUM), "apt-get install chromium (make system-packages)")
     from playwright.sync_api import sync_playwright
 
-    runtime = Runtime(load_config(REPO / "rf" / "configs" / "sim_maze.yaml", {"server": {"viser_port": free_port()}}))
+    runtime = Runtime(load_config(REPO / "configs" / "sim_maze.yaml", {"server": {"viser_port": free_port()}}))
     served = ThreadedServer(runtime, AuthPolicy(None, loopback=True))
     try:
         with sync_playwright() as p:

@@ -29,7 +29,7 @@ CONFIG = {
 
 @pytest.fixture(scope="module")
 def served():
-    s = ThreadedServer(Runtime(parse_config(CONFIG, REPO / "rf" / "configs"), with_viewer=False), AuthPolicy(None, loopback=True))
+    s = ThreadedServer(Runtime(parse_config(CONFIG, REPO / "configs"), with_viewer=False), AuthPolicy(None, loopback=True))
     yield s
     s.close()
 

@@ -275,7 +275,7 @@ def test_threads_do_not_leak(port_path: str, board: SimulatedOpencr) -> None:
 def test_shipped_config_parses() -> None:
     from rf.config import load_config
 
-    cfg = load_config(pathlib.Path(__file__).resolve().parent.parent / "rf" / "configs" / "turtlebot3_opencr.yaml")
+    cfg = load_config(pathlib.Path(__file__).resolve().parent.parent / "configs" / "turtlebot3_opencr.yaml")
     assert isinstance(cfg.link, OpencrLinkConfig) and cfg.link.port == "/dev/ttyACM0" and cfg.link.baudrate == 1_000_000
     with pytest.raises(ValueError, match="heartbeat_ms"):
         OpencrLinkConfig(heartbeat_ms=600)  # would let the board's 500 ms stop fire while driving

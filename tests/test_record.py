@@ -56,7 +56,7 @@ def sim_config(record_dir: pathlib.Path, **extra) -> dict:
 def session(tmp_path_factory):
     """Record 10 s of driving (forward, then a left arc) via REST; the file and the stop reply."""
     out = tmp_path_factory.mktemp("rec")
-    config = parse_config(sim_config(out), REPO / "rf" / "configs")
+    config = parse_config(sim_config(out), REPO / "configs")
     server = ThreadedServer(Runtime(config, with_viewer=False), AuthPolicy(None, loopback=True))
     try:
         http = server.http
@@ -147,7 +147,7 @@ def test_recorded_messages_decode_to_the_session(session):
 
 def test_driving_is_refused_while_replaying_and_replay_controls(session):
     config = parse_config({"link": {"type": "replay", "file": str(session["path"]), "rate": 1.0},
-                           "scene": {"enabled": False}}, REPO / "rf" / "configs")
+                           "scene": {"enabled": False}}, REPO / "configs")
     server = ThreadedServer(Runtime(config, with_viewer=False), AuthPolicy(None, loopback=True))
     try:
         http = server.http
@@ -175,7 +175,7 @@ def test_driving_is_refused_while_replaying_and_replay_controls(session):
 def test_replay_reproduces_the_trajectory_and_the_fused_clouds(session):
     config = parse_config({"link": {"type": "replay", "file": str(session["path"]), "rate": 2.0},
                            "scene": {"enabled": False}, "fusion": session["config"].fusion.model_dump()},
-                          REPO / "rf" / "configs")
+                          REPO / "configs")
     runtime = Runtime(config, with_viewer=False)
     odoms, frames, clouds = [], [], []
     runtime.link.odometry.subscribe(odoms.append)
@@ -290,7 +290,7 @@ time.sleep(60)
 def test_a_recording_killed_with_sigkill_stays_readable(tmp_path):
     config = sim_config(tmp_path)
     config["record"] = {"dir": str(tmp_path), "on_start": True, "flush_interval_s": 0.5}
-    script = KILLED_SCRIPT.format(config=config, configs=str(REPO / "rf" / "configs"))
+    script = KILLED_SCRIPT.format(config=config, configs=str(REPO / "configs"))
     proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True, cwd=REPO,
                             env={**os.environ, "PYTHONPATH": str(REPO)})
     try:
@@ -341,7 +341,7 @@ def test_foxglove_live_serves_the_same_channels(tmp_path):
     port = free_port()
     config = sim_config(tmp_path)
     config["record"] = {"foxglove_port": port}
-    runtime = Runtime(parse_config(config, REPO / "rf" / "configs"), with_viewer=False)
+    runtime = Runtime(parse_config(config, REPO / "configs"), with_viewer=False)
     runtime.start()
 
     async def client() -> tuple[dict, bytes]:

@@ -214,7 +214,7 @@ def test_shipped_config_parses_and_config_rejects_unknown_fields() -> None:
     from rf.config import load_config
     from rf.links.rosbridge import RosbridgeLinkConfig
 
-    cfg = load_config(pathlib.Path(__file__).resolve().parent.parent / "rf" / "configs" / "turtlebot3_rosbridge.yaml")
+    cfg = load_config(pathlib.Path(__file__).resolve().parent.parent / "configs" / "turtlebot3_rosbridge.yaml")
     assert isinstance(cfg.link, RosbridgeLinkConfig)
     assert cfg.link.depth_topic == "/zed/zed_node/depth/depth_registered" and cfg.link.compression == "cbor"
     with pytest.raises(pydantic.ValidationError, match="cmd_vel_topik"):

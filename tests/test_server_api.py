@@ -33,7 +33,7 @@ Served = ThreadedServer
 
 @pytest.fixture(scope="module")
 def served():
-    config = parse_config(SIM_CONFIG, REPO / "rf" / "configs")
+    config = parse_config(SIM_CONFIG, REPO / "configs")
     s = Served(Runtime(config, with_viewer=False), AuthPolicy(None, loopback=True))
     yield s
     s.close()
@@ -274,7 +274,7 @@ def test_goals_select_and_unknown_route(served) -> None:
 
 @pytest.mark.parametrize("route", ["A", "C"])
 def test_the_configured_route_is_active_from_the_start(route: str) -> None:
-    config = parse_config({**SIM_CONFIG, "link": {**SIM_CONFIG["link"], "route": route}}, REPO / "rf" / "configs")
+    config = parse_config({**SIM_CONFIG, "link": {**SIM_CONFIG["link"], "route": route}}, REPO / "configs")
     status = Runtime(config, with_viewer=False).goals.status()
     assert (status.active_route, status.next_index) == (route, 0)
 
@@ -290,7 +290,7 @@ def test_openapi_lists_the_control_api(served) -> None:
 @pytest.fixture(scope="module")
 def guarded():
     """The app as it runs beyond loopback: a token guards driving (served here on loopback)."""
-    config = parse_config({**SIM_CONFIG, "server": {"host": "0.0.0.0", "token": "s3cret-token"}}, REPO / "rf" / "configs")
+    config = parse_config({**SIM_CONFIG, "server": {"host": "0.0.0.0", "token": "s3cret-token"}}, REPO / "configs")
     assert not config.server.loopback
     link = RecordingLink()
     s = Served(Runtime(config, link=link, with_viewer=False), AuthPolicy(config.server.resolved_token(), False))
@@ -378,7 +378,7 @@ def test_refuses_to_serve_beyond_loopback_without_token(monkeypatch, capsys) -> 
     monkeypatch.delenv("RF_TOKEN", raising=False)
     with pytest.raises(ValueError, match="token"):
         AuthPolicy(None, loopback=False)
-    args = argparse.Namespace(config=str(REPO / "rf" / "configs" / "sim_maze.yaml"), host="0.0.0.0", port=None,
+    args = argparse.Namespace(config=str(REPO / "configs" / "sim_maze.yaml"), host="0.0.0.0", port=None,
                               viser_port=None)
     assert serve(args) == 2
     assert "token" in capsys.readouterr().err
@@ -404,7 +404,7 @@ def test_config_errors_name_the_field(tmp_path) -> None:
 
 
 def test_default_config_loads() -> None:
-    config = load_config(REPO / "rf" / "configs" / "sim_maze.yaml")
+    config = load_config(REPO / "configs" / "sim_maze.yaml")
     assert config.link.type == "sim" and config.server.loopback and config.server.port == 8000
     assert config.teleop.max_linear_mps == 0.05 and config.teleop.max_angular_rps == 0.5
 
@@ -534,7 +534,7 @@ def test_state_stream_is_shared_but_lease_flag_is_per_console(served) -> None:
 
 def test_serving_hides_start_up_objects_from_the_cycle_collector_until_closed() -> None:
     """A full collection over start-up's objects stalls the event loop (teleop acks) for ~0.1 s."""
-    config = parse_config(SIM_CONFIG, REPO / "rf" / "configs")
+    config = parse_config(SIM_CONFIG, REPO / "configs")
     runtime = Runtime(config, with_viewer=False)
     s = Served(runtime, AuthPolicy(None, loopback=True))
     try:

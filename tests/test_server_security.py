@@ -43,7 +43,7 @@ def served():
         "link": {"type": "sim", "maze": "maze.yaml", "camera": {"width": 96, "height": 54, "rate_hz": 15.0}},
         "server": {"state_rate_hz": 20, "allowed_origins": ["https://ops.example.org"],
                    "render_max_pixels": 64 * 64, "render_max_concurrent": 1},
-    }, REPO / "rf" / "configs")
+    }, REPO / "configs")
     s = ThreadedServer(Runtime(config), AuthPolicy(None, loopback=True))
     yield s
     s.close()
@@ -52,7 +52,7 @@ def served():
 @pytest.fixture(scope="module")
 def guarded():
     """A server with a token configured (as on a shared machine or beyond loopback)."""
-    config = parse_config({**SIM_CONFIG, "server": {"state_rate_hz": 20}}, REPO / "rf" / "configs")
+    config = parse_config({**SIM_CONFIG, "server": {"state_rate_hz": 20}}, REPO / "configs")
     s = ThreadedServer(Runtime(config, with_viewer=False), AuthPolicy("s3cret-token", loopback=True))
     yield s
     s.close()

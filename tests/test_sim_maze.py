@@ -14,7 +14,7 @@ from rf.scene.io import load_scene
 from rf.sim.camera import SimCamera
 from rf.sim.config import SimCameraConfig, SimLinkConfig
 from rf.sim.geometry import build_geometry
-from rf import configs
+from rf import config_files
 from rf.sim.maze import SimConfigError, load_maze
 from rf.sim.maze_scene import build_maze_scene
 from rf.sim.texture import SurfaceTexture
@@ -86,7 +86,7 @@ def test_route_legs_are_free_of_geometry(maze):
     ],
 )
 def test_bad_maze_files_are_rejected_with_a_reason(tmp_path, edit, needle):
-    raw = yaml.safe_load(configs.packaged(configs.DEFAULT_MAZE).read_text())
+    raw = yaml.safe_load(config_files.packaged(config_files.DEFAULT_MAZE).read_text())
     edit(raw)
     path = tmp_path / "maze.yaml"
     path.write_text(yaml.safe_dump(raw))

@@ -30,7 +30,7 @@ REPO = pathlib.Path(__file__).resolve().parent.parent
 
 
 def test_the_paper_study_file_is_the_paper_design():
-    design = load_study(REPO / "rf" / "configs" / "study_paper.yaml")
+    design = load_study(REPO / "configs" / "study_paper.yaml")
     assert design.participants == 24 and design.routes == ["A", "B", "C", "D"]
     c = design.conditions
     assert list(c) == ["C1", "C2", "C3"]
@@ -55,7 +55,7 @@ def test_balanced_latin_square_is_latin_and_balances_carry_over(n):
 
 
 def test_assignment_of_24_participants_balances_conditions_routes_and_carry_over():
-    design = load_study(REPO / "rf" / "configs" / "study_paper.yaml")
+    design = load_study(REPO / "configs" / "study_paper.yaml")
     sessions = assign(design.participants, list(design.conditions), design.routes)
     assert len(sessions) == 24
     position = collections.Counter((t.position, t.condition) for s in sessions for t in s)
@@ -97,7 +97,7 @@ def test_holm_and_the_summary_match_scipy(tmp_path):
 
 
 def test_a_study_file_with_too_few_routes_is_refused(tmp_path):
-    bad = yaml.safe_load((REPO / "rf" / "configs" / "study_paper.yaml").read_text())
+    bad = yaml.safe_load((REPO / "configs" / "study_paper.yaml").read_text())
     bad["routes"] = ["A", "B"]
     (tmp_path / "s.yaml").write_text(yaml.safe_dump(bad))
     with pytest.raises(StudyError, match="3 conditions need at least as many routes"):
@@ -110,7 +110,7 @@ CAP_LINEAR, CAP_ANGULAR = 0.2, 1.5
 
 def scripted_study(tmp_path: pathlib.Path) -> pathlib.Path:
     """The paper's design with faster caps (a scripted participant needs no safety margin)."""
-    data = yaml.safe_load((REPO / "rf" / "configs" / "study_paper.yaml").read_text())
+    data = yaml.safe_load((REPO / "configs" / "study_paper.yaml").read_text())
     data["results_dir"] = str(tmp_path / "results")
     for condition in data["conditions"].values():
         condition["max_linear_mps"], condition["max_angular_rps"] = CAP_LINEAR, CAP_ANGULAR
@@ -160,7 +160,7 @@ def test_a_scripted_participant_runs_three_conditions_through_rest(tmp_path):
         "teleop": {"max_linear_mps": 0.22, "max_angular_rps": 2.0,
                    "ramp_linear_mps_per_tick": 0.05, "ramp_angular_rps_per_tick": 0.5},
         "server": {"viser_port": free_port()},
-    }, REPO / "rf" / "configs")
+    }, REPO / "configs")
     runtime = Runtime(config, with_viewer=True)
     runtime.study = StudyRunner(runtime, load(scripted_study(tmp_path)))
     server = ThreadedServer(runtime, AuthPolicy(None, loopback=True))

@@ -63,7 +63,7 @@ def app_of():
     def make(guarded: bool = False):
         link = RecordingLink()
         link.start()
-        runtime = Runtime(parse_config(CONFIG, REPO / "rf" / "configs"), link=link, with_viewer=False)
+        runtime = Runtime(parse_config(CONFIG, REPO / "configs"), link=link, with_viewer=False)
         auth = AuthPolicy(TOKEN, loopback=False) if guarded else AuthPolicy(None, loopback=True)
         made.append(runtime)
         return create_app(runtime, auth, manage_runtime=False), runtime, link

@@ -29,7 +29,7 @@ scene: {enabled: false}
 
 def serve(tmp_path: pathlib.Path, *extra: str) -> tuple[subprocess.Popen, int]:
     config = tmp_path / "tls.yaml"
-    config.write_text(CONFIG.replace("MAZE", str(REPO / "rf" / "configs" / "maze.yaml")))
+    config.write_text(CONFIG.replace("MAZE", str(REPO / "configs" / "maze.yaml")))
     port = free_port()
     proc = subprocess.Popen(
         [sys.executable, "-m", "rf.cli", "serve", "--config", str(config), "--port", str(port),

@@ -34,7 +34,7 @@ def served():
             "viewer": {"max_mbps": 4.0, "cloud_rate_hz": 15, "min_cloud_rate_hz": 5, "scene_preview_gaussians": PREVIEW},
             "server": {"viser_port": free_port()},
         },
-        REPO / "rf" / "configs",
+        REPO / "configs",
     )
     s = ThreadedServer(Runtime(config), AuthPolicy(None, loopback=True))
     yield s

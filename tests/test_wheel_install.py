@@ -32,10 +32,12 @@ SHIPPED = [
     "server/web/console.js",
     "server/web/console.css",
     "server/web/favicon.svg",
+    "server/web/xr/index.html",
     "rf/configs/sim_maze.yaml",
     "rf/configs/maze.yaml",
     "rf/configs/turtlebot3_rosbridge.yaml",
     "rf/configs/turtlebot3_opencr.yaml",
+    "rf/configs/study_paper.yaml",
 ]
 
 

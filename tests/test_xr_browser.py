@@ -32,8 +32,8 @@ from test_console_browser import (CHROMIUM, CHROMIUM_ARGS, assert_drove_along_he
 
 pytestmark = pytest.mark.browser
 REPO = pathlib.Path(__file__).resolve().parent.parent
-IWER_BUNDLE = REPO / "server" / "web" / "xr" / "dist" / "iwer.js"
-XR_BUNDLE = REPO / "server" / "web" / "xr" / "dist" / "xr.js"
+IWER_BUNDLE = REPO / "web" / "xr" / "dist" / "iwer.js"
+XR_BUNDLE = REPO / "web" / "xr" / "dist" / "xr.js"
 # IWER's Quest 3, mono (one view fills the canvas, so a screenshot is the XR framebuffer).
 INSTALL_IWER = """
     window.__xrDevice = new IWER.XRDevice(IWER.metaQuest3, { stereoEnabled: false });

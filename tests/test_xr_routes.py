@@ -35,7 +35,7 @@ CONFIG = {
 
 @pytest.fixture(scope="module")
 def served():
-    s = ThreadedServer(Runtime(parse_config(CONFIG, REPO / "rf" / "configs"), with_viewer=False), AuthPolicy(None, loopback=True))
+    s = ThreadedServer(Runtime(parse_config(CONFIG, REPO / "configs"), with_viewer=False), AuthPolicy(None, loopback=True))
     yield s
     s.close()
 
@@ -59,7 +59,7 @@ def test_a_page_beyond_loopback_gets_the_same_scene_at_the_view_budgets_pace(ser
     on_loopback = served.http.get("/api/v1/scene.spz")
     # 0.1 Mbit/s: paced at 0.125 (over LINK_SHARE), 15.6 kB/s; the ~19 kB scene's second 16 kB
     # chunk is due after ~1 s.
-    config = parse_config({**CONFIG, "viewer": {"max_mbps": 0.1}}, REPO / "rf" / "configs")
+    config = parse_config({**CONFIG, "viewer": {"max_mbps": 0.1}}, REPO / "configs")
     app = create_app(Runtime(config, with_viewer=False), AuthPolicy(None, loopback=True))
     with TestClient(app) as client:  # a peer called "testclient": beyond loopback
         start = time.monotonic()
@@ -73,7 +73,7 @@ def test_a_page_beyond_loopback_gets_the_same_scene_at_the_view_budgets_pace(ser
 
 
 def test_no_scene_is_a_404_that_says_so() -> None:
-    config = parse_config({**CONFIG, "scene": {"enabled": False}}, REPO / "rf" / "configs")
+    config = parse_config({**CONFIG, "scene": {"enabled": False}}, REPO / "configs")
     s = ThreadedServer(Runtime(config, with_viewer=False), AuthPolicy(None, loopback=True))
     try:
         r = s.http.get("/api/v1/scene.spz")
@@ -96,7 +96,7 @@ def test_twin_meshes_whole_and_cut(served) -> None:
 def test_xr_page_and_bundle_are_served(served) -> None:
     page = served.http.get("/xr/")
     assert page.status_code == 200 and '<script type="module" src="/xr/xr.js">' in page.text
-    require("the XR bundle", (REPO / "server" / "web" / "xr" / "dist" / "xr.js").is_file(), "make setup (npm ci, npm run build)")
+    require("the XR bundle", (REPO / "web" / "xr" / "dist" / "xr.js").is_file(), "make setup (npm ci, npm run build)")
     bundle = served.http.get("/xr/xr.js")
     assert bundle.status_code == 200 and bundle.headers["content-type"].startswith("text/javascript")
     assert "SparkRenderer" in bundle.text

@@ -34,7 +34,7 @@ from rf.sim.config import SimLinkConfig
 from rf.sim.driver import goal_command
 from rf.sim.world import SimWorld
 
-MOUNT = camera_mount(0.08, 0.0, 0.16)  # the paper's ZED Mini mount (rf/configs/sim_maze.yaml)
+MOUNT = camera_mount(0.08, 0.0, 0.16)  # the paper's ZED Mini mount (configs/sim_maze.yaml)
 
 # The drift: odometry that reads 5 % long, turns 3 % too far and has a gyro bias, with noise.
 DRIFT = {

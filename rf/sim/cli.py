@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 import pydantic
 
-from rf import configs
+from rf import config_files
 from rf.frames import camera_mount, se2_to_se3
 from rf.sim.config import SimLinkConfig
 from rf.sim.maze import SimConfigError, describe_validation_error, load_maze
@@ -91,7 +91,7 @@ def _run(args: argparse.Namespace) -> int:
 
     if not (math.isfinite(args.seconds) and args.seconds > 0):
         raise ValueError(f"--seconds must be positive, got {args.seconds}")
-    config = SimLinkConfig(route=args.route, maze=str(pathlib.Path(args.maze).resolve()) if args.maze else configs.DEFAULT_MAZE, camera={"enabled": False})
+    config = SimLinkConfig(route=args.route, maze=str(pathlib.Path(args.maze).resolve()) if args.maze else config_files.DEFAULT_MAZE, camera={"enabled": False})
     world = SimWorld(config, camera_mount(0.08, 0.0, 0.16), epoch_s=time.time())
     dt = 1.0 / config.physics_hz
     next_print = 0.0

@@ -9,7 +9,7 @@ from typing import Literal
 import pydantic
 
 from rf.camera import PinholeCamera
-from rf import configs
+from rf import config_files
 from rf.sim.maze import Pose2D, SimConfigError
 from rf.sim.robot import BurgerParams
 
@@ -97,7 +97,7 @@ class SimLinkConfig(_Model):
 
     type: Literal["sim"] = "sim"
     maze: str = pydantic.Field(
-        configs.DEFAULT_MAZE,
+        config_files.DEFAULT_MAZE,
         description="maze file; relative paths resolve against the app config's folder, then the shipped configs",
     )
     route: str = "A"
@@ -119,7 +119,7 @@ class SimLinkConfig(_Model):
         path = pathlib.Path(self.maze)
         if path.is_absolute():
             return path
-        roots = ([pathlib.Path(base_dir)] if base_dir is not None else []) + [configs.config_dir()]
+        roots = ([pathlib.Path(base_dir)] if base_dir is not None else []) + [config_files.config_dir()]
         for root in roots:
             if (root / path).is_file():
                 return root / path

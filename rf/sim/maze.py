@@ -1,6 +1,6 @@
-"""The study maze as configuration: pydantic models of rf/configs/maze.yaml, and its loader.
+"""The study maze as configuration: pydantic models of configs/maze.yaml, and its loader.
 
-World frame (see rf/configs/maze.yaml): metres, z up, origin on the floor at the maze centre. Every
+World frame (see configs/maze.yaml): metres, z up, origin on the floor at the maze centre. Every
 solid is an axis-aligned box standing on the floor; the room is the inside of a larger box with a
 floor at z = 0 and a ceiling at z = `room.height_m`.
 """
@@ -14,7 +14,7 @@ from typing import Literal
 import pydantic
 import yaml
 
-from rf import configs
+from rf import config_files
 
 MAX_BOXES = 40  # (2 + 5 (boxes + 4 room walls)) surfaces x 128 texture codes must fit an int16
 
@@ -180,8 +180,8 @@ class MazeConfig(_Model):
 
 
 def load_maze(path: str | pathlib.Path | None = None) -> MazeConfig:
-    """Read and validate a maze file (default: the shipped rf/configs/maze.yaml)."""
-    path = pathlib.Path(path) if path is not None else configs.packaged(configs.DEFAULT_MAZE)
+    """Read and validate a maze file (default: the shipped configs/maze.yaml)."""
+    path = pathlib.Path(path) if path is not None else config_files.packaged(config_files.DEFAULT_MAZE)
     try:
         raw = yaml.safe_load(path.read_text())
     except OSError as exc:

@@ -3,7 +3,7 @@
 ```yaml
 name: reality-fusion-paper
 participants: 24
-routes: [A, B, C, D]                  # route names the server's goals know (sim: rf/configs/maze.yaml)
+routes: [A, B, C, D]                  # route names the server's goals know (sim: configs/maze.yaml)
 counterbalance: balanced_latin_square # order of conditions per participant
 conditions:
   C1: {label: ..., layers: {splats: false, live: true}, camera: free, max_linear_mps: 0.05, max_angular_rps: 0.5}

@@ -1,6 +1,6 @@
 """The WebXR page and what it loads (all GET; nothing here changes state):
 
-    /xr/                    the page (server/web/xr/index.html)
+    /xr/                    the page (web/xr/index.html)
     /xr/xr.js               its bundle (three.js + Spark + the page, built by `make setup`)
     /api/v1/xr/config       follow-camera placement, caps, watchdog, whether driving needs a token
     /api/v1/robot/twin.json the Burger twin as triangle meshes (whole and cut in half), base frame

@@ -15,10 +15,14 @@ DEFAULT_MAZE = "maze.yaml"
 
 
 def config_dir() -> pathlib.Path:
-    """The folder holding the shipped configs (pip installs packages unzipped, so it is a real path)."""
-    root = importlib.resources.files(__name__)
-    if not isinstance(root, pathlib.Path):
-        raise RuntimeError(f"rf.configs is not on the file system ({root!r}): install the package unzipped")
+    """The folder holding the shipped configs (pip installs packages unzipped, so it is a real path).
+
+    The package `rf.configs` is the repository's top-level configs/ (pyproject.toml maps it).
+    """
+    root = importlib.resources.files("rf.configs")
+    if not isinstance(root, pathlib.Path):  # a namespace: a stale rf/configs/ folder shadows configs/
+        raise RuntimeError(f"rf.configs is not one folder on the file system ({root!r}): "
+                           "install the package unzipped, and remove a stale rf/configs/ left from before configs/ moved")
     return root
 
 

@@ -6,7 +6,7 @@ import argparse
 import pathlib
 import sys
 
-from rf import configs
+from rf import config_files
 
 
 def register(sub: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
@@ -22,14 +22,14 @@ def register(sub: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None
 
 
 def _list(args: argparse.Namespace) -> int:
-    for name in configs.names():
-        print(configs.packaged(name))
+    for name in config_files.names():
+        print(config_files.packaged(name))
     return 0
 
 
 def _copy(args: argparse.Namespace) -> int:
     try:
-        source = configs.packaged(args.name)
+        source = config_files.packaged(args.name)
     except KeyError as exc:
         print(f"rf config: {exc.args[0]}", file=sys.stderr)
         return 2
