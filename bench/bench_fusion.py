@@ -30,10 +30,11 @@ import time
 import numpy as np
 import viser.transforms as vtf
 
+from rf import voxel
 from rf.camera import PinholeCamera
 from rf.frames import camera_mount, se2_to_se3
 from rf.fusion import FusionConfig, FusionPipeline, PoseBuffer
-from rf.fusion import image_voxels, voxel
+from rf.fusion import image_voxels
 from rf.links.base import RgbdFrame
 
 RESULTS = pathlib.Path(__file__).resolve().parent / "results" / "fusion.json"

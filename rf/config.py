@@ -32,6 +32,7 @@ from pydantic import BaseModel, ConfigDict, Field, SecretStr
 
 from rf.frames import Sim3, camera_mount, se2_to_se3
 from rf.fusion.config import FusionConfig
+from rf.goals import GoalsConfig
 from rf.links.opencr import OpencrLinkConfig
 from rf.links.replay import ReplayLinkConfig
 from rf.links.rosbridge import RosbridgeLinkConfig
@@ -40,7 +41,6 @@ from rf.record.config import RecordConfig
 from rf.render.cameras import FollowCameraConfig
 from rf.robot.config import TeleopConfig
 from rf.sim.config import SimLinkConfig
-from server.goals import GoalsConfig
 
 
 class ConfigError(ValueError):

@@ -13,23 +13,8 @@ import math
 import threading
 import time
 
-from pydantic import BaseModel, ConfigDict, Field
-
+from rf.goals import GoalsConfig
 from rf.links.base import LinkEvent, Topic
-
-
-class GoalPoint(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    x_m: float = Field(ge=-1e4, le=1e4)
-    y_m: float = Field(ge=-1e4, le=1e4)
-
-
-class GoalsConfig(BaseModel):
-    """`goals:` section: named routes of world goal positions."""
-
-    model_config = ConfigDict(extra="forbid")
-    radius_m: float = Field(0.12, gt=0.0, le=5.0, description="base within this of a goal reaches it")
-    routes: dict[str, list[GoalPoint]] = Field(default_factory=dict)
 
 
 class UnknownRoute(KeyError):

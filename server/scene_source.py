@@ -7,9 +7,9 @@ import logging
 import viser.transforms as vtf
 
 from rf.config import AppConfig, MazeSceneConfig
+from rf.goals import GoalPoint, GoalsConfig
 from rf.links.base import RobotLink
 from rf.scene.gaussians import GaussianScene
-from server.goals import GoalPoint, GoalsConfig
 
 log = logging.getLogger(__name__)
 

@@ -281,3 +281,12 @@ def test_config_validation() -> None:
             FusionConfig(**bad)
     assert FusionConfig.model_validate({"max_range_m": 4.0, "trail_frames": 5}).trail_frames == 5
     assert math.isclose(FusionConfig().max_range_m, 2.5)
+
+
+def test_a_point_cloud_too_spread_for_the_voxel_grid_is_a_bad_frame() -> None:
+    """rf.voxel's own error (it sits below fusion) comes out of the pipeline as a bad input, counted."""
+    pipe = pipeline(voxel_size_m=0.001)  # the range check is on z: x may be a kilometre out
+    pts = np.array([[0, 0, 1.0], [1e6, 0, 1.0]], np.float32)
+    with pytest.raises(FusionInputError, match="64 bits"):
+        pipe.fuse(PointCloudFrame(0.0, pts, None, T_world_camera=vtf.SE3.identity()))
+    assert pipe.stats.dropped == {"bad_input": 1}

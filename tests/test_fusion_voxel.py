@@ -5,8 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rf.fusion import FusionInputError
-from rf.fusion.voxel import first_per_key, voxel_first, voxel_keys, voxel_mean
+from rf.voxel import VoxelGridError, first_per_key, voxel_first, voxel_keys, voxel_mean
 
 
 @pytest.mark.parametrize("high", [1000, 2**40, 2**62])  # the last one is too wide to pack with positions
@@ -33,9 +32,9 @@ def test_voxel_keys_are_world_aligned_and_match_floor() -> None:
         assert len(pairs) == len(np.unique(ref))
     # Shifting the cloud by whole voxels does not change which points share a voxel.
     assert np.array_equal(voxel_first(voxel_keys(p, 0.25)), voxel_first(voxel_keys(p + np.float32(0.5), 0.25)))
-    with pytest.raises(FusionInputError):
+    with pytest.raises(VoxelGridError):
         voxel_keys(p[:, :2], 0.1)
-    with pytest.raises(FusionInputError, match="64 bits"):
+    with pytest.raises(VoxelGridError, match="64 bits"):
         voxel_keys(np.array([[0, 0, 0], [1e6, 0, 0]], np.float32), 0.001)
 
 

@@ -34,8 +34,9 @@ from typing import Callable
 import numpy as np
 import viser.transforms as vtf
 
+from rf import voxel
 from rf.camera import PinholeCamera
-from rf.fusion import camera_model, colour, depth, image_voxels, voxel
+from rf.fusion import camera_model, colour, depth, image_voxels
 from rf.fusion.config import FusionConfig
 from rf.fusion.errors import FrameDropped, FusionInputError, PoseUnavailable
 from rf.fusion.live_cloud import LiveCloud
@@ -249,7 +250,10 @@ class FusionPipeline:
         """
         cfg = self.config
         if cfg.voxel_size_m > 0 and points.shape[0]:
-            keys = voxel.voxel_keys(points, cfg.voxel_size_m)  # (N,)
+            try:
+                keys = voxel.voxel_keys(points, cfg.voxel_size_m)  # (N,)
+            except voxel.VoxelGridError as e:  # a frame spread over too many voxels: a bad frame, dropped
+                raise FusionInputError(str(e)) from e
             if cfg.voxel_mode == "first":
                 keep = voxel.voxel_first(keys)  # (M,)
                 points, index, z = points[keep], index[keep], z[keep]

@@ -12,7 +12,7 @@ import dataclasses
 
 import numpy as np
 
-from rf.fusion.voxel import voxel_first, voxel_keys
+from rf.voxel import voxel_first, voxel_keys
 
 MAX_FAR_VOXEL_M = 0.5
 

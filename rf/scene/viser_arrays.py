@@ -8,10 +8,9 @@ import math
 
 import numpy as np
 
-from rf.fusion.errors import FusionInputError
-from rf.fusion.voxel import voxel_keys
 from rf.scene.gaussians import GaussianScene
 from rf.scene.quat import rotation_entries
+from rf.voxel import VoxelGridError, voxel_keys
 
 log = logging.getLogger(__name__)
 
@@ -72,7 +71,7 @@ def preview(splats: ViserSplats, count: int) -> ViserSplats:
         return splats
     try:
         keep, growth = preview_selection(splats, count)
-    except FusionInputError as exc:  # floaters kilometres out: too spread out for a voxel key
+    except VoxelGridError as exc:  # floaters kilometres out: too spread out for a voxel key
         log.warning("no scene preview: %s", exc)
         return splats
     return ViserSplats(splats.centers[keep], splats.covariances[keep] * growth[:, None, None],

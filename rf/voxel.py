@@ -1,5 +1,7 @@
 """World-aligned voxel down-sampling: one point per occupied voxel, without a hash table.
 
+Shared by the live points (rf.fusion) and the scene's preview (rf.scene), so it sits below both.
+
 A voxel is `floor(p / voxel_size)`; its three integer coordinates are packed into one int64 key.
 Two cheap steps replace `np.unique` (an argsort, the slow part for ~10⁶ points; see
 bench/bench_fusion.py):
@@ -17,7 +19,9 @@ import math
 
 import numpy as np
 
-from rf.fusion.errors import FusionInputError
+
+class VoxelGridError(ValueError):
+    """The points or the voxel size cannot be keyed: wrong shape, a non-positive size, or too many voxels."""
 
 
 def voxel_keys(points: np.ndarray, voxel_size_m: float) -> np.ndarray:
@@ -29,9 +33,9 @@ def voxel_keys(points: np.ndarray, voxel_size_m: float) -> np.ndarray:
     about twice the points on it, each still a point of the plane.)
     """
     if points.ndim != 2 or points.shape[1] != 3:
-        raise FusionInputError(f"points must be (N, 3), got shape {points.shape}")
+        raise VoxelGridError(f"points must be (N, 3), got shape {points.shape}")
     if not voxel_size_m > 0:
-        raise FusionInputError(f"voxel_size_m must be positive, not {voxel_size_m!r}")
+        raise VoxelGridError(f"voxel_size_m must be positive, not {voxel_size_m!r}")
     n = points.shape[0]
     if n == 0:
         return np.empty(0, dtype=np.int64)
@@ -45,7 +49,7 @@ def voxel_keys(points: np.ndarray, voxel_size_m: float) -> np.ndarray:
     extent = max(int(c.max()) for c in cols) + 1
     bits = max(1, extent.bit_length())
     if 3 * bits > 62:
-        raise FusionInputError(
+        raise VoxelGridError(
             f"the cloud spans {extent} voxels of {voxel_size_m} m along one axis: too many to key in 64 bits"
         )
     return (cols[0] << (2 * bits)) | (cols[1] << bits) | cols[2]
