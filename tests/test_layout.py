@@ -67,3 +67,22 @@ def test_make_setup_removes_old_folders_holding_only_ignored_files(tmp_path: pat
     run("make", "--no-print-directory", "stale-folders")
     assert (tmp_path / "server/web/mine.js").is_file() and (tmp_path / "rf/configs/kept.yaml").is_file()
     assert not (tmp_path / "server/web/xr/dist").exists()  # the old bundle's place goes regardless
+
+
+@pytest.mark.parametrize(("version", "accepted"), [("v12.22.9", False), ("v17.9.1", False), ("v18.0.0", True), ("v20.20.2", True)])
+def test_make_setup_names_a_node_too_old_for_esbuild(tmp_path: pathlib.Path, version: str, accepted: bool) -> None:
+    """Ubuntu 22.04's apt Node is 12: `make node-version` (run by `make setup`) refuses it in one line
+    naming the README section, and accepts 18 and later. A stand-in `node` reports the version."""
+    require("make and node", bool(shutil.which("make") and shutil.which("node")), "apt-get install make nodejs")
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    fake = bin_dir / "node"  # the real node, told to report `version`
+    fake.write_text(f"#!/bin/sh\nif [ \"$1\" = --version ]; then echo {version}; exit 0; fi\n"
+                    f"exec {shutil.which('node')} -e 'Object.defineProperty(process.versions, \"node\", "
+                    f"{{value: \"{version[1:]}\"}}); eval(process.argv[1])' \"$2\"\n")
+    fake.chmod(0o755)
+    ran = subprocess.run(["make", "--no-print-directory", "-f", str(REPO / "Makefile"), "node-version"], cwd=tmp_path,
+                         env={"PATH": f"{bin_dir}:/usr/bin:/bin"}, capture_output=True, text=True)  # fmt: skip
+    assert (ran.returncode == 0) == accepted, ran.stdout + ran.stderr
+    if not accepted:
+        assert f"Node.js {version} is too old for esbuild (needs >= 18): see README, 'Node for the XR page'" in ran.stderr

@@ -1,9 +1,12 @@
-"""A wheel built from the checkout's files installs outside it and serves the console (issue 14).
+"""A wheel built from the checkout's files installs outside it and serves the console and the XR page
+(issues 14, 23).
 
-The wheel is built from a copy of what a clean clone holds (git's tracked and not-ignored files),
-installed with `--no-deps` into a fresh venv in a temporary folder, and run from there: `rf serve`
-with no `--config` (the shipped simulated maze), then the console page, its script and the API are
-fetched over HTTP. The venv borrows the dependencies already installed in this one through a
+The wheel is built from a copy of what a clean clone holds (git's tracked and not-ignored files:
+no node_modules, no XR bundle), so the build's own step (setup.py) runs `npm ci` and esbuild; a
+build where npm is missing and no bundle exists refuses in one line. The wheel is installed with
+`--no-deps` into a fresh venv in a temporary folder and run from there: `rf serve` with no
+`--config` (the shipped simulated maze), then the console page, its script and the API are
+fetched over HTTP, and Debian's Chromium loads /xr/ until the page has the scene. The venv borrows the dependencies already installed in this one through a
 `.pth` path line (reinstalling torch would take minutes); that line adds folders to `sys.path`
 without running the editable install's import hook, and the test checks that `rf` and `server`
 are imported from the fresh venv, so every data file the server reads must have come in the wheel.
@@ -33,6 +36,7 @@ SHIPPED = [
     "server/web/console.css",
     "server/web/favicon.svg",
     "server/web/xr/index.html",
+    "server/web/xr/dist/xr.js",
     "rf/configs/sim_maze.yaml",
     "rf/configs/maze.yaml",
     "rf/configs/turtlebot3_rosbridge.yaml",
@@ -53,14 +57,42 @@ def clean_clone_copy(dest: pathlib.Path) -> None:
             shutil.copy2(source, dest / name)
 
 
+def build_wheel(src: pathlib.Path, dist: pathlib.Path, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation",
+                           "--wheel-dir", str(dist), str(src)], env=env, capture_output=True, text=True, timeout=600)  # fmt: skip
+
+
 @pytest.fixture(scope="module")
 def wheel(tmp_path_factory: pytest.TempPathFactory) -> pathlib.Path:
+    require("npm", shutil.which("npm") is not None, "Node.js >= 18 with npm (README, 'Node for the XR page')")
     src, dist = tmp_path_factory.mktemp("src"), tmp_path_factory.mktemp("dist")
     clean_clone_copy(src)
-    subprocess.run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "--no-build-isolation",
-                    "--wheel-dir", str(dist), str(src)], check=True, timeout=300)  # fmt: skip
-    (built,) = dist.glob("reality_fusion-*.whl")
-    return built
+    assert not (src / "web" / "xr" / "dist").exists()  # the build must make the bundle itself
+    built = build_wheel(src, dist)
+    assert built.returncode == 0, built.stdout + built.stderr
+    (wheel,) = dist.glob("reality_fusion-*.whl")
+    return wheel
+
+
+def test_a_build_with_no_npm_and_no_bundle_refuses_in_one_line(tmp_path: pathlib.Path) -> None:
+    """No wheel that would serve a dead headset page: without npm (PATH holds nothing) and without a
+    built bundle, the build stops and says what is missing and what to install."""
+    src, dist, empty = tmp_path / "src", tmp_path / "dist", tmp_path / "no-tools"
+    for folder in (src, dist, empty):
+        folder.mkdir()
+    clean_clone_copy(src)
+    refused = build_wheel(src, dist, env={"PATH": str(empty), "HOME": str(tmp_path)})
+    said = refused.stdout + refused.stderr
+    assert refused.returncode != 0 and not list(dist.glob("*.whl")), said
+    line = "the XR page's bundle web/xr/dist/xr.js is missing and npm is not installed: install Node.js >= 18"
+    assert line in said, said
+
+    (src / "web" / "xr" / "dist").mkdir()  # an sdist's case: the bundle built, no npm
+    (src / "web" / "xr" / "dist" / "xr.js").write_text("/* built elsewhere */\n")
+    built = build_wheel(src, dist, env={"PATH": str(empty), "HOME": str(tmp_path)})
+    assert built.returncode == 0, built.stdout + built.stderr
+    (wheel,) = dist.glob("reality_fusion-*.whl")
+    assert zipfile.ZipFile(wheel).read("server/web/xr/dist/xr.js") == b"/* built elsewhere */\n"
 
 
 def test_wheel_carries_the_web_assets_configs_and_licence(wheel: pathlib.Path) -> None:
@@ -71,7 +103,8 @@ def test_wheel_carries_the_web_assets_configs_and_licence(wheel: pathlib.Path) -
     assert not any(n.startswith(("tests/", "bench/")) for n in names)
 
 
-def test_installed_wheel_serves_the_console(wheel: pathlib.Path, tmp_path: pathlib.Path) -> None:
+@pytest.mark.timeout(600)  # a fresh install compiles its numba kernels; Chromium loads the 200k-splat maze
+def test_installed_wheel_serves_the_console_and_the_xr_page(wheel: pathlib.Path, tmp_path: pathlib.Path) -> None:
     venv = tmp_path / "venv"
     subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=120)
     python = venv / "bin" / "python"
@@ -107,6 +140,7 @@ def test_installed_wheel_serves_the_console(wheel: pathlib.Path, tmp_path: pathl
         assert "<title>" in page and "/static/console.js" in page
         assert "function" in fetch(url + "static/console.js", deadline)
         assert '"link_state"' in fetch(url + "api/v1/state", deadline)
+        xr_page_reaches_its_scene(url)
     finally:
         served.terminate()
         served.wait(timeout=30)
@@ -124,3 +158,25 @@ def fetch(url: str, deadline: float) -> str:
             if time.monotonic() > deadline:
                 raise
             time.sleep(0.5)
+
+
+def xr_page_reaches_its_scene(url: str) -> None:
+    """/xr/ of the installed server in Debian's Chromium: the bundle loads and fetches the scene."""
+    from test_console_browser import CHROMIUM, CHROMIUM_ARGS
+    require("chromium", pathlib.Path(CHROMIUM).exists(), "apt-get install chromium (make system-packages)")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 640, "height": 400})
+            errors: list[str] = []
+            page.on("pageerror", lambda e: errors.append(str(e)))
+            page.goto(url + "xr/")
+            start = time.monotonic()
+            page.wait_for_function("() => window.rfxr && window.rfxr.scene.status !== 'loading'", timeout=240_000)
+            scene = page.evaluate("() => window.rfxr.scene")
+            assert scene["status"] == "loaded" and scene["count"] > 100_000, (scene, errors)
+            print(f"/xr/ had its {scene['count']}-splat scene after {time.monotonic() - start:.1f} s")
+        finally:
+            browser.close()

@@ -155,3 +155,25 @@ def test_live_points_refuse_a_bad_budget(served) -> None:
 
     message, code = asyncio.run(refused())
     assert "max_points must be a whole number" in message["error"] and code == 1008
+
+
+def test_xr_page_without_its_bundle_says_what_is_missing(tmp_path: pathlib.Path) -> None:
+    """An install where npm never ran: /xr/ is a 503 page naming the missing bundle and how to build
+    it, not the page itself (which would sit on "loading…"); once the bundle is there, the page."""
+    from fastapi import FastAPI
+
+    from server.routes.xr import make_xr_router
+
+    (tmp_path / "xr").mkdir()
+    (tmp_path / "xr" / "index.html").write_text((REPO / "web" / "xr" / "index.html").read_text())
+    app = FastAPI()
+    app.include_router(make_xr_router(None, tmp_path))  # the page's routes never touch the runtime
+    with TestClient(app) as client:
+        missing = client.get("/xr/")
+        assert missing.status_code == 503 and missing.headers["content-type"].startswith("text/html")
+        assert "The headset page is not built" in missing.text
+        assert str(tmp_path / "xr" / "dist" / "xr.js") in missing.text and "npm ci &amp;&amp; npm run build" in missing.text
+        (tmp_path / "xr" / "dist").mkdir()
+        (tmp_path / "xr" / "dist" / "xr.js").write_text("export {};\n")
+        page = client.get("/xr/")
+        assert page.status_code == 200 and '<script type="module" src="/xr/xr.js">' in page.text

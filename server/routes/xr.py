@@ -12,11 +12,12 @@ Driving goes through the teleop websocket and the live points through `live_poin
 
 from __future__ import annotations
 
+import html
 import pathlib
 
 from fastapi import APIRouter, HTTPException, Request
 from fastapi.concurrency import run_in_threadpool
-from fastapi.responses import FileResponse, Response, StreamingResponse
+from fastapi.responses import FileResponse, HTMLResponse, Response, StreamingResponse
 
 from rf.fusion.view_budget import ViewBudget
 from rf.robot.burger_mesh import burger_meshes
@@ -30,6 +31,21 @@ from server.security import is_loopback_client
 NO_STORE = {"Cache-Control": "no-store"}
 
 
+def missing_bundle_page(bundle: pathlib.Path) -> str:
+    """What /xr/ says, in the browser, when this install has no XR bundle (a build where npm never ran)."""
+    return f"""<!doctype html>
+<html lang="en"><head><meta charset="utf-8"><title>Reality Fusion — XR page not built</title>
+<style>body {{ background: #0c0d10; color: #e8ecf2; font: 16px "DejaVu Sans", system-ui, sans-serif; margin: 2em; }}
+code {{ background: #2a2f3a; padding: 1px 4px; border-radius: 3px; }}</style></head>
+<body><h1>The headset page is not built</h1>
+<p>This install has no XR bundle: <code>{html.escape(str(bundle))}</code> is missing, so the page
+cannot load three.js and Spark. The console at <a href="/">/</a> works without it.</p>
+<p>From a clone: <code>make setup</code>, or <code>npm ci &amp;&amp; npm run build</code> (Node.js &ge; 18 with npm),
+then restart <code>rf serve</code>. Or install a wheel built where npm ran (the build refuses otherwise).</p>
+</body></html>
+"""
+
+
 def make_xr_router(runtime: Runtime, web_dir: pathlib.Path) -> APIRouter:
     router = APIRouter(tags=["xr"])
     xr_dir = web_dir / "xr"
@@ -37,7 +53,9 @@ def make_xr_router(runtime: Runtime, web_dir: pathlib.Path) -> APIRouter:
     spz_cache = SceneSpzCache()
 
     @router.get("/xr/", include_in_schema=False)
-    def xr_page() -> FileResponse:
+    def xr_page() -> Response:
+        if not bundle.is_file():  # the page would sit on "loading…" with a 503 only in devtools
+            return HTMLResponse(missing_bundle_page(bundle), status_code=503, headers=NO_STORE)
         return FileResponse(xr_dir / "index.html", headers=NO_STORE)
 
     @router.get("/xr/xr.js", include_in_schema=False)
