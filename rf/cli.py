@@ -11,8 +11,7 @@ import importlib.metadata
 import pathlib
 import sys
 
-from rf import logs
-from rf import config_cli
+from rf import config_cli, logs
 from rf.record import cli as record_cli
 from rf.render import cli as render_cli
 from rf.scene import cli as scene_cli
@@ -49,7 +48,8 @@ def version() -> str:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="rf", description="Reality Fusion: 3DGS + live RGB-D teleoperation.")
     parser.add_argument("--version", action="version", version=f"rf (reality-fusion) {version()}")
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    parser.set_defaults(func=lambda args: (parser.print_help(), 2)[1])  # `rf` alone: the commands, not an error
     for module in (scene_cli, sim_cli, render_cli, record_cli, study_cli, server_cli, config_cli):
         module.register(sub)
     for p in (parser, *_sub_parsers(parser)):  # `rf -v serve` and `rf serve -v` alike

@@ -9,6 +9,8 @@ before the console is announced; each failure is one line on stderr and exit cod
 from __future__ import annotations
 
 import argparse
+import errno
+import ipaddress
 import logging
 import os
 import pathlib
@@ -65,7 +67,9 @@ def serve(args: argparse.Namespace) -> int:
     try:
         sock = _listen(host, config.server.port)
     except OSError as exc:
-        print(f"rf serve: cannot listen on {host}:{config.server.port}: {os.strerror(exc.errno) if exc.errno else exc}", file=sys.stderr)
+        why = os.strerror(exc.errno) if exc.errno else str(exc)
+        hint = "; serve on another with --port (make run PORT=8001)" if exc.errno == errno.EADDRINUSE else ""
+        print(f"rf serve: cannot listen on {host}:{config.server.port}: {why}{hint}", file=sys.stderr)
         return 2
     try:
         runtime = Runtime(config)
@@ -86,7 +90,7 @@ def serve(args: argparse.Namespace) -> int:
             return 2
     port = sock.getsockname()[1]  # the one bound (port 0: the kernel's choice)
     log.info("serving %s", config_path)
-    link = f"{'https' if tls else 'http'}://{host}:{port}/"
+    link = f"{'https' if tls else 'http'}://{_url_host(reachable_host(host))}:{port}/"
     log.info("console at %s  (headset page at /xr/, API docs at /docs)", link)
     # As Jupyter does, the link printed for the operator carries the token once (the page keeps it
     # in a cookie); it goes to the terminal only, never into the log or the JSON-lines audit file.
@@ -95,8 +99,36 @@ def serve(args: argparse.Namespace) -> int:
         print(f"rf serve: open {link}?token={urllib.parse.quote(token)}", file=sys.stderr, flush=True)
     ssl = {"ssl_certfile": str(tls[0]), "ssl_keyfile": str(tls[1])} if tls else {}
     server = uvicorn.Server(uvicorn_config(runtime, auth, log_level="warning", **ssl))
-    server.run(sockets=[sock])
+    try:
+        server.run(sockets=[sock])
+    except KeyboardInterrupt:  # Ctrl-C: uvicorn has shut down and re-raises the signal; a stop, not a crash
+        pass
+    log.info("stopped")
     return 0
+
+
+def reachable_host(host: str) -> str:
+    """An address a browser can open for a server listening on `host`: the host itself, or for the
+    wildcards (0.0.0.0, ::) this machine's address on the route out (a UDP socket's local end after
+    `connect`, which sends nothing), else loopback."""
+    try:
+        wildcard = ipaddress.ip_address(host).is_unspecified
+    except ValueError:  # a host name
+        return host
+    if not wildcard:
+        return host
+    family, probe = (socket.AF_INET6, "2001:db8::1") if ":" in host else (socket.AF_INET, "192.0.2.1")  # documentation ranges
+    with socket.socket(family, socket.SOCK_DGRAM) as udp:
+        try:
+            udp.connect((probe, 9))
+            address = udp.getsockname()[0]
+        except OSError:  # no route out: this machine only
+            return "::1" if family == socket.AF_INET6 else "127.0.0.1"
+    return address
+
+
+def _url_host(host: str) -> str:
+    return f"[{host}]" if ":" in host else host
 
 
 def _tls_files(args: argparse.Namespace, host: str) -> tuple[pathlib.Path, pathlib.Path] | None:

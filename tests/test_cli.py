@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ipaddress
 import json
 import logging
 import os
@@ -92,7 +93,27 @@ def test_serve_port_in_use(tmp_path: pathlib.Path) -> None:
     with socket.create_server(("127.0.0.1", 0)) as taken:
         port = taken.getsockname()[1]
         result = run_rf("serve", "--config", str(sim_config(tmp_path, tmp_path / "x.ply")), "--port", str(port))
-    assert_one_line_error(result, f"127.0.0.1:{port}", "in use")
+    assert_one_line_error(result, f"127.0.0.1:{port}", "in use", "another with --port (make run PORT=8001)")
+
+
+def test_rf_alone_prints_the_commands() -> None:
+    result = run_rf()
+    assert result.returncode == 2 and "required" not in result.stderr, result.stderr
+    for command in ("serve", "config", "info", "convert", "sim", "render", "record", "study"):
+        assert f"    {command} " in result.stdout, result.stdout
+
+
+@pytest.mark.parametrize("host", ["0.0.0.0", "::"])
+def test_a_wildcard_host_is_announced_as_an_address_a_browser_can_open(host: str) -> None:
+    from server.cli import reachable_host
+
+    if host == "::" and not socket.has_ipv6:
+        pytest.skip("no IPv6 here")
+    address = reachable_host(host)
+    assert address not in ("0.0.0.0", "::", "") and ipaddress.ip_address(address).version == (6 if ":" in host else 4)
+    with socket.create_server((address, 0), family=socket.AF_INET6 if ":" in address else socket.AF_INET):
+        pass  # an address of this machine: it binds
+    assert reachable_host("127.0.0.1") == "127.0.0.1" and reachable_host("robot-pc.local") == "robot-pc.local"
 
 
 def test_render_into_a_missing_folder(tmp_path: pathlib.Path) -> None:

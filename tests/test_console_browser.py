@@ -271,7 +271,8 @@ def test_layout_has_no_overlaps_and_one_place_per_control(console, tmp_path, siz
         # column 50 px past the edge). Written and measured in one task: no update comes between.
         outside = tab.evaluate("""() => {
             const widest = {"t-loc": "degenerate · 0.96 · 12.3 cm", "t-points": "123,456 · 12,345 new",
-                            "t-stream": "12.0/12.0 Mbit/s · 30 Hz · ≤ 8 fps · preview", "t-battery": "12.39 V · 100 %"};
+                            "t-stream": "12.0/12.0 Mbit/s · 30 Hz · ≤ 8 fps · preview", "t-battery": "12.39 V · 100 %",
+                            "t-scene": "loading: 123,456 of 1,234,567 splats (10 %), the rest on its way"};
             for (const [id, text] of Object.entries(widest)) document.getElementById(id).textContent = text;
             const panel = document.querySelector(".telemetry").getBoundingClientRect();
             return [...document.querySelectorAll(".telemetry dt, .telemetry dd, .telemetry button")]
@@ -287,6 +288,17 @@ def test_layout_has_no_overlaps_and_one_place_per_control(console, tmp_path, siz
         for label in ("E-STOP", "Reset e-stop", "Speed caps", "Layers", "Camera"):
             assert view.get_by_text(label, exact=True).count() == 0, f"the viser panel shows {label!r}"
         assert tab.locator("#estop-reset").is_hidden()  # nothing latched: no reset offered
+        # viser's "Software WebGL" notice (this Chromium renders with SwiftShader) is in view: no
+        # console panel covers it (it sat under the telemetry panel, at viser's top-left).
+        frame = next(f for f in tab.frames if "/viewer/" in f.url)  # another origin: evaluated in its own frame
+        find = "[...document.querySelectorAll('.mantine-Notifications-notification')].find((e) => e.textContent.includes('Software WebGL'))"
+        frame.wait_for_function(f"() => !!{find}", timeout=60_000)
+        n = frame.evaluate(f"() => {{ const r = {find}.getBoundingClientRect(); return {{x: r.left, y: r.top, width: r.width, height: r.height}}; }}")
+        at = tab.evaluate("() => { const r = document.querySelector('#view').getBoundingClientRect(); return [r.left, r.top]; }")
+        n["x"], n["y"] = n["x"] + at[0], n["y"] + at[1]  # in the console's coordinates
+        for b in shown:
+            apart = b["r"] <= n["x"] or n["x"] + n["width"] <= b["l"] or b["b"] <= n["y"] or n["y"] + n["height"] <= b["t"]
+            assert apart, f"{b['s']} covers viser's software-WebGL notice ({n}) at {size}"
         shot = tmp_path / f"console-{size}.png"
         tab.screenshot(path=str(shot))
         assert cv2.imread(str(shot)).shape[:2] == (height, width)
@@ -303,6 +315,7 @@ def test_the_view_confirms_the_splat_preview_gets_the_whole_scene_and_can_keep_t
              "the whole scene confirmed by the view")
     page.wait_for_function("() => window.rf.stream && window.rf.stream.scene_gaussians === 4000", timeout=10_000)
     assert "preview" not in page.locator("#t-stream").inner_text()
+    page.wait_for_function("() => document.getElementById('t-scene').textContent === '4,000 splats'", timeout=10_000)
     # "whole scene" off (for a slow link): the view goes back to the preview, and on again: the whole.
     box = page.locator("#whole-scene")
     (cid,) = viewer.client_ids_for_tag(page.evaluate("() => window.rf.tag"))
@@ -310,6 +323,8 @@ def test_the_view_confirms_the_splat_preview_gets_the_whole_scene_and_can_keep_t
     wait_for(lambda: viewer.splat_detail(cid) == "preview" and 0 < viewer.scene_progress(cid)[0] < 4000, 20,
              "the view on the preview")
     page.wait_for_function("() => document.getElementById('t-stream').textContent.includes('preview')", timeout=10_000)
+    page.wait_for_function("() => /^preview: [0-9,]+ of 4,000 splats \\(\"whole scene\" off\\)$/"
+                           ".test(document.getElementById('t-scene').textContent)", timeout=10_000)
     box.check()
     wait_for(lambda: viewer.scene_progress(cid) == (4000, 4000), 20, "the whole scene again")
 

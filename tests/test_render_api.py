@@ -160,3 +160,18 @@ def test_follow_view_draws_what_the_3d_view_draws(client: TestClient, state: dic
         assert r.status_code == 422 and "ghosts" in r.json()["detail"]
     finally:
         state["inputs"] = saved
+
+
+def test_a_render_past_its_timeout_says_why(state: dict) -> None:
+    """A slow machine's 503 names the limit, what the render was doing, and what to change."""
+    from server.routes.render import RenderLimits
+
+    app = FastAPI()
+    app.include_router(make_render_router(lambda: state["inputs"], RenderLimits(4096 * 4096, 2, 0.001)))
+    with TestClient(app) as client:
+        r = client.get("/api/v1/render", params={**LOOK_X, "width": 1024, "height": 768})
+    assert r.status_code == 503, r.text
+    detail = r.json()["detail"]
+    assert detail.startswith("the render took longer than 0.001 s (server.render_timeout_s); it was still ")
+    assert "ask for a smaller width x height or fewer layers, or raise server.render_timeout_s" in detail
+    assert any(stage in detail for stage in ("worker thread", "preparing", "waiting for the render", "Gaussians at 1024x768"))

@@ -17,6 +17,7 @@ from __future__ import annotations
 import pathlib
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import sysconfig
@@ -123,9 +124,9 @@ def test_installed_wheel_serves_the_console_and_the_xr_page(wheel: pathlib.Path,
     assert version.stdout.strip() == "rf (reality-fusion) 0.1.0"
 
     served = subprocess.Popen([venv / "bin" / "rf", "serve", "--port", "0", "--viser-port", str(free_port())],
-                              cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)  # fmt: skip
-    lines: list[str] = []
-    reader = threading.Thread(target=lambda: lines.extend(iter(served.stderr.readline, "")), daemon=True)
+                              cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)  # fmt: skip
+    lines: list[str] = []  # stdout and stderr, in the order printed
+    reader = threading.Thread(target=lambda: lines.extend(iter(served.stdout.readline, "")), daemon=True)
     reader.start()
     try:
         deadline = time.monotonic() + 240  # a fresh install compiles its numba kernels once
@@ -141,9 +142,18 @@ def test_installed_wheel_serves_the_console_and_the_xr_page(wheel: pathlib.Path,
         assert "function" in fetch(url + "static/console.js", deadline)
         assert '"link_state"' in fetch(url + "api/v1/state", deadline)
         xr_page_reaches_its_scene(url)
+        urls = [u for line in list(lines) for u in re.findall(r"(?:https?|wss?)://\S+", line)]
+        assert urls[-1] == url, f"the last URL printed is not the console's:\n{''.join(lines)}"
+        served.send_signal(signal.SIGINT)  # Ctrl-C
+        assert served.wait(timeout=60) == 0, "".join(lines)
+        reader.join(timeout=5)
+        said = "".join(lines)
+        assert "Traceback" not in said and "closed closed" not in said, said
+        assert "link SimLink: closed (simulator stopped)" in said and said.rstrip().endswith("stopped"), said
     finally:
-        served.terminate()
-        served.wait(timeout=30)
+        if served.poll() is None:
+            served.terminate()
+            served.wait(timeout=30)
         reader.join(timeout=5)
 
 

@@ -304,11 +304,26 @@ function render() {
   for (const box of layers.querySelectorAll("input")) box.checked = !!s.layers[box.dataset.layer];
 }
 
+// What the 3D view's scene is doing: the server sends each view a preview, then the whole scene,
+// and counts what the browser has confirmed; until then the view shows little or nothing.
+function sceneText(v) {
+  if (!v) return "connecting the 3D view…";
+  const n = (x) => x.toLocaleString("en");
+  const [have, total] = [v.scene_gaussians, v.scene_total_gaussians];
+  if (!total) return "no 3DGS scene";
+  if (have >= total) return `${n(total)} splats`;
+  if (v.splat_detail === "preview") return `preview: ${n(have)} of ${n(total)} splats ("whole scene" off)`;
+  const pct = Math.floor((100 * have) / total);
+  return have ? `loading: ${n(have)} of ${n(total)} splats (${pct} %), the rest on its way`
+    : `loading the scene: 0 of ${n(total)} splats`;
+}
+
 async function refreshStream() {
   let views;
   try { views = (await api("GET", "view/stream?console_tag=" + encodeURIComponent(rf.tag))).views; } catch (e) { return; }
   const v = views[0];
   rf.stream = v || null;
+  $("t-scene").textContent = sceneText(v);
   if (!v) return;
   const budget = v.budget_mbps === null ? "∞" : v.budget_mbps.toFixed(1);
   const preview = v.scene_gaussians < v.scene_total_gaussians;  // the scene's preview, the rest on its way

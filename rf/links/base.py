@@ -173,18 +173,27 @@ class RobotLink(abc.ABC):
         self.events: Topic[LinkEvent] = Topic("events")
         self._status = LinkStatus(LinkState.CONNECTING)
         self._status_lock = threading.Lock()
+        self._logged: tuple[LinkState, str] | None = None  # (state, detail) of the last INFO line
 
     @property
     def status(self) -> LinkStatus:
         with self._status_lock:
             return self._status
 
-    def _set_status(self, state: LinkState, detail: str = "", reconnected: bool = False) -> None:
+    def _set_status(self, state: LinkState, detail: str = "", reconnected: bool = False,
+                    retry_in_s: float | None = None) -> None:
+        """Publish the link's state. `retry_in_s`: the wait before the next attempt, shown in the
+        status; a retry that ends in the same state for the same reason is logged at DEBUG only, so
+        a robot that stays unreachable is one INFO line, then one per change, not one per attempt."""
+        shown = detail if retry_in_s is None else f"{detail}; retrying in {retry_in_s:.2f} s"
         with self._status_lock:
             reconnects = self._status.reconnects + (1 if reconnected else 0)
-            self._status = LinkStatus(state, detail, reconnects)
+            self._status = LinkStatus(state, shown, reconnects)
             status = self._status
-        log.info("link %s: %s %s", type(self).__name__, state.value, detail)
+            repeated = self._logged == (state, detail)
+            self._logged = (state, detail)
+        log.log(logging.DEBUG if repeated else logging.INFO, "link %s: %s%s", type(self).__name__, state.value,
+                f" ({shown})" if shown else "")
         self.status_changed.publish(status)
 
     @property

@@ -171,7 +171,7 @@ class OpencrLink(RobotLink):
         if self._thread is not None:
             self._thread.join(timeout=2.0)
         self._close_port()
-        self._set_status(LinkState.CLOSED, f"closed; was {self.config.port}")
+        self._set_status(LinkState.CLOSED, f"was {self.config.port}")
 
     # ---- I/O thread ----------------------------------------------------------------------------
     def _run(self) -> None:

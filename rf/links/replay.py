@@ -98,7 +98,7 @@ class ReplayLink(RobotLink):
             self._cond.notify_all()
         if self._thread is not None:
             self._thread.join(timeout=5.0)
-        self._set_status(LinkState.CLOSED, "closed")
+        self._set_status(LinkState.CLOSED, f"replay of {self.recording.path.name} stopped")
 
     # -- controls ----------------------------------------------------------------------------------
     @property

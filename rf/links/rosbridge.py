@@ -284,7 +284,7 @@ class RosbridgeLink(RobotLink):
             except Exception as exc:
                 log.warning("rosbridge shutdown was not clean: %s", exc)
             self._thread.join(timeout=3.0)
-        self._set_status(LinkState.CLOSED, f"closed; was {self.config.url}")
+        self._set_status(LinkState.CLOSED, f"was {self.config.url}")
 
     # ---- event loop ----------------------------------------------------------------------------
     def _thread_main(self) -> None:
@@ -330,7 +330,7 @@ class RosbridgeLink(RobotLink):
                 self._pending_calls.clear()
             if self._closing:
                 break
-            self._set_status(LinkState.DISCONNECTED, f"{cfg.url}: {reason}; retrying in {backoff:.2f} s")
+            self._set_status(LinkState.DISCONNECTED, f"{cfg.url}: {reason}", retry_in_s=backoff)
             await asyncio.sleep(backoff)  # close() cancels this task, so no need to watch for it here
             backoff = min(backoff * 2.0, cfg.reconnect_max_s)
 

@@ -72,7 +72,7 @@ class SimLink(RobotLink):
         self._stop.set()
         for thread in self._threads:
             thread.join(timeout=2.0)
-        self._set_status(LinkState.CLOSED, "closed")
+        self._set_status(LinkState.CLOSED, "simulator stopped")
 
     # -- simulator extras ----------------------------------------------------------------------------
     def step(self, dt_s: float) -> None:

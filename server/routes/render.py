@@ -77,15 +77,17 @@ def make_render_router(get_render_inputs: Callable[[], RenderInputs],
     lock = threading.Lock()
     slots = threading.BoundedSemaphore(limits.max_concurrent)  # released by the render thread itself
 
-    def render_in_slot(*args) -> bytes:
+    def render_in_slot(progress: dict, *args) -> bytes:
         try:
-            return render_sync(*args)
+            return render_sync(progress, *args)
         finally:
             slots.release()
 
-    def render_sync(view: str, pose: tuple[float, ...], width: int, height: int, fov_deg: float | None, fmt: str,
-                    quality: int, layers: frozenset[str] | None) -> bytes:  # fmt: skip
+    def render_sync(progress: dict, view: str, pose: tuple[float, ...], width: int, height: int, fov_deg: float | None,
+                    fmt: str, quality: int, layers: frozenset[str] | None) -> bytes:  # fmt: skip
         # In the thread pool: the first call may build the server's Renderer (tensors, covariances).
+        # `progress` says how far it got, for the timeout's message.
+        progress["stage"] = "preparing the renderer"
         inputs = get_render_inputs()
         inputs = dataclasses.replace(
             inputs, layers=inputs.layers if layers is None else layers,
@@ -101,7 +103,12 @@ def make_render_router(get_render_inputs: Callable[[], RenderInputs],
             camera = RenderCamera.from_xyz_wxyz(pose[:3], pose[3:], intrinsics)
         else:
             camera = RenderCamera.look_at(pose[:3], pose[3:], intrinsics)
+        progress["stage"] = "waiting for the render before it (renders run one at a time)"
         with lock:
+            renderer = inputs.renderer
+            progress["stage"] = (f"drawing {renderer.count if renderer else 0} Gaussians at {width}x{height} on "
+                                 + ("the CPU (torch sees no CUDA GPU)" if renderer is None or renderer.device.type == "cpu"
+                                    else str(renderer.device)))  # fmt: skip
             return encode(render_view(inputs, camera), fmt, quality)  # type: ignore[arg-type]
 
     busy = {"model": ErrorBody, "description": "too many renders in flight (see Retry-After)"}
@@ -153,13 +160,16 @@ def make_render_router(get_render_inputs: Callable[[], RenderInputs],
             raise HTTPException(429, f"{limits.max_concurrent} renders are in flight already; try again shortly",
                                 headers={"Retry-After": "1"})
         started = time.perf_counter()
-        job = asyncio.ensure_future(run_in_threadpool(render_in_slot, view, pose, width, height, fov_deg, format, quality,
-                                                        chosen))
+        progress: dict = {"stage": "waiting for a worker thread"}
+        job = asyncio.ensure_future(run_in_threadpool(render_in_slot, progress, view, pose, width, height, fov_deg, format,
+                                                        quality, chosen))
         try:
             body = await asyncio.wait_for(asyncio.shield(job), timeout=limits.timeout_s)
         except TimeoutError:
             job.add_done_callback(lambda t: t.cancelled() or t.exception())  # collected: no "never retrieved"
-            raise HTTPException(503, f"the render took longer than {limits.timeout_s:g} s", headers={"Retry-After": "5"}) from None
+            raise HTTPException(503, f"the render took longer than {limits.timeout_s:g} s (server.render_timeout_s); it was "
+                                     f"still {progress['stage']}: ask for a smaller width x height or fewer layers, or "
+                                     "raise server.render_timeout_s on a slow machine", headers={"Retry-After": "5"}) from None
         except RenderError as exc:
             raise HTTPException(422, str(exc)) from None
         elapsed_ms = (time.perf_counter() - started) * 1000.0

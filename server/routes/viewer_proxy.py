@@ -52,6 +52,11 @@ VISER_CLIENT = pathlib.Path(viser.__file__).resolve().parent / "client" / "build
 
 # The console caps the view's frame rate through this, loaded before viser's scripts (see the file).
 GOVERNOR_TAG = '<script src="/static/view_governor.js"></script>'
+# viser shows its notices (e.g. "Software WebGL rendering detected" on a machine without a GPU) at
+# its top-left, which is under the console's telemetry panel: move them into the free strip right
+# of it (x >= 324 px, where server.viewer.view floats viser's own panel), below that panel.
+NOTICES_TAG = ('<style>.mantine-Notifications-root[data-position="top-left"]'
+               " { left: 324px !important; top: 64px !important; }</style>")
 
 
 LOOPBACK_PAIR = {"127.0.0.1": "localhost", "localhost": "127.0.0.1"}  # the console opens the view from the other
@@ -59,7 +64,7 @@ LOOPBACK_PAIR = {"127.0.0.1": "localhost", "localhost": "127.0.0.1"}  # the cons
 
 @functools.cache
 def _viser_page() -> str:
-    return VISER_CLIENT.read_text().replace("<head>", "<head>" + GOVERNOR_TAG, 1)
+    return VISER_CLIENT.read_text().replace("<head>", "<head>" + GOVERNOR_TAG + NOTICES_TAG, 1)
 
 
 @router.get("/viewer/")

@@ -21,6 +21,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import dataclasses
+import io
 import logging
 import math
 import threading
@@ -134,8 +135,13 @@ class Viewer:
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
-        with _uvloop_for_new_loops():  # viser makes its event loop in its own thread, and waits for it
+        # viser prints a panel with its own URL even when not verbose: that page is a 3D view with
+        # none of the console's controls, reachable only through the relay, so it is not announced.
+        banner = io.StringIO()
+        with _uvloop_for_new_loops(), contextlib.redirect_stdout(banner):  # viser makes its loop in its own thread, and waits for it
             server = viser.ViserServer(host=self._host, port=self._port, label="Reality Fusion", verbose=False)
+        log.debug("viser on loopback port %d (the console's relay: /viewer/ws); its banner: %s",
+                  server.get_port(), banner.getvalue().strip())
         self.server = server
         server.scene.set_up_direction("+z")
         server.initial_camera.position = self.config.initial_eye_m
