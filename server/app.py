@@ -6,7 +6,9 @@ that the browser renders the view in a process of its own. The viser client's we
 through `/viewer/ws` to viser on loopback (`server.routes.viewer_proxy`).
 
 Every request, whatever its route, passes the browser guard first (`server.security`: Host,
-Origin, JSON bodies).
+Origin, JSON bodies), and every response gets its page policy (`server.page_policy`: who may frame
+it, what it may load). The API docs (/docs) are Swagger UI from the pinned npm package, bundled
+into server/web/docs/dist/ by `make setup`: nothing loads from a CDN.
 """
 
 from __future__ import annotations
@@ -15,9 +17,10 @@ import contextlib
 import gc
 import importlib.resources
 import pathlib
+from typing import Literal
 
 import uvicorn
-from fastapi import FastAPI, Query, Request
+from fastapi import FastAPI, HTTPException, Query, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse, RedirectResponse, Response
 from fastapi.staticfiles import StaticFiles
@@ -25,6 +28,7 @@ from fastapi.staticfiles import StaticFiles
 from server.auth import COOKIE, AuthPolicy
 from server.models import ErrorBody, ValidationErrorBody
 from server.pacing import PacedWebSocketsProtocol
+from server.page_policy import PagePolicyMiddleware, content_security_policy, other_loopback_origin
 from server.routes import api, live_points, recording, session, study, teleop_ws, viewer_proxy
 from server.routes.render import RenderLimits, make_render_router
 from server.routes.xr import make_xr_router
@@ -76,12 +80,15 @@ def create_app(runtime: Runtime, auth: AuthPolicy, manage_runtime: bool = True) 
         version="1",
         description="Drive a robot safely and watch its live camera fused into a 3DGS model of its facility.",
         lifespan=lifespan,
+        docs_url=None,  # served below from local assets, under the page policy
+        redoc_url=None,
     )
     server_config = runtime.config.server
     app.add_middleware(
         BrowserGuardMiddleware,
         guard=BrowserGuard.from_config(server_config.host, server_config.allowed_hosts, server_config.allowed_origins),
     )
+    app.add_middleware(PagePolicyMiddleware)  # added last: outermost, so the guard's refusals get it too
     app.add_exception_handler(RequestValidationError, _validation_error)
     app.state.runtime = runtime
     app.state.auth = auth
@@ -115,7 +122,25 @@ def create_app(runtime: Runtime, auth: AuthPolicy, manage_runtime: bool = True) 
                 response.set_cookie(COOKIE, token, httponly=True, samesite="strict", path="/",
                                     secure=request.url.scheme == "https")
             return response
-        return FileResponse(WEB_DIR / "index.html", headers={"Cache-Control": "no-store"})
+        # Framed by nobody; it frames the 3D view from its other loopback name.
+        view_origin = other_loopback_origin(request.url.scheme, request.url.hostname, request.url.port)
+        policy = content_security_policy(frame_src=["'self'"] + ([view_origin] if view_origin else []))
+        return FileResponse(WEB_DIR / "index.html",
+                            headers={"Cache-Control": "no-store", "Content-Security-Policy": policy})
+
+    docs_dir = WEB_DIR / "docs"
+
+    @app.get("/docs", include_in_schema=False)
+    def api_docs() -> FileResponse:
+        """Swagger UI for /openapi.json (its script and styles: /docs/docs.js, /docs/docs.css)."""
+        return FileResponse(docs_dir / "index.html", headers={"Cache-Control": "no-cache"})
+
+    @app.get("/docs/{name}", include_in_schema=False)
+    def api_docs_asset(name: Literal["docs.js", "docs.css"]) -> FileResponse:
+        asset = docs_dir / "dist" / name
+        if not asset.is_file():
+            raise HTTPException(503, f"the API docs' bundle {asset} is missing: run `make setup` (npm ci, then the esbuild step)")
+        return FileResponse(asset, headers={"Cache-Control": "no-cache"})
 
     @app.get("/favicon.ico", include_in_schema=False)
     def favicon() -> FileResponse:

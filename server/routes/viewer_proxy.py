@@ -21,9 +21,7 @@ viser's buffers) open forever.
 from __future__ import annotations
 
 import asyncio
-import functools
 import logging
-import pathlib
 from typing import Callable
 
 import pydantic
@@ -35,6 +33,8 @@ from fastapi.responses import HTMLResponse
 from rf.fusion.view_budget import ViewBudget
 from server.models import ConsoleTag
 from server.pacing import pacing_of
+from server.page_policy import content_security_policy, other_loopback_origin
+from server.viewer.client_page import client_page
 from server.runtime import Runtime
 from server.security import is_loopback_client
 
@@ -47,31 +47,26 @@ CONSOLE_TAG = pydantic.TypeAdapter(ConsoleTag)
 MAX_MESSAGE_BYTES = 50 * 1024 * 1024  # viser's own limit (large scenes arrive as one message)
 
 
-VISER_CLIENT = pathlib.Path(viser.__file__).resolve().parent / "client" / "build" / "index.html"
-
-
-# The console caps the view's frame rate through this, loaded before viser's scripts (see the file).
-GOVERNOR_TAG = '<script src="/static/view_governor.js"></script>'
-
-
-LOOPBACK_PAIR = {"127.0.0.1": "localhost", "localhost": "127.0.0.1"}  # the console opens the view from the other
-
-
-@functools.cache
-def _viser_page() -> str:
-    return VISER_CLIENT.read_text().replace("<head>", "<head>" + GOVERNOR_TAG, 1)
+# viser's client unpacks itself (`server.viewer.client_page`: inline, allowed by hash) with a
+# WebAssembly zstd decoder, compiles code from strings as it decodes (its message decoder: the page
+# fails without 'unsafe-eval'), fetches its own data: assets (a WebAssembly module, an environment
+# map) and sorts splats in WebAssembly in a blob: worker. Its UI library injects <style> elements
+# at run time: inline styles are allowed on this page (a browser ignores 'unsafe-inline' next to
+# a hash, so its styles are not hashed); inline scripts are not.
+VISER_SCRIPT_SRC = ["'unsafe-eval'"]  # implies 'wasm-unsafe-eval'
 
 
 @router.get("/viewer/")
 def viewer_client(request: Request) -> HTMLResponse:
-    page = _viser_page()
+    page = client_page()
     # Framed only by this server's own console: its origin, or its other loopback name.
-    ancestors = ["'self'"]
-    host, port = request.url.hostname or "", request.url.port
-    if host in LOOPBACK_PAIR:
-        ancestors.append(f"{request.url.scheme}://{LOOPBACK_PAIR[host]}" + (f":{port}" if port else ""))
-    return HTMLResponse(page, headers={"Cache-Control": "no-store",
-                                       "Content-Security-Policy": "frame-ancestors " + " ".join(ancestors)})
+    console = other_loopback_origin(request.url.scheme, request.url.hostname, request.url.port)
+    policy = content_security_policy(
+        frame_ancestors=["'self'"] + ([console] if console else []),
+        script_src=VISER_SCRIPT_SRC + page.script_hashes, style_src=["'unsafe-inline'"],
+        worker_src=["'self'", "blob:"], connect_src=["data:"],
+    )
+    return HTMLResponse(page.html, headers={"Cache-Control": "no-store", "Content-Security-Policy": policy})
 
 
 @router.websocket("/viewer/ws")

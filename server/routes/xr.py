@@ -22,6 +22,7 @@ from rf.fusion.view_budget import ViewBudget
 from rf.robot.burger_mesh import burger_meshes
 from rf.robot.burger_model import BODY_CENTER_X_M
 from server.pacing import paced_chunks
+from server.page_policy import content_security_policy, inline_hashes
 from server.routes.live_points import DEFAULT_POINT_BUDGET, MAX_POINT_BUDGET
 from server.runtime import Runtime
 from server.scene_spz import SceneSpzCache
@@ -38,7 +39,13 @@ def make_xr_router(runtime: Runtime, web_dir: pathlib.Path) -> APIRouter:
 
     @router.get("/xr/", include_in_schema=False)
     def xr_page() -> FileResponse:
-        return FileResponse(xr_dir / "index.html", headers=NO_STORE)
+        page = xr_dir / "index.html"
+        # Framed by nobody. Spark sorts splats in WebAssembly ('wasm-unsafe-eval' compiles it, no
+        # JavaScript eval) in workers it starts from blob: URLs; the page's own inline styles by hash.
+        scripts, styles = inline_hashes(page.read_bytes())
+        policy = content_security_policy(script_src=["'wasm-unsafe-eval'", *scripts], style_src=styles,
+                                         worker_src=["'self'", "blob:"])
+        return FileResponse(page, headers={**NO_STORE, "Content-Security-Policy": policy})
 
     @router.get("/xr/xr.js", include_in_schema=False)
     def xr_bundle() -> FileResponse:
