@@ -47,3 +47,16 @@ def local_test_client(app):
     from starlette.testclient import TestClient
 
     return TestClient(app, base_url="http://127.0.0.1", headers={"Content-Type": "application/json"})
+
+
+def app_routes(routes, prefix: str = "") -> list[tuple[str, object]]:
+    """Every (path, route) of an app, routers included (FastAPI keeps an included router as one
+    `_IncludedRouter` entry of `app.routes`): what a test walks so that no route added later escapes it."""
+    found = []
+    for route in routes:
+        included = getattr(route, "original_router", None)
+        if included is not None:
+            found += app_routes(included.routes, prefix + route.include_context.prefix)
+        else:
+            found.append((prefix + getattr(route, "path", ""), route))
+    return found
