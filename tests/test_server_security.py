@@ -199,6 +199,93 @@ def test_foreign_origin_gets_no_3d_view_and_own_origin_gets_the_scene(served) ->
     assert isinstance(message, bytes) and len(message) > 16  # viser's framed scene/GUI messages
 
 
+CAMERA_MESSAGE = msgspec.msgpack.encode({
+    "type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0], "position": [0.0, 0.0, 1.0],
+    "fov": 1.0, "near": 0.01, "far": 100.0, "image_height": 480, "image_width": 640,
+    "look_at": [1.0, 0.0, 0.0], "up_direction": [0.0, 0.0, 1.0]})
+
+
+async def _messages_within(url: str, seconds: float, **connect) -> list:
+    """Every message a viser client gets in `seconds` after it connects and reports its camera (as
+    a browser does); the handshake's own refusal counts as none."""
+    got: list = []
+    try:
+        async with websockets.connect(url, subprotocols=[VISER_SUBPROTOCOL], max_size=None, open_timeout=5,
+                                      **connect) as ws:
+            await ws.send(CAMERA_MESSAGE)
+            deadline = time.monotonic() + seconds
+            while (left := deadline - time.monotonic()) > 0:
+                got.append(await asyncio.wait_for(ws.recv(), left))
+    except (TimeoutError, websockets.ConnectionClosed, websockets.InvalidStatus, OSError):
+        pass
+    return got
+
+
+@pytest.mark.parametrize("origin", [EVIL, None, "http://127.0.0.1"])
+def test_a_direct_websocket_to_viser_gets_no_message_whatever_its_origin(served, origin) -> None:
+    """A page (or any local client) that found viser's port goes around /viewer/ws: nothing."""
+    viewer = served.runtime.viewer
+    url = f"ws://127.0.0.1:{viewer.port}"
+    before = set(viewer.clients())
+    assert asyncio.run(_messages_within(url, 3.0, origin=origin)) == []
+    assert set(viewer.clients()) - before == set()  # never a view: no scene, clouds or twin for it
+    # The relay's own sockets still get the view.
+    assert asyncio.run(_messages_within(served.url.replace("http", "ws") + "/viewer/ws", 1.0,
+                                        origin=own_origin(served)))
+
+
+class RecordedTunnel:
+    """Stands in for viser's share tunnel (`viser._tunnel.ViserTunnel`): records, never connects."""
+
+    opened: list = []
+
+    def __init__(self, *args, **kwargs) -> None:
+        RecordedTunnel.opened.append(args)
+
+    def __getattr__(self, name):
+        return lambda *a, **k: None
+
+
+def test_share_url_requests_are_dropped_and_open_no_tunnel(served, monkeypatch) -> None:
+    import viser._viser
+
+    monkeypatch.setattr(viser._viser, "ViserTunnel", RecordedTunnel)
+    RecordedTunnel.opened = []
+    url = served.url.replace("http", "ws") + "/viewer/ws"
+
+    async def ask_for_a_tunnel() -> None:
+        async with websockets.connect(url, origin=own_origin(served), subprotocols=[VISER_SUBPROTOCOL],
+                                      max_size=None) as ws:
+            await ws.send(CAMERA_MESSAGE)
+            for message in ("ShareUrlRequest", "ShareUrlDisconnect", "ShareUrlRequest"):
+                await ws.send(msgspec.msgpack.encode({"type": message}))
+            await asyncio.sleep(2.0)  # viser's handler would run on its thread pool meanwhile
+
+    # viser itself has no share handler left, should a message ever reach it...
+    websock = served.runtime.viewer.server._websock_server
+    share = (viser._messages.ShareUrlRequest, viser._messages.ShareUrlDisconnect)
+    assert not set(share) & set(websock._incoming_handlers)
+    # ...and none does: a handler put back for the test hears nothing through the relay.
+    reached: list = []
+    for message_cls in share:
+        websock.register_handler(message_cls, lambda client_id, message: reached.append(message))
+    try:
+        asyncio.run(ask_for_a_tunnel())
+    finally:
+        for message_cls in share:
+            websock.unregister_handler(message_cls)
+    assert reached == [] and RecordedTunnel.opened == []
+
+
+def test_the_relay_forwards_only_what_a_view_sends() -> None:
+    from server.viewer.relay_gate import FORWARDED, message_type
+
+    assert message_type(CAMERA_MESSAGE) == "ViewerCameraMessage" and "ViewerCameraMessage" in FORWARDED
+    for kind in ("ShareUrlRequest", "ShareUrlDisconnect", "FileTransferStartUpload", "ScenePointerMessage"):
+        assert message_type(msgspec.msgpack.encode({"type": kind})) not in FORWARDED
+    assert message_type("text") is None and message_type(b"\xc1") is None and message_type(msgspec.msgpack.encode([1])) is None
+
+
 def test_viser_panel_values_are_validated_like_rest(served) -> None:
     """A client sends its camera dropdown a value outside its options, as viser's own
     GuiUpdateMessage: refused, the view keeps its mode (viser holds no GUI value to its options)."""

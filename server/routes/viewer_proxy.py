@@ -1,14 +1,16 @@
 """`/viewer/` and `/viewer/ws`: the viser 3D view, same origin as the console.
 
 viser listens on loopback only (an ephemeral port by default) and checks no Origin, Host or token
-of its own. Browsers reach it only through this proxy, so the app's browser guard (Origin, Host)
-and token rules apply to the 3D view exactly as to the API: a page of another origin gets no
-handshake, and so not even the scene. Viewing needs no token (as `GET /state`); the viser panel's
-admin controls exist only where the API needs no token either.
+of its own, so its listener answers this relay's sockets only (`server.viewer.relay_gate`).
+Browsers reach it through this proxy, where the app's browser guard (Origin, Host) and token rules
+apply to the 3D view exactly as to the API: a page of another origin gets no handshake, and so not
+even the scene. With a token set, viewing needs it too unless `server.open_viewing` is on.
 
 Each browser connection gets its own upstream connection to viser (viser's per-client state —
-camera, follow mode, twin variant, live-cloud budget — stays per browser). Messages are relayed as
-they are, and each send to the browser is reported to that client's `ViewBudget`: how long the
+camera, follow mode, twin variant, live-cloud budget — stays per browser). What viser sends is
+relayed as it is; of what the browser sends, only the message types a view needs
+(`relay_gate.FORWARDED`) go on, the rest (viser's share-tunnel request among them) is dropped.
+Each send to the browser is reported to that client's `ViewBudget`: how long the
 network took to take it is how the live cloud learns this browser's link, and the connection is
 paced to that budget (`server.pacing`): the scene, megabytes in one message, leaves no faster than
 the link the budget assumes and does not fill a slow link's queue ahead of the console's
@@ -35,6 +37,7 @@ from server.models import ConsoleTag
 from server.pacing import pacing_of
 from server.page_policy import content_security_policy, other_loopback_origin
 from server.viewer.client_page import client_page
+from server.viewer.relay_gate import FORWARDED, message_type
 from server.runtime import Runtime
 from server.security import is_loopback_client
 
@@ -77,12 +80,17 @@ async def viewer_socket(websocket: WebSocket) -> None:
         await websocket.close(code=1013, reason="this server runs without the 3D view")
         return
     offered = list(websocket.scope.get("subprotocols", []))
+    gate = viewer.relay_gate
+    sock = None
     try:
+        sock = await asyncio.wait_for(gate.open_socket(viewer.port), timeout=5.0)
         upstream = await websockets.connect(
-            f"ws://127.0.0.1:{viewer.port}", subprotocols=offered or None, max_size=MAX_MESSAGE_BYTES,
+            f"ws://127.0.0.1:{viewer.port}", sock=sock, subprotocols=offered or None, max_size=MAX_MESSAGE_BYTES,
             compression=None, open_timeout=5.0, ping_interval=None,
         )
     except (OSError, websockets.InvalidHandshake, TimeoutError) as exc:
+        if sock is not None:
+            gate.close_socket(sock)
         log.warning("3D view unreachable on loopback port %d: %s", viewer.port, exc)
         await websocket.close(code=1011, reason="the 3D view is not reachable")
         return
@@ -97,6 +105,7 @@ async def viewer_socket(websocket: WebSocket) -> None:
         for task in (to_browser, to_viser):
             task.cancel()
         await upstream.close()
+        gate.close_socket(sock)
         try:
             await websocket.close()
         except (RuntimeError, WebSocketDisconnect):  # already closed by the browser
@@ -135,12 +144,19 @@ async def _relay_to_browser(upstream, websocket: WebSocket, find_budget: Callabl
 
 
 async def _relay_to_viser(websocket: WebSocket, upstream) -> None:
+    dropped: set[str | None] = set()  # logged once per kind and connection
     try:
         while True:
             message = await websocket.receive()
             if message["type"] == "websocket.disconnect":
                 return
             data = message.get("bytes")
-            await upstream.send(data if data is not None else message.get("text", ""))
+            kind = message_type(data)
+            if kind not in FORWARDED:  # only what a view sends: never ShareUrlRequest (a public tunnel)
+                if kind not in dropped:
+                    dropped.add(kind)
+                    log.info("3D view relay: dropped a %s message (not one a view sends)", kind or "non-viser")
+                continue
+            await upstream.send(data)
     except (websockets.ConnectionClosed, WebSocketDisconnect, RuntimeError):
         pass

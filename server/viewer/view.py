@@ -42,6 +42,7 @@ from rf.robot.burger_mesh import TwinMesh, burger_meshes
 from rf.robot.burger_model import BODY_CENTER_X_M
 from rf.scene.viser_arrays import ViserSplats
 from server.goals import GoalStatus, GoalTracker, goal_markers
+from server.viewer.relay_gate import RelayGate
 from server.viewer.splat_stream import Detail, SplatStream
 
 log = logging.getLogger(__name__)
@@ -128,6 +129,7 @@ class Viewer:
         self._trail: list[np.ndarray] = []
         self.cloud_sent: Topic[CloudSent] = Topic("viewer.cloud_sent")
         self.server: viser.ViserServer | None = None
+        self.relay_gate = RelayGate()
         self._splats = SplatStream(config.scene_preview_gaussians, config.splat_pack_scale,
                                    visible=lambda: self._layers["splats"])
         self._view_by_port: dict[int, _ClientView] = {}  # the relay's upstream port → that client's view
@@ -136,6 +138,7 @@ class Viewer:
     def start(self) -> None:
         with _uvloop_for_new_loops():  # viser makes its event loop in its own thread, and waits for it
             server = viser.ViserServer(host=self._host, port=self._port, label="Reality Fusion", verbose=False)
+        self.relay_gate.install(server)  # viser answers /viewer/ws's sockets only; no share tunnel
         self.server = server
         server.scene.set_up_direction("+z")
         server.initial_camera.position = self.config.initial_eye_m
