@@ -200,7 +200,12 @@ class ServerConfig(_Section):
         description="viser's own port, on loopback only (browsers reach it through /viewer/ws); 0 = any free one",
     )
     token: SecretStr | None = Field(
-        None, description="required for driving, the lease and e-stop reset beyond loopback; or env RF_TOKEN"
+        None, description="or env RF_TOKEN; required beyond loopback. When set, every route, page and websocket "
+                          "needs it except stopping and the e-stop"
+    )
+    open_viewing: bool = Field(
+        False, description="with a token set, let clients without it watch (read-only: GET routes, the live "
+                           "points, the 3D view, the telemetry); changing anything still needs the token"
     )
     state_rate_hz: float = Field(10.0, ge=1.0, le=60.0, description="telemetry pushes to each console")
     ws_ping_interval_s: float = Field(

@@ -6,7 +6,7 @@ that the browser renders the view in a process of its own. The viser client's we
 through `/viewer/ws` to viser on loopback (`server.routes.viewer_proxy`).
 
 Every request, whatever its route, passes the browser guard first (`server.security`: Host,
-Origin, JSON bodies), and every response gets its page policy (`server.page_policy`: who may frame
+Origin, JSON bodies), then the token gate where a token is set (`server.auth`), and every response gets its page policy (`server.page_policy`: who may frame
 it, what it may load). The API docs (/docs) are Swagger UI from the pinned npm package, bundled
 into server/web/docs/dist/ by `make setup`: nothing loads from a CDN.
 """
@@ -25,7 +25,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse, RedirectResponse, Response
 from fastapi.staticfiles import StaticFiles
 
-from server.auth import COOKIE, AuthPolicy
+from server.auth import COOKIE, AuthPolicy, TokenGateMiddleware
 from server.models import ErrorBody, ValidationErrorBody
 from server.pacing import PacedWebSocketsProtocol
 from server.page_policy import PagePolicyMiddleware, content_security_policy, other_loopback_origin
@@ -84,6 +84,7 @@ def create_app(runtime: Runtime, auth: AuthPolicy, manage_runtime: bool = True) 
         redoc_url=None,
     )
     server_config = runtime.config.server
+    app.add_middleware(TokenGateMiddleware, policy=auth, open_viewing=server_config.open_viewing)
     app.add_middleware(
         BrowserGuardMiddleware,
         guard=BrowserGuard.from_config(server_config.host, server_config.allowed_hosts, server_config.allowed_origins),
@@ -92,6 +93,7 @@ def create_app(runtime: Runtime, auth: AuthPolicy, manage_runtime: bool = True) 
     app.add_exception_handler(RequestValidationError, _validation_error)
     app.state.runtime = runtime
     app.state.auth = auth
+    app.state.open_viewing = server_config.open_viewing
     app.state.shared_state = SharedState(runtime)
     # The error bodies every route really answers with (the 422 is `_validation_error`'s).
     errors = {

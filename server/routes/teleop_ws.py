@@ -6,8 +6,10 @@ Client → server (JSON):
   {"type": "release" | "stop" | "estop" | "ping", "seq"?, "client_time_ms"?}
 Server → client: {"type": "state", ...} at `server.state_rate_hz`; {"type": "error", ...}.
 
-Anyone may watch; driving needs the token beyond loopback (`?token=`). The connection holds at
-most one lease; when it closes, the lease is released and the robot stopped.
+Where a token is set (`?token=`, the cookie or a Bearer header), a socket without it may send stop
+and e-stop and nothing else, and gets no telemetry (with `server.open_viewing`: the telemetry, and
+still no driving). The connection holds at most one lease; when it closes, the lease is released
+and the robot stopped.
 """
 
 from __future__ import annotations
@@ -94,6 +96,7 @@ class _Session:
         self.holder: str | None = None  # the label this connection asked the lease for
         self._driving = False  # the last accepted input moved the robot (audited on each change)
         self.authorised = websocket_authorised(websocket)
+        self.may_view = self.authorised or websocket.app.state.open_viewing
         self._send_lock = asyncio.Lock()
         self._transit = TransitDelay()
         self.closed_by_server = False  # the state stream closed the socket (set before it closes)
@@ -145,6 +148,10 @@ class _Session:
         if kind == "estop":
             await asyncio.to_thread(arbiter.estop, "console e-stop")
             record(self.ws, "estop", self.holder, reason="console e-stop")
+            return
+        if not self.may_view:
+            await self.send({"type": "error", "error": "a valid token is required: without it this socket takes "
+                                                       "stop and e-stop only"})
             return
         model = _MESSAGES.get(kind, SimpleMessage)
         try:
@@ -221,7 +228,8 @@ class _Session:
 async def teleop(websocket: WebSocket) -> None:
     await websocket.accept()
     session = _Session(websocket, websocket.app.state.runtime, websocket.app.state.shared_state)
-    state_task = asyncio.create_task(session.state_loop())
+    # Telemetry (the robot's pose, its camera's frame stats, the study) is viewing: token or open viewing.
+    state_task = asyncio.create_task(session.state_loop() if session.may_view else asyncio.sleep(0))
     failed = False
     try:
         while True:

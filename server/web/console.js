@@ -164,9 +164,11 @@ function checkFocus() { setTimeout(() => { if (!document.hasFocus()) stopAll("wi
 // ---------------------------------------------------------------- the 3D view
 // On a loopback name the view opens from the other one (127.0.0.1 ↔ localhost): another site, so
 // the browser renders it in a process of its own and a slow view cannot hold up this page's inputs.
-// Elsewhere it opens from this origin. Either way the two talk by postMessage (view_governor.js).
+// Elsewhere it opens from this origin, and so it does where a token is required: the token's
+// cookie belongs to this name (SameSite=Strict), and the view needs it (unless open viewing).
+// Either way the two talk by postMessage (view_governor.js).
 function viewOrigin() {
-  const other = { "127.0.0.1": "localhost", "localhost": "127.0.0.1" }[location.hostname];
+  const other = rf.cfg.token_required ? undefined : { "127.0.0.1": "localhost", "localhost": "127.0.0.1" }[location.hostname];
   return other ? `${location.protocol}//${other}${location.port ? ":" + location.port : ""}` : location.origin;
 }
 
