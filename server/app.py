@@ -29,7 +29,7 @@ from server.auth import COOKIE, AuthPolicy, TokenGateMiddleware
 from server.models import ErrorBody, ValidationErrorBody
 from server.pacing import PacedWebSocketsProtocol
 from server.page_policy import PagePolicyMiddleware, content_security_policy, other_loopback_origin
-from server.routes import api, live_points, recording, session, study, teleop_ws, viewer_proxy
+from server.routes import api, foxglove_proxy, live_points, recording, session, study, teleop_ws, viewer_proxy
 from server.routes.render import RenderLimits, make_render_router
 from server.routes.xr import make_xr_router
 from server.runtime import Runtime
@@ -113,6 +113,7 @@ def create_app(runtime: Runtime, auth: AuthPolicy, manage_runtime: bool = True) 
     app.include_router(make_render_router(runtime.render_inputs, limits), responses=errors)
     app.include_router(make_xr_router(runtime, WEB_DIR), responses=errors)
     app.include_router(live_points.router)
+    app.include_router(foxglove_proxy.router)
 
     @app.get("/", include_in_schema=False)
     def console(request: Request, token: str | None = Query(None, max_length=256)) -> Response:

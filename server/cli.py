@@ -88,6 +88,9 @@ def serve(args: argparse.Namespace) -> int:
     log.info("serving %s", config_path)
     link = f"{'https' if tls else 'http'}://{host}:{port}/"
     log.info("console at %s  (headset page at /xr/, API docs at /docs)", link)
+    if config.record.foxglove_port is not None:
+        log.info("Foxglove: Open connection → Foxglove WebSocket → %s%sapi/v1/foxglove%s",
+                 "wss" if tls else "ws", link[link.index(":"):], "?token=…" if config.server.resolved_token() else "")
     # As Jupyter does, the link printed for the operator carries the token once (the page keeps it
     # in a cookie); it goes to the terminal only, never into the log or the JSON-lines audit file.
     token = config.server.resolved_token()
@@ -132,7 +135,9 @@ def register(sub: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None
     p.add_argument("--cert", default=None, help="PEM certificate to serve HTTPS with (with --key)")
     p.add_argument("--key", default=None, help="PEM private key of --cert")
     p.add_argument("--study", default=None, metavar="STUDY.yaml", help="run this study (e.g. rf/configs/study_paper.yaml)")
-    p.add_argument("--foxglove", type=int, nargs="?", const=8765, default=None, metavar="PORT",
-                   help="serve the session live to Foxglove on ws://127.0.0.1:PORT (default 8765)")
+    p.add_argument("--foxglove", type=int, nargs="?", const=0, default=None, metavar="PORT",
+                   help="serve the session live to Foxglove at ws://HOST:PORT/api/v1/foxglove (the console's "
+                        "address and rules); PORT: foxglove-sdk's own loopback port behind it (default: one "
+                        "browsers refuse)")
     p.add_argument("--record", default=None, metavar="DIR", help="record the session as MCAP into DIR")
     p.set_defaults(func=serve)

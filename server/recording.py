@@ -8,11 +8,14 @@ queues; see `rf.record.recorder`.
 from __future__ import annotations
 
 import datetime
+import logging
 import pathlib
 import threading
 
 from rf.record.recorder import SessionRecorder
 from server.goals import GoalStatus
+
+log = logging.getLogger(__name__)
 
 
 class RecordingBusy(RuntimeError):
@@ -94,27 +97,49 @@ def attach(recorder: SessionRecorder, rt) -> list:
     return unsubscribe
 
 
+# Ports every browser refuses to connect to (the Fetch standard's "bad ports", those above 1023):
+# foxglove-sdk's server checks no Origin, Host or token, so it listens on one of these, where no
+# page can reach it, and Foxglove reaches it through the app (`server.routes.foxglove_proxy`).
+BROWSER_BLOCKED_PORTS = (6665, 6666, 6667, 6668, 6669, 6679, 6697, 10080, 6566, 6000, 5060, 5061, 4190, 4045,
+                         3659, 2049, 1723, 1720, 1719)
+
+
 class FoxgloveLive:
-    """The recording's channels served live over foxglove-sdk's websocket (`record.foxglove_port`)."""
+    """The recording's channels served live over foxglove-sdk's websocket, on loopback behind
+    `/api/v1/foxglove` (`record.foxglove_port`: the SDK's own port; 0 picks a browser-blocked one)."""
 
     def __init__(self, runtime) -> None:
         self._runtime = runtime
         self._recorder: SessionRecorder | None = None
         self._unsubscribe: list = []
+        self.port: int | None = None  # the SDK's loopback port while serving
 
     def start(self, port: int) -> int:
-        """Serve on 127.0.0.1:`port` (0: any free port); returns the port."""
+        """Serve on 127.0.0.1:`port` (0: the first free port of `BROWSER_BLOCKED_PORTS`); returns the port."""
         from rf.record.sinks import FoxgloveLiveSink
 
         rt = self._runtime
-        sink = FoxgloveLiveSink("127.0.0.1", port)
+        sink = None
+        for candidate in BROWSER_BLOCKED_PORTS if port == 0 else (port,):
+            try:
+                sink = FoxgloveLiveSink("127.0.0.1", candidate)
+                break
+            except RuntimeError as exc:  # foxglove-sdk: the port is taken
+                error = exc
+        if sink is None:
+            raise RuntimeError(f"Foxglove live: no free loopback port to listen on ({error})")
+        if sink.port not in BROWSER_BLOCKED_PORTS:
+            log.warning("Foxglove live: port %d is one a browser page can reach, and foxglove-sdk checks no Origin; "
+                        "leave record.foxglove_port at 0", sink.port)
         self._recorder = SessionRecorder(None, rt.config.record, rt.T_world_odom, rt.T_base_camera,
                                          rt.goals.radius_m, sink=sink)
         self._recorder.start()
         self._unsubscribe = attach(self._recorder, rt)
+        self.port = sink.port
         return sink.port
 
     def stop(self) -> None:
+        self.port = None
         for unsubscribe in self._unsubscribe:
             unsubscribe()
         self._unsubscribe = []

@@ -142,7 +142,7 @@ class Runtime:
         self.arbiter.start()
         if self.config.record.foxglove_port is not None:
             port = self.foxglove.start(self.config.record.foxglove_port)
-            log.info("Foxglove: open connection → Foxglove WebSocket → ws://127.0.0.1:%d", port)
+            log.info("Foxglove live: foxglove-sdk on loopback port %d, reached through /api/v1/foxglove", port)
         if self.config.record.on_start:  # before the link starts: the file has the session's first message
             self.recording.start()
         self.link.provide_map_to_odom(self.localiser.T_world_odom)  # world is REP-105's map

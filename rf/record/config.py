@@ -22,8 +22,9 @@ class RecordConfig(BaseModel):
     )
     foxglove_port: int | None = Field(
         None, ge=0, le=65535,
-        description="serve the same channels live to Foxglove (foxglove-sdk websocket) on 127.0.0.1:PORT; "
-        "null: off. Loopback only: the protocol has no token (tunnel it, e.g. ssh -L)",
+        description="serve the same channels live to Foxglove at ws://HOST:PORT/api/v1/foxglove (the server's "
+        "address, Origin, Host and token rules); the value is foxglove-sdk's own loopback port behind it, 0: one "
+        "browsers refuse to connect to (the SDK checks no Origin); null: off",
     )
     chunk_size_bytes: int = Field(1 << 20, ge=4096, le=1 << 28, description="MCAP chunk size before compression")
     flush_interval_s: float = Field(
