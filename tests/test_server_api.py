@@ -300,15 +300,16 @@ def guarded():
 
 def test_token_required_beyond_loopback(guarded) -> None:
     s, _ = guarded
-    assert s.http.get("/api/v1/state").status_code == 200  # viewing stays open
+    good = {"Authorization": "Bearer s3cret-token"}
+    assert s.http.get("/api/v1/state").status_code == 401  # watching needs it too (no server.open_viewing)
+    assert s.http.get("/api/v1/state", headers=good).status_code == 200
     assert s.http.post("/api/v1/lease/acquire", json={"holder": "x"}).status_code == 401
     bad = {"Authorization": "Bearer wrong"}
     assert s.http.post("/api/v1/lease/acquire", json={"holder": "x"}, headers=bad).status_code == 401
     assert s.http.post("/api/v1/estop").status_code == 200  # e-stop is always allowed
     assert s.http.post("/api/v1/estop/reset").status_code == 401
     assert s.http.post("/api/v1/localise/reset").status_code == 401
-    assert s.http.get("/api/v1/state").json()["estop"]
-    good = {"Authorization": "Bearer s3cret-token"}
+    assert s.http.get("/api/v1/state", headers=good).json()["estop"]
     assert s.http.post("/api/v1/estop/reset", headers=good).status_code == 200
     r = s.http.post("/api/v1/lease/acquire", json={"holder": "x"}, headers=good)
     assert r.status_code == 200
@@ -319,23 +320,24 @@ def test_token_required_beyond_loopback(guarded) -> None:
     s.http.post("/api/v1/lease/release", json={"lease_id": lease_id}, headers=good)
 
 
-def test_websocket_without_token_can_watch_not_drive(guarded) -> None:
+def test_websocket_without_token_can_neither_watch_nor_drive(guarded) -> None:
+    """(With `server.open_viewing` it could watch: tests/test_token_mode.py.)"""
     s, _ = guarded
 
-    async def run(query: str) -> tuple[dict, dict]:
+    async def run(query: str) -> dict:
         async with websockets.connect(s.ws_url + query) as ws:
             await ws.send(json.dumps({"type": "acquire", "holder": "ws"}))
             got: dict = {}
-            while "lease" not in got or "state" not in got:
+            while "lease" not in got and "error" not in got:
                 m = json.loads(await ws.recv())
                 got.setdefault(m["type"], m)
             await ws.send(json.dumps({"type": "release"}))
-            return got["state"], got["lease"]
+            return got
 
-    state_msg, lease_msg = asyncio.run(run(""))
-    assert "link_state" in state_msg and not lease_msg["ok"] and "token" in lease_msg["error"]
-    _, lease_msg = asyncio.run(run("?token=s3cret-token"))
-    assert lease_msg["ok"]
+    got = asyncio.run(run(""))
+    assert list(got) == ["error"] and "token" in got["error"]["error"]  # no telemetry came first
+    got = asyncio.run(run("?token=s3cret-token"))
+    assert got["lease"]["ok"]
 
 
 def test_lease_release_needs_the_token_beyond_loopback(guarded) -> None:
@@ -347,11 +349,11 @@ def test_lease_release_needs_the_token_beyond_loopback(guarded) -> None:
         for headers in ({}, {"Authorization": "Bearer wrong"}):
             r = s.http.post("/api/v1/lease/release", json={"lease_id": lease_id}, headers=headers)
             assert r.status_code == 401 and "token" in r.json()["detail"]
-            assert s.http.get("/api/v1/state").json()["lease_holder"] == "driver"
+            assert s.http.get("/api/v1/state", headers=good).json()["lease_holder"] == "driver"
         assert s.runtime.arbiter.holds_lease(lease_id)
     finally:
         assert s.http.post("/api/v1/lease/release", json={"lease_id": lease_id}, headers=good).status_code == 200
-    assert s.http.get("/api/v1/state").json()["lease_holder"] is None
+    assert s.http.get("/api/v1/state", headers=good).json()["lease_holder"] is None
 
 
 def test_link_down_is_503_and_reported(guarded) -> None:
@@ -363,7 +365,7 @@ def test_link_down_is_503_and_reported(guarded) -> None:
         r = s.http.post("/api/v1/drive", json={"lease_id": lease_id, "linear_mps": 0.01, "angular_rps": 0.0},
                         headers=good)
         assert r.status_code == 503 and "disconnected" in r.json()["detail"]
-        st = s.http.get("/api/v1/state").json()
+        st = s.http.get("/api/v1/state", headers=good).json()
         assert st["link_state"] == "disconnected" and st["link_detail"] == "cable pulled"
     finally:
         link._set_status(LinkState.CONNECTED, reconnected=True)
@@ -417,7 +419,7 @@ def test_console_page_and_viewer_client_are_served(served) -> None:
     viewer = served.http.get("/viewer/")  # served.url is http://127.0.0.1:PORT
     assert "<html" in viewer.text.lower() and '<script src="/static/view_governor.js">' in viewer.text
     port = served.url.rsplit(":", 1)[1]
-    assert viewer.headers["content-security-policy"] == f"frame-ancestors 'self' http://localhost:{port}"
+    assert f"frame-ancestors 'self' http://localhost:{port}" in viewer.headers["content-security-policy"]
     assert served.http.get("/static/view_governor.js").status_code == 200
     assert served.http.get("/static/teleop_worker.js").status_code == 200
     cfg = served.http.get("/api/v1/config/console").json()

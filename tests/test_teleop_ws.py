@@ -19,7 +19,7 @@ from rf.config import parse_config
 from server.app import create_app
 from server.auth import AuthPolicy
 from server.runtime import Runtime
-from support import RecordingLink, local_test_client
+from support import RecordingLink, local_test_client, wait_for
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
 CONFIG = {"link": {"type": "sim", "maze": "maze.yaml", "camera": {"enabled": False}},
@@ -234,28 +234,27 @@ def guarded(app_of):
         yield client, runtime, link
 
 
-def test_without_the_token_a_console_can_watch_but_not_drive(guarded) -> None:
+def test_without_the_token_a_console_can_only_stop(guarded) -> None:
+    """With a token set, a socket without it gets no telemetry and may only stop and e-stop (with
+    `server.open_viewing` it may watch: tests/test_token_mode.py)."""
     client, runtime, link = guarded
-    with connect(client) as ws:
-        console = Console(ws)
-        state = ws.receive_json()
-        assert state["type"] == "state" and state["you_hold_lease"] is False
-        console.send({"type": "acquire", "holder": "desk"})
-        assert console.reply() == {"type": "lease", "ok": False,
-                                   "error": "a valid ?token= is required to drive from this address"}
-        assert runtime.arbiter.lease_holder is None
-    with connect(client, "?token=wrong") as ws:
-        console = Console(ws)
-        console.send({"type": "acquire", "holder": "desk"})
-        assert console.reply()["ok"] is False
+    refusal = {"type": "error", "error": "a valid token is required: without it this socket takes stop and e-stop only"}
+    for query in ("", "?token=wrong"):
+        with connect(client, query) as ws:
+            console = Console(ws)
+            console.send({"type": "acquire", "holder": "desk"})
+            assert ws.receive_json() == refusal  # the first message: no state came before it
+            assert runtime.arbiter.lease_holder is None
     with connect(client, f"?token={TOKEN}") as ws:
         driver = Console(ws)
         driver.send({"type": "acquire", "holder": "desk"})
         assert driver.reply()["ok"] is True
         with connect(client) as watcher_ws:  # even holding nothing, no token means no driving
-            ack = Console(watcher_ws).joy(1)
-            assert ack["ok"] is False and ack["error"] == "a valid ?token= is required to drive from this address"
-        assert driver.joy(2)["ok"] is True
+            watcher = Console(watcher_ws)
+            watcher.send({"type": "joy", "seq": 1, "client_time_ms": 0.0, "linear": 1.0, "angular": 0.0, "deadman": True})
+            assert watcher_ws.receive_json() == refusal
+            watcher.send({"type": "estop"})  # ...but its e-stop latches
+            wait_for(lambda: runtime.arbiter.state().estop, 5, "the tokenless e-stop to latch")
 
 
 def test_the_state_stream_says_who_holds_the_lease(rig) -> None:
@@ -357,6 +356,7 @@ class FakeSocket:
         self.app = app
         self.query_params: dict = {}
         self.cookies: dict = {}
+        self.scope: dict = {"type": "websocket", "headers": [], "query_string": b""}
         self.client = None  # no peer address (the audit log says "unknown")
         self.sent: list[dict] = []
 
