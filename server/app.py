@@ -6,8 +6,8 @@ that the browser renders the view in a process of its own. The viser client's we
 through `/viewer/ws` to viser on loopback (`server.routes.viewer_proxy`).
 
 Every request, whatever its route, passes the browser guard first (`server.security`: Host,
-Origin, JSON bodies), then the token gate where a token is set (`server.auth`), and every response gets its page policy (`server.page_policy`: who may frame
-it, what it may load). The API docs (/docs) are Swagger UI from the pinned npm package, bundled
+Origin, JSON bodies), then the token gate where a token is set (`server.auth`); every response
+gets its page policy (`server.page_policy`: who may frame it, what it may load). The API docs (/docs) are Swagger UI from the pinned npm package, bundled
 into server/web/docs/dist/ by `make setup`: nothing loads from a CDN.
 """
 

@@ -24,7 +24,6 @@ rosbridge directly anyway. On a shared machine set a token: it then applies on l
 from __future__ import annotations
 
 import hmac
-
 import json
 import urllib.parse
 

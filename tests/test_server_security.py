@@ -229,9 +229,10 @@ def test_a_direct_websocket_to_viser_gets_no_message_whatever_its_origin(served,
     before = set(viewer.clients())
     assert asyncio.run(_messages_within(url, 3.0, origin=origin)) == []
     assert set(viewer.clients()) - before == set()  # never a view: no scene, clouds or twin for it
-    # The relay's own sockets still get the view.
+    # The relay's own sockets still get the view, and a closed one's port is not the relay's any more.
     assert asyncio.run(_messages_within(served.url.replace("http", "ws") + "/viewer/ws", 1.0,
                                         origin=own_origin(served)))
+    wait_for(lambda: not viewer.relay_gate._relay_ports, 10, "the relay's closed socket to be forgotten")
 
 
 class RecordedTunnel:

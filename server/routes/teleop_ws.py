@@ -229,7 +229,7 @@ async def teleop(websocket: WebSocket) -> None:
     await websocket.accept()
     session = _Session(websocket, websocket.app.state.runtime, websocket.app.state.shared_state)
     # Telemetry (the robot's pose, its camera's frame stats, the study) is viewing: token or open viewing.
-    state_task = asyncio.create_task(session.state_loop() if session.may_view else asyncio.sleep(0))
+    state_task = asyncio.create_task(session.state_loop()) if session.may_view else None
     failed = False
     try:
         while True:
@@ -249,7 +249,8 @@ async def teleop(websocket: WebSocket) -> None:
         failed = True
     finally:
         await asyncio.to_thread(session.close)  # zero and release before anything else
-        state_task.cancel()
+        if state_task is not None:
+            state_task.cancel()
     if failed:  # tell the console the server gave up on it (1011) rather than leave it waiting
         with contextlib.suppress(Exception):
             await websocket.close(code=1011)

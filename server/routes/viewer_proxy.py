@@ -27,7 +27,6 @@ import logging
 from typing import Callable
 
 import pydantic
-import viser
 import websockets
 from fastapi import APIRouter, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import HTMLResponse
@@ -81,23 +80,23 @@ async def viewer_socket(websocket: WebSocket) -> None:
         return
     offered = list(websocket.scope.get("subprotocols", []))
     gate = viewer.relay_gate
-    sock = None
+    own_port = None
     try:
-        sock = await asyncio.wait_for(gate.open_socket(viewer.port), timeout=5.0)
+        sock, own_port = await asyncio.wait_for(gate.open_socket(viewer.port), timeout=5.0)
         upstream = await websockets.connect(
             f"ws://127.0.0.1:{viewer.port}", sock=sock, subprotocols=offered or None, max_size=MAX_MESSAGE_BYTES,
             compression=None, open_timeout=5.0, ping_interval=None,
         )
     except (OSError, websockets.InvalidHandshake, TimeoutError) as exc:
-        if sock is not None:
-            gate.close_socket(sock)
+        if own_port is not None:
+            sock.close()
+            gate.release(own_port)
         log.warning("3D view unreachable on loopback port %d: %s", viewer.port, exc)
         await websocket.close(code=1011, reason="the 3D view is not reachable")
         return
     await websocket.accept(subprotocol=upstream.subprotocol)
-    upstream_port = upstream.local_address[1]
     tag = _console_tag(websocket.query_params.get("rfTag"))  # the console page holding this view, if any
-    to_browser = asyncio.create_task(_relay_to_browser(upstream, websocket, lambda: viewer.attach_relay(upstream_port, tag)))
+    to_browser = asyncio.create_task(_relay_to_browser(upstream, websocket, lambda: viewer.attach_relay(own_port, tag)))
     to_viser = asyncio.create_task(_relay_to_viser(websocket, upstream))
     try:
         await asyncio.wait({to_browser, to_viser}, return_when=asyncio.FIRST_COMPLETED)
@@ -105,7 +104,7 @@ async def viewer_socket(websocket: WebSocket) -> None:
         for task in (to_browser, to_viser):
             task.cancel()
         await upstream.close()
-        gate.close_socket(sock)
+        gate.release(own_port)
         try:
             await websocket.close()
         except (RuntimeError, WebSocketDisconnect):  # already closed by the browser

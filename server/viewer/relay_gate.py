@@ -66,27 +66,29 @@ class RelayGate:
         for message_cls in SHARE_MESSAGES:
             websock.unregister_handler(message_cls)
 
-    async def open_socket(self, port: int) -> socket.socket:
-        """A socket connected to viser on loopback `port`, registered as the relay's."""
+    async def open_socket(self, port: int) -> tuple[socket.socket, int]:
+        """A socket connected to viser on loopback `port`, registered as the relay's, and its own
+        port (pass it to `release` once the connection is over)."""
         sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         sock.setblocking(False)
+        own_port = None
         try:
             sock.bind(("127.0.0.1", 0))
+            own_port = sock.getsockname()[1]
             with self._lock:
-                self._relay_ports.add(sock.getsockname()[1])
+                self._relay_ports.add(own_port)
             await asyncio.get_running_loop().sock_connect(sock, ("127.0.0.1", port))
         except BaseException:
-            self.close_socket(sock)
+            sock.close()
+            if own_port is not None:
+                self.release(own_port)
             raise
-        return sock
+        return sock, own_port
 
-    def close_socket(self, sock: socket.socket) -> None:
+    def release(self, own_port: int) -> None:
+        """The relay's socket from `own_port` is closed: a later connection from it is not ours."""
         with self._lock:
-            try:
-                self._relay_ports.discard(sock.getsockname()[1])
-            except OSError:  # already closed
-                pass
-        sock.close()
+            self._relay_ports.discard(own_port)
 
     async def _check_connection(self, connection) -> None:
         """viser's connect callback (on its loop, awaited before it sends anything)."""
