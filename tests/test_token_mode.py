@@ -31,11 +31,12 @@ from test_server_api import REPO, SIM_CONFIG
 TOKEN = "s3cret-token"
 BEARER = {"Authorization": f"Bearer {TOKEN}"}
 OPEN = {("POST", "/api/v1/stop"), ("POST", "/api/v1/estop")}
-SUBPROTOCOLS = {"/viewer/ws": [f"viser-v{viser.__version__}"]}
+SUBPROTOCOLS = {"/viewer/ws": [f"viser-v{viser.__version__}"], "/api/v1/foxglove": ["foxglove.sdk.v1"]}
 
 
 def serve(open_viewing: bool) -> ThreadedServer:
-    config = parse_config({**SIM_CONFIG, "server": {"state_rate_hz": 20, "open_viewing": open_viewing}},
+    config = parse_config({**SIM_CONFIG, "server": {"state_rate_hz": 20, "open_viewing": open_viewing},
+                           "record": {"foxglove_port": 0}},  # every websocket there is, Foxglove's included
                           REPO / "rf" / "configs")
     return ThreadedServer(Runtime(config), AuthPolicy(TOKEN, loopback=True))
 
