@@ -6,7 +6,9 @@ that the browser renders the view in a process of its own. The viser client's we
 through `/viewer/ws` to viser on loopback (`server.routes.viewer_proxy`).
 
 Every request, whatever its route, passes the browser guard first (`server.security`: Host,
-Origin, JSON bodies).
+Origin, JSON bodies), then the token gate where a token is set (`server.auth`); every response
+gets its page policy (`server.page_policy`: who may frame it, what it may load). The API docs (/docs) are Swagger UI from the pinned npm package, bundled
+into web/docs/dist/ by `make setup`: nothing loads from a CDN.
 """
 
 from __future__ import annotations
@@ -15,17 +17,19 @@ import contextlib
 import gc
 import importlib.resources
 import pathlib
+from typing import Literal
 
 import uvicorn
-from fastapi import FastAPI, Query, Request
+from fastapi import FastAPI, HTTPException, Query, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse, RedirectResponse, Response
 from fastapi.staticfiles import StaticFiles
 
-from server.auth import COOKIE, AuthPolicy
+from server.auth import COOKIE, AuthPolicy, TokenGateMiddleware
 from server.models import ErrorBody, ValidationErrorBody
 from server.pacing import PacedWebSocketsProtocol
-from server.routes import api, live_points, recording, session, study, teleop_ws, viewer_proxy
+from server.page_policy import PagePolicyMiddleware, content_security_policy, other_loopback_origin
+from server.routes import api, foxglove_proxy, live_points, recording, session, study, teleop_ws, viewer_proxy
 from server.routes.render import RenderLimits, make_render_router
 from server.routes.xr import make_xr_router
 from server.runtime import Runtime
@@ -87,15 +91,20 @@ def create_app(runtime: Runtime, auth: AuthPolicy, manage_runtime: bool = True) 
         version="1",
         description="Drive a robot safely and watch its live camera fused into a 3DGS model of its facility.",
         lifespan=lifespan,
+        docs_url=None,  # served below from local assets, under the page policy
+        redoc_url=None,
     )
     server_config = runtime.config.server
+    app.add_middleware(TokenGateMiddleware, policy=auth, open_viewing=server_config.open_viewing)
     app.add_middleware(
         BrowserGuardMiddleware,
         guard=BrowserGuard.from_config(server_config.host, server_config.allowed_hosts, server_config.allowed_origins),
     )
+    app.add_middleware(PagePolicyMiddleware)  # added last: outermost, so the guard's refusals get it too
     app.add_exception_handler(RequestValidationError, _validation_error)
     app.state.runtime = runtime
     app.state.auth = auth
+    app.state.open_viewing = server_config.open_viewing
     app.state.shared_state = SharedState(runtime)
     # The error bodies every route really answers with (the 422 is `_validation_error`'s).
     errors = {
@@ -115,6 +124,7 @@ def create_app(runtime: Runtime, auth: AuthPolicy, manage_runtime: bool = True) 
     app.include_router(make_render_router(runtime.render_inputs, limits), responses=errors)
     app.include_router(make_xr_router(runtime, WEB_DIR), responses=errors)
     app.include_router(live_points.router)
+    app.include_router(foxglove_proxy.router)
 
     @app.get("/", include_in_schema=False)
     def console(request: Request, token: str | None = Query(None, max_length=256)) -> Response:
@@ -126,7 +136,25 @@ def create_app(runtime: Runtime, auth: AuthPolicy, manage_runtime: bool = True) 
                 response.set_cookie(COOKIE, token, httponly=True, samesite="strict", path="/",
                                     secure=request.url.scheme == "https")
             return response
-        return FileResponse(WEB_DIR / "index.html", headers={"Cache-Control": "no-store"})
+        # Framed by nobody; it frames the 3D view from its other loopback name.
+        view_origin = other_loopback_origin(request.url.scheme, request.url.hostname, request.url.port)
+        policy = content_security_policy(frame_src=["'self'"] + ([view_origin] if view_origin else []))
+        return FileResponse(WEB_DIR / "index.html",
+                            headers={"Cache-Control": "no-store", "Content-Security-Policy": policy})
+
+    docs_dir = WEB_DIR / "docs"
+
+    @app.get("/docs", include_in_schema=False)
+    def api_docs() -> FileResponse:
+        """Swagger UI for /openapi.json (its script and styles: /docs/docs.js, /docs/docs.css)."""
+        return FileResponse(docs_dir / "index.html", headers={"Cache-Control": "no-cache"})
+
+    @app.get("/docs/{name}", include_in_schema=False)
+    def api_docs_asset(name: Literal["docs.js", "docs.css"]) -> FileResponse:
+        asset = docs_dir / "dist" / name
+        if not asset.is_file():
+            raise HTTPException(503, f"the API docs' bundle {asset} is missing: run `make setup` (npm ci, then the esbuild step)")
+        return FileResponse(asset, headers={"Cache-Control": "no-cache"})
 
     @app.get("/favicon.ico", include_in_schema=False)
     def favicon() -> FileResponse:

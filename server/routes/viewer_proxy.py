@@ -1,14 +1,16 @@
 """`/viewer/` and `/viewer/ws`: the viser 3D view, same origin as the console.
 
 viser listens on loopback only (an ephemeral port by default) and checks no Origin, Host or token
-of its own. Browsers reach it only through this proxy, so the app's browser guard (Origin, Host)
-and token rules apply to the 3D view exactly as to the API: a page of another origin gets no
-handshake, and so not even the scene. Viewing needs no token (as `GET /state`); the viser panel's
-admin controls exist only where the API needs no token either.
+of its own, so its listener answers this relay's sockets only (`server.viewer.relay_gate`).
+Browsers reach it through this proxy, where the app's browser guard (Origin, Host) and token rules
+apply to the 3D view exactly as to the API: a page of another origin gets no handshake, and so not
+even the scene. With a token set, viewing needs it too unless `server.open_viewing` is on.
 
 Each browser connection gets its own upstream connection to viser (viser's per-client state —
-camera, follow mode, twin variant, live-cloud budget — stays per browser). Messages are relayed as
-they are, and each send to the browser is reported to that client's `ViewBudget`: how long the
+camera, follow mode, twin variant, live-cloud budget — stays per browser). What viser sends is
+relayed as it is; of what the browser sends, only the message types a view needs
+(`relay_gate.FORWARDED`) go on, the rest (viser's share-tunnel request among them) is dropped.
+Each send to the browser is reported to that client's `ViewBudget`: how long the
 network took to take it is how the live cloud learns this browser's link, and the connection is
 paced to that budget (`server.pacing`): the scene, megabytes in one message, leaves no faster than
 the link the budget assumes and does not fill a slow link's queue ahead of the console's
@@ -21,13 +23,10 @@ viser's buffers) open forever.
 from __future__ import annotations
 
 import asyncio
-import functools
 import logging
-import pathlib
 from typing import Callable
 
 import pydantic
-import viser
 import websockets
 from fastapi import APIRouter, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import HTMLResponse
@@ -35,6 +34,9 @@ from fastapi.responses import HTMLResponse
 from rf.fusion.view_budget import ViewBudget
 from server.models import ConsoleTag
 from server.pacing import pacing_of
+from server.page_policy import content_security_policy, other_loopback_origin
+from server.viewer.client_page import client_page
+from server.viewer.relay_gate import FORWARDED, message_type
 from server.runtime import Runtime
 from server.security import is_loopback_client
 
@@ -47,36 +49,26 @@ CONSOLE_TAG = pydantic.TypeAdapter(ConsoleTag)
 MAX_MESSAGE_BYTES = 50 * 1024 * 1024  # viser's own limit (large scenes arrive as one message)
 
 
-VISER_CLIENT = pathlib.Path(viser.__file__).resolve().parent / "client" / "build" / "index.html"
-
-
-# The console caps the view's frame rate through this, loaded before viser's scripts (see the file).
-GOVERNOR_TAG = '<script src="/static/view_governor.js"></script>'
-# viser shows its notices (e.g. "Software WebGL rendering detected" on a machine without a GPU) at
-# its top-left, which is under the console's telemetry panel: move them into the free strip right
-# of it (x >= 324 px, where server.viewer.view floats viser's own panel), below that panel.
-NOTICES_TAG = ('<style>.mantine-Notifications-root[data-position="top-left"]'
-               " { left: 324px !important; top: 64px !important; }</style>")
-
-
-LOOPBACK_PAIR = {"127.0.0.1": "localhost", "localhost": "127.0.0.1"}  # the console opens the view from the other
-
-
-@functools.cache
-def _viser_page() -> str:
-    return VISER_CLIENT.read_text().replace("<head>", "<head>" + GOVERNOR_TAG + NOTICES_TAG, 1)
+# viser's client unpacks itself (`server.viewer.client_page`: inline, allowed by hash) with a
+# WebAssembly zstd decoder, compiles code from strings as it decodes (its message decoder: the page
+# fails without 'unsafe-eval'), fetches its own data: assets (a WebAssembly module, an environment
+# map) and sorts splats in WebAssembly in a blob: worker. Its UI library injects <style> elements
+# at run time: inline styles are allowed on this page (a browser ignores 'unsafe-inline' next to
+# a hash, so its styles are not hashed); inline scripts are not.
+VISER_SCRIPT_SRC = ["'unsafe-eval'"]  # implies 'wasm-unsafe-eval'
 
 
 @router.get("/viewer/")
 def viewer_client(request: Request) -> HTMLResponse:
-    page = _viser_page()
+    page = client_page()
     # Framed only by this server's own console: its origin, or its other loopback name.
-    ancestors = ["'self'"]
-    host, port = request.url.hostname or "", request.url.port
-    if host in LOOPBACK_PAIR:
-        ancestors.append(f"{request.url.scheme}://{LOOPBACK_PAIR[host]}" + (f":{port}" if port else ""))
-    return HTMLResponse(page, headers={"Cache-Control": "no-store",
-                                       "Content-Security-Policy": "frame-ancestors " + " ".join(ancestors)})
+    console = other_loopback_origin(request.url.scheme, request.url.hostname, request.url.port)
+    policy = content_security_policy(
+        frame_ancestors=["'self'"] + ([console] if console else []),
+        script_src=VISER_SCRIPT_SRC + page.script_hashes, style_src=["'unsafe-inline'"],
+        worker_src=["'self'", "blob:"], connect_src=["data:"],
+    )
+    return HTMLResponse(page.html, headers={"Cache-Control": "no-store", "Content-Security-Policy": policy})
 
 
 @router.websocket("/viewer/ws")
@@ -87,19 +79,24 @@ async def viewer_socket(websocket: WebSocket) -> None:
         await websocket.close(code=1013, reason="this server runs without the 3D view")
         return
     offered = list(websocket.scope.get("subprotocols", []))
+    gate = viewer.relay_gate
+    own_port = None
     try:
+        sock, own_port = await asyncio.wait_for(gate.open_socket(viewer.port), timeout=5.0)
         upstream = await websockets.connect(
-            f"ws://127.0.0.1:{viewer.port}", subprotocols=offered or None, max_size=MAX_MESSAGE_BYTES,
+            f"ws://127.0.0.1:{viewer.port}", sock=sock, subprotocols=offered or None, max_size=MAX_MESSAGE_BYTES,
             compression=None, open_timeout=5.0, ping_interval=None,
         )
     except (OSError, websockets.InvalidHandshake, TimeoutError) as exc:
+        if own_port is not None:
+            sock.close()
+            gate.release(own_port)
         log.warning("3D view unreachable on loopback port %d: %s", viewer.port, exc)
         await websocket.close(code=1011, reason="the 3D view is not reachable")
         return
     await websocket.accept(subprotocol=upstream.subprotocol)
-    upstream_port = upstream.local_address[1]
     tag = _console_tag(websocket.query_params.get("rfTag"))  # the console page holding this view, if any
-    to_browser = asyncio.create_task(_relay_to_browser(upstream, websocket, lambda: viewer.attach_relay(upstream_port, tag)))
+    to_browser = asyncio.create_task(_relay_to_browser(upstream, websocket, lambda: viewer.attach_relay(own_port, tag)))
     to_viser = asyncio.create_task(_relay_to_viser(websocket, upstream))
     try:
         await asyncio.wait({to_browser, to_viser}, return_when=asyncio.FIRST_COMPLETED)
@@ -107,6 +104,7 @@ async def viewer_socket(websocket: WebSocket) -> None:
         for task in (to_browser, to_viser):
             task.cancel()
         await upstream.close()
+        gate.release(own_port)
         try:
             await websocket.close()
         except (RuntimeError, WebSocketDisconnect):  # already closed by the browser
@@ -145,12 +143,19 @@ async def _relay_to_browser(upstream, websocket: WebSocket, find_budget: Callabl
 
 
 async def _relay_to_viser(websocket: WebSocket, upstream) -> None:
+    dropped: set[str | None] = set()  # logged once per kind and connection
     try:
         while True:
             message = await websocket.receive()
             if message["type"] == "websocket.disconnect":
                 return
             data = message.get("bytes")
-            await upstream.send(data if data is not None else message.get("text", ""))
+            kind = message_type(data)
+            if kind not in FORWARDED:  # only what a view sends: never ShareUrlRequest (a public tunnel)
+                if kind not in dropped:
+                    dropped.add(kind)
+                    log.info("3D view relay: dropped a %s message (not one a view sends)", kind or "non-viser")
+                continue
+            await upstream.send(data)
     except (websockets.ConnectionClosed, WebSocketDisconnect, RuntimeError):
         pass

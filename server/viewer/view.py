@@ -43,6 +43,7 @@ from rf.robot.burger_mesh import TwinMesh, burger_meshes
 from rf.robot.burger_model import BODY_CENTER_X_M
 from rf.scene.viser_arrays import ViserSplats
 from server.goals import GoalStatus, GoalTracker, goal_markers
+from server.viewer.relay_gate import RelayGate
 from server.viewer.splat_stream import Detail, SplatStream
 
 log = logging.getLogger(__name__)
@@ -129,6 +130,7 @@ class Viewer:
         self._trail: list[np.ndarray] = []
         self.cloud_sent: Topic[CloudSent] = Topic("viewer.cloud_sent")
         self.server: viser.ViserServer | None = None
+        self.relay_gate = RelayGate()
         self._splats = SplatStream(config.scene_preview_gaussians, config.splat_pack_scale,
                                    visible=lambda: self._layers["splats"])
         self._view_by_port: dict[int, _ClientView] = {}  # the relay's upstream port → that client's view
@@ -142,6 +144,7 @@ class Viewer:
             server = viser.ViserServer(host=self._host, port=self._port, label="Reality Fusion", verbose=False)
         log.debug("viser on loopback port %d (the console's relay: /viewer/ws); its banner: %s",
                   server.get_port(), banner.getvalue().strip())
+        self.relay_gate.install(server)  # viser answers /viewer/ws's sockets only; no share tunnel
         self.server = server
         server.scene.set_up_direction("+z")
         server.initial_camera.position = self.config.initial_eye_m
