@@ -25,7 +25,7 @@ from setuptools.errors import SetupError
 
 DATA_PACKAGES = {"server.web": "web", "rf.configs": "configs"}  # package name -> folder
 HERE = pathlib.Path(__file__).resolve().parent
-BUNDLE = pathlib.Path("web", "xr", "dist", "xr.js")
+BUNDLES = (pathlib.Path("web", "xr", "dist", "xr.js"), pathlib.Path("web", "docs", "dist", "docs.js"))  # /xr/, /docs
 NODE = "Node.js >= 18 with npm (Ubuntu 22.04's apt nodejs is 12: see README, 'Node for the XR page')"
 
 
@@ -37,8 +37,9 @@ def build_xr_bundle() -> None:
         if not installed.is_file() or installed.stat().st_mtime < (HERE / "package-lock.json").stat().st_mtime:
             _npm(npm, "ci", "--no-audit", "--no-fund")
         _npm(npm, "run", "build")
-    if not (HERE / BUNDLE).is_file():
-        raise SetupError(f"the XR page's bundle {BUNDLE} is missing and npm is not installed: install {NODE}, "
+    missing = [str(bundle) for bundle in BUNDLES if not (HERE / bundle).is_file()]
+    if missing:
+        raise SetupError(f"the pages' bundles {', '.join(missing)} are missing and npm is not installed: install {NODE}, "
                          "then build again (or `npm ci && npm run build` first)")
 
 
@@ -57,7 +58,7 @@ class BuildPyWithBundle(build_py):
 
 class SdistWithBundle(sdist):
     def run(self) -> None:
-        build_xr_bundle()  # package data: the sdist carries web/xr/dist/, a wheel built from it needs no Node
+        build_xr_bundle()  # package data: the sdist carries web/xr/dist/ and web/docs/dist/, a wheel built from it needs no Node
         super().run()
 
 

@@ -38,6 +38,8 @@ SHIPPED = [
     "server/web/favicon.svg",
     "server/web/xr/index.html",
     "server/web/xr/dist/xr.js",
+    "server/web/docs/index.html",
+    "server/web/docs/dist/docs.js",
     "rf/configs/sim_maze.yaml",
     "rf/configs/maze.yaml",
     "rf/configs/turtlebot3_rosbridge.yaml",
@@ -85,11 +87,13 @@ def test_a_build_with_no_npm_and_no_bundle_refuses_in_one_line(tmp_path: pathlib
     refused = build_wheel(src, dist, env={"PATH": str(empty), "HOME": str(tmp_path)})
     said = refused.stdout + refused.stderr
     assert refused.returncode != 0 and not list(dist.glob("*.whl")), said
-    line = "the XR page's bundle web/xr/dist/xr.js is missing and npm is not installed: install Node.js >= 18"
+    line = ("the pages' bundles web/xr/dist/xr.js, web/docs/dist/docs.js are missing and npm is not installed: "
+            "install Node.js >= 18")
     assert line in said, said
 
-    (src / "web" / "xr" / "dist").mkdir()  # an sdist's case: the bundle built, no npm
-    (src / "web" / "xr" / "dist" / "xr.js").write_text("/* built elsewhere */\n")
+    for bundle in ("xr/dist/xr.js", "docs/dist/docs.js"):  # an sdist's case: the bundles built, no npm
+        (src / "web" / bundle).parent.mkdir(parents=True)
+        (src / "web" / bundle).write_text("/* built elsewhere */\n")
     built = build_wheel(src, dist, env={"PATH": str(empty), "HOME": str(tmp_path)})
     assert built.returncode == 0, built.stdout + built.stderr
     (wheel,) = dist.glob("reality_fusion-*.whl")
