@@ -4,7 +4,9 @@ Records go to the `rf.audit` logger at INFO (lease acquire/release, REST drive, 
 start/stop, stop, e-stop, e-stop reset, caps), each carrying `audit` (the action), `client`
 (host:port of the caller) and `holder` (the lease holder's label, when there is one) as record
 attributes, so `rf serve --log-json FILE` writes them as JSON keys an incident can be rebuilt from.
-Refused calls are recorded too, with `outcome`.
+Refused calls are recorded too, with `outcome`. An e-stop and its reset are credited to the client
+that sent them: `holder` is the sender's own lease label (a reset by the driver, a press from the
+driver's socket) or none, and an e-stop press names the lease holder apart (`lease_holder`).
 """
 
 from __future__ import annotations

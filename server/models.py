@@ -46,6 +46,14 @@ class EStopRequest(_Request):
     reason: str = Field("operator", max_length=200)
 
 
+class EStopResetRequest(_Request):
+    lease_id: str | None = Field(
+        None, min_length=1, max_length=64,
+        description="the drive lease's id (from lease/acquire): required while a lease is held, so that only "
+        "the driver resets",
+    )
+
+
 class CapsRequest(_Request):
     max_linear_mps: float = Field(ge=0.0)
     max_angular_rps: float = Field(ge=0.0)
@@ -163,6 +171,14 @@ class GoalEvent(BaseModel):
         return cls(stamp_s=event.stamp_s, kind=event.kind, message=event.message)
 
 
+class EStopPress(BaseModel):
+    """One press of the latched e-stop, with its sender."""
+
+    reason: str
+    sender: str = Field(description="who pressed it: transport and address, e.g. 'rest 127.0.0.1:51200'")
+    stamp_s: float
+
+
 class State(BaseModel):
     stamp_s: float
     pose_world: Pose2D | None = Field(description="the pose the operator sees: odometry placed by the localiser's correction")
@@ -181,7 +197,12 @@ class State(BaseModel):
     battery_percentage: float | None
     lease_holder: str | None
     estop: bool
-    estop_reason: str
+    estop_reason: str = Field(description="the reason of the press that latched it (later presses do not overwrite it)")
+    estop_latches: list[EStopPress] = Field(
+        description="every press of the e-stop since it latched, first first (at most 16 kept)")
+    estop_presses: int = Field(description="presses since it latched, kept or not")
+    needs_release: bool = Field(
+        description="the e-stop was reset: joystick input drives only after a released deadman or centred stick")
     max_linear_mps: float
     max_angular_rps: float
     frames: FrameStats
@@ -246,6 +267,6 @@ class AcquireMessage(_Request):
 
 
 class SimpleMessage(_Request):
-    type: Literal["release", "ping"]  # stop and estop are acted on before any validation
+    type: Literal["release", "ping", "estop_reset"]  # stop and estop are acted on before any validation
     seq: int | None = Field(None, ge=0)
     client_time_ms: float | None = None

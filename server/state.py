@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 
 from server.localise_state import localise_status, truth_pose
-from server.models import FrameStats, GoalEvent, Pose2D, State
+from server.models import EStopPress, FrameStats, GoalEvent, Pose2D, State
 from server.runtime import Runtime
 
 
@@ -38,6 +38,9 @@ def build_state(runtime: Runtime) -> State:
         lease_holder=arbiter.lease_holder,
         estop=arbiter.estop,
         estop_reason=arbiter.estop_reason,
+        estop_latches=[EStopPress(reason=p.reason, sender=p.sender, stamp_s=p.stamp_s) for p in arbiter.estop_latches],
+        estop_presses=arbiter.estop_presses,
+        needs_release=arbiter.needs_release,
         max_linear_mps=arbiter.max_linear_mps,
         max_angular_rps=arbiter.max_angular_rps,
         frames=FrameStats(

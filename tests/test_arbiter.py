@@ -171,8 +171,9 @@ def test_estop_latches_until_reset(rig) -> None:
     with pytest.raises(EStopLatched):
         arbiter.set_joystick(lease_id, 1.0, 0.0, deadman=True)
     assert run_ticks(arbiter, clock, 3).is_zero
-    arbiter.reset_estop()
+    arbiter.reset_estop(lease_id)
     assert run_ticks(arbiter, clock, 1).is_zero  # no motion resumes without fresh input
+    arbiter.set_joystick(lease_id, 0.0, 0.0, deadman=False)  # let go, then press again
     arbiter.set_joystick(lease_id, 1.0, 0.0, deadman=True)
     assert run_ticks(arbiter, clock, 1).linear_mps > 0
 
@@ -552,10 +553,10 @@ def test_estop_zeroes_at_once_and_reports(rig) -> None:
     assert run_ticks(arbiter, clock, 1).is_zero and arbiter.state().reason == "estop"
     with pytest.raises(EStopLatched, match="bumper"):
         arbiter.set_velocity(lease_id, 0.01, 0.0, 0.2)
-    arbiter.reset_estop()
+    arbiter.reset_estop(lease_id)
     state = arbiter.state()
     assert state.estop is False and state.estop_reason == ""
-    assert run_ticks(arbiter, clock, 1).is_zero and arbiter.state().reason == "idle"  # not "fault"
+    assert run_ticks(arbiter, clock, 1).is_zero and arbiter.state().reason == "needs-release"  # not "fault"
 
 
 def test_estop_without_a_reason_says_operator(rig) -> None:
@@ -569,7 +570,7 @@ def test_estop_reset_does_not_resume_a_rest_command(rig) -> None:
     arbiter.set_velocity(lease_id, 0.02, 0.0, config.max_command_lifetime_s)
     run_ticks(arbiter, clock, 1)
     arbiter.estop()
-    arbiter.reset_estop()  # straight away: the old command has not expired yet
+    arbiter.reset_estop(lease_id)  # straight away: the old command has not expired yet
     assert run_ticks(arbiter, clock, 1).is_zero
 
 
@@ -606,7 +607,7 @@ def test_sent_and_targets_topics_carry_each_command_and_input(rig) -> None:
     run_ticks(arbiter, clock, 1)
     arbiter.stop()
     arbiter.estop("test")
-    arbiter.reset_estop()
+    arbiter.reset_estop(lease_id)
     arbiter.release_lease(lease_id)
     assert [s.reason for s in sent] == ["drive", "stop", "estop", "released"]
     assert sent[0].source is taken[0] and sent[0].command == link.sent[0]

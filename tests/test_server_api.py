@@ -168,7 +168,7 @@ def test_estop_refuses_drive_until_reset(served, lease) -> None:
     assert r.status_code == 409 and "e-stop" in r.json()["detail"]
     s = state(served)
     assert s["estop"] and s["commanded_linear_mps"] == 0.0
-    assert served.http.post("/api/v1/estop/reset").status_code == 200
+    assert served.http.post("/api/v1/estop/reset", json={"lease_id": lease}).status_code == 200
     r = served.http.post("/api/v1/drive", json={"lease_id": lease, "linear_mps": 0.02, "angular_rps": 0.0})
     assert r.status_code == 200
 

@@ -186,7 +186,7 @@ def test_ping_answers_pong_without_a_lease(rig) -> None:
 @pytest.mark.parametrize("text, error", [
     ("not json", "not JSON: Expecting value"),
     ("[1, 2]", "Input should be a valid dictionary or instance of SimpleMessage"),
-    ('{"type": "warp"}', "type: Input should be 'release' or 'ping'"),
+    ('{"type": "warp"}', "type: Input should be 'release', 'ping' or 'estop_reset'"),
     ('{"type": "joy", "seq": 3, "client_time_ms": 0, "linear": 2.0, "angular": 0, "deadman": true}',
      "linear: Input should be less than or equal to 1"),
     ('{"type": "joy", "seq": 3, "client_time_ms": NaN, "linear": 0.5, "angular": 0, "deadman": true}',
@@ -285,7 +285,9 @@ def test_rest_refusals_map_to_their_status_codes(rig) -> None:
     assert client.post("/api/v1/estop").status_code == 200
     latched = client.post("/api/v1/drive", json=body)
     assert latched.status_code == 409 and latched.json()["detail"].startswith("e-stop is latched (operator)")
-    assert client.post("/api/v1/estop/reset").status_code == 200
+    not_holder = client.post("/api/v1/estop/reset")
+    assert not_holder.status_code == 409 and "only the driver may reset" in not_holder.json()["detail"]
+    assert client.post("/api/v1/estop/reset", json={"lease_id": lease_id}).status_code == 200
     assert client.post("/api/v1/drive", json=body).status_code == 200
 
 

@@ -4,9 +4,10 @@ from rf.robot.arbiter import (
     CommandRejected,
     EStopLatched,
     LinkUnavailable,
+    NotRearmed,
     TeleopArbiter,
 )
 from rf.robot.config import TeleopConfig
 from rf.robot.lease import LeaseError
 
-__all__ = ["CommandRejected", "EStopLatched", "LeaseError", "LinkUnavailable", "TeleopArbiter", "TeleopConfig"]
+__all__ = ["CommandRejected", "EStopLatched", "LeaseError", "LinkUnavailable", "NotRearmed", "TeleopArbiter", "TeleopConfig"]

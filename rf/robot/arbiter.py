@@ -8,6 +8,7 @@ the autorepeat scheme of ROS's joy node, so a joystick's latency is not the tick
 Each tick computes:
 
     target = zero  if e-stop latched | link not connected | no lease | input stale | deadman up
+                   | e-stop reset and the driver has not let go since
              else  the latest input (joystick axes → dead zone → × caps, or an absolute REST twist)
     output = ramp(previous output → target)   # speeding up ≤ one ramp step per tick period
                                               # (scaled by the time since the last output);
@@ -15,6 +16,13 @@ Each tick computes:
 
 and hands `output` to `link.send_velocity`. Anything going wrong in a tick sends zero.
 Time is an injectable monotonic clock so tests can drive `tick()` by hand.
+
+Resetting the e-stop never starts motion by itself (ISO 13850, IEC 60204-1): while a lease is held
+only its holder may reset, the reset forgets every input, and afterwards joystick input is refused
+(`NotRearmed`) until the driver sends a released one (deadman up or the stick centred); a REST
+twist sent after the reset is itself the fresh, deliberate command. Each press of the e-stop is
+kept with its sender (`EStopLatch`): the first one's reason is the e-stop's reason, later presses
+add themselves to the list instead of overwriting it.
 """
 
 from __future__ import annotations
@@ -35,6 +43,10 @@ log = logging.getLogger(__name__)
 
 class EStopLatched(RuntimeError):
     """Driving was refused because the e-stop is latched (reset it first)."""
+
+
+class NotRearmed(RuntimeError):
+    """Joystick input after an e-stop reset, before the driver let go: refused (let go, press again)."""
 
 
 class CommandRejected(ValueError):
@@ -69,11 +81,26 @@ class SentCommand:
 
 
 @dataclasses.dataclass(frozen=True)
+class EStopLatch:
+    """One press of the e-stop while latched (the first one latched it)."""
+
+    reason: str
+    sender: str  # who pressed it, as the transport knows it (e.g. "rest 127.0.0.1:51200")
+    stamp_s: float  # wall clock (time.time())
+
+
+MAX_ESTOP_LATCHES = 16  # presses kept per latch; more are counted, not stored (a flood must not grow memory)
+
+
+@dataclasses.dataclass(frozen=True)
 class ArbiterState:
     command: VelocityCommand  # last output
     reason: str
     estop: bool
-    estop_reason: str
+    estop_reason: str  # the first press's reason ("" when clear)
+    estop_latches: tuple[EStopLatch, ...]  # every press since the latch, first first (at most MAX_ESTOP_LATCHES)
+    estop_presses: int  # presses since the latch, stored or not
+    needs_release: bool  # e-stop reset: joystick driving waits for a released deadman / centred stick
     lease_holder: str | None
     link_state: LinkState
     link_detail: str
@@ -119,7 +146,9 @@ class TeleopArbiter:
         self._last_tick_s: float | None = None  # arbiter clock of the last output (ramp scaling)
         self._reason = "idle"
         self._estop = False
-        self._estop_reason = ""
+        self._estop_latches: list[EStopLatch] = []
+        self._estop_presses = 0
+        self._needs_release = False  # set by a reset, cleared by the driver's released input
         self._caps = (config.max_linear_mps, config.max_angular_rps)
         self._ticks = 0
         self._send_failures = 0
@@ -251,14 +280,20 @@ class TeleopArbiter:
         for name, value in (("linear_axis", linear_axis), ("angular_axis", angular_axis)):
             if not math.isfinite(value) or abs(value) > 1.0:
                 raise CommandRejected(f"{name} must be a finite number in [-1, 1], not {value!r}")
+        dz = self.config.dead_zone
+        linear, angular = apply_dead_zone(linear_axis, dz), apply_dead_zone(angular_axis, dz)
         with self._lock:
             self._check_can_drive(lease_id)
+            if self._needs_release:
+                if deadman and (linear != 0.0 or angular != 0.0):
+                    raise NotRearmed("the e-stop was reset: let go of the deadman (or centre the stick), "
+                                     "then press it again to drive")
+                self._needs_release = False  # the driver let go: the next press drives
             max_linear_mps, max_angular_rps = self._caps
-            dz = self.config.dead_zone
             self._set_input(
                 DriveInput(
-                    linear_mps=apply_dead_zone(linear_axis, dz) * max_linear_mps,
-                    angular_rps=apply_dead_zone(angular_axis, dz) * max_angular_rps,
+                    linear_mps=linear * max_linear_mps,
+                    angular_rps=angular * max_angular_rps,
                     deadman=deadman,
                     expires_s=self._clock() + self.config.watchdog_s,
                     seq=seq,
@@ -283,6 +318,7 @@ class TeleopArbiter:
             raise CommandRejected(f"lifetime_s must be positive, not {lifetime_s!r}")
         with self._lock:
             self._check_can_drive(lease_id)
+            self._needs_release = False  # a twist sent after the reset is a fresh, deliberate command
             self._set_input(
                 DriveInput(linear_mps, angular_rps, True, self._clock() + lifetime_s)
             )
@@ -294,25 +330,42 @@ class TeleopArbiter:
             self._output = VelocityCommand.zero()
         self._send_zero("stop")
 
-    def estop(self, reason: str = "operator") -> None:
-        """Latch the e-stop: zero until `reset_estop`."""
+    def estop(self, reason: str = "operator", sender: str = "local") -> None:
+        """Latch the e-stop: zero until `reset_estop`. Anyone may press it; each press is kept with
+        its `sender`, and the first one's reason stays the e-stop's reason."""
+        latch = EStopLatch(reason, sender, time.time())
         with self._lock:
             self._estop = True
-            self._estop_reason = reason
+            self._estop_presses += 1
+            if len(self._estop_latches) < MAX_ESTOP_LATCHES:
+                self._estop_latches.append(latch)
             self._input = None
             self._output = VelocityCommand.zero()
-        log.warning("e-stop latched: %s", reason)
+        log.warning("e-stop latched: %s (by %s)", reason, sender)
         self._send_zero("estop")
-        self._event("estop", f"e-stop latched: {reason}", reason=reason)
+        self._event("estop", f"e-stop latched: {reason}", reason=reason, sender=sender)
 
-    def reset_estop(self) -> None:
-        """Unlatch; the robot stays still until a fresh input arrives."""
+    def reset_estop(self, lease_id: str | None = None, sender: str = "local") -> bool:
+        """Unlatch; True when it was latched. While a lease is held only `lease_id` of its holder may
+        (`LeaseError` otherwise, nothing changed). Nothing moves afterwards until the driver lets go:
+        joystick input is refused until a released one arrives, a REST twist must be sent anew."""
         with self._lock:
+            if self._leases.current(self._clock()) is not None:
+                self._leases.check(lease_id, self._clock())
+            if not self._estop:
+                return False
             self._estop = False
-            self._estop_reason = ""
+            self._estop_latches, self._estop_presses = [], 0
+            self._needs_release = True
             self._input = None
-        log.info("e-stop reset")
-        self._event("estop_reset", "e-stop reset")
+            self._output = VelocityCommand.zero()
+        log.info("e-stop reset by %s", sender)
+        self._event("estop_reset", f"e-stop reset by {sender}", sender=sender)
+        return True
+
+    @property
+    def _estop_reason(self) -> str:
+        return self._estop_latches[0].reason if self._estop_latches else ""
 
     @property
     def caps(self) -> tuple[float, float]:
@@ -343,7 +396,7 @@ class TeleopArbiter:
             return VelocityCommand.zero(), "no-lease", None
         drive = self._input
         if drive is None:
-            return VelocityCommand.zero(), "idle", None
+            return VelocityCommand.zero(), "needs-release" if self._needs_release else "idle", None
         if now_s > drive.expires_s:
             return VelocityCommand.zero(), "stale", None
         if not drive.deadman:
@@ -428,6 +481,9 @@ class TeleopArbiter:
                 reason=self._reason,
                 estop=self._estop,
                 estop_reason=self._estop_reason,
+                estop_latches=tuple(self._estop_latches),
+                estop_presses=self._estop_presses,
+                needs_release=self._needs_release,
                 lease_holder=lease.holder if lease else None,
                 link_state=status.state,
                 link_detail=status.detail,
@@ -442,9 +498,11 @@ __all__ = [
     "ArbiterState",
     "CommandRejected",
     "DriveInput",
+    "EStopLatch",
     "EStopLatched",
     "LeaseError",
     "LinkUnavailable",
+    "NotRearmed",
     "SentCommand",
     "TeleopArbiter",
     "apply_dead_zone",

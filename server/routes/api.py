@@ -8,8 +8,8 @@ import json
 
 from fastapi import APIRouter, Depends, HTTPException, Request, status
 
-from rf.robot import CommandRejected, EStopLatched, LeaseError, LinkUnavailable
-from server.audit import record
+from rf.robot import CommandRejected, EStopLatched, LeaseError, LinkUnavailable, NotRearmed
+from server.audit import client_of, record
 from server.auth import require_token
 from server.goals import UnknownRoute
 from server.models import (
@@ -18,6 +18,7 @@ from server.models import (
     ConsoleTag,
     DriveRequest,
     EStopRequest,
+    EStopResetRequest,
     ErrorBody,
     GoalEvent,
     GoalSelectRequest,
@@ -52,6 +53,11 @@ def refusals(*codes: int) -> dict:
     return {code: {"model": ErrorBody, "description": _REFUSALS[code]} for code in codes}
 
 
+def refusal(code: int, description: str) -> dict:
+    """The OpenAPI entry of one route's own refusal, where the shared description does not fit."""
+    return {code: {"model": ErrorBody, "description": description}}
+
+
 def runtime_of(request: Request) -> Runtime:
     return request.app.state.runtime
 
@@ -60,7 +66,7 @@ def http_error(exc: Exception) -> HTTPException:
     """The status code each refusal of the arbiter gets."""
     if isinstance(exc, CommandRejected):
         return HTTPException(422, str(exc))
-    if isinstance(exc, (LeaseError, EStopLatched)):
+    if isinstance(exc, (LeaseError, EStopLatched, NotRearmed)):
         return HTTPException(status.HTTP_409_CONFLICT, str(exc))
     if isinstance(exc, LinkUnavailable):
         return HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, str(exc))
@@ -109,8 +115,9 @@ async def estop(request: Request) -> Ok:
     the e-stop latches; an unreadable reason becomes "operator".
     """
     reason = await _estop_reason(request)
-    await asyncio.to_thread(runtime_of(request).arbiter.estop, reason)
-    record(request, "estop", runtime_of(request).arbiter.lease_holder, reason=reason)
+    await asyncio.to_thread(runtime_of(request).arbiter.estop, reason, f"rest {client_of(request)}")
+    # Credited to whoever sent it (a REST caller presents no lease), not to the lease holder.
+    record(request, "estop", None, reason=reason, lease_holder=runtime_of(request).arbiter.lease_holder)
     return Ok(detail="e-stop latched")
 
 
@@ -122,11 +129,24 @@ async def _estop_reason(request: Request) -> str:
     return str(reason)[:200] if reason else "operator"
 
 
-@router.post("/estop/reset", response_model=Ok, dependencies=auth, responses=refusals(401, 415))
-def estop_reset(request: Request) -> Ok:
-    runtime_of(request).arbiter.reset_estop()
-    record(request, "estop.reset", runtime_of(request).arbiter.lease_holder)
-    return Ok(detail="e-stop reset")
+@router.post("/estop/reset", response_model=Ok, dependencies=auth, responses={
+    **refusals(401, 415), **refusal(409, "a lease is held and this call did not present its lease_id")})
+def estop_reset(request: Request, body: EStopResetRequest | None = None) -> Ok:
+    """Unlatch the e-stop: the driver's act. While a lease is held, only a call presenting its
+    `lease_id` (from `lease/acquire`) may (409 otherwise). Nothing moves afterwards until the
+    driver sends a fresh command (joystick drivers: let go of the deadman and press it again)."""
+    arbiter = runtime_of(request).arbiter
+    lease_id = body.lease_id if body else None
+    holder = arbiter.lease_holder
+    try:
+        was_latched = arbiter.reset_estop(lease_id, f"rest {client_of(request)}")
+    except LeaseError as exc:
+        record(request, "estop.reset", None, f"refused: {exc}")
+        raise HTTPException(status.HTTP_409_CONFLICT, f"{exc}: only the driver may reset the e-stop "
+                                                      "(send the lease_id from lease/acquire)") from None
+    # Credited to the caller: a lease holder's label only when one was held, so the caller proved to be it.
+    record(request, "estop.reset", holder)
+    return Ok(detail="e-stop reset; nothing moves until a fresh command" if was_latched else "e-stop was not latched")
 
 
 @router.post("/localise/reset", response_model=Ok, dependencies=auth, responses=refusals(401, 415))
@@ -181,7 +201,8 @@ def _viewer(request: Request):
     return viewer
 
 
-@router.put("/camera", response_model=Ok, dependencies=auth, responses=refusals(401, 404, 415, 503))
+@router.put("/camera", response_model=Ok, dependencies=auth, responses={
+    **refusals(401, 404, 415, 503), **refusal(409, "the study's condition locks the camera to the other mode")})
 def set_camera(body: CameraModeRequest, request: Request) -> Ok:
     """Follow or free camera for the views of one console page, named by the random tag that page
     gave them (viser's own client ids count up from 0, so anyone could guess them)."""

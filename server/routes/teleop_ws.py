@@ -4,7 +4,12 @@ Client → server (JSON):
   {"type": "acquire", "holder": "console"}                      → {"type": "lease", ...} | error
   {"type": "joy", "seq", "client_time_ms", "linear", "angular", "deadman"}  → {"type": "ack", ...}
   {"type": "release" | "stop" | "estop" | "ping", "seq"?, "client_time_ms"?}
+  {"type": "estop_reset"}                                       → {"type": "estop_reset", "ok", "error"?}
 Server → client: {"type": "state", ...} at `server.state_rate_hz`; {"type": "error", ...}.
+
+An e-stop reset is the driver's: while a lease is held only the socket holding it may reset (any
+token-holding socket when none is), and after it the arbiter refuses this socket's joystick input
+until a released deadman (or a centred stick) arrives: nothing moves until the driver presses again.
 
 Anyone may watch; driving needs the token beyond loopback (`?token=`). The connection holds at
 most one lease; when it closes, the lease is released and the robot stopped.
@@ -23,8 +28,8 @@ import pydantic
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from starlette.websockets import WebSocketState
 
-from rf.robot import CommandRejected, EStopLatched, LeaseError, LinkUnavailable
-from server.audit import record
+from rf.robot import CommandRejected, EStopLatched, LeaseError, LinkUnavailable, NotRearmed
+from server.audit import client_of, record
 from server.auth import websocket_authorised
 from server.models import AcquireMessage, JoystickMessage, SimpleMessage
 from server.runtime import Runtime
@@ -44,7 +49,7 @@ def _echo(client_time_ms: float | None) -> float | None:
 class SlowConsole(Exception):
     """The client stopped reading: its send buffer stayed full past `SEND_TIMEOUT_S`."""
 _MESSAGES = {"joy": JoystickMessage, "acquire": AcquireMessage}
-REFUSALS = (CommandRejected, EStopLatched, LeaseError, LinkUnavailable)
+REFUSALS = (CommandRejected, EStopLatched, LeaseError, LinkUnavailable, NotRearmed)
 
 
 def _first_error(exc: pydantic.ValidationError) -> str:
@@ -143,8 +148,9 @@ class _Session:
             record(self.ws, "stop", self.holder)
             return
         if kind == "estop":
-            await asyncio.to_thread(arbiter.estop, "console e-stop")
-            record(self.ws, "estop", self.holder, reason="console e-stop")
+            await asyncio.to_thread(arbiter.estop, "console e-stop", self.sender)
+            record(self.ws, "estop", self._own_lease_label(), reason="console e-stop",
+                   lease_holder=arbiter.lease_holder)
             return
         model = _MESSAGES.get(kind, SimpleMessage)
         try:
@@ -193,6 +199,8 @@ class _Session:
                     refusal = str(exc)
             record(self.ws, "lease.acquire", message.holder, f"refused: {refusal}")
             await self.send({"type": "lease", "ok": False, "error": refusal})
+        elif message.type == "estop_reset":
+            await self.send(await self._reset_estop())
         elif message.type == "release":
             if self.lease_id is not None:
                 await asyncio.to_thread(arbiter.release_lease, self.lease_id)  # its zero may block on the link
@@ -202,6 +210,28 @@ class _Session:
             await self.send({"type": "lease", "ok": False, "released": True})
         else:  # ping: the round-trip probe that works without a lease
             await self.send({"type": "pong", "seq": message.seq, "client_time_ms": _echo(message.client_time_ms)})
+
+    @property
+    def sender(self) -> str:
+        """Who this socket is, for the e-stop's record of presses."""
+        label = f" {self.holder}" if self.holder is not None and self.lease_id is not None else ""
+        return f"teleop {client_of(self.ws)}{label}"
+
+    def _own_lease_label(self) -> str | None:
+        """This socket's lease label while it holds the lease (audit credit), else None."""
+        return self.holder if self.runtime.arbiter.holds_lease(self.lease_id) else None
+
+    async def _reset_estop(self) -> dict:
+        arbiter = self.runtime.arbiter
+        refusal = None if self.authorised else "a valid ?token= is required to reset the e-stop"
+        credit = self._own_lease_label()
+        if refusal is None:
+            try:
+                await asyncio.to_thread(arbiter.reset_estop, self.lease_id, self.sender)
+            except LeaseError as exc:
+                refusal = f"{exc}: only the driver may reset the e-stop"
+        record(self.ws, "estop.reset", credit, "ok" if refusal is None else f"refused: {refusal}")
+        return {"type": "estop_reset", "ok": True} if refusal is None else {"type": "estop_reset", "ok": False, "error": refusal}
 
     def _audit_motion(self, moving: bool) -> None:
         """Audit the edges of console driving (start, stop), not each of its 30 messages a second."""

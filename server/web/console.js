@@ -211,7 +211,9 @@ $("estop").addEventListener("click", async () => {
   dropInputs(); toTeleop({ type: "estop" });
   try { await api("POST", "estop", { reason: "console e-stop button" }); } catch (e) { banner(e.message); }
 });
-$("estop-reset").addEventListener("click", () => api("POST", "estop/reset").catch((e) => banner(e.message)));
+// The reset is the driver's: it goes over the teleop socket, which holds this console's lease (the
+// server refuses it, with the reason shown in the banner, while someone else drives).
+$("estop-reset").addEventListener("click", () => { dropInputs(); toTeleop({ type: "estop_reset" }); });
 $("loc-reset").addEventListener("click", () => api("POST", "localise/reset").catch((e) => banner(e.message)));
 $("lease-btn").addEventListener("click", () => {
   if (rf.leaseMine) releaseLease(); else acquire();

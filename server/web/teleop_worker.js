@@ -51,6 +51,8 @@ function onMessage(m) {
     t.leaseMine = !!m.ok;
     if (!m.ok && m.error) { post({ type: "banner", text: m.error }); t.wantLease = false; }
     post({ type: "lease", leaseMine: t.leaseMine });
+  } else if (m.type === "estop_reset") {
+    if (!m.ok) post({ type: "banner", text: "e-stop reset refused: " + m.error });
   } else if (m.type === "error") post({ type: "banner", text: m.error });
 }
 
@@ -110,6 +112,7 @@ self.onmessage = (ev) => {
     if (had && !m.input) tick();  // a release stops now, not at the next tick
   } else if (m.type === "stop") stop(m.why);
   else if (m.type === "estop") { stop(); send({ type: "estop" }); }
+  else if (m.type === "estop_reset") { stop(); send({ type: "estop_reset" }); }
   else if (m.type === "acquire") acquire();
   else if (m.type === "release") { stop(m.why); t.wantLease = false; if (t.leaseMine) send({ type: "release" }); }
   else if (m.type === "visibility") t.hidden = m.hidden;
