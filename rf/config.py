@@ -209,9 +209,9 @@ class ServerConfig(_Section):
                     "that stopped reading, or whose network stalled) is disconnected and its robot stopped",
     )
     ws_ping_timeout_s: float = Field(
-        20.0, gt=0.0, le=120.0,
-        description="a ping waits behind what is already queued to the client: on a 20 Mbit/s link the 3D "
-                    "view's 727k-Gaussian scene alone takes ~10 s (the robot's own watchdog stops it within 0.3 s)",
+        5.0, gt=0.0, le=120.0,
+        description="how long a ping may go unanswered; extended while the ping is still queued behind data "
+                    "the client is taking (a 3D view loading its scene over a slow link; server.ws_protocol)",
     )
     render_max_pixels: int = Field(
         1920 * 1080, ge=16 * 16, le=4096 * 4096, description="largest GET /render image, width × height"

@@ -24,13 +24,13 @@ from fastapi.staticfiles import StaticFiles
 
 from server.auth import COOKIE, AuthPolicy
 from server.models import ErrorBody, ValidationErrorBody
-from server.pacing import PacedWebSocketsProtocol
 from server.routes import api, live_points, recording, session, study, teleop_ws, viewer_proxy
 from server.routes.render import RenderLimits, make_render_router
 from server.routes.xr import make_xr_router
 from server.runtime import Runtime
 from server.security import BrowserGuard, BrowserGuardMiddleware
 from server.state import SharedState
+from server.ws_protocol import ServerWebSocketProtocol
 
 WEB_DIR = pathlib.Path(str(importlib.resources.files("server") / "web"))  # pip installs unzipped
 
@@ -43,11 +43,12 @@ def uvicorn_config(runtime: Runtime, auth: AuthPolicy, **kwargs) -> uvicorn.Conf
     view held the loop, and every command behind it, for up to a second (bench_remote_link: RTT
     p99 0.8-1.0 s while a 727k scene loaded, against 0.2-0.3 s without). The XR stream deflates
     its own messages in a worker thread (`rf.fusion.cloud_packet`). Websockets run
-    `PacedWebSocketsProtocol`, so that the routes can pace a view's connection (`server.pacing`)."""
+    `ServerWebSocketProtocol`: the routes can pace a view's connection (`server.pacing`), and a
+    client that stops reading is cut off within `ws_ping_interval_s + ws_ping_timeout_s`."""
     server = runtime.config.server
     return uvicorn.Config(create_app(runtime, auth), ws_ping_interval=server.ws_ping_interval_s,
                           ws_ping_timeout=server.ws_ping_timeout_s, ws_per_message_deflate=False,
-                          ws=PacedWebSocketsProtocol, **kwargs)
+                          ws=ServerWebSocketProtocol, **kwargs)
 
 
 def create_app(runtime: Runtime, auth: AuthPolicy, manage_runtime: bool = True) -> FastAPI:

@@ -254,7 +254,7 @@ class JoystickMessage(_Request):
     """One joystick sample on /api/v1/teleop (up to 60 Hz)."""
 
     type: Literal["joy"]
-    seq: int = Field(ge=0)
+    seq: int = Field(ge=0, le=2**53 - 1, description="echoed in the ack; at most 2^53 - 1 (exact in JavaScript)")
     client_time_ms: float
     linear: float = Field(ge=-1.0, le=1.0, description="forward axis, +1 full forward")
     angular: float = Field(ge=-1.0, le=1.0, description="turn axis, +1 full counter-clockwise (left)")
@@ -268,5 +268,5 @@ class AcquireMessage(_Request):
 
 class SimpleMessage(_Request):
     type: Literal["release", "ping", "estop_reset"]  # stop and estop are acted on before any validation
-    seq: int | None = Field(None, ge=0)
+    seq: int | None = Field(None, ge=0, le=2**53 - 1)
     client_time_ms: float | None = None

@@ -27,6 +27,7 @@ from rf.fusion.live_cloud import LiveCloud
 from rf.fusion.view_budget import ViewBudget
 from rf.fusion.view_thinning import thin_near_first
 from server.pacing import pacing_of
+from server.routes.ws_frames import BadFrame, parse_json, receive_text
 from server.security import is_loopback_client
 
 log = logging.getLogger(__name__)
@@ -113,11 +114,13 @@ class _Client:
 
     async def receive_loop(self) -> None:
         while True:
-            text = await self.ws.receive_text()
+            text = await receive_text(self.ws)
             try:
-                raw = json.loads(text)
+                if isinstance(text, BadFrame):
+                    raise text
+                raw = parse_json(text)
                 self.budget = parse_budget(raw.get("max_points") if isinstance(raw, dict) else None)
-            except (json.JSONDecodeError, ValueError) as exc:
+            except ValueError as exc:  # BadFrame too
                 await self.ws.send_text(json.dumps({"type": "error", "error": str(exc)}))
 
 

@@ -32,6 +32,7 @@ from rf.robot import CommandRejected, EStopLatched, LeaseError, LinkUnavailable,
 from server.audit import client_of, record
 from server.auth import websocket_authorised
 from server.models import AcquireMessage, JoystickMessage, SimpleMessage
+from server.routes.ws_frames import BadFrame, parse_json, receive_text
 from server.runtime import Runtime
 from server.state import SharedState
 
@@ -136,9 +137,9 @@ class _Session:
     async def handle(self, text: str, received_s: float) -> None:
         arbiter = self.runtime.arbiter
         try:
-            raw = json.loads(text)
-        except json.JSONDecodeError as exc:
-            await self.send({"type": "error", "error": f"not JSON: {exc.msg}"})
+            raw = parse_json(text)
+        except BadFrame as exc:
+            await self.send({"type": "error", "error": str(exc)})
             return
         kind = raw.get("type") if isinstance(raw, dict) else None
         # Stopping is never refused over a malformed field, and its zero (which may block on a slow
@@ -255,7 +256,10 @@ async def teleop(websocket: WebSocket) -> None:
     failed = False
     try:
         while True:
-            text = await websocket.receive_text()
+            text = await receive_text(websocket)
+            if isinstance(text, BadFrame):
+                await session.send({"type": "error", "error": str(text)})
+                continue
             await session.handle(text, time.perf_counter())
     except (WebSocketDisconnect, SlowConsole):
         pass
