@@ -15,6 +15,7 @@ import ipaddress
 import os
 import pathlib
 import socket
+import tempfile
 
 from cryptography import x509
 from cryptography.hazmat.primitives import hashes, serialization
@@ -78,10 +79,16 @@ def ensure_self_signed(host: str, directory: pathlib.Path | None = None) -> tupl
         .add_extension(x509.ExtendedKeyUsage([x509.oid.ExtendedKeyUsageOID.SERVER_AUTH]), critical=False)
         .sign(key, hashes.SHA256())
     )
-    # The key is written owner-only before it holds anything.
-    fd = os.open(key_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(fd, "wb") as f:
-        f.write(key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
-                                  serialization.NoEncryption()))
+    # The key goes to a new owner-only file (mkstemp: 0600 before it holds anything) that then
+    # replaces the old one: an existing key file's wider mode (0644) does not carry over.
+    fd, staged = tempfile.mkstemp(dir=directory, prefix=".rf-key-")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
+                                      serialization.NoEncryption()))
+        os.replace(staged, key_path)
+    except BaseException:
+        os.unlink(staged)
+        raise
     cert_path.write_bytes(cert.public_bytes(serialization.Encoding.PEM))
     return cert_path, key_path

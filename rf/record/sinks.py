@@ -16,6 +16,8 @@ from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
 
+from rf.private_files import open_private
+
 PROFILE = "reality-fusion"
 
 
@@ -63,7 +65,7 @@ class McapSink(Sink):
     def __init__(self, path: pathlib.Path, chunk_size_bytes: int, metadata: dict[str, str] | None = None) -> None:
         super().__init__()
         path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(path, "xb")  # never overwrite a recording
+        self._file = open_private(path, "xb")  # owner-only, and never overwrite a recording
         self._writer = Writer(self._file, chunk_size=chunk_size_bytes, compression=CompressionType.ZSTD)
         self._writer.start(profile=PROFILE, library="reality-fusion rf.record")
         if metadata:

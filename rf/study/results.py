@@ -1,15 +1,34 @@
-"""One CSV row per trial (completed or aborted), appended as each trial ends.
+r"""One CSV row per trial (completed or aborted), appended as each trial ends.
 
 `participant` and `trial_id` (participant-position) are the keys questionnaire sheets (NASA-TLX,
 SART, SSQ, filled in on paper) join on.
+
+The file is opened in a spreadsheet, and some of its text comes from outside (an abort reason, a
+route or condition name): a text cell that starts with `= + - @` is prefixed with `'` (OWASP's CSV
+injection advice: the spreadsheet shows it as text instead of running it as a formula), and control
+characters are escaped (`\r`, `\n`, `\t`, `\xNN`), so no cell fakes a row or sends escape codes
+to a terminal. The file is the participants' data: owner-only (0600).
 """
 
 from __future__ import annotations
 
 import csv
 import pathlib
+import re
 
 from pydantic import BaseModel, Field
+
+from rf.private_files import open_private
+
+FORMULA_START = ("=", "+", "-", "@")
+_CONTROL = re.compile(r"[\x00-\x1f\x7f-\x9f]")
+_NAMED_ESCAPES = {"\r": "\\r", "\n": "\\n", "\t": "\\t"}
+
+
+def neutralise_cell(text: str) -> str:
+    """`text` as a spreadsheet shows it literally: control characters escaped, a formula quote-prefixed."""
+    text = _CONTROL.sub(lambda m: _NAMED_ESCAPES.get(m.group(), f"\\x{ord(m.group()):02x}"), text)
+    return "'" + text if text.startswith(FORMULA_START) else text
 
 
 class TrialResult(BaseModel):
@@ -42,13 +61,13 @@ def append_row(path: pathlib.Path, result: TrialResult, goals: int) -> None:
     """Append one row (with the header when the file is new)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     new = not path.exists() or path.stat().st_size == 0
-    row = result.model_dump()
+    row = {k: neutralise_cell(v) if isinstance(v, str) else v for k, v in result.model_dump().items()}
     splits = row.pop("splits_s")
     for k in range(goals):
         row[f"split_T{k + 1}_s"] = f"{splits[k]:.3f}" if k < len(splits) else ""
     for key in ("task_time_s", "path_length_m", "mean_speed_mps", "max_speed_mps"):
         row[key] = "" if row[key] is None else f"{row[key]:.4f}"
-    with open(path, "a", newline="") as f:
+    with open_private(path, "a") as f:
         writer = csv.DictWriter(f, fieldnames=columns(goals))
         if new:
             writer.writeheader()

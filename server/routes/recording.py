@@ -19,8 +19,10 @@ auth = [Depends(require_token)]
 
 
 class RecordingStartRequest(_Request):
-    name: str | None = Field(None, min_length=1, max_length=100, pattern=r"^[\w.-]+$",
-                             description="file name without .mcap (default: session-<UTC time>); in the record dir")
+    # A real file name in the record dir: no separators, and no leading dot (".", ".." and hidden files).
+    name: str | None = Field(None, min_length=1, max_length=100, pattern=r"^[\w-][\w.-]*$",
+                             description="file name without .mcap (default: session-<UTC time>); in the record "
+                                         "dir; letters, digits, _ - and ., not starting with a dot")
 
 
 class EmptyRequest(_Request):
