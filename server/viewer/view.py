@@ -43,6 +43,7 @@ from rf.robot.burger_model import BODY_CENTER_X_M
 from rf.scene.viser_arrays import ViserSplats
 from server.goals import GoalStatus, GoalTracker, goal_markers
 from server.viewer.splat_stream import Detail, SplatStream
+from server.viewer.viser_loop import run_on_loop
 
 log = logging.getLogger(__name__)
 
@@ -126,6 +127,7 @@ class Viewer:
         self._point_size_m = config.point_size_m
         self.camera_lock: CameraMode | None = None  # a study condition's mode: every view, no switching
         self._trail: list[np.ndarray] = []
+        self._last_trail_s = 0.0  # monotonic time the trail last grew
         self.cloud_sent: Topic[CloudSent] = Topic("viewer.cloud_sent")
         self.server: viser.ViserServer | None = None
         self._splats = SplatStream(config.scene_preview_gaussians, config.splat_pack_scale,
@@ -464,31 +466,37 @@ class Viewer:
         period_s = 1.0 / self.config.camera_rate_hz
         tau_s = self.config.follow_smoothing_s
         alpha = 1.0 if tau_s == 0 else 1.0 - math.exp(-period_s / tau_s)
-        last_trail_s = 0.0
         while not self._stop.wait(period_s):
             try:
                 T_world_base = self._pose_now()
-                if T_world_base is None or self.server is None:
+                server = self.server
+                if T_world_base is None or server is None:
                     continue
-                self._twin_root.wxyz = T_world_base.rotation().wxyz
-                self._twin_root.position = T_world_base.translation()
-                now_s = time.monotonic()
-                if now_s - last_trail_s > 0.2:
-                    last_trail_s = now_s
-                    self._update_trail(np.asarray(T_world_base.translation(), dtype=np.float64))
-                eye, target = self.follow.eye_and_target(T_world_base)
-                for view in self.clients().values():
-                    if view.mode != "follow":
-                        continue
-                    if view.eye is None or view.target is None:
-                        view.eye, view.target = eye, target
-                    view.eye = view.eye + alpha * (eye - view.eye)
-                    view.target = view.target + alpha * (target - view.target)
-                    with view.client.atomic():
-                        view.client.camera.position = view.eye
-                        view.client.camera.look_at = view.target
+                # On viser's loop, not this thread: viser's buffers are not safe to wake from here
+                # (server.viewer.viser_loop).
+                run_on_loop(server.get_event_loop(), lambda: self._camera_tick(T_world_base, alpha))
             except Exception:  # one bad frame of the view must not end the loop
                 log.exception("viewer camera update failed")
+
+    def _camera_tick(self, T_world_base: vtf.SE3, alpha: float) -> None:
+        """Twin pose, trail and follow cameras for one camera period (on viser's event loop)."""
+        self._twin_root.wxyz = T_world_base.rotation().wxyz
+        self._twin_root.position = T_world_base.translation()
+        now_s = time.monotonic()
+        if now_s - self._last_trail_s > 0.2:
+            self._last_trail_s = now_s
+            self._update_trail(np.asarray(T_world_base.translation(), dtype=np.float64))
+        eye, target = self.follow.eye_and_target(T_world_base)
+        for view in self.clients().values():
+            if view.mode != "follow":
+                continue
+            if view.eye is None or view.target is None:
+                view.eye, view.target = eye, target
+            view.eye = view.eye + alpha * (eye - view.eye)
+            view.target = view.target + alpha * (target - view.target)
+            with view.client.atomic():
+                view.client.camera.position = view.eye
+                view.client.camera.look_at = view.target
 
 
 def _client_port(server: viser.ViserServer | None, client_id: int) -> int | None:
