@@ -239,7 +239,7 @@ def test_the_openapi_spec_lists_the_409s_of_reset_and_camera(rig) -> None:  # no
     paths = client.get("/openapi.json").json()["paths"]
     reset = paths["/api/v1/estop/reset"]["post"]
     assert "lease_id" in reset["description"] and "409" in reset["responses"]
-    assert "lease_id" in str(reset["requestBody"])
+    assert "EStopResetRequest" in str(reset["requestBody"])
     camera = paths["/api/v1/camera"]["put"]["responses"]
     assert "locks the camera" in camera["409"]["description"]
     assert camera["409"]["content"]["application/json"]["schema"]["$ref"].endswith("/ErrorBody")
