@@ -45,7 +45,8 @@ def test_rest_calls_are_audited(served, caplog: pytest.LogCaptureFixture) -> Non
     http.put("/api/v1/teleop/caps", json={"max_linear_mps": 0.03, "max_angular_rps": 0.4})
     http.post("/api/v1/stop")
     http.post("/api/v1/estop", json={"reason": "cable"})
-    http.post("/api/v1/estop/reset")
+    http.post("/api/v1/estop/reset")  # not the driver's: refused
+    http.post("/api/v1/estop/reset", json={"lease_id": lease})
     http.post("/api/v1/lease/release", json={"lease_id": lease})
     assert audited(caplog) == [
         ("lease.acquire", "ok", "night-shift"),
@@ -54,7 +55,8 @@ def test_rest_calls_are_audited(served, caplog: pytest.LogCaptureFixture) -> Non
         ("drive", "refused", "night-shift"),
         ("caps", "ok", "night-shift"),
         ("stop", "ok", "night-shift"),
-        ("estop", "ok", "night-shift"),
+        ("estop", "ok", None),  # a REST press presents no lease: credited to its sender alone
+        ("estop.reset", "refused", None),
         ("estop.reset", "ok", "night-shift"),
         ("lease.release", "ok", "night-shift"),
     ]
