@@ -339,8 +339,9 @@ def test_both_grips_latch_the_estop_and_one_grip_does_not(xr) -> None:
         page.wait_for_function("() => window.rfxr.hud.lines.some((l) => l.startsWith('E-STOP'))", timeout=10_000)
     finally:
         neutral(page)
-        runtime.arbiter.reset_estop()
-    assert not runtime.arbiter.state().estop
+        # The reset is the driver's: sent from the page's own teleop socket, which holds the lease.
+        page.evaluate("() => window.rfxr.teleop.ws.send(JSON.stringify({type: 'estop_reset'}))")
+        wait_for(lambda: not runtime.arbiter.state().estop, 10, "the e-stop reset")
 
 
 def test_x_button_switches_to_egocentric_behind_the_twin(xr, tmp_path) -> None:

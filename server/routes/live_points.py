@@ -27,7 +27,7 @@ from rf.fusion.live_cloud import LiveCloud
 from rf.fusion.view_budget import ViewBudget
 from rf.fusion.view_thinning import thin_near_first
 from server.pacing import pacing_of
-from server.routes.ws_frames import BadFrame, parse_json, receive_text
+from server.routes.ws_frames import parse_json, receive_text
 from server.security import is_loopback_client
 
 log = logging.getLogger(__name__)
@@ -114,11 +114,8 @@ class _Client:
 
     async def receive_loop(self) -> None:
         while True:
-            text = await receive_text(self.ws)
             try:
-                if isinstance(text, BadFrame):
-                    raise text
-                raw = parse_json(text)
+                raw = parse_json(await receive_text(self.ws))
                 self.budget = parse_budget(raw.get("max_points") if isinstance(raw, dict) else None)
             except ValueError as exc:  # BadFrame too
                 await self.ws.send_text(json.dumps({"type": "error", "error": str(exc)}))

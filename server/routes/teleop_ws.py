@@ -215,8 +215,8 @@ class _Session:
     @property
     def sender(self) -> str:
         """Who this socket is, for the e-stop's record of presses."""
-        label = f" {self.holder}" if self.holder is not None and self.lease_id is not None else ""
-        return f"teleop {client_of(self.ws)}{label}"
+        label = self._own_lease_label()
+        return f"teleop {client_of(self.ws)}" + (f" {label}" if label else "")
 
     def _own_lease_label(self) -> str | None:
         """This socket's lease label while it holds the lease (audit credit), else None."""
@@ -232,7 +232,9 @@ class _Session:
             except LeaseError as exc:
                 refusal = f"{exc}: only the driver may reset the e-stop"
         record(self.ws, "estop.reset", credit, "ok" if refusal is None else f"refused: {refusal}")
-        return {"type": "estop_reset", "ok": True} if refusal is None else {"type": "estop_reset", "ok": False, "error": refusal}
+        if refusal is not None:
+            return {"type": "estop_reset", "ok": False, "error": refusal}
+        return {"type": "estop_reset", "ok": True}
 
     def _audit_motion(self, moving: bool) -> None:
         """Audit the edges of console driving (start, stop), not each of its 30 messages a second."""
@@ -256,9 +258,10 @@ async def teleop(websocket: WebSocket) -> None:
     failed = False
     try:
         while True:
-            text = await receive_text(websocket)
-            if isinstance(text, BadFrame):
-                await session.send({"type": "error", "error": str(text)})
+            try:
+                text = await receive_text(websocket)
+            except BadFrame as exc:
+                await session.send({"type": "error", "error": str(exc)})
                 continue
             await session.handle(text, time.perf_counter())
     except (WebSocketDisconnect, SlowConsole):

@@ -19,14 +19,14 @@ class BadFrame(ValueError):
     """A frame that is not one JSON text message of at most `MAX_TEXT_CHARS`."""
 
 
-async def receive_text(websocket: WebSocket) -> str | BadFrame:
-    """The next text frame, or the `BadFrame` a binary one is; `WebSocketDisconnect` when it closes."""
+async def receive_text(websocket: WebSocket) -> str:
+    """The next text frame; `BadFrame` for a binary one, `WebSocketDisconnect` when it closes."""
     message = await websocket.receive()
     if message["type"] == "websocket.disconnect":
         raise WebSocketDisconnect(message.get("code", 1000), message.get("reason"))
     text = message.get("text")
     if text is None:
-        return BadFrame("binary frames are not accepted: send JSON text")
+        raise BadFrame("binary frames are not accepted: send JSON text")
     return text
 
 
