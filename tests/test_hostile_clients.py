@@ -363,3 +363,36 @@ def test_parse_json_names_each_problem() -> None:
         parse_json("9" * 5000, max_chars=10_000)
     with pytest.raises(BadFrame, match="not JSON: Expecting value"):
         parse_json("")
+
+
+def test_non_reading_3d_views_are_closed_within_the_keepalive() -> None:
+    """/viewer/ws relays viser's messages (the scene, twin poses at 30 Hz): a browser that never
+    reads them is cut off like any other websocket client, and its relay to viser ends."""
+    from server.threaded import free_port
+
+    config = parse_config({**SIM_CONFIG, "scene": {"enabled": True}, "server": {"viser_port": free_port()}},
+                          REPO / "rf" / "configs")  # the sim maze's splats: megabytes to hold up
+    s = ThreadedServer(Runtime(config, with_viewer=True), AuthPolicy(None, loopback=True))
+    try:
+        limit_s = config.server.ws_ping_interval_s + config.server.ws_ping_timeout_s
+        with LogRecords() as logs:
+            opened_s = time.monotonic()
+            socks = [never_reading_socket(port_of(s), "/viewer/ws") for _ in range(5)]
+            try:
+                wait_for(lambda: len(ws_connections(s)) >= 5, 10, "5 accepted 3D views")
+                closed_at: dict[int, float] = {}
+                while len(closed_at) < len(socks) and time.monotonic() - opened_s < limit_s + 20:
+                    for i, sock in enumerate(socks):
+                        if i not in closed_at and tcp_state(sock) in TCP_STATES_CLOSED:
+                            closed_at[i] = time.monotonic() - opened_s
+                    time.sleep(0.05)
+            finally:
+                for sock in socks:
+                    sock.close()
+        assert len(closed_at) == 5, f"{5 - len(closed_at)} of 5 still open after {limit_s + 20:.0f} s"
+        assert max(closed_at.values()) <= limit_s + SLACK_S, sorted(closed_at.values())
+        wait_for(lambda: not ws_connections(s), 5, "the server to drop them")
+        wait_for(lambda: not s.runtime.viewer.clients(), 10, "viser to drop their relays")
+        assert not logs.tracebacks(), logs.tracebacks()
+    finally:
+        s.close()
