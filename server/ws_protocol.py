@@ -33,6 +33,11 @@ import logging
 import socket
 import struct
 
+try:
+    import fcntl
+except ImportError:  # not a Unix: the kernel's send queue is not asked for
+    fcntl = None
+
 from server.pacing import PacedWebSocketsProtocol
 
 log = logging.getLogger(__name__)
@@ -54,8 +59,8 @@ def bytes_acked(sock) -> int | None:
 
 def kernel_queued(sock) -> int:
     """Bytes in the kernel's send queue not yet acknowledged (0 where it does not say)."""
-    import fcntl
-
+    if fcntl is None:
+        return 0
     try:
         return struct.unpack("i", fcntl.ioctl(sock.fileno(), _SIOCOUTQ, b"\0\0\0\0"))[0]
     except (OSError, ValueError):
