@@ -53,6 +53,9 @@ function onMessage(m) {
     post({ type: "lease", leaseMine: t.leaseMine });
   } else if (m.type === "estop_reset") {
     if (!m.ok) post({ type: "banner", text: "e-stop reset refused: " + m.error });
+    // The page dropped every input at the reset (a held key must be pressed again): tell the
+    // server it is released, so that the next press drives instead of being refused as held.
+    else send({ type: "joy", seq: t.seq++, client_time_ms: performance.now(), linear: 0, angular: 0, deadman: false });
   } else if (m.type === "error") post({ type: "banner", text: m.error });
 }
 
