@@ -61,6 +61,6 @@ def test_the_readme_s_figures_are_the_code_s() -> None:
 
     readme = (REPO / "README.md").read_text(encoding="utf-8")
     server = ServerConfig()
-    assert f"`ws_ping_timeout_s`, {server.ws_ping_interval_s:g} + {server.ws_ping_timeout_s:g} s)" in readme
+    assert f"`ws_ping_timeout_s`, {server.ws_ping_interval_s:g} + {server.ws_ping_timeout_s:g} s," in readme
     assert f"the input is stale ({TeleopConfig().watchdog_s * 1000:g} ms)" in readme
     assert "ZED wrapper 5.x" not in readme  # the 5.x topic and frame names arrived in 5.1
