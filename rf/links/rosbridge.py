@@ -7,7 +7,9 @@ synchronous and thread-safe. Per connection:
      first that exists through `/rosapi/topics`,
   2. advertise cmd_vel and publish zero velocity,
   3. subscribe odometry, battery, `/tf_static` (the camera mount), camera (heavy topics with
-     queue_length 1 and throttle_rate),
+     queue_length 1 and throttle_rate); depth as `sensor_msgs/Image` or, on a
+     `<depth topic>/compressedDepth` topic (or one rosapi says is a CompressedImage), as
+     image_transport's compressedDepth (PNG or RVL, `rf.links.compressed_depth`),
   4. report CONNECTED — only now does `send_velocity` pass commands,
   5. with `map_to_odom_topic` set (e.g. `/tf`), advertise it and publish the localiser's map → odom
      correction there at `map_to_odom_rate_hz` (`tf2_msgs/TFMessage`, `map_frame` → `odom_frame`),
@@ -15,6 +17,12 @@ synchronous and thread-safe. Per connection:
 A command is bound to the connection it was accepted on: if that connection dies before the
 command is written, the command is dropped, never replayed on the next connection. Reconnects use
 exponential backoff; `close()` publishes zero before hanging up.
+
+The uplink is measured (`uplink()`: Mbit/s, frame rate, frame age, decode cost, transport). With
+`backpressure` on, frames that arrive queued — older than the link's own delay by more than
+`max_queue_ms`, the fusion worker's backlog bound — raise the camera topics' `throttle_rate`
+(re-subscribed under the same id, which rosbridge treats as an update) instead of queueing on the
+robot's Wi-Fi, and once frames arrive fresh again it is lowered back towards `throttle_ms`.
 
 `/cmd_vel` is published only while the robot is being driven, plus `idle_zero_count` zeros when
 driving stops: the arbiter's steady stream of idle zeros is not forwarded, so this link never
@@ -38,10 +46,12 @@ import websockets
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from rf.camera import PinholeCamera
+from rf.links import compressed_depth
 from rf.links import ros_messages as rm
 from rf.links.base import LinkDown, LinkEvent, LinkState, RgbdFrame, RobotLink, VelocityCommand
 from rf.links.command_watchdog import CommandWatchdog
 from rf.links.tf_static import StaticTransforms, is_optical_frame
+from rf.links.uplink import BackPressure, UplinkMeter, UplinkStatus
 
 log = logging.getLogger(__name__)
 
@@ -71,7 +81,11 @@ class RosbridgeLinkConfig(BaseModel):
     battery_topic: str | None = "/battery_state"
     # Camera topics: a name, or a list of names of which the first that exists is used (asked from
     # /rosapi/topics; without rosapi, the first).
-    depth_topic: CameraTopic = None  # sensor_msgs/Image, 16UC1 (mm) or 32FC1 (m)
+    depth_topic: CameraTopic = None  # sensor_msgs/Image, 16UC1 (mm) or 32FC1 (m); or <topic>/compressedDepth
+    # How depth arrives. auto: compressedDepth when the topic's name ends in /compressedDepth or
+    # rosapi says it is a sensor_msgs/CompressedImage, else a raw Image. The codec (png | rvl) and
+    # encoding (16UC1 | 32FC1) of compressedDepth are read from each message's `format`.
+    depth_transport: Literal["auto", "raw", "compressedDepth"] = "auto"
     color_topic: CameraTopic = None  # sensor_msgs/Image, or CompressedImage when the name ends in /compressed
     camera_info_topic: CameraTopic = None  # intrinsics of the depth image
     pointcloud_topic: CameraTopic = None  # sensor_msgs/PointCloud2 instead of depth + colour
@@ -82,6 +96,11 @@ class RosbridgeLinkConfig(BaseModel):
     base_frame: str = "base_footprint"
     compression: Literal["none", "cbor"] = "none"
     throttle_ms: int = Field(0, ge=0)  # minimum spacing of heavy (camera) messages
+    # Back-pressure: frames that wait on the uplink longer than max_queue_ms (beyond the link's own
+    # delay) raise the throttle, up to max_throttle_ms; it falls back to throttle_ms once they do not.
+    backpressure: bool = True
+    max_queue_ms: float = Field(100.0, gt=0)  # the fusion worker's backlog bound (rf.fusion.pipeline.MAX_BACKLOG_S)
+    max_throttle_ms: int = Field(2000, gt=0)
     pair_max_dt_ms: float = Field(50.0, gt=0)  # depth and colour closer than this belong together
     reconnect_min_s: float = Field(0.25, gt=0)
     reconnect_max_s: float = Field(3.0, gt=0)
@@ -222,6 +241,13 @@ class RosbridgeLink(RobotLink):
         self.bad_messages = 0  # frames or messages that could not be understood (logged, survived)
         self.depth_without_camera_info = 0  # depth frames dropped while no CameraInfo had arrived yet
         self.status_messages: collections.deque = collections.deque(maxlen=50)  # rosbridge "status" ops
+        self.meter = UplinkMeter()
+        self.backpressure = BackPressure(self.config.throttle_ms, self.config.max_throttle_ms, self.config.max_queue_ms / 1000.0)
+        self._depth_compressed = self.config.depth_transport == "compressedDepth"
+        self._wire = {"depth": "", "color": ""}  # what the camera messages turned out to be (telemetry)
+        self._camera_requests: list[dict] = []  # the heavy subscriptions, re-sent when the throttle changes
+        self._reading_ws: Any = None
+        self._background: set[asyncio.Task] = set()
 
     def _build_handlers(self) -> dict[str, Callable[[dict], None]]:
         cfg, topics = self.config, self.topics
@@ -246,6 +272,12 @@ class RosbridgeLink(RobotLink):
     @property
     def _publishes_map_to_odom(self) -> bool:
         return bool(self.config.map_to_odom_topic) and self._T_map_odom is not None
+
+    def uplink(self) -> UplinkStatus:
+        depth, color = self._wire["depth"], self._wire["color"]
+        transport = " + ".join(p for p in (depth, f"{color} colour" if color else "") if p) or (
+            "compressedDepth" if self._depth_compressed else "raw")
+        return self.meter.status(transport, self.backpressure.throttle_ms if self.topics["depth_topic"] or self.topics["pointcloud_topic"] else None)
 
     def start(self) -> None:
         if self._thread is not None:
@@ -361,6 +393,7 @@ class RosbridgeLink(RobotLink):
         cfg = self.config
         await self._resolve_cmd_type(ws)
         await self._resolve_camera_topics(ws)
+        await self._resolve_depth_transport(ws)
         await ws.send(json.dumps({"op": "advertise", "topic": cfg.cmd_vel_topic, "type": self._cmd_type}))
         await ws.send(self._publish_frame(VelocityCommand.zero()))  # zero first, on every (re)connect
         self._idle.quiet()
@@ -368,25 +401,53 @@ class RosbridgeLink(RobotLink):
             tf_type = ros_type("tf2_msgs", "TFMessage", self._ros_version)
             await ws.send(json.dumps({"op": "advertise", "topic": cfg.map_to_odom_topic, "type": tf_type}))
         v = self._ros_version
-        heavy = {"queue_length": 1, "throttle_rate": cfg.throttle_ms}
+        heavy = {"queue_length": 1, "throttle_rate": self.backpressure.throttle_ms}
         topics = self.topics
         color_kind = "CompressedImage" if (topics["color_topic"] or "").rstrip("/").endswith("/compressed") else "Image"
+        depth_kind = "CompressedImage" if self._depth_compressed else "Image"
         subscriptions = [
             (cfg.odom_topic, ros_type("nav_msgs", "Odometry", v), {}),
             (cfg.battery_topic, ros_type("sensor_msgs", "BatteryState", v), {"queue_length": 1}),
             (cfg.tf_static_topic, ros_type("tf2_msgs", "TFMessage", v), {}),
             (topics["camera_info_topic"], ros_type("sensor_msgs", "CameraInfo", v), {"queue_length": 1}),
-            (topics["depth_topic"], ros_type("sensor_msgs", "Image", v), heavy),
+            (topics["depth_topic"], ros_type("sensor_msgs", depth_kind, v), heavy),
             (topics["color_topic"], ros_type("sensor_msgs", color_kind, v), heavy),
             (topics["pointcloud_topic"], ros_type("sensor_msgs", "PointCloud2", v), heavy),
         ]
+        self._camera_requests = []
         for topic, type_name, options in subscriptions:
             if not topic:
                 continue
             request = {"op": "subscribe", "id": f"rf:{topic}", "topic": topic, "type": type_name, **options}
             if cfg.compression == "cbor":
                 request["compression"] = "cbor"
+            if options is heavy:
+                self._camera_requests.append(request)
             await ws.send(json.dumps(request))
+
+    async def _resubscribe_camera(self, ws: Any, throttle_ms: int) -> None:
+        """The camera subscriptions again, under their ids, at the new throttle (rosbridge updates a
+        subscription re-sent with the same id; no unsubscribe, so no frame gap)."""
+        for request in self._camera_requests:
+            request["throttle_rate"] = throttle_ms
+            try:
+                await ws.send(json.dumps(request))
+            except websockets.exceptions.ConnectionClosed:
+                return  # the next session subscribes at the throttle then current
+
+    async def _resolve_depth_transport(self, ws: Any) -> None:
+        """compressedDepth or raw Image for the depth topic (config `depth_transport`)."""
+        topic = self.topics["depth_topic"]
+        if self.config.depth_transport != "auto" or not topic:
+            return
+        if topic.rstrip("/").endswith("/compressedDepth"):
+            self._depth_compressed = True
+            return
+        try:
+            values = await self._call_service(ws, "/rosapi/topic_type", {"topic": topic})
+            self._depth_compressed = str(values.get("type", "")).endswith("CompressedImage") if isinstance(values, dict) else False
+        except (asyncio.TimeoutError, rm.RosMessageError) as exc:
+            log.info("depth topic type discovery through rosapi failed (%s); subscribing %s as a raw Image", exc, topic)
 
     async def _resolve_cmd_type(self, ws: Any) -> None:
         cfg = self.config
@@ -444,6 +505,7 @@ class RosbridgeLink(RobotLink):
         return response.get("values")
 
     async def _read(self, ws: Any) -> None:
+        self._reading_ws = ws
         try:
             async for frame in ws:
                 self.handle_frame(frame)
@@ -453,14 +515,22 @@ class RosbridgeLink(RobotLink):
     def handle_frame(self, frame: str | bytes) -> None:
         """Decode one websocket frame (JSON text or CBOR binary) and act on it; bad ones are logged.
 
-        Runs on the link's event loop; public so the benchmark measures exactly this path.
+        Runs on the link's event loop; public so the benchmark measures exactly this path. Every
+        frame counts towards the uplink's bytes; a camera message's whole handling (JSON/CBOR,
+        base64, image decode) towards its decode cost.
         """
+        started_s = time.perf_counter()
+        self.meter.received(len(frame))
+        topic = None
         try:
-            self._dispatch(rm.decode_frame(frame))
+            topic = self._dispatch(rm.decode_frame(frame))
         except (rm.RosMessageError, KeyError, TypeError, ValueError, IndexError) as exc:
             self._bad(f"frame: {exc}")
+        if topic is not None and topic in (self.topics["depth_topic"], self.topics["color_topic"], self.topics["pointcloud_topic"]):
+            self.meter.decoded(time.perf_counter() - started_s)
 
-    def _dispatch(self, message: dict) -> None:
+    def _dispatch(self, message: dict) -> str | None:
+        """Act on one operation; the topic of a publish handled (else None)."""
         op = message["op"]
         if op == "publish":
             topic = message.get("topic")
@@ -475,6 +545,7 @@ class RosbridgeLink(RobotLink):
                 handler(msg)
             except (rm.RosMessageError, KeyError, TypeError, ValueError, IndexError) as exc:
                 self._bad(f"{topic}: {exc}")
+            return topic
         elif op == "service_response":
             future = self._pending_calls.get(message.get("id"))
             if future is not None and not future.done():
@@ -487,6 +558,7 @@ class RosbridgeLink(RobotLink):
                 self.events.publish(LinkEvent(time.time(), "rosbridge_error", str(message.get("msg", "")), {"id": message.get("id")}))
         else:
             self._bad(f"unknown operation {op!r}")
+        return None
 
     def _bad(self, what: str) -> None:
         self.bad_messages += 1
@@ -520,8 +592,15 @@ class RosbridgeLink(RobotLink):
         self._camera = rm.camera_from_info(msg)
 
     def _on_depth(self, msg: dict) -> None:
-        depth, scale = rm.depth_from_image(msg)
         stamp_s = rm.header_stamp_s(msg)
+        self._camera_frame_arrived(stamp_s)
+        if "format" in msg:  # sensor_msgs/CompressedImage: compressedDepth
+            format_field = str(rm.field(msg, "format"))
+            depth, scale = compressed_depth.decode(format_field, rm.as_bytes(rm.field(msg, "data")))
+            self._wire["depth"] = f"compressedDepth {compressed_depth.parse_format(format_field)}"
+        else:
+            depth, scale = rm.depth_from_image(msg)
+            self._wire["depth"] = f"raw {msg.get('encoding')}"
         if self._camera is None:  # normal for the first frames after (re)subscribing
             self.depth_without_camera_info += 1
             if self.depth_without_camera_info in (1, 100):
@@ -537,9 +616,24 @@ class RosbridgeLink(RobotLink):
         stamp_s = rm.header_stamp_s(msg)
         if "encoding" in msg:
             color, order = rm.color_from_image(msg)
+            self._wire["color"] = f"raw {msg.get('encoding')}"
         else:
             color, order = rm.color_from_compressed(msg)
+            self._wire["color"] = f"compressed {msg.get('format', '')}".strip()
         self._pairing.add_color(stamp_s, (color, order))
+
+    def _camera_frame_arrived(self, stamp_s: float) -> None:
+        """Meter a depth frame (or point cloud) and let back-pressure act on its age."""
+        age_s = time.time() - stamp_s
+        self.meter.frame(age_s)
+        if not self.config.backpressure:
+            return
+        throttle_ms = self.backpressure.observe(age_s)
+        if throttle_ms is not None and self._reading_ws is not None:
+            log.info("rosbridge: camera frames %s; throttle_rate now %d ms", "queue on the uplink" if throttle_ms > self.config.throttle_ms else "arrive fresh", throttle_ms)
+            task = asyncio.get_running_loop().create_task(self._resubscribe_camera(self._reading_ws, throttle_ms))
+            self._background.add(task)  # held until done: the loop keeps only weak references
+            task.add_done_callback(self._background.discard)
 
     def _emit_rgbd(self, depth_item: tuple, color_item: tuple | None) -> None:
         stamp_s, depth, scale, camera, T_base_camera = depth_item
@@ -554,6 +648,8 @@ class RosbridgeLink(RobotLink):
         if axes == "auto":
             frame_id = str(msg.get("header", {}).get("frame_id", ""))
             axes = "optical" if is_optical_frame(frame_id) else "body"
+        self._camera_frame_arrived(rm.header_stamp_s(msg))
+        self._wire["depth"] = "PointCloud2"
         frame = rm.points_from_pointcloud2(msg, axes)
         self.points.publish(dataclasses.replace(frame, T_base_camera=self._mount_of(msg, optical=axes == "optical")))
 
