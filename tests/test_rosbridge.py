@@ -292,6 +292,137 @@ def test_throttle_rate_limits_heavy_topics(shared_server, open_link) -> None:
     assert len(frames) - n0 <= 4  # ≤ 2.5 Hz by the throttle, against 15 Hz published
 
 
+# ---- compressedDepth, uplink, back-pressure ---------------------------------------------------------
+
+REDWOOD = ("--depth-source", "redwood", "--width", "320", "--height", "180")
+
+
+@pytest.mark.parametrize("encoding, codec", [("16UC1", "rvl"), ("16UC1", "png"), ("32FC1", "rvl"), ("32FC1", "png")])
+def test_compressed_depth_frames_equal_the_raw_ones(server_factory, open_link, fixtures_dir, encoding: str, codec: str) -> None:
+    """The same real (Redwood) frames through `<depth>/compressedDepth` and as raw Images: 16UC1
+    is lossless (exact), 32FC1's inverse-depth quantisation within its step."""
+    server = server_factory(*REDWOOD, "--fixtures", str(fixtures_dir), "--depth-encoding", encoding, "--depth-codec", codec,
+                            "--color", "jpeg", "--camera-hz", "10")
+    compressed = open_link(server.url, compression="cbor", **dict(CAMERA_TOPICS, depth_topic="/camera/depth/image/compressedDepth",
+                                                                   color_topic="/camera/color/image/compressed"))
+    raw = open_link(server.url, compression="cbor", **CAMERA_TOPICS)
+    got: dict[str, list[RgbdFrame]] = {"compressed": [], "raw": []}
+    compressed.rgbd.subscribe(got["compressed"].append)
+    raw.rgbd.subscribe(got["raw"].append)
+    wait_for(lambda: len(got["compressed"]) >= 3 and len(got["raw"]) >= 3, what="frames on both links")
+    by_stamp = {round(f.stamp_s, 6): f for f in got["raw"]}
+    pairs = [(f, by_stamp[round(f.stamp_s, 6)]) for f in got["compressed"] if round(f.stamp_s, 6) in by_stamp]
+    assert pairs, "no frame seen on both links"
+    for c, r in pairs:
+        assert c.depth.shape == r.depth.shape == (180, 320) and c.depth_scale_m == r.depth_scale_m
+        assert c.color is not None and c.color.shape == (180, 320, 3)
+        if encoding == "16UC1":
+            np.testing.assert_array_equal(c.depth, r.depth)
+        else:
+            valid = np.isfinite(r.depth)
+            np.testing.assert_array_equal(np.isfinite(c.depth), valid)
+            assert np.all(np.abs(c.depth[valid] - r.depth[valid]) <= r.depth[valid] ** 2 / 10100 * 1.01 + 1e-6)
+    uplink = compressed.uplink()
+    assert uplink.transport == f"compressedDepth {codec} ({encoding}) + jpeg colour"
+    assert raw.uplink().transport == f"raw {encoding}"  # the peer publishes JPEG colour only
+    assert compressed.bad_messages == 0
+
+
+def test_depth_transport_is_learnt_from_the_topic_type(server_factory, open_link, fixtures_dir) -> None:
+    """A depth topic not named */compressedDepth (an `image_transport republish` output) that rosapi
+    says is a CompressedImage is read as compressedDepth; forced raw, the robot refuses the type."""
+    server = server_factory(*REDWOOD, "--fixtures", str(fixtures_dir), "--depth-codec", "rvl", "--color", "none")
+    info = CAMERA_TOPICS["camera_info_topic"]
+    link = open_link(server.url, depth_topic="/camera/depth/republished", camera_info_topic=info)
+    frames: list[RgbdFrame] = []
+    link.rgbd.subscribe(frames.append)
+    wait_for(lambda: bool(frames), what="a compressedDepth frame")
+    assert link.uplink().transport == "compressedDepth rvl (16UC1)"
+    forced = open_link(server.url, depth_topic="/camera/depth/republished", camera_info_topic=info, depth_transport="raw")
+    wait_for(lambda: any("does not match" in str(m.get("msg")) for m in forced.status_messages), what="type refused")
+    without_rosapi = server_factory(*REDWOOD, "--fixtures", str(fixtures_dir), "--no-rosapi")
+    fallback = open_link(without_rosapi.url, depth_topic="/camera/depth/image", camera_info_topic=info)
+    got: list[RgbdFrame] = []
+    fallback.rgbd.subscribe(got.append)
+    wait_for(lambda: bool(got), what="a raw frame without rosapi")
+    assert fallback.uplink().transport.startswith("raw 16UC1")
+
+
+def test_a_corrupt_compressed_depth_frame_is_counted_and_survived(server_factory, open_link, fixtures_dir) -> None:
+    server = server_factory(*REDWOOD, "--fixtures", str(fixtures_dir), "--depth-codec", "rvl", "--color", "none", "--camera-hz", "10")
+    link = open_link(server.url, depth_topic="/camera/depth/image/compressedDepth", camera_info_topic=CAMERA_TOPICS["camera_info_topic"])
+    frames: list[RgbdFrame] = []
+    link.rgbd.subscribe(frames.append)
+    wait_for(lambda: bool(frames), what="a first frame")
+    server.inject("bad_compressed_depth")
+    wait_for(lambda: link.bad_messages >= 1, what="the corrupt frame counted")
+    n = len(frames)
+    wait_for(lambda: len(frames) > n + 2, what="frames after the corrupt one")
+    assert link.connected
+
+
+def test_uplink_is_measured(server_factory, open_link, fixtures_dir) -> None:
+    server = server_factory(*REDWOOD, "--fixtures", str(fixtures_dir), "--depth-codec", "rvl", "--color", "jpeg", "--camera-hz", "10")
+    link = open_link(server.url, compression="cbor", **dict(CAMERA_TOPICS, depth_topic="/camera/depth/image/compressedDepth",
+                                                             color_topic="/camera/color/image/compressed"))
+    sizes: list[int] = []
+    original = link.handle_frame
+    link.handle_frame = lambda frame: (sizes.append(len(frame)), original(frame))[1]  # type: ignore[method-assign]
+    wait_for(lambda: len(sizes) > 60, timeout_s=10, what="a second of messages")
+    time.sleep(2.2)  # a whole window
+    status = link.uplink()
+    n0, t0 = len(sizes), time.monotonic()
+    time.sleep(2.0)
+    expected_mbps = sum(sizes[n0:]) * 8 / 1e6 / (time.monotonic() - t0)
+    assert status.mbps is not None and 0.6 * expected_mbps < link.uplink().mbps < 1.5 * expected_mbps
+    assert status.frame_rate_hz is not None and 6 <= status.frame_rate_hz <= 12  # 10 Hz published
+    assert status.frame_age_ms is not None and 0 <= status.frame_age_ms < 500
+    assert status.decode_ms is not None and status.decode_ms > 0
+    assert status.throttle_ms == 0
+
+
+def subscribes(server: FakeRobotServer, topic: str) -> list[int]:
+    log = server.call("/fake_robot/get_subscribe_log")["values"]["subscribes"]
+    return [s["throttle_rate"] for s in log if s["topic"] == topic]
+
+
+@pytest.mark.timeout(90)
+def test_back_pressure_raises_the_throttle_while_frames_queue_and_lowers_it_after(server_factory, open_link, fixtures_dir) -> None:
+    """A server that takes 60 ms a frame against a 30 Hz camera: frames queue on the link (ages
+    grow), the link re-subscribes at a larger throttle_rate until they stop; when the server is
+    fast again the throttle comes back down to the configured one."""
+    server = server_factory(*REDWOOD, "--fixtures", str(fixtures_dir), "--depth-codec", "rvl", "--color", "none", "--camera-hz", "30")
+    link = open_link(server.url, depth_topic="/camera/depth/image/compressedDepth", camera_info_topic=CAMERA_TOPICS["camera_info_topic"])
+    slow = {"on": True}
+    ages: list[tuple[float, float]] = []
+
+    def consumer(frame: RgbdFrame) -> None:
+        ages.append((time.monotonic(), time.time() - frame.stamp_s))
+        if slow["on"]:
+            time.sleep(0.06)  # a listener on the link's thread: the link reads no faster than this
+
+    link.rgbd.subscribe(consumer)
+    topic = "/camera/depth/image/compressedDepth"
+    wait_for(lambda: max(subscribes(server, topic), default=0) >= 60, timeout_s=20, what="the throttle raised")
+    raised_at = time.monotonic()
+    assert link.uplink().throttle_ms >= 60
+    # Once raised far enough (≥ 60 ms), frames stop queueing: their age falls back under the bound.
+    wait_for(lambda: bool(ages) and ages[-1][0] > raised_at + 3 and ages[-1][1] < 0.25, timeout_s=20, what="ages recovered")
+    slow["on"] = False
+    wait_for(lambda: subscribes(server, topic)[-1] == 0, timeout_s=40, what=f"the throttle back to the configured 0 ms ({subscribes(server, topic)})")
+    assert link.uplink().throttle_ms == 0
+    assert subscribes(server, CAMERA_TOPICS["camera_info_topic"]) == [0]  # light topics are never re-subscribed
+
+
+def test_back_pressure_off_keeps_the_throttle(server_factory, open_link, fixtures_dir) -> None:
+    server = server_factory(*REDWOOD, "--fixtures", str(fixtures_dir), "--depth-codec", "rvl", "--color", "none", "--camera-hz", "30")
+    link = open_link(server.url, depth_topic="/camera/depth/image/compressedDepth", camera_info_topic=CAMERA_TOPICS["camera_info_topic"],
+                     backpressure=False, throttle_ms=10)
+    link.rgbd.subscribe(lambda frame: time.sleep(0.06))
+    time.sleep(6.0)
+    assert subscribes(server, "/camera/depth/image/compressedDepth") == [10]
+
+
 # ---- faults ---------------------------------------------------------------------------------------
 
 def test_robot_killed_and_restarted(server_factory, open_link) -> None:

@@ -597,7 +597,8 @@ class RosbridgeLink(RobotLink):
         if "format" in msg:  # sensor_msgs/CompressedImage: compressedDepth
             format_field = str(rm.field(msg, "format"))
             depth, scale = compressed_depth.decode(format_field, rm.as_bytes(rm.field(msg, "data")))
-            self._wire["depth"] = f"compressedDepth {compressed_depth.parse_format(format_field)}"
+            fmt = compressed_depth.parse_format(format_field)
+            self._wire["depth"] = f"compressedDepth {fmt.codec} ({fmt.encoding})"
         else:
             depth, scale = rm.depth_from_image(msg)
             self._wire["depth"] = f"raw {msg.get('encoding')}"
@@ -616,10 +617,10 @@ class RosbridgeLink(RobotLink):
         stamp_s = rm.header_stamp_s(msg)
         if "encoding" in msg:
             color, order = rm.color_from_image(msg)
-            self._wire["color"] = f"raw {msg.get('encoding')}"
+            self._wire["color"] = str(msg.get("encoding"))
         else:
             color, order = rm.color_from_compressed(msg)
-            self._wire["color"] = f"compressed {msg.get('format', '')}".strip()
+            self._wire["color"] = str(msg.get("format") or "compressed").split(";")[0].strip()  # "jpeg", "rgb8; jpeg compressed bgr8"
         self._pairing.add_color(stamp_s, (color, order))
 
     def _camera_frame_arrived(self, stamp_s: float) -> None:

@@ -87,17 +87,19 @@ class BackPressure:
     """The camera throttle that keeps frames from queueing on the uplink.
 
     Feed it every depth frame's age; it answers a new throttle (ms between frames) when one is due:
-    - raise (×1.5, at least one 30 Hz frame period more) when the median queueing delay of the last
-      `votes` frames exceeds `max_queue_s` — the robot publishes faster than the link carries or the
-      server decodes, and frames wait;
-    - lower (÷1.25, not below `base_ms`) once every frame for `recover_s` waited under half of it.
+    - raise (×1.5, at least one 30 Hz frame period more, up to `max_ms`) when the median queueing
+      delay of the last `votes` frames exceeds `max_queue_s` and the newest frame's is no smaller
+      (a queue that is already draining needs no more);
+    - lower (÷2, down to `base_ms`) once every frame for `recover_s` waited under half of it.
     After each change it holds for `hold_s`: frames already on their way say nothing of the new rate.
+    Multiplicative both ways: at the link's capacity the throttle settles within a factor of two of
+    it in a few steps, and frames never queue for more than a few seconds (the socket buffers').
     """
 
     FRAME_PERIOD_MS = 33  # one frame at 30 Hz: the least step up from no throttle
 
     def __init__(self, base_ms: int, max_ms: int, max_queue_s: float, *, hold_s: float = 1.0,
-                 recover_s: float = 4.0, baseline_s: float = 20.0, votes: int = 5) -> None:
+                 recover_s: float = 2.0, baseline_s: float = 20.0, votes: int = 5) -> None:
         self.base_ms, self.max_ms, self.max_queue_s = base_ms, max(max_ms, base_ms), max_queue_s
         self.hold_s, self.recover_s, self.baseline_s, self.votes = hold_s, recover_s, baseline_s, votes
         self.throttle_ms = base_ms
@@ -124,10 +126,12 @@ class BackPressure:
             self._calm_since = None
         elif self._calm_since is None:
             self._calm_since = now_s
-        if len(self._recent) == self.votes and statistics.median(self._recent) > self.max_queue_s:
-            return self._change(min(self.max_ms, max(round(self.throttle_ms * 1.5), self.throttle_ms + self.FRAME_PERIOD_MS)), now_s)
+        queued = len(self._recent) == self.votes and statistics.median(self._recent) > self.max_queue_s
+        if queued and delay_s >= statistics.median(self._recent):
+            raised = max(round(self.throttle_ms * 1.5), self.throttle_ms + self.FRAME_PERIOD_MS)
+            return self._change(min(self.max_ms, raised), now_s)
         if self.throttle_ms > self.base_ms and self._calm_since is not None and now_s - self._calm_since >= self.recover_s:
-            lowered = round(self.throttle_ms / 1.25)
+            lowered = self.throttle_ms // 2
             return self._change(self.base_ms if lowered - self.base_ms < self.FRAME_PERIOD_MS / 2 else lowered, now_s)
         return None
 

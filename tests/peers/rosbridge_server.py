@@ -3,8 +3,13 @@
 Speaks the rosbridge protocol over websockets: advertise / unadvertise / publish / subscribe
 (throttle_rate, queue_length, compression none|cbor) / unsubscribe / call_service, with `status`
 messages for errors. It integrates the commanded velocity into odometry (30 Hz), publishes a
-battery state, and a synthetic camera looking at a wall 1 m ahead: 16UC1 depth (rows padded, so
-`step` matters), colour as rgb8 Image or JPEG CompressedImage, CameraInfo — or a PointCloud2.
+battery state, and a camera: by default a synthetic one looking at a wall 1 m ahead, with
+`--depth-source redwood --fixtures DIR` the real Redwood RGB-D frames (alternating 0 and 1, cropped
+to 16:9 and scaled to --width x --height: depth bilinear except at holes, which stay holes). Depth
+as a 16UC1 (or --depth-encoding 32FC1) Image (rows padded, so `step` matters) and as image_transport's
+`<depth>/compressedDepth` (--depth-codec png | rvl, written as compressed_depth_image_transport
+does), colour as rgb8 Image or JPEG CompressedImage, CameraInfo — or a PointCloud2. Real-data
+frames are encoded once at start, so the peer's CPU does not limit a benchmark's rate.
 
 With `--tf-static` it publishes, latched (to each new subscriber), a TurtleBot3-with-ZED-Mini static
 TF tree on `/tf_static` ending in `--camera-frame` (the frame every camera message is stamped
@@ -13,6 +18,8 @@ with); `/rosapi/topics` lists its topics.
 Side channel for tests, over the same protocol:
 - service `/fake_robot/get_cmd_log` → `{"commands": [{"t", "linear", "angular"}, ...]}`: every
   command this process received on cmd_vel, in order;
+- service `/fake_robot/get_subscribe_log` → `{"subscribes": [{"t", "topic", "throttle_rate"}, ...]}`:
+  every subscribe request, in order (back-pressure re-subscribes at a new throttle_rate);
 - service `/fake_robot/get_tf_log` → `{"transforms": [{"t", "stamp_s", "parent", "child", "xyz",
   "xyzw"}, ...]}`: every transform published to it on `/tf` (checked as a TFMessage), in order;
 - publish `{"data": KIND}` on `/fake_robot/inject` → the server sends a malformed frame of that
@@ -39,6 +46,7 @@ import numpy as np
 import websockets
 from websockets.asyncio.server import ServerConnection, serve
 
+from rf.links import compressed_depth
 from rf.links import ros_messages as rm
 
 MAX_LINEAR_MPS = 0.22
@@ -46,6 +54,10 @@ MAX_ANGULAR_RPS = 2.84
 INJECT_TOPIC = "/fake_robot/inject"
 CMD_LOG_SERVICE = "/fake_robot/get_cmd_log"
 TF_LOG_SERVICE = "/fake_robot/get_tf_log"
+SUBSCRIBE_LOG_SERVICE = "/fake_robot/get_subscribe_log"
+DEPTH_TOPIC = "/camera/depth/image"
+COMPRESSED_DEPTH_TOPIC = DEPTH_TOPIC + "/compressedDepth"
+REPUBLISHED_DEPTH_TOPIC = "/camera/depth/republished"  # compressedDepth under a name of its own
 
 
 def to_json(value: Any) -> Any:
@@ -109,6 +121,24 @@ class Subscription:
             pass
 
 
+def redwood_frames(fixtures: str, width: int, height: int) -> tuple[list[np.ndarray], list[np.ndarray], float, float, float]:
+    """The two Redwood frames as ([depth (H, W) uint16 mm], [colour (H, W, 3) uint8 BGR], fx, cx, cy):
+    640x480 cropped to its middle 640x360, then scaled to width x height."""
+    root = f"{fixtures}/rgbd/redwood"
+    depths, colors = [], []
+    for i in (0, 1):
+        depth = cv2.imread(f"{root}/depth/{i:05d}.png", cv2.IMREAD_UNCHANGED)[60:420]
+        color = cv2.imread(f"{root}/color/{i:05d}.jpg", cv2.IMREAD_COLOR)[60:420]
+        if depth is None or color is None:
+            raise SystemExit(f"Redwood frames not found under {root}")
+        scaled = cv2.resize(depth, (width, height), interpolation=cv2.INTER_LINEAR)
+        scaled[cv2.resize(depth, (width, height), interpolation=cv2.INTER_NEAREST) == 0] = 0  # holes stay holes
+        depths.append(scaled)
+        colors.append(cv2.resize(color, (width, height), interpolation=cv2.INTER_AREA))
+    s = width / 640.0  # fx = fy = 525, cx = 319.5, cy = 239.5 at 640x480 (camera_primesense.json)
+    return depths, colors, 525.0 * s, (319.5 + 0.5) * s - 0.5, (239.5 - 60 + 0.5) * height / 360.0 - 0.5
+
+
 class FakeTurtlebot:
     def __init__(self, args: argparse.Namespace) -> None:
         self.args = args
@@ -117,12 +147,15 @@ class FakeTurtlebot:
         self.cmd = (0.0, 0.0)
         self.cmd_log: list[dict] = []
         self.tf_log: list[dict] = []
+        self.subscribe_log: list[dict] = []
         cmd_name = "TwistStamped" if args.stamped else "Twist"
         self.types = {
             "/cmd_vel": self.t("geometry_msgs", cmd_name),
             "/odom": self.t("nav_msgs", "Odometry"),
             "/battery_state": self.t("sensor_msgs", "BatteryState"),
-            "/camera/depth/image": self.t("sensor_msgs", "Image"),
+            DEPTH_TOPIC: self.t("sensor_msgs", "Image"),
+            COMPRESSED_DEPTH_TOPIC: self.t("sensor_msgs", "CompressedImage"),
+            REPUBLISHED_DEPTH_TOPIC: self.t("sensor_msgs", "CompressedImage"),
             "/camera/depth/camera_info": self.t("sensor_msgs", "CameraInfo"),
             "/camera/color/image": self.t("sensor_msgs", "Image"),
             "/camera/color/image/compressed": self.t("sensor_msgs", "CompressedImage"),
@@ -138,6 +171,17 @@ class FakeTurtlebot:
         u = np.arange(w)[None, :].repeat(h, 0)
         v = np.arange(h)[:, None].repeat(w, 1)
         self.rgb = np.stack([u * 255 // max(w - 1, 1), v * 255 // max(h - 1, 1), np.full_like(u, 128)], axis=2).astype(np.uint8)
+        self.cx, self.cy = (w - 1) / 2, (h - 1) / 2
+        wall = np.full((h, w), 1000, dtype=np.uint16)  # a wall 1 m ahead
+        self.depths, self.colors_bgr = [wall], [self.rgb[:, :, ::-1]]
+        if args.depth_source == "redwood":
+            self.depths, self.colors_bgr, self.fx, self.cx, self.cy = redwood_frames(args.fixtures, w, h)
+        if args.depth_encoding == "32FC1":
+            self.depths = [np.where(d > 0, d.astype(np.float32) / 1000.0, np.nan).astype(np.float32) for d in self.depths]
+        # What goes on the wire, encoded once (the robot's encoding cost is not the server's).
+        self.compressed = [compressed_depth.encode(d, args.depth_codec) for d in self.depths]
+        self.jpegs = [cv2.imencode(".jpg", c, [cv2.IMWRITE_JPEG_QUALITY, args.jpeg_quality])[1].tobytes() for c in self.colors_bgr]
+        self.frame_index = 0
 
     def t(self, package: str, name: str) -> str:
         return f"{package}/msg/{name}" if self.v == 2 else f"{package}/{name}"
@@ -217,6 +261,7 @@ class FakeTurtlebot:
                 await self.status(ws, "warning", f"compression {compression!r} not supported, sending JSON", m.get("id"))
                 compression = "none"
             throttle, queue = int(m.get("throttle_rate", 0)), int(m.get("queue_length", 0))
+            self.subscribe_log.append({"t": time.time(), "topic": topic, "throttle_rate": throttle})
             old = self.clients[ws].pop(topic, None)
             if old is not None:
                 old.task.cancel()
@@ -276,6 +321,8 @@ class FakeTurtlebot:
             response.update(result=True, values={"topics": list(self.types), "types": list(self.types.values())})
         elif service == CMD_LOG_SERVICE:
             response.update(result=True, values={"commands": self.cmd_log})
+        elif service == SUBSCRIBE_LOG_SERVICE:
+            response.update(result=True, values={"subscribes": self.subscribe_log})
         elif service == TF_LOG_SERVICE:
             response.update(result=True, values={"transforms": self.tf_log})
         else:
@@ -295,8 +342,15 @@ class FakeTurtlebot:
             msg = self.depth_msg(time.time())
             msg["data"] = msg["data"][:-10]
             for ws in list(self.clients):
-                if ws is not sender and "/camera/depth/image" in self.clients[ws]:
-                    await ws.send(json.dumps(to_json({"op": "publish", "topic": "/camera/depth/image", "msg": msg})))
+                if ws is not sender and DEPTH_TOPIC in self.clients[ws]:
+                    await ws.send(json.dumps(to_json({"op": "publish", "topic": DEPTH_TOPIC, "msg": msg})))
+            return
+        if kind == "bad_compressed_depth":  # an RVL or PNG payload cut short
+            msg = self.compressed_depth_msg(time.time())
+            msg["data"] = msg["data"][: len(msg["data"]) // 2]
+            for ws in list(self.clients):
+                if ws is not sender and COMPRESSED_DEPTH_TOPIC in self.clients[ws]:
+                    await ws.send(json.dumps(to_json({"op": "publish", "topic": COMPRESSED_DEPTH_TOPIC, "msg": msg})))
             return
         frame = frames[kind]
         for ws in list(self.clients):
@@ -328,16 +382,25 @@ class FakeTurtlebot:
             "twist": {"twist": {"linear": {"x": v, "y": 0.0, "z": 0.0}, "angular": {"x": 0.0, "y": 0.0, "z": w}}, "covariance": np.zeros(36)},
         }
 
+    def subscribed(self, topic: str) -> bool:
+        return any(topic in subs for subs in self.clients.values())
+
     def depth_msg(self, stamp_s: float) -> dict:
         w, h, pad = self.args.width, self.args.height, 4
-        depth = np.full((h, w), 1000, dtype=">u2" if self.args.bigendian else "<u2")  # a wall 1 m ahead
-        rows = np.zeros((h, w * 2 + pad), dtype=np.uint8)
-        rows[:, : w * 2] = depth.view(np.uint8).reshape(h, w * 2)
+        depth = self.depths[self.frame_index]
+        depth = depth.astype(depth.dtype.newbyteorder(">" if self.args.bigendian else "<"))
+        row_bytes = w * depth.itemsize
+        rows = np.zeros((h, row_bytes + pad), dtype=np.uint8)
+        rows[:, :row_bytes] = depth.view(np.uint8).reshape(h, row_bytes)
         return {
             "header": self.header(stamp_s, self.args.camera_frame),
-            "height": h, "width": w, "encoding": "16UC1", "is_bigendian": int(self.args.bigendian),
-            "step": w * 2 + pad, "data": rows.tobytes(),
+            "height": h, "width": w, "encoding": self.args.depth_encoding, "is_bigendian": int(self.args.bigendian),
+            "step": row_bytes + pad, "data": rows.tobytes(),
         }
+
+    def compressed_depth_msg(self, stamp_s: float) -> dict:
+        format_field, data = self.compressed[self.frame_index]
+        return {"header": self.header(stamp_s, self.args.camera_frame), "format": format_field, "data": data}
 
     def tf_static_msg(self) -> dict:
         """base_footprint → base_link → zed_camera_link → zed_left_camera_frame → the camera frame
@@ -356,9 +419,9 @@ class FakeTurtlebot:
 
     def camera_info_msg(self, stamp_s: float) -> dict:
         w, h = self.args.width, self.args.height
-        k = np.array([self.fx, 0, (w - 1) / 2, 0, self.fx, (h - 1) / 2, 0, 0, 1], dtype=np.float64)
+        k = np.array([self.fx, 0, self.cx, 0, self.fx, self.cy, 0, 0, 1], dtype=np.float64)
         keys = ("k", "d", "r", "p") if self.v == 2 else ("K", "D", "R", "P")
-        p = np.array([self.fx, 0, (w - 1) / 2, 0, 0, self.fx, (h - 1) / 2, 0, 0, 0, 1, 0], dtype=np.float64)
+        p = np.array([self.fx, 0, self.cx, 0, 0, self.fx, self.cy, 0, 0, 0, 1, 0], dtype=np.float64)
         return {
             "header": self.header(stamp_s, self.args.camera_frame), "height": h, "width": w,
             "distortion_model": "plumb_bob", keys[0]: k, keys[1]: np.zeros(5), keys[2]: np.eye(3).reshape(-1), keys[3]: p,
@@ -367,12 +430,12 @@ class FakeTurtlebot:
     def color_msgs(self, stamp_s: float) -> list[tuple[str, dict]]:
         header = self.header(stamp_s, self.args.camera_frame)
         if self.args.color == "rgb8":
-            h, w, _ = self.rgb.shape
-            image = {"header": header, "height": h, "width": w, "encoding": "rgb8", "is_bigendian": 0, "step": w * 3, "data": self.rgb.tobytes()}
+            rgb = np.ascontiguousarray(self.colors_bgr[self.frame_index][:, :, ::-1])
+            h, w, _ = rgb.shape
+            image = {"header": header, "height": h, "width": w, "encoding": "rgb8", "is_bigendian": 0, "step": w * 3, "data": rgb.tobytes()}
             return [("/camera/color/image", image)]
         if self.args.color == "jpeg":
-            ok, jpeg = cv2.imencode(".jpg", self.rgb[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, 95])
-            return [("/camera/color/image/compressed", {"header": header, "format": "jpeg", "data": jpeg.tobytes()})]
+            return [("/camera/color/image/compressed", {"header": header, "format": "jpeg", "data": self.jpegs[self.frame_index]})]
         return []
 
     def pointcloud_msg(self, stamp_s: float) -> dict:
@@ -418,7 +481,12 @@ class FakeTurtlebot:
                 else:
                     for topic, msg in self.color_msgs(stamp + 0.003):
                         self.publish(topic, msg)
-                    self.publish("/camera/depth/image", self.depth_msg(stamp))
+                    if self.subscribed(DEPTH_TOPIC):
+                        self.publish(DEPTH_TOPIC, self.depth_msg(stamp))
+                    for topic in (COMPRESSED_DEPTH_TOPIC, REPUBLISHED_DEPTH_TOPIC):
+                        if self.subscribed(topic):
+                            self.publish(topic, self.compressed_depth_msg(stamp))
+                self.frame_index = (self.frame_index + 1) % len(self.depths)
 
 
 async def amain(args: argparse.Namespace) -> None:
@@ -438,6 +506,11 @@ def main() -> None:
     parser.add_argument("--color", choices=("rgb8", "jpeg", "none"), default="rgb8")
     parser.add_argument("--pointcloud", action="store_true", help="publish a PointCloud2 instead of depth + colour")
     parser.add_argument("--bigendian", action="store_true", help="publish depth big-endian")
+    parser.add_argument("--depth-source", choices=("wall", "redwood"), default="wall")
+    parser.add_argument("--fixtures", default="../../shared/fixtures", help="the shared fixtures folder (redwood)")
+    parser.add_argument("--depth-encoding", choices=("16UC1", "32FC1"), default="16UC1")
+    parser.add_argument("--depth-codec", choices=("png", "rvl"), default="png", help="of the compressedDepth topic")
+    parser.add_argument("--jpeg-quality", type=int, default=95)
     parser.add_argument("--camera-frame", default="camera_optical_frame", help="header.frame_id of camera messages")
     parser.add_argument("--tf-static", action="store_true", help="publish the static TF tree on /tf_static")
     parser.add_argument("--width", type=int, default=64)
