@@ -151,6 +151,17 @@ class FrameStats(BaseModel):
     processing_ms: float | None
 
 
+class UplinkTelemetry(BaseModel):
+    """The robot → server camera stream, measured by the link over its last 2 s."""
+
+    transport: str = Field(description="how depth (and colour) arrive, e.g. 'compressedDepth rvl (16UC1) + jpeg colour'")
+    mbps: float | None = Field(description="everything the link received, Mbit/s")
+    frame_rate_hz: float | None = Field(description="depth frames received a second")
+    frame_age_ms: float | None = Field(description="median age of a depth frame on arrival (capture → received)")
+    decode_ms: float | None = Field(description="server CPU decoding a frame (depth and its colour)")
+    throttle_ms: int | None = Field(description="camera spacing asked of the robot now (rosbridge throttle_rate; back-pressure raises it)")
+
+
 class GoalEvent(BaseModel):
     """A `LinkEvent` as the API shows it (goal progress and the link's own events alike)."""
 
@@ -185,6 +196,7 @@ class State(BaseModel):
     max_linear_mps: float
     max_angular_rps: float
     frames: FrameStats
+    uplink: UplinkTelemetry | None = Field(description="the camera stream from the robot; null when the link measures none")
     viewers: int
     layers: dict[str, bool]
     point_size_m: float

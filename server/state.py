@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 from server.localise_state import localise_status, truth_pose
-from server.models import FrameStats, GoalEvent, Pose2D, State
+from server.models import FrameStats, GoalEvent, Pose2D, State, UplinkTelemetry
 from server.runtime import Runtime
 
 
@@ -19,6 +20,7 @@ def build_state(runtime: Runtime) -> State:
     cloud = runtime.frames.last
     stats = runtime.fusion.stats
     viewer = runtime.viewer
+    uplink = runtime.link.uplink()
     return State(
         stamp_s=now_s,
         pose_world=Pose2D(x_m=pose[0], y_m=pose[1], yaw_rad=pose[2]) if pose else None,
@@ -49,6 +51,7 @@ def build_state(runtime: Runtime) -> State:
             new_points=int(cloud.new_mask.sum()) if cloud is not None and cloud.new_mask is not None else None,
             processing_ms=cloud.processing_s * 1e3 if cloud else None,
         ),
+        uplink=UplinkTelemetry(**dataclasses.asdict(uplink)) if uplink is not None else None,
         viewers=len(viewer.clients()) if viewer else 0,
         layers=viewer.layers if viewer else {},
         point_size_m=viewer.point_size_m if viewer else runtime.config.viewer.point_size_m,

@@ -19,6 +19,7 @@ import numpy as np
 import viser.transforms as vtf
 
 from rf.camera import PinholeCamera
+from rf.links.uplink import UplinkStatus
 
 log = logging.getLogger(__name__)
 
@@ -194,6 +195,11 @@ class RobotLink(abc.ABC):
     @property
     def drive_refusal(self) -> str | None:
         """Why this link takes no drive input at all (a replayed recording), else None."""
+        return None
+
+    def uplink(self) -> UplinkStatus | None:
+        """The robot → server camera stream as measured: Mbit/s, frame rate and age, transport;
+        None for a link that carries no camera stream it could measure."""
         return None
 
     def provide_map_to_odom(self, T_map_odom: Callable[[], vtf.SE3]) -> None:

@@ -12,6 +12,7 @@ from rf.camera import PinholeCamera
 from rf import configs
 from rf.sim.maze import Pose2D, SimConfigError
 from rf.sim.robot import BurgerParams
+from rf.sim.transport import SimTransport
 
 
 class _Model(pydantic.BaseModel):
@@ -109,6 +110,12 @@ class SimLinkConfig(_Model):
     robot: BurgerParams = BurgerParams()
     odometry: OdometryModel = OdometryModel()
     camera: SimCameraConfig = SimCameraConfig()
+    transport: SimTransport = pydantic.Field(
+        "rvl",
+        description="how camera frames reach the server (rf.sim.transport): raw, or depth as compressedDepth png | rvl. "
+        "rvl by default: the decode path a robot's compressedDepth takes, lossless on millimetres, and the cheapest "
+        "(HD720: ~4 ms to encode, ~2.5 ms to decode; PNG costs several times that)",
+    )
     battery: BatteryModel = BatteryModel()
     extra_boxes: list[ExtraBox] = pydantic.Field(
         default_factory=list, description="solids in the world but not in the splat scene (change highlighting)"

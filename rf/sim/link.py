@@ -5,6 +5,10 @@ due), camera (renders at `camera.rate_hz`, or as fast as it can when a frame tak
 frame stamped at its capture time and published after the camera latency). With
 `manual_step: true` there are no threads; the owner calls `step(dt)` and everything is published
 synchronously from that call (deterministic tests of the whole link).
+
+Camera frames go through the configured transport (`rf.sim.transport`: raw, or compressedDepth
+png | rvl, encoded as a robot's publisher would and decoded as the rosbridge link does) before
+they are published, and the uplink is metered like a real link's.
 """
 
 from __future__ import annotations
@@ -15,7 +19,9 @@ import time
 
 import viser.transforms as vtf
 
-from rf.links.base import LinkDown, LinkState, RobotLink, VelocityCommand
+from rf.links.base import LinkDown, LinkState, RgbdFrame, RobotLink, VelocityCommand
+from rf.links.uplink import UplinkMeter, UplinkStatus
+from rf.sim import transport
 from rf.sim.config import SimLinkConfig
 from rf.sim.maze import Goal, MazeConfig
 from rf.sim.world import Delivery, SimWorld
@@ -35,6 +41,8 @@ class SimLink(RobotLink):
         self._threads: list[threading.Thread] = []
         self._started = False
         self._closed = False
+        self._carry = transport.make_carrier(config.transport)
+        self.meter = UplinkMeter()
 
     @property
     def T_world_odom(self) -> vtf.SE3:
@@ -42,6 +50,9 @@ class SimLink(RobotLink):
         return self.world.T_world_odom
 
     # -- RobotLink -------------------------------------------------------------------------------
+    def uplink(self) -> UplinkStatus:
+        return self.meter.status(transport.label(self.config.transport), None)
+
     def start(self) -> None:
         if self._started:
             return
@@ -110,7 +121,18 @@ class SimLink(RobotLink):
     # -- threads -------------------------------------------------------------------------------------
     def _publish(self, due: list[Delivery]) -> None:
         for item in due:
-            getattr(self, item.topic).publish(item.message)
+            if item.topic == "rgbd":
+                self._publish_frame(item.message)
+            else:
+                getattr(self, item.topic).publish(item.message)
+
+    def _publish_frame(self, frame: RgbdFrame) -> None:
+        """Through the transport, metered, to the listeners."""
+        carried = self._carry(frame)
+        self.meter.received(carried.wire_bytes)
+        self.meter.frame(time.time() - frame.stamp_s)
+        self.meter.decoded(carried.decode_s)
+        self.rgbd.publish(carried.frame)
 
     def _physics_loop(self) -> None:
         dt = 1.0 / self.config.physics_hz
@@ -140,7 +162,7 @@ class SimLink(RobotLink):
             wait = captured + latency - time.monotonic()
             if wait > 0 and self._stop.wait(wait):
                 break
-            self.rgbd.publish(frame)
+            self._publish_frame(frame)
             next_tick += period
             delay = next_tick - time.monotonic()
             if delay > 0:

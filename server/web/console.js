@@ -262,6 +262,14 @@ function setLink(state, detail) {
 }
 const fmt = (x, d) => (x === null || x === undefined ? "—" : x.toFixed(d));
 
+// The uplink row: "12.4 Mbit/s · 15 Hz · 48 ms · compressedDepth rvl (16UC1) + jpeg colour · throttle 66 ms".
+function uplinkText(u) {
+  if (!u) return "—";
+  const parts = [`${fmt(u.mbps, 1)} Mbit/s`, `${fmt(u.frame_rate_hz, 0)} Hz`, `${fmt(u.frame_age_ms, 0)} ms`, u.transport];
+  if (u.throttle_ms) parts.push(`throttle ${u.throttle_ms} ms`);
+  return parts.join(" · ");
+}
+
 function render() {
   const s = rf.state;
   if (!s) return;
@@ -274,6 +282,9 @@ function render() {
   $("t-rate").textContent = fmt(s.frames.rate_hz, 1);
   $("t-points").textContent = s.frames.points === null ? "—" : s.frames.points.toLocaleString("en") +
     (s.frames.new_points ? ` · ${s.frames.new_points.toLocaleString("en")} new` : "");
+  $("t-uplink").textContent = uplinkText(s.uplink);
+  $("t-uplink").title = "robot → server: Mbit/s · depth frames a second · age on arrival · transport" +
+    (s.uplink && s.uplink.decode_ms !== null ? ` · decode ${s.uplink.decode_ms.toFixed(1)} ms a frame` : "");
   const ev = s.link_events && s.link_events[s.link_events.length - 1];
   $("t-event").textContent = ev ? ev.kind : "—";
   $("t-event").title = ev ? ev.message : "";
