@@ -137,6 +137,14 @@ def test_console_loads_without_errors(console) -> None:
     assert real == []
 
 
+def test_the_uplink_row_shows_the_transport_and_its_figures(console) -> None:
+    """The sim's default transport (compressedDepth rvl) with its measured Mbit/s, rate and age."""
+    page, _, _ = console
+    page.wait_for_function(r"""() => /^\d+\.\d Mbit\/s · \d+ Hz · \d+ ms · compressedDepth rvl \(16UC1\) \+ rgb8 colour$/
+        .test(document.getElementById("t-uplink").textContent)""", timeout=15_000)
+    assert "decode" in page.locator("#t-uplink").get_attribute("title")
+
+
 def hold_w_until_it_moves_then_release(page, runtime: Runtime, stop_within_s: float = 10.0) -> None:
     """Focus the console, hold W until the robot has moved 1 cm, let go: it stops within
     `stop_within_s`, having driven along its heading, and holds still."""
@@ -271,7 +279,8 @@ def test_layout_has_no_overlaps_and_one_place_per_control(console, tmp_path, siz
         # column 50 px past the edge). Written and measured in one task: no update comes between.
         outside = tab.evaluate("""() => {
             const widest = {"t-loc": "degenerate · 0.96 · 12.3 cm", "t-points": "123,456 · 12,345 new",
-                            "t-stream": "12.0/12.0 Mbit/s · 30 Hz · ≤ 8 fps · preview", "t-battery": "12.39 V · 100 %"};
+                            "t-stream": "12.0/12.0 Mbit/s · 30 Hz · ≤ 8 fps · preview", "t-battery": "12.39 V · 100 %",
+                            "t-uplink": "19.8 Mbit/s · 15 Hz · 148 ms · compressedDepth rvl (32FC1) + rgb8; jpeg compressed bgr8 colour · throttle 1000 ms"};
             for (const [id, text] of Object.entries(widest)) document.getElementById(id).textContent = text;
             const panel = document.querySelector(".telemetry").getBoundingClientRect();
             return [...document.querySelectorAll(".telemetry dt, .telemetry dd, .telemetry button")]
