@@ -216,7 +216,7 @@ def test_shipped_config_parses_and_config_rejects_unknown_fields() -> None:
 
     cfg = load_config(pathlib.Path(__file__).resolve().parent.parent / "rf" / "configs" / "turtlebot3_rosbridge.yaml")
     assert isinstance(cfg.link, RosbridgeLinkConfig)
-    assert cfg.link.depth_topic == "/zed/zed_node/depth/depth_registered" and cfg.link.compression == "cbor"
+    assert cfg.link.depth_topic == "/zed/zed_node/depth/depth_registered/compressedDepth" and cfg.link.compression == "cbor"
     with pytest.raises(pydantic.ValidationError, match="cmd_vel_topik"):
         RosbridgeLinkConfig(cmd_vel_topik="/cmd_vel")
     with pytest.raises(pydantic.ValidationError):

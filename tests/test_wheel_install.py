@@ -35,6 +35,7 @@ SHIPPED = [
     "rf/configs/sim_maze.yaml",
     "rf/configs/maze.yaml",
     "rf/configs/turtlebot3_rosbridge.yaml",
+    "rf/configs/turtlebot3_realsense_oakd.yaml",
     "rf/configs/turtlebot3_opencr.yaml",
 ]
 

@@ -1,8 +1,9 @@
 """The shipped configs, installed with the package and found through `importlib.resources`.
 
 `sim_maze.yaml` (the embedded default `rf serve` uses without `--config`), `maze.yaml` (the study
-maze), `turtlebot3_rosbridge.yaml` and `turtlebot3_opencr.yaml` (real robots: copy one out with
-`rf config copy NAME DEST` and edit it).
+maze), `turtlebot3_rosbridge.yaml` (Jetson + ZED Mini, the paper's), `turtlebot3_realsense_oakd.yaml`
+(stock Burger with a RealSense or OAK-D) and `turtlebot3_opencr.yaml` (real robots: copy one out
+with `rf config copy NAME DEST` and edit it).
 """
 
 from __future__ import annotations
