@@ -78,3 +78,11 @@ def test_back_pressure_bounds() -> None:
 
 def test_the_links_queue_bound_is_the_fusion_backlog_bound() -> None:
     assert RosbridgeLinkConfig().max_queue_ms == pytest.approx(MAX_BACKLOG_S * 1000)
+
+
+def test_back_pressure_matches_a_slow_link_in_one_step() -> None:
+    """Raw HD720 depth over 20 Mbit/s: about one frame a second. The first raise goes straight to the
+    spacing the frames arrive at, not ×1.5 at a time (which would take half a minute of queueing)."""
+    bp = BackPressure(base_ms=0, max_ms=2000, max_queue_s=MAX_BACKLOG_S)
+    simulate(bp, capacity_hz=1.0, publish_hz=30.0, seconds=9.0)
+    assert bp.throttle_ms >= 900

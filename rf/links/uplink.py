@@ -87,9 +87,10 @@ class BackPressure:
     """The camera throttle that keeps frames from queueing on the uplink.
 
     Feed it every depth frame's age; it answers a new throttle (ms between frames) when one is due:
-    - raise (×1.5, at least one 30 Hz frame period more, up to `max_ms`) when the median queueing
-      delay of the last `votes` frames exceeds `max_queue_s` and the newest frame's is no smaller
-      (a queue that is already draining needs no more);
+    - raise when the median queueing delay of the last `votes` frames exceeds `max_queue_s` and the
+      newest frame's is no smaller (a queue that is already draining needs no more): to the spacing
+      at which those frames arrived (what the link demonstrably carries) or ×1.5 (at least one 30 Hz
+      frame period more), whichever is larger, up to `max_ms`;
     - lower (÷2, down to `base_ms`) once every frame for `recover_s` waited under half of it.
     After each change it holds for `hold_s`: frames already on their way say nothing of the new rate.
     Multiplicative both ways: at the link's capacity the throttle settles within a factor of two of
@@ -105,6 +106,7 @@ class BackPressure:
         self.throttle_ms = base_ms
         self._ages: collections.deque[tuple[float, float]] = collections.deque()  # (t, age) for the baseline
         self._recent: collections.deque[float] = collections.deque(maxlen=votes)  # queueing delays since the hold
+        self._arrivals: collections.deque[float] = collections.deque(maxlen=votes)  # their arrival times
         self._calm_since: float | None = None
         self._changed_s = -float("inf")
 
@@ -122,13 +124,15 @@ class BackPressure:
         if now_s - self._changed_s < self.hold_s:
             return None
         self._recent.append(delay_s)
+        self._arrivals.append(now_s)
         if delay_s >= self.max_queue_s / 2:
             self._calm_since = None
         elif self._calm_since is None:
             self._calm_since = now_s
         queued = len(self._recent) == self.votes and statistics.median(self._recent) > self.max_queue_s
         if queued and delay_s >= statistics.median(self._recent):
-            raised = max(round(self.throttle_ms * 1.5), self.throttle_ms + self.FRAME_PERIOD_MS)
+            carried_ms = (self._arrivals[-1] - self._arrivals[0]) / (len(self._arrivals) - 1) * 1000
+            raised = max(round(self.throttle_ms * 1.5), self.throttle_ms + self.FRAME_PERIOD_MS, round(carried_ms))
             return self._change(min(self.max_ms, raised), now_s)
         if self.throttle_ms > self.base_ms and self._calm_since is not None and now_s - self._calm_since >= self.recover_s:
             lowered = self.throttle_ms // 2
@@ -141,5 +145,6 @@ class BackPressure:
         self.throttle_ms = throttle_ms
         self._changed_s = now_s
         self._recent.clear()
+        self._arrivals.clear()
         self._calm_since = None
         return throttle_ms
