@@ -104,6 +104,21 @@ def run_proxy(listen_port: int, target_port: int) -> None:
     asyncio.run(main())
 
 
+def wait_listening(host: str, port: int, timeout_s: float = 60.0) -> None:
+    """Until something accepts on host:port (a spawned process takes seconds to start on a busy machine)."""
+    import socket
+
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            socket.create_connection((host, port), timeout=1.0).close()
+            return
+        except OSError:
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"nothing listens on {host}:{port}") from None
+            time.sleep(0.1)
+
+
 def start_peer(codec: str, size: tuple[int, int]) -> tuple[subprocess.Popen, int]:
     peer = subprocess.Popen(
         [sys.executable, "-m", "peers.rosbridge_server", "--port", "0", "--depth-source", "redwood",
@@ -127,7 +142,7 @@ def one_case(name: str, codec: str, size: tuple[int, int], shipped_throttle: boo
     shape_loopback(target)
     proxy = multiprocessing.get_context("spawn").Process(target=run_proxy, args=(target, peer_port), daemon=True)
     proxy.start()
-    time.sleep(1.0)  # the proxy listens
+    wait_listening(REMOTE_IP, target)
     depth_topic = "/camera/depth/image" if codec == "raw" else "/camera/depth/image/compressedDepth"
     link_config = config.link.model_copy(update={
         "url": f"ws://{REMOTE_IP}:{target}", "depth_topic": depth_topic, "camera_info_topic": "/camera/depth/camera_info",
@@ -150,7 +165,7 @@ def one_case(name: str, codec: str, size: tuple[int, int], shipped_throttle: boo
     fusion.start()
     link.start()
     try:
-        deadline = time.monotonic() + 30
+        deadline = time.monotonic() + 60
         while not link.connected and time.monotonic() < deadline:
             time.sleep(0.05)
         if not link.connected:
