@@ -27,12 +27,12 @@ def test_meter_reports_rate_age_and_bytes_over_its_window() -> None:
     assert later.mbps is None and later.frame_rate_hz is None and later.frame_age_ms is None
 
 
-def simulate(bp: BackPressure, capacity_hz: float, publish_hz: float, seconds: float, t0: float = 0.0,
-             backlog: float = 0.0) -> tuple[float, float]:
+def simulate(bp: BackPressure, capacity_hz: float, publish_hz: float, seconds: float, t0: float = 0.0) -> list[tuple[float, int, int]]:
     """A robot publishing at min(publish_hz, 1000 / throttle) into a FIFO link that carries
-    `capacity_hz` frames a second; returns (time, backlog in frames) at the end."""
+    `capacity_hz` frames a second; returns (time, throttle ms, backlog in frames) at each delivery."""
     t, next_publish, next_delivery = t0, t0, t0
-    queue: list[float] = [t0 - backlog / capacity_hz + i / capacity_hz for i in range(int(backlog))]
+    queue: list[float] = []
+    trace = []
     while t < t0 + seconds:
         t = min(next_publish, next_delivery)
         if t == next_publish:
@@ -42,16 +42,23 @@ def simulate(bp: BackPressure, capacity_hz: float, publish_hz: float, seconds: f
             if queue:
                 stamp = queue.pop(0)
                 bp.observe(t - stamp + 0.02, now_s=t)  # 20 ms of fixed delay on top of any queueing
+                trace.append((t, bp.throttle_ms, len(queue)))
             next_delivery = t + 1.0 / capacity_hz
-    return t, len(queue)
+    return trace
 
 
 def test_back_pressure_raises_the_throttle_to_what_the_link_carries_then_lowers_it_again() -> None:
+    """A 30 Hz camera on a link that carries 12 frames a second: over the last 20 s of a minute the
+    throttle hovers around the link's pace, the backlog stays under a second, and the link stays
+    busy (not throttled far below what it carries). Then the link has room again: back to none."""
     bp = BackPressure(base_ms=0, max_ms=2000, max_queue_s=MAX_BACKLOG_S)
-    t, backlog = simulate(bp, capacity_hz=12.0, publish_hz=30.0, seconds=30.0)
-    assert 1000 / 12 <= bp.throttle_ms <= 2 * 1000 / 12 * 1.5  # at or above the link's pace, not far beyond
-    assert backlog <= 3
-    simulate(bp, capacity_hz=60.0, publish_hz=30.0, seconds=20.0, t0=t)  # the link has room again
+    trace = simulate(bp, capacity_hz=12.0, publish_hz=30.0, seconds=60.0)
+    late = [(t, throttle, backlog) for t, throttle, backlog in trace if t > 40.0]
+    throttles = sorted(throttle for _, throttle, _ in late)
+    assert 1000 / 12 / 1.6 <= throttles[len(throttles) // 2] <= 1000 / 12 * 2.0, throttles
+    assert max(backlog for _, _, backlog in late) < 12
+    assert len(late) / 20.0 > 0.6 * 12  # frames delivered a second: most of what the link carries
+    simulate(bp, capacity_hz=60.0, publish_hz=30.0, seconds=20.0, t0=trace[-1][0])  # the link has room again
     assert bp.throttle_ms == 0
 
 

@@ -16,6 +16,8 @@ import statistics
 import threading
 import time
 
+import numpy as np
+
 
 @dataclasses.dataclass(frozen=True)
 class UplinkStatus:
@@ -88,13 +90,16 @@ class BackPressure:
 
     Feed it every depth frame's age; it answers a new throttle (ms between frames) when one is due:
     - raise when the median queueing delay of the last `votes` frames exceeds `max_queue_s` and the
-      newest frame's is no smaller (a queue that is already draining needs no more): to the spacing
-      at which those frames arrived (what the link demonstrably carries) or ×1.5 (at least one 30 Hz
-      frame period more), whichever is larger, up to `max_ms`;
-    - lower (÷2, down to `base_ms`) once every frame for `recover_s` waited under half of it.
+      newest frame's is no smaller (a queue that is already draining needs no more): to 1.25 × the
+      spacing at which those frames arrived (a little under what the link demonstrably carries, so
+      the queue drains) or ×1.5 (at least one 30 Hz frame period more), whichever is larger, up to
+      `max_ms`;
+    - lower (÷1.5, down to `base_ms`) once the frames of the last `recover_s` waited under half of it
+      at the median and under all of it at the 80th percentile (a busy machine's odd late frame
+      does not hold the throttle up for ever).
     After each change it holds for `hold_s`: frames already on their way say nothing of the new rate.
-    Multiplicative both ways: at the link's capacity the throttle settles within a factor of two of
-    it in a few steps, and frames never queue for more than a few seconds (the socket buffers').
+    Multiplicative both ways: at the link's capacity the throttle hovers within a factor of 1.5 of
+    it, and frames never queue for more than a few seconds (the socket buffers').
     """
 
     FRAME_PERIOD_MS = 33  # one frame at 30 Hz: the least step up from no throttle
@@ -107,7 +112,7 @@ class BackPressure:
         self._ages: collections.deque[tuple[float, float]] = collections.deque()  # (t, age) for the baseline
         self._recent: collections.deque[float] = collections.deque(maxlen=votes)  # queueing delays since the hold
         self._arrivals: collections.deque[float] = collections.deque(maxlen=votes)  # their arrival times
-        self._calm_since: float | None = None
+        self._since_change: collections.deque[tuple[float, float]] = collections.deque()  # (t, delay) for recovery
         self._changed_s = -float("inf")
 
     def queue_delay_s(self, age_s: float, now_s: float) -> float:
@@ -125,19 +130,22 @@ class BackPressure:
             return None
         self._recent.append(delay_s)
         self._arrivals.append(now_s)
-        if delay_s >= self.max_queue_s / 2:
-            self._calm_since = None
-        elif self._calm_since is None:
-            self._calm_since = now_s
+        self._since_change.append((now_s, delay_s))
+        while self._since_change[0][0] < now_s - self.recover_s:
+            self._since_change.popleft()
         queued = len(self._recent) == self.votes and statistics.median(self._recent) > self.max_queue_s
         if queued and delay_s >= statistics.median(self._recent):
             carried_ms = (self._arrivals[-1] - self._arrivals[0]) / (len(self._arrivals) - 1) * 1000
-            raised = max(round(self.throttle_ms * 1.5), self.throttle_ms + self.FRAME_PERIOD_MS, round(carried_ms))
+            raised = max(round(self.throttle_ms * 1.5), self.throttle_ms + self.FRAME_PERIOD_MS, round(carried_ms * 1.25))
             return self._change(min(self.max_ms, raised), now_s)
-        if self.throttle_ms > self.base_ms and self._calm_since is not None and now_s - self._calm_since >= self.recover_s:
-            lowered = self.throttle_ms // 2
+        if self.throttle_ms > self.base_ms and now_s - self._changed_s >= self.hold_s + self.recover_s and self._calm():
+            lowered = round(self.throttle_ms / 1.5)
             return self._change(self.base_ms if lowered - self.base_ms < self.FRAME_PERIOD_MS / 2 else lowered, now_s)
         return None
+
+    def _calm(self) -> bool:
+        delays = [d for _, d in self._since_change]
+        return bool(delays) and float(np.median(delays)) < self.max_queue_s / 2 and float(np.percentile(delays, 80)) < self.max_queue_s
 
     def _change(self, throttle_ms: int, now_s: float) -> int | None:
         if throttle_ms == self.throttle_ms:
@@ -146,5 +154,5 @@ class BackPressure:
         self._changed_s = now_s
         self._recent.clear()
         self._arrivals.clear()
-        self._calm_since = None
+        self._since_change.clear()
         return throttle_ms
