@@ -309,7 +309,8 @@ def test_compressed_depth_frames_equal_the_raw_ones(server_factory, open_link, f
     got: dict[str, list[RgbdFrame]] = {"compressed": [], "raw": []}
     compressed.rgbd.subscribe(got["compressed"].append)
     raw.rgbd.subscribe(got["raw"].append)
-    wait_for(lambda: len(got["compressed"]) >= 3 and len(got["raw"]) >= 3, what="frames on both links")
+    # Generous: the links' first RVL decode compiles (numba, seconds on a busy machine when uncached).
+    wait_for(lambda: len(got["compressed"]) >= 3 and len(got["raw"]) >= 3, timeout_s=30, what="frames on both links")
     by_stamp = {round(f.stamp_s, 6): f for f in got["raw"]}
     pairs = [(f, by_stamp[round(f.stamp_s, 6)]) for f in got["compressed"] if round(f.stamp_s, 6) in by_stamp]
     assert pairs, "no frame seen on both links"
@@ -336,7 +337,7 @@ def test_depth_transport_is_learnt_from_the_topic_type(server_factory, open_link
     link = open_link(server.url, depth_topic="/camera/depth/republished", camera_info_topic=info)
     frames: list[RgbdFrame] = []
     link.rgbd.subscribe(frames.append)
-    wait_for(lambda: bool(frames), what="a compressedDepth frame")
+    wait_for(lambda: bool(frames), timeout_s=30, what="a compressedDepth frame")
     assert link.uplink().transport == "compressedDepth rvl (16UC1)"
     forced = open_link(server.url, depth_topic="/camera/depth/republished", camera_info_topic=info, depth_transport="raw")
     wait_for(lambda: any("does not match" in str(m.get("msg")) for m in forced.status_messages), what="type refused")
@@ -353,7 +354,7 @@ def test_a_corrupt_compressed_depth_frame_is_counted_and_survived(server_factory
     link = open_link(server.url, depth_topic="/camera/depth/image/compressedDepth", camera_info_topic=CAMERA_TOPICS["camera_info_topic"])
     frames: list[RgbdFrame] = []
     link.rgbd.subscribe(frames.append)
-    wait_for(lambda: bool(frames), what="a first frame")
+    wait_for(lambda: bool(frames), timeout_s=30, what="a first frame")
     server.inject("bad_compressed_depth")
     wait_for(lambda: link.bad_messages >= 1, what="the corrupt frame counted")
     n = len(frames)
