@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import multiprocessing
 import os
 import pathlib
 import select
@@ -92,19 +91,17 @@ def pct(values, q) -> float | None:
     return float(np.percentile(values, q)) if len(values) else None
 
 
-def run_proxy(listen_port: int, target_port: int) -> None:
-    """The delay line, in its own process (not under this process's GIL), until terminated."""
-    import asyncio
-
-    async def main() -> None:
-        proxy = DelayProxy(REMOTE_IP, listen_port, target_port, ONE_WAY_S)
-        await proxy.start()
-        await asyncio.Event().wait()
-
-    asyncio.run(main())
+def start_proxy(listen_port: int, target_port: int) -> subprocess.Popen:
+    """The delay line in a process of its own (not under this process's GIL), importing only the proxy."""
+    code = ("import asyncio, sys; from peers.delay_proxy import DelayProxy\n"
+            "async def main():\n"
+            f"    await DelayProxy({REMOTE_IP!r}, {listen_port}, {target_port}, {ONE_WAY_S}).start()\n"
+            "    await asyncio.Event().wait()\n"
+            "asyncio.run(main())\n")
+    return subprocess.Popen([sys.executable, "-c", code], cwd=REPO / "tests", stderr=subprocess.DEVNULL)
 
 
-def wait_listening(host: str, port: int, timeout_s: float = 60.0) -> None:
+def wait_listening(host: str, port: int, timeout_s: float = 120.0) -> None:
     """Until something accepts on host:port (a spawned process takes seconds to start on a busy machine)."""
     import socket
 
@@ -140,8 +137,7 @@ def one_case(name: str, codec: str, size: tuple[int, int], shipped_throttle: boo
     peer, peer_port = start_peer(codec, size)
     target = free_port()
     shape_loopback(target)
-    proxy = multiprocessing.get_context("spawn").Process(target=run_proxy, args=(target, peer_port), daemon=True)
-    proxy.start()
+    proxy = start_proxy(target, peer_port)
     wait_listening(REMOTE_IP, target)
     depth_topic = "/camera/depth/image" if codec == "raw" else "/camera/depth/image/compressedDepth"
     link_config = config.link.model_copy(update={
@@ -180,8 +176,8 @@ def one_case(name: str, codec: str, size: tuple[int, int], shipped_throttle: boo
     finally:
         link.close()
         fusion.close()
-        proxy.terminate()
-        proxy.join(timeout=5)
+        proxy.kill()
+        proxy.wait(timeout=5)
         peer.send_signal(signal.SIGKILL)
         peer.wait(timeout=5)
         subprocess.run("tc qdisc del dev lo root".split(), check=False, capture_output=True)
