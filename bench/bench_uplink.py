@@ -325,6 +325,7 @@ def main() -> None:
         "cases": results,
         "rvl_hd720": rvl_decode_ms(),
         "voxel_fill": voxel_fill(),
+        "voxel_fill_2cm": voxel_fill(voxel_m=0.02),
     }
     print(f"  RVL HD720 decode {out['rvl_hd720']['decode_ms_median']:.2f} ms (median), 640x360 fills "
           f"{out['voxel_fill']['640x360_fills_of_hd720'] * 100:.1f} % of HD720's 1 cm voxels")
