@@ -45,7 +45,7 @@ class FakeRobotServer:
             [sys.executable, "-m", "peers.rosbridge_server", "--port", str(port), *args],
             cwd=TESTS, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
         )
-        ready, _, _ = select.select([self.proc.stdout], [], [], 15.0)
+        ready, _, _ = select.select([self.proc.stdout], [], [], 30.0)  # numba and OpenCV load slowly on a busy machine
         line = self.proc.stdout.readline() if ready else ""
         if not line.startswith("LISTENING"):
             self.kill()
