@@ -43,6 +43,7 @@ SHIPPED = [
     "rf/configs/sim_maze.yaml",
     "rf/configs/maze.yaml",
     "rf/configs/turtlebot3_rosbridge.yaml",
+    "rf/configs/turtlebot3_realsense_oakd.yaml",
     "rf/configs/turtlebot3_opencr.yaml",
     "rf/configs/study_paper.yaml",
 ]
