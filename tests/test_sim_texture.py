@@ -22,14 +22,33 @@ def geometry():
     return build_geometry(load_maze())
 
 
+def _numpy_noise(salt: np.ndarray, cu: np.ndarray, cv: np.ndarray) -> np.ndarray:
+    """The grain's integer hash in numpy (int64 wrapping like numba's), → [0, 1)."""
+    with np.errstate(over="ignore"):
+        h = (cu * 73856093) ^ (cv * 19349663) ^ (salt * 83492791)
+        h &= 0xFFFFFFFF
+        h ^= h >> 15
+        h = (h * 0x2C1B3C6D) & 0xFFFFFFFF
+        h ^= h >> 12
+        h = (h * 0x297A2D39) & 0xFFFFFFFF
+        h ^= h >> 15
+    return (h & 0xFFFF) / 65536.0
+
+
 def _numpy_rgb(texture: SurfaceTexture, surface: np.ndarray, u_m: np.ndarray, v_m: np.ndarray) -> np.ndarray:
-    """The lookup written as plain numpy gathers over the same tables (float32 bins, floor, clip)."""
-    table_u, table_v, n_bins, lut, bins_per_m, bin_offset = texture.tables
-    row = surface.astype(np.int64) * n_bins
-    bu = (u_m.astype(np.float32) * bins_per_m + bin_offset).astype(np.int64)
-    bv = (v_m.astype(np.float32) * bins_per_m + bin_offset).astype(np.int64)
+    """The lookup written as plain numpy gathers over the same tables (float32 bins, floor, clip),
+    times the grain."""
+    table_u, table_v, n_bins, lut, bins_per_m, bin_offset, grain_bins, grain_amp = texture.tables
+    s = surface.astype(np.int64)
+    row = s * n_bins
+    fu = u_m.astype(np.float32) * bins_per_m + bin_offset
+    fv = v_m.astype(np.float32) * bins_per_m + bin_offset
+    bu, bv = fu.astype(np.int64), fv.astype(np.int64)
     code = np.take(table_u, row + bu, mode="clip").astype(np.int64) | np.take(table_v, row + bv, mode="clip")
-    return lut[code]
+    fine = _numpy_noise(2 * s, (fu / grain_bins).astype(np.int64), (fv / grain_bins).astype(np.int64))
+    coarse = _numpy_noise(2 * s + 1, (fu / (4.0 * grain_bins)).astype(np.int64), (fv / (4.0 * grain_bins)).astype(np.int64))
+    factor = 1.0 + grain_amp * (fine + coarse - 1.0)
+    return np.minimum(255, (lut[code] * factor[:, None] + 0.5).astype(np.int64)).astype(np.uint8)
 
 
 def test_compiled_texture_equals_numpy_on_random_surface_points(geometry):
@@ -44,6 +63,23 @@ def test_compiled_texture_equals_numpy_on_random_surface_points(geometry):
     assert len(np.unique(got, axis=0)) > 50
     out = np.empty_like(got)
     assert texture.rgb(s, u, v, out=out) is out and np.array_equal(out, got)
+
+
+def test_grain_varies_brightness_cell_by_cell_within_a_tile(geometry):
+    """The shipped maze's grain: colours vary inside one floor tile, 1 cm cell by cell,
+    around the tile's own colour; amp 0 gives the plain tile back (the splats' and camera's texture)."""
+    texture = SurfaceTexture(geometry)
+    assert texture.tables[-1] == 0.2  # grain_amp of maze.yaml
+    floor = np.flatnonzero(texture.is_floor)[0]
+    u = np.linspace(0.2605, 0.4795, 200)  # inside one 0.25 m tile, clear of its 18 mm grid lines
+    grey = texture.rgb(np.full(200, floor), u, np.full(200, 0.33)).astype(float).mean(axis=1)
+    steps = np.flatnonzero(np.diff(grey) != 0)
+    assert len(steps) >= 10  # ~20 fine cells along 0.2 m
+    assert np.min(np.diff(u[steps])) >= 0.009  # no finer than the 1 cm cells
+    flat_maze = load_maze().model_copy(update={"texture": load_maze().texture.model_copy(update={"grain_amp": 0.0})})
+    flat = SurfaceTexture(build_geometry(flat_maze)).rgb(np.full(200, floor), u, np.full(200, 0.33))
+    assert len(np.unique(flat, axis=0)) == 1
+    assert abs(grey.mean() - flat.astype(float).mean()) < 0.1 * flat.astype(float).mean()
 
 
 def test_texture_rejects_mismatched_shapes(geometry):

@@ -10,6 +10,7 @@ import pydantic
 
 from rf.camera import PinholeCamera
 from rf import configs
+from rf.fusion.stereo import ZED_MINI_BASELINE_M, StereoMatcherConfig
 from rf.sim.maze import Pose2D, SimConfigError
 from rf.sim.robot import BurgerParams
 
@@ -28,6 +29,15 @@ class OdometryModel(_Model):
     linear_scale_error: float = pydantic.Field(0.0, gt=-0.5, lt=0.5, description="e.g. 0.02: wheels read 2 % long")
     angular_scale_error: float = pydantic.Field(0.0, gt=-0.5, lt=0.5)
     yaw_drift_rps: float = pydantic.Field(0.0, description="gyro bias, rad/s, accumulates even at rest")
+
+
+class SimStereoConfig(_Model):
+    """The paper's stereo stream (`camera.transport: stereo`): the robot sends a rectified pair as
+    JPEG, the operator's side matches it (`rf.fusion.stereo`)."""
+
+    baseline_m: float = pydantic.Field(ZED_MINI_BASELINE_M, gt=0, le=1.0, description="right camera at +x of the left (ZED Mini: 63 mm)")
+    jpeg_quality: int = pydantic.Field(90, ge=1, le=100, description="of both images, as image_transport's compressed would send them")
+    matcher: StereoMatcherConfig = StereoMatcherConfig()
 
 
 class SimCameraConfig(_Model):
@@ -50,6 +60,13 @@ class SimCameraConfig(_Model):
     depth_noise_m_at_1m: float = pydantic.Field(0.0, ge=0, description="stereo-like: sigma = this x depth^2")
     dropout_fraction: float = pydantic.Field(0.0, ge=0, lt=1, description="pixels randomly without reading")
     latency_s: float = pydantic.Field(0.0, ge=0)
+    transport: Literal["raw", "stereo"] = pydantic.Field(
+        "raw",
+        description="raw: the exact depth image (with the noise and dropout above); stereo: a rendered left/right "
+        "pair sent as JPEG and matched on the operator's side into the depth of the left camera (the configured "
+        "camera; the noise and dropout above do not apply)",
+    )
+    stereo: SimStereoConfig = SimStereoConfig()
 
     @pydantic.model_validator(mode="after")
     def _range(self) -> "SimCameraConfig":

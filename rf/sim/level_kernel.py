@@ -20,7 +20,7 @@ import numpy as np
 
 from rf.sim.geometry import CEILING_ID, FACES_PER_BOX, FLOOR_ID
 from rf.jit import jit
-from rf.sim.texture import texture_code
+from rf.sim.texture import grain_factor, grained, texture_code
 
 U_ALONG_Y = 1 << 16  # flag in a face's id word: its texture u is world y (the x faces)
 _TINY = 1e-12  # ray components closer to 0 than this are nudged to it (no division by zero)
@@ -43,6 +43,8 @@ def render_level(
     lut: np.ndarray,
     bins_per_m: np.float32,
     bin_offset: np.float32,
+    grain_bins: float,
+    grain_amp: float,
     min_depth_m: float,
     max_depth_m: float,
     depth_out: np.ndarray,
@@ -55,7 +57,7 @@ def render_level(
     ray_xy:       (W, 2) float64 world (x, y) of each column's rays per metre of depth.
     y_c:          (H,) float64 (row − cy) / fy: the rays' drop per metre of depth.
     box_*:        (B, 2), (B, 2), (B,) float64 maze boxes then room walls (rf.sim.geometry).
-    table_u … bin_offset: `SurfaceTexture.tables`, in order (bins_per_m, bin_offset float32).
+    table_u … grain_amp: `SurfaceTexture.tables`, in order (bins_per_m, bin_offset float32).
     depth_out:    (H, W) float32 depth, metres, 0 outside [min_depth_m, max_depth_m].
     color_out:    (H, W, 3) uint8 RGB.
     surface_out:  (H, W) uint8 surface ids, or (0, 0) when not wanted.
@@ -148,9 +150,10 @@ def render_level(
             u = y if word >= U_ALONG_Y else x
             v = y if surface < 2 else z
             code = texture_code(table_u, table_v, n_bins, surface, u, v)
-            color_out[r, c, 0] = lut[code, 0]
-            color_out[r, c, 1] = lut[code, 1]
-            color_out[r, c, 2] = lut[code, 2]
+            f = grain_factor(surface, u, v, grain_bins, grain_amp)
+            color_out[r, c, 0] = grained(lut[code, 0], f)
+            color_out[r, c, 1] = grained(lut[code, 1], f)
+            color_out[r, c, 2] = grained(lut[code, 2], f)
             depth_out[r, c] = t if lo <= t <= hi else np.float32(0.0)
             if with_surface:
                 surface_out[r, c] = surface

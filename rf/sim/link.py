@@ -5,6 +5,11 @@ due), camera (renders at `camera.rate_hz`, or as fast as it can when a frame tak
 frame stamped at its capture time and published after the camera latency). With
 `manual_step: true` there are no threads; the owner calls `step(dt)` and everything is published
 synchronously from that call (deterministic tests of the whole link).
+
+With `camera.transport: stereo` the camera thread plays the robot's side of the paper's stereo
+stream — renders the left/right pair and JPEG-encodes it with its camera_info — and a
+`StereoWorker` plays the operator's: it decodes and matches the newest pair and publishes the
+depth of the left camera on `rgbd` (`rf.links.stereo_stream`, the rosbridge link's stereo path too).
 """
 
 from __future__ import annotations
@@ -16,6 +21,7 @@ import time
 import viser.transforms as vtf
 
 from rf.links.base import LinkDown, LinkState, RobotLink, VelocityCommand
+from rf.links.stereo_stream import StereoWorker
 from rf.sim.config import SimLinkConfig
 from rf.sim.maze import Goal, MazeConfig
 from rf.sim.world import Delivery, SimWorld
@@ -35,6 +41,8 @@ class SimLink(RobotLink):
         self._threads: list[threading.Thread] = []
         self._started = False
         self._closed = False
+        stereo = config.camera.transport == "stereo" and not config.manual_step
+        self.stereo = StereoWorker(config.camera.stereo.matcher, self.rgbd.publish, "sim-stereo") if stereo else None
 
     @property
     def T_world_odom(self) -> vtf.SE3:
@@ -54,6 +62,8 @@ class SimLink(RobotLink):
         self._threads = [threading.Thread(target=self._physics_loop, name="sim-physics", daemon=True)]
         if self.config.camera.enabled:
             self._threads.append(threading.Thread(target=self._camera_loop, name="sim-camera", daemon=True))
+            if self.stereo is not None:
+                self.stereo.start()
         for thread in self._threads:
             thread.start()
 
@@ -72,6 +82,8 @@ class SimLink(RobotLink):
         self._stop.set()
         for thread in self._threads:
             thread.join(timeout=2.0)
+        if self.stereo is not None:
+            self.stereo.close()
         self._set_status(LinkState.CLOSED, "closed")
 
     # -- simulator extras ----------------------------------------------------------------------------
@@ -136,11 +148,17 @@ class SimLink(RobotLink):
                 pose_2d = self.world.true_pose_2d()
                 stamp = self.world.now_s
             captured = time.monotonic()
-            frame = self.world.capture_frame_at(pose_2d, stamp)
+            if self.stereo is not None:
+                frame = self.world.capture_stereo_at(pose_2d, stamp)
+            else:
+                frame = self.world.capture_frame_at(pose_2d, stamp)
             wait = captured + latency - time.monotonic()
             if wait > 0 and self._stop.wait(wait):
                 break
-            self.rgbd.publish(frame)
+            if self.stereo is not None:
+                self.stereo.submit(frame)  # matched on the worker, published on rgbd from there
+            else:
+                self.rgbd.publish(frame)
             next_tick += period
             delay = next_tick - time.monotonic()
             if delay > 0:

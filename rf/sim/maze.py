@@ -108,6 +108,8 @@ class Texture(_Model):
     ceiling_color: Rgb
     ceiling_tile_m: float = pydantic.Field(gt=0)
     face_shade: FaceShade = FaceShade()
+    grain_amp: float = pydantic.Field(0.0, ge=0, le=0.5, description="brightness grain on every surface: ±amp")
+    grain_cell_m: float = pydantic.Field(0.01, ge=0.002, le=0.5, description="fine grain cell; the coarse one is 4x")
 
 
 class SplatDensity(_Model):

@@ -13,7 +13,11 @@ Floor: checker tiles with a dark grid, each quadrant tinted its own way (positio
 colour). Maze walls/obstacles: their own hue, light/dark vertical stripes every `wall_stripe_m`
 with tick lines and a pale band at camera height. Room walls: one hue per side, lines every
 `room_stripe_m`, darker above 1 m. Ceiling: a grey grid. x faces, y faces and tops are shaded
-differently so box edges read.
+differently so box edges read. Every surface also carries a grain (`grain_amp`): a brightness
+factor per cell of a hashed value noise at two scales (`grain_cell_m` and four times it), the fine
+detail real surfaces have and stereo matching needs — a flat tile gives a matcher nothing to
+lock on, and the four-times cells keep texture where the fine ones blur below a pixel (≥ 2 m at
+640 × 360).
 """
 
 from __future__ import annotations
@@ -107,6 +111,8 @@ class SurfaceTexture:
         self._table_v = table_v.ravel()
         self._n_bins = n_bins
         self._bins_per_m = np.float32(1 / _BIN_M)
+        self._grain_bins = float(tex.grain_cell_m / _BIN_M)
+        self._grain_amp = float(tex.grain_amp)
         # The colour of every (surface, features) combination.
         code = np.arange(_CODES_PER_SURFACE)
         parity = ((code & _PU) > 0) ^ ((code & _PV) > 0)
@@ -128,12 +134,14 @@ class SurfaceTexture:
         return np.float32(self._bin_offset)
 
     @property
-    def tables(self) -> tuple[np.ndarray, np.ndarray, int, np.ndarray, np.float32, np.float32]:
-        """(table_u, table_v, n_bins, lut, bins_per_m, bin_offset): the texture's arguments of the
-        compiled kernels (`_rgb_kernel`, `render_level`), in their order — the first three are
-        those of `texture_code`, `lut` the colour table. Numba takes no objects, so they travel loose.
+    def tables(self) -> tuple[np.ndarray, np.ndarray, int, np.ndarray, np.float32, np.float32, float, float]:
+        """(table_u, table_v, n_bins, lut, bins_per_m, bin_offset, grain_bins, grain_amp): the
+        texture's arguments of the compiled kernels (`_rgb_kernel`, `render_level`), in their order —
+        the first three are those of `texture_code`, `lut` the colour table, the last two those of
+        `grain_factor`. Numba takes no objects, so they travel loose.
         """
-        return self._table_u, self._table_v, self._n_bins, self.lut, self._bins_per_m, self.bin_offset
+        return (self._table_u, self._table_v, self._n_bins, self.lut, self._bins_per_m, self.bin_offset,
+                self._grain_bins, self._grain_amp)  # fmt: skip
 
     def rgb(self, surface_id: np.ndarray, u_m: np.ndarray, v_m: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """(N,) int surface ids and (N,) in-plane coordinates (metres) → (N, 3) uint8 RGB (into `out`)."""
@@ -166,6 +174,38 @@ def texture_code(table_u: np.ndarray, table_v: np.ndarray, n_bins: int, surface:
 
 
 @jit
+def _cell_noise(salt: int, cell_u: int, cell_v: int) -> float:
+    """A value in [0, 1) hashed from integer cell coordinates (a 32-bit integer mix)."""
+    h = (cell_u * 73856093) ^ (cell_v * 19349663) ^ (salt * 83492791)
+    h &= 0xFFFFFFFF
+    h ^= h >> 15
+    h = (h * 0x2C1B3C6D) & 0xFFFFFFFF
+    h ^= h >> 12
+    h = (h * 0x297A2D39) & 0xFFFFFFFF
+    h ^= h >> 15
+    return (h & 0xFFFF) / 65536.0
+
+
+@jit
+def grain_factor(surface: int, bin_u: float, bin_v: float, grain_bins: float, grain_amp: float) -> float:
+    """Brightness factor in [1 − amp, 1 + amp) of one point: fine plus 4×-coarser cells of value noise.
+
+    Cells are counted in texture bins (float32 bin coordinates as `texture_code` takes them).
+    """
+    if grain_amp == 0.0:
+        return 1.0
+    fine = _cell_noise(2 * surface, np.int64(bin_u / grain_bins), np.int64(bin_v / grain_bins))
+    coarse = _cell_noise(2 * surface + 1, np.int64(bin_u / (4.0 * grain_bins)), np.int64(bin_v / (4.0 * grain_bins)))
+    return 1.0 + grain_amp * (fine + coarse - 1.0)
+
+
+@jit
+def grained(channel: int, factor: float) -> int:
+    """One uint8 colour channel scaled by a grain factor, rounded and clipped."""
+    return min(255, np.int64(channel * factor + 0.5))
+
+
+@jit
 def _rgb_kernel(
     table_u: np.ndarray,
     table_v: np.ndarray,
@@ -173,6 +213,8 @@ def _rgb_kernel(
     lut: np.ndarray,
     bins_per_m: np.float32,
     bin_offset: np.float32,
+    grain_bins: float,
+    grain_amp: float,
     surface: np.ndarray,
     u_m: np.ndarray,
     v_m: np.ndarray,
@@ -180,9 +222,9 @@ def _rgb_kernel(
 ) -> None:
     """(N,) surfaces and float32 (u, v) metres → (N, 3) uint8 RGB written into `out`."""
     for i in range(surface.shape[0]):
-        code = texture_code(
-            table_u, table_v, n_bins, surface[i], u_m[i] * bins_per_m + bin_offset, v_m[i] * bins_per_m + bin_offset
-        )
-        out[i, 0] = lut[code, 0]
-        out[i, 1] = lut[code, 1]
-        out[i, 2] = lut[code, 2]
+        bin_u, bin_v = u_m[i] * bins_per_m + bin_offset, v_m[i] * bins_per_m + bin_offset
+        code = texture_code(table_u, table_v, n_bins, surface[i], bin_u, bin_v)
+        f = grain_factor(surface[i], bin_u, bin_v, grain_bins, grain_amp)
+        out[i, 0] = grained(lut[code, 0], f)
+        out[i, 1] = grained(lut[code, 1], f)
+        out[i, 2] = grained(lut[code, 2], f)

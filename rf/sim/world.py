@@ -18,14 +18,17 @@ import itertools
 import math
 from typing import Any
 
+import cv2
 import numpy as np
 import pydantic
 import viser.transforms as vtf
 
 from rf.frames import yaw_of, se2_to_se3
+from rf.fusion.stereo import StereoCamera, StereoMatcher
 from rf.links.base import BatteryState, LinkEvent, Odometry, RgbdFrame
 from rf.links.diff_drive_odometry import wrap_angle
-from rf.sim.camera import SimCamera
+from rf.links.stereo_stream import StereoPair, stereo_frame
+from rf.sim.camera import RenderedView, SimCamera
 from rf.sim.config import SimLinkConfig
 from rf.sim.geometry import MazeGeometry, build_geometry
 from rf.sim.maze import Box, Goal, MazeConfig, Pose2D, SimConfigError, describe_validation_error, load_maze
@@ -81,6 +84,7 @@ class SimWorld:
         self._next_odom_s = 0.0
         self._next_camera_s = 0.0
         self._next_battery_s = 0.0
+        self._stereo_matcher = StereoMatcher(config.camera.stereo.matcher)  # the inline camera's (manual stepping)
         self.select_route(config.route)
 
     def _build_world(self, extra_min_xy: dict[str, tuple[float, float]]) -> None:
@@ -219,9 +223,12 @@ class SimWorld:
         """Render the camera with the base at world pose (x, y, yaw), stamped `stamp_s`.
 
         Reads only immutable state and the camera's noise generator, so the link's camera thread
-        calls it without holding the world's lock.
+        calls it without holding the world's lock. With `transport: stereo` the frame is the stereo
+        pair's, matched here (the threaded link matches on a worker instead: `capture_stereo_at`).
         """
         c = self.config.camera
+        if c.transport == "stereo":
+            return stereo_frame(self.capture_stereo_at(pose_2d, stamp_s), self._stereo_matcher)
         T_world_camera = se2_to_se3(*pose_2d) @ self.T_base_camera
         view = self.camera.render(T_world_camera)
         depth = view.depth_m
@@ -235,6 +242,36 @@ class SimWorld:
         return RgbdFrame(
             stamp_s=stamp_s, depth=depth, depth_scale_m=1.0, camera=self.camera.camera, color=view.color, color_order="rgb"
         )
+
+    @property
+    def stereo_camera(self) -> StereoCamera:
+        """The rectified pair: the configured camera on the left, the right one `baseline_m` along its +x."""
+        cam = self.camera.camera
+        return StereoCamera(cam, self.config.camera.stereo.baseline_m, cam.cx)
+
+    def stereo_camera_infos(self, ros_version: int = 2) -> tuple[dict, dict]:
+        """(left, right) `sensor_msgs/CameraInfo` bodies the robot publishes with its pair
+        (the right's P[0, 3] = −fx · baseline); `StereoCamera.from_camera_infos` reads them back."""
+        return self.stereo_camera.camera_infos(ros_version)
+
+    def render_stereo(self, pose_2d: tuple[float, float, float]) -> tuple[RenderedView, RenderedView]:
+        """(left, right) exact views with the base at world pose (x, y, yaw): the left is the camera's."""
+        T_world_left = se2_to_se3(*pose_2d) @ self.T_base_camera
+        T_left_right = vtf.SE3.from_translation(np.array([self.config.camera.stereo.baseline_m, 0.0, 0.0]))
+        return self.camera.render(T_world_left), self.camera.render(T_world_left @ T_left_right)
+
+    def capture_stereo_at(self, pose_2d: tuple[float, float, float], stamp_s: float) -> StereoPair:
+        """What the robot's stereo camera sends: both views as JPEG, with the pair's camera_info."""
+        left, right = self.render_stereo(pose_2d)
+        quality = [cv2.IMWRITE_JPEG_QUALITY, self.config.camera.stereo.jpeg_quality]
+        encoded = []
+        for view in (left, right):
+            ok, jpeg = cv2.imencode(".jpg", np.ascontiguousarray(view.color[:, :, ::-1]), quality)  # RGB → BGR
+            if not ok:
+                raise RuntimeError("JPEG encoding of a stereo image failed")
+            encoded.append(jpeg.tobytes())
+        camera = StereoCamera.from_camera_infos(*self.stereo_camera_infos())
+        return StereoPair(stamp_s, encoded[0], encoded[1], camera)
 
     def _battery(self) -> BatteryState:
         b = self.config.battery
