@@ -151,7 +151,9 @@ class StereoMatcherConfig(BaseModel):
     )
     block_size: int = Field(5, ge=1, le=11, description="matched block edge, odd, pixels at the matching scale")
     uniqueness_ratio: int = Field(10, ge=0, le=50, description="% by which the best match must beat the second")
-    lr_max_diff_px: int = Field(1, ge=-1, le=16, description="left-right consistency: largest disagreement kept; -1 turns the check off")
+    lr_max_diff_px: int = Field(
+        1, ge=1, le=16, description="left-right consistency: largest disagreement kept, pixels (OpenCV always checks; 1 is the strictest)"
+    )
     speckle_window_px: int = Field(100, ge=0, le=10000, description="disparity islands smaller than this are dropped; 0 off")
     speckle_range_px: int = Field(2, ge=0, le=16, description="largest disparity step inside one island")
     mode: Literal["sgbm_3way", "sgbm", "hh"] = "sgbm_3way"

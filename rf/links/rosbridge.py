@@ -41,6 +41,7 @@ from rf.camera import PinholeCamera
 from rf.links import ros_messages as rm
 from rf.links.base import LinkDown, LinkEvent, LinkState, RgbdFrame, RobotLink, VelocityCommand
 from rf.links.command_watchdog import CommandWatchdog
+from rf.links.rosbridge_stereo import RosbridgeStereo, RosbridgeStereoConfig
 from rf.links.tf_static import StaticTransforms, is_optical_frame
 
 log = logging.getLogger(__name__)
@@ -75,6 +76,8 @@ class RosbridgeLinkConfig(BaseModel):
     color_topic: CameraTopic = None  # sensor_msgs/Image, or CompressedImage when the name ends in /compressed
     camera_info_topic: CameraTopic = None  # intrinsics of the depth image
     pointcloud_topic: CameraTopic = None  # sensor_msgs/PointCloud2 instead of depth + colour
+    # The paper's stereo stream instead: rectified left/right JPEG + camera_info, matched here.
+    stereo: RosbridgeStereoConfig | None = None
     pointcloud_axes: Literal["auto", "optical", "body"] = "auto"  # auto: frame_id ending in _optical_frame / _frame_optical
     # T_base_camera from the robot's static TF tree, base_frame → the depth image's header.frame_id;
     # null: robot.camera_mount from the config (which, when given, also overrides the TF).
@@ -213,6 +216,7 @@ class RosbridgeLink(RobotLink):
         self._pairing = _ColorPairing(self.config.pair_max_dt_ms / 1000.0, self._emit_rgbd)
         self._tf = StaticTransforms(self.config.base_frame)
         self._mounts_logged: set[str] = set()
+        self._stereo = RosbridgeStereo(self.config.stereo, self.rgbd.publish, self._mount_of) if self.config.stereo else None
         # Camera topic names in use: the first candidate until rosapi tells which exist.
         self.topics: dict[str, str | None] = {
             role: next(iter(_candidates(getattr(self.config, role))), None) for role in _CAMERA_ROLES
@@ -225,7 +229,7 @@ class RosbridgeLink(RobotLink):
 
     def _build_handlers(self) -> dict[str, Callable[[dict], None]]:
         cfg, topics = self.config, self.topics
-        return {
+        handlers = {
             topic: handler
             for topic, handler in (
                 (cfg.odom_topic, self._on_odometry),
@@ -238,6 +242,9 @@ class RosbridgeLink(RobotLink):
             )
             if topic
         }
+        if self._stereo is not None:
+            handlers.update(self._stereo.handlers())
+        return handlers
 
     # ---- RobotLink -----------------------------------------------------------------------------
     def provide_map_to_odom(self, T_map_odom: Callable[[], vtf.SE3]) -> None:
@@ -251,6 +258,8 @@ class RosbridgeLink(RobotLink):
         if self._thread is not None:
             return
         self._loop = asyncio.new_event_loop()
+        if self._stereo is not None:
+            self._stereo.start()
         self._set_status(LinkState.CONNECTING, f"connecting to {self.config.url}")
         self._thread = threading.Thread(target=self._thread_main, name="rosbridge-link", daemon=True)
         self._thread.start()
@@ -284,6 +293,8 @@ class RosbridgeLink(RobotLink):
             except Exception as exc:
                 log.warning("rosbridge shutdown was not clean: %s", exc)
             self._thread.join(timeout=3.0)
+        if self._stereo is not None:
+            self._stereo.close()
         self._set_status(LinkState.CLOSED, f"closed; was {self.config.url}")
 
     # ---- event loop ----------------------------------------------------------------------------
@@ -380,6 +391,8 @@ class RosbridgeLink(RobotLink):
             (topics["color_topic"], ros_type("sensor_msgs", color_kind, v), heavy),
             (topics["pointcloud_topic"], ros_type("sensor_msgs", "PointCloud2", v), heavy),
         ]
+        if self._stereo is not None:
+            subscriptions += self._stereo.subscriptions(lambda package, name: ros_type(package, name, v))
         for topic, type_name, options in subscriptions:
             if not topic:
                 continue

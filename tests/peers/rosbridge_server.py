@@ -5,6 +5,10 @@ Speaks the rosbridge protocol over websockets: advertise / unadvertise / publish
 messages for errors. It integrates the commanded velocity into odometry (30 Hz), publishes a
 battery state, and a synthetic camera looking at a wall 1 m ahead: 16UC1 depth (rows padded, so
 `step` matters), colour as rgb8 Image or JPEG CompressedImage, CameraInfo — or a PointCloud2.
+With `--stereo` it publishes instead what a ZED Mini sends for the paper's stereo stream: a
+rectified left/right pair of a textured plane `--stereo-depth-m` ahead (63 mm baseline, both
+images with the same stamp, JPEG on the ZED wrapper's `.../image_rect_color/compressed` topics)
+and the pair's CameraInfo (the right's P[0, 3] = −fx · baseline).
 
 With `--tf-static` it publishes, latched (to each new subscriber), a TurtleBot3-with-ZED-Mini static
 TF tree on `/tf_static` ending in `--camera-frame` (the frame every camera message is stamped
@@ -39,13 +43,17 @@ import numpy as np
 import websockets
 from websockets.asyncio.server import ServerConnection, serve
 
+from rf.camera import PinholeCamera
+from rf.fusion.stereo import ZED_MINI_BASELINE_M, StereoCamera
 from rf.links import ros_messages as rm
+from rf.links.rosbridge_stereo import RosbridgeStereoConfig
 
 MAX_LINEAR_MPS = 0.22
 MAX_ANGULAR_RPS = 2.84
 INJECT_TOPIC = "/fake_robot/inject"
 CMD_LOG_SERVICE = "/fake_robot/get_cmd_log"
 TF_LOG_SERVICE = "/fake_robot/get_tf_log"
+STEREO = RosbridgeStereoConfig()  # the ZED wrapper's topic names
 
 
 def to_json(value: Any) -> Any:
@@ -130,6 +138,10 @@ class FakeTurtlebot:
             "/tf_static": self.t("tf2_msgs", "TFMessage"),
             "/tf": self.t("tf2_msgs", "TFMessage"),
             INJECT_TOPIC: self.t("std_msgs", "String"),
+            STEREO.left_topic: self.t("sensor_msgs", "CompressedImage"),
+            STEREO.right_topic: self.t("sensor_msgs", "CompressedImage"),
+            STEREO.left_info_topic: self.t("sensor_msgs", "CameraInfo"),
+            STEREO.right_info_topic: self.t("sensor_msgs", "CameraInfo"),
         }
         self.clients: dict[ServerConnection, dict[str, Subscription]] = {}
         self.advertised: dict[ServerConnection, set[str]] = {}
@@ -138,6 +150,8 @@ class FakeTurtlebot:
         u = np.arange(w)[None, :].repeat(h, 0)
         v = np.arange(h)[:, None].repeat(w, 1)
         self.rgb = np.stack([u * 255 // max(w - 1, 1), v * 255 // max(h - 1, 1), np.full_like(u, 128)], axis=2).astype(np.uint8)
+        self.stereo_camera = StereoCamera(PinholeCamera(self.fx, self.fx, (w - 1) / 2, (h - 1) / 2, w, h), ZED_MINI_BASELINE_M, (w - 1) / 2)
+        self.stereo_jpegs = self.stereo_pair(args.stereo_depth_m) if args.stereo else None
 
     def t(self, package: str, name: str) -> str:
         return f"{package}/msg/{name}" if self.v == 2 else f"{package}/{name}"
@@ -375,6 +389,34 @@ class FakeTurtlebot:
             return [("/camera/color/image/compressed", {"header": header, "format": "jpeg", "data": jpeg.tobytes()})]
         return []
 
+    def stereo_pair(self, depth_m: float) -> tuple[bytes, bytes]:
+        """JPEG (left, right) of a plane `depth_m` ahead covered in 3-px random blocks (slightly
+        blurred, like optics): the right image is the left shifted by the plane's disparity."""
+        w, h = self.args.width, self.args.height
+        d = self.stereo_camera.disparity_px(depth_m)
+        rng = np.random.default_rng(7)
+        blocks = rng.integers(30, 226, (h // 3 + 2, (w + int(math.ceil(d))) // 3 + 3)).astype(np.float32)
+        texture = cv2.GaussianBlur(cv2.resize(blocks, None, fx=3, fy=3, interpolation=cv2.INTER_NEAREST), (0, 0), 0.7)
+        v, u = np.mgrid[0:h, 0:w].astype(np.float32)
+        images = []
+        for shift in (0.0, d):  # left pixel u sees texture column u; right pixel u sees left pixel u + d's
+            grey = cv2.remap(texture, u + np.float32(shift), v, cv2.INTER_LINEAR)
+            bgr = np.stack([grey, 0.8 * grey + 20, 0.6 * grey + 40], axis=2).clip(0, 255).astype(np.uint8)
+            images.append(cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, 95])[1].tobytes())
+        return images[0], images[1]
+
+    def stereo_msgs(self, stamp_s: float) -> list[tuple[str, dict]]:
+        header = self.header(stamp_s, self.args.camera_frame)  # one grab: both images share the stamp
+        left_info, right_info = self.stereo_camera.camera_infos(self.v)
+        assert self.stereo_jpegs is not None
+        left, right = self.stereo_jpegs
+        return [
+            (STEREO.left_info_topic, {"header": header, **left_info}),
+            (STEREO.right_info_topic, {"header": self.header(stamp_s, "zed_right_camera_optical_frame"), **right_info}),
+            (STEREO.left_topic, {"header": header, "format": "bgr8; jpeg compressed bgr8", "data": left}),
+            (STEREO.right_topic, {"header": self.header(stamp_s, "zed_right_camera_optical_frame"), "format": "bgr8; jpeg compressed bgr8", "data": right}),
+        ]
+
     def pointcloud_msg(self, stamp_s: float) -> dict:
         w, h = self.args.width // 4, self.args.height // 4
         u, v = np.meshgrid(np.arange(w) * 4.0, np.arange(h) * 4.0)
@@ -413,7 +455,10 @@ class FakeTurtlebot:
                 self.publish("/battery_state", {"header": self.header(stamp, ""), "voltage": 12.1, "percentage": 0.87})
             if tick % camera_every == 0:
                 self.publish("/camera/depth/camera_info", self.camera_info_msg(stamp))
-                if self.args.pointcloud:
+                if self.args.stereo:
+                    for topic, msg in self.stereo_msgs(stamp):
+                        self.publish(topic, msg)
+                elif self.args.pointcloud:
                     self.publish("/camera/points", self.pointcloud_msg(stamp))
                 else:
                     for topic, msg in self.color_msgs(stamp + 0.003):
@@ -437,6 +482,8 @@ def main() -> None:
     parser.add_argument("--no-rosapi", dest="rosapi", action="store_false")
     parser.add_argument("--color", choices=("rgb8", "jpeg", "none"), default="rgb8")
     parser.add_argument("--pointcloud", action="store_true", help="publish a PointCloud2 instead of depth + colour")
+    parser.add_argument("--stereo", action="store_true", help="publish a rectified stereo pair (JPEG) + CameraInfo instead")
+    parser.add_argument("--stereo-depth-m", type=float, default=1.0, help="distance of the plane the stereo pair sees")
     parser.add_argument("--bigendian", action="store_true", help="publish depth big-endian")
     parser.add_argument("--camera-frame", default="camera_optical_frame", help="header.frame_id of camera messages")
     parser.add_argument("--tf-static", action="store_true", help="publish the static TF tree on /tf_static")

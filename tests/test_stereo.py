@@ -1,0 +1,315 @@
+"""The stereo stream: pair geometry from camera_info, SGBM depth against the simulator's truth,
+its filters, pairing by stamp, the matching worker, and the sim link's `transport: stereo`."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import cv2
+import numpy as np
+import pytest
+import viser.transforms as vtf
+
+from rf.camera import PinholeCamera
+from rf.frames import camera_mount
+from rf.fusion.config import FusionConfig
+from rf.fusion.errors import FusionInputError
+from rf.fusion.pipeline import FusionPipeline
+from rf.fusion.pose_buffer import PoseBuffer
+from rf.fusion.stereo import StereoCamera, StereoMatcher, StereoMatcherConfig
+from rf.links.base import RgbdFrame
+from rf.links.stereo_stream import StereoPair, StereoPairing, StereoWorker, stereo_frame
+from rf.sim.camera import SimCamera
+from rf.sim.config import SimLinkConfig
+from rf.sim.link import SimLink
+from rf.sim.world import SimWorld
+from support import wait_for
+
+MOUNT = camera_mount(0.08, 0.0, 0.16)
+HD720 = PinholeCamera.from_fov(np.radians(54.0), 1280, 720)
+
+
+@pytest.fixture(scope="module")
+def world() -> SimWorld:
+    return SimWorld(SimLinkConfig(manual_step=True, camera={"transport": "stereo"}), MOUNT)
+
+
+def _T_world_left(world: SimWorld, pose_2d: tuple[float, float, float]) -> vtf.SE3:
+    from rf.frames import se2_to_se3
+
+    return se2_to_se3(*pose_2d) @ world.T_base_camera
+
+
+# ---- geometry ------------------------------------------------------------------------------------
+
+def test_camera_infos_round_trip_and_q_reprojects_like_opencv() -> None:
+    pair = StereoCamera(HD720, 0.063, HD720.cx)
+    left, right = pair.camera_infos()
+    assert right["p"][3] == pytest.approx(-HD720.fx * 0.063) and left["p"][3] == 0.0
+    back = StereoCamera.from_camera_infos(left, right)
+    assert back == pair
+    ros1 = StereoCamera.from_camera_infos(*pair.camera_infos(ros_version=1))  # "P", not "p"
+    assert ros1 == pair
+    # Q of the pair = OpenCV's reprojection: reprojectImageTo3D of a disparity image agrees with the
+    # depth image through the left camera's pinhole.
+    d = np.full((720, 1280), 20.0, np.float32)
+    d[100:200, 300:400] = 44.5
+    xyz = cv2.reprojectImageTo3D(d, pair.Q)
+    z = pair.left.fx * 0.063 / d
+    np.testing.assert_allclose(xyz[..., 2], z, rtol=1e-5)
+    u = np.arange(1280)[None, :]
+    np.testing.assert_allclose(xyz[..., 0], (u - HD720.cx) * z / HD720.fx, rtol=1e-4, atol=1e-5)
+    half = pair.scaled(640, 360)
+    assert half.left == HD720.scaled(640, 360) and half.baseline_m == 0.063
+    assert half.disparity_px(2.0) == pytest.approx(pair.disparity_px(2.0) / 2, rel=1e-9)
+
+
+def test_camera_infos_that_are_not_a_rectified_pair_are_refused() -> None:
+    left, right = StereoCamera(HD720, 0.063, HD720.cx).camera_infos()
+    with pytest.raises(FusionInputError, match="baseline"):
+        StereoCamera.from_camera_infos(right, left)  # swapped: negative baseline
+    with pytest.raises(FusionInputError, match="baseline"):
+        StereoCamera.from_camera_infos(left, left)  # the left's info twice: zero baseline
+    shifted = {**right, "p": [*right["p"][:6], right["p"][6] + 3.0, *right["p"][7:]]}
+    with pytest.raises(FusionInputError, match="not a rectified pair"):
+        StereoCamera.from_camera_infos(left, shifted)  # rows not aligned (cy differs)
+    with pytest.raises(FusionInputError, match="sizes differ"):
+        StereoCamera.from_camera_infos(left, {**right, "width": 640})
+    with pytest.raises(FusionInputError, match="12-element"):
+        StereoCamera.from_camera_infos({k: v for k, v in left.items() if k != "p"}, right)
+
+
+# ---- matching against the simulator's truth -----------------------------------------------------
+
+WALL_2M = "wall 2 m ahead"
+
+
+def wall_pose(world: SimWorld) -> tuple[float, float, float]:
+    """The base where the left camera faces the east room wall square-on from 2.00 m (in the
+    corridor between the maze and the room)."""
+    hx = float(world.geometry.room_half_xy[0])
+    return (hx - 2.0 - 0.08, 1.45, 0.0)
+
+
+def depth_errors(world: SimWorld, pose_2d, config: StereoMatcherConfig | None = None):
+    pair = world.capture_stereo_at(pose_2d, 0.0)
+    result = StereoMatcher(config or StereoMatcherConfig()).compute(pair.left, pair.right, pair.camera)
+    truth = SimCamera(world.geometry, world.texture, result.camera.left, 0.1, 2.5).render(_T_world_left(world, pose_2d)).depth_m
+    return result, truth
+
+
+def test_stereo_depth_of_a_wall_at_2m_is_within_its_bound(world) -> None:
+    """HD720 JPEG pair matched at 640 x 360: p95 depth error over the wall's pixels ≤ 2.5 cm (the
+    issue's target is 2 cm; SGBM's 1/16 px step alone is 1.2 cm there — see bench_stereo), and the
+    wall is nearly all matched."""
+    result, truth = depth_errors(world, wall_pose(world))
+    assert result.depth_m.shape == (360, 640) and result.color.shape == (360, 640, 3)
+    wall = np.abs(truth - 2.0) < 0.1  # the wall's pixels (the corridor's sides are nearer)
+    assert wall.sum() > 30_000
+    z = result.depth_m[wall]
+    matched = np.isfinite(z)
+    assert matched.mean() > 0.9
+    err = np.abs(z[matched] - truth[wall][matched])
+    assert np.percentile(err, 95) <= 0.025, np.percentile(err, [50, 95])
+
+
+def test_stereo_depth_near_is_exact_to_millimetres_and_far_within_centimetres(world) -> None:
+    """A corridor view (walls at a slant, floor, far wall): p95 error of the matched pixels by true
+    depth; hardly anything matched is more than 0.3 m off (no phantom surfaces)."""
+    result, truth = depth_errors(world, (-1.5, 0.7, 0.0))
+    ok = np.isfinite(result.depth_m) & (truth > 0)
+    err, t = np.abs(result.depth_m - truth)[ok], truth[ok]
+    assert np.percentile(err[t < 1.0], 95) < 0.01
+    assert np.percentile(err[(t >= 1.0) & (t < 2.0)], 95) < 0.06
+    assert ok.sum() > 0.6 * (truth > 0).sum()
+    assert np.mean(err > 0.3) < 0.006  # edge fattening along depth edges
+
+
+def occluded_in_right(world: SimWorld, pose_2d, camera: StereoCamera) -> np.ndarray:
+    """(h, w) bool: left pixels whose surface point the right camera cannot see (something nearer
+    covers it there), from both views' exact depth."""
+    sim = SimCamera(world.geometry, world.texture, camera.left, 0.1, 2.5)
+    T_left = _T_world_left(world, pose_2d)
+    z_left = sim.render(T_left).depth_m
+    z_right = sim.render(T_left @ vtf.SE3.from_translation(np.array([camera.baseline_m, 0.0, 0.0]))).depth_m
+    v, u = np.mgrid[0 : z_left.shape[0], 0 : z_left.shape[1]]
+    u_right = np.round(u - camera.disparity_px(np.where(z_left > 0, z_left, np.inf))).astype(int)
+    seen = (z_left > 0) & (u_right >= 0)
+    occluded = np.zeros(z_left.shape, bool)
+    occluded[seen] = z_right[v[seen], u_right[seen]] < z_left[seen] - 0.05
+    return occluded
+
+
+def test_filters_remove_occluded_pixels_and_edge_guesses(world) -> None:
+    """Beside a near wall's edge the left camera sees floor and walls the right one cannot. The
+    shipped filters (left-right check at 1 px, uniqueness 10 %, speckle windows of 100 px) leave
+    nearly all of them without depth; loosened, SGBM fills them with guesses."""
+    pose = (-1.5, 0.7, 0.0)
+    strict, truth = depth_errors(world, pose)
+    loose, _ = depth_errors(world, pose, StereoMatcherConfig(lr_max_diff_px=16, uniqueness_ratio=0, speckle_window_px=0))
+    occluded = occluded_in_right(world, pose, strict.camera)
+    assert occluded.sum() > 5000
+    counts = {}
+    for name, result in (("strict", strict), ("loose", loose)):
+        matched = np.isfinite(result.depth_m)
+        far_off = matched & (truth > 0) & (np.abs(result.depth_m - truth) > 0.3)
+        counts[name] = (int(np.count_nonzero(matched & occluded)), int(np.count_nonzero(far_off)))
+    assert counts["strict"][0] < 0.1 * occluded.sum(), counts
+    assert counts["loose"][0] > 2 * counts["strict"][0] and counts["loose"][1] > 2 * counts["strict"][1], counts
+
+
+def test_textureless_surfaces_give_no_depth_rather_than_a_guess() -> None:
+    """A uniform pair (a blank wall) has no unique match: nothing comes out (uniqueness ratio)."""
+    pair = StereoCamera(HD720, 0.063, HD720.cx)
+    grey = np.full((720, 1280, 3), 128, np.uint8)
+    result = StereoMatcher().compute(grey, grey.copy(), pair, order="rgb")
+    assert np.isfinite(result.depth_m).mean() < 0.01
+
+
+def test_matching_range_follows_min_depth_and_scale() -> None:
+    pair = StereoCamera(HD720, 0.063, HD720.cx)
+    half = pair.scaled(640, 360)
+    matcher = StereoMatcher(StereoMatcherConfig(min_depth_m=0.2))
+    assert matcher.num_disparities(half) == 112  # 353.3 px · 0.063 m / 0.2 m = 111.3 → ×16
+    assert StereoMatcher(StereoMatcherConfig(min_depth_m=0.5)).num_disparities(half) == 48
+    full = StereoMatcher(StereoMatcherConfig(scale=1.0, min_depth_m=0.2))
+    assert full.num_disparities(pair) == 224
+
+
+def test_decode_is_at_the_matching_scale_and_bad_images_are_refused(world) -> None:
+    pair = world.capture_stereo_at(wall_pose(world), 0.0)
+    colour, grey = StereoMatcher(StereoMatcherConfig(scale=0.25)).decode(pair.left, pair.right)
+    assert colour.shape == (180, 320, 3) and grey.shape == (180, 320)
+    with pytest.raises(FusionInputError, match="right stereo image"):
+        StereoMatcher().compute(pair.left, b"not a jpeg", pair.camera)
+    with pytest.raises(FusionInputError, match="both be"):
+        StereoMatcher().compute(pair.left, np.zeros((720, 1280, 3), np.uint8), pair.camera)
+    small = StereoCamera(HD720.scaled(640, 480), 0.063, 319.5)  # camera_info of another aspect
+    with pytest.raises(FusionInputError, match="camera_info"):
+        StereoMatcher().compute(pair.left, pair.right, small)
+
+
+# ---- pairing and the worker ----------------------------------------------------------------------
+
+def test_pairing_by_stamp_never_pairs_different_grabs() -> None:
+    got = []
+    pairing = StereoPairing(0.001, lambda left, right, stamp: got.append((left, right, stamp)))
+    pairing.add_left(1.0, "L1")
+    pairing.add_right(1.0, "R1")  # exact
+    pairing.add_right(2.0, "R2")  # right first
+    pairing.add_left(2.0004, "L2")  # within the tolerance
+    pairing.add_left(3.0, "L3")
+    pairing.add_right(3.033, "R4")  # the next grab's right: never paired with L3
+    pairing.add_left(3.033, "L4")
+    assert got == [("L1", "R1", 1.0), ("L2", "R2", 2.0004), ("L4", "R4", 3.033)]
+    assert pairing.unpaired == 1  # L3: its right was lost
+
+
+def test_pairing_forgets_images_whose_partner_never_comes() -> None:
+    got = []
+    pairing = StereoPairing(0.001, lambda *pair: got.append(pair), keep=4)
+    for k in range(10):
+        pairing.add_left(float(k), f"L{k}")  # the right topic is silent
+    assert got == [] and pairing.unpaired == 6
+    pairing.add_right(9.0, "R9")
+    assert got == [("L9", "R9", 9.0)] and pairing.unpaired == 9
+
+
+def test_worker_matches_the_newest_pair_and_survives_a_bad_one(world) -> None:
+    frames: list[RgbdFrame] = []
+    worker = StereoWorker(StereoMatcherConfig(scale=0.25), frames.append)
+    good = world.capture_stereo_at(wall_pose(world), 5.0)
+    bad = StereoPair(4.0, b"garbage", good.right, good.camera)
+    started = threading.Event()
+    release = threading.Event()
+    original = worker._publish
+
+    def slow_publish(frame: RgbdFrame) -> None:  # holds the worker while pairs arrive
+        started.set()
+        release.wait(5)
+        original(frame)
+
+    worker._publish = slow_publish
+    worker.start()
+    try:
+        worker.submit(good)
+        started.wait(10)
+        for k in range(5):  # while the worker is busy: only the newest of these is matched
+            worker.submit(StereoPair(6.0 + k, good.left, good.right, good.camera))
+        release.set()
+        wait_for(lambda: len(frames) == 2, timeout_s=10, what="the newest pair matched")
+        worker.submit(bad)
+        wait_for(lambda: worker.stats.failed == 1, timeout_s=10, what="the bad pair counted")
+        worker.submit(StereoPair(21.0, good.left, good.right, good.camera))
+        wait_for(lambda: len(frames) == 3, timeout_s=10, what="matching after the bad pair")
+    finally:
+        release.set()
+        worker.close()
+    assert [f.stamp_s for f in frames] == [5.0, 10.0, 21.0]
+    stats = worker.stats
+    assert (stats.matched, stats.superseded, stats.failed) == (3, 4, 1)
+    assert frames[0].depth.shape == (180, 320) and frames[0].color_order == "bgr"
+
+
+# ---- the simulator's stereo transport -------------------------------------------------------------
+
+def test_sim_world_renders_a_rectified_pair_with_its_camera_info(world) -> None:
+    pose = wall_pose(world)
+    left, right = world.render_stereo(pose)
+    left_info, right_info = world.stereo_camera_infos()
+    assert right_info["p"][3] == pytest.approx(-left_info["p"][0] * 0.063)
+    pair = StereoCamera.from_camera_infos(left_info, right_info)
+    np.testing.assert_allclose(pair.Q[3, 2], 1 / 0.063)
+    # Rectified: a wall point's row is the same in both views, its column d = fx·B/z to the left.
+    v, u = 360, 640  # on the wall 2 m ahead
+    z = left.depth_m[v, u]
+    u_right = u - pair.disparity_px(float(z))
+    assert right.depth_m[v, int(round(u_right))] == pytest.approx(z, abs=1e-3)
+    np.testing.assert_array_equal(left.color, world.camera.render(_T_world_left(world, pose)).color)
+
+
+def test_manual_stepping_with_stereo_publishes_matched_frames(world) -> None:
+    link = SimLink(SimLinkConfig(manual_step=True, camera={"transport": "stereo", "rate_hz": 10.0}), MOUNT)
+    frames: list[RgbdFrame] = []
+    link.rgbd.subscribe(frames.append)
+    link.start()
+    for _ in range(25):
+        link.step(0.01)
+    link.close()
+    assert len(frames) == 3
+    f = frames[-1]
+    assert f.depth.dtype == np.float32 and f.depth.shape == (360, 640) and f.camera == HD720.scaled(640, 360)
+    assert np.isnan(f.depth).any() and 0.5 < np.isfinite(f.depth).mean()
+
+
+def test_sim_link_threads_fuse_the_stereo_stream() -> None:
+    """The whole sim path: render pair → JPEG → match on the worker → RgbdFrame → fusion."""
+    config = SimLinkConfig(camera={"transport": "stereo", "rate_hz": 10.0, "stereo": {"matcher": {"scale": 0.25}}})
+    link = SimLink(config, MOUNT)
+    poses = PoseBuffer(10.0)
+    pipeline = FusionPipeline(FusionConfig(), MOUNT, link.T_world_odom, poses)
+    clouds = []
+    pipeline.clouds.subscribe(clouds.append)
+    link.odometry.subscribe(poses.add)
+    link.rgbd.subscribe(pipeline.submit)
+    pipeline.start()
+    link.start()
+    try:
+        wait_for(lambda: len(clouds) >= 3, timeout_s=30, what="three fused stereo clouds")
+    finally:
+        link.close()
+        pipeline.close()
+    assert link.stereo is not None and link.stereo.stats.matched >= 3
+    cloud = clouds[-1]
+    assert cloud.points_world.shape[0] > 1000
+    # The fused points lie on the maze's surfaces (the world's truth): matched at 320 x 180 here
+    # (quick), where a disparity step is twice that of 640 x 360. A misplaced frame (mount, pose,
+    # left/right swapped) is decimetres off.
+    d, _ = link.world.geometry.nearest_surface(np.asarray(cloud.points_world, np.float64))
+    assert np.median(d) < 0.02 and np.percentile(d, 95) < 0.08, np.percentile(d, [50, 95])
+
+
+def test_transport_is_validated() -> None:
+    with pytest.raises(ValueError, match="transport"):
+        SimLinkConfig(camera={"transport": "smoke-signals"})
