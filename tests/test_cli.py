@@ -118,7 +118,7 @@ def test_shipped_configs_load() -> None:
     from rf.config import load_config
 
     assert configs.names() == ["maze.yaml", "sim_maze.yaml", "study_paper.yaml", "turtlebot3_opencr.yaml",
-                               "turtlebot3_rosbridge.yaml"]
+                               "turtlebot3_rosbridge.yaml", "turtlebot3_zedm_stereo.yaml"]
     config = load_config(configs.packaged(configs.DEFAULT_APP_CONFIG))
     assert config.link.type == "sim"
     assert config.link.maze_path(config.base_dir) == configs.packaged("maze.yaml")
@@ -137,4 +137,4 @@ def test_config_copy_writes_a_shipped_config_once(tmp_path: pathlib.Path, capsys
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [f"rf config: cannot write {dest}: File exists",
                    "rf config: no shipped config 'nope.yaml'; shipped: maze.yaml, sim_maze.yaml, "
-                   "study_paper.yaml, turtlebot3_opencr.yaml, turtlebot3_rosbridge.yaml"]  # fmt: skip
+                   "study_paper.yaml, turtlebot3_opencr.yaml, turtlebot3_rosbridge.yaml, turtlebot3_zedm_stereo.yaml"]  # fmt: skip

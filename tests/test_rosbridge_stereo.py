@@ -90,3 +90,18 @@ def test_stereo_config_subscribes_the_four_topics_with_their_types() -> None:
     link = RosbridgeLink(RosbridgeLinkConfig(stereo={"matcher": StereoMatcherConfig(scale=0.25).model_dump()}))
     assert "/zed/zed_node/left/camera_info" in link._handlers
     link.close()
+
+
+def test_shipped_stereo_config_loads_as_the_papers_set_up() -> None:
+    import pydantic
+
+    from rf import configs
+    from rf.config import load_config
+
+    config = load_config(configs.packaged("turtlebot3_zedm_stereo.yaml"))
+    assert config.link.type == "rosbridge" and config.link.depth_topic is None
+    stereo = config.link.stereo
+    assert stereo.left_topic == "/zed/zed_node/left/image_rect_color/compressed" and stereo.throttle_ms == 0
+    assert stereo.matcher.scale == 1.0 and config.fusion.min_range_m == stereo.matcher.min_depth_m
+    with pytest.raises(pydantic.ValidationError, match="odd"):
+        StereoMatcherConfig(block_size=4)

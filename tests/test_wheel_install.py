@@ -36,6 +36,7 @@ SHIPPED = [
     "rf/configs/maze.yaml",
     "rf/configs/turtlebot3_rosbridge.yaml",
     "rf/configs/turtlebot3_opencr.yaml",
+    "rf/configs/turtlebot3_zedm_stereo.yaml",
 ]
 
 

@@ -1,8 +1,8 @@
 """The shipped configs, installed with the package and found through `importlib.resources`.
 
 `sim_maze.yaml` (the embedded default `rf serve` uses without `--config`), `maze.yaml` (the study
-maze), `turtlebot3_rosbridge.yaml` and `turtlebot3_opencr.yaml` (real robots: copy one out with
-`rf config copy NAME DEST` and edit it).
+maze), `turtlebot3_rosbridge.yaml`, `turtlebot3_zedm_stereo.yaml` (the paper's stereo stream) and
+`turtlebot3_opencr.yaml` (real robots: copy one out with `rf config copy NAME DEST` and edit it).
 """
 
 from __future__ import annotations

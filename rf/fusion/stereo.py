@@ -28,7 +28,7 @@ from typing import Any, Literal, Mapping
 
 import cv2
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from rf.camera import PinholeCamera
 from rf.fusion import camera_model
@@ -157,6 +157,13 @@ class StereoMatcherConfig(BaseModel):
     speckle_window_px: int = Field(100, ge=0, le=10000, description="disparity islands smaller than this are dropped; 0 off")
     speckle_range_px: int = Field(2, ge=0, le=16, description="largest disparity step inside one island")
     mode: Literal["sgbm_3way", "sgbm", "hh"] = "sgbm_3way"
+
+    @field_validator("block_size")
+    @classmethod
+    def _odd(cls, value: int) -> int:
+        if value % 2 == 0:
+            raise ValueError(f"block_size must be odd, not {value}")
+        return value
 
     @property
     def reduce(self) -> int:

@@ -1,0 +1,253 @@
+"""Benchmark: the paper's stereo stream — accuracy against the simulator's truth, matching rate,
+the whole sim stereo path, and the bytes a pair costs on the uplink.
+
+- Accuracy: the sim renders the ZED Mini–like HD720 pair (63 mm baseline) from the grained maze,
+  JPEG at the shipped quality; `StereoMatcher` matches it at 640 x 360 (scale 0.5) and at HD720
+  (scale 1.0). Error = |stereo depth − exact depth| per pixel of the left camera at the matching
+  scale. "Wall at 2 m": two poses facing a room wall square-on from 2.00 m, the wall's pixels
+  (the issue's target: p95 ≤ 2 cm). "Corridor": poses along route A, by true depth bin.
+  For comparison, OpenCV's block matcher (`StereoBM`) on the same pairs.
+- Rate at 640 x 360 on this machine's 2 cores: decode (JPEG at half size) + SGBM + depth of one
+  pair, median over repetitions; named baseline in the same run: `FusionPipeline.fuse` of the raw
+  HD720 depth frame the sim's raw transport sends (the ratio moves less with the load than either).
+- The whole sim stereo path: `SimLink` (`camera.transport: stereo`, its own threads: render pair →
+  JPEG → `StereoWorker` → `RgbdFrame`) into a `FusionPipeline` worker, the robot turning on the
+  spot; fused clouds per second, pairs matched/superseded, process CPU share.
+- Bytes per frame: the JPEG pair (quality 80/90/95; HD720 and the camera's 2x downscale, 640 x
+  360) against raw HD720 depth (16UC1, 32FC1) + a JPEG colour image, and Mbit/s at 10/15/30 Hz.
+
+The machine has 2 cores shared with other developers' jobs: load averages are recorded.
+
+    .venv/bin/python bench/bench_stereo.py [--reps 15] [--link-seconds 8]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import platform
+import statistics
+import time
+
+import cv2
+import numpy as np
+import viser.transforms as vtf
+
+from rf.frames import camera_mount, se2_to_se3
+from rf.fusion.camera_model import depth_from_disparity
+from rf.fusion.config import FusionConfig
+from rf.fusion.pipeline import FusionPipeline
+from rf.fusion.pose_buffer import PoseBuffer
+from rf.fusion.stereo import StereoMatcher, StereoMatcherConfig
+from rf.links.base import Odometry, VelocityCommand
+from rf.links.stereo_stream import stereo_frame
+from rf.sim.camera import SimCamera
+from rf.sim.config import SimLinkConfig
+from rf.sim.link import SimLink
+from rf.sim.world import SimWorld
+
+MOUNT = camera_mount(0.08, 0.0, 0.16)
+RESULTS = pathlib.Path(__file__).resolve().parent / "results" / "stereo.json"
+CORRIDOR_POSES = [(-1.5, 0.7, 0.0), (0.0, -1.6, 1.2), (-1.6, -1.6, 0.785), (1.6, 0.0, 3.14), (0.5, 1.5, -1.57), (-0.5, 1.6, -0.3)]
+DEPTH_BINS_M = [(0.2, 0.5), (0.5, 1.0), (1.0, 1.5), (1.5, 1.75), (1.75, 2.25), (2.25, 2.5)]
+
+
+def wall_poses(world: SimWorld) -> list[tuple[float, float, float]]:
+    hx = float(world.geometry.room_half_xy[0])
+    return [(hx - 2.0 - 0.08, 1.45, 0.0), (hx - 2.0 - 0.08, -1.5, 0.0)]
+
+
+def truth_at(world: SimWorld, pose_2d, camera) -> np.ndarray:
+    return SimCamera(world.geometry, world.texture, camera, 0.1, 2.5).render(se2_to_se3(*pose_2d) @ MOUNT).depth_m
+
+
+def block_matcher_depth(pair, scale: float) -> np.ndarray:
+    """OpenCV's StereoBM on the same decoded pair (same disparity range), depth through the same Q."""
+    matcher = StereoMatcher(StereoMatcherConfig(scale=scale))
+    colour, grey_r = matcher.decode(pair.left, pair.right)
+    cam = pair.camera.scaled(grey_r.shape[1], grey_r.shape[0])
+    bm = cv2.StereoBM_create(numDisparities=matcher.num_disparities(cam), blockSize=11)
+    bm.setUniquenessRatio(10)
+    bm.setSpeckleWindowSize(100)
+    bm.setSpeckleRange(2)
+    raw = bm.compute(cv2.cvtColor(colour, cv2.COLOR_BGR2GRAY), grey_r)
+    disparity = raw.astype(np.float32) / 16.0
+    disparity[raw <= 0] = np.nan
+    return depth_from_disparity(disparity, cam.Q)
+
+
+def error_stats(depth: np.ndarray, truth: np.ndarray, select: np.ndarray) -> dict:
+    z = depth[select]
+    matched = np.isfinite(z)
+    err = np.abs(z[matched] - truth[select][matched])
+    if err.size == 0:
+        return {"pixels": int(select.sum()), "matched_fraction": 0.0}
+    return {
+        "pixels": int(select.sum()),
+        "matched_fraction": round(float(matched.mean()), 4),
+        "p50_cm": round(float(np.percentile(err, 50)) * 100, 2),
+        "p95_cm": round(float(np.percentile(err, 95)) * 100, 2),
+        "over_30cm_fraction": round(float(np.mean(err > 0.3)), 5),
+    }
+
+
+def accuracy(world: SimWorld) -> dict:
+    out: dict = {}
+    for scale in (0.5, 1.0):
+        matcher = StereoMatcher(StereoMatcherConfig(scale=scale))
+        walls, bm_walls = [], []
+        for pose in wall_poses(world):
+            pair = world.capture_stereo_at(pose, 0.0)
+            result = matcher.compute(pair.left, pair.right, pair.camera)
+            truth = truth_at(world, pose, result.camera.left)
+            wall = np.abs(truth - 2.0) < 0.1
+            walls.append((result.depth_m[wall], truth[wall]))
+            bm_walls.append((block_matcher_depth(pair, scale)[wall], truth[wall]))
+        corridor: list = []
+        for pose in CORRIDOR_POSES:
+            pair = world.capture_stereo_at(pose, 0.0)
+            result = matcher.compute(pair.left, pair.right, pair.camera)
+            truth = truth_at(world, pose, result.camera.left)
+            corridor.append((result.depth_m.ravel(), truth.ravel()))
+        size = f"{result.camera.left.width}x{result.camera.left.height}"
+
+        def joined(items):
+            return np.concatenate([a for a, _ in items]), np.concatenate([b for _, b in items])
+
+        z, t = joined(walls)
+        zb, tb = joined(bm_walls)
+        zc, tc = joined(corridor)
+        out[size] = {
+            "num_disparities": matcher.num_disparities(result.camera),
+            "wall_2m": error_stats(z, t, np.ones(t.shape, bool)),
+            "wall_2m_stereo_bm": error_stats(zb, tb, np.ones(tb.shape, bool)),
+            "corridor": {f"{lo}-{hi} m": error_stats(zc, tc, (tc >= lo) & (tc < hi)) for lo, hi in DEPTH_BINS_M},
+            "corridor_all": error_stats(zc, tc, tc > 0),
+        }
+        w = out[size]["wall_2m"]
+        print(f"{size}: wall at 2 m p50 {w['p50_cm']} cm p95 {w['p95_cm']} cm matched {w['matched_fraction']:.2f}; "
+              f"StereoBM p95 {out[size]['wall_2m_stereo_bm'].get('p95_cm')} cm; corridor all p95 {out[size]['corridor_all']['p95_cm']} cm")  # fmt: skip
+    return out
+
+
+def rate(world: SimWorld, reps: int) -> dict:
+    pair = world.capture_stereo_at(CORRIDOR_POSES[0], 0.0)
+    matcher = StereoMatcher(StereoMatcherConfig(scale=0.5))
+    stereo_frame(pair, matcher)  # warm: matcher buffers
+    decode, match, total = [], [], []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        colour, grey = matcher.decode(pair.left, pair.right)
+        t1 = time.perf_counter()
+        matcher.match(colour, grey, pair.camera)
+        t2 = time.perf_counter()
+        stereo_frame(pair, matcher)
+        t3 = time.perf_counter()
+        decode.append(t1 - t0), match.append(t2 - t1), total.append(t3 - t2)
+    # Baseline: fusing the raw HD720 depth frame the raw transport sends (1 cm voxels).
+    raw_world = SimWorld(SimLinkConfig(manual_step=True), MOUNT)
+    raw = raw_world.capture_frame_at(CORRIDOR_POSES[0], 1.0)
+    poses = PoseBuffer()
+    poses.add(Odometry(0.5, vtf.SE3.identity()))
+    poses.add(Odometry(1.5, vtf.SE3.identity()))
+    pipeline = FusionPipeline(FusionConfig(), MOUNT, raw_world.T_world_odom, poses)
+    pipeline.fuse(raw)
+    base = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        pipeline.fuse(raw)
+        base.append(time.perf_counter() - t0)
+    ms = {k: round(statistics.median(v) * 1000, 2) for k, v in (("decode", decode), ("match", match), ("pair", total), ("raw_fuse", base))}
+    out = {
+        "cv2_threads": cv2.getNumThreads(),
+        "median_ms": ms,
+        "pair_hz": round(1000 / ms["pair"], 1),
+        "pair_over_raw_fuse_ratio": round(ms["pair"] / ms["raw_fuse"], 2),
+    }
+    print(f"640x360 pair: decode {ms['decode']} + match {ms['match']} → {ms['pair']} ms ({out['pair_hz']} Hz); "
+          f"baseline raw HD720 fuse {ms['raw_fuse']} ms; ratio {out['pair_over_raw_fuse_ratio']}")  # fmt: skip
+    return out
+
+
+def whole_path(seconds: float, rate_hz: float) -> dict:
+    config = SimLinkConfig(camera={"transport": "stereo", "rate_hz": rate_hz})
+    link = SimLink(config, MOUNT)
+    poses = PoseBuffer()
+    pipeline = FusionPipeline(FusionConfig(), MOUNT, link.T_world_odom, poses)
+    stamps: list[float] = []
+    pipeline.clouds.subscribe(lambda cloud: stamps.append(cloud.stamp_s))
+    link.odometry.subscribe(poses.add)
+    link.rgbd.subscribe(pipeline.submit)
+    pipeline.start()
+    link.start()
+    cpu0, t0 = time.process_time(), time.monotonic()
+    try:
+        end = t0 + seconds
+        while time.monotonic() < end:
+            link.send_velocity(VelocityCommand(0.0, 0.3))
+            time.sleep(0.05)
+    finally:
+        cpu, wall = time.process_time() - cpu0, time.monotonic() - t0
+        link.close()
+        pipeline.close()
+    assert link.stereo is not None
+    stats = link.stereo.stats
+    steady = [s for s in stamps if s >= stamps[0] + 1.0] if stamps else []
+    hz = (len(steady) - 1) / (steady[-1] - steady[0]) if len(steady) > 2 else 0.0
+    out = {
+        "camera_rate_hz": rate_hz,
+        "seconds": round(wall, 1),
+        "fused_hz": round(hz, 1),
+        "pairs_submitted": stats.submitted,
+        "pairs_matched": stats.matched,
+        "pairs_superseded": stats.superseded,
+        "last_match_ms": round((stats.last_match_s or 0) * 1000, 1),
+        "process_cpu_share": round(cpu / wall, 2),
+    }
+    print(f"sim stereo path at {rate_hz} Hz: fused {out['fused_hz']} Hz, matched {stats.matched}/{stats.submitted} "
+          f"(superseded {stats.superseded}), CPU {out['process_cpu_share']} cores")  # fmt: skip
+    return out
+
+
+def bytes_per_frame(world: SimWorld) -> dict:
+    cam = world.camera.camera
+    out: dict = {"image": f"{cam.width}x{cam.height}"}
+    views = [view.color[:, :, ::-1] for pose in CORRIDOR_POSES for view in world.render_stereo(pose)]  # BGR
+    half = [cv2.resize(v, (cam.width // 2, cam.height // 2), interpolation=cv2.INTER_AREA) for v in views]
+    for quality in (80, 90, 95):
+        for name, images in (("", views), ("_half", half)):  # HD720, and the camera's 2x downscale (640 x 360)
+            sizes = [len(cv2.imencode(".jpg", np.ascontiguousarray(v), [cv2.IMWRITE_JPEG_QUALITY, quality])[1]) for v in images]
+            out[f"jpeg_pair{name}_q{quality}_bytes"] = int(2 * statistics.mean(sizes))
+    colour_jpeg = out["jpeg_pair_q90_bytes"] // 2
+    out["raw_16uc1_depth_plus_jpeg_colour_bytes"] = cam.width * cam.height * 2 + colour_jpeg
+    out["raw_32fc1_depth_plus_jpeg_colour_bytes"] = cam.width * cam.height * 4 + colour_jpeg
+    out["mbit_s"] = {
+        f"{hz} Hz": {k: round(v * 8 * hz / 1e6, 1) for k, v in out.items() if k.endswith("_bytes")} for hz in (10, 15, 30)
+    }
+    print(f"bytes a frame: JPEG pair q90 {out['jpeg_pair_q90_bytes']} (640x360: {out['jpeg_pair_half_q90_bytes']}), raw 16UC1 + JPEG colour "
+          f"{out['raw_16uc1_depth_plus_jpeg_colour_bytes']} ({out['raw_16uc1_depth_plus_jpeg_colour_bytes'] / out['jpeg_pair_q90_bytes']:.1f}x)")  # fmt: skip
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--reps", type=int, default=15)
+    parser.add_argument("--link-seconds", type=float, default=8.0)
+    args = parser.parse_args()
+    load_before = os.getloadavg()
+    world = SimWorld(SimLinkConfig(manual_step=True, camera={"transport": "stereo"}), MOUNT)
+    results: dict = {"machine": platform.platform(), "cpus": os.cpu_count(), "load_average_before": load_before}
+    results["accuracy"] = accuracy(world)
+    results["rate_640x360"] = rate(world, args.reps)
+    results["bytes"] = bytes_per_frame(world)
+    results["sim_path"] = [whole_path(args.link_seconds, hz) for hz in (15.0, 30.0)]
+    results["load_average_after"] = os.getloadavg()
+    print(f"load average before {load_before}, after {results['load_average_after']}")
+    RESULTS.write_text(json.dumps(results, indent=2))
+    print(f"wrote {RESULTS}")
+
+
+if __name__ == "__main__":
+    main()
