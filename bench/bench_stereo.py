@@ -4,8 +4,9 @@ the whole sim stereo path, and the bytes a pair costs on the uplink.
 - Accuracy: the sim renders the ZED Mini–like HD720 pair (63 mm baseline) from the grained maze,
   JPEG at the shipped quality; `StereoMatcher` matches it at 640 x 360 (scale 0.5) and at HD720
   (scale 1.0). Error = |stereo depth − exact depth| per pixel of the left camera at the matching
-  scale. "Wall at 2 m": two poses facing a room wall square-on from 2.00 m, the wall's pixels
-  (the issue's target: p95 ≤ 2 cm). "Corridor": poses along route A, by true depth bin.
+  scale. "Wall at 2 m": the left camera facing a room wall square-on from 1.8–2.2 m, the wall's
+  pixels, per distance and together (the issue's target: p95 ≤ 2 cm at 2 m, i.e. disparity within
+  0.11 px at 640 x 360). "Corridor": poses in and around the maze, by true depth bin.
   For comparison, OpenCV's block matcher (`StereoBM`) on the same pairs.
 - Rate at 640 x 360 on this machine's 2 cores: decode (JPEG at half size) + SGBM + depth of one
   pair, median over repetitions; named baseline in the same run: `FusionPipeline.fuse` of the raw
@@ -54,9 +55,12 @@ CORRIDOR_POSES = [(-1.5, 0.7, 0.0), (0.0, -1.6, 1.2), (-1.6, -1.6, 0.785), (1.6,
 DEPTH_BINS_M = [(0.2, 0.5), (0.5, 1.0), (1.0, 1.5), (1.5, 1.75), (1.75, 2.25), (2.25, 2.5)]
 
 
-def wall_poses(world: SimWorld) -> list[tuple[float, float, float]]:
-    hx = float(world.geometry.room_half_xy[0])
-    return [(hx - 2.0 - 0.08, 1.45, 0.0), (hx - 2.0 - 0.08, -1.5, 0.0)]
+WALL_DISTANCES_M = (1.8, 1.9, 2.0, 2.05, 2.1, 2.2)
+
+
+def wall_pose(world: SimWorld, distance_m: float) -> tuple[float, float, float]:
+    """The base where the left camera faces the east room wall square-on from `distance_m`."""
+    return (float(world.geometry.room_half_xy[0]) - distance_m - 0.08, 1.45, 0.0)
 
 
 def truth_at(world: SimWorld, pose_2d, camera) -> np.ndarray:
@@ -97,14 +101,16 @@ def accuracy(world: SimWorld) -> dict:
     out: dict = {}
     for scale in (0.5, 1.0):
         matcher = StereoMatcher(StereoMatcherConfig(scale=scale))
-        walls, bm_walls = [], []
-        for pose in wall_poses(world):
+        walls, bm_walls, by_distance = [], [], {}
+        for distance_m in WALL_DISTANCES_M:
+            pose = wall_pose(world, distance_m)
             pair = world.capture_stereo_at(pose, 0.0)
             result = matcher.compute(pair.left, pair.right, pair.camera)
             truth = truth_at(world, pose, result.camera.left)
-            wall = np.abs(truth - 2.0) < 0.1
+            wall = np.abs(truth - distance_m) < 0.1
             walls.append((result.depth_m[wall], truth[wall]))
             bm_walls.append((block_matcher_depth(pair, scale)[wall], truth[wall]))
+            by_distance[f"{distance_m} m"] = error_stats(result.depth_m[wall], truth[wall], np.ones(int(wall.sum()), bool))
         corridor: list = []
         for pose in CORRIDOR_POSES:
             pair = world.capture_stereo_at(pose, 0.0)
@@ -122,6 +128,7 @@ def accuracy(world: SimWorld) -> dict:
         out[size] = {
             "num_disparities": matcher.num_disparities(result.camera),
             "wall_2m": error_stats(z, t, np.ones(t.shape, bool)),
+            "wall_by_distance": by_distance,
             "wall_2m_stereo_bm": error_stats(zb, tb, np.ones(tb.shape, bool)),
             "corridor": {f"{lo}-{hi} m": error_stats(zc, tc, (tc >= lo) & (tc < hi)) for lo, hi in DEPTH_BINS_M},
             "corridor_all": error_stats(zc, tc, tc > 0),

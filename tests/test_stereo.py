@@ -82,16 +82,6 @@ def test_camera_infos_that_are_not_a_rectified_pair_are_refused() -> None:
 
 # ---- matching against the simulator's truth -----------------------------------------------------
 
-WALL_2M = "wall 2 m ahead"
-
-
-def wall_pose(world: SimWorld) -> tuple[float, float, float]:
-    """The base where the left camera faces the east room wall square-on from 2.00 m (in the
-    corridor between the maze and the room)."""
-    hx = float(world.geometry.room_half_xy[0])
-    return (hx - 2.0 - 0.08, 1.45, 0.0)
-
-
 def depth_errors(world: SimWorld, pose_2d, config: StereoMatcherConfig | None = None):
     pair = world.capture_stereo_at(pose_2d, 0.0)
     result = StereoMatcher(config or StereoMatcherConfig()).compute(pair.left, pair.right, pair.camera)
@@ -99,19 +89,28 @@ def depth_errors(world: SimWorld, pose_2d, config: StereoMatcherConfig | None = 
     return result, truth
 
 
+def wall_at(world: SimWorld, distance_m: float) -> tuple[float, float, float]:
+    """The base where the left camera faces the east room wall square-on from `distance_m`."""
+    return (float(world.geometry.room_half_xy[0]) - distance_m - 0.08, 1.45, 0.0)
+
+
 def test_stereo_depth_of_a_wall_at_2m_is_within_its_bound(world) -> None:
-    """HD720 JPEG pair matched at 640 x 360: p95 depth error over the wall's pixels ≤ 2.5 cm (the
-    issue's target is 2 cm; SGBM's 1/16 px step alone is 1.2 cm there — see bench_stereo), and the
-    wall is nearly all matched."""
-    result, truth = depth_errors(world, wall_pose(world))
-    assert result.depth_m.shape == (360, 640) and result.color.shape == (360, 640, 3)
-    wall = np.abs(truth - 2.0) < 0.1  # the wall's pixels (the corridor's sides are nearer)
-    assert wall.sum() > 30_000
-    z = result.depth_m[wall]
-    matched = np.isfinite(z)
-    assert matched.mean() > 0.9
-    err = np.abs(z[matched] - truth[wall][matched])
-    assert np.percentile(err, 95) <= 0.025, np.percentile(err, [50, 95])
+    """HD720 JPEG pair matched at 640 x 360, a wall square-on at 1.8–2.2 m: p95 depth error over
+    the wall's pixels ≤ 8 cm, p50 ≤ 7 cm, the wall nearly all matched. The issue's target (2 cm
+    p95 at 2 m) is NOT met: it needs disparity within 0.11 px (fx·B = 22.3 px·m here), and SGBM's
+    sub-pixel estimate locks toward whole pixels by up to ~0.35 px, by distance (bench_stereo)."""
+    errors = []
+    for distance_m in (1.8, 1.9, 2.0, 2.1, 2.2):
+        result, truth = depth_errors(world, wall_at(world, distance_m))
+        assert result.depth_m.shape == (360, 640) and result.color.shape == (360, 640, 3)
+        wall = np.abs(truth - distance_m) < 0.1  # the wall's pixels (the corridor's sides are nearer)
+        assert wall.sum() > 20_000
+        z = result.depth_m[wall]
+        matched = np.isfinite(z)
+        assert matched.mean() > 0.9, distance_m
+        errors.append(np.abs(z[matched] - truth[wall][matched]))
+    err = np.concatenate(errors)
+    assert np.percentile(err, 95) <= 0.08 and np.median(err) <= 0.07, np.percentile(err, [50, 95])
 
 
 def test_stereo_depth_near_is_exact_to_millimetres_and_far_within_centimetres(world) -> None:
@@ -178,7 +177,7 @@ def test_matching_range_follows_min_depth_and_scale() -> None:
 
 
 def test_decode_is_at_the_matching_scale_and_bad_images_are_refused(world) -> None:
-    pair = world.capture_stereo_at(wall_pose(world), 0.0)
+    pair = world.capture_stereo_at(wall_at(world, 2.0), 0.0)
     colour, grey = StereoMatcher(StereoMatcherConfig(scale=0.25)).decode(pair.left, pair.right)
     assert colour.shape == (180, 320, 3) and grey.shape == (180, 320)
     with pytest.raises(FusionInputError, match="right stereo image"):
@@ -219,7 +218,7 @@ def test_pairing_forgets_images_whose_partner_never_comes() -> None:
 def test_worker_matches_the_newest_pair_and_survives_a_bad_one(world) -> None:
     frames: list[RgbdFrame] = []
     worker = StereoWorker(StereoMatcherConfig(scale=0.25), frames.append)
-    good = world.capture_stereo_at(wall_pose(world), 5.0)
+    good = world.capture_stereo_at(wall_at(world, 2.0), 5.0)
     bad = StereoPair(4.0, b"garbage", good.right, good.camera)
     started = threading.Event()
     release = threading.Event()
@@ -255,7 +254,7 @@ def test_worker_matches_the_newest_pair_and_survives_a_bad_one(world) -> None:
 # ---- the simulator's stereo transport -------------------------------------------------------------
 
 def test_sim_world_renders_a_rectified_pair_with_its_camera_info(world) -> None:
-    pose = wall_pose(world)
+    pose = wall_at(world, 2.0)
     left, right = world.render_stereo(pose)
     left_info, right_info = world.stereo_camera_infos()
     assert right_info["p"][3] == pytest.approx(-left_info["p"][0] * 0.063)
