@@ -140,26 +140,45 @@ def occluded_in_right(world: SimWorld, pose_2d, camera: StereoCamera) -> np.ndar
     return occluded
 
 
-def test_filters_remove_occluded_pixels_and_edge_guesses(world) -> None:
-    """Beside a near wall's edge the left camera sees floor and walls the right one cannot. The
-    shipped filters (left-right check at 1 px, uniqueness 10 %, speckle windows of 100 px) leave
-    nearly all of them without depth; loosened, SGBM fills them with guesses."""
+@pytest.fixture(scope="module")
+def corridor_strict(world):
     pose = (-1.5, 0.7, 0.0)
     strict, truth = depth_errors(world, pose)
-    loose, _ = depth_errors(world, pose, StereoMatcherConfig(lr_max_diff_px=16, uniqueness_ratio=0, speckle_window_px=0))
-    occluded = occluded_in_right(world, pose, strict.camera)
+    return pose, strict, truth, occluded_in_right(world, pose, strict.camera)
+
+
+def guesses(result, truth: np.ndarray, occluded: np.ndarray) -> tuple[int, int]:
+    """(occluded pixels given a depth, pixels more than 10 cm off)."""
+    matched = np.isfinite(result.depth_m)
+    off = matched & (truth > 0) & (np.abs(result.depth_m - truth) > 0.1)
+    return int(np.count_nonzero(matched & occluded)), int(np.count_nonzero(off))
+
+
+def test_filters_leave_occluded_pixels_without_depth(corridor_strict) -> None:
+    """Beside a near wall's edge the left camera sees floor and walls the right one cannot: the
+    shipped filters leave > 90 % of them without depth (SGBM's path costs would spread the
+    neighbours' disparity into them), and < 1 % of matched pixels are more than 10 cm off."""
+    _, strict, truth, occluded = corridor_strict
     assert occluded.sum() > 5000
-    counts = {}
-    for name, result in (("strict", strict), ("loose", loose)):
-        matched = np.isfinite(result.depth_m)
-        far_off = matched & (truth > 0) & (np.abs(result.depth_m - truth) > 0.3)
-        counts[name] = (int(np.count_nonzero(matched & occluded)), int(np.count_nonzero(far_off)))
-    assert counts["strict"][0] < 0.1 * occluded.sum(), counts
-    assert counts["loose"][0] > 2 * counts["strict"][0] and counts["loose"][1] > 2 * counts["strict"][1], counts
+    occluded_matched, off = guesses(strict, truth, occluded)
+    assert occluded_matched < 0.1 * occluded.sum()
+    assert off < 0.01 * np.count_nonzero(np.isfinite(strict.depth_m))
 
 
-def test_textureless_surfaces_give_no_depth_rather_than_a_guess() -> None:
-    """A uniform pair (a blank wall) has no unique match: nothing comes out (uniqueness ratio)."""
+@pytest.mark.parametrize("loosened", [{"lr_max_diff_px": 16}, {"uniqueness_ratio": 0}, {"speckle_window_px": 0}])
+def test_each_filter_removes_guesses(world, corridor_strict, loosened) -> None:
+    """Each filter on its own: loosened, more occluded pixels get a depth and more pixels are far
+    off (measured: left-right check 637 → 797 occluded pixels matched, uniqueness 637 → 665,
+    speckle 637 → 1020)."""
+    pose, strict, truth, occluded = corridor_strict
+    loose, _ = depth_errors(world, pose, StereoMatcherConfig(**loosened))
+    s_occ, s_off = guesses(strict, truth, occluded)
+    l_occ, l_off = guesses(loose, truth, occluded)
+    assert l_occ + l_off > s_occ + s_off and l_occ > s_occ, (s_occ, s_off, l_occ, l_off)
+
+
+def test_a_blank_pair_gives_no_depth() -> None:
+    """Nothing to match anywhere (a blank wall filling the view): no depth at all, not a guess."""
     pair = StereoCamera(HD720, 0.063, HD720.cx)
     grey = np.full((720, 1280, 3), 128, np.uint8)
     result = StereoMatcher().compute(grey, grey.copy(), pair, order="rgb")
@@ -260,11 +279,16 @@ def test_sim_world_renders_a_rectified_pair_with_its_camera_info(world) -> None:
     assert right_info["p"][3] == pytest.approx(-left_info["p"][0] * 0.063)
     pair = StereoCamera.from_camera_infos(left_info, right_info)
     np.testing.assert_allclose(pair.Q[3, 2], 1 / 0.063)
-    # Rectified: a wall point's row is the same in both views, its column d = fx·B/z to the left.
-    v, u = 360, 640  # on the wall 2 m ahead
+    # Rectified: a wall point's row is the same in both views, its column d = fx·B/z to the left
+    # (the right camera sits at +x): the right image there shows what the left shows.
+    v, u = np.mgrid[250:400, 500:780]  # on the wall 2 m ahead (the floor meets it at row ~416)
     z = left.depth_m[v, u]
-    u_right = u - pair.disparity_px(float(z))
-    assert right.depth_m[v, int(round(u_right))] == pytest.approx(z, abs=1e-3)
+    assert np.all(np.abs(z - 2.0) < 0.01)
+    d = np.round(pair.disparity_px(2.0)).astype(int)
+    assert right.depth_m[v, u - d] == pytest.approx(z, abs=1e-3)
+    same_left = np.mean(np.all(right.color[v, u - d] == left.color[v, u], axis=-1))
+    same_right = np.mean(np.all(right.color[v, u + d] == left.color[v, u], axis=-1))
+    assert same_left > 0.6 and same_right < 0.2, (same_left, same_right)
     np.testing.assert_array_equal(left.color, world.camera.render(_T_world_left(world, pose)).color)
 
 
