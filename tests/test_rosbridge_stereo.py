@@ -78,6 +78,9 @@ def test_stereo_waits_for_both_camera_infos_and_never_pairs_different_grabs() ->
     assert submitted[0].camera.baseline_m == pytest.approx(0.063)
     with pytest.raises(rm.RosMessageError, match="baseline"):
         handlers[c.right_info_topic]({"header": {}, **left_info})  # the left's info on the right topic
+    handlers[c.left_topic](image(4, 0))
+    handlers[c.right_topic](image(4, 0))
+    assert len(submitted) == 1 and stereo.images_without_camera_info == 3  # no pair geometry: not matched
 
 
 def test_stereo_config_subscribes_the_four_topics_with_their_types() -> None:
