@@ -13,7 +13,9 @@ the whole sim stereo path, and the bytes a pair costs on the uplink.
   HD720 depth frame the sim's raw transport sends (the ratio moves less with the load than either).
 - The whole sim stereo path: `SimLink` (`camera.transport: stereo`, its own threads: render pair →
   JPEG → `StereoWorker` → `RgbdFrame`) into a `FusionPipeline` worker, the robot turning on the
-  spot; fused clouds per second, pairs matched/superseded, process CPU share.
+  spot; fused clouds per second, pairs matched/superseded, process CPU share; baseline in the same
+  run: the raw transport at the same camera rate. The simulated robot's side (rendering two HD720
+  views and JPEG-encoding them) shares the 2 cores with the operator's side here.
 - Bytes per frame: the JPEG pair (quality 80/90/95; HD720 and the camera's 2x downscale, 640 x
   360) against raw HD720 depth (16UC1, 32FC1) + a JPEG colour image, and Mbit/s at 10/15/30 Hz.
 
@@ -178,8 +180,8 @@ def rate(world: SimWorld, reps: int) -> dict:
     return out
 
 
-def whole_path(seconds: float, rate_hz: float) -> dict:
-    config = SimLinkConfig(camera={"transport": "stereo", "rate_hz": rate_hz})
+def whole_path(seconds: float, rate_hz: float, transport: str = "stereo") -> dict:
+    config = SimLinkConfig(camera={"transport": transport, "rate_hz": rate_hz})
     link = SimLink(config, MOUNT)
     poses = PoseBuffer()
     pipeline = FusionPipeline(FusionConfig(), MOUNT, link.T_world_odom, poses)
@@ -199,22 +201,16 @@ def whole_path(seconds: float, rate_hz: float) -> dict:
         cpu, wall = time.process_time() - cpu0, time.monotonic() - t0
         link.close()
         pipeline.close()
-    assert link.stereo is not None
-    stats = link.stereo.stats
     steady = [s for s in stamps if s >= stamps[0] + 1.0] if stamps else []
     hz = (len(steady) - 1) / (steady[-1] - steady[0]) if len(steady) > 2 else 0.0
-    out = {
-        "camera_rate_hz": rate_hz,
-        "seconds": round(wall, 1),
-        "fused_hz": round(hz, 1),
-        "pairs_submitted": stats.submitted,
-        "pairs_matched": stats.matched,
-        "pairs_superseded": stats.superseded,
-        "last_match_ms": round((stats.last_match_s or 0) * 1000, 1),
-        "process_cpu_share": round(cpu / wall, 2),
-    }
-    print(f"sim stereo path at {rate_hz} Hz: fused {out['fused_hz']} Hz, matched {stats.matched}/{stats.submitted} "
-          f"(superseded {stats.superseded}), CPU {out['process_cpu_share']} cores")  # fmt: skip
+    out = {"transport": transport, "camera_rate_hz": rate_hz, "seconds": round(wall, 1), "fused_hz": round(hz, 1),
+           "process_cpu_share": round(cpu / wall, 2)}  # fmt: skip
+    if link.stereo is not None:
+        stats = link.stereo.stats
+        out.update(pairs_submitted=stats.submitted, pairs_matched=stats.matched, pairs_superseded=stats.superseded,
+                   last_match_ms=round((stats.last_match_s or 0) * 1000, 1))  # fmt: skip
+    print(f"sim {transport} path at {rate_hz} Hz: fused {out['fused_hz']} Hz, CPU {out['process_cpu_share']} cores"
+          + (f", pairs matched {out['pairs_matched']}/{out['pairs_submitted']}" if link.stereo is not None else ""))  # fmt: skip
     return out
 
 
@@ -249,7 +245,9 @@ def main() -> None:
     results["accuracy"] = accuracy(world)
     results["rate_640x360"] = rate(world, args.reps)
     results["bytes"] = bytes_per_frame(world)
-    results["sim_path"] = [whole_path(args.link_seconds, hz) for hz in (15.0, 30.0)]
+    # Baseline in the same run: the raw transport (exact HD720 depth, no matching) at the same rate.
+    results["sim_path"] = [whole_path(args.link_seconds, 15.0, "raw"), whole_path(args.link_seconds, 15.0), whole_path(args.link_seconds, 30.0)]
+    results["sim_path_stereo_over_raw_fused_hz"] = round(results["sim_path"][1]["fused_hz"] / max(results["sim_path"][0]["fused_hz"], 1e-9), 2)
     results["load_average_after"] = os.getloadavg()
     print(f"load average before {load_before}, after {results['load_average_after']}")
     RESULTS.write_text(json.dumps(results, indent=2))
