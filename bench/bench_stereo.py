@@ -114,11 +114,13 @@ def accuracy(world: SimWorld) -> dict:
             bm_walls.append((block_matcher_depth(pair, scale)[wall], truth[wall]))
             by_distance[f"{distance_m} m"] = error_stats(result.depth_m[wall], truth[wall], np.ones(int(wall.sum()), bool))
         corridor: list = []
+        bm_corridor: list = []
         for pose in CORRIDOR_POSES:
             pair = world.capture_stereo_at(pose, 0.0)
             result = matcher.compute(pair.left, pair.right, pair.camera)
             truth = truth_at(world, pose, result.camera.left)
             corridor.append((result.depth_m.ravel(), truth.ravel()))
+            bm_corridor.append((block_matcher_depth(pair, scale).ravel(), truth.ravel()))
         size = f"{result.camera.left.width}x{result.camera.left.height}"
 
         def joined(items):
@@ -127,6 +129,7 @@ def accuracy(world: SimWorld) -> dict:
         z, t = joined(walls)
         zb, tb = joined(bm_walls)
         zc, tc = joined(corridor)
+        zbc, tbc = joined(bm_corridor)
         out[size] = {
             "num_disparities": matcher.num_disparities(result.camera),
             "wall_2m": error_stats(z, t, np.ones(t.shape, bool)),
@@ -134,10 +137,13 @@ def accuracy(world: SimWorld) -> dict:
             "wall_2m_stereo_bm": error_stats(zb, tb, np.ones(tb.shape, bool)),
             "corridor": {f"{lo}-{hi} m": error_stats(zc, tc, (tc >= lo) & (tc < hi)) for lo, hi in DEPTH_BINS_M},
             "corridor_all": error_stats(zc, tc, tc > 0),
+            "corridor_all_stereo_bm": error_stats(zbc, tbc, tbc > 0),
         }
         w = out[size]["wall_2m"]
         print(f"{size}: wall at 2 m p50 {w['p50_cm']} cm p95 {w['p95_cm']} cm matched {w['matched_fraction']:.2f}; "
-              f"StereoBM p95 {out[size]['wall_2m_stereo_bm'].get('p95_cm')} cm; corridor all p95 {out[size]['corridor_all']['p95_cm']} cm")  # fmt: skip
+              f"StereoBM p95 {out[size]['wall_2m_stereo_bm'].get('p95_cm')} cm; corridor all p95 {out[size]['corridor_all']['p95_cm']} cm "
+              f"matched {out[size]['corridor_all']['matched_fraction']:.2f} (StereoBM {out[size]['corridor_all_stereo_bm'].get('p95_cm')} cm, "
+              f"matched {out[size]['corridor_all_stereo_bm']['matched_fraction']:.2f})")  # fmt: skip
     return out
 
 
