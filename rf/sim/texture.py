@@ -16,8 +16,8 @@ with tick lines and a pale band at camera height. Room walls: one hue per side, 
 differently so box edges read. Every surface also carries a grain (`grain_amp`): a brightness
 factor per cell of a hashed value noise at two scales (`grain_cell_m` and four times it), the fine
 detail real surfaces have and stereo matching needs — a flat tile gives a matcher nothing to
-lock on, and the four-times cells keep texture where the fine ones blur below a pixel (≥ 2 m at
-640 × 360).
+lock on, and the four-times cells keep texture where the fine ones shrink to a pixel or two
+(beyond ~2 m at 640 × 360).
 """
 
 from __future__ import annotations
