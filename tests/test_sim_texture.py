@@ -66,18 +66,21 @@ def test_compiled_texture_equals_numpy_on_random_surface_points(geometry):
 
 
 def test_grain_varies_brightness_cell_by_cell_within_a_tile(geometry):
-    """The shipped maze's grain: colours vary inside one floor tile, 1 cm cell by cell,
-    around the tile's own colour; amp 0 gives the plain tile back (the splats' and camera's texture)."""
-    texture = SurfaceTexture(geometry)
-    assert texture.tables[-1] == 0.2  # grain_amp of maze.yaml
+    """With grain (the sim's stereo camera's): colours vary inside one floor tile, 1 cm cell by
+    cell, around the tile's own colour; the shipped maze has none: the plain tile."""
+    maze = load_maze()
+    grained = maze.model_copy(update={"texture": maze.texture.model_copy(update={"grain_amp": 0.2})})
+    texture = SurfaceTexture(build_geometry(grained))
+    assert texture.tables[-1] == 0.2
     floor = np.flatnonzero(texture.is_floor)[0]
     u = np.linspace(0.2605, 0.4795, 200)  # inside one 0.25 m tile, clear of its 18 mm grid lines
     grey = texture.rgb(np.full(200, floor), u, np.full(200, 0.33)).astype(float).mean(axis=1)
     steps = np.flatnonzero(np.diff(grey) != 0)
     assert len(steps) >= 10  # ~20 fine cells along 0.2 m
     assert np.min(np.diff(u[steps])) >= 0.009  # no finer than the 1 cm cells
-    flat_maze = load_maze().model_copy(update={"texture": load_maze().texture.model_copy(update={"grain_amp": 0.0})})
-    flat = SurfaceTexture(build_geometry(flat_maze)).rgb(np.full(200, floor), u, np.full(200, 0.33))
+    plain = SurfaceTexture(geometry)  # the shipped maze
+    assert plain.tables[-1] == 0.0
+    flat = plain.rgb(np.full(200, floor), u, np.full(200, 0.33))
     assert len(np.unique(flat, axis=0)) == 1
     assert abs(grey.mean() - flat.astype(float).mean()) < 0.1 * flat.astype(float).mean()
 

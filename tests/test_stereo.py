@@ -333,6 +333,18 @@ def test_sim_link_threads_fuse_the_stereo_stream() -> None:
     assert np.median(d) < 0.02 and np.percentile(d, 95) < 0.08, np.percentile(d, [50, 95])
 
 
+def test_only_the_stereo_camera_sees_the_grain(world) -> None:
+    """The stereo transport's camera renders the maze with grain; the raw one (and the splats,
+    built from the maze file) keep the plain texture."""
+    assert world.maze.texture.grain_amp == 0.2 and world.scene_maze.texture.grain_amp == 0.0
+    raw = SimWorld(SimLinkConfig(manual_step=True), MOUNT)
+    assert raw.maze.texture.grain_amp == 0.0
+    pose = wall_at(world, 2.0)
+    grained = world.render_stereo(pose)[0].color[250:400, 500:780].reshape(-1, 3)
+    plain = raw.render_stereo(pose)[0].color[250:400, 500:780].reshape(-1, 3)
+    assert len(np.unique(grained, axis=0)) > 10 * len(np.unique(plain, axis=0))
+
+
 def test_transport_is_validated() -> None:
     with pytest.raises(ValueError, match="transport"):
         SimLinkConfig(camera={"transport": "smoke-signals"})

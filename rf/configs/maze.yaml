@@ -52,8 +52,6 @@ texture:
   room_stripe_m: 0.5             # vertical lines every 0.5 m on the room walls
   ceiling_color: [0.85, 0.85, 0.88]
   ceiling_tile_m: 0.6
-  grain_amp: 0.2                 # brightness grain (±20 %) in 1 cm and 4 cm cells: the fine detail stereo matching locks on
-  grain_cell_m: 0.01
   face_shade: {x: 0.92, y: 0.80, top: 1.0}   # fixed per-face-direction shading so box edges read
 
 # The four study routes: start outside one entrance, T1 in front of a passage, T2 through it in the

@@ -37,6 +37,12 @@ class SimStereoConfig(_Model):
 
     baseline_m: float = pydantic.Field(ZED_MINI_BASELINE_M, gt=0, le=1.0, description="right camera at +x of the left (ZED Mini: 63 mm)")
     jpeg_quality: int = pydantic.Field(90, ge=1, le=100, description="of both images, as image_transport's compressed would send them")
+    grain_amp: float = pydantic.Field(
+        0.2, ge=0, le=0.5,
+        description="brightness grain (±amp, 1 cm and 4 cm cells) the stereo camera sees on every surface when the "
+        "maze's texture has none: the fine detail real surfaces have and matching needs (the splats keep the maze's "
+        "texture; it costs the renderer ~1.5-2x)",
+    )  # fmt: skip
     matcher: StereoMatcherConfig = StereoMatcherConfig()
 
 

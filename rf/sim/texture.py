@@ -13,7 +13,8 @@ Floor: checker tiles with a dark grid, each quadrant tinted its own way (positio
 colour). Maze walls/obstacles: their own hue, light/dark vertical stripes every `wall_stripe_m`
 with tick lines and a pale band at camera height. Room walls: one hue per side, lines every
 `room_stripe_m`, darker above 1 m. Ceiling: a grey grid. x faces, y faces and tops are shaded
-differently so box edges read. Every surface also carries a grain (`grain_amp`): a brightness
+differently so box edges read. Every surface can also carry a grain (`grain_amp`, off in the
+shipped maze; the sim's stereo camera turns it on, `camera.stereo.grain_amp`): a brightness
 factor per cell of a hashed value noise at two scales (`grain_cell_m` and four times it), the fine
 detail real surfaces have and stereo matching needs — a flat tile gives a matcher nothing to
 lock on, and the four-times cells keep texture where the fine ones shrink to a pixel or two

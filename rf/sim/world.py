@@ -99,6 +99,10 @@ class SimWorld:
             self.maze = MazeConfig.model_validate({**self.scene_maze.model_dump(), "boxes": [*self.scene_maze.boxes, *extras]})
         except pydantic.ValidationError as exc:
             raise SimConfigError(f"link.extra_boxes: {describe_validation_error(exc)}") from exc
+        camera = self.config.camera
+        if camera.transport == "stereo" and self.maze.texture.grain_amp == 0 and camera.stereo.grain_amp > 0:
+            grained = self.maze.texture.model_copy(update={"grain_amp": camera.stereo.grain_amp})
+            self.maze = self.maze.model_copy(update={"texture": grained})
         self.extra_min_xy = dict(extra_min_xy)
         self.geometry: MazeGeometry = build_geometry(self.maze)
         self.texture = SurfaceTexture(self.geometry)
