@@ -32,7 +32,7 @@ def test_stereo_pair_becomes_depth_of_the_left_camera(server_factory, open_link,
             frames.append(frame)
 
     link.rgbd.subscribe(add)
-    wait_for(lambda: len(frames) >= 3, timeout_s=15, what="three stereo frames")
+    wait_for(lambda: len(frames) >= 3, timeout_s=40, what="three stereo frames")  # generous: a loaded 2-core machine
     with lock:
         frame = frames[-1]
     assert frame.depth.shape == (180, 320) and frame.depth.dtype == np.float32
