@@ -55,7 +55,7 @@ REMOTE_IP = "10.200.0.2"
 RATE = "20mbit"
 ONE_WAY_S = 0.010
 QUEUE_PACKETS = 100
-CONFIG = REPO / "rf" / "configs" / "turtlebot3_rosbridge.yaml"
+CONFIG = REPO / "configs" / "turtlebot3_rosbridge.yaml"
 FIXTURES = pathlib.Path(os.environ.get("RF_FIXTURES", REPO.parent / "shared" / "fixtures"))
 if not FIXTURES.is_dir():
     FIXTURES = pathlib.Path("/work/shared/fixtures")

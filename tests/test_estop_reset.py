@@ -248,7 +248,7 @@ def test_the_openapi_spec_lists_the_409s_of_reset_and_camera(rig) -> None:  # no
 # ------------------------------------------------------------------ over real sockets, simulator
 @pytest.fixture(scope="module")
 def served():
-    s = ThreadedServer(Runtime(parse_config(SIM_CONFIG, REPO / "rf" / "configs"), with_viewer=False),
+    s = ThreadedServer(Runtime(parse_config(SIM_CONFIG, REPO / "configs"), with_viewer=False),
                        AuthPolicy(None, loopback=True))
     yield s
     s.close()

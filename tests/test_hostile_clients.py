@@ -67,7 +67,7 @@ class LogRecords(logging.Handler):
 def served():
     """The simulator behind a real server at the default keepalive (5 + 5 s), and a feed of live
     clouds into the runtime (what the fusion worker publishes) so that live-points clients get data."""
-    config = parse_config(SIM_CONFIG, REPO / "rf" / "configs")
+    config = parse_config(SIM_CONFIG, REPO / "configs")
     assert (config.server.ws_ping_interval_s, config.server.ws_ping_timeout_s) == (5.0, 5.0)  # README's figure
     s = ThreadedServer(Runtime(config, with_viewer=False), AuthPolicy(None, loopback=True))
     stop = threading.Event()
@@ -371,7 +371,7 @@ def test_non_reading_3d_views_are_closed_within_the_keepalive() -> None:
     from server.threaded import free_port
 
     config = parse_config({**SIM_CONFIG, "scene": {"enabled": True}, "server": {"viser_port": free_port()}},
-                          REPO / "rf" / "configs")  # the sim maze's splats: megabytes to hold up
+                          REPO / "configs")  # the sim maze's splats: megabytes to hold up
     s = ThreadedServer(Runtime(config, with_viewer=True), AuthPolicy(None, loopback=True))
     try:
         limit_s = config.server.ws_ping_interval_s + config.server.ws_ping_timeout_s

@@ -26,7 +26,7 @@ EXTRA_PAGES = ["/static/index.html", "/static/xr/index.html", "/static/docs/inde
 
 @pytest.fixture(scope="module")
 def client():
-    runtime = Runtime(parse_config(SIM_CONFIG, REPO / "rf" / "configs"), with_viewer=False)
+    runtime = Runtime(parse_config(SIM_CONFIG, REPO / "configs"), with_viewer=False)
     app = create_app(runtime, AuthPolicy(None, loopback=True), manage_runtime=False)
     with local_test_client(app) as c:
         yield c

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 
-from rf import configs
+from rf import config_files
 from rf.config import load_config
 from rf.links.rosbridge import RosbridgeLinkConfig, _candidates
 
@@ -15,7 +15,7 @@ ROBOT_CONFIGS = ["turtlebot3_rosbridge.yaml", "turtlebot3_realsense_oakd.yaml"]
 
 @pytest.mark.parametrize("name", ROBOT_CONFIGS)
 def test_each_robot_setup_config_loads_with_a_stream_that_fits_20_mbit(name: str) -> None:
-    config = load_config(configs.packaged(name))
+    config = load_config(config_files.packaged(name))
     link = config.link
     assert isinstance(link, RosbridgeLinkConfig)
     assert all(t.endswith("/compressedDepth") for t in _candidates(link.depth_topic))
@@ -26,14 +26,14 @@ def test_each_robot_setup_config_loads_with_a_stream_that_fits_20_mbit(name: str
 
 
 def test_the_zed_config_names_the_wrapper_topics() -> None:
-    link = load_config(configs.packaged("turtlebot3_rosbridge.yaml")).link
+    link = load_config(config_files.packaged("turtlebot3_rosbridge.yaml")).link
     assert link.depth_topic == "/zed/zed_node/depth/depth_registered/compressedDepth"
     assert link.camera_info_topic == "/zed/zed_node/depth/camera_info"
     assert _candidates(link.color_topic)[0] == "/zed/zed_node/rgb/color/rect/image/compressed"  # wrapper 5.1+
 
 
 def test_the_burger_config_tries_realsense_then_oakd() -> None:
-    link = load_config(configs.packaged("turtlebot3_realsense_oakd.yaml")).link
+    link = load_config(config_files.packaged("turtlebot3_realsense_oakd.yaml")).link
     for role in ("depth_topic", "camera_info_topic", "color_topic"):
         names = _candidates(getattr(link, role))
         assert [n.split("/")[1] for n in names] == ["camera", "oak"], role

@@ -85,7 +85,7 @@ def test_an_unknown_transport_is_refused() -> None:
 
 
 def test_the_served_default_takes_a_decode_path() -> None:
-    config = load_config(REPO / "rf" / "configs" / "sim_maze.yaml")
+    config = load_config(REPO / "configs" / "sim_maze.yaml")
     assert config.link.transport == "rvl"
     assert SimLinkConfig().transport == "rvl"
 
@@ -101,7 +101,7 @@ def test_state_carries_the_uplink() -> None:
         "link": {"type": "sim", "maze": "maze.yaml", "camera": dict(CAMERA, rate_hz=15.0), "transport": "png"},
         "robot": {"start_pose": {"x_m": -1.5, "y_m": 0.7, "yaw_rad": 0.0}},
         "scene": {"enabled": False}, "localise": {"enabled": False},
-    }, REPO / "rf" / "configs")
+    }, REPO / "configs")
     served = ThreadedServer(Runtime(config, with_viewer=False), AuthPolicy(None, loopback=True))
     try:
         time.sleep(2.5)

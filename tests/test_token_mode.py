@@ -37,7 +37,7 @@ SUBPROTOCOLS = {"/viewer/ws": [f"viser-v{viser.__version__}"], "/api/v1/foxglove
 def serve(open_viewing: bool) -> ThreadedServer:
     config = parse_config({**SIM_CONFIG, "server": {"state_rate_hz": 20, "open_viewing": open_viewing},
                            "record": {"foxglove_port": 0}},  # every websocket there is, Foxglove's included
-                          REPO / "rf" / "configs")
+                          REPO / "configs")
     return ThreadedServer(Runtime(config), AuthPolicy(TOKEN, loopback=True))
 
 

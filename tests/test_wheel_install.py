@@ -46,6 +46,7 @@ SHIPPED = [
     "rf/configs/turtlebot3_realsense_oakd.yaml",
     "rf/configs/turtlebot3_opencr.yaml",
     "rf/configs/study_paper.yaml",
+    "rf/configs/turtlebot3_zedm_stereo.yaml",
 ]
 
 

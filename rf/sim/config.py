@@ -10,6 +10,7 @@ import pydantic
 
 from rf.camera import PinholeCamera
 from rf import config_files
+from rf.fusion.stereo import ZED_MINI_BASELINE_M, StereoMatcherConfig
 from rf.sim.maze import Pose2D, SimConfigError
 from rf.sim.robot import BurgerParams
 from rf.sim.transport import SimTransport
@@ -29,6 +30,21 @@ class OdometryModel(_Model):
     linear_scale_error: float = pydantic.Field(0.0, gt=-0.5, lt=0.5, description="e.g. 0.02: wheels read 2 % long")
     angular_scale_error: float = pydantic.Field(0.0, gt=-0.5, lt=0.5)
     yaw_drift_rps: float = pydantic.Field(0.0, description="gyro bias, rad/s, accumulates even at rest")
+
+
+class SimStereoConfig(_Model):
+    """The paper's stereo stream (`link.transport: stereo`): the robot sends a rectified pair as
+    JPEG, the operator's side matches it (`rf.fusion.stereo`)."""
+
+    baseline_m: float = pydantic.Field(ZED_MINI_BASELINE_M, gt=0, le=1.0, description="right camera at +x of the left (ZED Mini: 63 mm)")
+    jpeg_quality: int = pydantic.Field(90, ge=1, le=100, description="of both images, as image_transport's compressed would send them")
+    grain_amp: float = pydantic.Field(
+        0.2, ge=0, le=0.5,
+        description="brightness grain (±amp, 1 cm and 4 cm cells) the stereo camera sees on every surface when the "
+        "maze's texture has none: the fine detail real surfaces have and matching needs (the splats keep the maze's "
+        "texture; it costs the renderer ~1.5-2x)",
+    )  # fmt: skip
+    matcher: StereoMatcherConfig = StereoMatcherConfig()
 
 
 class SimCameraConfig(_Model):
@@ -51,6 +67,7 @@ class SimCameraConfig(_Model):
     depth_noise_m_at_1m: float = pydantic.Field(0.0, ge=0, description="stereo-like: sigma = this x depth^2")
     dropout_fraction: float = pydantic.Field(0.0, ge=0, lt=1, description="pixels randomly without reading")
     latency_s: float = pydantic.Field(0.0, ge=0)
+    stereo: SimStereoConfig = SimStereoConfig()
 
     @pydantic.model_validator(mode="after")
     def _range(self) -> "SimCameraConfig":
@@ -112,7 +129,9 @@ class SimLinkConfig(_Model):
     camera: SimCameraConfig = SimCameraConfig()
     transport: SimTransport = pydantic.Field(
         "rvl",
-        description="how camera frames reach the server (rf.sim.transport): raw, or depth as compressedDepth png | rvl. "
+        description="how camera frames reach the server (rf.sim.transport): raw, depth as compressedDepth png | rvl, "
+        "or stereo: a rendered left/right pair (camera.stereo) sent as JPEG and matched on the operator's side into "
+        "the depth of the left camera (the camera's noise and dropout do not apply). "
         "rvl by default: the decode path a robot's compressedDepth takes, lossless on millimetres, and the cheapest "
         "(HD720: ~4 ms to encode, ~2.5 ms to decode; PNG costs several times that)",
     )

@@ -9,6 +9,10 @@ synchronously from that call (deterministic tests of the whole link).
 Camera frames go through the configured transport (`rf.sim.transport`: raw, or compressedDepth
 png | rvl, encoded as a robot's publisher would and decoded as the rosbridge link does) before
 they are published, and the uplink is metered like a real link's.
+With `transport: stereo` the camera thread plays the robot's side of the paper's stereo stream —
+renders the left/right pair and JPEG-encodes it with its camera_info — and a `StereoWorker` plays
+the operator's: it decodes and matches the newest pair and publishes the depth of the left camera
+(`rf.links.stereo_stream`, the rosbridge link's stereo path too).
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ import time
 import viser.transforms as vtf
 
 from rf.links.base import LinkDown, LinkState, RgbdFrame, RobotLink, VelocityCommand
+from rf.links.stereo_stream import StereoWorker
 from rf.links.uplink import UplinkMeter, UplinkStatus
 from rf.sim import transport
 from rf.sim.config import SimLinkConfig
@@ -43,6 +48,8 @@ class SimLink(RobotLink):
         self._closed = False
         self._carry = transport.make_carrier(config.transport)
         self.meter = UplinkMeter()
+        stereo = config.transport == "stereo" and not config.manual_step
+        self.stereo = StereoWorker(config.camera.stereo.matcher, self._publish_frame, "sim-stereo") if stereo else None
 
     @property
     def T_world_odom(self) -> vtf.SE3:
@@ -65,6 +72,8 @@ class SimLink(RobotLink):
         self._threads = [threading.Thread(target=self._physics_loop, name="sim-physics", daemon=True)]
         if self.config.camera.enabled:
             self._threads.append(threading.Thread(target=self._camera_loop, name="sim-camera", daemon=True))
+            if self.stereo is not None:
+                self.stereo.start()
         for thread in self._threads:
             thread.start()
 
@@ -83,6 +92,8 @@ class SimLink(RobotLink):
         self._stop.set()
         for thread in self._threads:
             thread.join(timeout=2.0)
+        if self.stereo is not None:
+            self.stereo.close()
         self._set_status(LinkState.CLOSED, "simulator stopped")
 
     # -- simulator extras ----------------------------------------------------------------------------
@@ -158,11 +169,17 @@ class SimLink(RobotLink):
                 pose_2d = self.world.true_pose_2d()
                 stamp = self.world.now_s
             captured = time.monotonic()
-            frame = self.world.capture_frame_at(pose_2d, stamp)
+            if self.stereo is not None:
+                frame = self.world.capture_stereo_at(pose_2d, stamp)
+            else:
+                frame = self.world.capture_frame_at(pose_2d, stamp)
             wait = captured + latency - time.monotonic()
             if wait > 0 and self._stop.wait(wait):
                 break
-            self._publish_frame(frame)
+            if self.stereo is not None:
+                self.stereo.submit(frame)  # matched on the worker, published from there
+            else:
+                self._publish_frame(frame)
             next_tick += period
             delay = next_tick - time.monotonic()
             if delay > 0:

@@ -7,7 +7,9 @@ with the bytes it took on the wire and the server's decode time, for the uplink 
 - `raw`: the frame as rendered (a raw `sensor_msgs/Image` 32FC1 + rgb8: 7.4 MB a frame at HD720);
 - `png`, `rvl`: depth as a 16UC1 (millimetre) image through `compressedDepth` (rf.links.
   compressed_depth: lossless on the millimetres, as a RealSense, an OAK-D or the ZED's
-  `openni_depth_mode` publishes), colour raw.
+  `openni_depth_mode` publishes), colour raw;
+- `stereo`: the depth the operator's side matched from the JPEG pair (`rf.links.stereo_stream`), as it
+  is: the pair's own bytes are what crossed the wire.
 
 Adding a transport is a carrier factory here plus its name in `SimTransport` (rf.sim.config).
 """
@@ -23,7 +25,7 @@ import numpy as np
 from rf.links import compressed_depth
 from rf.links.base import RgbdFrame
 
-SimTransport = Literal["raw", "png", "rvl"]
+SimTransport = Literal["raw", "png", "rvl", "stereo"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,6 +69,7 @@ CARRIERS: dict[str, Callable[[], Carrier]] = {
     "raw": _raw,
     "png": lambda: _compressed_depth("png"),
     "rvl": lambda: _compressed_depth("rvl"),
+    "stereo": _raw,  # matched before it reaches the carrier; metered as its depth (see `label`)
 }
 
 
@@ -78,4 +81,6 @@ def make_carrier(transport: str) -> Carrier:
 
 def label(transport: str) -> str:
     """The transport as the uplink telemetry names it (the rosbridge link's wording)."""
+    if transport == "stereo":
+        return "stereo pair (JPEG), matched here"
     return "raw 32FC1 + rgb8 colour" if transport == "raw" else f"compressedDepth {transport} (16UC1) + rgb8 colour"
