@@ -1,14 +1,9 @@
 """The shipped configs, installed with the package and found through `importlib.resources`.
 
 `sim_maze.yaml` (the embedded default `rf serve` uses without `--config`), `maze.yaml` (the study
-<<<<<<< HEAD:rf/config_files.py
 maze), `turtlebot3_rosbridge.yaml` (Jetson + ZED Mini, the paper's), `turtlebot3_realsense_oakd.yaml`
-(stock Burger with a RealSense or OAK-D) and `turtlebot3_opencr.yaml` (real robots: copy one out
-with `rf config copy NAME DEST` and edit it).
-=======
-maze), `turtlebot3_rosbridge.yaml`, `turtlebot3_zedm_stereo.yaml` (the paper's stereo stream) and
-`turtlebot3_opencr.yaml` (real robots: copy one out with `rf config copy NAME DEST` and edit it).
->>>>>>> i22stereo:rf/configs/__init__.py
+(stock Burger with a RealSense or OAK-D), `turtlebot3_zedm_stereo.yaml` (the paper's stereo stream)
+and `turtlebot3_opencr.yaml` (real robots: copy one out with `rf config copy NAME DEST` and edit it).
 """
 
 from __future__ import annotations
