@@ -44,6 +44,7 @@ class LeaseResponse(BaseModel):
 
 class EStopRequest(_Request):
     reason: str = Field("operator", max_length=200)
+    lease_id: str | None = Field(None, max_length=64, description="the driver's lease id: a study counts its e-stops")
 
 
 class CapsRequest(_Request):
@@ -60,6 +61,10 @@ ConsoleTag = Annotated[str, Field(
 class CameraModeRequest(_Request):
     mode: Literal["follow", "free"]
     console_tag: ConsoleTag
+
+
+class XrModeRequest(_Request):
+    mode: Literal["follow", "free"] = Field(description="follow: egocentric; free: exocentric")
 
 
 class StreamBudgetRequest(_Request):
@@ -163,8 +168,27 @@ class GoalEvent(BaseModel):
         return cls(stamp_s=event.stamp_s, kind=event.kind, message=event.message)
 
 
+class StudyState(BaseModel):
+    """The study as the telemetry shows it (the console and the XR page's HUD line)."""
+
+    study: str
+    participant: int | None
+    condition: str | None
+    phase: str = Field(description="idle | preparing (the robot being put at the start) | ready | running | done")
+    route: str | None
+    goal_index: int | None = Field(description="0-based index of the goal to reach next while running")
+    goals_total: int | None
+    trial_id: str | None
+    practice: bool
+    lock_reason: str | None = Field(description="why layers, caps, camera and route cannot change now")
+
+
 class State(BaseModel):
-    stamp_s: float
+    stamp_s: float = Field(description="the server's wall clock when this was made")
+    link_stamp_s: float = Field(description="the same moment in the link's clock (the robot's; the simulator's "
+                                "when simulated), which capture stamps and ages use")
+    link_lag_s: float | None = Field(None, description="how far the simulator runs behind the wall clock "
+                                     "(it catches up; non-zero only while the machine cannot keep up); null: not a simulator")
     pose_world: Pose2D | None = Field(description="the pose the operator sees: odometry placed by the localiser's correction")
     odom_pose_world: Pose2D | None = Field(description="odometry alone: the configured start pose × odometry")
     truth_pose_world: Pose2D | None = Field(description="the simulator's ground truth (sim link only)")
@@ -188,6 +212,10 @@ class State(BaseModel):
     viewers: int
     layers: dict[str, bool]
     point_size_m: float
+    camera_lock: Literal["follow", "free"] | None = Field(
+        None, description="the camera mode a study condition fixes for every view (XR: follow = egocentric, "
+        "free = exocentric); null: free to choose")
+    study: StudyState | None = Field(None, description="the study trial ready or running; null without a study")
     link_events: list[GoalEvent] = Field(
         description="the link's latest events, oldest first: collisions, command timeouts, the simulator's goal times"
     )

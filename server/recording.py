@@ -88,6 +88,7 @@ def attach(recorder: SessionRecorder, rt) -> list:
         rt.arbiter.sent.subscribe(recorder.on_sent),
         rt.arbiter.targets.subscribe(recorder.on_input),
         rt.arbiter.events.subscribe(recorder.on_event),
+        rt.server_events.subscribe(recorder.on_event),
         rt.goals.changed.subscribe(on_goals),
     ]
     recorder.on_goals(_goal_marks(rt.goals.status()))

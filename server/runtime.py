@@ -80,13 +80,16 @@ class Runtime:
         self.changes: ChangeMarker | None = None
         self.clouds: Topic[LiveCloud] = Topic("marked_clouds")  # fused clouds, new points marked
         self.arbiter = TeleopArbiter(self.link, config.teleop)
-        self.goals = GoalTracker(routes_for(config))
+        self.goals = GoalTracker(routes_for(config), link_clock=self.link_now_s)
         configured_route = getattr(config.link, "route", None)  # the simulator drives a study route
         if configured_route in self.goals.status().routes:
             self.goals.select(configured_route)  # active from the start, not only after POST /goals
         self.frames = FrameMeter()
         self.battery: BatteryState | None = None
         self.events: collections.deque[LinkEvent] = collections.deque(maxlen=100)
+        # The server's own events (study refusals, trial start states, recorder failures): in the
+        # telemetry's event list, the log and the recording.
+        self.server_events: Topic[LinkEvent] = Topic("server.events")
         # A viewer short of budget gets the far field thinned from twice the fusion's own voxel upward.
         self.far_voxel_start_m = 2 * max(config.fusion.voxel_size_m, 0.005)
         self.viewer: Viewer | None = None
@@ -177,21 +180,53 @@ class Runtime:
         self.poses.add(odom)
         T_world_base = self.localiser.T_world_odom(odom.stamp_s) @ odom.T_odom_base
         x, y = T_world_base.translation()[:2]
-        self.goals.update(float(x), float(y))
+        self.goals.update(float(x), float(y), odom.stamp_s)
 
     def _on_battery(self, battery: BatteryState) -> None:
         self.battery = battery
 
+    def note(self, kind: str, message: str, level: int = logging.INFO, **data: object) -> LinkEvent:
+        """A server event: logged, shown in the telemetry's events and written to the recording."""
+        event = LinkEvent(time.time(), kind, message, dict(data))
+        log.log(level, "%s", message)
+        self.events.append(event)
+        self.server_events.publish(event)
+        return event
+
     # ------------------------------------------------------------------ queries
+    def link_now_s(self) -> float:
+        """Now in the link's clock (the simulator's time when simulated; else the newest odometry
+        stamp, the robot's clock, or the wall clock before any arrived)."""
+        now_s = getattr(self.link, "now_s", None)
+        if now_s is not None:
+            return now_s()
+        latest = self.poses.latest()
+        return latest.stamp_s if latest is not None else time.time()
+
+    def link_lag_s(self) -> float | None:
+        """The simulator's lag behind the wall clock (None for other links)."""
+        lag_s = getattr(self.link, "lag_s", None)
+        return lag_s() if lag_s is not None else None
+
+    def shown_pose_error_m(self) -> float | None:
+        """Distance between the pose the operator sees and the ground truth (sim only; else None)."""
+        true_pose = getattr(self.link, "true_pose", None)
+        shown = self.pose_now()
+        if true_pose is None or shown is None:
+            return None
+        return float(np.hypot(*(shown.translation() - true_pose().translation())[:2]))
+
     @property
     def T_world_odom(self) -> vtf.SE3:
         """The map → odom correction in use now (the localiser's; the start pose while it is off)."""
         return self.localiser.T_world_odom()
 
     def odom_pose_now(self) -> vtf.SE3 | None:
-        """`T_odom_base` interpolated to now (the newest sample when now is past it: no extrapolation)."""
+        """`T_odom_base` interpolated to now in the link's clock (the newest sample when now is past
+        it: no extrapolation). Not the wall clock: a simulator ahead of or behind it would show a
+        pose from another moment."""
         try:
-            return self.poses.pose_at(time.time())
+            return self.poses.pose_at(self.link_now_s())
         except PoseUnavailable:
             latest = self.poses.latest()
             return None if latest is None else latest.T_odom_base

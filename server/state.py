@@ -5,12 +5,12 @@ from __future__ import annotations
 import time
 
 from server.localise_state import localise_status, truth_pose
-from server.models import FrameStats, GoalEvent, Pose2D, State
+from server.models import FrameStats, GoalEvent, Pose2D, State, StudyState
 from server.runtime import Runtime
 
 
 def build_state(runtime: Runtime) -> State:
-    now_s = time.time()
+    now_s = runtime.link_now_s()  # ages are of capture stamps: the link's clock
     arbiter = runtime.arbiter.state()
     link_status = runtime.link.status
     pose = runtime.pose_2d()
@@ -19,8 +19,11 @@ def build_state(runtime: Runtime) -> State:
     cloud = runtime.frames.last
     stats = runtime.fusion.stats
     viewer = runtime.viewer
+    study = runtime.study.telemetry() if runtime.study is not None else None
     return State(
-        stamp_s=now_s,
+        stamp_s=time.time(),
+        link_stamp_s=now_s,
+        link_lag_s=runtime.link_lag_s(),
         pose_world=Pose2D(x_m=pose[0], y_m=pose[1], yaw_rad=pose[2]) if pose else None,
         odom_pose_world=Pose2D.of(runtime.raw_pose_now()),
         truth_pose_world=truth_pose(runtime),
@@ -52,6 +55,8 @@ def build_state(runtime: Runtime) -> State:
         viewers=len(viewer.clients()) if viewer else 0,
         layers=viewer.layers if viewer else {},
         point_size_m=viewer.point_size_m if viewer else runtime.config.viewer.point_size_m,
+        camera_lock=runtime.study.camera_lock if runtime.study is not None else None,
+        study=StudyState(**study) if study is not None else None,
         link_events=[GoalEvent.of(e) for e in list(runtime.events)[-10:]],
     )
 

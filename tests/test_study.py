@@ -6,7 +6,10 @@ from __future__ import annotations
 import collections
 import csv
 import itertools
+import json
+import math
 import pathlib
+import statistics
 import threading
 import time
 
@@ -120,12 +123,14 @@ def scripted_study(tmp_path: pathlib.Path) -> pathlib.Path:
 
 
 class ScriptedParticipant:
-    """Drives towards the goal the API shows next, reading the pose from the API (the sim's route law)."""
+    """Drives towards the goal the API shows next, reading the shown pose from the API (the sim's
+    route law), and notes how far the shown pose is from the simulator's truth while a trial runs."""
 
     def __init__(self, http, lease_id: str) -> None:
         self.http, self.lease_id = http, lease_id
         self._stop = threading.Event()
         self.refused: list[str] = []
+        self.errors_m: dict[str, list[float]] = collections.defaultdict(list)  # trial id → |shown − truth|
         self.thread = threading.Thread(target=self._run, daemon=True)
         self.thread.start()
 
@@ -133,9 +138,13 @@ class ScriptedParticipant:
         while not self._stop.is_set():
             goals = self.http.get("/api/v1/goals").json()
             state = self.http.get("/api/v1/state").json()
-            if goals["active_route"] and goals["next_index"] is not None and state["pose_world"]:
+            study = state["study"]
+            pose, truth = state["pose_world"], state["truth_pose_world"]
+            if study and study["phase"] == "running" and pose and truth:
+                self.errors_m[study["trial_id"] + ("p" if study["practice"] else "")].append(
+                    math.hypot(pose["x_m"] - truth["x_m"], pose["y_m"] - truth["y_m"]))
+            if goals["active_route"] and goals["next_index"] is not None and pose:
                 gx, gy = goals["routes"][goals["active_route"]][goals["next_index"]]
-                pose = state["pose_world"]
                 linear, angular = heading_command((pose["x_m"], pose["y_m"], pose["yaw_rad"]), (gx, gy),
                                                   CAP_LINEAR, CAP_ANGULAR)
                 r = self.http.post("/api/v1/drive", json={"lease_id": self.lease_id, "linear_mps": linear,
@@ -149,74 +158,129 @@ class ScriptedParticipant:
         self.thread.join(timeout=5)
 
 
-def test_a_scripted_participant_runs_three_conditions_through_rest(tmp_path):
+STUDY_SIM = {  # drifting odometry, so the localiser's correction grows during every trial
+    "link": {"type": "sim", "maze": "maze.yaml", "speed_factor": 2.0,
+             "camera": {"width": 320, "height": 180, "rate_hz": 10},
+             "odometry": {"linear_scale_error": 0.04, "angular_scale_error": 0.03, "yaw_drift_rps": 0.004}},
+    "robot": {"start_pose": {"x_m": -1.5, "y_m": 0.7, "yaw_rad": 0.0}},
+    "scene": {"maze": {"n_gaussians": 200_000, "seed": 0}},
+    "teleop": {"max_linear_mps": 0.22, "max_angular_rps": 2.0,
+               "ramp_linear_mps_per_tick": 0.05, "ramp_angular_rps_per_tick": 0.5},
+}
+ERRORS_OUT = REPO / "bench" / "results" / "study_pose_errors.json"
+
+
+def _refused_during_trial(http, lease_id: str) -> dict[str, str]:
+    """Every surface's attempt to change the running C1 trial's condition: {what: 409 detail}."""
+    attempts = {
+        "layer": http.put("/api/v1/view", json={"layers": {"splats": True}}),
+        "route": http.post("/api/v1/goals", json={"route": "B"}),
+        "xr_mode": http.put("/api/v1/xr/mode", json={"mode": "follow"}),
+        "caps": http.put("/api/v1/teleop/caps", json={"max_linear_mps": 0.1, "max_angular_rps": 1.0}),
+        "camera": http.put("/api/v1/camera", json={"mode": "follow", "console_tag": "no-such-view"}),
+        "study_action": http.post("/api/v1/study/abort", json={"reason": "not the driver"}),  # no lease id
+    }
+    for what, r in attempts.items():
+        assert r.status_code == 409, (what, r.status_code, r.text)
+    assert http.put("/api/v1/xr/mode", json={"mode": "free"}).status_code == 200  # the condition's own mode
+    assert http.put("/api/v1/view", json={"layers": {"live": True}}).status_code == 200  # no change
+    return {what: r.json()["detail"] for what, r in attempts.items()}
+
+
+@pytest.mark.timeout(1200)  # eight trials of ~25 simulated seconds at speed_factor 2, on a loaded machine
+def test_a_scripted_participant_runs_three_conditions_twice_from_a_known_start(tmp_path):
+    """Two participants in a row, each C1-C3 (one trial aborted and repeated, one practice run):
+    every trial starts from its route's start with the shown pose on the truth, and stays within
+    3 cm of it while the localiser corrects drifting odometry. Changes during a trial are refused
+    and in that trial's recording."""
     from rf.study.design import load_study as load
     from server.study import StudyRunner
 
-    config = parse_config({
-        "link": {"type": "sim", "maze": "maze.yaml", "speed_factor": 2.0, "camera": {"enabled": False}},
-        "robot": {"start_pose": {"x_m": -1.5, "y_m": 0.7, "yaw_rad": 0.0}},
-        "scene": {"enabled": False},
-        "teleop": {"max_linear_mps": 0.22, "max_angular_rps": 2.0,
-                   "ramp_linear_mps_per_tick": 0.05, "ramp_angular_rps_per_tick": 0.5},
-        "server": {"viser_port": free_port()},
-    }, REPO / "rf" / "configs")
+    config = parse_config({**STUDY_SIM, "server": {"viser_port": free_port()}}, REPO / "rf" / "configs")
     runtime = Runtime(config, with_viewer=True)
     runtime.study = StudyRunner(runtime, load(scripted_study(tmp_path)))
     server = ThreadedServer(runtime, AuthPolicy(None, loopback=True))
     http = server.http
     participant = None
+    refusals: dict[str, str] = {}
     try:
         wait_for(lambda: runtime.link.connected, what="sim link")
         lease_id = http.post("/api/v1/lease/acquire", json={"holder": "P01"}).json()["lease_id"]
-        assert http.post("/api/v1/study/start", json={}).status_code == 409  # no participant yet
-        assert http.post("/api/v1/study/participant", json={"participant": 25}).status_code == 409
-        status = http.post("/api/v1/study/participant", json={"participant": 1}).json()
-        assert status["phase"] == "ready" and status["trial"]["condition"] == "C1"
+        driver = {"lease_id": lease_id}
+        assert http.post("/api/v1/study/start", json=driver).status_code == 409  # no participant yet
+        assert http.post("/api/v1/study/participant", json={"participant": 25, **driver}).status_code == 409
+        assert http.post("/api/v1/study/participant", json={"participant": 1}).status_code == 409  # not the driver's
         participant = ScriptedParticipant(http, lease_id)
-        # A first attempt aborted, then repeated.
-        http.post("/api/v1/study/start", json={})
-        time.sleep(1.0)
-        assert http.post("/api/v1/study/abort", json={"reason": "participant asked to restart"}).json()["phase"] == "ready"
         seen = []
-        for expected_condition, expected_route in (("C1", "A"), ("C2", "B"), ("C3", "C")):
-            status = http.get("/api/v1/study").json()
-            assert status["phase"] == "ready"
-            assert (status["trial"]["condition"], status["trial"]["route"]) == (expected_condition, expected_route)
-            layers = http.get("/api/v1/state").json()["layers"]
-            assert layers["splats"] is (expected_condition != "C1") and layers["live"] is True
-            camera = http.put("/api/v1/camera", json={"mode": "free", "console_tag": "no-such-view"})
-            if expected_condition == "C3":
-                assert runtime.viewer.camera_lock == "follow"
-                assert camera.status_code == 409 and "locked to follow" in camera.json()["detail"]
-            else:
-                assert runtime.viewer.camera_lock == "free" and camera.status_code == 404  # not locked away
-            state = http.get("/api/v1/state").json()
-            assert (state["max_linear_mps"], state["max_angular_rps"]) == (CAP_LINEAR, CAP_ANGULAR)
-            start = http.post("/api/v1/study/start", json={})
-            assert start.status_code == 200, start.text
-            assert http.get("/api/v1/goals").json()["active_route"] == expected_route  # the first goal shows
-            wait_for(lambda: http.get("/api/v1/study").json()["phase"] != "running", timeout_s=90,
-                     what=f"trial {expected_condition} on route {expected_route}", poll_s=0.2)
-            seen.append(http.get("/api/v1/study").json()["last_result"])
-        assert http.get("/api/v1/study").json()["phase"] == "done"
-        assert runtime.viewer.camera_lock is None
+        for number in (1, 2):
+            status = http.post("/api/v1/study/participant", json={"participant": number, **driver}).json()
+            assert status["phase"] == "ready" and status["trial"]["position"] == 1
+            if number == 1:  # a practice run first, then an attempt aborted and repeated
+                assert http.post("/api/v1/study/start", json={"practice": True, **driver}).json()["practice"]
+                wait_for(lambda: http.get("/api/v1/study").json()["phase"] != "running", timeout_s=120,
+                         what="the practice run", poll_s=0.2)
+                http.post("/api/v1/study/start", json=driver)
+                time.sleep(2.0)
+                refusals = _refused_during_trial(http, lease_id)
+                abort = http.post("/api/v1/study/abort", json={"reason": "participant asked to restart", **driver})
+                assert abort.json()["phase"] == "ready"
+            for position in (1, 2, 3):
+                status = http.get("/api/v1/study").json()
+                trial = status["trial"]
+                assert status["phase"] == "ready" and trial["position"] == position
+                condition = trial["condition"]
+                state = http.get("/api/v1/state").json()
+                assert state["layers"] == status["condition"]["layers"]  # every layer the condition's
+                assert state["layers"]["splats"] is (condition != "C1") and not state["layers"]["changes"]
+                assert state["camera_lock"] == ("follow" if condition == "C3" else "free")
+                assert (state["max_linear_mps"], state["max_angular_rps"]) == (CAP_LINEAR, CAP_ANGULAR)
+                start = http.post("/api/v1/study/start", json=driver)
+                assert start.status_code == 200, start.text
+                state = http.get("/api/v1/state").json()
+                assert state["study"]["phase"] == "running" and state["study"]["goals_total"] == 3
+                assert http.get("/api/v1/goals").json()["active_route"] == trial["route"]  # the first goal shows
+                try:
+                    wait_for(lambda: http.get("/api/v1/study").json()["phase"] != "running", timeout_s=240,
+                             what=f"trial {condition} on route {trial['route']}", poll_s=0.2)
+                except AssertionError as exc:
+                    state = http.get("/api/v1/state").json()
+                    raise AssertionError(f"{exc}: pose {state['pose_world']}, truth {state['truth_pose_world']}, "
+                                         f"goals {http.get('/api/v1/goals').json()['next_index']}, "
+                                         f"events {[e['message'] for e in state['link_events']]}") from None
+                seen.append(http.get("/api/v1/study").json()["last_result"])
+            assert http.get("/api/v1/study").json()["phase"] == "done"
+            assert runtime.viewer.camera_lock is None and http.get("/api/v1/state").json()["camera_lock"] is None
     finally:
         if participant is not None:
             participant.close()
         server.close()
     assert participant.refused == []
+    start_errors_m = runtime.study.start_errors_m
+    trial_errors = {k: max(v) for k, v in participant.errors_m.items()}
+    ERRORS_OUT.write_text(json.dumps({
+        "start_error_m": start_errors_m, "max_error_m_per_trial": trial_errors,
+        "median_error_m_per_trial": {k: statistics.median(v) for k, v in participant.errors_m.items()},
+        "samples_per_trial": {k: len(v) for k, v in participant.errors_m.items()},
+        "practice_series": participant.errors_m.get("P01-1p"),
+    }, indent=1))
+    assert max(start_errors_m) < 0.03, start_errors_m  # every trial starts where the robot is
+    assert len(trial_errors) == 7 and max(trial_errors.values()) < 0.03, trial_errors  # 6 + aborted + practice
     rows = list(csv.DictReader(open(tmp_path / "results" / "results.csv")))
-    assert [(r["status"], r["condition"], r["route"]) for r in rows] == [
-        ("aborted", "C1", "A"), ("completed", "C1", "A"), ("completed", "C2", "B"), ("completed", "C3", "C")]
-    assert rows[0]["abort_reason"] == "participant asked to restart" and rows[0]["task_time_s"] == ""
-    for row in rows[1:]:
-        assert row["participant"] == "P01" and row["trial_id"] == f"P01-{row['order_index']}"
-        task_s = float(row["task_time_s"])
+    assert [(r["participant"], r["status"], r["practice"], r["condition"]) for r in rows] == [
+        ("P01", "completed", "True", "C1"), ("P01", "aborted", "False", "C1"), ("P01", "completed", "False", "C1"),
+        ("P01", "completed", "False", "C2"), ("P01", "completed", "False", "C3"),
+        ("P02", "completed", "False", "C2"), ("P02", "completed", "False", "C3"), ("P02", "completed", "False", "C1")]
+    assert rows[1]["abort_reason"] == "participant asked to restart" and rows[1]["task_time_s"] == ""
+    aborted = Recording(rows[1]["recording"])
+    refused = [m for _, k, m in aborted.info().events if k == "study_refused"]
+    assert len(refused) == len(refusals) and all(any(d in m for m in refused) for d in refusals.values())
+    for row in rows[2:]:
+        assert row["trial_id"] == f"{row['participant']}-{row['order_index']}"
+        task_s, wall_s = float(row["task_time_s"]), float(row["task_time_wall_s"])
         path_m = float(row["path_length_m"])
         assert 3.5 < path_m < 6.0  # about 4.4 m of straight legs
-        # Wall seconds at speed_factor 2: no faster than the cap allows, not absurdly slow.
-        assert path_m / CAP_LINEAR / 2 < task_s < 60
+        assert path_m / CAP_LINEAR < task_s < 120  # simulated seconds: no faster than the cap allows
+        assert wall_s == pytest.approx(task_s / 2, rel=0.5)  # speed_factor 2 (a loaded machine lags)
         splits = [float(row[f"split_T{k}_s"]) for k in (1, 2, 3)]
         assert all(s > 0 for s in splits) and sum(splits) == pytest.approx(task_s, abs=0.05)
         assert 0 < float(row["mean_speed_mps"]) <= float(row["max_speed_mps"]) <= CAP_LINEAR * 1.01
@@ -224,8 +288,9 @@ def test_a_scripted_participant_runs_three_conditions_through_rest(tmp_path):
         recording = Recording(row["recording"])
         assert recording.complete
         events = recording.info().events
-        assert [k for _, k, _ in events].count("goal_reached") >= 6  # the sim's and the tracker's
+        kinds = [k for _, k, _ in events]
+        assert kinds.count("goal_reached") == 3 and kinds.count("trial_start_state") == 1
         finished = [m for _, k, m in events if k == "route_finished"]
         assert len(finished) == 1 and f"route {row['route']} finished" in finished[0]
-    assert [r["task_time_s"] for r in seen] == [pytest.approx(float(r["task_time_s"]), abs=1e-3) for r in rows[1:]]
+    assert [r["task_time_s"] for r in seen] == [pytest.approx(float(r["task_time_s"]), abs=1e-3) for r in rows[2:]]
     assert rf_main(["study", "summary", str(tmp_path / "results" / "results.csv")]) == 0

@@ -6,22 +6,26 @@ name: reality-fusion-paper
 participants: 24
 counterbalance: balanced_latin_square
 routes: [A, B, C, D]
+# Every condition says every layer. `changes` (live points the splat map does not explain, lit up)
+# is derived from the map and is no part of the paper's system: off everywhere, so C1 is exactly
+# "live points only". Trail and grid are not in the paper either. The twin and the goal
+# indicator are shown in all three.
 conditions:
   C1:
     label: Exocentric stereo projection only    # live points only, free (third-person) view
-    layers: {splats: false, live: true, twin: true, goals: true}
+    layers: {splats: false, live: true, changes: false, twin: true, goals: true, trail: false, grid: false}
     camera: free
     max_linear_mps: 0.05
     max_angular_rps: 0.5
   C2:
     label: Exocentric reality fusion            # live points and the 3DGS model, free view
-    layers: {splats: true, live: true, twin: true, goals: true}
+    layers: {splats: true, live: true, changes: false, twin: true, goals: true, trail: false, grid: false}
     camera: free
     max_linear_mps: 0.05
     max_angular_rps: 0.5
   C3:
     label: Egocentric reality fusion            # live points and the 3DGS model, follow view (half twin)
-    layers: {splats: true, live: true, twin: true, goals: true}
+    layers: {splats: true, live: true, changes: false, twin: true, goals: true, trail: false, grid: false}
     camera: follow
     max_linear_mps: 0.05
     max_angular_rps: 0.5

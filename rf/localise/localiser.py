@@ -105,6 +105,7 @@ class Localiser:
         self._last: Registration | None = None
         self._registrations = 0
         self._accepted = 0
+        self._not_before_s: float | None = None  # frames captured earlier are skipped (see reset)
         self._cond = threading.Condition()
         self._pending: LiveCloud | None = None
         self._thread: threading.Thread | None = None
@@ -138,13 +139,19 @@ class Localiser:
                 last_duration_s=last.duration_s if last else None,
             )
 
-    def reset(self) -> None:
-        """Back to the configured start pose (the operator put the robot back, or tracking went wrong)."""
+    def reset(self, T_world_odom: vtf.SE3 | None = None, not_before_s: float | None = None) -> None:
+        """Back to the configured start pose (the operator put the robot back, or tracking went wrong),
+        or to `T_world_odom` (a study trial: the robot placed at its route's start).
+
+        Frames captured before `not_before_s` (link clock) are not registered afterwards: they saw
+        the robot where it was before it was moved, and would bring the old correction back.
+        """
         with self._lock:
-            self._T_est = self._T_shown = self.T_start
+            self._T_est = self._T_shown = self.T_start if T_world_odom is None else planar(T_world_odom)
             self._last_good_s = None
             self._last = None
             self._last_stamp_s = None
+            self._not_before_s = not_before_s
 
     # ------------------------------------------------------------------ registration
     def process(self, cloud: LiveCloud) -> Registration | None:
@@ -152,7 +159,9 @@ class Localiser:
         if not self.active:
             return None
         with self._lock:
-            last = self._last_stamp_s
+            last, not_before_s = self._last_stamp_s, self._not_before_s
+        if not_before_s is not None and cloud.stamp_s < not_before_s:
+            return None
         if last is not None and 0.0 <= cloud.stamp_s - last < 0.95 / self.config.rate_hz:  # 5 %: stamp jitter
             return None
         try:

@@ -294,8 +294,9 @@ class TeleopArbiter:
             self._output = VelocityCommand.zero()
         self._send_zero("stop")
 
-    def estop(self, reason: str = "operator") -> None:
-        """Latch the e-stop: zero until `reset_estop`."""
+    def estop(self, reason: str = "operator", by_driver: bool | None = None) -> None:
+        """Latch the e-stop: zero until `reset_estop`. `by_driver`: whether the lease holder pressed
+        it (None: unknown), carried in the event so a study counts only the driver's."""
         with self._lock:
             self._estop = True
             self._estop_reason = reason
@@ -303,7 +304,7 @@ class TeleopArbiter:
             self._output = VelocityCommand.zero()
         log.warning("e-stop latched: %s", reason)
         self._send_zero("estop")
-        self._event("estop", f"e-stop latched: {reason}", reason=reason)
+        self._event("estop", f"e-stop latched: {reason}", reason=reason, by_driver=by_driver)
 
     def reset_estop(self) -> None:
         """Unlatch; the robot stays still until a fresh input arrives."""

@@ -22,6 +22,8 @@ from rf.sim.world import Delivery, SimWorld
 
 log = logging.getLogger(__name__)
 
+CATCH_UP_STEPS = 20  # physics steps run back to back at most when behind the wall clock
+
 
 class SimLink(RobotLink):
     """A simulated TurtleBot3 Burger with an RGB-D camera in the study maze."""
@@ -34,6 +36,7 @@ class SimLink(RobotLink):
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self._started = False
+        self._started_at: tuple[float, float] | None = None  # (monotonic s, sim s) at start
         self._closed = False
 
     @property
@@ -48,6 +51,7 @@ class SimLink(RobotLink):
         self._started = True
         with self._lock:
             self.world.epoch_s = time.time() - self.world.sim_time_s
+            self._started_at = (time.monotonic(), self.world.sim_time_s)
         self._set_status(LinkState.CONNECTED, "simulator")
         if self.config.manual_step:
             return
@@ -88,14 +92,26 @@ class SimLink(RobotLink):
         with self._lock:
             self.world.select_route(name)
 
-    def place_at_route_start(self, name: str) -> None:
-        """Put the robot down at rest at the start of route `name` and make it the active route."""
+    def now_s(self) -> float:
+        """The simulator's clock: `epoch_s` + simulated seconds (what its stamps read)."""
         with self._lock:
-            start = self.world.maze.routes[name].start if name in self.world.maze.routes else None
-            if start is None:
-                self.world.select_route(name)  # raises, naming the known routes
-            self.world.place_at(start.x_m, start.y_m, start.yaw_rad)
+            return self.world.now_s
+
+    def route_start(self, name: str) -> tuple[float, float, float]:
+        """(x_m, y_m, yaw_rad) in the world of route `name`'s start."""
+        if name not in self.world.maze.routes:
+            self.world.select_route(name)  # raises, naming the known routes
+        start = self.world.maze.routes[name].start
+        return start.x_m, start.y_m, start.yaw_rad
+
+    def place_at_route_start(self, name: str) -> float:
+        """Put the robot down at rest at the start of route `name` and make it the active route;
+        returns the simulator's time of the move (odometry stamped later shows it there)."""
+        x_m, y_m, yaw_rad = self.route_start(name)
+        with self._lock:
+            self.world.place_at(x_m, y_m, yaw_rad)
             self.world.select_route(name)
+            return self.world.now_s
 
     def goals(self) -> tuple[str, list[Goal], int]:
         """(route, its goals, index of the next one)."""
@@ -113,19 +129,32 @@ class SimLink(RobotLink):
             getattr(self, item.topic).publish(item.message)
 
     def _physics_loop(self) -> None:
+        """Steps at `physics_hz` × `speed_factor` on the wall clock. Behind it (a busy machine), up
+        to `CATCH_UP_STEPS` steps run back to back, so simulated time keeps up with the wall clock
+        instead of falling ever further behind; what cannot be caught up is `lag_s()`."""
         dt = 1.0 / self.config.physics_hz
         period = dt / self.config.speed_factor
         next_tick = time.monotonic()
         while not self._stop.is_set():
-            with self._lock:
-                due = self.world.step(dt)
-            self._publish(due)
-            next_tick += period
+            for _ in range(CATCH_UP_STEPS):
+                with self._lock:
+                    due = self.world.step(dt)
+                self._publish(due)
+                next_tick += period
+                if next_tick > time.monotonic():
+                    break
             delay = next_tick - time.monotonic()
             if delay > 0:
                 self._stop.wait(delay)
-            elif delay < -0.5:  # fell far behind (machine busy): do not try to catch up in a burst
-                next_tick = time.monotonic()
+
+    def lag_s(self) -> float:
+        """How far the simulation is behind the wall clock, in wall seconds (0: keeping up)."""
+        with self._lock:
+            if self._started_at is None or self.config.manual_step:
+                return 0.0
+            wall_s, sim_s = self._started_at
+            expected_sim_s = sim_s + (time.monotonic() - wall_s) * self.config.speed_factor
+            return max(0.0, (expected_sim_s - self.world.sim_time_s) / self.config.speed_factor)
 
     def _camera_loop(self) -> None:
         period = 1.0 / (self.config.camera.rate_hz * self.config.speed_factor)

@@ -6,7 +6,8 @@ participants: 24
 routes: [A, B, C, D]                  # route names the server's goals know (sim: rf/configs/maze.yaml)
 counterbalance: balanced_latin_square # order of conditions per participant
 conditions:
-  C1: {label: ..., layers: {splats: false, live: true}, camera: free, max_linear_mps: 0.05, max_angular_rps: 0.5}
+  C1: {label: ..., layers: {splats: false, live: true, changes: false, twin: true, goals: true,
+                           trail: false, grid: false}, camera: free, max_linear_mps: 0.05, max_angular_rps: 0.5}
 results_dir: ../results/study_paper   # CSV and per-trial MCAP; relative to this file
 ```
 """
@@ -20,7 +21,8 @@ import pydantic
 import yaml
 from pydantic import BaseModel, ConfigDict, Field
 
-LayerName = Literal["splats", "live", "twin", "goals", "trail", "grid"]
+LayerName = Literal["splats", "live", "changes", "twin", "goals", "trail", "grid"]
+LAYER_NAMES: tuple[str, ...] = LayerName.__args__  # the 3D view's layers (server.viewer.view.LAYERS)
 
 
 class StudyError(ValueError):
@@ -32,10 +34,19 @@ class Condition(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
     label: str = Field(description="what the paper calls it")
-    layers: dict[LayerName, bool] = Field(default_factory=dict, description="layers forced on/off (others untouched)")
+    layers: dict[LayerName, bool] = Field(
+        description="every layer of the view on or off (splats, live, changes, twin, goals, trail, grid): "
+        "what the operator sees is the condition's, nothing left over from before")
     camera: Literal["follow", "free"] = Field(description="camera mode, locked for every view during the trial")
     max_linear_mps: float = Field(gt=0.0, le=1.0)
     max_angular_rps: float = Field(gt=0.0, le=5.0)
+
+    @pydantic.model_validator(mode="after")
+    def _every_layer(self) -> "Condition":
+        missing = [name for name in LAYER_NAMES if name not in self.layers]
+        if missing:
+            raise ValueError(f"a condition says every layer; missing: {', '.join(missing)}")
+        return self
 
 
 class StudyDesign(BaseModel):

@@ -19,14 +19,19 @@ class TrialResult(BaseModel):
     condition: str
     route: str
     status: str = Field(description="completed | aborted")
+    practice: bool = Field(False, description="a practice run of the condition: never in the summary")
+    redo: bool = Field(False, description="a repeat of a trial completed before (the summary takes the last)")
     abort_reason: str = ""
     start_time_utc: str
     end_time_utc: str
-    task_time_s: float | None = Field(description="first goal shown → last goal reached")
+    task_time_s: float | None = Field(description="first goal shown → last goal reached, the link's clock "
+                                      "(the robot's; the simulator's when simulated)")
+    task_time_wall_s: float | None = Field(None, description="the same span on the server's wall clock")
     splits_s: list[float] = Field(default_factory=list, description="per goal: time since the previous one")
     collisions: int
-    estops: int
-    path_length_m: float
+    estops: int = Field(description="e-stops the driver pressed")
+    estops_driveby: int = Field(0, description="e-stops from anyone else during the trial (logged as drive-by)")
+    path_length_m: float = Field(description="distance driven by odometry (localiser corrections are not distance)")
     mean_speed_mps: float
     max_speed_mps: float
     recording: str
@@ -46,7 +51,7 @@ def append_row(path: pathlib.Path, result: TrialResult, goals: int) -> None:
     splits = row.pop("splits_s")
     for k in range(goals):
         row[f"split_T{k + 1}_s"] = f"{splits[k]:.3f}" if k < len(splits) else ""
-    for key in ("task_time_s", "path_length_m", "mean_speed_mps", "max_speed_mps"):
+    for key in ("task_time_s", "task_time_wall_s", "path_length_m", "mean_speed_mps", "max_speed_mps"):
         row[key] = "" if row[key] is None else f"{row[key]:.4f}"
     with open(path, "a", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=columns(goals))

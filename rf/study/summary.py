@@ -51,7 +51,7 @@ def read_task_times(path: pathlib.Path) -> dict[str, dict[str, float]]:
     times: dict[str, dict[str, float]] = {}
     with open(path, newline="") as f:
         for row in csv.DictReader(f):
-            if row.get("status") != "completed" or not row.get("task_time_s"):
+            if row.get("status") != "completed" or not row.get("task_time_s") or row.get("practice") == "True":
                 continue
             times.setdefault(row["condition"], {})[row["participant"]] = float(row["task_time_s"])
     return times

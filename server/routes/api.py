@@ -9,7 +9,7 @@ import json
 from fastapi import APIRouter, Depends, HTTPException, Request, status
 
 from rf.robot import CommandRejected, EStopLatched, LeaseError, LinkUnavailable
-from server.audit import record
+from server.audit import client_of, record
 from server.auth import require_token
 from server.goals import UnknownRoute
 from server.models import (
@@ -32,16 +32,19 @@ from server.models import (
     StreamReport,
     StreamResponse,
     ViewRequest,
+    XrModeRequest,
 )
 from server.runtime import Runtime
 from server.state import build_state
+from server.study import StudyLocked
 
 router = APIRouter(prefix="/api/v1", tags=["control"])
 auth = [Depends(require_token)]
 _REFUSALS = {
     401: "a valid token is required",
     404: "no such view",
-    409: "the lease is held by another client, or the e-stop is latched",
+    409: "the lease is held by another client, or the e-stop is latched, or a study trial's condition "
+         "locks this setting (the detail says which)",
     415: "the body is not JSON (Content-Type: application/json)",
     503: "the robot link or the 3D view is not available",
 }
@@ -54,6 +57,18 @@ def refusals(*codes: int) -> dict:
 
 def runtime_of(request: Request) -> Runtime:
     return request.app.state.runtime
+
+
+def refuse_during_trial(request: Request, what: str) -> None:
+    """409 with the reason while a study trial's condition holds (the attempt is logged as an
+    event, so the trial's recording has it)."""
+    study = runtime_of(request).study
+    if study is None:
+        return
+    try:
+        study.refuse_if_locked(what, client_of(request))
+    except StudyLocked as exc:
+        raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from None
 
 
 def http_error(exc: Exception) -> HTTPException:
@@ -108,18 +123,22 @@ async def estop(request: Request) -> Ok:
     The body (`{"reason": "..."}`) is optional and never refused: whatever arrives, or nothing,
     the e-stop latches; an unreadable reason becomes "operator".
     """
-    reason = await _estop_reason(request)
-    await asyncio.to_thread(runtime_of(request).arbiter.estop, reason)
-    record(request, "estop", runtime_of(request).arbiter.lease_holder, reason=reason)
+    reason, lease_id = await _estop_body(request)
+    arbiter = runtime_of(request).arbiter
+    by_driver = lease_id is not None and arbiter.holds_lease(lease_id)
+    await asyncio.to_thread(arbiter.estop, reason, by_driver)
+    record(request, "estop", arbiter.lease_holder, reason=reason, by_driver=by_driver)
     return Ok(detail="e-stop latched")
 
 
-async def _estop_reason(request: Request) -> str:
+async def _estop_body(request: Request) -> tuple[str, str | None]:
+    """(reason, lease_id) of an e-stop body; anything unreadable: ("operator", None)."""
     try:
-        reason = json.loads(await request.body()).get("reason")
+        body = json.loads(await request.body())
+        reason, lease_id = body.get("reason"), body.get("lease_id")
     except Exception:  # any body at all must still latch the e-stop
-        return "operator"
-    return str(reason)[:200] if reason else "operator"
+        return "operator", None
+    return (str(reason)[:200] if reason else "operator"), (lease_id if isinstance(lease_id, str) else None)
 
 
 @router.post("/estop/reset", response_model=Ok, dependencies=auth, responses=refusals(401, 415))
@@ -160,10 +179,12 @@ def lease_release(body: LeaseReleaseRequest, request: Request) -> Ok:
     return Ok(detail="lease released; robot stopped")
 
 
-@router.put("/teleop/caps", response_model=Ok, dependencies=auth, responses=refusals(401, 415))
+@router.put("/teleop/caps", response_model=Ok, dependencies=auth, responses=refusals(401, 409, 415))
 def set_caps(body: CapsRequest, request: Request) -> Ok:
-    """Lower (or restore) the speed caps; never above the configured ones (422)."""
+    """Lower (or restore) the speed caps; never above the configured ones (422); not during a
+    study trial (409: its condition sets them)."""
     arbiter = runtime_of(request).arbiter
+    refuse_during_trial(request, "a speed-cap change")
     caps = dict(max_linear_mps=body.max_linear_mps, max_angular_rps=body.max_angular_rps)
     try:
         arbiter.set_caps(body.max_linear_mps, body.max_angular_rps)
@@ -181,13 +202,21 @@ def _viewer(request: Request):
     return viewer
 
 
-@router.put("/camera", response_model=Ok, dependencies=auth, responses=refusals(401, 404, 415, 503))
+def refuse_camera_change(request: Request, mode: str, surface: str) -> None:
+    """409 when a study condition locks the camera to another mode (logged as an event)."""
+    study = runtime_of(request).study
+    lock = study.camera_lock if study is not None else None
+    if lock is not None and mode != lock:
+        refuse_during_trial(request, f"{surface} switch to {mode} (locked to {lock})")
+
+
+@router.put("/camera", response_model=Ok, dependencies=auth, responses=refusals(401, 404, 409, 415, 503))
 def set_camera(body: CameraModeRequest, request: Request) -> Ok:
     """Follow or free camera for the views of one console page, named by the random tag that page
-    gave them (viser's own client ids count up from 0, so anyone could guess them)."""
+    gave them (viser's own client ids count up from 0, so anyone could guess them). While a study
+    condition locks the camera, another mode is refused (409)."""
     viewer = _viewer(request)
-    if viewer.camera_lock is not None and body.mode != viewer.camera_lock:
-        raise HTTPException(status.HTTP_409_CONFLICT, f"the camera is locked to {viewer.camera_lock} by the study's condition")
+    refuse_camera_change(request, body.mode, "a camera")
     ids = _views_of(viewer, body.console_tag)
     for cid in ids:
         try:
@@ -197,11 +226,25 @@ def set_camera(body: CameraModeRequest, request: Request) -> Ok:
     return Ok(detail=f"{body.mode} camera for {len(ids)} view(s)")
 
 
-@router.put("/view", response_model=Ok, dependencies=auth, responses=refusals(401, 415, 503))
+@router.put("/view", response_model=Ok, dependencies=auth, responses=refusals(401, 409, 415, 503))
 def set_view(body: ViewRequest, request: Request) -> Ok:
-    """Layer visibility and live point size, shared by every view."""
-    _viewer(request).update_view(body.layers, body.point_size_m)
+    """Layer visibility and live point size, shared by every view. During a study trial its
+    condition says every layer: a layer that differs from it is refused (409)."""
+    viewer = _viewer(request)
+    shown = viewer.layers
+    changed = {name: on for name, on in body.layers.items() if shown.get(name) != on}
+    if changed:
+        refuse_during_trial(request, f"a layer change {changed}")
+    viewer.update_view(body.layers, body.point_size_m)
     return Ok()
+
+
+@router.put("/xr/mode", response_model=Ok, dependencies=auth, responses=refusals(401, 409, 415), tags=["xr"])
+def set_xr_mode(body: XrModeRequest, request: Request) -> Ok:
+    """The XR page's egocentric (follow) / exocentric (free) switch: 200, or 409 with the reason
+    while a study condition locks the camera to the other mode (the attempt is logged)."""
+    refuse_camera_change(request, body.mode, "an XR mode")
+    return Ok(detail=f"{body.mode} view")
 
 
 def _views_of(viewer, console_tag: str) -> list[int]:
@@ -256,9 +299,12 @@ def get_goals(request: Request) -> GoalsResponse:
     return _goals_response(runtime_of(request))
 
 
-@router.post("/goals", response_model=GoalsResponse, dependencies=auth, responses=refusals(401, 415))
+@router.post("/goals", response_model=GoalsResponse, dependencies=auth, responses=refusals(401, 409, 415))
 def select_goals(body: GoalSelectRequest, request: Request) -> GoalsResponse:
+    """Show a route's goals from its first (null clears them); not during a study trial (409:
+    the trial's route is its condition's, and selecting would restart its timer)."""
     runtime = runtime_of(request)
+    refuse_during_trial(request, f"a route change to {body.route}")
     try:
         runtime.goals.select(body.route)
     except UnknownRoute as exc:

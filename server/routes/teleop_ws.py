@@ -143,7 +143,7 @@ class _Session:
             record(self.ws, "stop", self.holder)
             return
         if kind == "estop":
-            await asyncio.to_thread(arbiter.estop, "console e-stop")
+            await asyncio.to_thread(arbiter.estop, "console e-stop", arbiter.holds_lease(self.lease_id))
             record(self.ws, "estop", self.holder, reason="console e-stop")
             return
         model = _MESSAGES.get(kind, SimpleMessage)

@@ -317,19 +317,27 @@ class Viewer:
     def _update_trail(self, xyz: np.ndarray) -> None:
         if self.config.trail_length == 0:
             return
-        if self._trail and np.linalg.norm(self._trail[-1] - xyz) < 0.02:
-            return
-        self._trail.append(xyz.copy())
-        self._trail = self._trail[-self.config.trail_length:]
-        if len(self._trail) < 2:
-            return
-        path = np.asarray(self._trail, dtype=np.float32) + np.array([0, 0, 0.004], np.float32)  # (T, 3)
-        segments = np.stack([path[:-1], path[1:]], axis=1)  # (T-1, 2, 3)
-        with self._scene_lock:
+        with self._scene_lock:  # clear_trail may empty it meanwhile
+            if self._trail and np.linalg.norm(self._trail[-1] - xyz) < 0.02:
+                return
+            self._trail.append(xyz.copy())
+            self._trail = self._trail[-self.config.trail_length:]
+            if len(self._trail) < 2:
+                return
+            path = np.asarray(self._trail, dtype=np.float32) + np.array([0, 0, 0.004], np.float32)  # (T, 3)
+            segments = np.stack([path[:-1], path[1:]], axis=1)  # (T-1, 2, 3)
             self._trail_handle = self.server.scene.add_line_segments(
                 "/trail", segments, colors=(255, 160, 60), thickness=3.0, thickness_units="screen",
                 visible=self._layers["trail"],
             )
+
+    def clear_trail(self) -> None:
+        """Forget the driven path (a study trial starts with none behind the robot)."""
+        with self._scene_lock:
+            self._trail = []
+            if self._trail_handle is not None:
+                self._trail_handle.remove()
+                self._trail_handle = None
 
     # ------------------------------------------------------------------ layers and GUI state
     def update_view(self, layers: dict[str, bool], point_size_m: float | None = None) -> None:
