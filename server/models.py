@@ -212,6 +212,9 @@ class State(BaseModel):
     viewers: int
     layers: dict[str, bool]
     point_size_m: float
+    recording_dropped: dict[str, int] = Field(
+        default_factory=dict, description="frames the running recording dropped per channel (its writer behind)")
+    recording_error: str | None = Field(None, description="why the running recording stopped writing")
     camera_lock: Literal["follow", "free"] | None = Field(
         None, description="the camera mode a study condition fixes for every view (XR: follow = egocentric, "
         "free = exocentric); null: free to choose")

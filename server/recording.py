@@ -8,6 +8,7 @@ queues; see `rf.record.recorder`.
 from __future__ import annotations
 
 import datetime
+import logging
 import pathlib
 import threading
 
@@ -41,8 +42,9 @@ class RecordingControl:
             stem = name or datetime.datetime.now(datetime.timezone.utc).strftime("session-%Y%m%d-%H%M%S-%f")
             path = (directory or self.default_dir) / f"{stem}.mcap"
             recorder = SessionRecorder(
-                path, rt.config.record, rt.T_world_odom, rt.T_base_camera, rt.goals.radius_m,
+                path, rt.config.record, rt.localiser.T_world_odom, rt.T_base_camera, rt.goals.radius_m,
                 metadata={"link": rt.config.link.type, **{k: str(v) for k, v in (metadata or {}).items()}},
+                link_clock=rt.link_now_s, on_failure=lambda message: rt.note("recorder_failed", message, logging.ERROR),
             )
             recorder.start()
             self._unsubscribe = attach(recorder, rt)
@@ -82,7 +84,7 @@ def attach(recorder: SessionRecorder, rt) -> list:
     unsubscribe = [
         rt.link.odometry.subscribe(recorder.on_odometry),
         rt.link.rgbd.subscribe(recorder.on_rgbd),
-        rt.link.events.subscribe(recorder.on_event),
+        rt.link.events.subscribe(recorder.on_link_event),
         rt.link.status_changed.subscribe(recorder.on_link_status),
         rt.fusion.clouds.subscribe(recorder.on_cloud),
         rt.arbiter.sent.subscribe(recorder.on_sent),
@@ -109,8 +111,9 @@ class FoxgloveLive:
 
         rt = self._runtime
         sink = FoxgloveLiveSink("127.0.0.1", port)
-        self._recorder = SessionRecorder(None, rt.config.record, rt.T_world_odom, rt.T_base_camera,
-                                         rt.goals.radius_m, sink=sink)
+        self._recorder = SessionRecorder(None, rt.config.record, rt.localiser.T_world_odom, rt.T_base_camera,
+                                         rt.goals.radius_m, sink=sink, link_clock=rt.link_now_s,
+                                         on_failure=lambda message: rt.note("recorder_failed", message, logging.ERROR))
         self._recorder.start()
         self._unsubscribe = attach(self._recorder, rt)
         return sink.port

@@ -20,6 +20,7 @@ def build_state(runtime: Runtime) -> State:
     stats = runtime.fusion.stats
     viewer = runtime.viewer
     study = runtime.study.telemetry() if runtime.study is not None else None
+    recording = runtime.recording.status() or {}
     return State(
         stamp_s=time.time(),
         link_stamp_s=now_s,
@@ -55,6 +56,8 @@ def build_state(runtime: Runtime) -> State:
         viewers=len(viewer.clients()) if viewer else 0,
         layers=viewer.layers if viewer else {},
         point_size_m=viewer.point_size_m if viewer else runtime.config.viewer.point_size_m,
+        recording_dropped=recording.get("dropped", {}),
+        recording_error=recording.get("error"),
         camera_lock=runtime.study.camera_lock if runtime.study is not None else None,
         study=StudyState(**study) if study is not None else None,
         link_events=[GoalEvent.of(e) for e in list(runtime.events)[-10:]],

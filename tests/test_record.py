@@ -94,7 +94,7 @@ def test_recording_holds_every_channel_with_foxglove_schemas(session):
         ch.DEPTH: "foxglove.CompressedImage", ch.COLOR: "foxglove.CompressedImage",
         ch.CALIBRATION: "foxglove.CameraCalibration", ch.CLOUD: "foxglove.PointCloud",
         ch.SCENE: "foxglove.SceneUpdate", ch.EVENTS: "foxglove.Log",
-        ch.COMMAND: "rf.SentCommand", ch.INPUT: "rf.DriveInput",
+        ch.COMMAND: "rf.SentCommand", ch.INPUT: "rf.DriveInput", ch.STATS: "rf.RecorderStats",
     }
     # What the writer says it wrote is what the reader finds.
     assert {c.topic: c.count for c in info.channels} == session["stop"]["written"]
@@ -102,7 +102,10 @@ def test_recording_holds_every_channel_with_foxglove_schemas(session):
     duration = info.duration_s
     assert SESSION_S - 1.0 < duration < SESSION_S + 2.0
     assert info.count(ch.ODOM) == pytest.approx(50 * duration, rel=0.15)  # sim odometry at 50 Hz
-    assert info.count(ch.TF) == info.count(ch.ROBOT_POSE) == info.count(ch.ODOM)
+    assert info.count(ch.ROBOT_POSE) == info.count(ch.ODOM)
+    # /tf: odom → base_link per sample, map → odom with the mount once and each second after.
+    assert info.count(ch.TF) - info.count(ch.ODOM) == pytest.approx(duration + 1, abs=2)
+    assert info.count(ch.STATS) == pytest.approx(duration, abs=2)
     assert info.count(ch.DEPTH) == info.count(ch.COLOR) == info.count(ch.CALIBRATION)
     assert info.count(ch.DEPTH) > 15 * duration  # 30 Hz camera, on a loaded machine at least half
     assert info.count(ch.COMMAND) > 20 * duration  # the arbiter's 30 Hz stream (and forwarded inputs)
@@ -128,12 +131,19 @@ def test_recorded_messages_decode_to_the_session(session):
     yaws = np.unwrap([vtf.SO3(np.array([p.orientation.w, p.orientation.x, p.orientation.y, p.orientation.z]))
                       .compute_yaw_radians() for p in poses])
     assert yaws[0] == pytest.approx(0.0, abs=1e-6) and yaws[-1] > 2.0  # 0.6 rad/s for about 5 s
-    # The transform chain is world → odom → base_link → camera with the configured mount.
-    tfs = next(m for _, _, m in rec.messages([ch.TF]))
-    assert [(t.parent_frame_id, t.child_frame_id) for t in tfs.transforms] == [
-        ("world", "odom"), ("odom", "base_link"), ("base_link", "camera")]
-    assert tfs.transforms[0].translation.x == pytest.approx(-1.5)
-    assert tfs.transforms[2].translation.x == pytest.approx(0.08) and tfs.transforms[2].translation.z == pytest.approx(0.16)
+    # The transform chain is REP-105's, named as the rosbridge link names it: map → odom →
+    # base_link → camera_link → camera_optical_frame, with the configured mount.
+    tf_messages = [m for _, _, m in rec.messages([ch.TF])]
+    fixed = tf_messages[0]
+    assert [(t.parent_frame_id, t.child_frame_id) for t in fixed.transforms] == [
+        ("map", "odom"), ("base_link", "camera_link"), ("camera_link", "camera_optical_frame")]
+    assert fixed.transforms[0].translation.x == pytest.approx(-1.5)
+    mount = fixed.transforms[1]
+    assert (mount.translation.x, mount.translation.z) == (pytest.approx(0.08), pytest.approx(0.16))
+    assert mount.rotation.w == pytest.approx(1.0)  # body axes: the optical turn is the next link
+    T_base_optical = ch.transform_of(mount) @ ch.transform_of(fixed.transforms[2])
+    np.testing.assert_allclose(T_base_optical.as_matrix(), session["config"].robot.camera_mount.T_base_camera().as_matrix(), atol=1e-9)
+    assert {(t.parent_frame_id, t.child_frame_id) for m in tf_messages[1:] for t in m.transforms} >= {("odom", "base_link")}
     # Depth is a 16UC1 PNG in millimetres inside the camera's range; intrinsics match the camera.
     depth = ch.depth_of(next(m for _, _, m in rec.messages([ch.DEPTH])))
     assert depth.shape == (90, 160) and depth.dtype == np.uint16
@@ -142,7 +152,7 @@ def test_recorded_messages_decode_to_the_session(session):
     calib = next(m for _, _, m in rec.messages([ch.CALIBRATION]))
     assert (calib.width, calib.height) == (160, 90) and calib.K[2] == pytest.approx(79.5)
     cloud = next(m for _, _, m in rec.messages([ch.CLOUD]))
-    assert cloud.frame_id == "world" and ch.cloud_size(cloud) > 1000
+    assert cloud.frame_id == "map" and ch.cloud_size(cloud) > 1000
 
 
 def test_driving_is_refused_while_replaying_and_replay_controls(session):
@@ -238,9 +248,9 @@ class BlockedSink(McapSink):
         super().__init__(path, chunk_size_bytes=1 << 20)
         self.release = threading.Event()
 
-    def _write(self, channel, data, t_ns):
+    def _write(self, channel, data, log_ns, publish_ns):
         self.release.wait()
-        super()._write(channel, data, t_ns)
+        super()._write(channel, data, log_ns, publish_ns)
 
 
 def test_a_stalled_writer_drops_only_frames_and_never_blocks_the_callers(tmp_path):
@@ -287,9 +297,15 @@ time.sleep(60)
 """
 
 
-def test_a_recording_killed_with_sigkill_stays_readable(tmp_path):
+def test_a_recording_killed_with_sigkill_stays_readable_and_loses_at_most_1_5_s(tmp_path):
+    """kill -9 while recording (default flush interval): the official `mcap` reader reads the file
+    up to its last flushed chunk, which ends at most 1.5 s before the kill (log times are the
+    server's receipt times, so they compare with the kill's wall time)."""
+    from mcap.exceptions import McapError
+    from mcap.reader import NonSeekingReader
+
     config = sim_config(tmp_path)
-    config["record"] = {"dir": str(tmp_path), "on_start": True, "flush_interval_s": 0.5}
+    config["record"] = {"dir": str(tmp_path), "on_start": True}
     script = KILLED_SCRIPT.format(config=config, configs=str(REPO / "rf" / "configs"))
     proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True, cwd=REPO,
                             env={**os.environ, "PYTHONPATH": str(REPO)})
@@ -297,17 +313,25 @@ def test_a_recording_killed_with_sigkill_stays_readable(tmp_path):
         assert proc.stdout.readline().strip() == "recording"
         time.sleep(4.0)
         path = next(tmp_path.glob("*.mcap"))
-        size_before_kill = path.stat().st_size
     finally:
+        killed_s = time.time()
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=10)
     assert proc.returncode == -signal.SIGKILL
-    assert size_before_kill > 10_000
+    log_times_s = []
+    with open(path, "rb") as f:
+        try:
+            for _, _, message in NonSeekingReader(f).iter_messages(log_time_order=False):
+                log_times_s.append(message.log_time * 1e-9)
+        except McapError:  # the chunk being written when the process died
+            pass
+    assert len(log_times_s) > 100
+    lost_s = killed_s - max(log_times_s)
+    assert lost_s <= 1.5, f"the last {lost_s:.2f} s before the kill are lost"
     rec = Recording(path)
     assert not rec.complete  # no summary: the process never closed it
     info = rec.info()
-    assert info.count(ch.ODOM) > 50 * 2.0  # at least 2 of the 4 s (flushed every 0.5 s; machine busy)
-    assert info.count(ch.DEPTH) > 0 and info.count(ch.TF) == info.count(ch.ODOM)
+    assert info.count(ch.DEPTH) > 0 and info.count(ch.TF) > info.count(ch.ODOM) > 50 * 2.0
     odom = [ch.odometry_of(m) for _, _, m in rec.messages([ch.ODOM])]
     assert all(b.stamp_s > a.stamp_s for a, b in zip(odom, odom[1:]))
 

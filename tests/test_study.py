@@ -143,14 +143,15 @@ class ScriptedParticipant:
             if study and study["phase"] == "running" and pose and truth:
                 self.errors_m[study["trial_id"] + ("p" if study["practice"] else "")].append(
                     math.hypot(pose["x_m"] - truth["x_m"], pose["y_m"] - truth["y_m"]))
+            linear = angular = 0.0  # between trials: holding the controller still keeps the lease
             if goals["active_route"] and goals["next_index"] is not None and pose:
                 gx, gy = goals["routes"][goals["active_route"]][goals["next_index"]]
                 linear, angular = heading_command((pose["x_m"], pose["y_m"], pose["yaw_rad"]), (gx, gy),
                                                   CAP_LINEAR, CAP_ANGULAR)
-                r = self.http.post("/api/v1/drive", json={"lease_id": self.lease_id, "linear_mps": linear,
-                                                          "angular_rps": angular, "lifetime_s": 0.3})
-                if r.status_code != 200:
-                    self.refused.append(r.text)
+            r = self.http.post("/api/v1/drive", json={"lease_id": self.lease_id, "linear_mps": linear,
+                                                      "angular_rps": angular, "lifetime_s": 0.3})
+            if r.status_code != 200:
+                self.refused.append(r.text)
             time.sleep(0.02)
 
     def close(self) -> None:

@@ -29,6 +29,7 @@ from rf.record.reader import Recording
 log = logging.getLogger(__name__)
 
 _TOPICS = (ch.ODOM, ch.CALIBRATION, ch.COLOR, ch.DEPTH, ch.EVENTS)
+SKIP_LATE_S = 0.1  # a camera frame reached this late is not decoded
 
 
 class ReplayLinkConfig(pydantic.BaseModel):
@@ -57,6 +58,7 @@ class ReplayLink(RobotLink):
         self._finished = False
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self.skipped_frames = 0  # depth frames skipped undecoded, too late to show
 
     def _span(self) -> tuple[int, int]:
         times, odometry = [], 0
@@ -111,6 +113,7 @@ class ReplayLink(RobotLink):
                 "file": str(self.recording.path),
                 "position_s": min(max(self._position_ns - self._start_ns, 0) * 1e-9, self.duration_s),
                 "duration_s": self.duration_s, "rate": self._rate, "paused": self._paused,
+                "skipped_frames": self.skipped_frames,
                 "finished": self._finished, "loop": self.config.loop,
             }
 
@@ -154,27 +157,45 @@ class ReplayLink(RobotLink):
                     self.events.publish(LinkEvent(time.time(), "replay_finished", "replay reached the end"))
 
     def _play(self, generation: int, rate: float, from_ns: int) -> bool:
-        """Publish from `from_ns` on; False as soon as a control change or close interrupts."""
+        """Publish from `from_ns` on; False as soon as a control change or close interrupts.
+
+        Messages come at their recorded receipt times (log time) / `rate`; their capture stamps
+        (the link's clock, which may run apart from the wall clock) are mapped by the same rate
+        from the first stamp played. A camera frame reached later than `SKIP_LATE_S` is skipped
+        undecoded (counted in `skipped_frames`): above 1× a replay shows fewer frames, not a
+        slower session.
+        """
         wall0_s = time.time()
+        stamp0_s: list[float] = []
 
         def wall(t_s: float) -> float:
             return wall0_s + (t_s - from_ns * 1e-9) / rate
+
+        def stamp(t_s: float) -> float:
+            if not stamp0_s:
+                stamp0_s.append(t_s)
+            return wall0_s + (t_s - stamp0_s[0]) / rate
 
         camera = None
         color: tuple[int, object] | None = None
         for topic, t_ns, msg in self.recording.messages(topics=_TOPICS, start_ns=from_ns):
             with self._cond:
+                late_s = 0.0
                 while self._generation == generation and not self._stop.is_set():
                     delay_s = wall(t_ns * 1e-9) - time.time()
                     if delay_s <= 0:
+                        late_s = -delay_s
                         break
                     self._cond.wait(delay_s)
                 if self._generation != generation or self._stop.is_set():
                     return False
                 self._position_ns = t_ns
+            if topic in (ch.COLOR, ch.DEPTH) and late_s > SKIP_LATE_S:
+                self.skipped_frames += topic == ch.DEPTH
+                continue
             if topic == ch.ODOM:
                 odom = ch.odometry_of(msg)
-                self.odometry.publish(Odometry(wall(odom.stamp_s), odom.T_odom_base, odom.linear_mps, odom.angular_rps))
+                self.odometry.publish(Odometry(stamp(odom.stamp_s), odom.T_odom_base, odom.linear_mps, odom.angular_rps))
             elif topic == ch.CALIBRATION:
                 camera = ch.camera_of(msg)
             elif topic == ch.COLOR:
@@ -182,9 +203,9 @@ class ReplayLink(RobotLink):
             elif topic == ch.DEPTH and camera is not None:
                 frame_ns = msg.timestamp.ToNanoseconds()
                 self.rgbd.publish(RgbdFrame(
-                    stamp_s=wall(frame_ns * 1e-9), depth=ch.depth_of(msg), depth_scale_m=0.001, camera=camera,
+                    stamp_s=stamp(frame_ns * 1e-9), depth=ch.depth_of(msg), depth_scale_m=0.001, camera=camera,
                     color=color[1] if color is not None and color[0] == frame_ns else None,
                 ))
             elif topic == ch.EVENTS:
-                self.events.publish(LinkEvent(wall(msg.timestamp.ToNanoseconds() * 1e-9), msg.name, msg.message))
+                self.events.publish(LinkEvent(stamp(msg.timestamp.ToNanoseconds() * 1e-9), msg.name, msg.message))
         return True

@@ -1,23 +1,31 @@
 """The recording's channels and how our types become Foxglove messages (and back).
 
-Topics (frames REP-105: world → odom → base_link → camera, camera is the OpenCV optical frame):
+Topics (frames REP-105, the names the rosbridge link publishes: map → odom → base_link → camera_link
+→ camera_optical_frame; map is the world, camera_optical_frame the OpenCV optical frame):
 
 | topic                 | schema                        | what                                              |
 |-----------------------|-------------------------------|---------------------------------------------------|
-| /tf                   | foxglove.FrameTransforms      | world→odom, odom→base_link, base_link→camera      |
+| /tf                   | foxglove.FrameTransforms      | odom→base_link per odometry sample; map→odom (the |
+|                       |                               | localiser's correction) whenever it changes and   |
+|                       |                               | each second; base_link→camera_link→optical        |
 | /odom                 | foxglove.Odometry             | base_link in odom, body twist (m/s, rad/s)        |
-| /robot/pose           | foxglove.PoseInFrame          | base_link in world (`T_world_base`)               |
+| /robot/pose           | foxglove.PoseInFrame          | base_link in map as the operator saw it (corrected) |
 | /camera/depth         | foxglove.CompressedImage      | 16UC1 PNG, millimetres (0 = no reading)           |
 | /camera/color         | foxglove.CompressedImage      | JPEG                                              |
 | /camera/calibration   | foxglove.CameraCalibration    | intrinsics of the depth image                     |
-| /fusion/cloud         | foxglove.PointCloud           | fused live cloud in world, x y z f32 + r g b a u8 |
+| /fusion/cloud         | foxglove.PointCloud           | fused live cloud in map, x y z f32 + r g b a u8   |
 | /scene                | foxglove.SceneUpdate          | the robot twin (in base_link) and the goals       |
 | /events               | foxglove.Log                  | lease, e-stop, link, collision, goal events       |
 | /teleop/command       | JSON                          | every command the arbiter handed to the link, why |
 | /teleop/input         | JSON                          | every drive input taken: seq, deadman, holder     |
+| /recorder/stats       | JSON                          | each second: written and dropped per channel,     |
+|                       |                               | queue depths, flush intervals and chunk sizes     |
 
-Message timestamps are capture times (`time.time()` seconds) as in `rf.links.base`; the MCAP log
-time is the same instant, so a replay paces itself by it.
+One clock per field, as Foxglove and ROS bags have it: the MCAP `log_time` is when the server
+received (or made) the message, its wall clock; `publish_time` and the header stamps are the
+capture time in the link's clock (the robot's; the simulator's when simulated). What the server
+makes itself (commands, inputs, its events) is stamped with the link's clock at that moment, so
+header stamps compare across every channel, and log times do too.
 """
 
 from __future__ import annotations
@@ -45,15 +53,19 @@ from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from google.protobuf.timestamp_pb2 import Timestamp
 
 from rf.camera import PinholeCamera
+from rf.frames import R_BODY_OPTICAL
 from rf.fusion.live_cloud import LiveCloud
 from rf.links.base import LinkEvent, Odometry
 
 TF, ODOM, ROBOT_POSE = "/tf", "/odom", "/robot/pose"
 DEPTH, COLOR, CALIBRATION = "/camera/depth", "/camera/color", "/camera/calibration"
 CLOUD, SCENE, EVENTS = "/fusion/cloud", "/scene", "/events"
-COMMAND, INPUT = "/teleop/command", "/teleop/input"
+COMMAND, INPUT, STATS = "/teleop/command", "/teleop/input", "/recorder/stats"
 
-WORLD, ODOM_FRAME, BASE, CAMERA = "world", "odom", "base_link", "camera"
+# REP-105 names, as the rosbridge link publishes them (map is the world frame).
+WORLD, ODOM_FRAME, BASE, CAMERA_LINK, CAMERA = "map", "odom", "base_link", "camera_link", "camera_optical_frame"
+LEGACY_WORLD = "world"  # recordings made before the REP-105 names
+T_LINK_OPTICAL = vtf.SE3.from_rotation_and_translation(vtf.SO3.from_matrix(R_BODY_OPTICAL), np.zeros(3))
 
 # JSON channels: (schema name, JSON schema) — Foxglove shows them in Raw Message and Plot panels.
 JSON_SCHEMAS: dict[str, tuple[str, dict]] = {
@@ -72,9 +84,22 @@ JSON_SCHEMAS: dict[str, tuple[str, dict]] = {
             "lease_holder": {"type": ["string", "null"]},
         },
     }),
+    STATS: ("rf.RecorderStats", {
+        "type": "object",
+        "properties": {
+            "stamp_s": {"type": "number"},
+            "written": {"type": "object", "additionalProperties": {"type": "integer"}},
+            "dropped": {"type": "object", "additionalProperties": {"type": "integer"}},
+            "queued_messages": {"type": "integer"}, "queued_frames": {"type": "integer"},
+            "flushes": {"type": "integer"},
+            "last_flush_interval_s": {"type": ["number", "null"]}, "max_flush_interval_s": {"type": ["number", "null"]},
+            "last_chunk_bytes": {"type": ["integer", "null"]}, "max_chunk_bytes": {"type": ["integer", "null"]},
+        },
+    }),
 }
 
-LOG_LEVELS = {"estop": Log.Level.WARNING, "collision": Log.Level.WARNING, "link": Log.Level.WARNING}
+LOG_LEVELS = {"estop": Log.Level.WARNING, "collision": Log.Level.WARNING, "link": Log.Level.WARNING,
+              "study_refused": Log.Level.WARNING, "estop_driveby": Log.Level.WARNING, "recorder_failed": Log.Level.ERROR}
 
 
 def stamp_ns(t_s: float) -> int:
@@ -111,9 +136,9 @@ def transform_of(tf: FrameTransform) -> vtf.SE3:
 
 
 def world_odom_of(transforms: FrameTransforms) -> vtf.SE3 | None:
-    """`T_world_odom` from one recorded `/tf` message, if it carries that pair."""
+    """`T_world_odom` (map → odom) from one recorded `/tf` message, if it carries that pair."""
     return next((transform_of(t) for t in transforms.transforms
-                 if (t.parent_frame_id, t.child_frame_id) == (WORLD, ODOM_FRAME)), None)
+                 if t.child_frame_id == ODOM_FRAME and t.parent_frame_id in (WORLD, LEGACY_WORLD)), None)
 
 
 def _transform(t_s: float, parent: str, child: str, T_parent_child: vtf.SE3) -> FrameTransform:
@@ -125,13 +150,18 @@ def _transform(t_s: float, parent: str, child: str, T_parent_child: vtf.SE3) -> 
     return tf
 
 
-def transforms(odom: Odometry, T_world_odom: vtf.SE3, T_base_camera: vtf.SE3) -> FrameTransforms:
-    """The whole chain at the odometry's stamp (Foxglove's 3D panel needs no static-TF channel then)."""
-    t = odom.stamp_s
+def odom_transform(odom: Odometry) -> FrameTransforms:
+    """odom → base_link at the odometry's stamp."""
+    return FrameTransforms(transforms=[_transform(odom.stamp_s, ODOM_FRAME, BASE, odom.T_odom_base)])
+
+
+def fixed_transforms(t_s: float, T_world_odom: vtf.SE3, T_base_camera: vtf.SE3) -> FrameTransforms:
+    """map → odom (the localiser's correction in force at `t_s`) and the camera mount, base_link →
+    camera_link (body axes) → camera_optical_frame (`T_base_camera` is the optical frame's)."""
     return FrameTransforms(transforms=[
-        _transform(t, WORLD, ODOM_FRAME, T_world_odom),
-        _transform(t, ODOM_FRAME, BASE, odom.T_odom_base),
-        _transform(t, BASE, CAMERA, T_base_camera),
+        _transform(t_s, WORLD, ODOM_FRAME, T_world_odom),
+        _transform(t_s, BASE, CAMERA_LINK, T_base_camera @ T_LINK_OPTICAL.inverse()),
+        _transform(t_s, CAMERA_LINK, CAMERA, T_LINK_OPTICAL),
     ])
 
 
@@ -235,11 +265,12 @@ def cloud_size(msg: PointCloud) -> int:
     return len(msg.data) // msg.point_stride if msg.point_stride else 0
 
 
-def event_log(event: LinkEvent) -> Log:
-    """An event as a Foxglove log line: `name` is the kind, the message the text plus its data (JSON)."""
+def event_log(event: LinkEvent, t_s: float | None = None) -> Log:
+    """An event as a Foxglove log line stamped `t_s` (the link's clock; None: the event's own
+    stamp): `name` is the kind, the message the text plus its data (JSON)."""
     text = event.message if not event.data else f"{event.message} {json.dumps(event.data, default=str)}"
     msg = Log(level=LOG_LEVELS.get(event.kind, Log.Level.INFO), message=text, name=event.kind)
-    msg.timestamp.CopyFrom(stamp(event.stamp_s))
+    msg.timestamp.CopyFrom(stamp(event.stamp_s if t_s is None else t_s))
     return msg
 
 

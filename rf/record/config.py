@@ -27,5 +27,6 @@ class RecordConfig(BaseModel):
     )
     chunk_size_bytes: int = Field(1 << 20, ge=4096, le=1 << 28, description="MCAP chunk size before compression")
     flush_interval_s: float = Field(
-        1.0, gt=0.0, le=60.0, description="a chunk is closed and flushed at least this often: a crash loses at most this"
+        0.5, gt=0.0, le=60.0, description="the open chunk is closed and flushed this often, however far behind the writer is: "
+        "a crash loses this plus one message's write (measured: the recorder's stats and the file's `recorder` metadata)"
     )

@@ -1,8 +1,9 @@
 """Where the recorder's messages go: an MCAP file, or Foxglove's live websocket server.
 
 Both take the same channels (`rf.record.channels`): a topic is registered once with its schema
-(protobuf FileDescriptorSet or JSON Schema), then messages are already-serialised bytes stamped
-in nanoseconds. Called from the recorder's writer thread only.
+(protobuf FileDescriptorSet or JSON Schema), then messages are already-serialised bytes with a
+log time (receipt, wall clock) and a publish time (capture, the link's clock) in nanoseconds.
+Called from the recorder's writer thread only.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ class Sink(abc.ABC):
     def __init__(self) -> None:
         self._channels: dict[str, Any] = {}
 
-    def write_proto(self, topic: str, message: Any, t_ns: int) -> int:
+    def write_proto(self, topic: str, message: Any, log_ns: int, publish_ns: int) -> int:
         """Write one protobuf message; returns its size in bytes."""
         channel = self._channels.get(topic)
         if channel is None:
@@ -31,16 +32,16 @@ class Sink(abc.ABC):
             schema = build_file_descriptor_set(type(message)).SerializeToString()
             channel = self._channels[topic] = self._register(topic, name, SchemaEncoding.Protobuf, schema, MessageEncoding.Protobuf)
         data = message.SerializeToString()
-        self._write(channel, data, t_ns)
+        self._write(channel, data, log_ns, publish_ns)
         return len(data)
 
-    def write_json(self, topic: str, schema_name: str, schema: dict, payload: dict, t_ns: int) -> int:
+    def write_json(self, topic: str, schema_name: str, schema: dict, payload: dict, log_ns: int, publish_ns: int) -> int:
         channel = self._channels.get(topic)
         if channel is None:
             channel = self._channels[topic] = self._register(
                 topic, schema_name, SchemaEncoding.JSONSchema, json.dumps(schema).encode(), MessageEncoding.JSON)
         data = json.dumps(payload).encode()
-        self._write(channel, data, t_ns)
+        self._write(channel, data, log_ns, publish_ns)
         return len(data)
 
     @abc.abstractmethod
@@ -48,10 +49,15 @@ class Sink(abc.ABC):
         """A channel handle for `topic`."""
 
     @abc.abstractmethod
-    def _write(self, channel: Any, data: bytes, t_ns: int) -> None: ...
+    def _write(self, channel: Any, data: bytes, log_ns: int, publish_ns: int) -> None: ...
 
-    def flush(self) -> None:
-        """Make what was written durable (MCAP: close the chunk, flush to the OS)."""
+    def flush(self) -> int | None:
+        """Make what was written durable (MCAP: close the chunk, flush to the OS); the bytes that
+        took in the file (None: not a file)."""
+        return None
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        """A named metadata record (MCAP: in the summary section)."""
 
     @abc.abstractmethod
     def close(self) -> None: ...
@@ -74,11 +80,16 @@ class McapSink(Sink):
         schema_id = self._writer.register_schema(schema_name, schema_encoding, schema)
         return self._writer.register_channel(topic=topic, message_encoding=message_encoding, schema_id=schema_id)
 
-    def _write(self, channel, data, t_ns):
-        self._writer.add_message(channel_id=channel, log_time=t_ns, publish_time=t_ns, data=data)
+    def _write(self, channel, data, log_ns, publish_ns):
+        self._writer.add_message(channel_id=channel, log_time=log_ns, publish_time=publish_ns, data=data)
 
-    def flush(self) -> None:
+    def flush(self) -> int:
+        before = self._file.tell()
         self._writer.flush()
+        return self._file.tell() - before
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        self._writer.add_metadata(name, data)
 
     def close(self) -> None:
         try:
@@ -109,8 +120,8 @@ class FoxgloveLiveSink(Sink):
             message_encoding=message_encoding, context=self._context,
         )
 
-    def _write(self, channel, data, t_ns):
-        channel.log(data, log_time=t_ns)
+    def _write(self, channel, data, log_ns, publish_ns):
+        channel.log(data, log_time=log_ns)
 
     def close(self) -> None:
         for channel in self._channels.values():

@@ -34,7 +34,10 @@ class RecordingStatus(BaseModel):
     written: dict[str, int] = Field(default_factory=dict, description="messages per topic")
     dropped: dict[str, int] = Field(default_factory=dict, description="frames dropped per topic (writer behind)")
     bytes: dict[str, int] = Field(default_factory=dict, description="bytes per topic before compression")
-    error: str | None = None
+    flushes: int = Field(0, description="chunks closed and flushed to the OS")
+    max_flush_interval_s: float | None = Field(None, description="longest time between two flushes so far")
+    max_chunk_bytes: int | None = Field(None, description="largest flushed chunk (compressed, with its index)")
+    error: str | None = Field(None, description="why the writer stopped; the session goes on unrecorded")
 
 
 class ReplayPauseRequest(_Request):
@@ -55,6 +58,7 @@ class ReplayState(BaseModel):
     duration_s: float
     rate: float
     paused: bool
+    skipped_frames: int = Field(0, description="camera frames skipped undecoded, reached too late to show (above 1×)")
     finished: bool
     loop: bool
 

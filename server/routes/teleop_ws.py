@@ -179,7 +179,7 @@ class _Session:
             if refusal is None and arbiter.holds_lease(self.lease_id):  # a repeated ask: already ours
                 arbiter.touch_lease(self.lease_id)
                 await self.send({"type": "lease", "holder": message.holder, "ok": True,
-                                 "timeout_s": arbiter.config.lease_timeout_s})
+                                 "timeout_s": arbiter.config.lease_timeout_s, "lease_id": self.lease_id})
                 return
             if refusal is None:
                 try:
@@ -187,7 +187,8 @@ class _Session:
                     self.lease_id, self.holder = lease.lease_id, lease.holder
                     record(self.ws, "lease.acquire", lease.holder)
                     await self.send({"type": "lease", "holder": lease.holder, "ok": True,
-                                     "timeout_s": arbiter.config.lease_timeout_s})
+                                     "timeout_s": arbiter.config.lease_timeout_s,
+                                     "lease_id": lease.lease_id})  # the page's study actions and e-stop name it
                     return
                 except LeaseError as exc:
                     refusal = str(exc)

@@ -62,8 +62,8 @@ function startTeleop() {
 function toTeleop(msg) { if (rf.teleop) rf.teleop.postMessage(msg); }
 
 function onTeleop(m) {
-  if (m.type === "state") { rf.state = m.state; rf.leaseMine = m.leaseMine; rf.rtt = m.rtt; render(); }
-  else if (m.type === "lease") { rf.leaseMine = m.leaseMine; render(); }
+  if (m.type === "state") { rf.state = m.state; rf.leaseMine = m.leaseMine; rf.rtt = m.rtt; if (!m.leaseMine) rf.leaseId = null; render(); }
+  else if (m.type === "lease") { rf.leaseMine = m.leaseMine; rf.leaseId = m.leaseId; render(); }
   else if (m.type === "stopped") { dropInputs(); if (m.why) banner("stopped: " + m.why, "info"); }
   else if (m.type === "banner") banner(m.text, m.kind);
   else if (m.type === "link" && !m.online) { rf.leaseMine = false; rf.state = null; setLink("offline", "console offline"); }
@@ -209,7 +209,8 @@ $("estop").addEventListener("click", async () => {
   // Both ways on purpose: a websocket that looks open may be stalled, and a second latch is harmless
   // (the audit log shows the press twice).
   dropInputs(); toTeleop({ type: "estop" });
-  try { await api("POST", "estop", { reason: "console e-stop button" }); } catch (e) { banner(e.message); }
+  // The lease id says the driver pressed it (a study counts only the driver's e-stops).
+  try { await api("POST", "estop", { reason: "console e-stop button", ...(rf.leaseId ? { lease_id: rf.leaseId } : {}) }); } catch (e) { banner(e.message); }
 });
 $("estop-reset").addEventListener("click", () => api("POST", "estop/reset").catch((e) => banner(e.message)));
 $("loc-reset").addEventListener("click", () => api("POST", "localise/reset").catch((e) => banner(e.message)));
@@ -302,6 +303,14 @@ function render() {
     }
   }
   for (const box of layers.querySelectorAll("input")) box.checked = !!s.layers[box.dataset.layer];
+  // A study trial's condition fixes the layers, caps, route and camera: those controls are off
+  // and say why (the server refuses the changes anyway, 409).
+  const lock = (s.study && s.study.lock_reason) || "";
+  const locked = [...layers.querySelectorAll("input"), $("cap-v"), $("cap-w"), $("route"), ...document.querySelectorAll(".seg button")];
+  for (const el of locked) { el.disabled = !!lock; el.title = lock; }
+  $("lock-note").hidden = !lock;
+  $("lock-note").textContent = lock ? "Locked: " + lock : "";
+  if (s.camera_lock) for (const b of document.querySelectorAll(".seg button")) b.classList.toggle("on", b.dataset.mode === s.camera_lock);
 }
 
 async function refreshStream() {

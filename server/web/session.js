@@ -16,11 +16,11 @@ async function refreshSession() {
   Object.assign(session, state);
   show("session", true);
   // Recording
-  const rec = recording && recording.recording;
+  const rec = recording && (recording.recording || recording.error);  // a failed one is stopped with the button
   $("rec-btn").textContent = rec ? "Stop recording" : "Record";
   $("rec-btn").classList.toggle("recording", !!rec);
-  $("rec-state").textContent = rec
-    ? `${recording.path.split("/").pop()} · ${secs(recording.duration_s)}` +
+  $("rec-state").textContent = recording && recording.error ? "FAILED: " + recording.error
+    : rec ? `${recording.path.split("/").pop()} · ${secs(recording.duration_s)}` +
       (Object.keys(recording.dropped).length ? ` · dropped ${Object.values(recording.dropped).reduce((a, b) => a + b, 0)}` : "")
     : "not recording";
   // Replay
@@ -38,16 +38,12 @@ async function refreshSession() {
   if (study) {
     const t = study.trial;
     $("st-name").textContent = study.study;
-    $("st-phase").textContent = study.phase + (t ? ` · P${String(t.participant).padStart(2, "0")} trial ${t.position}: ${t.condition} on route ${t.route}` : "");
+    $("st-phase").textContent = study.phase + (study.practice ? " (practice)" : "") + (study.redo ? " (redo)" : "") + (t ? ` · P${String(t.participant).padStart(2, "0")} trial ${t.position}: ${t.condition} on route ${t.route}` : "");
     $("st-time").textContent = study.phase === "running" ? secs(study.elapsed_s) : (study.last_result ? `last ${study.last_result.trial_id}: ${study.last_result.status} ${secs(study.last_result.task_time_s)}` : "");
     $("st-start").disabled = study.phase !== "ready";
+    $("st-practice").disabled = study.phase !== "ready";
     $("st-abort").disabled = study.phase !== "running";
-    // A condition locks the camera: the mode buttons show it and cannot change it.
-    const locked = study.condition && (study.phase === "ready" || study.phase === "running") ? study.condition.camera : null;
-    for (const b of document.querySelectorAll(".seg button")) {
-      b.disabled = !!locked;
-      if (locked) b.classList.toggle("on", b.dataset.mode === locked);
-    }
+    // (The condition's locks on layers, caps, route and camera: console.js, from the telemetry.)
   }
 }
 
@@ -60,14 +56,21 @@ $("rp-pause").addEventListener("click", () => {
 });
 $("rp-seek").addEventListener("change", (e) => api("POST", "replay/seek", { position_s: +e.target.value }).then(refreshSession).catch((err) => banner(err.message)));
 $("rp-rate").addEventListener("change", (e) => api("POST", "replay/rate", { rate: +e.target.value }).then(refreshSession).catch((err) => banner(err.message)));
-$("st-go").addEventListener("click", () => {
-  const n = parseInt($("st-participant").value, 10);
-  api("POST", "study/participant", { participant: n }).then(refreshSession).catch((e) => banner("study: " + e.message));
+// While a lease is held, study actions are the driver's: this console's lease id, when it drives.
+const driver = () => (rf.leaseId ? { lease_id: rf.leaseId } : {});
+function studyAction(path, body) {
+  api("POST", "study/" + path, { ...body, ...driver() }).then(refreshSession).catch((e) => banner("study: " + e.message));
+}
+$("st-go").addEventListener("click", () => studyAction("participant", { participant: parseInt($("st-participant").value, 10) }));
+$("st-start").addEventListener("click", () => studyAction("start", {}));
+$("st-practice").addEventListener("click", () => studyAction("start", { practice: true }));
+$("st-redo").addEventListener("click", () => {
+  const position = parseInt(prompt("Redo which trial of this participant (1, 2, 3…)?") || "", 10);
+  if (position) studyAction("redo", { participant: parseInt($("st-participant").value, 10), position });
 });
-$("st-start").addEventListener("click", () => api("POST", "study/start", {}).then(refreshSession).catch((e) => banner("study: " + e.message)));
 $("st-abort").addEventListener("click", () => {
   const reason = prompt("Why is this trial aborted? (logged in the results)");
-  if (reason) api("POST", "study/abort", { reason }).then(refreshSession).catch((e) => banner("study: " + e.message));
+  if (reason) studyAction("abort", { reason });
 });
 
 refreshSession();

@@ -50,7 +50,7 @@ function onMessage(m) {
   } else if (m.type === "lease") {
     t.leaseMine = !!m.ok;
     if (!m.ok && m.error) { post({ type: "banner", text: m.error }); t.wantLease = false; }
-    post({ type: "lease", leaseMine: t.leaseMine });
+    post({ type: "lease", leaseMine: t.leaseMine, leaseId: m.ok ? m.lease_id || null : null });
   } else if (m.type === "error") post({ type: "banner", text: m.error });
 }
 
