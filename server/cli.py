@@ -79,7 +79,7 @@ def serve(args: argparse.Namespace) -> int:
         from server.study import StudyRunner
 
         try:
-            runtime.study = StudyRunner(runtime, load_study(study))
+            runtime.study = StudyRunner(runtime, load_study(study, getattr(args, "results", None)))
         except StudyError as exc:
             sock.close()
             print(f"rf serve: {exc}", file=sys.stderr)
@@ -132,6 +132,9 @@ def register(sub: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None
     p.add_argument("--cert", default=None, help="PEM certificate to serve HTTPS with (with --key)")
     p.add_argument("--key", default=None, help="PEM private key of --cert")
     p.add_argument("--study", default=None, metavar="STUDY.yaml", help="run this study (e.g. rf/configs/study_paper.yaml)")
+    p.add_argument("--results", default=None, metavar="DIR",
+                   help="the study's results.csv and per-trial recordings (default: the study file's results_dir, "
+                   "else ./results/<study name> in the working directory; never inside the installed package)")
     p.add_argument("--foxglove", type=int, nargs="?", const=8765, default=None, metavar="PORT",
                    help="serve the session live to Foxglove on ws://127.0.0.1:PORT (default 8765)")
     p.add_argument("--record", default=None, metavar="DIR", help="record the session as MCAP into DIR")

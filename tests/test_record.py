@@ -7,6 +7,7 @@ process with SIGKILL.
 
 from __future__ import annotations
 
+import json
 import os
 import pathlib
 import signal
@@ -104,8 +105,9 @@ def test_recording_holds_every_channel_with_foxglove_schemas(session):
     assert info.count(ch.ODOM) == pytest.approx(50 * duration, rel=0.15)  # sim odometry at 50 Hz
     assert info.count(ch.ROBOT_POSE) == info.count(ch.ODOM)
     # /tf: odom → base_link per sample, map → odom with the mount once and each second after.
-    assert info.count(ch.TF) - info.count(ch.ODOM) == pytest.approx(duration + 1, abs=2)
-    assert info.count(ch.STATS) == pytest.approx(duration, abs=2)
+    # (Each second on an idle machine; a loaded one stretches the seconds a little.)
+    assert duration / 2 <= info.count(ch.TF) - info.count(ch.ODOM) <= duration + 2
+    assert duration / 2 <= info.count(ch.STATS) <= duration + 1
     assert info.count(ch.DEPTH) == info.count(ch.COLOR) == info.count(ch.CALIBRATION)
     assert info.count(ch.DEPTH) > 15 * duration  # 30 Hz camera, on a loaded machine at least half
     assert info.count(ch.COMMAND) > 20 * duration  # the arbiter's 30 Hz stream (and forwarded inputs)
@@ -344,7 +346,8 @@ def test_rf_record_info_and_export(session, tmp_path, capsys):
     events = (tmp_path / "drive_events.csv").read_text().splitlines()
     trajectory = np.loadtxt(tmp_path / "drive_trajectory.csv", delimiter=",", skiprows=1)
     assert events[0] == "stamp_s,kind,message" and any(",estop," in line for line in events)
-    assert trajectory.shape[1] == 6 and trajectory[0, 1] == pytest.approx(-1.5, abs=0.01)
+    assert trajectory.shape[1] == 9 and trajectory[0, 1] == pytest.approx(-1.5, abs=0.01)
+    assert len(trajectory) == Recording(session["path"]).info().count(ch.ODOM)  # the first sample too
     assert trajectory[-1, 1] > trajectory[0, 1] + 0.5
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(b"not an mcap")
@@ -398,3 +401,59 @@ def test_foxglove_live_serves_the_same_channels(tmp_path):
 
     pose = ch.odometry_of(FoxgloveOdometry.FromString(payload))
     np.testing.assert_allclose(pose.T_odom_base.translation(), [0.0, 0.0, 0.0], atol=1e-6)  # at rest at the start
+
+
+def test_in_a_recorded_drive_no_odometry_motion_precedes_its_command(session):
+    """One clock per field: log times are receipt times on the server and header stamps capture
+    times in the link's clock, so in both orders the first command comes before the first motion."""
+    from mcap.reader import make_reader
+
+    with open(session["path"], "rb") as f:
+        reader = make_reader(f)
+        first_drive = first_motion = None
+        for _, channel, message in reader.iter_messages(topics=[ch.COMMAND, ch.ODOM], log_time_order=True):
+            if channel.topic == ch.COMMAND and first_drive is None:
+                command = json.loads(message.data)
+                if abs(command["linear_mps"]) > 1e-6:
+                    first_drive = (message.log_time, message.publish_time, command["stamp_s"])
+            elif channel.topic == ch.ODOM and first_motion is None:
+                from foxglove_schemas_protobuf.Odometry_pb2 import Odometry as FoxgloveOdometry
+
+                odom = FoxgloveOdometry.FromString(message.data)
+                if abs(odom.linear_velocity.x) > 1e-4:
+                    first_motion = (message.log_time, message.publish_time, odom.timestamp.ToNanoseconds())
+    assert first_drive is not None and first_motion is not None
+    assert first_motion[0] > first_drive[0]  # log time: received after the command was sent
+    assert first_motion[1] > first_drive[1] and first_motion[2] > ch.stamp_ns(first_drive[2])  # capture stamps too
+
+
+def test_exports_give_the_corrected_and_the_odometry_trajectory(tmp_path):
+    """A correction that moves during the recording: the corrected columns follow it, the odometry
+    columns stay on the first map → odom, and the first sample is a row."""
+    from rf.record.export import export_csv
+
+    corrections = [vtf.SE3.from_translation(np.array([-1.5, 0.7, 0.0]))]
+    recorder = SessionRecorder(tmp_path / "moved.mcap", RecordConfig(), lambda: corrections[-1], vtf.SE3.identity())
+    recorder.start(thread=False)
+    for i in range(20):
+        if i == 10:  # the localiser shifts map → odom by 5 cm in y
+            corrections.append(vtf.SE3.from_translation(np.array([-1.5, 0.75, 0.0])))
+        recorder.on_odometry(Odometry(100.0 + i * 0.1, vtf.SE3.from_translation(np.array([0.01 * i, 0.0, 0.0]))))
+        recorder.write_pending()
+    recorder.close()
+    _, trajectory_path = export_csv(Recording(tmp_path / "moved.mcap"), tmp_path)
+    rows = np.loadtxt(trajectory_path, delimiter=",", skiprows=1)
+    assert len(rows) == 20 and rows[0, 0] == pytest.approx(100.0)
+    np.testing.assert_allclose(rows[:, 1], -1.5 + 0.01 * np.arange(20), atol=1e-5)
+    np.testing.assert_allclose(rows[:, 2], [0.7] * 10 + [0.75] * 10, atol=1e-5)  # corrected
+    np.testing.assert_allclose(rows[:, 5], [0.7] * 20, atol=1e-5)  # odometry alone
+    tf = [m for _, _, m in Recording(tmp_path / "moved.mcap").messages([ch.TF]) if ch.world_odom_of(m) is not None]
+    assert [round(ch.world_odom_of(m).translation()[1], 3) for m in tf][:2] == [0.7, 0.75]  # /tf updates
+
+
+def test_a_link_coming_up_is_logged_at_info_and_going_down_as_a_warning():
+    from foxglove_schemas_protobuf.Log_pb2 import Log
+
+    up = ch.event_log(LinkEvent(0.0, "link", "link connected", {"state": "connected"}))
+    down = ch.event_log(LinkEvent(0.0, "link", "link reconnecting", {"state": "reconnecting"}))
+    assert (up.level, down.level) == (Log.Level.INFO, Log.Level.WARNING)

@@ -14,7 +14,7 @@ from rf.cli import main
 def test_run_drives_the_route_and_reports_goals(capsys):
     assert main(["sim", "run", "--seconds", "60", "--route", "D", "--json"]) == 0
     lines = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
-    goals = [line for line in lines if line.get("event") == "goal_reached"]
+    goals = [line for line in lines if line.get("event") == "sim_goal_reached"]
     assert [g["goal"] for g in goals] == ["T1", "T2", "T3"] and goals[-1]["route"] == "D"
     assert lines[-1]["state"] and lines[-1]["next_goal"] is None
     assert all(line.get("event") != "collision" for line in lines)

@@ -145,7 +145,7 @@ def test_goals_are_reached_in_order_with_elapsed_time():
     for _ in range(4000):
         w.command(*goal_command(w))
         events += [d.message for d in w.step(0.01) if d.topic == "events"]
-    goals = [e for e in events if e.kind == "goal_reached"]
+    goals = [e for e in events if e.kind == "sim_goal_reached"]
     assert [e.data["goal"] for e in goals] == ["T1", "T2", "T3"]
     assert all(e.data["route"] == "A" for e in goals)
     elapsed = [e.data["elapsed_s"] for e in goals]

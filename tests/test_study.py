@@ -13,6 +13,7 @@ import statistics
 import threading
 import time
 
+import numpy as np
 import pytest
 import yaml
 from scipy import stats
@@ -23,7 +24,7 @@ from rf.record.reader import Recording
 from rf.sim.driver import heading_command
 from rf.study.assignment import assign, balanced_latin_square
 from rf.study.design import StudyError, load_study
-from rf.study.summary import holm, summarise
+from rf.study.summary import TLX_SCALES as TLX, holm, questionnaire_scores, summarise
 from server.auth import AuthPolicy
 from server.runtime import Runtime
 from server.threaded import ThreadedServer, free_port
@@ -85,18 +86,85 @@ def test_holm_and_the_summary_match_scipy(tmp_path):
     path = tmp_path / "results.csv"
     with open(path, "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["participant", "condition", "status", "task_time_s"])
+        w.writerow(["participant", "trial_id", "condition", "status", "practice", "task_time_s"])
         for cond, values in times.items():
             for i, t in enumerate(values):
-                w.writerow([f"P{i + 1:02d}", cond, "completed", t])
-        w.writerow(["P01", "C1", "aborted", ""])  # ignored
-    conditions, tests = summarise(path)
-    c1 = next(c for c in conditions if c.condition == "C1")
+                w.writerow([f"P{i + 1:02d}", f"P{i + 1:02d}-{cond}", cond, "completed", "False", t])
+        w.writerow(["P01", "P01-x", "C1", "aborted", "False", ""])  # ignored
+        w.writerow(["P01", "P01-p", "C1", "completed", "True", "999"])  # a practice run: ignored
+    [task] = summarise(path)
+    c1 = next(c for c in task.conditions if c.condition == "C1")
     assert (c1.n, c1.mean_s, c1.median_s) == (6, pytest.approx(130.6666, abs=1e-3), 128.0)
     assert c1.sd_s == pytest.approx(stats.tstd(times["C1"]))
-    raw = {(a, b): stats.wilcoxon(times[a], times[b]).pvalue for a, b in itertools.combinations(times, 2)}
-    adjusted = dict(zip(raw, holm(list(raw.values()))))
-    assert {(t.a, t.b): (t.p, t.p_holm) for t in tests} == {k: (pytest.approx(raw[k]), pytest.approx(adjusted[k])) for k in raw}
+    pairs = list(itertools.combinations(times, 2))
+    reference = {(a, b): stats.wilcoxon(times[a], times[b], method="approx") for a, b in pairs}
+    adjusted = dict(zip(pairs, holm([reference[k].pvalue for k in pairs])))
+    for t in task.tests:
+        ref = reference[(t.a, t.b)]
+        assert (t.statistic, t.p, t.p_holm) == (pytest.approx(ref.statistic), pytest.approx(ref.pvalue), pytest.approx(adjusted[(t.a, t.b)]))
+        assert t.z == pytest.approx(-abs(ref.zstatistic)) and t.r == pytest.approx(t.z / math.sqrt(6))
+
+
+def test_the_summary_finds_known_effects_and_joins_questionnaires(tmp_path):
+    """24 synthetic participants: C1 slower with more workload and sickness equal, C3 sicker; the
+    Z and r of each pair against scipy, the questionnaire scores by their definitions."""
+    rng = np.random.default_rng(7)
+    n, conditions = 24, ("C1", "C2", "C3")
+    rows, questionnaire = [], []
+    for p in range(n):
+        for k, cond in enumerate(conditions):
+            trial_id = f"P{p + 1:02d}-{k + 1}"
+            rows.append([f"P{p + 1:02d}", trial_id, cond, "completed", "False",
+                         (140.0 if cond == "C1" else 100.0) + rng.normal(0, 8)])
+            tlx = np.clip(rng.normal(60 if cond == "C1" else 40, 8, 6), 0, 100)
+            weights = [5, 4, 3, 2, 1, 0]
+            sart = [rng.integers(1, 8), rng.integers(1, 8), rng.integers(1, 8)]
+            ssq = np.clip(rng.poisson(1.5 if cond == "C3" else 0.3, 16), 0, 3)
+            questionnaire.append([trial_id, *tlx.round(1), *weights, *sart, *ssq])
+    results = tmp_path / "results.csv"
+    with open(results, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["participant", "trial_id", "condition", "status", "practice", "task_time_s"])
+        w.writerows(rows)
+    sheet = tmp_path / "questionnaires.csv"
+    with open(sheet, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["trial_id", *(f"tlx_{s}" for s in TLX), *(f"tlx_w_{s}" for s in TLX),
+                    "sart_demand", "sart_supply", "sart_understanding", *(f"ssq_{i}" for i in range(1, 17))])
+        w.writerows(questionnaire)
+    measures = {m.measure: m for m in summarise(results, [sheet])}
+    assert set(measures) == {"task_time_s", "tlx_raw", "tlx_weighted", "sart", "ssq_nausea", "ssq_oculomotor",
+                             "ssq_disorientation", "ssq_total"}
+    q = questionnaire[0]
+    scores = questionnaire_scores(dict(zip(["trial_id", *(f"tlx_{s}" for s in TLX), *(f"tlx_w_{s}" for s in TLX),
+                                            "sart_demand", "sart_supply", "sart_understanding",
+                                            *(f"ssq_{i}" for i in range(1, 17))], map(str, q))))
+    assert scores["tlx_raw"] == pytest.approx(np.mean(q[1:7]))
+    assert scores["tlx_weighted"] == pytest.approx(np.dot(q[7:13], q[1:7]) / 15)
+    assert scores["sart"] == pytest.approx(q[15] - (q[13] - q[14]))
+    ssq = dict(zip(range(1, 17), q[16:]))
+    assert scores["ssq_total"] == pytest.approx(3.74 * sum(ssq[i] for i in (1, 6, 7, 8, 9, 15, 16, 1, 2, 3, 4, 5, 9, 11,
+                                                                              5, 8, 10, 11, 12, 13, 14)))
+    for name, m in measures.items():
+        values = {}  # recomputed here: {condition: [score per participant]}
+        for p in range(n):
+            for k, cond in enumerate(conditions):
+                values.setdefault(cond, []).append(rows[p * 3 + k][5] if name == "task_time_s" else
+                                                   questionnaire_scores(dict(zip(
+                                                       ["trial_id", *(f"tlx_{s}" for s in TLX), *(f"tlx_w_{s}" for s in TLX),
+                                                        "sart_demand", "sart_supply", "sart_understanding",
+                                                        *(f"ssq_{i}" for i in range(1, 17))],
+                                                       map(str, questionnaire[p * 3 + k]))))[name])
+        for t in m.tests:
+            ref = stats.wilcoxon(values[t.a], values[t.b], method="approx")
+            assert t.n == n and t.p == pytest.approx(ref.pvalue) and t.z == pytest.approx(-abs(ref.zstatistic))
+            assert t.r == pytest.approx(t.z / math.sqrt(n))
+    task = {(t.a, t.b): t for t in measures["task_time_s"].tests}
+    assert task[("C1", "C2")].p_holm < 0.001 and task[("C1", "C2")].r < -0.8  # the known large effect
+    assert task[("C2", "C3")].p_holm > 0.05  # none there
+    ssq = {(t.a, t.b): t for t in measures["ssq_total"].tests}
+    assert ssq[("C2", "C3")].p_holm < 0.01 and ssq[("C1", "C2")].p_holm > 0.05
+    assert rf_main(["study", "summary", str(results), "--questionnaire", str(sheet)]) == 0
 
 
 def test_a_study_file_with_too_few_routes_is_refused(tmp_path):
@@ -295,3 +363,27 @@ def test_a_scripted_participant_runs_three_conditions_twice_from_a_known_start(t
         assert len(finished) == 1 and f"route {row['route']} finished" in finished[0]
     assert [r["task_time_s"] for r in seen] == [pytest.approx(float(r["task_time_s"]), abs=1e-3) for r in rows[2:]]
     assert rf_main(["study", "summary", str(tmp_path / "results" / "results.csv")]) == 0
+
+
+def test_results_go_to_results_dir_or_the_working_directory_never_into_the_package(tmp_path, monkeypatch):
+    shipped = REPO / "rf" / "configs" / "study_paper.yaml"
+    monkeypatch.chdir(tmp_path)
+    assert load_study(shipped).results_dir == tmp_path / "results" / "reality-fusion-paper"  # the default
+    assert load_study(shipped, tmp_path / "mine").results_dir == tmp_path / "mine"  # rf serve --results
+    with pytest.raises(StudyError, match="inside the installed package"):
+        load_study(shipped, REPO / "rf" / "results")
+    inside = yaml.safe_load(shipped.read_text()) | {"results_dir": "../results"}  # the old shipped value
+    (REPO / "rf" / "configs" / "_inside_test.yaml").write_text(yaml.safe_dump(inside))
+    try:
+        with pytest.raises(StudyError, match="inside the installed package"):
+            load_study(REPO / "rf" / "configs" / "_inside_test.yaml")
+    finally:
+        (REPO / "rf" / "configs" / "_inside_test.yaml").unlink()
+
+
+def test_a_condition_must_say_every_layer(tmp_path):
+    data = yaml.safe_load((REPO / "rf" / "configs" / "study_paper.yaml").read_text())
+    del data["conditions"]["C1"]["layers"]["changes"]
+    (tmp_path / "s.yaml").write_text(yaml.safe_dump(data))
+    with pytest.raises(StudyError, match="missing: changes"):
+        load_study(tmp_path / "s.yaml")

@@ -29,4 +29,5 @@ conditions:
     camera: follow
     max_linear_mps: 0.05
     max_angular_rps: 0.5
-results_dir: ../results/study_paper             # results.csv and one MCAP per trial
+# No results_dir: results.csv and one MCAP per trial go to `rf serve --results DIR`, else to
+# ./results/reality-fusion-paper in the working directory (never inside the installed package).

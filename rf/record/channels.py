@@ -269,7 +269,10 @@ def event_log(event: LinkEvent, t_s: float | None = None) -> Log:
     """An event as a Foxglove log line stamped `t_s` (the link's clock; None: the event's own
     stamp): `name` is the kind, the message the text plus its data (JSON)."""
     text = event.message if not event.data else f"{event.message} {json.dumps(event.data, default=str)}"
-    msg = Log(level=LOG_LEVELS.get(event.kind, Log.Level.INFO), message=text, name=event.kind)
+    level = LOG_LEVELS.get(event.kind, Log.Level.INFO)
+    if event.kind == "link" and event.data.get("state") == "connected":
+        level = Log.Level.INFO  # a link coming up is news, not a warning
+    msg = Log(level=level, message=text, name=event.kind)
     msg.timestamp.CopyFrom(stamp(event.stamp_s if t_s is None else t_s))
     return msg
 

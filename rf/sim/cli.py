@@ -104,7 +104,7 @@ def _run(args: argparse.Namespace) -> int:
             if item.topic == "events":
                 ev = item.message
                 emit({"event": ev.kind, "t_s": round(world.sim_time_s, 3), "message": ev.message, **ev.data})
-                if ev.kind == "goal_reached" and ev.data.get("last") and not args.idle:
+                if ev.kind == "sim_goal_reached" and ev.data.get("last") and not args.idle:
                     emit({"state": True, **_rounded(world.state())})
                     return 0
         if world.sim_time_s + 1e-9 >= next_print:

@@ -198,7 +198,9 @@ class SimWorld:
         }
         self._last_goal_s = self.sim_time_s
         self.goal_index += 1
-        return LinkEvent(self.now_s, "goal_reached", f"route {self.route}: reached {goal.name} after {elapsed:.1f} s", data)
+        # "sim_goal_reached": the simulator's own check on its ground truth; the served goal tracker
+        # emits the one goal_reached per goal of a trial.
+        return LinkEvent(self.now_s, "sim_goal_reached", f"route {self.route}: reached {goal.name} after {elapsed:.1f} s", data)
 
     # -- sensors -----------------------------------------------------------------------------------
     def _measure(self, seg: Segment, dt_s: float) -> Segment:

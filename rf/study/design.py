@@ -8,8 +8,10 @@ counterbalance: balanced_latin_square # order of conditions per participant
 conditions:
   C1: {label: ..., layers: {splats: false, live: true, changes: false, twin: true, goals: true,
                            trail: false, grid: false}, camera: free, max_linear_mps: 0.05, max_angular_rps: 0.5}
-results_dir: ../results/study_paper   # CSV and per-trial MCAP; relative to this file
+results_dir: results/my-study        # optional; CSV and per-trial MCAP; relative to this file
 ```
+Results go to `rf serve --results DIR` if given, else the file's `results_dir`, else
+`./results/<name>` under the working directory; never inside the installed package.
 """
 
 from __future__ import annotations
@@ -56,7 +58,7 @@ class StudyDesign(BaseModel):
     conditions: dict[str, Condition] = Field(min_length=1)
     routes: list[str] = Field(min_length=1)
     counterbalance: Literal["balanced_latin_square"] = "balanced_latin_square"
-    results_dir: pathlib.Path = pathlib.Path("results")
+    results_dir: pathlib.Path | None = Field(None, description="relative: to the study file's folder; null: ./results/<name>")
 
     @pydantic.model_validator(mode="after")
     def _enough_routes(self) -> "StudyDesign":
@@ -70,8 +72,10 @@ class StudyDesign(BaseModel):
         return self
 
 
-def load_study(path: str | pathlib.Path) -> StudyDesign:
-    """Read and validate a study file; `results_dir` is resolved against the file's folder."""
+def load_study(path: str | pathlib.Path, results_dir: str | pathlib.Path | None = None) -> StudyDesign:
+    """Read and validate a study file. Results go to `results_dir` if given (`rf serve --results`),
+    else the file's own (relative to its folder), else `./results/<name>` in the working directory;
+    a folder inside the installed package is refused (an upgrade would take the data with it)."""
     path = pathlib.Path(path)
     try:
         data = yaml.safe_load(path.read_text())
@@ -84,6 +88,14 @@ def load_study(path: str | pathlib.Path) -> StudyDesign:
     except pydantic.ValidationError as exc:
         problems = "; ".join(f"{'.'.join(str(p) for p in e['loc']) or '(top level)'}: {e['msg']}" for e in exc.errors())
         raise StudyError(f"{path} is not a valid study: {problems}") from None
-    if not design.results_dir.is_absolute():
-        design = design.model_copy(update={"results_dir": (path.resolve().parent / design.results_dir).resolve()})
-    return design
+    if results_dir is not None:
+        resolved = pathlib.Path(results_dir).resolve()
+    elif design.results_dir is not None:
+        resolved = (path.resolve().parent / design.results_dir).resolve()
+    else:
+        resolved = (pathlib.Path.cwd() / "results" / design.name).resolve()
+    package = pathlib.Path(__file__).resolve().parent.parent  # rf/
+    if resolved == package or package in resolved.parents:
+        raise StudyError(f"results would be written inside the installed package ({resolved}): "
+                         "pass rf serve --results DIR or set results_dir outside it")
+    return design.model_copy(update={"results_dir": resolved})
