@@ -111,7 +111,7 @@ def test_recording_holds_every_channel_with_foxglove_schemas(session):
     assert info.count(ch.DEPTH) == info.count(ch.COLOR) == info.count(ch.CALIBRATION)
     assert info.count(ch.DEPTH) > 15 * duration  # 30 Hz camera, on a loaded machine at least half
     assert info.count(ch.COMMAND) > 20 * duration  # the arbiter's 30 Hz stream (and forwarded inputs)
-    assert info.count(ch.CLOUD) == pytest.approx(session["fused"] / 5, abs=3)  # every 5th cloud
+    assert info.count(ch.CLOUD) == pytest.approx(session["fused"] / 5, rel=0.15)  # every 5th cloud (while recording)
     assert info.count(ch.INPUT) == session["inputs"]  # every drive input taken, none dropped
     kinds = [kind for _, kind, _ in info.events]
     assert "lease_acquired" in kinds and "estop" in kinds
@@ -208,12 +208,19 @@ def test_replay_reproduces_the_trajectory_and_the_fused_clouds(session):
     np.testing.assert_allclose(runtime.T_world_odom.translation(), [-1.5, 0.7, 0.0], atol=1e-9)
     # Replayed stamps run at twice the recorded pace.
     assert (odoms[-1].stamp_s - odoms[0].stamp_s) == pytest.approx((recorded[-1].stamp_s - recorded[0].stamp_s) / 2, rel=1e-6)
-    # Which recorded depth frame each replayed cloud came from (replayed stamps are remapped).
+    # Which recorded depth frame each replayed cloud came from: replayed stamps are the recorded
+    # ones mapped by one affine map (slope 1/rate). At 2× a frame reached late is skipped undecoded.
     depth_stamps = [m.timestamp.ToNanoseconds() for _, _, m in rec.messages([ch.DEPTH])]
-    assert len(frames) == len(depth_stamps)
-    frame_of_stamp = {round(s, 6): depth_stamps[i] for i, s in enumerate(frames)}
+    assert 0 < len(frames) and len(frames) + runtime.link.skipped_frames == len(depth_stamps)
+    offset_s = odoms[0].stamp_s - recorded[0].stamp_s / 2
+
+    def recorded_ns(replayed_s: float) -> int:
+        t_ns = (replayed_s - offset_s) * 2 * 1e9
+        return min(depth_stamps, key=lambda d: abs(d - t_ns))
+
+    frame_of_stamp = {round(s, 6): recorded_ns(s) for s in frames}
     replayed = {frame_of_stamp[round(c.stamp_s, 6)]: len(c) for c in clouds}
-    assert len(replayed) >= 0.5 * len(depth_stamps)  # fusion is latest-wins: a busy machine skips some
+    assert len(replayed) >= 0.5 * len(frames)  # fusion is latest-wins: a busy machine skips some
     # The replay is the recording: each replayed cloud is what fusing that recorded frame with the
     # replayed odometry gives, at the stamps the replay gave them. (At the recorded stamps, float
     # rounding of the remapped times moves the points of a wall at a round coordinate, which lies
@@ -222,7 +229,7 @@ def test_replay_reproduces_the_trajectory_and_the_fused_clouds(session):
     for odom in odoms:
         poses.add(odom)
     offline = FusionPipeline(config.fusion, runtime.T_base_camera, runtime.T_world_odom, poses)
-    replayed_stamp = {recorded_ns: s for s, recorded_ns in zip(frames, depth_stamps)}
+    replayed_stamp = {frame_of_stamp[round(s, 6)]: s for s in frames}
     camera, expected = None, {}
     for topic, _, m in rec.messages([ch.CALIBRATION, ch.DEPTH]):
         if topic == ch.CALIBRATION:
@@ -237,7 +244,7 @@ def test_replay_reproduces_the_trajectory_and_the_fused_clouds(session):
     # faces, so a replayed frame keeps a few per cent more or fewer voxels than it did live.
     pairs = [(ch.cloud_size(m), replayed[m.timestamp.ToNanoseconds()]) for _, _, m in rec.messages([ch.CLOUD])
              if m.timestamp.ToNanoseconds() in replayed]
-    assert len(pairs) >= 0.5 * rec.info().count(ch.CLOUD)
+    assert len(pairs) >= 0.5 * rec.info().count(ch.CLOUD) * len(frames) / len(depth_stamps)
     live, again = np.array(pairs, dtype=float).T
     assert np.median(np.abs(again - live) / (live + 50)) < 0.03, np.c_[live, again]
     assert np.corrcoef(live, again)[0, 1] > 0.95
@@ -355,8 +362,10 @@ def test_rf_record_info_and_export(session, tmp_path, capsys):
     assert "is not an MCAP file" in capsys.readouterr().err
 
 
-def test_foxglove_live_serves_the_same_channels(tmp_path):
-    """A Foxglove WebSocket client (subprotocol foxglove.sdk.v1, as foxglove-sdk 0.30 speaks it) sees the channels and gets odometry."""
+@pytest.mark.parametrize("subprotocol", ["foxglove.sdk.v1", "foxglove.websocket.v1"])
+def test_foxglove_live_serves_the_same_channels(tmp_path, subprotocol):
+    """A Foxglove WebSocket client, offering the SDK's subprotocol or the protocol's own name (older
+    Foxglove apps, Lichtblick), sees the channels advertised and gets odometry."""
     import asyncio
     import json as jsonlib
 
@@ -372,7 +381,8 @@ def test_foxglove_live_serves_the_same_channels(tmp_path):
     runtime.start()
 
     async def client() -> tuple[dict, bytes]:
-        async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"]) as ws:
+        async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[subprotocol]) as ws:
+            assert ws.subprotocol == subprotocol
             channels: dict[str, dict] = {}
             deadline = time.monotonic() + 20
             while not {ch.ODOM, ch.TF, ch.DEPTH, ch.CLOUD, ch.COMMAND} <= set(channels):

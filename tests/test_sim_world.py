@@ -177,3 +177,29 @@ def test_bad_configs_name_the_problem():
         SimLinkConfig(colour="red")
     with pytest.raises(ValueError, match="dt_s"):
         world().step(-1.0)
+
+
+@pytest.mark.parametrize("route", ["A", "B", "C", "D"])
+def test_every_route_of_the_default_sim_stays_passable_after_the_crate_moves(route):
+    """The shipped sim's unmapped objects (two chairs, a crate that moves at 60 s) leave every
+    study route drivable by the route law without a collision, in about the same time."""
+    import pathlib
+
+    from rf.config import load_config
+
+    config = load_config(pathlib.Path(__file__).resolve().parent.parent / "rf" / "configs" / "sim_maze.yaml")
+    link = config.link.model_copy(update={"camera": config.link.camera.model_copy(update={"enabled": False}),
+                                          "odometry": SimLinkConfig().odometry, "route": route})
+    w = SimWorld(link, MOUNT, maze=load_maze(link.maze_path(config.base_dir)))
+    drain(w, 61.0)  # the crate has moved
+    start = w.maze.routes[route].start
+    w.place_at(start.x_m, start.y_m, start.yaw_rad)
+    w.select_route(route)
+    events = []
+    for _ in range(6000):
+        w.command(*goal_command(w))
+        events += [d.message for d in w.step(0.01) if d.topic == "events"]
+    goals = [e for e in events if e.kind == "sim_goal_reached"]
+    assert [e.data["goal"] for e in goals] == ["T1", "T2", "T3"], [e.message for e in events]
+    assert not any(e.kind == "collision" for e in events)
+    assert 10 < goals[-1].data["elapsed_s"] < 40

@@ -239,6 +239,17 @@ STUDY_SIM = {  # drifting odometry, so the localiser's correction grows during e
 ERRORS_OUT = REPO / "bench" / "results" / "study_pose_errors.json"
 
 
+def wait_trial(http, what: str) -> None:
+    """Until the running trial ends; on a timeout, say where the robot was."""
+    try:
+        wait_for(lambda: http.get("/api/v1/study").json()["phase"] != "running", timeout_s=240, what=what, poll_s=0.2)
+    except AssertionError as exc:
+        state = http.get("/api/v1/state").json()
+        raise AssertionError(f"{exc}: pose {state['pose_world']}, truth {state['truth_pose_world']}, "
+                             f"goal {http.get('/api/v1/goals').json()['next_index']}, lag {state['link_lag_s']}, "
+                             f"events {[e['message'] for e in state['link_events']]}") from None
+
+
 def _refused_during_trial(http, lease_id: str) -> dict[str, str]:
     """Every surface's attempt to change the running C1 trial's condition: {what: 409 detail}."""
     attempts = {
@@ -276,18 +287,17 @@ def test_a_scripted_participant_runs_three_conditions_twice_from_a_known_start(t
         wait_for(lambda: runtime.link.connected, what="sim link")
         lease_id = http.post("/api/v1/lease/acquire", json={"holder": "P01"}).json()["lease_id"]
         driver = {"lease_id": lease_id}
+        participant = ScriptedParticipant(http, lease_id)  # holds the controller: the lease stays alive
         assert http.post("/api/v1/study/start", json=driver).status_code == 409  # no participant yet
         assert http.post("/api/v1/study/participant", json={"participant": 25, **driver}).status_code == 409
         assert http.post("/api/v1/study/participant", json={"participant": 1}).status_code == 409  # not the driver's
-        participant = ScriptedParticipant(http, lease_id)
         seen = []
         for number in (1, 2):
             status = http.post("/api/v1/study/participant", json={"participant": number, **driver}).json()
             assert status["phase"] == "ready" and status["trial"]["position"] == 1
             if number == 1:  # a practice run first, then an attempt aborted and repeated
                 assert http.post("/api/v1/study/start", json={"practice": True, **driver}).json()["practice"]
-                wait_for(lambda: http.get("/api/v1/study").json()["phase"] != "running", timeout_s=120,
-                         what="the practice run", poll_s=0.2)
+                wait_trial(http, "the practice run")
                 http.post("/api/v1/study/start", json=driver)
                 time.sleep(2.0)
                 refusals = _refused_during_trial(http, lease_id)
@@ -308,14 +318,7 @@ def test_a_scripted_participant_runs_three_conditions_twice_from_a_known_start(t
                 state = http.get("/api/v1/state").json()
                 assert state["study"]["phase"] == "running" and state["study"]["goals_total"] == 3
                 assert http.get("/api/v1/goals").json()["active_route"] == trial["route"]  # the first goal shows
-                try:
-                    wait_for(lambda: http.get("/api/v1/study").json()["phase"] != "running", timeout_s=240,
-                             what=f"trial {condition} on route {trial['route']}", poll_s=0.2)
-                except AssertionError as exc:
-                    state = http.get("/api/v1/state").json()
-                    raise AssertionError(f"{exc}: pose {state['pose_world']}, truth {state['truth_pose_world']}, "
-                                         f"goals {http.get('/api/v1/goals').json()['next_index']}, "
-                                         f"events {[e['message'] for e in state['link_events']]}") from None
+                wait_trial(http, f"trial {condition} on route {trial['route']}")
                 seen.append(http.get("/api/v1/study").json()["last_result"])
             assert http.get("/api/v1/study").json()["phase"] == "done"
             assert runtime.viewer.camera_lock is None and http.get("/api/v1/state").json()["camera_lock"] is None

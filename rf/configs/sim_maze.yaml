@@ -11,10 +11,15 @@ link:
     yaw_drift_rps: 0.002
     linear_noise_m_per_sqrt_m: 0.005
     angular_noise_rad_per_sqrt_rad: 0.005
-  extra_boxes:                 # in the world but not in the splat scene: change highlighting shows them
-    - {name: chair, min_xy: [-0.33, -0.15], max_xy: [-0.13, 0.15], height_m: 0.45, color: [0.55, 0.36, 0.22]}   # in the west passage
-    - {name: crate, min_xy: [0.35, -1.05], max_xy: [0.65, -0.85], height_m: 0.3, color: [0.85, 0.85, 0.80],
-       move_at_s: 60.0, move_to_min_xy: [0.35, -0.45]}   # moved during the run, beside route A's last leg
+  # In the world but not in the splat scene: change highlighting shows them. Placed so every study
+  # route stays passable and the four stay equivalent (mirror images): a chair in each passage
+  # beside the routes' line, and a crate that moves from one corner of the room outside the maze
+  # to the next, where no route goes (tests/test_sim_world.py drives every route after the move).
+  extra_boxes:
+    - {name: chair_west, min_xy: [-0.33, -0.15], max_xy: [-0.13, 0.15], height_m: 0.45, color: [0.55, 0.36, 0.22]}
+    - {name: chair_east, min_xy: [0.13, -0.15], max_xy: [0.33, 0.15], height_m: 0.45, color: [0.55, 0.36, 0.22]}
+    - {name: crate, min_xy: [1.3, -1.7], max_xy: [1.6, -1.5], height_m: 0.3, color: [0.85, 0.85, 0.80],
+       move_at_s: 60.0, move_to_min_xy: [1.3, 1.5]}   # moved during the run: south-east corner to north-east
 robot:
   camera_mount: {forward_m: 0.08, left_m: 0.0, up_m: 0.16, pitch_down_rad: 0.0}   # the paper's ZED Mini mount
   start_pose: {x_m: -1.5, y_m: 0.7, yaw_rad: 0.0}   # route A's start: where odom's origin sits in the world

@@ -100,19 +100,27 @@ class McapSink(Sink):
 
 class FoxgloveLiveSink(Sink):
     """The channels served live by `foxglove-sdk`'s websocket server (Foxglove: Open connection →
-    Foxglove WebSocket → ws://HOST:PORT)."""
+    Foxglove WebSocket → ws://HOST:PORT). The SDK's server listens on a loopback port of its own;
+    HOST:PORT is `FoxgloveRelay`, which takes clients offering `foxglove.websocket.v1` too."""
 
     def __init__(self, host: str, port: int) -> None:
         import foxglove
 
+        from rf.record.foxglove_relay import FoxgloveRelay
+
         super().__init__()
         self._foxglove = foxglove
         self._context = foxglove.Context()  # our own: nothing else in the process logs into it
-        self.server = foxglove.start_server(name="reality-fusion", host=host, port=port, context=self._context)
+        self.server = foxglove.start_server(name="reality-fusion", host="127.0.0.1", port=0, context=self._context)
+        try:
+            self._relay = FoxgloveRelay(host, port, self.server.port)
+        except OSError:
+            self.server.stop()
+            raise
 
     @property
     def port(self) -> int:
-        return self.server.port
+        return self._relay.port
 
     def _register(self, topic, schema_name, schema_encoding, schema, message_encoding):
         return self._foxglove.Channel(
@@ -124,6 +132,7 @@ class FoxgloveLiveSink(Sink):
         channel.log(data, log_time=log_ns)
 
     def close(self) -> None:
+        self._relay.close()
         for channel in self._channels.values():
             channel.close()
         self.server.stop()
