@@ -233,7 +233,7 @@ STUDY_SIM = {  # drifting odometry, so the localiser's correction grows during e
              "odometry": {"linear_scale_error": 0.04, "angular_scale_error": 0.03, "yaw_drift_rps": 0.004}},
     "robot": {"start_pose": {"x_m": -1.5, "y_m": 0.7, "yaw_rad": 0.0}},
     "scene": {"maze": {"n_gaussians": 200_000, "seed": 0}},
-    "teleop": {"max_linear_mps": 0.22, "max_angular_rps": 2.0,
+    "teleop": {"max_linear_mps": 0.22, "max_angular_rps": 2.0, "lease_timeout_s": 30.0,  # a loaded machine's polls
                "ramp_linear_mps_per_tick": 0.05, "ramp_angular_rps_per_tick": 0.5},
 }
 ERRORS_OUT = REPO / "bench" / "results" / "study_pose_errors.json"

@@ -40,9 +40,11 @@ class FoxgloveRelay:
 
     def _run(self, host: str, port: int) -> None:
         asyncio.set_event_loop(self._loop)
+        async def listen():
+            return await serve(self._relay, host, port, subprotocols=list(SUBPROTOCOLS), max_size=None)
+
         try:
-            self._server = self._loop.run_until_complete(
-                serve(self._relay, host, port, subprotocols=list(SUBPROTOCOLS), max_size=None))
+            self._server = self._loop.run_until_complete(listen())
         except OSError:
             log.exception("the Foxglove port %s:%d could not be opened", host, port)
             return
