@@ -279,7 +279,7 @@ def test_a_scripted_participant_runs_three_conditions_twice_from_a_known_start(t
     config = parse_config({**STUDY_SIM, "server": {"viser_port": free_port()}}, REPO / "rf" / "configs")
     runtime = Runtime(config, with_viewer=True)
     runtime.study = StudyRunner(runtime, load(scripted_study(tmp_path)))
-    server = ThreadedServer(runtime, AuthPolicy(None, loopback=True))
+    server = ThreadedServer(runtime, AuthPolicy(None, loopback=True), start_timeout_s=180)  # builds the map first
     http = server.http
     participant = None
     refusals: dict[str, str] = {}
