@@ -92,14 +92,19 @@ def test_acquire_joy_ack_and_release(rig) -> None:
     with connect(client) as ws:
         console = Console(ws)
         console.send({"type": "acquire", "holder": "desk"})
-        assert console.reply() == {"type": "lease", "holder": "desk", "ok": True, "timeout_s": 3.0}
+        lease = console.reply()
+        lease_id = lease.pop("lease_id")  # the page names it in its study actions and e-stops
+        assert lease == {"type": "lease", "holder": "desk", "ok": True, "timeout_s": 3.0}
+        assert runtime.arbiter.holds_lease(lease_id)
         assert runtime.arbiter.lease_holder == "desk"
         ack = console.joy(4, client_time_ms=1234.5)
         assert ack == {"type": "ack", "seq": 4, "client_time_ms": 1234.5, "ok": True}
         assert [t.seq for t in taken] == [4] and taken[0].linear_mps > 0 and taken[0].received_s > 0
         assert taken[0].deadman is True
         console.send({"type": "acquire", "holder": "desk-again"})  # a repeated ask: still ours
-        assert console.reply() == {"type": "lease", "holder": "desk-again", "ok": True, "timeout_s": 3.0}
+        again = console.reply()
+        assert again.pop("lease_id") == lease_id  # already its own: the same lease
+        assert again == {"type": "lease", "holder": "desk-again", "ok": True, "timeout_s": 3.0}
         assert runtime.arbiter.lease_holder == "desk"
         console.send({"type": "release"})
         assert console.reply() == {"type": "lease", "ok": False, "released": True}
