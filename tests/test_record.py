@@ -7,6 +7,7 @@ process with SIGKILL.
 
 from __future__ import annotations
 
+import json
 import os
 import pathlib
 import signal
@@ -94,7 +95,7 @@ def test_recording_holds_every_channel_with_foxglove_schemas(session):
         ch.DEPTH: "foxglove.CompressedImage", ch.COLOR: "foxglove.CompressedImage",
         ch.CALIBRATION: "foxglove.CameraCalibration", ch.CLOUD: "foxglove.PointCloud",
         ch.SCENE: "foxglove.SceneUpdate", ch.EVENTS: "foxglove.Log",
-        ch.COMMAND: "rf.SentCommand", ch.INPUT: "rf.DriveInput",
+        ch.COMMAND: "rf.SentCommand", ch.INPUT: "rf.DriveInput", ch.STATS: "rf.RecorderStats",
     }
     # What the writer says it wrote is what the reader finds.
     assert {c.topic: c.count for c in info.channels} == session["stop"]["written"]
@@ -102,11 +103,15 @@ def test_recording_holds_every_channel_with_foxglove_schemas(session):
     duration = info.duration_s
     assert SESSION_S - 1.0 < duration < SESSION_S + 2.0
     assert info.count(ch.ODOM) == pytest.approx(50 * duration, rel=0.15)  # sim odometry at 50 Hz
-    assert info.count(ch.TF) == info.count(ch.ROBOT_POSE) == info.count(ch.ODOM)
+    assert info.count(ch.ROBOT_POSE) == info.count(ch.ODOM)
+    # /tf: odom → base_link per sample, map → odom with the mount once and each second after.
+    # (Each second on an idle machine; a loaded one stretches the seconds a little.)
+    assert duration / 2 <= info.count(ch.TF) - info.count(ch.ODOM) <= duration + 2
+    assert duration / 2 <= info.count(ch.STATS) <= duration + 1
     assert info.count(ch.DEPTH) == info.count(ch.COLOR) == info.count(ch.CALIBRATION)
     assert info.count(ch.DEPTH) > 15 * duration  # 30 Hz camera, on a loaded machine at least half
     assert info.count(ch.COMMAND) > 20 * duration  # the arbiter's 30 Hz stream (and forwarded inputs)
-    assert info.count(ch.CLOUD) == pytest.approx(session["fused"] / 5, abs=3)  # every 5th cloud
+    assert info.count(ch.CLOUD) == pytest.approx(session["fused"] / 5, rel=0.15)  # every 5th cloud (while recording)
     assert info.count(ch.INPUT) == session["inputs"]  # every drive input taken, none dropped
     kinds = [kind for _, kind, _ in info.events]
     assert "lease_acquired" in kinds and "estop" in kinds
@@ -128,12 +133,19 @@ def test_recorded_messages_decode_to_the_session(session):
     yaws = np.unwrap([vtf.SO3(np.array([p.orientation.w, p.orientation.x, p.orientation.y, p.orientation.z]))
                       .compute_yaw_radians() for p in poses])
     assert yaws[0] == pytest.approx(0.0, abs=1e-6) and yaws[-1] > 2.0  # 0.6 rad/s for about 5 s
-    # The transform chain is world → odom → base_link → camera with the configured mount.
-    tfs = next(m for _, _, m in rec.messages([ch.TF]))
-    assert [(t.parent_frame_id, t.child_frame_id) for t in tfs.transforms] == [
-        ("world", "odom"), ("odom", "base_link"), ("base_link", "camera")]
-    assert tfs.transforms[0].translation.x == pytest.approx(-1.5)
-    assert tfs.transforms[2].translation.x == pytest.approx(0.08) and tfs.transforms[2].translation.z == pytest.approx(0.16)
+    # The transform chain is REP-105's, named as the rosbridge link names it: map → odom →
+    # base_link → camera_link → camera_optical_frame, with the configured mount.
+    tf_messages = [m for _, _, m in rec.messages([ch.TF])]
+    fixed = tf_messages[0]
+    assert [(t.parent_frame_id, t.child_frame_id) for t in fixed.transforms] == [
+        ("map", "odom"), ("base_link", "camera_link"), ("camera_link", "camera_optical_frame")]
+    assert fixed.transforms[0].translation.x == pytest.approx(-1.5)
+    mount = fixed.transforms[1]
+    assert (mount.translation.x, mount.translation.z) == (pytest.approx(0.08), pytest.approx(0.16))
+    assert mount.rotation.w == pytest.approx(1.0)  # body axes: the optical turn is the next link
+    T_base_optical = ch.transform_of(mount) @ ch.transform_of(fixed.transforms[2])
+    np.testing.assert_allclose(T_base_optical.as_matrix(), session["config"].robot.camera_mount.T_base_camera().as_matrix(), atol=1e-9)
+    assert {(t.parent_frame_id, t.child_frame_id) for m in tf_messages[1:] for t in m.transforms} >= {("odom", "base_link")}
     # Depth is a 16UC1 PNG in millimetres inside the camera's range; intrinsics match the camera.
     depth = ch.depth_of(next(m for _, _, m in rec.messages([ch.DEPTH])))
     assert depth.shape == (90, 160) and depth.dtype == np.uint16
@@ -142,7 +154,7 @@ def test_recorded_messages_decode_to_the_session(session):
     calib = next(m for _, _, m in rec.messages([ch.CALIBRATION]))
     assert (calib.width, calib.height) == (160, 90) and calib.K[2] == pytest.approx(79.5)
     cloud = next(m for _, _, m in rec.messages([ch.CLOUD]))
-    assert cloud.frame_id == "world" and ch.cloud_size(cloud) > 1000
+    assert cloud.frame_id == "map" and ch.cloud_size(cloud) > 1000
 
 
 def test_driving_is_refused_while_replaying_and_replay_controls(session):
@@ -196,12 +208,19 @@ def test_replay_reproduces_the_trajectory_and_the_fused_clouds(session):
     np.testing.assert_allclose(runtime.T_world_odom.translation(), [-1.5, 0.7, 0.0], atol=1e-9)
     # Replayed stamps run at twice the recorded pace.
     assert (odoms[-1].stamp_s - odoms[0].stamp_s) == pytest.approx((recorded[-1].stamp_s - recorded[0].stamp_s) / 2, rel=1e-6)
-    # Which recorded depth frame each replayed cloud came from (replayed stamps are remapped).
+    # Which recorded depth frame each replayed cloud came from: replayed stamps are the recorded
+    # ones mapped by one affine map (slope 1/rate). At 2× a frame reached late is skipped undecoded.
     depth_stamps = [m.timestamp.ToNanoseconds() for _, _, m in rec.messages([ch.DEPTH])]
-    assert len(frames) == len(depth_stamps)
-    frame_of_stamp = {round(s, 6): depth_stamps[i] for i, s in enumerate(frames)}
+    assert 0 < len(frames) and len(frames) + runtime.link.skipped_frames == len(depth_stamps)
+    offset_s = odoms[0].stamp_s - recorded[0].stamp_s / 2
+
+    def recorded_ns(replayed_s: float) -> int:
+        t_ns = (replayed_s - offset_s) * 2 * 1e9
+        return min(depth_stamps, key=lambda d: abs(d - t_ns))
+
+    frame_of_stamp = {round(s, 6): recorded_ns(s) for s in frames}
     replayed = {frame_of_stamp[round(c.stamp_s, 6)]: len(c) for c in clouds}
-    assert len(replayed) >= 0.5 * len(depth_stamps)  # fusion is latest-wins: a busy machine skips some
+    assert len(replayed) >= 0.5 * len(frames)  # fusion is latest-wins: a busy machine skips some
     # The replay is the recording: each replayed cloud is what fusing that recorded frame with the
     # replayed odometry gives, at the stamps the replay gave them. (At the recorded stamps, float
     # rounding of the remapped times moves the points of a wall at a round coordinate, which lies
@@ -210,7 +229,7 @@ def test_replay_reproduces_the_trajectory_and_the_fused_clouds(session):
     for odom in odoms:
         poses.add(odom)
     offline = FusionPipeline(config.fusion, runtime.T_base_camera, runtime.T_world_odom, poses)
-    replayed_stamp = {recorded_ns: s for s, recorded_ns in zip(frames, depth_stamps)}
+    replayed_stamp = {frame_of_stamp[round(s, 6)]: s for s in frames}
     camera, expected = None, {}
     for topic, _, m in rec.messages([ch.CALIBRATION, ch.DEPTH]):
         if topic == ch.CALIBRATION:
@@ -225,7 +244,7 @@ def test_replay_reproduces_the_trajectory_and_the_fused_clouds(session):
     # faces, so a replayed frame keeps a few per cent more or fewer voxels than it did live.
     pairs = [(ch.cloud_size(m), replayed[m.timestamp.ToNanoseconds()]) for _, _, m in rec.messages([ch.CLOUD])
              if m.timestamp.ToNanoseconds() in replayed]
-    assert len(pairs) >= 0.5 * rec.info().count(ch.CLOUD)
+    assert len(pairs) >= 0.5 * rec.info().count(ch.CLOUD) * len(frames) / len(depth_stamps)
     live, again = np.array(pairs, dtype=float).T
     assert np.median(np.abs(again - live) / (live + 50)) < 0.03, np.c_[live, again]
     assert np.corrcoef(live, again)[0, 1] > 0.95
@@ -238,9 +257,9 @@ class BlockedSink(McapSink):
         super().__init__(path, chunk_size_bytes=1 << 20)
         self.release = threading.Event()
 
-    def _write(self, channel, data, t_ns):
+    def _write(self, channel, data, log_ns, publish_ns):
         self.release.wait()
-        super()._write(channel, data, t_ns)
+        super()._write(channel, data, log_ns, publish_ns)
 
 
 def test_a_stalled_writer_drops_only_frames_and_never_blocks_the_callers(tmp_path):
@@ -287,9 +306,15 @@ time.sleep(60)
 """
 
 
-def test_a_recording_killed_with_sigkill_stays_readable(tmp_path):
+def test_a_recording_killed_with_sigkill_stays_readable_and_loses_at_most_1_5_s(tmp_path):
+    """kill -9 while recording (default flush interval): the official `mcap` reader reads the file
+    up to its last flushed chunk, which ends at most 1.5 s before the kill (log times are the
+    server's receipt times, so they compare with the kill's wall time)."""
+    from mcap.exceptions import McapError
+    from mcap.reader import NonSeekingReader
+
     config = sim_config(tmp_path)
-    config["record"] = {"dir": str(tmp_path), "on_start": True, "flush_interval_s": 0.5}
+    config["record"] = {"dir": str(tmp_path), "on_start": True}
     script = KILLED_SCRIPT.format(config=config, configs=str(REPO / "configs"))
     proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True, cwd=REPO,
                             env={**os.environ, "PYTHONPATH": str(REPO)})
@@ -297,17 +322,25 @@ def test_a_recording_killed_with_sigkill_stays_readable(tmp_path):
         assert proc.stdout.readline().strip() == "recording"
         time.sleep(4.0)
         path = next(tmp_path.glob("*.mcap"))
-        size_before_kill = path.stat().st_size
     finally:
+        killed_s = time.time()
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=10)
     assert proc.returncode == -signal.SIGKILL
-    assert size_before_kill > 10_000
+    log_times_s = []
+    with open(path, "rb") as f:
+        try:
+            for _, _, message in NonSeekingReader(f).iter_messages(log_time_order=False):
+                log_times_s.append(message.log_time * 1e-9)
+        except McapError:  # the chunk being written when the process died
+            pass
+    assert len(log_times_s) > 100
+    lost_s = killed_s - max(log_times_s)
+    assert lost_s <= 1.5, f"the last {lost_s:.2f} s before the kill are lost"
     rec = Recording(path)
     assert not rec.complete  # no summary: the process never closed it
     info = rec.info()
-    assert info.count(ch.ODOM) > 50 * 2.0  # at least 2 of the 4 s (flushed every 0.5 s; machine busy)
-    assert info.count(ch.DEPTH) > 0 and info.count(ch.TF) == info.count(ch.ODOM)
+    assert info.count(ch.DEPTH) > 0 and info.count(ch.TF) > info.count(ch.ODOM) > 50 * 2.0
     odom = [ch.odometry_of(m) for _, _, m in rec.messages([ch.ODOM])]
     assert all(b.stamp_s > a.stamp_s for a, b in zip(odom, odom[1:]))
 
@@ -320,7 +353,8 @@ def test_rf_record_info_and_export(session, tmp_path, capsys):
     events = (tmp_path / "drive_events.csv").read_text().splitlines()
     trajectory = np.loadtxt(tmp_path / "drive_trajectory.csv", delimiter=",", skiprows=1)
     assert events[0] == "stamp_s,kind,message" and any(",estop," in line for line in events)
-    assert trajectory.shape[1] == 6 and trajectory[0, 1] == pytest.approx(-1.5, abs=0.01)
+    assert trajectory.shape[1] == 9 and trajectory[0, 1] == pytest.approx(-1.5, abs=0.01)
+    assert len(trajectory) == Recording(session["path"]).info().count(ch.ODOM)  # the first sample too
     assert trajectory[-1, 1] > trajectory[0, 1] + 0.5
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(b"not an mcap")
@@ -329,7 +363,11 @@ def test_rf_record_info_and_export(session, tmp_path, capsys):
 
 
 def test_foxglove_live_serves_the_same_channels(tmp_path):
-    """A Foxglove WebSocket client (subprotocol foxglove.sdk.v1, as foxglove-sdk 0.30 speaks it) sees the channels and gets odometry."""
+    """A Foxglove WebSocket client on foxglove-sdk's own loopback port (subprotocol foxglove.sdk.v1)
+    sees the channels advertised and gets odometry. Browsers and the protocol's other name
+    (foxglove.websocket.v1: older Foxglove apps, Lichtblick) come through the app's
+    /api/v1/foxglove: tests/test_foxglove_proxy.py."""
+    subprotocol = "foxglove.sdk.v1"
     import asyncio
     import json as jsonlib
 
@@ -345,7 +383,8 @@ def test_foxglove_live_serves_the_same_channels(tmp_path):
     runtime.start()
 
     async def client() -> tuple[dict, bytes]:
-        async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"]) as ws:
+        async with websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[subprotocol]) as ws:
+            assert ws.subprotocol == subprotocol
             channels: dict[str, dict] = {}
             deadline = time.monotonic() + 20
             while not {ch.ODOM, ch.TF, ch.DEPTH, ch.CLOUD, ch.COMMAND} <= set(channels):
@@ -374,3 +413,59 @@ def test_foxglove_live_serves_the_same_channels(tmp_path):
 
     pose = ch.odometry_of(FoxgloveOdometry.FromString(payload))
     np.testing.assert_allclose(pose.T_odom_base.translation(), [0.0, 0.0, 0.0], atol=1e-6)  # at rest at the start
+
+
+def test_in_a_recorded_drive_no_odometry_motion_precedes_its_command(session):
+    """One clock per field: log times are receipt times on the server and header stamps capture
+    times in the link's clock, so in both orders the first command comes before the first motion."""
+    from mcap.reader import make_reader
+
+    with open(session["path"], "rb") as f:
+        reader = make_reader(f)
+        first_drive = first_motion = None
+        for _, channel, message in reader.iter_messages(topics=[ch.COMMAND, ch.ODOM], log_time_order=True):
+            if channel.topic == ch.COMMAND and first_drive is None:
+                command = json.loads(message.data)
+                if abs(command["linear_mps"]) > 1e-6:
+                    first_drive = (message.log_time, message.publish_time, command["stamp_s"])
+            elif channel.topic == ch.ODOM and first_motion is None:
+                from foxglove_schemas_protobuf.Odometry_pb2 import Odometry as FoxgloveOdometry
+
+                odom = FoxgloveOdometry.FromString(message.data)
+                if abs(odom.linear_velocity.x) > 1e-4:
+                    first_motion = (message.log_time, message.publish_time, odom.timestamp.ToNanoseconds())
+    assert first_drive is not None and first_motion is not None
+    assert first_motion[0] > first_drive[0]  # log time: received after the command was sent
+    assert first_motion[1] > first_drive[1] and first_motion[2] > ch.stamp_ns(first_drive[2])  # capture stamps too
+
+
+def test_exports_give_the_corrected_and_the_odometry_trajectory(tmp_path):
+    """A correction that moves during the recording: the corrected columns follow it, the odometry
+    columns stay on the first map → odom, and the first sample is a row."""
+    from rf.record.export import export_csv
+
+    corrections = [vtf.SE3.from_translation(np.array([-1.5, 0.7, 0.0]))]
+    recorder = SessionRecorder(tmp_path / "moved.mcap", RecordConfig(), lambda: corrections[-1], vtf.SE3.identity())
+    recorder.start(thread=False)
+    for i in range(20):
+        if i == 10:  # the localiser shifts map → odom by 5 cm in y
+            corrections.append(vtf.SE3.from_translation(np.array([-1.5, 0.75, 0.0])))
+        recorder.on_odometry(Odometry(100.0 + i * 0.1, vtf.SE3.from_translation(np.array([0.01 * i, 0.0, 0.0]))))
+        recorder.write_pending()
+    recorder.close()
+    _, trajectory_path = export_csv(Recording(tmp_path / "moved.mcap"), tmp_path)
+    rows = np.loadtxt(trajectory_path, delimiter=",", skiprows=1)
+    assert len(rows) == 20 and rows[0, 0] == pytest.approx(100.0)
+    np.testing.assert_allclose(rows[:, 1], -1.5 + 0.01 * np.arange(20), atol=1e-5)
+    np.testing.assert_allclose(rows[:, 2], [0.7] * 10 + [0.75] * 10, atol=1e-5)  # corrected
+    np.testing.assert_allclose(rows[:, 5], [0.7] * 20, atol=1e-5)  # odometry alone
+    tf = [m for _, _, m in Recording(tmp_path / "moved.mcap").messages([ch.TF]) if ch.world_odom_of(m) is not None]
+    assert [round(ch.world_odom_of(m).translation()[1], 3) for m in tf][:2] == [0.7, 0.75]  # /tf updates
+
+
+def test_a_link_coming_up_is_logged_at_info_and_going_down_as_a_warning():
+    from foxglove_schemas_protobuf.Log_pb2 import Log
+
+    up = ch.event_log(LinkEvent(0.0, "link", "link connected", {"state": "connected"}))
+    down = ch.event_log(LinkEvent(0.0, "link", "link reconnecting", {"state": "reconnecting"}))
+    assert (up.level, down.level) == (Log.Level.INFO, Log.Level.WARNING)

@@ -330,9 +330,10 @@ class TeleopArbiter:
             self._output = VelocityCommand.zero()
         self._send_zero("stop")
 
-    def estop(self, reason: str = "operator", sender: str = "local") -> None:
+    def estop(self, reason: str = "operator", sender: str = "local", by_driver: bool | None = None) -> None:
         """Latch the e-stop: zero until `reset_estop`. Anyone may press it; each press is kept with
-        its `sender`, and the first one's reason stays the e-stop's reason."""
+        its `sender`, and the first one's reason stays the e-stop's reason. `by_driver`: whether the
+        lease holder pressed it (None: unknown), carried in the event so a study counts only the driver's."""
         latch = EStopLatch(reason, sender, time.time())
         with self._lock:
             self._estop = True
@@ -343,7 +344,7 @@ class TeleopArbiter:
             self._output = VelocityCommand.zero()
         log.warning("e-stop latched: %s (by %s)", reason, sender)
         self._send_zero("estop")
-        self._event("estop", f"e-stop latched: {reason}", reason=reason, sender=sender)
+        self._event("estop", f"e-stop latched: {reason}", reason=reason, sender=sender, by_driver=by_driver)
 
     def reset_estop(self, lease_id: str | None = None, sender: str = "local") -> bool:
         """Unlatch; True when it was latched. While a lease is held only `lease_id` of its holder may

@@ -152,7 +152,7 @@ class _Session:
             record(self.ws, "stop", self.holder)
             return
         if kind == "estop":
-            await asyncio.to_thread(arbiter.estop, "console e-stop", self.sender)
+            await asyncio.to_thread(arbiter.estop, "console e-stop", self.sender, arbiter.holds_lease(self.lease_id))
             record(self.ws, "estop", self._own_lease_label(), reason="console e-stop",
                    lease_holder=arbiter.lease_holder)
             return
@@ -193,7 +193,7 @@ class _Session:
             if refusal is None and arbiter.holds_lease(self.lease_id):  # a repeated ask: already ours
                 arbiter.touch_lease(self.lease_id)
                 await self.send({"type": "lease", "holder": message.holder, "ok": True,
-                                 "timeout_s": arbiter.config.lease_timeout_s})
+                                 "timeout_s": arbiter.config.lease_timeout_s, "lease_id": self.lease_id})
                 return
             if refusal is None:
                 try:
@@ -201,7 +201,8 @@ class _Session:
                     self.lease_id, self.holder = lease.lease_id, lease.holder
                     record(self.ws, "lease.acquire", lease.holder)
                     await self.send({"type": "lease", "holder": lease.holder, "ok": True,
-                                     "timeout_s": arbiter.config.lease_timeout_s})
+                                     "timeout_s": arbiter.config.lease_timeout_s,
+                                     "lease_id": lease.lease_id})  # the page's study actions and e-stop name it
                     return
                 except LeaseError as exc:
                     refusal = str(exc)
