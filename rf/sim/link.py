@@ -157,7 +157,7 @@ class SimLink(RobotLink):
         """Through the transport, metered, to the listeners."""
         carried = self._carry(frame)
         self.meter.received(carried.wire_bytes)
-        self.meter.frame(time.time() - frame.stamp_s)
+        self.meter.frame(self.world.now_s - frame.stamp_s)  # in the link's clock, as its stamps (a float read: no lock)
         self.meter.decoded(carried.decode_s)
         self.rgbd.publish(carried.frame)
 

@@ -157,8 +157,10 @@ class _Session:
                    lease_holder=arbiter.lease_holder)
             return
         if not self.may_view:
-            await self.send({"type": "error", "error": "a valid token is required: without it this socket takes "
-                                                       "stop and e-stop only"})
+            refusal = "a valid token is required: without it this socket takes stop and e-stop only"
+            # A reset is answered in its own shape (contract of the console's and the headset's reset).
+            await self.send({"type": "estop_reset", "ok": False, "error": refusal} if kind == "estop_reset"
+                            else {"type": "error", "error": refusal})
             return
         model = _MESSAGES.get(kind, SimpleMessage)
         try:
