@@ -259,6 +259,20 @@ def pose(served) -> tuple[float, float, float]:
     return p["x_m"], p["y_m"], p["yaw_rad"]
 
 
+def at_rest(served, timeout_s: float = 5.0) -> tuple[float, float, float]:
+    """The pose once the robot has stopped (the simulated Burger brakes over a few millimetres after
+    an e-stop): unchanged by more than 0.1 mm over 0.3 s."""
+    deadline = time.monotonic() + timeout_s
+    before = pose(served)
+    while True:
+        time.sleep(0.3)
+        now = pose(served)
+        if moved(before, now) < 1e-4:
+            return now
+        assert time.monotonic() < deadline, "the robot did not come to rest after the e-stop"
+        before = now
+
+
 def moved(a, b) -> float:
     """Distance plus heading change (m + rad) between two poses."""
     return math.hypot(b[0] - a[0], b[1] - a[1]) + abs(math.remainder(b[2] - a[2], math.tau))
@@ -291,11 +305,12 @@ def test_websocket_reset_under_a_streaming_held_joystick_moves_nothing_until_pre
 
             reader = asyncio.create_task(read())
             await ws.send(json.dumps({"type": "acquire", "holder": "held-stick"}))
+            marks["start"] = pose(served)
             stick = asyncio.create_task(joystick())
             await asyncio.sleep(1.0)
             marks["driving"] = pose(served)
             await asyncio.to_thread(served.http.post, "/api/v1/estop", json={"reason": "pytest"})
-            await asyncio.sleep(0.5)  # stopped
+            await asyncio.to_thread(at_rest, served)  # stopped
             await ws.send(json.dumps({"type": "estop_reset"}))
             await asyncio.sleep(0.3)
             marks["reset"] = pose(served)
@@ -314,7 +329,7 @@ def test_websocket_reset_under_a_streaming_held_joystick_moves_nothing_until_pre
         return marks
 
     marks = asyncio.run(driver())
-    assert moved(marks["driving"], marks["reset"]) > 0.005  # it was driving before the e-stop
+    assert moved(marks["start"], marks["driving"]) > 0.005  # it was driving before the e-stop
     assert marks["reset_reply"] == {"type": "estop_reset", "ok": True}
     assert moved(marks["reset"], marks["after_reset"]) < 1e-3, "the reset resumed the held stick's motion"
     assert "let go of the deadman" in marks["refusal"]
@@ -330,6 +345,7 @@ def test_rest_reset_moves_nothing_until_a_fresh_command(served) -> None:
             assert served.http.post("/api/v1/drive", json=command).status_code == 200
             time.sleep(0.1)
         assert served.http.post("/api/v1/estop", json={"reason": "pytest"}).status_code == 200
+        at_rest(served)
         refused = served.http.post("/api/v1/estop/reset")  # not the driver: refused, still latched
         assert refused.status_code == 409 and served.http.get("/api/v1/state").json()["estop"]
         assert served.http.post("/api/v1/estop/reset", json={"lease_id": lease_id}).status_code == 200
