@@ -40,6 +40,8 @@ INSTALL_IWER = """
     window.__xrDevice.installRuntime({ forceInstall: true });
 """
 BENIGN = ("GPU stall due to ReadPixels",)
+# Where screenshots of the XR framebuffer are kept for people to look at (unset: only tmp_path).
+SHOTS = os.environ.get("RF_XR_SHOTS")
 
 
 @pytest.fixture(scope="module")
@@ -140,11 +142,55 @@ def press_trigger_again(page) -> None:
 
 
 def xr_shot(page, path: pathlib.Path) -> np.ndarray:
-    """(H, W, 3) RGB of the page while the emulated session fills it with the XR framebuffer."""
+    """(H, W, 3) RGB of the page while the emulated session fills it with the XR framebuffer
+    (also kept under $RF_XR_SHOTS by its file name when that is set)."""
     frames = page.evaluate("() => window.rfxr.xrFrames")
     page.wait_for_function(f"() => window.rfxr.xrFrames > {frames + 3}", timeout=30_000)
     page.screenshot(path=str(path))
+    if SHOTS:
+        pathlib.Path(SHOTS).mkdir(parents=True, exist_ok=True)
+        page.screenshot(path=str(pathlib.Path(SHOTS) / path.name))
     return cv2.imread(str(path))[:, :, ::-1].astype(np.float32)
+
+
+def banner_text(page) -> str:
+    return page.evaluate("() => window.rfxr.headBanner.text")
+
+
+def wait_banner(page, *parts: str, timeout_ms: int = 15_000) -> str:
+    """Wait until the head-locked banner shows every one of `parts`; returns its text."""
+    page.wait_for_function("(parts) => parts.every((p) => window.rfxr.headBanner.text.includes(p))",
+                           arg=list(parts), timeout=timeout_ms)
+    return banner_text(page)
+
+
+def wait_toast(page, part: str, timeout_ms: int = 15_000) -> None:
+    """Wait until the wrist panel has drawn a toast containing `part`."""
+    page.wait_for_function("(p) => window.rfxr.hud.lines.some((l) => l.includes(p))", arg=part, timeout=timeout_ms)
+
+
+def banner_pixels(image: np.ndarray) -> tuple[float, int]:
+    """The head-locked banner in an XR screenshot: (fraction of the view in its stop red, white
+    text pixels inside the red's bounding box)."""
+    r, g, b = image[..., 0], image[..., 1], image[..., 2]
+    red = (r > 110) & (g < 50) & (b < 50)
+    if red.sum() < 50:
+        return float(red.mean()), 0
+    ys, xs = np.nonzero(red)
+    box = image[ys.min():ys.max() + 1, xs.min():xs.max() + 1]
+    return float(red.mean()), int((box.min(axis=2) > 200).sum())
+
+
+def show_wrist(page) -> None:
+    """Hold the emulated left controller up in front of the face, the wrist panel toward the eyes."""
+    page.evaluate("""() => { const d = window.__xrDevice, c = d.controllers.left;
+        c.position.set(d.position.x, d.position.y - 0.02, d.position.z - 0.26);
+        c.quaternion.set(0.42, 0, 0, 0.906); }""")
+
+
+def lower_wrist(page) -> None:
+    page.evaluate("""() => { const d = window.__xrDevice, c = d.controllers.left;
+        c.position.set(d.position.x - 0.25, d.position.y - 0.6, d.position.z - 0.3); c.quaternion.set(0, 0, 0, 1); }""")
 
 
 def test_enters_immersive_vr_and_the_framebuffer_shows_the_splats(xr, tmp_path) -> None:
@@ -280,7 +326,7 @@ def test_ending_the_session_stops_the_robot(xr) -> None:
     page, runtime, _ = xr
     try:
         drive_forward(page, runtime)
-        page.evaluate("() => window.rfxr.session.end()")
+        page.evaluate("() => window.rfxr.endSession()")
         wait_stopped(runtime, timeout_s=2.0)
         page.wait_for_function("() => !window.rfxr.session", timeout=10_000)
     finally:
@@ -319,9 +365,11 @@ def test_a_hidden_page_stops_the_robot(xr) -> None:
 def test_a_dropped_connection_stops_and_a_held_trigger_does_not_resume(xr) -> None:
     page, runtime, _ = xr
     with driving_forward(page, runtime):
-        page.evaluate("() => window.rfxr.teleop.ws.close()")
+        page.evaluate("() => window.rfxr.teleop.reconnect()")
         wait_stopped(runtime, timeout_s=2.0)
-        page.wait_for_function("() => window.rfxr.teleop.ws && window.rfxr.teleop.ws.readyState === 1", timeout=10_000)
+        # Inside VR, the head-locked banner says so while the server is out of reach.
+        page.wait_for_function("() => window.rfxr.headBanner.text.startsWith('NO CONNECTION TO THE SERVER')", timeout=10_000)
+        page.wait_for_function("() => window.rfxr.teleop.online && window.rfxr.state", timeout=10_000)
         time.sleep(1.5)  # reconnected, stick forward, trigger still held
         assert not commanding(runtime), "a trigger held through the dropped connection resumed driving"
 
@@ -394,3 +442,138 @@ def test_a_missing_or_truncated_scene_is_an_error_on_the_page(served, browser, c
         assert page.locator("#status").is_visible()
     finally:
         page.close()
+
+
+# ------------------------------------------------------------------ reasons in view (issue 25, 1)
+
+def test_a_latched_estop_shows_its_reason_and_how_to_clear_it_in_the_headset(xr, tmp_path) -> None:
+    page, runtime, _ = xr
+    neutral(page)
+    page.evaluate("() => window.rfxr.setMode('exo')")
+    clear = xr_shot(page, tmp_path / "xr_no_banner.png")
+    try:
+        runtime.arbiter.estop("test: bumper pressed")
+        text = wait_banner(page, "E-STOP LATCHED", "test: bumper pressed", "hold B 2 s, then press A")
+        assert text.startswith("E-STOP LATCHED")
+        page.wait_for_function("() => window.rfxr.hud.lines.includes('E-STOP: test: bumper pressed')", timeout=10_000)
+        # The trigger now: the server's refusal comes back as a toast on the wrist.
+        controller(page, "left", trigger=0)
+        page.wait_for_function("() => !window.rfxr.controls.last.trigger", timeout=10_000)
+        controller(page, "left", stick=(0, -1), trigger=1)
+        show_wrist(page)
+        wait_toast(page, "e-stop is latched (test: bumper pressed)")
+        assert not commanding(runtime)
+        shot = xr_shot(page, tmp_path / "xr_refusal_estop.png")
+        red, white = banner_pixels(shot)
+        red0, _ = banner_pixels(clear)
+        assert red > red0 + 0.01 and white > 200, f"the banner is not drawn in the XR view (red {red:.3f}, text {white} px)"
+    finally:
+        neutral(page)
+        lower_wrist(page)
+        runtime.arbiter.reset_estop()
+    page.wait_for_function("() => !window.rfxr.headBanner.text", timeout=10_000)
+    red, _ = banner_pixels(xr_shot(page, tmp_path / "xr_banner_gone.png"))
+    assert red < 0.005, "the banner stayed after the e-stop was reset"
+
+
+def test_a_lease_held_by_another_is_shown_when_the_trigger_is_pressed(xr, tmp_path) -> None:
+    page, runtime, _ = xr
+    neutral(page)
+    wait_stopped(runtime)
+    lease = None
+    try:
+        page.evaluate("() => window.rfxr.teleop.reconnect()")  # gives up any lease this page holds
+        page.wait_for_function("() => window.rfxr.teleop.online && window.rfxr.state", timeout=10_000)
+        lease = runtime.arbiter.acquire_lease("console")
+        controller(page, "left", stick=(0, -1), trigger=1)
+        text = wait_banner(page, "console")
+        assert text.startswith("INPUT REFUSED") or text.startswith("LEASE HELD BY console"), text
+        wait_toast(page, "the drive lease is held by 'console'")
+        page.wait_for_function("() => window.rfxr.hud.lines.some((l) => l.startsWith('lease console'))", timeout=10_000)
+        assert not commanding(runtime)
+        runtime.arbiter.touch_lease(lease.lease_id)  # the console is still there (a lapsed lease is the headset's to take)
+        show_wrist(page)
+        xr_shot(page, tmp_path / "xr_refusal_lease.png")
+    finally:
+        neutral(page)
+        lower_wrist(page)
+        if lease is not None:
+            runtime.arbiter.release_lease(lease.lease_id)
+
+
+def test_a_robot_link_down_is_shown_in_the_headset(xr, tmp_path) -> None:
+    from rf.links.base import LinkState
+
+    page, runtime, _ = xr
+    neutral(page)
+    try:
+        runtime.link._set_status(LinkState.DISCONNECTED, "test: USB cable pulled")
+        wait_banner(page, "ROBOT LINK DISCONNECTED", "test: USB cable pulled", "the robot is stopped")
+        page.wait_for_function("() => window.rfxr.hud.lines.some((l) => l.startsWith('link disconnected'))", timeout=10_000)
+        xr_shot(page, tmp_path / "xr_refusal_link_down.png")
+    finally:
+        runtime.link._set_status(LinkState.CONNECTED, "simulator")
+    page.wait_for_function("() => !window.rfxr.headBanner.text.startsWith('ROBOT LINK')", timeout=10_000)
+
+
+def test_input_the_server_calls_late_is_shown_as_refused(xr, monkeypatch, tmp_path) -> None:
+    from server.routes import teleop_ws
+
+    page, runtime, _ = xr
+    neutral(page)
+    wait_stopped(runtime)
+    monkeypatch.setattr(teleop_ws.TransitDelay, "delay_ms", lambda self, client_ms, received_s: 1234.0)
+    try:
+        drive_attempt = "() => window.rfxr.controls.last.trigger === 1"
+        controller(page, "left", trigger=0)
+        page.wait_for_function("() => !window.rfxr.controls.last.trigger", timeout=10_000)
+        controller(page, "left", stick=(0, -1), trigger=1)
+        page.wait_for_function(drive_attempt, timeout=10_000)
+        text = wait_banner(page, "INPUT REFUSED", "input arrived 1234 ms late")
+        assert "watchdog" in text
+        wait_toast(page, "input arrived 1234 ms late")
+        xr_shot(page, tmp_path / "xr_refusal_late.png")
+        assert not commanding(runtime)
+    finally:
+        neutral(page)
+
+
+def test_a_missing_token_is_shown_as_the_reason_driving_is_refused(served, xr, tmp_path) -> None:
+    server, _ = served
+    page, runtime, _ = xr
+    app = server.server.config.app
+    open_policy = app.state.auth
+    neutral(page)
+    try:
+        app.state.auth = AuthPolicy("a-token-this-page-does-not-have", loopback=True)
+        page.evaluate("() => window.rfxr.teleop.reconnect()")  # the new connection is checked against it
+        page.wait_for_function("() => !window.rfxr.teleop.online", timeout=10_000)
+        page.wait_for_function("() => window.rfxr.teleop.online && window.rfxr.state", timeout=10_000)
+        controller(page, "left", stick=(0, -1), trigger=1)
+        wait_banner(page, "INPUT REFUSED", "a valid ?token= is required to drive")
+        wait_toast(page, "a valid ?token= is required to drive")
+        xr_shot(page, tmp_path / "xr_refusal_token.png")
+        assert not commanding(runtime)
+    finally:
+        neutral(page)
+        app.state.auth = open_policy
+        page.evaluate("() => window.rfxr.teleop.reconnect()")
+        page.wait_for_function("() => window.rfxr.teleop.online && window.rfxr.state", timeout=10_000)
+
+
+def test_a_failed_session_start_is_shown_on_the_page(xr) -> None:
+    page, _, _ = xr
+    page.evaluate("() => window.rfxr.endSession()")
+    page.wait_for_function("() => !window.rfxr.session", timeout=10_000)
+    try:
+        page.evaluate("""() => { window.__requestSession = navigator.xr.requestSession;
+            navigator.xr.requestSession = () => Promise.reject(new DOMException('the headset is in use by another app', 'InvalidStateError')); }""")
+        page.locator("#enter-vr").click()
+        page.wait_for_function("() => document.getElementById('status').textContent.includes('immersive-vr failed')", timeout=10_000)
+        assert "the headset is in use by another app" in page.locator("#status").inner_text()
+        assert page.locator("#status").is_visible()
+    finally:
+        page.evaluate("() => { navigator.xr.requestSession = window.__requestSession; document.getElementById('status').hidden = true; }")
+        enter_vr(page)
+    # Once inside, what went wrong before is on the wrist too.
+    wait_toast(page, "the headset is in use by another app")

@@ -2,6 +2,7 @@
 
     /xr/                    the page (server/web/xr/index.html)
     /xr/xr.js               its bundle (three.js + Spark + the page, built by `make setup`)
+    /xr/teleop_worker.js    its teleop loop (a worker: the renderer cannot hold up driving)
     /api/v1/xr/config       follow-camera placement, caps, watchdog, whether driving needs a token
     /api/v1/robot/twin.json the Burger twin as triangle meshes (whole and cut in half), base frame
     /api/v1/scene.spz       the registered scene in the world frame as `.spz` v3, with an ETag (paced
@@ -34,6 +35,7 @@ def make_xr_router(runtime: Runtime, web_dir: pathlib.Path) -> APIRouter:
     router = APIRouter(tags=["xr"])
     xr_dir = web_dir / "xr"
     bundle = xr_dir / "dist" / "xr.js"
+    worker = xr_dir / "dist" / "teleop_worker.js"
     spz_cache = SceneSpzCache()
 
     @router.get("/xr/", include_in_schema=False)
@@ -45,6 +47,12 @@ def make_xr_router(runtime: Runtime, web_dir: pathlib.Path) -> APIRouter:
         if not bundle.is_file():
             raise HTTPException(503, f"the XR page's bundle {bundle} is missing: run `make setup` (npm ci, then the esbuild step)")
         return FileResponse(bundle, media_type="text/javascript", headers={"Cache-Control": "no-cache"})
+
+    @router.get("/xr/teleop_worker.js", include_in_schema=False)
+    def xr_teleop_worker() -> FileResponse:
+        if not worker.is_file():
+            raise HTTPException(503, f"the XR page's teleop worker {worker} is missing: run `make setup` (npm ci, then the esbuild step)")
+        return FileResponse(worker, media_type="text/javascript", headers={"Cache-Control": "no-cache"})
 
     @router.get("/api/v1/xr/config")
     def xr_config(request: Request) -> dict:

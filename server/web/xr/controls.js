@@ -4,8 +4,10 @@
 // Exocentric: the left stick moves the operator (smooth forward/back along the head's heading,
 // snap turns left/right); while the left trigger (deadman) is held it drives the robot instead.
 // Egocentric: the rig rides behind and above the twin; the stick drives while the trigger is held.
-// X switches the mode. Both grips squeezed together latch the e-stop. No drive input while the
-// session or the page is not visible, and after any stop the trigger must be let go first.
+// X switches the mode. Both grips squeezed together latch the e-stop; a latched e-stop is reset by
+// a deliberate two-step gesture on the right controller: hold B for RESET_HOLD_MS, then press A
+// within RESET_CONFIRM_MS (anything else cancels). No drive input while the session or the page is
+// not visible, and after any stop (a reset included) the trigger must be let go first.
 import * as THREE from "three";
 import { rigYaw, toThree, yawOfRig } from "./frames.js";
 
@@ -14,6 +16,8 @@ const GRIP_ON = 0.8;
 const SNAP_ON = 0.7, SNAP_OFF = 0.3;
 const SNAP_RAD = Math.PI / 6;
 const MOVE_MPS = 1.0;
+export const RESET_HOLD_MS = 2000;
+export const RESET_CONFIRM_MS = 5000;
 
 function pads(session) {
   const out = {};
@@ -30,6 +34,12 @@ export class XrControls {
     this.prevModeButton = false;
     this.prevBothGrips = false;
     this.last = { stick: [0, 0], trigger: 0, grips: [0, 0] };
+    this.reset = { step: null, since_ms: 0, prevA: false }; // step: null | "holding" | "confirm"
+  }
+
+  /** The reset gesture's progress for the banner: {step, heldMs}. */
+  resetProgress(now_ms) {
+    return { step: this.reset.step, heldMs: this.reset.step === "holding" ? now_ms - this.reset.since_ms : 0 };
   }
 
   disarm() { this.armed = false; }
@@ -41,11 +51,14 @@ export class XrControls {
     rig.rotation.set(0, rigYaw(pose.yaw_rad), 0);
   }
 
-  /** One frame: returns {drive: {linear, angular} | null, estop: bool, toggled: bool}. */
-  update(session, visible, dt_s, rig, headWorld) {
+  /** One frame: returns {drive: {linear, angular} | null, estop, toggled, resetEstop: bool}.
+   *  estopLatched: the telemetry's e-stop (the reset gesture only runs while it is latched). */
+  update(session, visible, dt_s, rig, headWorld, estopLatched = false, now_ms = performance.now()) {
     const p = pads(session);
     const left = p.left;
-    const result = { drive: null, estop: false, toggled: false };
+    const result = { drive: null, estop: false, toggled: false, resetEstop: false };
+    result.resetEstop = this.resetGesture(p.right, left, estopLatched && visible, now_ms);
+    if (result.resetEstop) this.armed = false; // no motion after a reset until the trigger is pressed again
     if (!left) { this.armed = false; return result; }
     const stickX = left.axes[2] || 0, stickY = left.axes[3] || 0;
     const trigger = left.buttons[0] ? left.buttons[0].value : 0;
@@ -69,6 +82,27 @@ export class XrControls {
     }
     if (this.mode === "exo" && !held) this.locomote(rig, headWorld, stickX, stickY, dt_s);
     return result;
+  }
+
+  /** Hold B for RESET_HOLD_MS, then press A (a fresh press) within RESET_CONFIRM_MS: true on that press. */
+  resetGesture(right, left, enabled, now_ms) {
+    const r = this.reset;
+    const pressed = (pad, i) => !!(pad && pad.buttons[i] && pad.buttons[i].pressed);
+    const a = pressed(right, 4), b = pressed(right, 5);
+    const aEdge = a && !r.prevA;
+    r.prevA = a;
+    if (!enabled) { r.step = null; return false; }
+    if (r.step === null) {
+      if (b && !a) { r.step = "holding"; r.since_ms = now_ms; }
+    } else if (r.step === "holding") {
+      if (!b || a) r.step = null;
+      else if (now_ms - r.since_ms >= RESET_HOLD_MS) { r.step = "confirm"; r.since_ms = now_ms; }
+    } else if (r.step === "confirm") {
+      const other = pressed(left, 0) || pressed(left, 4) || pressed(right, 0) || pressed(left, 1) || pressed(right, 1);
+      if (aEdge && !other) { r.step = null; return true; }
+      if (other || now_ms - r.since_ms > RESET_CONFIRM_MS) r.step = null;
+    }
+    return false;
   }
 
   locomote(rig, head, stickX, stickY, dt_s) {

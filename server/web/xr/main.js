@@ -7,8 +7,9 @@ import { OrbitControls } from "three/examples/jsm/controls/OrbitControls.js";
 import { SparkRenderer } from "@sparkjsdev/spark";
 import { XrControls } from "./controls.js";
 import { makeWorldRoot, rigYaw, toThree, toWorld } from "./frames.js";
-import { Hud } from "./hud.js";
+import { HeadBanner, Hud } from "./hud.js";
 import { LivePoints } from "./live_points.js";
+import { statusLines, stopBanner, studyLine, Toasts } from "./reasons.js";
 import { loadScene } from "./scene.js";
 import { Teleop } from "./teleop.js";
 import { Twin } from "./twin.js";
@@ -18,7 +19,8 @@ const token = new URLSearchParams(location.search).get("token") || sessionStorag
 const xr = {
   state: null, mode: "exo", session: null, sessionMode: null, scene: { status: "loading", error: null, count: 0 },
   live: { messages: 0, points: 0, bytes: 0, ingestMs: [], inflateMs: [], lastSeq: null, skipped: 0, error: null, stamp_s: null },
-  frames: 0, xrFrames: 0, goals: null, errors: [],
+  frames: 0, xrFrames: 0, goals: null, errors: [], toasts: new Toasts(), support: {},
+  localLayers: {}, // this page's own layer switches (setLayer); the server's `state.layers` also apply
 };
 window.rfxr = xr; // for tests and the curious
 
@@ -26,16 +28,40 @@ function status(text, isError) {
   const el = $("status");
   el.textContent = text; el.hidden = !text; el.classList.toggle("error", !!isError);
 }
-function banner(text) {
-  xr.errors.push(text);
-  const el = $("banner"); el.textContent = text; el.hidden = false;
-  clearTimeout(banner.t); banner.t = setTimeout(() => { el.hidden = true; }, 4000);
+/** A message for the wrist panel's toasts (inside XR) and the page's toast line (outside). */
+function toast(text, kind = "error") {
+  if (kind === "error") xr.errors.push(text);
+  xr.toasts.push(text, kind);
+  const el = $("toast"); el.textContent = text; el.hidden = false; el.classList.toggle("error", kind === "error");
+  clearTimeout(toast.t); toast.t = setTimeout(() => { el.hidden = true; }, 6000);
 }
 
 async function getJson(path) {
-  const res = await fetch(path);
+  const headers = token ? { Authorization: "Bearer " + token } : {};
+  const res = await fetch(path, { headers });
   if (!res.ok) throw new Error(`${path}: ${res.status}`);
   return res.json();
+}
+
+/** PUT /api/v1/xr/mode (the study's camera lock is enforced there): null when allowed, else the reason.
+ *  A server without the route (404) has no lock beyond the telemetry's `camera_lock`. */
+async function askMode(mode) {
+  const headers = { "Content-Type": "application/json" };
+  if (token) headers.Authorization = "Bearer " + token;
+  let res;
+  try {
+    res = await fetch("/api/v1/xr/mode", { method: "PUT", headers, body: JSON.stringify({ mode: mode === "ego" ? "follow" : "free" }) });
+  } catch (e) { return "mode switch failed: " + e.message; }
+  if (res.ok || res.status === 404) return null;
+  let detail = res.statusText;
+  try { detail = (await res.json()).detail; } catch (e) { /* keep the status text */ }
+  return `camera stays ${xr.mode === "ego" ? "egocentric" : "exocentric"}: ${detail}`;
+}
+
+/** The study's locked camera from the telemetry as this page's mode ("ego" | "exo"), or null. */
+function lockedMode(s) {
+  const lock = s && s.camera_lock;
+  return lock === "follow" ? "ego" : lock === "free" ? "exo" : null;
 }
 
 async function main() {
@@ -69,16 +95,37 @@ async function main() {
   const live = new LivePoints(world, config.point_budget, xr.live);
   const controls = new XrControls(config.follow);
   const hud = new Hud($("hud-box"));
+  const headBanner = new HeadBanner($("banner"));
+  headBanner.attachTo(camera); // three.js moves the camera's children with the XR head
   const trail = makeTrail(world);
   const goals = new THREE.Group(); goals.name = "goals"; world.add(goals);
   const layers = { splats: null, live: live.points, twin: twin.root, goals, trail: trail.line };
 
-  // A trigger held through a dropped connection must be let go before driving resumes.
-  const teleop = new Teleop(token, (s) => { xr.state = s; }, banner, () => stopDriving("connection lost"));
-  xr.teleop = teleop; xr.controls = controls; xr.orbit = orbit; xr.livePoints = live; xr.hud = hud; xr.rig = rig; xr.camera = camera; xr.renderer = renderer;
-  xr.setLayer = (name, visible) => { if (layers[name]) layers[name].visible = visible; };
+  const teleop = new Teleop(token, {
+    state: (s) => { xr.state = s; },
+    refusal: (text) => toast(text),
+    // A trigger held through a dropped connection must be let go before driving resumes.
+    linkLost: (wasDriving) => { controls.disarm(); if (wasDriving) toast("stopped: connection to the server lost"); },
+    resetReply: (m) => {
+      if (m.ok) toast("e-stop reset: release the trigger, then press it to drive", "info");
+      else toast("e-stop reset refused: " + m.error);
+    },
+  });
+  xr.teleop = teleop; xr.controls = controls; xr.orbit = orbit; xr.livePoints = live; xr.hud = hud; xr.headBanner = headBanner;
+  xr.rig = rig; xr.camera = camera; xr.renderer = renderer; xr.spark = spark;
+  xr.setLayer = (name, visible) => { xr.localLayers[name] = visible; };
   /** The viewer's eye in world coordinates [x_m, y_m, z_m] (the XR head inside a session). */
   xr.headWorld = () => toWorld((xr.session ? renderer.xr.getCamera() : camera).getWorldPosition(new THREE.Vector3()));
+
+  /** Each layer shows when neither this page nor the server's view state (the console's toggles,
+   *  the study's condition) hides it. */
+  function applyLayers() {
+    const server = (xr.state && xr.state.layers) || {};
+    for (const [name, object] of Object.entries(layers)) {
+      if (object) object.visible = xr.localLayers[name] !== false && server[name] !== false;
+    }
+    if (xr.state && typeof xr.state.point_size_m === "number") live.material.size = xr.state.point_size_m;
+  }
 
   for (const index of [0, 1]) {
     const grip = renderer.xr.getControllerGrip(index);
@@ -90,13 +137,13 @@ async function main() {
     loadScene(world, (msg) => status("scene: " + msg)).then(({ mesh, count }) => {
       layers.splats = mesh; xr.scene = { status: "loaded", error: null, count };
       status("");
-    }).catch((e) => { xr.scene = { status: "error", error: e.message, count: 0 }; status(e.message, true); });
+    }).catch((e) => { xr.scene = { status: "error", error: e.message, count: 0 }; status(e.message, true); toast(e.message); });
   } else {
     xr.scene = { status: "none", error: "this server has no 3DGS scene", count: 0 };
     status("this server has no 3DGS scene: live points and twin only", true);
   }
 
-  function setMode(mode) {
+  function showMode(mode) {
     xr.mode = controls.mode = mode;
     twin.setCut(mode === "ego");
     $("mode").textContent = mode === "ego" ? "Egocentric" : "Exocentric";
@@ -106,29 +153,47 @@ async function main() {
       rig.position.y = Math.max(rig.position.y, 1.2);
     }
   }
+  /** The user's switch: asked of the server first (a study condition may lock the camera). */
+  async function setMode(mode) {
+    if (mode === xr.mode) return true;
+    const locked = lockedMode(xr.state);
+    const refusal = locked && locked !== mode
+      ? `camera locked to ${xr.state.camera_lock} by the study's condition` : await askMode(mode);
+    if (refusal) { controls.mode = xr.mode; toast(refusal); return false; }
+    showMode(mode);
+    return true;
+  }
   xr.setMode = setMode;
   $("mode").addEventListener("click", () => setMode(xr.mode === "ego" ? "exo" : "ego"));
 
   function stopDriving(why) {
     controls.disarm();
-    if (teleop.driving && why) banner("stopped: " + why);
+    if (teleop.driving && why) toast("stopped: " + why);
     teleop.stop();
   }
   document.addEventListener("visibilitychange", () => { if (document.hidden) stopDriving("page hidden"); });
   addEventListener("pagehide", () => stopDriving("page closed"));
+  // Failures after the page started (a bad message, a failed request) reach the wrist panel too.
+  addEventListener("error", (e) => toast("page error: " + e.message));
+  addEventListener("unhandledrejection", (e) => toast("page error: " + (e.reason && e.reason.message ? e.reason.message : e.reason)));
 
   async function startSession(mode) {
     const session = await navigator.xr.requestSession(mode, { optionalFeatures: ["local-floor", "hand-tracking"] });
     xr.session = session; xr.sessionMode = mode;
+    xr.ending = false;
     renderer.setClearAlpha(mode === "immersive-ar" ? 0 : 1);
     session.addEventListener("visibilitychange", () => { if (session.visibilityState !== "visible") stopDriving("headset " + session.visibilityState); });
     session.addEventListener("end", () => {
       stopDriving("XR session ended");
+      if (!xr.ending) toast("the XR session ended (the headset or browser closed it)", "info");
       xr.session = null; xr.sessionMode = null;
       renderer.setClearAlpha(1);
+      renderer.setSize(innerWidth, innerHeight); // a resize while presenting waited for now
+      camera.aspect = innerWidth / innerHeight; camera.updateProjectionMatrix();
       rig.position.set(0, 0, 0); rig.rotation.set(0, 0, 0);
       camera.position.copy(xr.flatCamera.position); camera.quaternion.copy(xr.flatCamera.quaternion);
-      setMode(xr.mode);
+      showMode(xr.mode);
+      showSupport();
     });
     // Start where the flat view's camera is, level, at its heading.
     xr.flatCamera = { position: camera.position.clone(), quaternion: camera.quaternion.clone() };
@@ -136,52 +201,111 @@ async function main() {
     rig.position.copy(camera.position); rig.rotation.set(0, e.y, 0);
     camera.position.set(0, 0, 0); camera.quaternion.identity();
     await renderer.xr.setSession(session);
-    setMode(xr.mode);
+    showMode(xr.mode);
+    showSupport();
   }
   xr.startSession = startSession;
+  xr.endSession = () => { if (xr.session) { xr.ending = true; xr.session.end(); } };
 
-  if (navigator.xr) {
+  // Enter VR / Enter AR only where the browser says the session is supported; the reason otherwise.
+  function showSupport() {
     for (const [id, mode] of [["enter-vr", "immersive-vr"], ["enter-ar", "immersive-ar"]]) {
-      navigator.xr.isSessionSupported(mode).then((ok) => {
-        const b = $(id); b.hidden = !ok;
-        b.onclick = () => (xr.session ? xr.session.end() : startSession(mode).catch((err) => banner(`${mode}: ${err.message}`)));
-      }).catch(() => {});
+      const b = $(id);
+      b.hidden = !xr.support[mode];
+      b.textContent = xr.session && xr.sessionMode === mode ? "Exit " + mode.slice(10).toUpperCase() : "Enter " + mode.slice(10).toUpperCase();
     }
-  } else $("no-xr").hidden = false;
+    const why = [];
+    if (!window.isSecureContext) why.push("WebXR needs a secure context: serve with `rf serve --tls` (https) or open it as localhost (adb reverse)");
+    else if (!navigator.xr) why.push("this browser has no WebXR: open the page in the headset's browser");
+    else {
+      if (xr.support["immersive-vr"] === false) why.push(`VR: ${xr.supportReason["immersive-vr"] || "this browser has WebXR but no headset to present to (is one connected?)"}`);
+      if (xr.support["immersive-ar"] === false && xr.support["immersive-vr"]) why.push("AR: this headset has no passthrough session");
+    }
+    const el = $("no-xr");
+    el.textContent = why.join(" · ");
+    el.hidden = !why.length;
+  }
+  xr.supportReason = {};
+  for (const [id, mode] of [["enter-vr", "immersive-vr"], ["enter-ar", "immersive-ar"]]) {
+    $(id).onclick = () => {
+      if (xr.session) { xr.endSession(); return; }
+      startSession(mode).catch((err) => {
+        const text = `${mode} failed: ${err.message}`;
+        status(text, true); toast(text);
+      });
+    };
+    if (!navigator.xr) { xr.support[mode] = false; continue; }
+    navigator.xr.isSessionSupported(mode).then((ok) => { xr.support[mode] = !!ok; showSupport(); })
+      .catch((err) => { xr.support[mode] = false; xr.supportReason[mode] = err.message; showSupport(); });
+  }
+  showSupport();
 
   // The flat view starts behind the robot's start, looking over it.
   placeFlatCamera(camera, orbit, null);
-  addEventListener("resize", () => { camera.aspect = innerWidth / innerHeight; camera.updateProjectionMatrix(); renderer.setSize(innerWidth, innerHeight); });
+  addEventListener("resize", () => {
+    if (renderer.xr.isPresenting) return; // the XR framebuffer has the headset's size; resized on exit
+    camera.aspect = innerWidth / innerHeight; camera.updateProjectionMatrix(); renderer.setSize(innerWidth, innerHeight);
+  });
   setInterval(() => getJson("/api/v1/goals").then((g) => { xr.goals = g; showGoals(goals, g); }).catch(() => {}), 2000);
 
   const clock = new THREE.Clock();
   let hudDue = 0, placed = false;
   renderer.setAnimationLoop(() => {
     const dt = Math.min(clock.getDelta(), 0.1);
-    const pose = xr.state && xr.state.pose_world;
+    const now = performance.now();
+    const s = xr.state;
+    const pose = s && s.pose_world;
     twin.update(pose, dt);
     if (pose && !placed && !xr.session) { placeFlatCamera(camera, orbit, pose); placed = true; }
     if (pose) trail.add(pose);
-    if (xr.state) live.material.size = xr.state.point_size_m;
+    applyLayers();
+    const locked = lockedMode(s);
+    if (locked && locked !== xr.mode) showMode(locked); // the study's condition decides
     if (xr.session) {
       const head = renderer.xr.getCamera().getWorldPosition(new THREE.Vector3());
       const visible = xr.session.visibilityState === "visible" && !document.hidden;
-      const r = controls.update(xr.session, visible, dt, rig, head);
-      if (r.toggled) setMode(controls.mode);
-      if (r.estop) { banner("E-STOP (both grips)"); teleop.estop("XR e-stop: both grips"); }
-      teleop.tick(r.drive);
+      const r = controls.update(xr.session, visible, dt, rig, head, !!(s && s.estop), now);
+      if (r.toggled) { const want = controls.mode; controls.mode = xr.mode; setMode(want); }
+      if (r.estop) { toast("E-STOP latched (both grips)"); teleop.estop("XR e-stop: both grips", token); }
+      if (r.resetEstop) { teleop.resetEstop(); toast("e-stop reset sent", "info"); }
+      teleop.sample(r.drive); // the worker sends it at its own steady rate
       if (xr.mode === "ego" && twin.pose) controls.placeEgo(rig, twin.pose);
       xr.xrFrames += 1;
     } else {
-      teleop.tick(null); // the flat page watches; driving is the console's or the headset's
+      teleop.sample(null); // the flat page watches; driving is the console's or the headset's
       if (xr.mode === "ego" && twin.pose) {
         controls.placeEgo(camera, twin.pose);
       } else orbit.update();
     }
+    headBanner.show(stopBanner(bannerView(now), now), !!xr.session);
     renderer.render(scene, camera);
     xr.frames += 1;
-    if (performance.now() > hudDue) { hud.draw(hudLines(xr, teleop, controls)); hudDue = performance.now() + 250; }
+    if (now > hudDue) { hud.draw(statusLines(hudView()), xr.toasts.current(now)); hudDue = now + 250; }
   });
+
+  function bannerView(now) {
+    const trigger = xr.session ? controls.last.trigger > 0.5 : false;
+    const reset = controls.resetProgress(now);
+    return {
+      state: xr.state, online: teleop.online, leaseMine: teleop.leaseMine, triggerHeld: trigger,
+      refusal: teleop.refusal, armed: controls.armed, inputAgeMs: teleop.inputAgeMs,
+      resetStep: reset.step, resetHeldMs: reset.heldMs,
+    };
+  }
+
+  function hudView() {
+    const g = xr.goals;
+    let goal = "—";
+    if (g && g.active_route) {
+      goal = g.next_index === null ? `${g.active_route}: done` : `${g.active_route}: T${g.next_index + 1} next`;
+      if (g.started_s) goal += ` (${((g.finished_s || Date.now() / 1000) - g.started_s).toFixed(0)} s)`;
+    }
+    return {
+      state: xr.state, online: teleop.online, mode: xr.mode, cameraLock: lockedMode(xr.state),
+      leaseMine: teleop.leaseMine, triggerHeld: controls.last.trigger > 0.5, driving: teleop.driving,
+      goal, study: studyLine(xr.state && xr.state.study),
+    };
+  }
 }
 
 function placeFlatCamera(camera, orbit, pose) {
@@ -228,29 +352,6 @@ function showGoals(group, g) {
     marker.position.set(x, y, 0.15);
     group.add(marker);
   });
-}
-
-function hudLines(xr, teleop, controls) {
-  const s = xr.state;
-  const f = (x, d) => (x === null || x === undefined ? "—" : x.toFixed(d));
-  if (!s) return [["link: offline (reconnecting)", "#ff6a5a"]];
-  const g = xr.goals;
-  let goal = "—", task = "—";
-  if (g && g.active_route) {
-    goal = g.next_index === null ? `${g.active_route}: done` : `${g.active_route}: T${g.next_index + 1} next`;
-    if (g.started_s) task = ((g.finished_s || Date.now() / 1000) - g.started_s).toFixed(1) + " s";
-  }
-  const deadman = controls.last.trigger > 0.5 ? (teleop.driving ? "DRIVING" : "held") : "released";
-  return [
-    [`link ${s.link_state}  ·  ${xr.mode === "ego" ? "egocentric" : "exocentric"}`, s.link_state === "connected" ? "#7ee08a" : "#ff6a5a"],
-    [s.estop ? `E-STOP: ${s.estop_reason}` : "e-stop clear (both grips to latch)", s.estop ? "#ff4a3a" : "#e8ecf2"],
-    [`lease ${teleop.leaseMine ? "you" : s.lease_holder || "free"}  ·  trigger ${deadman}`],
-    [`cmd ${s.commanded_linear_mps.toFixed(3)} m/s ${s.commanded_angular_rps.toFixed(2)} rad/s`],
-    [`meas ${f(s.linear_mps, 3)} m/s ${f(s.angular_rps, 2)} rad/s`],
-    [`frames ${s.frames.age_s === null ? "—" : (s.frames.age_s * 1000).toFixed(0)} ms old · ${f(s.frames.rate_hz, 1)} Hz`],
-    [`battery ${s.battery_v === null ? "—" : s.battery_v.toFixed(2) + " V"}  ·  goal ${goal}`],
-    [`task time ${task}`],
-  ];
 }
 
 main().catch((e) => { status("XR page failed: " + e.message, true); xr.errors.push(e.message); });

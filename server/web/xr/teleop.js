@@ -1,87 +1,56 @@
-// The teleop websocket client (/api/v1/teleop), as the console uses it: acquire the lease, stream
-// joystick messages while the deadman is held, send stop on every way an input can end. The
-// server's TeleopArbiter clamps, ramps and runs the 300 ms watchdog; this side never keeps a
-// command alive on its own.
+// The page's side of the headset's teleop loop (teleop_worker.js runs the websocket and the
+// steady 30 Hz sending): each XR frame hands its controller sample over with the time it was
+// read; the worker answers with the telemetry, every refusal, and its own state (driving, the age
+// of the sample it is sending). The server's TeleopArbiter clamps, ramps and runs the 300 ms
+// watchdog; neither side keeps a command alive on its own.
 export class Teleop {
-  constructor(token, onState, onError, onClose) {
-    this.token = token;
-    this.onState = onState;
-    this.onError = onError;
-    this.onClose = onClose;
-    this.ws = null;
-    this.seq = 0;
+  /** handlers: {state(s | null), refusal(text), linkLost(wasDriving), resetReply({ok, error})} */
+  constructor(token, handlers) {
+    this.handlers = handlers;
     this.leaseMine = false;
-    this.state = null;
-    this.rttMs = null;
+    this.online = false;
     this.driving = false;
-    this.lastAcquire = -1e9;
-    this.connect();
-  }
-
-  connect() {
+    this.inputAgeMs = null; // age of the sample the worker last sent (null: no drive input)
+    this.joySent = 0;
+    this.rttMs = null;
+    this.refusal = null; // {text, at}: the server's last refusal of this headset's input
+    this.worker = new Worker("/xr/teleop_worker.js");
+    this.worker.onmessage = (ev) => this.onMessage(ev.data);
     const proto = location.protocol === "https:" ? "wss:" : "ws:";
-    const q = this.token ? "?token=" + encodeURIComponent(this.token) : "";
-    const ws = new WebSocket(proto + "//" + location.host + "/api/v1/teleop" + q);
-    this.ws = ws;
-    ws.onmessage = (ev) => this.onMessage(JSON.parse(ev.data));
-    ws.onclose = () => {
-      // The server stopped the robot when the connection went; the deadman must be pressed again.
-      this.driving = false; this.leaseMine = false; this.ws = null; this.state = null;
-      this.onState(null);
-      this.onClose();
-      setTimeout(() => this.connect(), 1000);
-    };
-  }
-
-  send(msg) {
-    if (this.ws && this.ws.readyState === WebSocket.OPEN) { this.ws.send(JSON.stringify(msg)); return true; }
-    return false;
+    const q = token ? "?token=" + encodeURIComponent(token) : "";
+    this.worker.postMessage({ type: "start", url: proto + "//" + location.host + "/api/v1/teleop" + q });
   }
 
   onMessage(m) {
-    if (m.type === "state") { this.state = m; this.leaseMine = !!m.you_hold_lease; this.onState(m); }
-    else if (m.type === "ack" || m.type === "pong") {
-      this.rttMs = performance.now() - m.client_time_ms;
-      if (m.type === "ack" && !m.ok) { this.leaseMine = false; if (this.driving) this.onError(m.error); }
-    } else if (m.type === "lease") {
-      this.leaseMine = !!m.ok;
-      if (!m.ok && m.error) this.onError(m.error);
-    } else if (m.type === "error") this.onError(m.error);
+    if (m.type === "state") { this.leaseMine = m.leaseMine; this.handlers.state(m.state); }
+    else if (m.type === "loop") { this.driving = m.driving; this.inputAgeMs = m.inputAgeMs; this.joySent = m.joySent; this.rttMs = m.rttMs; }
+    else if (m.type === "refusal") { this.refusal = { text: m.text, at: performance.now() }; this.handlers.refusal(m.text); }
+    else if (m.type === "link") {
+      this.online = m.online;
+      if (!m.online) { this.leaseMine = false; this.driving = false; this.handlers.state(null); this.handlers.linkLost(m.wasDriving); }
+    } else if (m.type === "estop_reset") this.handlers.resetReply(m);
   }
 
-  /** Called every tick with the operator's drive input or null (deadman not held). */
-  tick(input) {
-    const now = performance.now();
-    if (input) {
-      if (!this.leaseMine && now - this.lastAcquire > 500) {
-        this.lastAcquire = now;
-        this.send({ type: "acquire", holder: "xr" });
-      }
-      if (this.leaseMine) {
-        const clamp = (x) => Math.max(-1, Math.min(1, x));
-        this.send({ type: "joy", seq: this.seq++, client_time_ms: now, linear: clamp(input.linear), angular: clamp(input.angular), deadman: true });
-        this.driving = true;
-      }
-    } else if (this.driving) {
-      this.stop();
-    } else if (this.seq++ % 15 === 0) {
-      this.send({ type: "ping", seq: this.seq, client_time_ms: now });
-    }
+  /** One frame's sample: `drive` {linear, angular} in [-1, 1] while the deadman is held, else null. */
+  sample(drive) {
+    this.worker.postMessage({ type: "sample", drive, at_ms: performance.timeOrigin + performance.now() });
   }
 
-  stop() {
-    if (this.driving) this.send({ type: "joy", seq: this.seq++, client_time_ms: performance.now(), linear: 0, angular: 0, deadman: false });
-    this.send({ type: "stop" });
-    this.driving = false;
-  }
+  stop() { this.worker.postMessage({ type: "stop" }); this.driving = false; }
 
-  async estop(reason) {
-    this.stop();
-    this.send({ type: "estop" });
+  /** Latch the e-stop: over the socket, and over REST with the reason (the audit and the HUD show it). */
+  async estop(reason, token) {
+    this.worker.postMessage({ type: "estop" });
     const headers = { "Content-Type": "application/json" };
-    if (this.token) headers.Authorization = "Bearer " + this.token;
+    if (token) headers.Authorization = "Bearer " + token;
     try {
       await fetch("/api/v1/estop", { method: "POST", headers, body: JSON.stringify({ reason }) });
-    } catch (e) { this.onError("e-stop request failed: " + e.message); }
+    } catch (e) { this.handlers.refusal("e-stop request failed: " + e.message); }
   }
+
+  /** Ask the server to reset the e-stop (contract: {"type": "estop_reset"} on the teleop socket). */
+  resetEstop() { this.worker.postMessage({ type: "estop_reset" }); }
+
+  /** Drop the websocket (it reconnects after 1 s), as a lost Wi-Fi link would. */
+  reconnect() { this.worker.postMessage({ type: "reconnect" }); }
 }
