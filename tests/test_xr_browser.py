@@ -184,7 +184,7 @@ def banner_pixels(image: np.ndarray) -> tuple[float, int]:
 def show_wrist(page) -> None:
     """Hold the emulated left controller up in front of the face, the wrist panel toward the eyes."""
     page.evaluate("""() => { const d = window.__xrDevice, c = d.controllers.left;
-        c.position.set(d.position.x, d.position.y - 0.02, d.position.z - 0.26);
+        c.position.set(d.position.x, d.position.y + 0.02, d.position.z - 0.2);
         c.quaternion.set(0.42, 0, 0, 0.906); }""")
 
 

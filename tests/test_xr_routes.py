@@ -55,6 +55,30 @@ def test_scene_spz_is_the_world_scene_with_an_etag(served, tmp_path) -> None:
     assert other.status_code == 200 and other.content == r.content
 
 
+@pytest.mark.parametrize("header", ["*", "W/{etag}", '"other", W/{etag}', '{etag}, "other"'])
+def test_scene_spz_if_none_match_star_and_weak_tags_are_304(served, header) -> None:
+    etag = served.http.get("/api/v1/scene.spz").headers["etag"]
+    r = served.http.get("/api/v1/scene.spz", headers={"If-None-Match": header.format(etag=etag)})
+    assert r.status_code == 304 and r.headers["etag"] == etag and not r.content
+
+
+@pytest.mark.parametrize("header", ['W/"other"', '"other", "more"', ""])
+def test_scene_spz_other_tags_get_the_scene(served, header) -> None:
+    r = served.http.get("/api/v1/scene.spz", headers={"If-None-Match": header} if header else {})
+    assert r.status_code == 200 and len(r.content) > 1000
+
+
+def test_scene_spz_head_is_the_get_headers_without_a_body(served) -> None:
+    get = served.http.get("/api/v1/scene.spz")
+    head = served.http.head("/api/v1/scene.spz")
+    assert head.status_code == 200 and head.content == b""
+    assert head.headers["etag"] == get.headers["etag"]
+    assert head.headers["content-length"] == str(len(get.content))
+    assert head.headers["content-type"] == "application/octet-stream"
+    cached = served.http.head("/api/v1/scene.spz", headers={"If-None-Match": get.headers["etag"]})
+    assert cached.status_code == 304
+
+
 def test_a_page_beyond_loopback_gets_the_same_scene_at_the_view_budgets_pace(served) -> None:
     on_loopback = served.http.get("/api/v1/scene.spz")
     # 0.1 Mbit/s: paced at 0.125 (over LINK_SHARE), 15.6 kB/s; the ~19 kB scene's second 16 kB

@@ -6,7 +6,7 @@
     /api/v1/xr/config       follow-camera placement, caps, watchdog, whether driving needs a token
     /api/v1/robot/twin.json the Burger twin as triangle meshes (whole and cut in half), base frame
     /api/v1/scene.spz       the registered scene in the world frame as `.spz` v3, with an ETag (paced
-                            beyond loopback)
+                            beyond loopback; HEAD answers its headers alone)
 
 Driving goes through the teleop websocket and the live points through `live_points`.
 """
@@ -29,6 +29,15 @@ from server.scene_spz import SceneSpzCache
 from server.security import is_loopback_client
 
 NO_STORE = {"Cache-Control": "no-store"}
+
+
+def etag_matches(if_none_match: str, etag: str) -> bool:
+    """RFC 9110 §13.1.2: `If-None-Match` names the current representation when it is `*` or lists
+    its entity tag under the weak comparison (a `W/` prefix on either side is ignored)."""
+    if if_none_match.strip() == "*":
+        return True
+    bare = etag.removeprefix("W/")
+    return any(t.strip().removeprefix("W/") == bare for t in if_none_match.split(",") if t.strip())
 
 
 def make_xr_router(runtime: Runtime, web_dir: pathlib.Path) -> APIRouter:
@@ -83,7 +92,8 @@ def make_xr_router(runtime: Runtime, web_dir: pathlib.Path) -> APIRouter:
             twin_json["frame"] = "base_footprint"
         return twin_json
 
-    @router.get("/api/v1/scene.spz", responses={200: {"content": {"application/octet-stream": {}}}, 304: {}, 404: {}})
+    @router.api_route("/api/v1/scene.spz", methods=["GET", "HEAD"],
+                      responses={200: {"content": {"application/octet-stream": {}}}, 304: {}, 404: {}})
     async def scene_spz(request: Request) -> Response:
         """The registered 3DGS scene in the world frame (REP-103, z up; `.spz` stores it as RUB)."""
         scene = runtime.scene
@@ -92,8 +102,11 @@ def make_xr_router(runtime: Runtime, web_dir: pathlib.Path) -> APIRouter:
                                      "and no simulated maze)")
         encoded = await run_in_threadpool(spz_cache.get, scene)
         headers = {"ETag": encoded.etag, "Cache-Control": "no-cache"}
-        if encoded.etag in [t.strip() for t in request.headers.get("if-none-match", "").split(",")]:
+        if etag_matches(request.headers.get("if-none-match", ""), encoded.etag):
             return Response(status_code=304, headers=headers)
+        if request.method == "HEAD":  # what a GET would send, less the body
+            return Response(status_code=200, media_type="application/octet-stream",
+                            headers={**headers, "Content-Length": str(len(encoded.data))})
         if is_loopback_client(request):
             return Response(encoded.data, media_type="application/octet-stream", headers=headers)
         # Beyond loopback, at the view budget's pace: megabytes at once would fill a slow link's
