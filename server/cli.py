@@ -33,6 +33,7 @@ def serve(args: argparse.Namespace) -> int:
     from rf.scene.errors import SceneFileError
     from rf.sim.maze import SimConfigError
     from server.app import uvicorn_config
+    from server.lan import reachable_hosts
     from server.auth import AuthPolicy
     from server.runtime import Runtime
 
@@ -86,13 +87,17 @@ def serve(args: argparse.Namespace) -> int:
             return 2
     port = sock.getsockname()[1]  # the one bound (port 0: the kernel's choice)
     log.info("serving %s", config_path)
-    link = f"{'https' if tls else 'http'}://{host}:{port}/"
-    log.info("console at %s  (headset page at /xr/, API docs at /docs)", link)
-    # As Jupyter does, the link printed for the operator carries the token once (the page keeps it
-    # in a cookie); it goes to the terminal only, never into the log or the JSON-lines audit file.
+    scheme = "https" if tls else "http"
+    bases = [f"{scheme}://{name}:{port}/" for name in reachable_hosts(host)]
+    log.info("console at %s  (headset page at /xr/, API docs at /docs)", bases[0])
+    # As Jupyter does, the links printed for the operator carry the token once (the page keeps it);
+    # they go to the terminal only, never into the log or the JSON-lines audit file. One console
+    # link and one headset link per address this server is reached by.
     token = config.server.resolved_token()
-    if token:
-        print(f"rf serve: open {link}?token={urllib.parse.quote(token)}", file=sys.stderr, flush=True)
+    query = f"?token={urllib.parse.quote(token)}" if token else ""
+    for base in bases:
+        print(f"rf serve: console {base}{query}", file=sys.stderr, flush=True)
+        print(f"rf serve: headset {base}xr/{query}", file=sys.stderr, flush=True)
     ssl = {"ssl_certfile": str(tls[0]), "ssl_keyfile": str(tls[1])} if tls else {}
     server = uvicorn.Server(uvicorn_config(runtime, auth, log_level="warning", **ssl))
     server.run(sockets=[sock])

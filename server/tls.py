@@ -3,9 +3,10 @@
 WebXR needs a secure context, and a headset on the LAN reaches the server by address, not as
 localhost. The certificate (ECDSA P-256, valid 825 days, the longest span browsers accept for a
 leaf) names localhost, 127.0.0.1, ::1, this machine's host name and the address the server
-listens on; it is kept in `directory` (default `~/.local/share/reality-fusion/tls`) and reused while
-it is valid and names that address, so the headset's browser accepts it once. `--cert/--key`
-serve a real certificate instead.
+listens on — for `0.0.0.0` or `::`, every LAN address of this machine (server.lan); it is kept in
+`directory` (default `~/.local/share/reality-fusion/tls`) and reused while it is valid and names
+those addresses (a new one when they change, e.g. another DHCP lease), so the headset's browser
+accepts it once per address. `--cert/--key` serve a real certificate instead.
 """
 
 from __future__ import annotations
@@ -20,6 +21,8 @@ from cryptography import x509
 from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import NameOID
+
+from server import lan
 
 VALID_DAYS = 825
 CERT_NAME = "rf-selfsigned.crt"
@@ -36,7 +39,9 @@ def _names(host: str) -> list[x509.GeneralName]:
     ips = {ipaddress.ip_address("127.0.0.1"), ipaddress.ip_address("::1")}
     try:
         address = ipaddress.ip_address(host)
-        if not address.is_unspecified:
+        if address.is_unspecified:  # every interface: the headset comes by one of the LAN addresses
+            ips.update(lan.lan_addresses())
+        else:
             ips.add(address)
     except ValueError:
         dns.add(host)

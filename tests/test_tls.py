@@ -108,3 +108,71 @@ def test_cert_without_key_is_a_one_line_error(tmp_path) -> None:
     out, _ = proc.communicate(timeout=60)
     assert proc.returncode == 2
     assert "rf serve: --cert and --key go together" in out
+
+
+def _san_ips(cert_path: pathlib.Path) -> set[str]:
+    from cryptography import x509
+
+    cert = x509.load_pem_x509_certificate(cert_path.read_bytes())
+    san = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    return {str(ip) for ip in san.get_values_for_type(x509.IPAddress)}
+
+
+def test_serving_on_every_interface_names_the_lan_addresses_and_a_change_regenerates(tmp_path, monkeypatch) -> None:
+    import ipaddress
+
+    from server import lan
+
+    addresses = [ipaddress.ip_address("192.168.7.9"), ipaddress.ip_address("2001:db8::5")]
+    monkeypatch.setattr(lan, "lan_addresses", lambda: list(addresses))
+    cert, _ = ensure_self_signed("0.0.0.0", tmp_path)
+    assert {"192.168.7.9", "2001:db8::5", "127.0.0.1", "::1"} <= _san_ips(cert)
+    first = cert.read_bytes()
+    assert ensure_self_signed("0.0.0.0", tmp_path)[0].read_bytes() == first  # same addresses: kept
+    addresses[0] = ipaddress.ip_address("10.1.2.3")  # a new DHCP lease
+    cert, _ = ensure_self_signed("0.0.0.0", tmp_path)
+    assert cert.read_bytes() != first and "10.1.2.3" in _san_ips(cert)
+    assert "0.0.0.0" not in _san_ips(cert)
+
+
+def test_lan_addresses_are_this_machines_non_loopback_interfaces() -> None:
+    import ipaddress
+    import socket as socket_module
+
+    import psutil
+
+    from server.lan import lan_addresses, reachable_hosts
+
+    found = lan_addresses()
+    assert all(not (a.is_loopback or a.is_link_local) for a in found)
+    every = {ipaddress.ip_address(e.address.split("%")[0]) for entries in psutil.net_if_addrs().values()
+             for e in entries if e.family in (socket_module.AF_INET, socket_module.AF_INET6)}
+    assert set(found) == {a for a in every if not (a.is_loopback or a.is_link_local or a.is_multicast)}
+    assert reachable_hosts("127.0.0.1") == ["127.0.0.1"] and reachable_hosts("::1") == ["[::1]"]
+    assert reachable_hosts("robot.local") == ["robot.local"]
+    expected = [f"[{a}]" if a.version == 6 else str(a) for a in found] or ["127.0.0.1"]
+    assert reachable_hosts("0.0.0.0") == expected
+
+
+def test_rf_serve_prints_the_console_and_headset_links_with_the_token(tmp_path) -> None:
+    env = {**os.environ, "RF_TOKEN": "s3cret/+token"}
+    config = tmp_path / "tls.yaml"
+    config.write_text(CONFIG.replace("MAZE", str(REPO / "rf" / "configs" / "maze.yaml")))
+    port = free_port()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "rf.cli", "serve", "--config", str(config), "--host", "127.0.0.1", "--port", str(port),
+         "--viser-port", str(free_port())],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
+    )
+    lines: list[str] = []
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not any("rf serve: headset" in line for line in lines):
+            line = proc.stdout.readline()
+            if not line:
+                break
+            lines.append(line.strip())
+    finally:
+        stop(proc)
+    assert f"rf serve: console http://127.0.0.1:{port}/?token=s3cret/%2Btoken" in lines, lines
+    assert f"rf serve: headset http://127.0.0.1:{port}/xr/?token=s3cret/%2Btoken" in lines, lines
