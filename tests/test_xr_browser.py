@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import base64
 import contextlib
+import json
 import math
 import os
 import pathlib
@@ -577,3 +578,171 @@ def test_a_failed_session_start_is_shown_on_the_page(xr) -> None:
         enter_vr(page)
     # Once inside, what went wrong before is on the wrist too.
     wait_toast(page, "the headset is in use by another app")
+
+
+# ------------------------------------------------------------- the server's view state (issue 25, 2)
+
+def test_the_consoles_layer_switches_reach_the_xr_framebuffer(served, xr, tmp_path) -> None:
+    server, _ = served
+    page, runtime, _ = xr
+    neutral(page)
+    page.evaluate("() => window.rfxr.setMode('exo')")
+    with_splats = xr_shot(page, tmp_path / "xr_layer_sync_splats_on.png")
+    try:
+        assert server.http.put("/api/v1/view", json={"layers": {"splats": False}}).status_code == 200
+        page.wait_for_function("() => window.rfxr.state.layers.splats === false && !window.rfxr.shown().splats", timeout=10_000)
+        without = xr_shot(page, tmp_path / "xr_layer_sync_splats_off.png")
+        changed = np.mean(np.abs(with_splats - without).sum(axis=2) > 60)
+        assert changed > 0.3, f"the console hiding the splats changed only {changed:.0%} of the XR view"
+        assert server.http.put("/api/v1/view", json={"layers": {"twin": False, "live": False}, "point_size_m": 0.031}).status_code == 200
+        page.wait_for_function("""() => { const s = window.rfxr.shown();
+            return !s.twin && !s.live && window.rfxr.livePoints.material.size === 0.031; }""", timeout=10_000)
+    finally:
+        server.http.put("/api/v1/view", json={"layers": {"splats": True, "twin": True, "live": True}, "point_size_m": 0.015})
+    page.wait_for_function("() => { const s = window.rfxr.shown(); return s.splats && s.twin && s.live; }", timeout=10_000)
+    back = xr_shot(page, tmp_path / "xr_layer_sync_splats_back.png")
+    assert np.mean(np.abs(with_splats - back).sum(axis=2) > 60) < 0.15
+
+
+def test_the_pages_own_layer_switch_hides_splats_that_load_after_it(served, browser) -> None:
+    server, _ = served
+    errors: list[str] = []
+    page = browser.new_page(viewport={"width": 320, "height": 200})
+
+    def slow_scene(route) -> None:
+        time.sleep(2.0)  # the switch comes while the scene is still on its way
+        route.continue_()
+
+    try:
+        page.route("**/api/v1/scene.spz", slow_scene)
+        page.on("pageerror", lambda e: errors.append(str(e)))
+        page.goto(server.url + "/xr/")
+        page.wait_for_function("() => window.rfxr && window.rfxr.setLayer && window.rfxr.scene.status === 'loading'", timeout=30_000)
+        page.evaluate("() => window.rfxr.setLayer('splats', false)")
+        page.wait_for_function("() => window.rfxr.scene.status === 'loaded'", timeout=60_000)
+        frames = page.evaluate("() => window.rfxr.frames")
+        page.wait_for_function(f"() => window.rfxr.frames > {frames + 2}", timeout=30_000)
+        assert page.evaluate("() => window.rfxr.shown().splats") is False
+        page.evaluate("() => window.rfxr.setLayer('splats', true)")
+        page.wait_for_function("() => window.rfxr.shown().splats", timeout=10_000)
+        assert errors == []
+    finally:
+        page.close()
+
+
+def test_a_study_camera_lock_holds_the_headsets_mode_and_shows_the_study_line(served, xr) -> None:
+    server, _ = served
+    page, _, _ = xr
+    shared = server.server.config.app.state.shared_state
+    latest = shared.latest
+    study = {"participant": 3, "condition": "ego-live", "phase": "running", "route": "A", "goal_index": 1,
+             "goals_total": 4, "trial_id": "p3-t2", "practice": False}
+    page.evaluate("() => window.rfxr.setMode('exo')")
+    page.wait_for_function("() => window.rfxr.mode === 'exo'", timeout=10_000)
+    try:
+        # What i21study's telemetry adds (contract 2), on this branch's real state stream.
+        shared.latest = lambda: {**latest(), "camera_lock": "follow", "study": study}
+        page.wait_for_function("() => window.rfxr.mode === 'ego'", timeout=10_000)
+        assert page.evaluate("() => window.rfxr.setMode('exo')") is False
+        assert page.evaluate("() => window.rfxr.mode") == "ego"
+        wait_toast(page, "camera locked to follow by the study's condition")
+        page.wait_for_function("() => window.rfxr.hud.lines.includes('study: P3 · ego-live · running · route A goal 2/4')", timeout=10_000)
+        page.wait_for_function("() => window.rfxr.hud.lines.some((l) => l.includes('egocentric (locked)'))", timeout=10_000)
+    finally:
+        shared.latest = latest
+    page.wait_for_function("() => window.rfxr.state && !('camera_lock' in window.rfxr.state)", timeout=10_000)
+    # No lock in the telemetry, and this branch's server has no PUT /api/v1/xr/mode (404): allowed.
+    assert page.evaluate("() => window.rfxr.setMode('exo')") is True
+    page.wait_for_function("() => !window.rfxr.hud.lines.some((l) => l.startsWith('study:'))", timeout=10_000)
+
+
+def test_a_mode_switch_asks_the_server_and_stays_put_on_409(xr) -> None:
+    page, _, _ = xr
+    asked: list[str] = []
+    answer = {"status": 409}
+
+    def mode_route(route) -> None:
+        asked.append(route.request.post_data or "")
+        if answer["status"] == 409:
+            route.fulfill(status=409, content_type="application/json",
+                          body='{"detail": "trial p3-t2 runs condition ego-live: the camera is locked to follow"}')
+        else:
+            route.fulfill(status=200, content_type="application/json", body='{"detail": "ok"}')
+
+    page.evaluate("() => window.rfxr.setMode('ego')")
+    page.wait_for_function("() => window.rfxr.mode === 'ego'", timeout=10_000)
+    page.route("**/api/v1/xr/mode", mode_route)
+    try:
+        assert page.evaluate("() => window.rfxr.setMode('exo')") is False
+        assert page.evaluate("() => window.rfxr.mode") == "ego"
+        wait_toast(page, "the camera is locked to follow")
+        assert json.loads(asked[-1]) == {"mode": "free"}
+        answer["status"] = 200
+        assert page.evaluate("() => window.rfxr.setMode('exo')") is True
+        assert page.evaluate("() => window.rfxr.mode") == "exo"
+    finally:
+        page.unroute("**/api/v1/xr/mode")
+
+
+# ------------------------------------------------------------ driving off the frame clock (issue 25, 3)
+
+def test_a_stalled_renderer_drops_no_input_as_late_and_release_stops_within_the_watchdog(xr, monkeypatch) -> None:
+    from server.routes import teleop_ws
+
+    page, runtime, _ = xr
+    page.evaluate("() => window.rfxr.setMode('exo')")
+    neutral(page)
+    wait_stopped(runtime)
+    delays_ms: list[float] = []
+    real_delay = teleop_ws.TransitDelay.delay_ms
+
+    def recorded(self, client_time_ms, received_s):
+        delay = real_delay(self, client_time_ms, received_s)
+        delays_ms.append(delay)
+        return delay
+
+    monkeypatch.setattr(teleop_ws.TransitDelay, "delay_ms", recorded)
+    arbiter = runtime.arbiter
+    inputs: list[tuple[float, bool]] = []  # (monotonic s, deadman) of every joystick input the arbiter took
+    stops: list[float] = []
+    real_set, real_stop = arbiter.set_joystick, arbiter.stop
+
+    def set_joystick(*args, **kwargs):
+        inputs.append((time.monotonic(), bool(args[3] if len(args) > 3 else kwargs["deadman"])))
+        return real_set(*args, **kwargs)
+
+    def stop():
+        stops.append(time.monotonic())
+        return real_stop()
+
+    monkeypatch.setattr(arbiter, "set_joystick", set_joystick)
+    monkeypatch.setattr(arbiter, "stop", stop)
+    # The renderer takes 0.5 s a frame (software WebGL on a huge scene, a GC pause, a slow GPU).
+    page.evaluate("""() => { const r = window.rfxr.renderer, render = r.render.bind(r);
+        window.__render = r.render;
+        r.render = (s, c) => { const t = performance.now(); while (performance.now() - t < 500); render(s, c); }; }""")
+    try:
+        x0, y0, _ = pose(runtime)
+        drive_forward(page, runtime)
+        held_from = time.monotonic()
+        time.sleep(4.0)
+        held_to = time.monotonic()
+        moved = math.hypot(pose(runtime)[0] - x0, pose(runtime)[1] - y0)
+        controller(page, "left", trigger=0)
+        released = time.monotonic()
+        page.wait_for_function("() => !window.rfxr.controls.last.trigger", timeout=10_000)
+        wait_stopped(runtime, timeout_s=5.0)
+        last_drive = max(t for t, d in inputs if d)
+    finally:
+        page.evaluate("() => { window.rfxr.renderer.render = window.__render; }")
+        neutral(page)
+    driving = [t for t, d in inputs if d and held_from <= t <= held_to]
+    # Sent from the worker at 30 Hz while the last sample is under 250 ms old: half of each 0.5 s
+    # frame, so ~30 in 4 s. Riding the frame clock, it would be one a frame (8).
+    assert len(driving) >= 20, f"{len(driving)} drive inputs in 4 s of a stalled renderer"
+    assert max(delays_ms) < arbiter.config.watchdog_s * 1e3, f"an input arrived {max(delays_ms):.0f} ms late"
+    assert moved > 0.005, "the robot did not move while the trigger was held"
+    # No drive input after the release, beyond what was in flight, and a stop within the watchdog.
+    zero_at = min([t for t in stops if t >= last_drive] + [t for t, d in inputs if not d and t >= last_drive])
+    assert last_drive - released < 0.1, f"driving went on {last_drive - released:.2f} s after the release"
+    assert zero_at - released < arbiter.config.watchdog_s, f"stopped {zero_at - released:.2f} s after the release"

@@ -114,6 +114,8 @@ async function main() {
   xr.teleop = teleop; xr.controls = controls; xr.orbit = orbit; xr.livePoints = live; xr.hud = hud; xr.headBanner = headBanner;
   xr.rig = rig; xr.camera = camera; xr.renderer = renderer; xr.spark = spark;
   xr.setLayer = (name, visible) => { xr.localLayers[name] = visible; };
+  /** Which layers are drawn now: {name: bool} (a layer not loaded yet is not drawn). */
+  xr.shown = () => Object.fromEntries(Object.entries(layers).map(([name, object]) => [name, !!object && object.visible]));
   /** The viewer's eye in world coordinates [x_m, y_m, z_m] (the XR head inside a session). */
   xr.headWorld = () => toWorld((xr.session ? renderer.xr.getCamera() : camera).getWorldPosition(new THREE.Vector3()));
 
