@@ -746,3 +746,167 @@ def test_a_stalled_renderer_drops_no_input_as_late_and_release_stops_within_the_
     zero_at = min([t for t in stops if t >= last_drive] + [t for t, d in inputs if not d and t >= last_drive])
     assert last_drive - released < 0.1, f"driving went on {last_drive - released:.2f} s after the release"
     assert zero_at - released < arbiter.config.watchdog_s, f"stopped {zero_at - released:.2f} s after the release"
+
+
+# ------------------------------------------------------------ e-stop reset in the headset (issue 25, 4)
+
+def _server_resets_over_the_socket(served) -> bool:
+    """Whether this server answers {"type": "estop_reset"} on the teleop socket itself (contract 1:
+    i20safety's handler); asked while no e-stop is latched, so the answer changes nothing."""
+    from websockets.sync.client import connect  # the sync client: Playwright's loop runs on this thread
+
+    with connect(served.ws_url) as ws:
+        ws.send(json.dumps({"type": "estop_reset"}))
+        while True:
+            reply = json.loads(ws.recv(timeout=10))
+            if reply["type"] != "state":
+                return reply["type"] == "estop_reset"
+
+
+@pytest.fixture
+def estop_reset_messages(served, monkeypatch) -> list[str]:
+    """The estop_reset messages the teleop socket receives. Where the server has no handler of
+    its own yet, a minimal one after contract 1 stands in: the lease holder's socket (or any
+    authorised one when no lease is held) resets and gets {"type": "estop_reset", "ok": ...}."""
+    import asyncio
+
+    from server.routes import teleop_ws
+
+    server, _ = served
+    received: list[str] = []
+    native = _server_resets_over_the_socket(server)
+    real_handle = teleop_ws._Session.handle
+
+    async def handle(self, text: str, received_s: float) -> None:
+        raw = json.loads(text) if text.startswith("{") else None
+        if isinstance(raw, dict) and raw.get("type") == "estop_reset":
+            received.append(text)
+            if not native:
+                arbiter = self.runtime.arbiter
+                if not self.authorised:
+                    await self.send({"type": "estop_reset", "ok": False, "error": "a valid ?token= is required"})
+                elif arbiter.lease_holder is not None and not arbiter.holds_lease(self.lease_id):
+                    await self.send({"type": "estop_reset", "ok": False,
+                                     "error": f"the drive lease is held by {arbiter.lease_holder!r}"})
+                else:
+                    await asyncio.to_thread(arbiter.reset_estop)
+                    await self.send({"type": "estop_reset", "ok": True})
+                return
+        await real_handle(self, text, received_s)
+
+    monkeypatch.setattr(teleop_ws._Session, "handle", handle)
+    return received
+
+
+def hold(page, hand: str, button: str, seconds: float) -> None:
+    controller(page, hand, **{button: 1})
+    time.sleep(seconds)
+    controller(page, hand, **{button: 0})
+
+
+def test_the_estop_is_reset_in_the_headset_by_holding_b_then_pressing_a(xr, estop_reset_messages, tmp_path) -> None:
+    page, runtime, _ = xr
+    neutral(page)
+    try:
+        runtime.arbiter.estop("test: reset gesture")
+        wait_banner(page, "E-STOP LATCHED", "hold B 2 s, then press A")
+        hold(page, "right", "a_button", 0.5)  # A alone: nothing
+        hold(page, "right", "b_button", 1.0)  # B let go before 2 s: nothing
+        hold(page, "right", "a_button", 0.5)
+        time.sleep(0.5)
+        assert estop_reset_messages == [] and runtime.arbiter.state().estop
+        # B for 2 s, then the trigger instead of A: cancelled.
+        controller(page, "right", b_button=1)
+        wait_banner(page, "RESET E-STOP?", timeout_ms=10_000)
+        controller(page, "right", b_button=0)
+        controller(page, "left", trigger=1)
+        page.wait_for_function("() => window.rfxr.headBanner.text.startsWith('E-STOP LATCHED')", timeout=10_000)
+        controller(page, "left", trigger=0)
+        hold(page, "right", "a_button", 0.5)
+        assert estop_reset_messages == [] and runtime.arbiter.state().estop
+        # B for 2 s, then A: reset; the stick forward and the trigger held through it.
+        controller(page, "left", stick=(0, -1), trigger=1)
+        controller(page, "right", b_button=1)
+        wait_banner(page, "RESET E-STOP?", "press A to confirm", timeout_ms=10_000)
+        xr_shot(page, tmp_path / "xr_estop_reset_confirm.png")
+        controller(page, "right", b_button=0)
+        hold(page, "right", "a_button", 0.3)
+        wait_for(lambda: not runtime.arbiter.state().estop, 10, "the e-stop to be reset from the headset")
+        assert [json.loads(m) for m in estop_reset_messages] == [{"type": "estop_reset"}]
+        wait_toast(page, "e-stop reset: release the trigger, then press it to drive")
+        time.sleep(1.0)
+        assert not commanding(runtime), "the trigger held through the reset drove the robot"
+        press_trigger_again(page)  # released and pressed again: now it drives
+        wait_for(lambda: runtime.arbiter.state().command.linear_mps > 0, 20, "driving after the reset")
+    finally:
+        neutral(page)
+        runtime.arbiter.reset_estop()
+    wait_stopped(runtime)
+
+
+def test_a_refused_reset_is_shown_in_the_headset(xr, estop_reset_messages) -> None:
+    page, runtime, _ = xr
+    neutral(page)
+    lease = None
+    try:
+        page.evaluate("() => window.rfxr.teleop.reconnect()")  # gives up any lease this page holds
+        page.wait_for_function("() => !window.rfxr.teleop.online", timeout=10_000)
+        page.wait_for_function("() => window.rfxr.teleop.online && window.rfxr.state", timeout=10_000)
+        lease = runtime.arbiter.acquire_lease("console")
+        runtime.arbiter.estop("test: refused reset")
+        controller(page, "right", b_button=1)
+        wait_banner(page, "RESET E-STOP?", timeout_ms=10_000)
+        controller(page, "right", b_button=0)
+        hold(page, "right", "a_button", 0.3)
+        wait_toast(page, "e-stop reset refused: ")
+        assert runtime.arbiter.state().estop and len(estop_reset_messages) == 1
+    finally:
+        neutral(page)
+        if lease is not None:
+            runtime.arbiter.release_lease(lease.lease_id)
+        runtime.arbiter.reset_estop()
+
+
+# ------------------------------------------------------------ Enter VR / AR and the resize (issue 25, 5, 7)
+
+def test_enter_vr_is_offered_only_where_a_session_is_supported_with_the_reason_otherwise(served, browser, xr) -> None:
+    server, _ = served
+    page, _, _ = xr
+    page.evaluate("() => window.rfxr.endSession()")
+    page.wait_for_function("() => !window.rfxr.session", timeout=10_000)
+    try:
+        assert page.locator("#enter-vr").is_visible() and page.locator("#enter-vr").inner_text() == "Enter VR"
+        assert not page.locator("#no-xr").is_visible()
+    finally:
+        enter_vr(page)
+    assert page.locator("#enter-vr").inner_text() == "Exit VR"
+    plain = browser.new_page(viewport={"width": 640, "height": 400})  # Chromium's own WebXR, no headset
+    try:
+        plain.goto(server.url + "/xr/")
+        plain.wait_for_function("() => window.rfxr && window.rfxr.support['immersive-vr'] === false", timeout=30_000)
+        assert not plain.locator("#enter-vr").is_visible() and not plain.locator("#enter-ar").is_visible()
+        reason = plain.locator("#no-xr")
+        assert reason.is_visible() and "no headset" in reason.inner_text()
+    finally:
+        plain.close()
+
+
+def test_entering_vr_and_resizing_the_window_do_not_warn(xr) -> None:
+    page, _, _ = xr
+    warnings: list[str] = []
+
+    def on_console(m) -> None:
+        if m.type in ("warning", "error"):
+            warnings.append(m.text)
+
+    page.on("console", on_console)
+    try:
+        page.evaluate("() => window.rfxr.endSession()")
+        page.wait_for_function("() => !window.rfxr.session", timeout=10_000)
+        enter_vr(page)
+        page.set_viewport_size({"width": 600, "height": 380})
+        page.set_viewport_size({"width": 640, "height": 400})
+        enter_vr(page)  # a few more frames
+    finally:
+        page.remove_listener("console", on_console)
+    assert not [w for w in warnings if "change size" in w], warnings

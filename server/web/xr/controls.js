@@ -84,13 +84,16 @@ export class XrControls {
     return result;
   }
 
-  /** Hold B for RESET_HOLD_MS, then press A (a fresh press) within RESET_CONFIRM_MS: true on that press. */
+  /** Hold B for RESET_HOLD_MS, then press A (a fresh press) within RESET_CONFIRM_MS: true on that
+   *  press. A new press of any other button (trigger, grip, X) while it waits for A cancels. */
   resetGesture(right, left, enabled, now_ms) {
     const r = this.reset;
     const pressed = (pad, i) => !!(pad && pad.buttons[i] && pad.buttons[i].pressed);
     const a = pressed(right, 4), b = pressed(right, 5);
+    const others = [pressed(left, 0), pressed(left, 1), pressed(left, 4), pressed(right, 0), pressed(right, 1)];
     const aEdge = a && !r.prevA;
-    r.prevA = a;
+    const otherEdge = others.some((p, i) => p && !(r.prevOthers || [])[i]);
+    r.prevA = a; r.prevOthers = others;
     if (!enabled) { r.step = null; return false; }
     if (r.step === null) {
       if (b && !a) { r.step = "holding"; r.since_ms = now_ms; }
@@ -98,9 +101,8 @@ export class XrControls {
       if (!b || a) r.step = null;
       else if (now_ms - r.since_ms >= RESET_HOLD_MS) { r.step = "confirm"; r.since_ms = now_ms; }
     } else if (r.step === "confirm") {
-      const other = pressed(left, 0) || pressed(left, 4) || pressed(right, 0) || pressed(left, 1) || pressed(right, 1);
-      if (aEdge && !other) { r.step = null; return true; }
-      if (other || now_ms - r.since_ms > RESET_CONFIRM_MS) r.step = null;
+      if (otherEdge || now_ms - r.since_ms > RESET_CONFIRM_MS) r.step = null;
+      else if (aEdge) { r.step = null; return true; }
     }
     return false;
   }

@@ -190,8 +190,6 @@ async function main() {
       if (!xr.ending) toast("the XR session ended (the headset or browser closed it)", "info");
       xr.session = null; xr.sessionMode = null;
       renderer.setClearAlpha(1);
-      renderer.setSize(innerWidth, innerHeight); // a resize while presenting waited for now
-      camera.aspect = innerWidth / innerHeight; camera.updateProjectionMatrix();
       rig.position.set(0, 0, 0); rig.rotation.set(0, 0, 0);
       camera.position.copy(xr.flatCamera.position); camera.quaternion.copy(xr.flatCamera.quaternion);
       showMode(xr.mode);
@@ -244,10 +242,12 @@ async function main() {
 
   // The flat view starts behind the robot's start, looking over it.
   placeFlatCamera(camera, orbit, null);
-  addEventListener("resize", () => {
-    if (renderer.xr.isPresenting) return; // the XR framebuffer has the headset's size; resized on exit
+  function fitWindow() {
+    if (renderer.xr.isPresenting) return; // the XR framebuffer has the headset's size (three.js warns)
     camera.aspect = innerWidth / innerHeight; camera.updateProjectionMatrix(); renderer.setSize(innerWidth, innerHeight);
-  });
+  }
+  addEventListener("resize", fitWindow);
+  renderer.xr.addEventListener("sessionend", fitWindow); // after three.js has stopped presenting
   setInterval(() => getJson("/api/v1/goals").then((g) => { xr.goals = g; showGoals(goals, g); }).catch(() => {}), 2000);
 
   const clock = new THREE.Clock();
