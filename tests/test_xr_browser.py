@@ -830,7 +830,7 @@ def test_the_estop_is_reset_in_the_headset_by_holding_b_then_pressing_a(xr, esto
         wait_banner(page, "RESET E-STOP?", "press A to confirm", timeout_ms=10_000)
         xr_shot(page, tmp_path / "xr_estop_reset_confirm.png")
         controller(page, "right", b_button=0)
-        hold(page, "right", "a_button", 0.3)
+        hold(page, "right", "a_button", 1.0)
         wait_for(lambda: not runtime.arbiter.state().estop, 10, "the e-stop to be reset from the headset")
         assert [json.loads(m) for m in estop_reset_messages] == [{"type": "estop_reset"}]
         wait_toast(page, "e-stop reset: release the trigger, then press it to drive")
@@ -857,7 +857,7 @@ def test_a_refused_reset_is_shown_in_the_headset(xr, estop_reset_messages) -> No
         controller(page, "right", b_button=1)
         wait_banner(page, "RESET E-STOP?", timeout_ms=10_000)
         controller(page, "right", b_button=0)
-        hold(page, "right", "a_button", 0.3)
+        hold(page, "right", "a_button", 1.0)
         wait_toast(page, "e-stop reset refused: ")
         assert runtime.arbiter.state().estop and len(estop_reset_messages) == 1
     finally:
