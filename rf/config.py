@@ -178,6 +178,32 @@ class ViewerConfig(_Section):
     initial_target_m: tuple[float, float, float] = (0.2, 0.2, 0.0)
 
 
+class XrConfig(_Section):
+    """The headset page (/xr/): how much of a large scene Spark draws a frame (its LoD splat tree)."""
+
+    lod_above_gaussians: int = Field(
+        1_000_000, ge=0, le=1_000_000_000,
+        description="scenes with more Gaussians than this get Spark's LoD splat tree (built in the page's "
+        "worker when it loads) and a per-frame splat budget; smaller ones are drawn whole",
+    )
+    splat_budget_vr: int = Field(
+        500_000, ge=10_000, le=50_000_000,
+        description="most splats drawn a frame inside an immersive session (Spark's own default on Quest; "
+        "its performance guide recommends at most 1M on Quest 3)",
+    )
+    splat_budget_flat: int = Field(
+        2_500_000, ge=10_000, le=50_000_000, description="most splats drawn a frame on a flat page (desktop)"
+    )
+    cone_fov0_deg: float = Field(
+        70.0, ge=0.0, le=180.0, description="inside VR: full-width cone around the view direction at full detail"
+    )
+    cone_fov_deg: float = Field(
+        120.0, ge=0.0, le=180.0, description="inside VR: the cone at whose edge detail has fallen to cone_foveate"
+    )
+    cone_foveate: float = Field(0.4, gt=0.0, le=1.0, description="inside VR: detail scale at the cone's edge")
+    behind_foveate: float = Field(0.1, gt=0.0, le=1.0, description="inside VR: detail scale behind the viewer")
+
+
 LinkConfig = Annotated[
     Union[SimLinkConfig, RosbridgeLinkConfig, OpencrLinkConfig, ReplayLinkConfig], Field(discriminator="type")
 ]
@@ -261,6 +287,7 @@ class AppConfig(_Section):
     localise: LocaliseConfig = LocaliseConfig()
     teleop: TeleopConfig = TeleopConfig()
     viewer: ViewerConfig = ViewerConfig()
+    xr: XrConfig = XrConfig()
     goals: GoalsConfig = GoalsConfig()
     server: ServerConfig = ServerConfig()
     record: RecordConfig = RecordConfig()

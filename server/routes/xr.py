@@ -76,6 +76,7 @@ def make_xr_router(runtime: Runtime, web_dir: pathlib.Path) -> APIRouter:
             "follow": {"back_m": follow.back_m, "up_m": follow.up_m},
             "scene": runtime.scene is not None,
             "point_budget": DEFAULT_POINT_BUDGET,
+            "lod": config.xr.model_dump(),
             "max_point_budget": MAX_POINT_BUDGET,
         }
 

@@ -79,7 +79,10 @@ async function main() {
 
   const scene = new THREE.Scene();
   scene.add(new THREE.HemisphereLight(0xffffff, 0x404050, 2.2));
-  const spark = new SparkRenderer({ renderer });
+  // The per-frame splat budget (Spark's LoD; only scenes above lod_above_gaussians have a tree):
+  // the flat page's until a session starts, then the headset's with foveation (applyBudget).
+  const lodConfig = config.lod;
+  const spark = new SparkRenderer({ renderer, lodSplatCount: lodConfig.splat_budget_flat });
   scene.add(spark);
   const world = makeWorldRoot();
   scene.add(world);
@@ -136,14 +139,31 @@ async function main() {
   }
 
   if (config.scene) {
-    loadScene(world, (msg) => status("scene: " + msg)).then(({ mesh, count }) => {
-      layers.splats = mesh; xr.scene = { status: "loaded", error: null, count };
+    loadScene(world, (msg) => status("scene: " + msg), lodConfig).then(({ mesh, count, lod }) => {
+      layers.splats = mesh; xr.scene = { status: "loaded", error: null, count, lod };
       status("");
     }).catch((e) => { xr.scene = { status: "error", error: e.message, count: 0 }; status(e.message, true); toast(e.message); });
   } else {
     xr.scene = { status: "none", error: "this server has no 3DGS scene", count: 0 };
     status("this server has no 3DGS scene: live points and twin only", true);
   }
+
+  /** The LoD budget for where the page is drawn: inside VR the headset's, foveated (full detail in
+   *  the central cone, coarser toward its edge and behind); on a flat page the desktop's, unfoveated. */
+  function applyBudget(inXr) {
+    spark.lodSplatCount = inXr ? lodConfig.splat_budget_vr : lodConfig.splat_budget_flat;
+    spark.coneFov0 = inXr ? lodConfig.cone_fov0_deg : 0;
+    spark.coneFov = inXr ? lodConfig.cone_fov_deg : 0;
+    spark.coneFoveate = lodConfig.cone_foveate;
+    spark.behindFoveate = inXr ? lodConfig.behind_foveate : 1.0;
+  }
+  applyBudget(false);
+  /** Splats Spark drew in the last frame (the LoD selection where the scene has a tree). */
+  xr.splatsDrawn = () => {
+    let n = 0;
+    for (const instance of spark.lodInstances.values()) n += instance.numSplats;
+    return n || (layers.splats && layers.splats.visible ? xr.scene.count : 0);
+  };
 
   function showMode(mode) {
     xr.mode = controls.mode = mode;
@@ -192,6 +212,7 @@ async function main() {
       renderer.setClearAlpha(1);
       rig.position.set(0, 0, 0); rig.rotation.set(0, 0, 0);
       camera.position.copy(xr.flatCamera.position); camera.quaternion.copy(xr.flatCamera.quaternion);
+      applyBudget(false);
       showMode(xr.mode);
       showSupport();
     });
@@ -201,6 +222,7 @@ async function main() {
     rig.position.copy(camera.position); rig.rotation.set(0, e.y, 0);
     camera.position.set(0, 0, 0); camera.quaternion.identity();
     await renderer.xr.setSession(session);
+    applyBudget(true);
     showMode(xr.mode);
     showSupport();
   }
@@ -252,6 +274,7 @@ async function main() {
 
   const clock = new THREE.Clock();
   let hudDue = 0, placed = false;
+  xr.frameMs = []; // the page's JavaScript time per frame (the loop through render's return), last 120
   renderer.setAnimationLoop(() => {
     const dt = Math.min(clock.getDelta(), 0.1);
     const now = performance.now();
@@ -282,6 +305,8 @@ async function main() {
     headBanner.show(stopBanner(bannerView(now), now), !!xr.session);
     renderer.render(scene, camera);
     xr.frames += 1;
+    xr.frameMs.push(performance.now() - now);
+    if (xr.frameMs.length > 120) xr.frameMs.shift();
     if (now > hudDue) { hud.draw(statusLines(hudView()), xr.toasts.current(now)); hudDue = now + 250; }
   });
 

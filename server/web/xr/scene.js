@@ -34,7 +34,10 @@ async function checkSpz(bytes) {
   return n;
 }
 
-export async function loadScene(parent, onProgress) {
+/** lod: the server's `xr` config (rf/config.py XrConfig): a scene above `lod_above_gaussians` gets
+ *  Spark's LoD splat tree, built in Spark's worker while the page goes on, and drawn under the
+ *  SparkRenderer's per-frame budget. */
+export async function loadScene(parent, onProgress, lod) {
   const res = await fetch("/api/v1/scene.spz");
   if (!res.ok) {
     let detail = res.statusText;
@@ -44,8 +47,9 @@ export async function loadScene(parent, onProgress) {
   const bytes = new Uint8Array(await res.arrayBuffer());
   onProgress(`checking ${(bytes.byteLength / 1e6).toFixed(1)} MB`);
   const count = await checkSpz(bytes);
-  onProgress(`decoding ${count.toLocaleString("en")} Gaussians`);
-  const mesh = new SplatMesh({ fileBytes: bytes, fileType: "spz", fileName: "scene.spz" });
+  const withLod = !!lod && count > lod.lod_above_gaussians;
+  onProgress(`decoding ${count.toLocaleString("en")} Gaussians${withLod ? " and building their LoD tree" : ""}`);
+  const mesh = new SplatMesh({ fileBytes: bytes, fileType: "spz", fileName: "scene.spz", lod: withLod || undefined });
   // SPZ stores right-up-back axes; the file holds the world scene so turned (rf/scene/spz_writer.py).
   // A half turn about x undoes it, so the mesh's local frame is the world frame.
   mesh.quaternion.set(1, 0, 0, 0);
@@ -53,5 +57,6 @@ export async function loadScene(parent, onProgress) {
   await mesh.initialized;
   parent.add(mesh);
   // What Spark decoded, not what the header said.
-  return { mesh, count: mesh.packedSplats ? mesh.packedSplats.numSplats : 0, headerCount: count, bytes: bytes.byteLength };
+  return { mesh, count: withLod ? count : mesh.packedSplats ? mesh.packedSplats.numSplats : 0, headerCount: count,
+           bytes: bytes.byteLength, lod: withLod };
 }
