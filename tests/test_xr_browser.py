@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 
 from conftest import require
+from rf.config import parse_config
 from rf.fusion.cloud_packet import decode_cloud, encode_cloud
 from server.auth import AuthPolicy
 from server.runtime import Runtime
@@ -910,3 +911,30 @@ def test_entering_vr_and_resizing_the_window_do_not_warn(xr) -> None:
     finally:
         page.remove_listener("console", on_console)
     assert not [w for w in warnings if "change size" in w], warnings
+
+
+# ------------------------------------------------------------ facility-size scenes (issue 25, 8)
+
+def test_a_scene_above_the_lod_threshold_is_drawn_under_the_devices_splat_budget(browser, tmp_path) -> None:
+    config = light_browser_config().model_dump(mode="json")
+    config["scene"] = {"maze": {"n_gaussians": 40_000, "seed": 0}}
+    config["xr"] = {"lod_above_gaussians": 20_000, "splat_budget_vr": 10_000, "splat_budget_flat": 30_000}
+    runtime = Runtime(parse_config(config, REPO / "rf" / "configs"), with_viewer=False)
+    server = Served(runtime, AuthPolicy(None, loopback=True))
+    errors: list[str] = []
+    try:
+        page = open_xr_page(browser, server.url, errors)
+        page.wait_for_function("() => window.rfxr && window.rfxr.scene.status === 'loaded'", timeout=120_000)
+        assert page.evaluate("() => window.rfxr.scene.lod") is True
+        assert page.evaluate("() => [window.rfxr.spark.lodSplatCount, window.rfxr.spark.coneFov0]") == [30_000, 0]
+        page.wait_for_function("() => window.rfxr.splatsDrawn() > 0", timeout=60_000)
+        flat = page.evaluate("() => window.rfxr.splatsDrawn()")
+        assert 0 < flat <= 30_000 * 1.05
+        enter_vr(page)
+        assert page.evaluate("() => [window.rfxr.spark.lodSplatCount, window.rfxr.spark.coneFov0]") == [10_000, 70]
+        page.wait_for_function("() => window.rfxr.splatsDrawn() > 0 && window.rfxr.splatsDrawn() <= 10500", timeout=60_000)
+        assert xr_shot(page, tmp_path / "xr_lod_budget.png").std() > 12.0, "the LoD scene looks blank"
+        page.close()
+    finally:
+        server.close()
+    assert [e for e in errors if not any(b in e for b in BENIGN)] == []
