@@ -72,8 +72,9 @@ def run_case(browser, scene_path: pathlib.Path, lod: bool, seconds: float) -> di
     base["scene"] = {"path": str(scene_path)}
     base["xr"] = {"lod_above_gaussians": 1_000_000 if lod else 1_000_000_000}
     base["link"]["camera"]["enabled"] = False
+    base["localise"] = {"enabled": False}  # its map of a 3M scene is not what is measured here
     config = parse_config(base, REPO / "rf" / "configs")
-    server = ThreadedServer(Runtime(config, with_viewer=False), AuthPolicy(None, loopback=True))
+    server = ThreadedServer(Runtime(config, with_viewer=False), AuthPolicy(None, loopback=True), start_timeout_s=900)
     try:
         server.http.get("/api/v1/scene.spz", timeout=600)  # encoded once per server, before the clock starts
         page = browser.new_page(viewport={"width": 640, "height": 400})
@@ -88,8 +89,10 @@ def run_case(browser, scene_path: pathlib.Path, lod: bool, seconds: float) -> di
                                timeout=900_000, polling=100)
         first_frame_s = time.monotonic() - start
         flat = sample(page, seconds)
-        page.locator("#enter-vr").click()
-        page.wait_for_function("() => window.rfxr.session", timeout=120_000)
+        print(json.dumps({"lod": lod, "time_to_first_frame_s": round(first_frame_s, 1), "flat": flat}), flush=True)
+        # A frame can take seconds here: the click's own wait for the page would time out.
+        page.locator("#enter-vr").click(no_wait_after=True, timeout=600_000)
+        page.wait_for_function("() => window.rfxr.session", timeout=600_000, polling=500)
         time.sleep(2.0)  # Spark's LoD follows the head after a traversal or two
         vr = sample(page, seconds)
         page.close()

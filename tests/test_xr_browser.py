@@ -915,6 +915,7 @@ def test_entering_vr_and_resizing_the_window_do_not_warn(xr) -> None:
 
 # ------------------------------------------------------------ facility-size scenes (issue 25, 8)
 
+@pytest.mark.timeout(400)  # the LoD tree is built in the page, on software WebGL
 def test_a_scene_above_the_lod_threshold_is_drawn_under_the_devices_splat_budget(browser, tmp_path) -> None:
     config = light_browser_config().model_dump(mode="json")
     config["scene"] = {"maze": {"n_gaussians": 40_000, "seed": 0}}

@@ -179,3 +179,15 @@ def test_live_points_refuse_a_bad_budget(served) -> None:
 
     message, code = asyncio.run(refused())
     assert "max_points must be a whole number" in message["error"] and code == 1008
+
+
+def test_xr_config_carries_the_lod_budgets() -> None:
+    config = parse_config({**CONFIG, "xr": {"splat_budget_vr": 750_000, "lod_above_gaussians": 2_000_000}},
+                          REPO / "rf" / "configs")
+    s = ThreadedServer(Runtime(config, with_viewer=False), AuthPolicy(None, loopback=True))
+    try:
+        lod = s.http.get("/api/v1/xr/config").json()["lod"]
+    finally:
+        s.close()
+    assert lod["splat_budget_vr"] == 750_000 and lod["lod_above_gaussians"] == 2_000_000
+    assert lod["splat_budget_flat"] == 2_500_000 and 0 < lod["cone_foveate"] <= 1
