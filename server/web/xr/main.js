@@ -158,11 +158,14 @@ async function main() {
     spark.behindFoveate = inXr ? lodConfig.behind_foveate : 1.0;
   }
   applyBudget(false);
-  /** Splats Spark drew in the last frame (the LoD selection where the scene has a tree). */
+  /** Splats Spark drew in the last frame: a LoD scene's current selection (0 until its tree is
+   *  built and first traversed), else the whole scene while it is shown. */
   xr.splatsDrawn = () => {
+    if (!layers.splats || !layers.splats.visible) return 0;
+    if (!xr.scene.lod) return xr.scene.count;
     let n = 0;
     for (const instance of spark.lodInstances.values()) n += instance.numSplats;
-    return n || (layers.splats && layers.splats.visible ? xr.scene.count : 0);
+    return n;
   };
 
   function showMode(mode) {
