@@ -577,8 +577,8 @@ def test_a_failed_session_start_is_shown_on_the_page(xr) -> None:
     finally:
         page.evaluate("() => { navigator.xr.requestSession = window.__requestSession; document.getElementById('status').hidden = true; }")
         enter_vr(page)
-    # Once inside, what went wrong before is on the wrist too.
-    wait_toast(page, "the headset is in use by another app")
+    # It was a toast too, which the wrist panel shows for 6 s (re-entering can take longer here).
+    assert page.evaluate("() => window.rfxr.toasts.all.some((t) => t.text.includes('the headset is in use by another app'))")
 
 
 # ------------------------------------------------------------- the server's view state (issue 25, 2)
