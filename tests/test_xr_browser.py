@@ -90,7 +90,8 @@ def xr(served, browser):
 
 def enter_vr(page) -> None:
     if not page.evaluate("() => !!window.rfxr.session"):
-        page.locator("#enter-vr").click()
+        # The click's wait for the page to settle can outlast a slow software-WebGL frame: not needed.
+        page.locator("#enter-vr").click(no_wait_after=True)
     page.wait_for_function("() => window.rfxr.session && window.rfxr.sessionMode === 'immersive-vr'", timeout=30_000)
     frames = page.evaluate("() => window.rfxr.xrFrames")
     page.wait_for_function(f"() => window.rfxr.xrFrames > {frames + 3}", timeout=30_000)
