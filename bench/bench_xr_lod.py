@@ -109,6 +109,12 @@ def main() -> None:
     from playwright.sync_api import sync_playwright
 
     budgets = parse_config({"link": {"type": "sim", "maze": "maze.yaml"}}, REPO / "rf" / "configs").xr
+    result = {
+        "gaussians": args.gaussians, "budget_flat": budgets.splat_budget_flat, "budget_vr": budgets.splat_budget_vr,
+        "machine": f"{platform.machine()}, {platform.processor() or 'cpu'}; Chromium SwiftShader (no GPU)",
+        "baseline": "the same scene with LoD off (drawn whole)", "cases": [],
+    }
+    RESULTS.parent.mkdir(exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
         path = pathlib.Path(tmp) / "facility.ply"
         t = time.monotonic()
@@ -116,21 +122,13 @@ def main() -> None:
         print(f"synthetic facility: {args.gaussians:,} Gaussians written in {time.monotonic() - t:.1f} s", flush=True)
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-            cases = []
             for lod in (True, False):
                 case = run_case(browser, path, lod, args.seconds)
                 print(json.dumps(case), flush=True)
-                cases.append(case)
+                result["cases"].append(case)
+                RESULTS.write_text(json.dumps(result, indent=2) + "\n")  # each case as it is measured
             browser.close()
-    result = {
-        "gaussians": args.gaussians, "budget_flat": budgets.splat_budget_flat, "budget_vr": budgets.splat_budget_vr,
-        "machine": f"{platform.machine()}, {platform.processor() or 'cpu'}; Chromium SwiftShader (no GPU)",
-        "baseline": "the same scene with LoD off (drawn whole)", "cases": cases,
-    }
-    RESULTS.parent.mkdir(exist_ok=True)
-    RESULTS.write_text(json.dumps(result, indent=2) + "\n")
     print(f"wrote {RESULTS}")
-
 
 if __name__ == "__main__":
     main()
