@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import errno
-import ipaddress
 import logging
 import os
 import pathlib
@@ -35,6 +34,7 @@ def serve(args: argparse.Namespace) -> int:
     from rf.scene.errors import SceneFileError
     from rf.sim.maze import SimConfigError
     from server.app import uvicorn_config
+    from server.lan import reachable_hosts
     from server.auth import AuthPolicy
     from server.runtime import Runtime
 
@@ -90,16 +90,20 @@ def serve(args: argparse.Namespace) -> int:
             return 2
     port = sock.getsockname()[1]  # the one bound (port 0: the kernel's choice)
     log.info("serving %s", config_path)
-    link = f"{'https' if tls else 'http'}://{_url_host(reachable_host(host))}:{port}/"
-    log.info("console at %s  (headset page at /xr/, API docs at /docs)", link)
+    scheme = "https" if tls else "http"
+    bases = [f"{scheme}://{name}:{port}/" for name in reachable_hosts(host)]
+    log.info("console at %s  (headset page at /xr/, API docs at /docs)", bases[0])
     if config.record.foxglove_port is not None:
         log.info("Foxglove: Open connection → Foxglove WebSocket → %s%sapi/v1/foxglove%s",
-                 "wss" if tls else "ws", link[link.index(":"):], "?token=…" if config.server.resolved_token() else "")
-    # As Jupyter does, the link printed for the operator carries the token once (the page keeps it
-    # in a cookie); it goes to the terminal only, never into the log or the JSON-lines audit file.
+                 "wss" if tls else "ws", bases[0][bases[0].index(":"):], "?token=…" if config.server.resolved_token() else "")
+    # As Jupyter does, the links printed for the operator carry the token once (the page keeps it);
+    # they go to the terminal only, never into the log or the JSON-lines audit file. One console
+    # link and one headset link per address this server is reached by.
     token = config.server.resolved_token()
-    if token:
-        print(f"rf serve: open {link}?token={urllib.parse.quote(token)}", file=sys.stderr, flush=True)
+    query = f"?token={urllib.parse.quote(token)}" if token else ""
+    for base in bases:
+        print(f"rf serve: console {base}{query}", file=sys.stderr, flush=True)
+        print(f"rf serve: headset {base}xr/{query}", file=sys.stderr, flush=True)
     ssl = {"ssl_certfile": str(tls[0]), "ssl_keyfile": str(tls[1])} if tls else {}
     server = uvicorn.Server(uvicorn_config(runtime, auth, log_level="warning", **ssl))
     try:
@@ -108,30 +112,6 @@ def serve(args: argparse.Namespace) -> int:
         pass
     log.info("stopped")
     return 0
-
-
-def reachable_host(host: str) -> str:
-    """An address a browser can open for a server listening on `host`: the host itself, or for the
-    wildcards (0.0.0.0, ::) this machine's address on the route out (a UDP socket's local end after
-    `connect`, which sends nothing), else loopback."""
-    try:
-        wildcard = ipaddress.ip_address(host).is_unspecified
-    except ValueError:  # a host name
-        return host
-    if not wildcard:
-        return host
-    family, probe = (socket.AF_INET6, "2001:db8::1") if ":" in host else (socket.AF_INET, "192.0.2.1")  # documentation ranges
-    with socket.socket(family, socket.SOCK_DGRAM) as udp:
-        try:
-            udp.connect((probe, 9))
-            address = udp.getsockname()[0]
-        except OSError:  # no route out: this machine only
-            return "::1" if family == socket.AF_INET6 else "127.0.0.1"
-    return address
-
-
-def _url_host(host: str) -> str:
-    return f"[{host}]" if ":" in host else host
 
 
 def _tls_files(args: argparse.Namespace, host: str) -> tuple[pathlib.Path, pathlib.Path] | None:

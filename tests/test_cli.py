@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import ipaddress
 import json
 import logging
 import os
@@ -105,15 +104,16 @@ def test_rf_alone_prints_the_commands() -> None:
 
 @pytest.mark.parametrize("host", ["0.0.0.0", "::"])
 def test_a_wildcard_host_is_announced_as_an_address_a_browser_can_open(host: str) -> None:
-    from server.cli import reachable_host
+    from server.lan import reachable_hosts
 
     if host == "::" and not socket.has_ipv6:
         pytest.skip("no IPv6 here")
-    address = reachable_host(host)
-    assert address not in ("0.0.0.0", "::", "") and ipaddress.ip_address(address).version == (6 if ":" in host else 4)
-    with socket.create_server((address, 0), family=socket.AF_INET6 if ":" in address else socket.AF_INET):
-        pass  # an address of this machine: it binds
-    assert reachable_host("127.0.0.1") == "127.0.0.1" and reachable_host("robot-pc.local") == "robot-pc.local"
+    for name in reachable_hosts(host):
+        address = name.strip("[]")
+        assert address not in ("0.0.0.0", "::", "")
+        with socket.create_server((address, 0), family=socket.AF_INET6 if ":" in address else socket.AF_INET):
+            pass  # an address of this machine: it binds
+    assert reachable_hosts("127.0.0.1") == ["127.0.0.1"] and reachable_hosts("robot-pc.local") == ["robot-pc.local"]
 
 
 def test_render_into_a_missing_folder(tmp_path: pathlib.Path) -> None:

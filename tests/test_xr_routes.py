@@ -55,6 +55,30 @@ def test_scene_spz_is_the_world_scene_with_an_etag(served, tmp_path) -> None:
     assert other.status_code == 200 and other.content == r.content
 
 
+@pytest.mark.parametrize("header", ["*", "W/{etag}", '"other", W/{etag}', '{etag}, "other"'])
+def test_scene_spz_if_none_match_star_and_weak_tags_are_304(served, header) -> None:
+    etag = served.http.get("/api/v1/scene.spz").headers["etag"]
+    r = served.http.get("/api/v1/scene.spz", headers={"If-None-Match": header.format(etag=etag)})
+    assert r.status_code == 304 and r.headers["etag"] == etag and not r.content
+
+
+@pytest.mark.parametrize("header", ['W/"other"', '"other", "more"', ""])
+def test_scene_spz_other_tags_get_the_scene(served, header) -> None:
+    r = served.http.get("/api/v1/scene.spz", headers={"If-None-Match": header} if header else {})
+    assert r.status_code == 200 and len(r.content) > 1000
+
+
+def test_scene_spz_head_is_the_get_headers_without_a_body(served) -> None:
+    get = served.http.get("/api/v1/scene.spz")
+    head = served.http.head("/api/v1/scene.spz")
+    assert head.status_code == 200 and head.content == b""
+    assert head.headers["etag"] == get.headers["etag"]
+    assert head.headers["content-length"] == str(len(get.content))
+    assert head.headers["content-type"] == "application/octet-stream"
+    cached = served.http.head("/api/v1/scene.spz", headers={"If-None-Match": get.headers["etag"]})
+    assert cached.status_code == 304
+
+
 def test_a_page_beyond_loopback_gets_the_same_scene_at_the_view_budgets_pace(served) -> None:
     on_loopback = served.http.get("/api/v1/scene.spz")
     # 0.1 Mbit/s: paced at 0.125 (over LINK_SHARE), 15.6 kB/s; the ~19 kB scene's second 16 kB
@@ -177,3 +201,15 @@ def test_xr_page_without_its_bundle_says_what_is_missing(tmp_path: pathlib.Path)
         (tmp_path / "xr" / "dist" / "xr.js").write_text("export {};\n")
         page = client.get("/xr/")
         assert page.status_code == 200 and '<script type="module" src="/xr/xr.js">' in page.text
+
+
+def test_xr_config_carries_the_lod_budgets() -> None:
+    config = parse_config({**CONFIG, "xr": {"splat_budget_vr": 750_000, "lod_above_gaussians": 2_000_000}},
+                          REPO / "configs")
+    s = ThreadedServer(Runtime(config, with_viewer=False), AuthPolicy(None, loopback=True))
+    try:
+        lod = s.http.get("/api/v1/xr/config").json()["lod"]
+    finally:
+        s.close()
+    assert lod["splat_budget_vr"] == 750_000 and lod["lod_above_gaussians"] == 2_000_000
+    assert lod["splat_budget_flat"] == 2_500_000 and 0 < lod["cone_foveate"] <= 1

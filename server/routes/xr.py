@@ -2,10 +2,11 @@
 
     /xr/                    the page (web/xr/index.html)
     /xr/xr.js               its bundle (three.js + Spark + the page, built by `make setup`)
+    /xr/teleop_worker.js    its teleop loop (a worker: the renderer cannot hold up driving)
     /api/v1/xr/config       follow-camera placement, caps, watchdog, whether driving needs a token
     /api/v1/robot/twin.json the Burger twin as triangle meshes (whole and cut in half), base frame
     /api/v1/scene.spz       the registered scene in the world frame as `.spz` v3, with an ETag (paced
-                            beyond loopback)
+                            beyond loopback; HEAD answers its headers alone)
 
 Driving goes through the teleop websocket and the live points through `live_points`.
 """
@@ -47,10 +48,20 @@ then restart <code>rf serve</code>. Or install a wheel built where npm ran (the 
 """
 
 
+def etag_matches(if_none_match: str, etag: str) -> bool:
+    """RFC 9110 §13.1.2: `If-None-Match` names the current representation when it is `*` or lists
+    its entity tag under the weak comparison (a `W/` prefix on either side is ignored)."""
+    if if_none_match.strip() == "*":
+        return True
+    bare = etag.removeprefix("W/")
+    return any(t.strip().removeprefix("W/") == bare for t in if_none_match.split(",") if t.strip())
+
+
 def make_xr_router(runtime: Runtime, web_dir: pathlib.Path) -> APIRouter:
     router = APIRouter(tags=["xr"])
     xr_dir = web_dir / "xr"
     bundle = xr_dir / "dist" / "xr.js"
+    worker = xr_dir / "dist" / "teleop_worker.js"
     spz_cache = SceneSpzCache()
 
     @router.get("/xr/", include_in_schema=False)
@@ -71,6 +82,12 @@ def make_xr_router(runtime: Runtime, web_dir: pathlib.Path) -> APIRouter:
             raise HTTPException(503, f"the XR page's bundle {bundle} is missing: run `make setup` (npm ci, then the esbuild step)")
         return FileResponse(bundle, media_type="text/javascript", headers={"Cache-Control": "no-cache"})
 
+    @router.get("/xr/teleop_worker.js", include_in_schema=False)
+    def xr_teleop_worker() -> FileResponse:
+        if not worker.is_file():
+            raise HTTPException(503, f"the XR page's teleop worker {worker} is missing: run `make setup` (npm ci, then the esbuild step)")
+        return FileResponse(worker, media_type="text/javascript", headers={"Cache-Control": "no-cache"})
+
     @router.get("/api/v1/xr/config")
     def xr_config(request: Request) -> dict:
         """What the XR page needs besides the telemetry stream."""
@@ -84,6 +101,7 @@ def make_xr_router(runtime: Runtime, web_dir: pathlib.Path) -> APIRouter:
             "follow": {"back_m": follow.back_m, "up_m": follow.up_m},
             "scene": runtime.scene is not None,
             "point_budget": DEFAULT_POINT_BUDGET,
+            "lod": config.xr.model_dump(),
             "max_point_budget": MAX_POINT_BUDGET,
         }
 
@@ -100,7 +118,8 @@ def make_xr_router(runtime: Runtime, web_dir: pathlib.Path) -> APIRouter:
             twin_json["frame"] = "base_footprint"
         return twin_json
 
-    @router.get("/api/v1/scene.spz", responses={200: {"content": {"application/octet-stream": {}}}, 304: {}, 404: {}})
+    @router.api_route("/api/v1/scene.spz", methods=["GET", "HEAD"],
+                      responses={200: {"content": {"application/octet-stream": {}}}, 304: {}, 404: {}})
     async def scene_spz(request: Request) -> Response:
         """The registered 3DGS scene in the world frame (REP-103, z up; `.spz` stores it as RUB)."""
         scene = runtime.scene
@@ -109,8 +128,11 @@ def make_xr_router(runtime: Runtime, web_dir: pathlib.Path) -> APIRouter:
                                      "and no simulated maze)")
         encoded = await run_in_threadpool(spz_cache.get, scene)
         headers = {"ETag": encoded.etag, "Cache-Control": "no-cache"}
-        if encoded.etag in [t.strip() for t in request.headers.get("if-none-match", "").split(",")]:
+        if etag_matches(request.headers.get("if-none-match", ""), encoded.etag):
             return Response(status_code=304, headers=headers)
+        if request.method == "HEAD":  # what a GET would send, less the body
+            return Response(status_code=200, media_type="application/octet-stream",
+                            headers={**headers, "Content-Length": str(len(encoded.data))})
         if is_loopback_client(request):
             return Response(encoded.data, media_type="application/octet-stream", headers=headers)
         # Beyond loopback, at the view budget's pace: megabytes at once would fill a slow link's
