@@ -1,0 +1,68 @@
+"""The live-points websocket's guards, in process: another origin's page is refused before the
+handshake completes, and only a page on the server's own loopback gets the byte ceiling lifted.
+
+(tests/test_server_security.py tries the foreign origin against a real uvicorn server too.)
+"""
+
+from __future__ import annotations
+
+import pathlib
+
+import numpy as np
+import pytest
+import viser.transforms as vtf
+from starlette.testclient import TestClient
+from starlette.testclient import WebSocketDenialResponse
+
+from rf.config import parse_config
+from rf.fusion.cloud_packet import BYTES_PER_POINT, decode_cloud
+from rf.fusion.live_cloud import LiveCloud
+from server.app import create_app
+from server.auth import AuthPolicy
+from server.runtime import Runtime
+
+REPO = pathlib.Path(__file__).resolve().parent.parent
+POINTS = 20_000
+# 0.5 Mbit/s at 10 clouds a second: ~6 kB a cloud, some hundreds of points, far below POINTS.
+CEILING_MBPS, RATE_HZ = 0.5, 10.0
+
+
+@pytest.fixture(scope="module")
+def app():
+    config = parse_config({
+        "link": {"type": "sim", "maze": "maze.yaml", "camera": {"enabled": False}},
+        "scene": {"enabled": False},
+        "viewer": {"max_mbps": CEILING_MBPS, "cloud_rate_hz": RATE_HZ, "min_cloud_rate_hz": RATE_HZ,
+                   "near_field_points": 100},
+    }, REPO / "rf" / "configs")
+    runtime = Runtime(config, with_viewer=False)
+    rng = np.random.default_rng(0)
+    runtime.frames.last = LiveCloud(
+        rng.uniform(-1, 1, (POINTS, 3)).astype(np.float32), rng.integers(0, 255, (POINTS, 3), np.uint8),
+        np.zeros(POINTS, np.uint8), 100.0, 0.0, {}, vtf.SE3.identity())
+    yield create_app(runtime, AuthPolicy(None, loopback=True), manage_runtime=False)
+    runtime.arbiter.close()
+
+
+def first_cloud(app, peer: tuple[str, int], origin: str | None = None) -> np.ndarray:
+    headers = {"origin": origin} if origin else {}
+    with TestClient(app, client=peer) as client, \
+            client.websocket_connect("ws://127.0.0.1/api/v1/live/points", headers=headers) as ws:
+        return decode_cloud(ws.receive_bytes())[0]
+
+
+def test_a_foreign_origin_gets_no_live_points(app) -> None:
+    for origin in ("http://evil.example", "null", "http://127.0.0.1.evil.example"):
+        with pytest.raises(WebSocketDenialResponse) as refused:  # the handshake fails: no cloud sent
+            first_cloud(app, ("127.0.0.1", 50000), origin=origin)
+        assert refused.value.status_code == 403 and "Origin" in refused.value.json()["detail"], origin
+    assert len(first_cloud(app, ("127.0.0.1", 50000), origin="http://127.0.0.1")) == POINTS  # its own page
+
+
+def test_the_byte_ceiling_is_lifted_only_on_the_servers_loopback(app) -> None:
+    per_cloud_points = CEILING_MBPS * 1e6 / 8 / RATE_HZ / BYTES_PER_POINT
+    for peer in (("127.0.0.1", 50000), ("::1", 50000)):
+        assert len(first_cloud(app, peer)) == POINTS, peer  # memory is no link: everything, at once
+    for peer in (("192.168.1.20", 50000), ("10.0.0.7", 50000), ("testclient", 50000)):
+        n = len(first_cloud(app, peer))
+        assert 0 < n <= per_cloud_points, (peer, n, per_cloud_points)
