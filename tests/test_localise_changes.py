@@ -119,3 +119,25 @@ def test_extra_box_config_errors_name_the_problem() -> None:
         SimLinkConfig(extra_boxes=[{**CHAIR, "move_at_s": 3.0}])
     with pytest.raises(SimConfigError, match="extra_boxes.*outside"):
         SimWorld(SimLinkConfig(camera={"enabled": False}, extra_boxes=[{**CHAIR, "min_xy": [1.7, 0], "max_xy": [2.5, 0.5]}]), MOUNT)
+
+
+def test_growing_reaches_threshold_m_from_a_seed_not_only_the_cluster_radius() -> None:
+    """A box's foot: points 2-5 cm off the wall (past grow_fraction × threshold_m, not seeds) light
+    up when within threshold_m (5 cm) of an object's seeds, also beyond cluster_radius_m (3 cm)."""
+    from test_localise_gates import target as room_target  # walls at x = ±1 m: known distances
+
+    cfg = ChangeConfig()
+    assert cfg.cluster_radius_m < 0.042 < cfg.threshold_m
+    ys, zs = np.meshgrid(np.arange(0.0, 0.095, 0.01), np.arange(0.20, 0.255, 0.01))
+    seeds = np.c_[np.full(ys.size, 0.94), ys.ravel(), zs.ravel()]  # 60 points 6 cm off the wall x = 1
+    loose = np.array([
+        [0.97, 0.12, 0.22],  # 3 cm off the wall, 4.2 cm from the nearest seed: joins
+        [0.97, 0.17, 0.22],  # 3 cm off the wall, 8.5 cm from the seeds: stays dark
+        [0.99, 0.11, 0.22],  # 1 cm off the wall (within grow_fraction × threshold_m): stays dark
+    ])
+    target = room_target()
+    d = target.distance_m(np.concatenate([seeds, loose]))
+    assert d[:60].min() > cfg.threshold_m and 0.02 < d[60] < cfg.threshold_m and d[62] < 0.02
+    mask = ChangeMarker(target, cfg).new_mask(np.concatenate([seeds, loose]))
+    assert mask[:60].all()
+    assert mask[60:].tolist() == [True, False, False]

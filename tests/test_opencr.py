@@ -295,3 +295,59 @@ def test_link_commands_zero_when_commands_stop_coming(port_path: str, board: Sim
         assert lk.connected
     finally:
         lk.close()
+
+
+def test_a_zero_lost_on_the_way_to_the_board_is_sent_again(port_path: str, board: SimulatedOpencr) -> None:
+    """The arbiter's zero goes unanswered (lost on the wire): the link keeps its watch on the last
+    moving command and commands zero again itself, so the wheels stop."""
+    lk = make_link(port_path, command_timeout_ms=300)
+    lk.start()
+    try:
+        wait_for(lambda: lk.connected)
+        lk.send_velocity(VelocityCommand(0.1, 0.0))
+        wait_for(lambda: board.ground_truth().linear_mps > 0, what="the robot to move")
+        board.lose_next_velocity_writes(1)
+        timeouts = lk.timeouts
+        lk.send_velocity(VelocityCommand.zero())  # unanswered: no error for the caller, counted
+        assert lk.timeouts == timeouts + 1 and board.ground_truth().linear_mps > 0  # it did not arrive
+        wait_for(lambda: board.ground_truth().linear_mps == 0.0, timeout_s=3.0, what="the zero sent again")
+        assert board.cmd_writes[-1][1] == (0, 0, 0, 0, 0, 0) and board.heartbeat_stops == 0 and lk.connected
+    finally:
+        lk.close()
+
+
+def test_a_board_that_stops_answering_is_reported_down_and_the_arbiter_zeroes(port_path: str,
+                                                                              board: SimulatedOpencr) -> None:
+    from rf.robot import TeleopArbiter, TeleopConfig
+
+    lk = make_link(port_path)
+    lk.start()
+    arbiter = TeleopArbiter(lk, TeleopConfig())
+    states = []
+    lk.status_changed.subscribe(states.append)
+    arbiter.start()
+    try:
+        wait_for(lambda: lk.connected)
+        lease = arbiter.acquire_lease("pytest")
+        deadline = time.monotonic() + 10
+
+        def driving() -> bool:  # renewed input, as a console sends it
+            arbiter.set_velocity(lease.lease_id, 0.05, 0.0, 0.3)
+            return board.ground_truth().linear_mps > 0 or time.monotonic() > deadline
+
+        wait_for(driving, what="the robot to move")
+        board.go_silent()
+        wait_for(lambda: lk.status.state is LinkState.DISCONNECTED, timeout_s=5.0, what="the link reported down")
+        assert "unanswered" in next(s.detail for s in states if s.state is LinkState.DISCONNECTED)
+        state = arbiter.state()
+        assert state.command.is_zero and state.link_state is LinkState.DISCONNECTED
+        wait_for(lambda: arbiter.state().reason == "link", what="the arbiter's zero for the link")
+        writes = len(board.cmd_writes)
+        board.go_silent(False)  # it answers again: reconnected, and it stays stopped (no stale input)
+        wait_for(lambda: lk.connected, timeout_s=5.0, what="the link back")
+        time.sleep(0.5)
+        assert all(w == (0, 0, 0, 0, 0, 0) for _, w in board.cmd_writes[writes:])
+        assert board.ground_truth().linear_mps == 0.0
+    finally:
+        arbiter.close()
+        lk.close()

@@ -92,6 +92,8 @@ class SimulatedOpencr:
         self._lock = threading.Lock()
         self._parser = dxl.PacketParser()
         self._corrupt_replies = 0
+        self._lost_velocity_writes = 0  # velocity writes to lose on the wire (not applied, not answered)
+        self._silent = False  # answers nothing (a hung board, a USB hub that stopped passing data)
         self._heartbeat_seen = (self._table[ADDR_HEARTBEAT], time.monotonic())
         self.heartbeat_writes = 0
         self.heartbeat_stops = 0  # times the board zeroed motion because the heartbeat went stale
@@ -120,6 +122,16 @@ class SimulatedOpencr:
         """Send the next `count` status packets with a broken CRC."""
         with self._lock:
             self._corrupt_replies += count
+
+    def lose_next_velocity_writes(self, count: int = 1) -> None:
+        """The next `count` velocity writes never arrive: not applied, not answered."""
+        with self._lock:
+            self._lost_velocity_writes += count
+
+    def go_silent(self, silent: bool = True) -> None:
+        """Stop (or resume) answering anything; while silent nothing written is applied either."""
+        with self._lock:
+            self._silent = silent
 
     def unplug(self) -> None:
         """Vanish like a pulled USB cable: the device node goes away and its file descriptors die."""
@@ -162,6 +174,8 @@ class SimulatedOpencr:
         if packet.device_id not in (DEVICE_ID, dxl.BROADCAST_ID):
             return None
         with self._lock:
+            if self._silent:
+                return None
             if packet.instruction == dxl.PING:
                 params = self._table[0:2] + self._table[ADDR_FIRMWARE_VERSION : ADDR_FIRMWARE_VERSION + 1]
                 return dxl.encode_status(DEVICE_ID, 0, bytes(params))
@@ -182,6 +196,9 @@ class SimulatedOpencr:
                 end = address + len(data)
                 if not all(any(lo <= a < hi for lo, hi in WRITABLE) for a in range(address, end)):
                     return dxl.encode_status(DEVICE_ID, 0x07)
+                if address == ADDR_CMD_VELOCITY and self._lost_velocity_writes > 0:
+                    self._lost_velocity_writes -= 1
+                    return None
                 self._table[address:end] = data
                 if address <= ADDR_HEARTBEAT < end:
                     self.heartbeat_writes += 1
