@@ -1,0 +1,86 @@
+"""The study runner's safety and its hold on every view, in process (a recording link, the real
+3D view on loopback): a participant's trial is prepared with the robot stopped before it is put
+at the route's start, and a view that connects or reloads during a camera-locked trial comes up
+in the locked mode. (tests/test_study.py runs whole sessions against the simulator.)"""
+
+from __future__ import annotations
+
+import asyncio
+import pathlib
+
+import pytest
+
+from peers.viser_viewer import watch
+from rf.links.base import VelocityCommand
+from rf.study.design import load_study
+from server.runtime import Runtime
+from server.study import StudyRunner
+from support import RecordingLink, wait_for
+from test_token_rules import config_for, study_file
+
+
+class PlacingLink(RecordingLink):
+    """A recording link that can put the robot down (as the simulator can), logging both in order."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.log: list[tuple[str, object]] = []
+
+    def send_velocity(self, command: VelocityCommand) -> None:
+        super().send_velocity(command)
+        self.log.append(("command", command))
+
+    def place_at_route_start(self, route: str) -> None:
+        self.log.append(("place", route))
+
+
+@pytest.fixture
+def study(tmp_path):
+    link = PlacingLink()
+    link.start()
+    runtime = Runtime(config_for(tmp_path), link=link, with_viewer=True)
+    runtime.viewer.start()
+    runtime.study = StudyRunner(runtime, load_study(study_file(tmp_path)))
+    yield runtime, link
+    runtime.viewer.close()
+    runtime.arbiter.close()
+
+
+def test_selecting_a_participant_stops_the_robot_before_it_is_placed(study) -> None:
+    runtime, link = study
+    lease = runtime.arbiter.acquire_lease("pytest")
+    runtime.arbiter.set_velocity(lease.lease_id, 0.05, 0.0, 0.5)
+    runtime.arbiter.tick()
+    assert not link.log[-1][1].is_zero  # driving
+    runtime.study.select_participant(1)
+    places = [i for i, (kind, _) in enumerate(link.log) if kind == "place"]
+    assert len(places) == 1, link.log
+    before = [c for kind, c in link.log[:places[0]] if kind == "command"]
+    assert before[-1].is_zero, link.log  # stopped first ...
+    assert runtime.arbiter.state().command.is_zero  # ... and nothing left to resume
+    runtime.arbiter.tick()
+    assert link.log[-1][1].is_zero
+
+
+def test_a_view_connecting_during_a_camera_locked_trial_comes_up_locked(study) -> None:
+    runtime, _ = study
+    participant = next(p + 1 for p, trials in enumerate(runtime.study.sessions)
+                       if runtime.study.design.conditions[trials[0].condition].camera == "follow")
+    runtime.study.select_participant(participant)
+    viewer = runtime.viewer
+    assert viewer.camera_lock == "follow"
+    url = f"ws://127.0.0.1:{runtime.config.server.viser_port}"
+    for _ in ("first", "reload"):
+        seen: list[list[str]] = []
+
+        def locked() -> bool:  # the view's set-up (twin, dropdown, lock) runs on viser's connect callback
+            seen.append([view.mode for view in viewer.clients().values()])
+            return seen[-1] == ["follow"]
+
+        async def check() -> None:
+            await asyncio.to_thread(wait_for, lambda: viewer.clients(), 10.0, "the view connected")
+            await asyncio.to_thread(wait_for, locked, 5.0, "the view in the locked mode")
+
+        asyncio.run(watch(url, 1.0, on_open=check))
+        assert seen[-1] == ["follow"], seen[-5:]
+        wait_for(lambda: not viewer.clients(), what="the view gone")
