@@ -274,6 +274,24 @@ def test_a_stalled_writer_drops_only_frames_and_never_blocks_the_callers(tmp_pat
     assert commands == pytest.approx([0.001 * i for i in range(120)])  # none lost, in order
 
 
+def test_close_writes_every_command_and_event_queued_before_it(tmp_path):
+    """A burst queued while the writer idles, then close() at once: every message is in the file, in order."""
+    recorder = SessionRecorder(tmp_path / "burst.mcap", RecordConfig(), vtf.SE3.identity(), vtf.SE3.identity())
+    recorder.start()
+    time.sleep(0.3)  # the writer has been round its loop and waits for more
+    n, t0 = 5000, time.time()
+    for i in range(n):
+        recorder.on_sent(SentCommand(VelocityCommand(1e-5 * i, 0.0), time.perf_counter(), "drive", None))
+        recorder.on_event(LinkEvent(t0 + i * 1e-4, "collision", f"bump {i}"))
+    stats = recorder.close()
+    assert stats["written"][ch.COMMAND] == stats["written"][ch.EVENTS] == n
+    recording = Recording(tmp_path / "burst.mcap")
+    commands = [m["linear_mps"] for _, _, m in recording.messages([ch.COMMAND])]
+    assert commands == pytest.approx([1e-5 * i for i in range(n)])
+    bumps = [m for _, kind, m in recording.info().events if kind == "collision"]
+    assert bumps == [f"bump {i}" for i in range(n)]
+
+
 KILLED_SCRIPT = """
 import pathlib, sys, time
 from rf.config import parse_config
