@@ -34,16 +34,29 @@ class PlacingLink(RecordingLink):
         self.log.append(("place", route))
 
 
-@pytest.fixture
-def study(tmp_path):
+def serve(tmp_path: pathlib.Path, with_viewer: bool):
     link = PlacingLink()
     link.start()
-    runtime = Runtime(config_for(tmp_path), link=link, with_viewer=True)
-    runtime.viewer.start()
+    runtime = Runtime(config_for(tmp_path), link=link, with_viewer=with_viewer)
+    if with_viewer:
+        runtime.viewer.start()
     runtime.study = StudyRunner(runtime, load_study(study_file(tmp_path)))
-    yield runtime, link
-    runtime.viewer.close()
-    runtime.arbiter.close()
+    try:
+        yield runtime, link
+    finally:
+        if with_viewer:
+            runtime.viewer.close()
+        runtime.arbiter.close()
+
+
+@pytest.fixture
+def study(tmp_path):
+    yield from serve(tmp_path, with_viewer=False)
+
+
+@pytest.fixture
+def study_with_view(tmp_path):
+    yield from serve(tmp_path, with_viewer=True)
 
 
 def test_selecting_a_participant_stops_the_robot_before_it_is_placed(study) -> None:
@@ -62,8 +75,8 @@ def test_selecting_a_participant_stops_the_robot_before_it_is_placed(study) -> N
     assert link.log[-1][1].is_zero
 
 
-def test_a_view_connecting_during_a_camera_locked_trial_comes_up_locked(study) -> None:
-    runtime, _ = study
+def test_a_view_connecting_during_a_camera_locked_trial_comes_up_locked(study_with_view) -> None:
+    runtime, _ = study_with_view
     participant = next(p + 1 for p, trials in enumerate(runtime.study.sessions)
                        if runtime.study.design.conditions[trials[0].condition].camera == "follow")
     runtime.study.select_participant(participant)

@@ -47,21 +47,34 @@ def study_file(tmp_path: pathlib.Path) -> pathlib.Path:
     return path
 
 
-@pytest.fixture
-def guarded(tmp_path):
-    """(client, runtime, link): a token server with its 3D view (viser on loopback) and a study;
-    the rest of the runtime (arbiter thread, fusion) not started."""
+def serve(tmp_path: pathlib.Path, with_viewer: bool):
+    """(client, runtime, link): a token server with a study (and, asked, its 3D view: viser on
+    loopback); the rest of the runtime (arbiter thread, fusion) not started."""
     link = RecordingLink()
     link.start()
-    runtime = Runtime(config_for(tmp_path), link=link, with_viewer=True)
-    runtime.viewer.start()
+    runtime = Runtime(config_for(tmp_path), link=link, with_viewer=with_viewer)
+    if with_viewer:
+        runtime.viewer.start()
     runtime.study = StudyRunner(runtime, load_study(study_file(tmp_path)))
     app = create_app(runtime, AuthPolicy(TOKEN, loopback=False), manage_runtime=False)
-    with TestClient(app, base_url="http://127.0.0.1", headers={"Content-Type": "application/json"}) as client:
-        yield client, runtime, link
-    runtime.recording.stop()
-    runtime.viewer.close()
-    runtime.arbiter.close()
+    try:
+        with TestClient(app, base_url="http://127.0.0.1", headers={"Content-Type": "application/json"}) as client:
+            yield client, runtime, link
+    finally:
+        runtime.recording.stop()
+        if with_viewer:
+            runtime.viewer.close()
+        runtime.arbiter.close()
+
+
+@pytest.fixture
+def guarded(tmp_path):
+    yield from serve(tmp_path, with_viewer=False)
+
+
+@pytest.fixture
+def guarded_with_view(tmp_path):
+    yield from serve(tmp_path, with_viewer=True)
 
 
 def refused_then_accepted(client, method: str, path: str, body: dict) -> None:
@@ -82,8 +95,8 @@ def test_lowering_the_caps_needs_the_token(guarded) -> None:
     assert runtime.arbiter.caps == (0.05, 0.5)
 
 
-def test_changing_layers_needs_the_token(guarded) -> None:
-    client, runtime, _ = guarded
+def test_changing_layers_needs_the_token(guarded_with_view) -> None:
+    client, runtime, _ = guarded_with_view
     assert runtime.viewer.layers["splats"] is True
     body = {"layers": {"splats": False}, "point_size_m": 0.02}
     refused_then_accepted(client, "PUT", "/api/v1/view", body)
