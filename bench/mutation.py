@@ -5,9 +5,11 @@ arbiter does not wait for the API tests' live server and the run fits in minutes
 `[tool.mutmut]` section; mutmut copies that again into mutants/, swaps each function for a
 trampoline and runs, per mutant, only the selected tests that reach the mutated function.
 
-mutmut leaves decorated functions alone (FastAPI routes, properties): the routes are thin calls
-into the arbiter and the helpers below, which are mutated; tests/test_teleop_ws.py and
-tests/test_server_api.py hold the routes themselves.
+mutmut leaves decorated functions alone; it runs here through bench/mutmut_decorated.py, which
+also mutates FastAPI routes (`@router.post(...)` and the like) and property getters, so the
+routes' own bodies (their auth, refusals and state changes) are mutated like any function.
+Groups list the functions that count by mutant-name globs; a route's mutants are named after the
+route function (`server.routes.api.x_set_caps__mutmut_3`).
 
 Every survivor needs a verdict in bench/mutation_triage.json — "test-missing" (then add the
 test) or "equivalent" with a one-line reason — keyed by mutant name and checked against the
@@ -69,6 +71,35 @@ GROUPS = (
               "x__first_error", "xǁTransitDelayǁ__init__", "xǁTransitDelayǁdelay_ms", "xǁ_Sessionǁ__init__",
               "xǁ_Sessionǁsend", "xǁ_Sessionǁ_drive_allowed", "xǁ_Sessionǁhandle", "xǁ_Sessionǁclose"))
           + ("server.routes.api.x_http_error__mutmut_*", "server.routes.api.x__estop_reason__mutmut_*")),
+    # The routes themselves (decorated: bench/mutmut_decorated.py): auth, refusals, state changes,
+    # the live-points stream, the teleop socket's route. Not here: render.py (its bounds are
+    # tests/test_server_security.py's over a real server), viewer_proxy.py (the relay, held by the
+    # browser tests) and xr.py (files and ETags, tests/test_xr_routes.py).
+    Group("routes", ("server/routes/*",),
+          ("tests/test_token_rules.py", "tests/test_live_points_guard.py", "tests/test_teleop_ws.py"),
+          tuple(f"server.routes.api.x_{f}__mutmut_*" for f in (
+              "get_state", "drive", "stop", "estop", "estop_reset", "localise_reset", "lease_acquire",
+              "lease_release", "set_caps", "set_camera", "set_view", "select_goals"))
+          + ("server.routes.recording.x_recording_*", "server.routes.study.*", "server.routes.live_points.*",
+             "server.routes.teleop_ws.x_teleop__mutmut_*", "server.routes.session.*")),
+    Group("security", ("server/security.py", "server/auth.py"),
+          ("tests/test_server_security.py::test_browser_guard_unit", "tests/test_token_rules.py",
+           "tests/test_live_points_guard.py"),
+          ("server.security.*", "server.auth.*")),
+    Group("study", ("server/study.py",), ("tests/test_study_runner.py", "tests/test_token_rules.py"),
+          tuple(f"server.study.xǁStudyRunnerǁ{f}__mutmut_*" for f in (
+              "select_participant", "start", "abort", "_prepare", "_end", "trial"))),
+    Group("localise", ("rf/localise/localiser.py", "rf/localise/planar.py", "rf/localise/planar_gicp.py",
+                       "rf/localise/changes.py"),
+          ("tests/test_localise_gates.py",
+           "tests/test_localise_changes.py::test_growing_reaches_threshold_m_from_a_seed_not_only_the_cluster_radius",
+           "tests/test_localise.py::test_delta_at_and_apply_at_are_inverse"),
+          ("rf.localise.localiser.*", "rf.localise.planar.*", "rf.localise.planar_gicp.*", "rf.localise.changes.*")),
+    Group("opencr", ("rf/links/opencr.py",), ("tests/test_opencr.py",), ("rf.links.opencr.*",)),
+    Group("record", ("rf/record/recorder.py", "rf/record/sinks.py"),
+          ("tests/test_record.py::test_a_stalled_writer_drops_only_frames_and_never_blocks_the_callers",
+           "tests/test_record.py::test_close_writes_every_command_and_event_queued_before_it"),
+          ("rf.record.recorder.*", "rf.record.sinks.*")),
 )
 
 
@@ -118,7 +149,7 @@ def mutmut(where: pathlib.Path, *args: str, log: pathlib.Path | None = None) -> 
     env = {k: v for k, v in os.environ.items() if k != "CI"} | {"PYTHONDONTWRITEBYTECODE": "1"}
     out = open(log, "w", encoding="utf-8") if log else subprocess.PIPE
     try:
-        return subprocess.run([sys.executable, "-m", "mutmut", *args], cwd=where, env=env, text=True,
+        return subprocess.run([sys.executable, str(REPO / "bench" / "mutmut_decorated.py"), *args], cwd=where, env=env, text=True,
                               stdout=out, stderr=subprocess.STDOUT)
     finally:
         if log:
@@ -229,7 +260,7 @@ def main() -> int:
         "machine": "2-core shared dev box",
         "score": killed / total, "killed": killed, "mutants": total,
         "survivors_by_verdict": by_verdict,
-        "not_mutated": "decorated functions (FastAPI routes, properties): mutmut skips them; "
+        "not_mutated": "decorated functions other than routes and property getters (bench/mutmut_decorated.py); "
                        "log lines and schema descriptions (do_not_mutate_patterns)",
         "groups": results,
     }
