@@ -71,36 +71,53 @@ def test_maze_target_lies_on_the_maze_surfaces() -> None:
 
 
 # ---------------------------------------------------------------------------------- planar algebra
-def test_the_distance_map_answers_exactly_and_lets_other_threads_run() -> None:
-    """Change marking queries it on the fusion worker every frame; the search holds the GIL, and a
-    long hold held the event loop and the teleop acks (tens of ms a frame)."""
-    target = maze_target()
-    rng = np.random.default_rng(0)
-    map_points = target.change_points_world
-    queries = map_points[rng.integers(0, len(map_points), 300_000)] + rng.normal(0, 0.03, (300_000, 3))
-    distance = target.distance_m(queries)
-    sample = rng.integers(0, len(queries), 50)
-    brute = np.linalg.norm(queries[sample, None, :] - map_points[None, :, :], axis=2).min(axis=1)
-    assert np.allclose(distance[sample], brute)
+def _longest_gap_s(work) -> float:
+    """The longest a 1 ms ticker thread went without running while `work()` ran in this one."""
     ticks: list[float] = []
     done = threading.Event()
 
-    def other_thread() -> None:
+    def ticker() -> None:
         while not done.is_set():
             ticks.append(time.monotonic())
             time.sleep(0.001)
 
-    thread = threading.Thread(target=other_thread)
+    thread = threading.Thread(target=ticker)
     thread.start()
     start = time.monotonic()
-    for _ in range(3):
-        target.distance_m(queries)
-    elapsed_s = time.monotonic() - start
+    work()
+    end = time.monotonic()
     done.set()
     thread.join()
-    longest_gap_s = float(np.max(np.diff([start, *ticks])))
-    # Asked whole, one query held the GIL for its whole ~0.1-0.3 s.
-    assert longest_gap_s < 0.05, (longest_gap_s, elapsed_s, len(ticks))
+    return float(np.max(np.diff([start, *[t for t in ticks if t <= end], end])))
+
+
+def test_the_distance_map_answers_exactly_and_lets_other_threads_run() -> None:
+    """Change marking queries it on the fusion worker every frame; the search holds the GIL, and a
+    long hold held the event loop and the teleop acks (tens of ms a frame).
+
+    The ticker's gaps are also the machine's scheduling noise (a loaded 2-core box preempts it for
+    tens of ms), so each round measures that noise first: the same ticker while this thread sleeps
+    as long as the queries take. The queries must not stretch the longest gap beyond that noise by
+    more than 50 ms in the best of three rounds (asked whole, one query held the GIL 0.1-0.3 s:
+    every round has that gap, whatever the noise)."""
+    from test_localise_gates import target as room_target  # built in a second: the maze's takes long under load
+
+    target = room_target()
+    rng = np.random.default_rng(0)
+    map_points = target.change_points_world
+    queries = map_points[rng.integers(0, len(map_points), 150_000)] + rng.normal(0, 0.03, (150_000, 3))
+    distance = target.distance_m(queries)
+    sample = rng.integers(0, len(queries), 50)
+    brute = np.linalg.norm(queries[sample, None, :] - map_points[None, :, :], axis=2).min(axis=1)
+    assert np.allclose(distance[sample], brute)
+    rounds = []
+    for _ in range(3):
+        t0 = time.monotonic()
+        querying_s = _longest_gap_s(lambda: target.distance_m(queries))
+        elapsed_s = time.monotonic() - t0
+        noise_s = _longest_gap_s(lambda: time.sleep(elapsed_s))  # the GIL free all along
+        rounds.append((querying_s - noise_s, querying_s, noise_s))
+    assert min(r[0] for r in rounds) < 0.05, rounds
 
 
 def test_delta_at_and_apply_at_are_inverse() -> None:

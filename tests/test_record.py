@@ -62,6 +62,18 @@ def session(tmp_path_factory):
         http = server.http
         wait_for(lambda: server.runtime.link.connected, what="sim link")
         fused_before = server.runtime.fusion.stats.fused
+        # What the session published while it recorded: the baseline the file is held to (how fast
+        # the sim and the arbiter run on this machine is bench/bench_record.py's figure).
+        published = {"odometry": 0, "rgbd": 0, "sent": 0}
+
+        def counter(name: str):
+            def count(_) -> None:
+                published[name] += 1
+            return count
+
+        rt = server.runtime
+        unsubscribe = [rt.link.odometry.subscribe(counter("odometry")), rt.link.rgbd.subscribe(counter("rgbd")),
+                       rt.arbiter.sent.subscribe(counter("sent"))]
         r = http.post("/api/v1/recording/start", json={"name": "drive"})
         assert r.status_code == 200, r.text
         assert http.post("/api/v1/recording/start", json={"name": "again"}).status_code == 409
@@ -76,13 +88,16 @@ def session(tmp_path_factory):
         http.post("/api/v1/estop", json={"reason": "end of test drive"})
         time.sleep(0.5)
         stop = http.post("/api/v1/recording/stop", json={})
+        for off in unsubscribe:
+            off()
         assert stop.status_code == 200, stop.text
         assert http.post("/api/v1/recording/stop", json={}).status_code == 409
         fused = server.runtime.fusion.stats.fused - fused_before
     finally:
         server.close()
     path = pathlib.Path(stop.json()["path"])
-    return {"path": path, "stop": stop.json(), "fused": fused, "config": config, "inputs": inputs}
+    return {"path": path, "stop": stop.json(), "fused": fused, "config": config, "inputs": inputs,
+            "published": published}
 
 
 def test_recording_holds_every_channel_with_foxglove_schemas(session):
@@ -98,14 +113,18 @@ def test_recording_holds_every_channel_with_foxglove_schemas(session):
     }
     # What the writer says it wrote is what the reader finds.
     assert {c.topic: c.count for c in info.channels} == session["stop"]["written"]
-    assert session["stop"]["dropped"] == {}
     duration = info.duration_s
     assert SESSION_S - 1.0 < duration < SESSION_S + 2.0
-    assert info.count(ch.ODOM) == pytest.approx(50 * duration, rel=0.15)  # sim odometry at 50 Hz
+    # Against what the session published while recording (the counters subscribe just before the
+    # recorder and leave just after it: a few more): small messages are never dropped, frames a
+    # writer behind drops are counted.
+    published, dropped = session["published"], session["stop"]["dropped"]
+    assert set(dropped) <= {ch.DEPTH, ch.COLOR, ch.CLOUD}, dropped
+    assert published["odometry"] - 3 <= info.count(ch.ODOM) <= published["odometry"]
     assert info.count(ch.TF) == info.count(ch.ROBOT_POSE) == info.count(ch.ODOM)
-    assert info.count(ch.DEPTH) == info.count(ch.COLOR) == info.count(ch.CALIBRATION)
-    assert info.count(ch.DEPTH) > 15 * duration  # 30 Hz camera, on a loaded machine at least half
-    assert info.count(ch.COMMAND) > 20 * duration  # the arbiter's 30 Hz stream (and forwarded inputs)
+    assert info.count(ch.DEPTH) == info.count(ch.COLOR) == info.count(ch.CALIBRATION) > 0
+    assert published["rgbd"] - 3 <= info.count(ch.DEPTH) + dropped.get(ch.DEPTH, 0) <= published["rgbd"]
+    assert published["sent"] - 3 <= info.count(ch.COMMAND) <= published["sent"]
     assert info.count(ch.CLOUD) == pytest.approx(session["fused"] / 5, abs=3)  # every 5th cloud
     assert info.count(ch.INPUT) == session["inputs"]  # every drive input taken, none dropped
     kinds = [kind for _, kind, _ in info.events]
