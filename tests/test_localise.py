@@ -6,6 +6,7 @@ bench/bench_localise.py.
 
 from __future__ import annotations
 
+import hashlib
 import math
 import threading
 import time
@@ -91,13 +92,22 @@ def _longest_gap_s(work) -> float:
     return float(np.max(np.diff([start, *[t for t in ticks if t <= end], end])))
 
 
+def _busy_without_the_gil(seconds: float) -> None:
+    """As busy on the CPU as the queries (so the same competition for it) with the GIL free:
+    hashlib releases it while it hashes a large buffer."""
+    data = bytes(8 << 20)
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        hashlib.sha256(data).digest()
+
+
 def test_the_distance_map_answers_exactly_and_lets_other_threads_run() -> None:
     """Change marking queries it on the fusion worker every frame; the search holds the GIL, and a
     long hold held the event loop and the teleop acks (tens of ms a frame).
 
     The ticker's gaps are also the machine's scheduling noise (a loaded 2-core box preempts it for
-    tens of ms), so each round measures that noise first: the same ticker while this thread sleeps
-    as long as the queries take. The queries must not stretch the longest gap beyond that noise by
+    tens of ms), so each round measures that noise too: the same ticker while this thread keeps
+    the CPU as busy as long, with the GIL released. The queries must not stretch the longest gap beyond that noise by
     more than 50 ms in the best of three rounds (asked whole, one query held the GIL 0.1-0.3 s:
     every round has that gap, whatever the noise)."""
     from test_localise_gates import target as room_target  # built in a second: the maze's takes long under load
@@ -115,7 +125,7 @@ def test_the_distance_map_answers_exactly_and_lets_other_threads_run() -> None:
         t0 = time.monotonic()
         querying_s = _longest_gap_s(lambda: target.distance_m(queries))
         elapsed_s = time.monotonic() - t0
-        noise_s = _longest_gap_s(lambda: time.sleep(elapsed_s))  # the GIL free all along
+        noise_s = _longest_gap_s(lambda: _busy_without_the_gil(elapsed_s))
         rounds.append((querying_s - noise_s, querying_s, noise_s))
     assert min(r[0] for r in rounds) < 0.05, rounds
 
