@@ -73,20 +73,23 @@ def test_maze_target_lies_on_the_maze_surfaces() -> None:
 
 # ---------------------------------------------------------------------------------- planar algebra
 def _longest_gap_s(work) -> float:
-    """The longest a 1 ms ticker thread went without running while `work()` ran in this one."""
+    """The most CPU time `work()` (run in this thread) spent between two turns of a 1 ms ticker
+    thread: how long it kept the GIL from the ticker, in its own CPU seconds. Wall-clock gaps
+    would grow with the machine's load (a GIL holder the OS preempts holds it all the while)."""
+    worker_cpu = time.pthread_getcpuclockid(threading.get_ident())
     ticks: list[float] = []
     done = threading.Event()
 
     def ticker() -> None:
         while not done.is_set():
-            ticks.append(time.monotonic())
+            ticks.append(time.clock_gettime(worker_cpu))
             time.sleep(0.001)
 
     thread = threading.Thread(target=ticker)
+    start = time.clock_gettime(worker_cpu)
     thread.start()
-    start = time.monotonic()
     work()
-    end = time.monotonic()
+    end = time.clock_gettime(worker_cpu)
     done.set()
     thread.join()
     return float(np.max(np.diff([start, *[t for t in ticks if t <= end], end])))
@@ -105,9 +108,9 @@ def test_the_distance_map_answers_exactly_and_lets_other_threads_run() -> None:
     """Change marking queries it on the fusion worker every frame; the search holds the GIL, and a
     long hold held the event loop and the teleop acks (tens of ms a frame).
 
-    The ticker's gaps are also the machine's scheduling noise (a loaded 2-core box preempts it for
-    tens of ms), so each round measures that noise too: the same ticker while this thread keeps
-    the CPU as busy as long, with the GIL released. The queries must not stretch the longest gap beyond that noise by
+    Gaps are counted in the querying thread's CPU time, and the ticker's own scheduling delays (a
+    loaded 2-core box preempts it for tens of ms) are measured as noise in each round: the same
+    ticker while this thread keeps the CPU as busy as long, with the GIL released. The queries must not stretch the longest gap beyond that noise by
     more than 50 ms in the best of three rounds (asked whole, one query held the GIL 0.1-0.3 s:
     every round has that gap, whatever the noise)."""
     from test_localise_gates import target as room_target  # built in a second: the maze's takes long under load
