@@ -120,15 +120,15 @@ def test_recording_holds_every_channel_with_foxglove_schemas(session):
     duration = info.duration_s
     assert SESSION_S - 1.0 < duration < SESSION_S + 2.0
     # Against what the session published while recording (the counters subscribe just before the
-    # recorder and leave just after it: a few more): small messages are never dropped, frames a
-    # writer behind drops are counted.
+    # recorder and leave just after it: more, by the start and stop round trips, up to 0.3 s at 2x
+    # load): small messages are never dropped, frames a writer behind drops are counted.
     published, dropped = session["published"], session["stop"]["dropped"]
     assert set(dropped) <= {ch.DEPTH, ch.COLOR, ch.CLOUD}, dropped
-    assert published["odometry"] - 3 <= info.count(ch.ODOM) <= published["odometry"]
+    assert 0.9 * published["odometry"] <= info.count(ch.ODOM) <= published["odometry"]
     assert info.count(ch.TF) == info.count(ch.ROBOT_POSE) == info.count(ch.ODOM)
     assert info.count(ch.DEPTH) == info.count(ch.COLOR) == info.count(ch.CALIBRATION) > 0
-    assert published["rgbd"] - 3 <= info.count(ch.DEPTH) + dropped.get(ch.DEPTH, 0) <= published["rgbd"]
-    assert published["sent"] - 3 <= info.count(ch.COMMAND) <= published["sent"]
+    assert 0.9 * published["rgbd"] <= info.count(ch.DEPTH) + dropped.get(ch.DEPTH, 0) <= published["rgbd"]
+    assert 0.9 * published["sent"] <= info.count(ch.COMMAND) <= published["sent"]
     assert info.count(ch.CLOUD) == pytest.approx(session["fused"] / 5, abs=3)  # every 5th cloud
     assert info.count(ch.INPUT) == session["inputs"]  # every drive input taken, none dropped
     kinds = [kind for _, kind, _ in info.events]
