@@ -63,6 +63,18 @@ def session(tmp_path_factory):
         http = server.http
         wait_for(lambda: server.runtime.link.connected, what="sim link")
         fused_before = server.runtime.fusion.stats.fused
+        # What the session published while it recorded: the baseline the file is held to (how fast
+        # the sim and the arbiter run on this machine is bench/bench_record.py's figure).
+        published = {"odometry": 0, "rgbd": 0, "sent": 0}
+
+        def counter(name: str):
+            def count(_) -> None:
+                published[name] += 1
+            return count
+
+        rt = server.runtime
+        unsubscribe = [rt.link.odometry.subscribe(counter("odometry")), rt.link.rgbd.subscribe(counter("rgbd")),
+                       rt.arbiter.sent.subscribe(counter("sent"))]
         r = http.post("/api/v1/recording/start", json={"name": "drive"})
         assert r.status_code == 200, r.text
         assert http.post("/api/v1/recording/start", json={"name": "again"}).status_code == 409
@@ -70,20 +82,27 @@ def session(tmp_path_factory):
         start, inputs = time.monotonic(), 0
         while (elapsed := time.monotonic() - start) < SESSION_S - 0.5:
             angular = 0.0 if elapsed < 4.0 else 0.6
-            assert http.post("/api/v1/drive", json={"lease_id": lease_id, "linear_mps": 0.15,
-                                                    "angular_rps": angular, "lifetime_s": 0.3}).status_code == 200
+            r = http.post("/api/v1/drive", json={"lease_id": lease_id, "linear_mps": 0.15,
+                                                 "angular_rps": angular, "lifetime_s": 0.3})
+            if r.status_code == 409:  # a loaded machine let the lease lapse between two inputs: take it again
+                lease_id = http.post("/api/v1/lease/acquire", json={"holder": "pytest"}).json()["lease_id"]
+                continue
+            assert r.status_code == 200, r.text
             inputs += 1
             time.sleep(0.1)
         http.post("/api/v1/estop", json={"reason": "end of test drive"})
         time.sleep(0.5)
         stop = http.post("/api/v1/recording/stop", json={})
+        for off in unsubscribe:
+            off()
         assert stop.status_code == 200, stop.text
         assert http.post("/api/v1/recording/stop", json={}).status_code == 409
         fused = server.runtime.fusion.stats.fused - fused_before
     finally:
         server.close()
     path = pathlib.Path(stop.json()["path"])
-    return {"path": path, "stop": stop.json(), "fused": fused, "config": config, "inputs": inputs}
+    return {"path": path, "stop": stop.json(), "fused": fused, "config": config, "inputs": inputs,
+            "published": published}
 
 
 def test_recording_holds_every_channel_with_foxglove_schemas(session):
@@ -99,19 +118,23 @@ def test_recording_holds_every_channel_with_foxglove_schemas(session):
     }
     # What the writer says it wrote is what the reader finds.
     assert {c.topic: c.count for c in info.channels} == session["stop"]["written"]
-    assert session["stop"]["dropped"] == {}
     duration = info.duration_s
     assert SESSION_S - 1.0 < duration < SESSION_S + 2.0
-    assert info.count(ch.ODOM) == pytest.approx(50 * duration, rel=0.15)  # sim odometry at 50 Hz
+    # Against what the session published while recording (the counters subscribe just before the
+    # recorder and leave just after it: more, by the start and stop round trips, up to 0.3 s at 2x
+    # load): small messages are never dropped, frames a writer behind drops are counted.
+    published, dropped = session["published"], session["stop"]["dropped"]
+    assert set(dropped) <= {ch.DEPTH, ch.COLOR, ch.CLOUD}, dropped
+    assert 0.9 * published["odometry"] <= info.count(ch.ODOM) <= published["odometry"]
     assert info.count(ch.ROBOT_POSE) == info.count(ch.ODOM)
     # /tf: odom → base_link per sample, map → odom with the mount once and each second after.
     # (Each second on an idle machine; a loaded one stretches the seconds a little.)
     assert duration / 2 <= info.count(ch.TF) - info.count(ch.ODOM) <= duration + 2
     assert duration / 2 <= info.count(ch.STATS) <= duration + 1
-    assert info.count(ch.DEPTH) == info.count(ch.COLOR) == info.count(ch.CALIBRATION)
-    assert info.count(ch.DEPTH) > 15 * duration  # 30 Hz camera, on a loaded machine at least half
-    assert info.count(ch.COMMAND) > 20 * duration  # the arbiter's 30 Hz stream (and forwarded inputs)
-    assert info.count(ch.CLOUD) == pytest.approx(session["fused"] / 5, rel=0.15)  # every 5th cloud (while recording)
+    assert info.count(ch.DEPTH) == info.count(ch.COLOR) == info.count(ch.CALIBRATION) > 0
+    assert 0.9 * published["rgbd"] <= info.count(ch.DEPTH) + dropped.get(ch.DEPTH, 0) <= published["rgbd"]
+    assert 0.9 * published["sent"] <= info.count(ch.COMMAND) <= published["sent"]
+    assert info.count(ch.CLOUD) == pytest.approx(session["fused"] / 5, abs=3)  # every 5th cloud
     assert info.count(ch.INPUT) == session["inputs"]  # every drive input taken, none dropped
     kinds = [kind for _, kind, _ in info.events]
     assert "lease_acquired" in kinds and "estop" in kinds
@@ -291,6 +314,24 @@ def test_a_stalled_writer_drops_only_frames_and_never_blocks_the_callers(tmp_pat
     assert info.count(ch.COMMAND) == 120 and info.count(ch.DEPTH) == stats["written"][ch.DEPTH]
     commands = [m["linear_mps"] for _, _, m in Recording(tmp_path / "stall.mcap").messages([ch.COMMAND])]
     assert commands == pytest.approx([0.001 * i for i in range(120)])  # none lost, in order
+
+
+def test_close_writes_every_command_and_event_queued_before_it(tmp_path):
+    """A burst queued while the writer idles, then close() at once: every message is in the file, in order."""
+    recorder = SessionRecorder(tmp_path / "burst.mcap", RecordConfig(), vtf.SE3.identity(), vtf.SE3.identity())
+    recorder.start()
+    time.sleep(0.3)  # the writer has been round its loop and waits for more
+    n, t0 = 5000, time.time()
+    for i in range(n):
+        recorder.on_sent(SentCommand(VelocityCommand(1e-5 * i, 0.0), time.perf_counter(), "drive", None))
+        recorder.on_event(LinkEvent(t0 + i * 1e-4, "collision", f"bump {i}"))
+    stats = recorder.close()
+    assert stats["written"][ch.COMMAND] == stats["written"][ch.EVENTS] == n
+    recording = Recording(tmp_path / "burst.mcap")
+    commands = [m["linear_mps"] for _, _, m in recording.messages([ch.COMMAND])]
+    assert commands == pytest.approx([1e-5 * i for i in range(n)])
+    bumps = [m for _, kind, m in recording.info().events if kind == "collision"]
+    assert bumps == [f"bump {i}" for i in range(n)]
 
 
 KILLED_SCRIPT = """
