@@ -7,7 +7,7 @@ publishing the real Redwood RGB-D frames (../shared/fixtures, cropped to 16:9 an
 with JPEG colour (quality 80, compressed_image_transport's default), a delaying TCP proxy in front
 of it (tests/peers/delay_proxy.py, 10 ms each way, in its own process), and `tc` (htb) limiting
 the proxy's traffic to 20 Mbit/s each way with a 100-packet queue (MTU 1500). The server side is
-this process: the rosbridge link with a shipped robot config (rf/configs/turtlebot3_rosbridge.yaml:
+this process: the rosbridge link with a shipped robot config (configs/turtlebot3_rosbridge.yaml:
 CBOR, throttle, back-pressure) pointed at the peer, odometry into a PoseBuffer, frames into the
 FusionPipeline worker (1 cm voxels, 2.5 m range) — what `rf serve` runs for a robot, minus the views.
 

@@ -73,7 +73,7 @@ def run_case(browser, scene_path: pathlib.Path, lod: bool, seconds: float) -> di
     base["xr"] = {"lod_above_gaussians": 1_000_000 if lod else 1_000_000_000}
     base["link"]["camera"]["enabled"] = False
     base["localise"] = {"enabled": False}  # its map of a 3M scene is not what is measured here
-    config = parse_config(base, REPO / "rf" / "configs")
+    config = parse_config(base, REPO / "configs")
     server = ThreadedServer(Runtime(config, with_viewer=False), AuthPolicy(None, loopback=True), start_timeout_s=900)
     try:
         server.http.get("/api/v1/scene.spz", timeout=600)  # encoded once per server, before the clock starts
@@ -108,7 +108,7 @@ def main() -> None:
     args = parser.parse_args()
     from playwright.sync_api import sync_playwright
 
-    budgets = parse_config({"link": {"type": "sim", "maze": "maze.yaml"}}, REPO / "rf" / "configs").xr
+    budgets = parse_config({"link": {"type": "sim", "maze": "maze.yaml"}}, REPO / "configs").xr
     result = {
         "gaussians": args.gaussians, "budget_flat": budgets.splat_budget_flat, "budget_vr": budgets.splat_budget_vr,
         "machine": f"{platform.machine()}, {platform.processor() or 'cpu'}; Chromium SwiftShader (no GPU)",

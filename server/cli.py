@@ -102,8 +102,8 @@ def serve(args: argparse.Namespace) -> int:
     token = config.server.resolved_token()
     query = f"?token={urllib.parse.quote(token)}" if token else ""
     for base in bases:
-        print(f"rf serve: console {base}{query}", file=sys.stderr, flush=True)
         print(f"rf serve: headset {base}xr/{query}", file=sys.stderr, flush=True)
+        print(f"rf serve: console {base}{query}", file=sys.stderr, flush=True)  # the console's link last
     ssl = {"ssl_certfile": str(tls[0]), "ssl_keyfile": str(tls[1])} if tls else {}
     server = uvicorn.Server(uvicorn_config(runtime, auth, log_level="warning", **ssl))
     try:

@@ -52,8 +52,8 @@ OPERATIONS = [  # (method, path) of every operation in the spec; checked against
     ("GET", "/api/v1/recording"), ("POST", "/api/v1/recording/start"), ("POST", "/api/v1/recording/stop"),
     ("GET", "/api/v1/replay"), ("POST", "/api/v1/replay/pause"), ("POST", "/api/v1/replay/seek"),
     ("POST", "/api/v1/replay/rate"), ("GET", "/api/v1/study"), ("POST", "/api/v1/study/participant"),
-    ("POST", "/api/v1/study/start"), ("POST", "/api/v1/study/abort"), ("GET", "/api/v1/session"),
-    ("GET", "/api/v1/xr/config"), ("GET", "/api/v1/robot/twin.json"), ("GET", "/api/v1/scene.spz"),
+    ("POST", "/api/v1/study/start"), ("POST", "/api/v1/study/abort"), ("POST", "/api/v1/study/redo"), ("GET", "/api/v1/session"),
+    ("GET", "/api/v1/xr/config"), ("GET", "/api/v1/robot/twin.json"), ("GET", "/api/v1/scene.spz"), ("HEAD", "/api/v1/scene.spz"), ("PUT", "/api/v1/xr/mode"),
     ("POST", "/api/v1/localise/reset"),
 ]
 

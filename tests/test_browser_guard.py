@@ -23,7 +23,7 @@ def rig():
     link = RecordingLink()
     link.start()
     config = parse_config({"link": {"type": "sim", "maze": "maze.yaml", "camera": {"enabled": False}},
-                           "scene": {"enabled": False}}, REPO / "rf" / "configs")
+                           "scene": {"enabled": False}}, REPO / "configs")
     runtime = Runtime(config, link=link, with_viewer=False)
     with TestClient(create_app(runtime, AuthPolicy(None, loopback=True), manage_runtime=False),
                     base_url="http://127.0.0.1") as client:

@@ -34,7 +34,7 @@ def app():
         "scene": {"enabled": False},
         "viewer": {"max_mbps": CEILING_MBPS, "cloud_rate_hz": RATE_HZ, "min_cloud_rate_hz": RATE_HZ,
                    "near_field_points": 100},
-    }, REPO / "rf" / "configs")
+    }, REPO / "configs")
     runtime = Runtime(config, with_viewer=False)
     rng = np.random.default_rng(0)
     runtime.frames.last = LiveCloud(

@@ -153,7 +153,7 @@ def test_the_runtime_shows_a_failed_recorder_as_an_event(tmp_path, monkeypatch):
 
     monkeypatch.setattr(McapSink, "_write", full)
     config = parse_config({"link": {"type": "sim", "maze": "maze.yaml", "camera": {"enabled": False}},
-                           "scene": {"enabled": False}, "record": {"dir": str(tmp_path)}}, REPO / "rf" / "configs")
+                           "scene": {"enabled": False}, "record": {"dir": str(tmp_path)}}, REPO / "configs")
     runtime = Runtime(config, with_viewer=False)
     runtime.recording.start("full")
     runtime.link.odometry.publish(Odometry(1.0, vtf.SE3.identity()))

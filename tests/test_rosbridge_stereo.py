@@ -98,10 +98,10 @@ def test_stereo_config_subscribes_the_four_topics_with_their_types() -> None:
 def test_shipped_stereo_config_loads_as_the_papers_set_up() -> None:
     import pydantic
 
-    from rf import configs
+    from rf import config_files
     from rf.config import load_config
 
-    config = load_config(configs.packaged("turtlebot3_zedm_stereo.yaml"))
+    config = load_config(config_files.packaged("turtlebot3_zedm_stereo.yaml"))
     assert config.link.type == "rosbridge" and config.link.depth_topic is None
     stereo = config.link.stereo
     assert stereo.left_topic == "/zed/zed_node/left/image_rect_color/compressed" and stereo.throttle_ms == 0

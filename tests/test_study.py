@@ -369,23 +369,23 @@ def test_a_scripted_participant_runs_three_conditions_twice_from_a_known_start(t
 
 
 def test_results_go_to_results_dir_or_the_working_directory_never_into_the_package(tmp_path, monkeypatch):
-    shipped = REPO / "rf" / "configs" / "study_paper.yaml"
+    shipped = REPO / "configs" / "study_paper.yaml"
     monkeypatch.chdir(tmp_path)
     assert load_study(shipped).results_dir == tmp_path / "results" / "reality-fusion-paper"  # the default
     assert load_study(shipped, tmp_path / "mine").results_dir == tmp_path / "mine"  # rf serve --results
     with pytest.raises(StudyError, match="inside the installed package"):
         load_study(shipped, REPO / "rf" / "results")
-    inside = yaml.safe_load(shipped.read_text()) | {"results_dir": "../results"}  # the old shipped value
-    (REPO / "rf" / "configs" / "_inside_test.yaml").write_text(yaml.safe_dump(inside))
+    inside = yaml.safe_load(shipped.read_text()) | {"results_dir": "results"}  # beside the shipped configs
+    (REPO / "configs" / "_inside_test.yaml").write_text(yaml.safe_dump(inside))
     try:
         with pytest.raises(StudyError, match="inside the installed package"):
-            load_study(REPO / "rf" / "configs" / "_inside_test.yaml")
+            load_study(REPO / "configs" / "_inside_test.yaml")
     finally:
-        (REPO / "rf" / "configs" / "_inside_test.yaml").unlink()
+        (REPO / "configs" / "_inside_test.yaml").unlink()
 
 
 def test_a_condition_must_say_every_layer(tmp_path):
-    data = yaml.safe_load((REPO / "rf" / "configs" / "study_paper.yaml").read_text())
+    data = yaml.safe_load((REPO / "configs" / "study_paper.yaml").read_text())
     del data["conditions"]["C1"]["layers"]["changes"]
     (tmp_path / "s.yaml").write_text(yaml.safe_dump(data))
     with pytest.raises(StudyError, match="missing: changes"):

@@ -33,7 +33,7 @@ def served(tmp_path_factory):
         "scene": {"enabled": False},
         "teleop": {"max_linear_mps": 0.22, "max_angular_rps": 2.0, "lease_timeout_s": 60.0},
         "server": {"viser_port": free_port()},
-    }, REPO / "rf" / "configs")
+    }, REPO / "configs")
     runtime = Runtime(config, with_viewer=True)
     runtime.study = StudyRunner(runtime, load_study(out / "study.yaml"))
     server = ThreadedServer(runtime, AuthPolicy(None, loopback=True), start_timeout_s=120)

@@ -157,7 +157,7 @@ def test_lan_addresses_are_this_machines_non_loopback_interfaces() -> None:
 def test_rf_serve_prints_the_console_and_headset_links_with_the_token(tmp_path) -> None:
     env = {**os.environ, "RF_TOKEN": "s3cret/+token"}
     config = tmp_path / "tls.yaml"
-    config.write_text(CONFIG.replace("MAZE", str(REPO / "rf" / "configs" / "maze.yaml")))
+    config.write_text(CONFIG.replace("MAZE", str(REPO / "configs" / "maze.yaml")))
     port = free_port()
     proc = subprocess.Popen(
         [sys.executable, "-m", "rf.cli", "serve", "--config", str(config), "--host", "127.0.0.1", "--port", str(port),

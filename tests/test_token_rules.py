@@ -36,11 +36,11 @@ def config_for(tmp_path: pathlib.Path):
         "teleop": {"max_linear_mps": 0.22, "max_angular_rps": 2.0},
         "record": {"dir": str(tmp_path / "recordings")},
         "server": {"viser_port": free_port()},
-    }, REPO / "rf" / "configs")
+    }, REPO / "configs")
 
 
 def study_file(tmp_path: pathlib.Path) -> pathlib.Path:
-    data = yaml.safe_load((REPO / "rf" / "configs" / "study_paper.yaml").read_text())
+    data = yaml.safe_load((REPO / "configs" / "study_paper.yaml").read_text())
     data["results_dir"] = str(tmp_path / "results")
     path = tmp_path / "study.yaml"
     path.write_text(yaml.safe_dump(data))

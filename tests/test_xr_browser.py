@@ -922,7 +922,7 @@ def test_a_scene_above_the_lod_threshold_is_drawn_under_the_devices_splat_budget
     config = light_browser_config().model_dump(mode="json")
     config["scene"] = {"maze": {"n_gaussians": 40_000, "seed": 0}}
     config["xr"] = {"lod_above_gaussians": 20_000, "splat_budget_vr": 10_000, "splat_budget_flat": 30_000}
-    runtime = Runtime(parse_config(config, REPO / "rf" / "configs"), with_viewer=False)
+    runtime = Runtime(parse_config(config, REPO / "configs"), with_viewer=False)
     server = Served(runtime, AuthPolicy(None, loopback=True))
     errors: list[str] = []
     try:

@@ -23,6 +23,8 @@ import pydantic
 import yaml
 from pydantic import BaseModel, ConfigDict, Field
 
+from rf import config_files
+
 LayerName = Literal["splats", "live", "changes", "twin", "goals", "trail", "grid"]
 LAYER_NAMES: tuple[str, ...] = LayerName.__args__  # the 3D view's layers (server.viewer.view.LAYERS)
 
@@ -94,8 +96,9 @@ def load_study(path: str | pathlib.Path, results_dir: str | pathlib.Path | None 
         resolved = (path.resolve().parent / design.results_dir).resolve()
     else:
         resolved = (pathlib.Path.cwd() / "results" / design.name).resolve()
-    package = pathlib.Path(__file__).resolve().parent.parent  # rf/
-    if resolved == package or package in resolved.parents:
-        raise StudyError(f"results would be written inside the installed package ({resolved}): "
-                         "pass rf serve --results DIR or set results_dir outside it")
+    # rf/ and the shipped configs' folder (rf/configs/ in a wheel; configs/ of a checkout)
+    for package in (pathlib.Path(__file__).resolve().parent.parent, config_files.config_dir().resolve()):
+        if resolved == package or package in resolved.parents:
+            raise StudyError(f"results would be written inside the installed package ({resolved}): "
+                             "pass rf serve --results DIR or set results_dir outside it")
     return design.model_copy(update={"results_dir": resolved})
