@@ -112,6 +112,14 @@ def neutral(page) -> None:
     controller(page, "right", stick=(0, 0), trigger=0, squeeze=0)
 
 
+def reset_as_the_driver(runtime: Runtime) -> None:
+    """A test's clean-up: reset the e-stop as the lease holder would (a bare reset is refused while
+    the page holds the lease: only the driver resets)."""
+    arbiter = runtime.arbiter
+    lease = arbiter._leases.current(arbiter._clock())
+    arbiter.reset_estop(lease.lease_id if lease is not None else None, "pytest clean-up")
+
+
 def commanding(runtime: Runtime) -> bool:
     return not runtime.arbiter.state().command.is_zero
 
@@ -391,7 +399,7 @@ def test_both_grips_latch_the_estop_and_one_grip_does_not(xr) -> None:
     finally:
         neutral(page)
         # The reset is the driver's: sent from the page's own teleop socket, which holds the lease.
-        page.evaluate("() => window.rfxr.teleop.ws.send(JSON.stringify({type: 'estop_reset'}))")
+        page.evaluate("() => window.rfxr.teleop.resetEstop()")
         wait_for(lambda: not runtime.arbiter.state().estop, 10, "the e-stop reset")
 
 
@@ -474,7 +482,7 @@ def test_a_latched_estop_shows_its_reason_and_how_to_clear_it_in_the_headset(xr,
     finally:
         neutral(page)
         lower_wrist(page)
-        runtime.arbiter.reset_estop()
+        reset_as_the_driver(runtime)
     page.wait_for_function("() => !window.rfxr.headBanner.text", timeout=10_000)
     red, _ = banner_pixels(xr_shot(page, tmp_path / "xr_banner_gone.png"))
     assert red < 0.005, "the banner stayed after the e-stop was reset"
@@ -552,10 +560,11 @@ def test_a_missing_token_is_shown_as_the_reason_driving_is_refused(served, xr, t
         app.state.auth = AuthPolicy("a-token-this-page-does-not-have", loopback=True)
         page.evaluate("() => window.rfxr.teleop.reconnect()")  # the new connection is checked against it
         page.wait_for_function("() => !window.rfxr.teleop.online", timeout=10_000)
-        page.wait_for_function("() => window.rfxr.teleop.online && window.rfxr.state", timeout=10_000)
+        # Without the token the socket takes stop and e-stop only, and sends no telemetry.
+        page.wait_for_function("() => window.rfxr.teleop.online", timeout=10_000)
         controller(page, "left", stick=(0, -1), trigger=1)
-        wait_banner(page, "INPUT REFUSED", "a valid ?token= is required to drive")
-        wait_toast(page, "a valid ?token= is required to drive")
+        wait_banner(page, "TOKEN REQUIRED", "a valid token is required", "/xr/?token=")
+        wait_toast(page, "a valid token is required")
         xr_shot(page, tmp_path / "xr_refusal_token.png")
         assert not commanding(runtime)
     finally:
@@ -843,7 +852,7 @@ def test_the_estop_is_reset_in_the_headset_by_holding_b_then_pressing_a(xr, esto
         wait_for(lambda: runtime.arbiter.state().command.linear_mps > 0, 20, "driving after the reset")
     finally:
         neutral(page)
-        runtime.arbiter.reset_estop()
+        reset_as_the_driver(runtime)
     wait_stopped(runtime)
 
 
@@ -867,7 +876,7 @@ def test_a_refused_reset_is_shown_in_the_headset(xr, estop_reset_messages) -> No
         neutral(page)
         if lease is not None:
             runtime.arbiter.release_lease(lease.lease_id)
-        runtime.arbiter.reset_estop()
+        reset_as_the_driver(runtime)
 
 
 # ------------------------------------------------------------ Enter VR / AR and the resize (issue 25, 5, 7)

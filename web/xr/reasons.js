@@ -47,6 +47,10 @@ export class Toasts {
 export function stopBanner(view, now = performance.now()) {
   const s = view.state;
   if (view.resetStep === "confirm") return { title: "RESET E-STOP?", detail: "press A to confirm (any other button cancels)", level: "warn" };
+  if (view.online && !s && view.refusal && /token/.test(view.refusal.text)) {
+    // Connected, but a server with a token sends a tokenless page no telemetry and takes only stop.
+    return { title: "TOKEN REQUIRED", detail: `${view.refusal.text}: open the headset link rf serve printed (/xr/?token=…)`, level: "stop" };
+  }
   if (!view.online || !s) return { title: "NO CONNECTION TO THE SERVER", detail: "the robot is stopped; reconnecting…", level: "stop" };
   if (s.estop) {
     const holding = view.resetStep === "holding" ? ` (${(view.resetHeldMs / 1000).toFixed(1)} / 2 s)` : "";
