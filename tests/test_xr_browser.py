@@ -652,7 +652,7 @@ def test_a_study_camera_lock_holds_the_headsets_mode_and_shows_the_study_line(se
     page.evaluate("() => window.rfxr.setMode('exo')")
     page.wait_for_function("() => window.rfxr.mode === 'exo'", timeout=10_000)
     try:
-        # What i21study's telemetry adds (contract 2), on this branch's real state stream.
+        # A study's lock and HUD line in the real state stream (as server.study puts them there).
         shared.latest = lambda: {**latest(), "camera_lock": "follow", "study": study}
         page.wait_for_function("() => window.rfxr.mode === 'ego'", timeout=10_000)
         assert page.evaluate("() => window.rfxr.setMode('exo')") is False
@@ -662,8 +662,8 @@ def test_a_study_camera_lock_holds_the_headsets_mode_and_shows_the_study_line(se
         page.wait_for_function("() => window.rfxr.hud.lines.some((l) => l.includes('egocentric (locked)'))", timeout=10_000)
     finally:
         shared.latest = latest
-    page.wait_for_function("() => window.rfxr.state && !('camera_lock' in window.rfxr.state)", timeout=10_000)
-    # No lock in the telemetry, and this branch's server has no PUT /api/v1/xr/mode (404): allowed.
+    page.wait_for_function("() => window.rfxr.state && window.rfxr.state.camera_lock === null", timeout=10_000)
+    # No lock in the telemetry, and no study: PUT /api/v1/xr/mode allows it.
     assert page.evaluate("() => window.rfxr.setMode('exo')") is True
     page.wait_for_function("() => !window.rfxr.hud.lines.some((l) => l.startsWith('study:'))", timeout=10_000)
 
