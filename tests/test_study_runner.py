@@ -30,8 +30,12 @@ class PlacingLink(RecordingLink):
         super().send_velocity(command)
         self.log.append(("command", command))
 
-    def place_at_route_start(self, route: str) -> None:
+    def place_at_route_start(self, route: str) -> float:
         self.log.append(("place", route))
+        return 0.0  # the link's time of the move
+
+    def route_start(self, route: str) -> tuple[float, float, float]:
+        return (0.0, 0.0, 0.0)
 
 
 def serve(tmp_path: pathlib.Path, with_viewer: bool):
@@ -94,6 +98,6 @@ def test_a_view_connecting_during_a_camera_locked_trial_comes_up_locked(study_wi
             await asyncio.to_thread(wait_for, lambda: viewer.clients(), 10.0, "the view connected")
             await asyncio.to_thread(wait_for, locked, 5.0, "the view in the locked mode")
 
-        asyncio.run(watch(url, 1.0, on_open=check))
+        asyncio.run(watch(url, 1.0, on_open=check, gate=viewer.relay_gate))
         assert seen[-1] == ["follow"], seen[-5:]
         wait_for(lambda: not viewer.clients(), what="the view gone")

@@ -167,7 +167,7 @@ def test_rf_serve_prints_the_console_and_headset_links_with_the_token(tmp_path) 
     lines: list[str] = []
     try:
         deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and not any("rf serve: headset" in line for line in lines):
+        while time.monotonic() < deadline and not any("rf serve: console" in line for line in lines):  # printed last
             line = proc.stdout.readline()
             if not line:
                 break

@@ -101,10 +101,10 @@ def test_changing_layers_needs_the_token(guarded_with_view) -> None:
     body = {"layers": {"splats": False}, "point_size_m": 0.02}
     refused_then_accepted(client, "PUT", "/api/v1/view", body)
     assert runtime.viewer.layers["splats"] is True
-    assert client.get("/api/v1/state").json()["layers"]["splats"] is True
+    assert client.get("/api/v1/state", headers=WITH_TOKEN).json()["layers"]["splats"] is True
     assert client.put("/api/v1/view", json=body, headers=WITH_TOKEN).status_code == 200
     assert runtime.viewer.layers["splats"] is False
-    assert client.get("/api/v1/state").json()["layers"]["splats"] is False
+    assert client.get("/api/v1/state", headers=WITH_TOKEN).json()["layers"]["splats"] is False
 
 
 def test_starting_and_stopping_a_recording_need_the_token(guarded, tmp_path) -> None:

@@ -68,13 +68,17 @@ def camera_message() -> bytes:
 
 
 async def watch(url: str, seconds: float, origin: str | None = None, on_open=None,
-                answer_delay_s: float = 0.0) -> list[Received]:
+                answer_delay_s: float = 0.0, gate=None) -> list[Received]:
     """Be a 3D view at `url` for `seconds`; every frame received, in order. `on_open` (an async
     callable) runs once connected, while frames keep being read. `answer_delay_s`: how long its
-    answers to localStorage reads take (as behind a slow link), frames still read meanwhile."""
+    answers to localStorage reads take (as behind a slow link), frames still read meanwhile.
+    `gate`: straight to viser's own port (`url`), on a socket its `RelayGate` admits as the relay's."""
     got: list[Received] = []
+    sock = own_port = None
+    if gate is not None:
+        sock, own_port = await gate.open_socket(int(url.rsplit(":", 1)[1]))
     # As a browser: it offers permessage-deflate (which the server accepts) and never pings.
-    async with websockets.connect(url, subprotocols=[f"viser-v{viser.__version__}"], max_size=None,
+    async with websockets.connect(url, subprotocols=[f"viser-v{viser.__version__}"], max_size=None, sock=sock,
                                   origin=origin, compression="deflate", ping_interval=None) as ws:
         await ws.send(camera_message())
         answers: list[asyncio.Task] = []
@@ -99,4 +103,6 @@ async def watch(url: str, seconds: float, origin: str | None = None, on_open=Non
             await task
         for answer in answers:
             answer.cancel()
+    if gate is not None:
+        gate.release(own_port)
     return got
