@@ -358,6 +358,12 @@ def test_follow_moves_view_behind_robot_and_shows_splats(console, tmp_path) -> N
     wait_for(behind, 40, "the follow camera to sit at its place behind and above the robot")
     assert page.locator("#cam-follow").get_attribute("class") == "on"
     wait_view_frames(page, 3)  # let the view render the new camera (a slow view renders seldom)
+    # viser's software-WebGL notice (this machine has no GPU) sits over the view's middle right of
+    # the telemetry, and no layer changes it: hidden here, so the pixels compared are the scene's.
+    for frame in page.frames:
+        if "/viewer/" in frame.url:
+            frame.evaluate("() => document.querySelectorAll('.mantine-Notifications-root')"
+                           ".forEach((e) => { e.style.display = 'none'; })")
     shot = tmp_path / "follow.png"
     page.screenshot(path=str(shot))
     image = cv2.imread(str(shot))[:, :, ::-1]  # (H, W, 3) RGB
