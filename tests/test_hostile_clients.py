@@ -107,6 +107,18 @@ def tcp_state(sock: socket.socket) -> int:
     return sock.getsockopt(socket.IPPROTO_TCP, socket.TCP_INFO, 8)[0]
 
 
+def close_times(socks: list[socket.socket], opened_s: float, deadline_s: float) -> dict[int, float]:
+    """{index: seconds after `opened_s` at which the server had closed that socket}, watched until
+    every socket is closed or `deadline_s` after `opened_s` (the sockets themselves are left open)."""
+    closed_at: dict[int, float] = {}
+    while len(closed_at) < len(socks) and time.monotonic() - opened_s < deadline_s:
+        for i, sock in enumerate(socks):
+            if i not in closed_at and tcp_state(sock) in TCP_STATES_CLOSED:
+                closed_at[i] = time.monotonic() - opened_s
+        time.sleep(0.05)
+    return closed_at
+
+
 def client_frame(opcode: int, payload: bytes) -> bytes:
     """One masked client frame (RFC 6455 §5.2)."""
     mask = os.urandom(4)
@@ -135,12 +147,7 @@ def test_fifty_non_reading_live_points_clients_are_all_closed_within_the_keepali
             # The send queue stays bounded: the transport's high-water mark plus one cloud message.
             queued = [c.transport.get_write_buffer_size() for c in ws_connections(served)]
             assert max(queued) <= 64 * 1024 + 20_000 * 8 + 1024, max(queued)
-            closed_at: dict[int, float] = {}
-            while len(closed_at) < len(socks) and time.monotonic() - opened_s < limit_s + 20:
-                for i, sock in enumerate(socks):
-                    if i not in closed_at and tcp_state(sock) in TCP_STATES_CLOSED:
-                        closed_at[i] = time.monotonic() - opened_s
-                time.sleep(0.05)
+            closed_at = close_times(socks, opened_s, limit_s + 20)
         finally:
             for sock in socks:
                 sock.close()
@@ -380,12 +387,7 @@ def test_non_reading_3d_views_are_closed_within_the_keepalive() -> None:
             socks = [never_reading_socket(port_of(s), "/viewer/ws") for _ in range(5)]
             try:
                 wait_for(lambda: len(ws_connections(s)) >= 5, 10, "5 accepted 3D views")
-                closed_at: dict[int, float] = {}
-                while len(closed_at) < len(socks) and time.monotonic() - opened_s < limit_s + 20:
-                    for i, sock in enumerate(socks):
-                        if i not in closed_at and tcp_state(sock) in TCP_STATES_CLOSED:
-                            closed_at[i] = time.monotonic() - opened_s
-                    time.sleep(0.05)
+                closed_at = close_times(socks, opened_s, limit_s + 20)
             finally:
                 for sock in socks:
                     sock.close()
