@@ -12,7 +12,7 @@ import pytest
 
 from rf.sim.geometry import build_geometry
 from rf.sim.maze import load_maze
-from rf.sim.texture import SurfaceTexture
+from rf.sim.texture import SurfaceTexture, _cell_noise
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 
@@ -23,16 +23,10 @@ def geometry():
 
 
 def _numpy_noise(salt: np.ndarray, cu: np.ndarray, cv: np.ndarray) -> np.ndarray:
-    """The grain's integer hash in numpy (int64 wrapping like numba's), → [0, 1)."""
+    """The grain's hash run by the interpreter over int64 arrays (numpy wraps like numba): the
+    compiled kernel must agree with its own source; what the hash is worth is tested below."""
     with np.errstate(over="ignore"):
-        h = (cu * 73856093) ^ (cv * 19349663) ^ (salt * 83492791)
-        h &= 0xFFFFFFFF
-        h ^= h >> 15
-        h = (h * 0x2C1B3C6D) & 0xFFFFFFFF
-        h ^= h >> 12
-        h = (h * 0x297A2D39) & 0xFFFFFFFF
-        h ^= h >> 15
-    return (h & 0xFFFF) / 65536.0
+        return _cell_noise.py_func(salt, cu, cv)
 
 
 def _numpy_rgb(texture: SurfaceTexture, surface: np.ndarray, u_m: np.ndarray, v_m: np.ndarray) -> np.ndarray:
@@ -51,8 +45,12 @@ def _numpy_rgb(texture: SurfaceTexture, surface: np.ndarray, u_m: np.ndarray, v_
     return np.minimum(255, (lut[code] * factor[:, None] + 0.5).astype(np.int64)).astype(np.uint8)
 
 
-def test_compiled_texture_equals_numpy_on_random_surface_points(geometry):
-    texture = SurfaceTexture(geometry)
+@pytest.mark.parametrize("grain_amp", [0.0, 0.2])  # the shipped maze's (none) and the stereo camera's
+def test_compiled_texture_equals_numpy_on_random_surface_points(geometry, grain_amp):
+    maze = load_maze()
+    texture = SurfaceTexture(build_geometry(maze.model_copy(
+        update={"texture": maze.texture.model_copy(update={"grain_amp": grain_amp})})))
+    assert texture.tables[-1] == grain_amp
     rng = np.random.default_rng(3)
     ids = np.flatnonzero(geometry.visible)
     s = rng.choice(ids, 50_000)  # (N,)
@@ -63,6 +61,20 @@ def test_compiled_texture_equals_numpy_on_random_surface_points(geometry):
     assert len(np.unique(got, axis=0)) > 50
     out = np.empty_like(got)
     assert texture.rgb(s, u, v, out=out) is out and np.array_equal(out, got)
+
+
+def test_grain_noise_is_uniform_and_uncorrelated_between_cells():
+    """The grain's cell hash (compiled): values in [0, 1), evenly spread, each cell independent of
+    its neighbours and of the other scale's salt — a stereo matcher needs texture that does not repeat."""
+    cu, cv = np.meshgrid(np.arange(-150, 150), np.arange(-150, 150))
+    noise = np.array([[_cell_noise(4, u, v) for u, v in zip(row_u, row_v)] for row_u, row_v in zip(cu, cv)])
+    assert noise.min() >= 0.0 and noise.max() < 1.0
+    counts = np.histogram(noise, bins=10, range=(0.0, 1.0))[0]
+    assert np.all(np.abs(counts / noise.size - 0.1) < 0.01), counts  # 90 000 cells: σ ≈ 0.001
+    for shifted in (noise[:, 1:], noise[1:, :]):  # the right-hand and the upper neighbour
+        assert abs(np.corrcoef(noise[:shifted.shape[0], :shifted.shape[1]].ravel(), shifted.ravel())[0, 1]) < 0.02
+    other_salt = np.array([_cell_noise(5, u, v) for u, v in zip(cu[0], cv[0])])
+    assert abs(np.corrcoef(noise[0], other_salt)[0, 1]) < 0.2  # 300 cells: σ ≈ 0.06
 
 
 def test_grain_varies_brightness_cell_by_cell_within_a_tile(geometry):
