@@ -12,11 +12,8 @@ import pytest
 
 from peers.viser_viewer import watch
 from rf.links.base import VelocityCommand
-from rf.study.design import load_study
-from server.runtime import Runtime
-from server.study import StudyRunner
+from study_support import study_runtime
 from support import RecordingLink, wait_for
-from test_token_rules import config_for, study_file
 
 
 class PlacingLink(RecordingLink):
@@ -40,17 +37,8 @@ class PlacingLink(RecordingLink):
 
 def serve(tmp_path: pathlib.Path, with_viewer: bool):
     link = PlacingLink()
-    link.start()
-    runtime = Runtime(config_for(tmp_path), link=link, with_viewer=with_viewer)
-    if with_viewer:
-        runtime.viewer.start()
-    runtime.study = StudyRunner(runtime, load_study(study_file(tmp_path)))
-    try:
+    with study_runtime(tmp_path, link, with_viewer) as runtime:
         yield runtime, link
-    finally:
-        if with_viewer:
-            runtime.viewer.close()
-        runtime.arbiter.close()
 
 
 @pytest.fixture

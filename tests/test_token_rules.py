@@ -12,59 +12,25 @@ import json
 import pathlib
 
 import pytest
-import yaml
 from starlette.testclient import TestClient
 
-from rf.config import parse_config
-from rf.study.design import load_study
 from server.app import create_app
 from server.auth import AuthPolicy
-from server.runtime import Runtime
-from server.study import StudyRunner
-from server.threaded import free_port
+from study_support import study_runtime
 from support import RecordingLink, wait_for
 
-REPO = pathlib.Path(__file__).resolve().parent.parent
 TOKEN = "s3cret-token"
 WITH_TOKEN = {"Authorization": f"Bearer {TOKEN}"}
-
-
-def config_for(tmp_path: pathlib.Path):
-    return parse_config({
-        "link": {"type": "sim", "maze": "maze.yaml", "camera": {"enabled": False}},
-        "scene": {"enabled": False},
-        "teleop": {"max_linear_mps": 0.22, "max_angular_rps": 2.0},
-        "record": {"dir": str(tmp_path / "recordings")},
-        "server": {"viser_port": free_port()},
-    }, REPO / "configs")
-
-
-def study_file(tmp_path: pathlib.Path) -> pathlib.Path:
-    data = yaml.safe_load((REPO / "configs" / "study_paper.yaml").read_text())
-    data["results_dir"] = str(tmp_path / "results")
-    path = tmp_path / "study.yaml"
-    path.write_text(yaml.safe_dump(data))
-    return path
 
 
 def serve(tmp_path: pathlib.Path, with_viewer: bool):
     """(client, runtime, link): a token server with a study (and, asked, its 3D view: viser on
     loopback); the rest of the runtime (arbiter thread, fusion) not started."""
     link = RecordingLink()
-    link.start()
-    runtime = Runtime(config_for(tmp_path), link=link, with_viewer=with_viewer)
-    if with_viewer:
-        runtime.viewer.start()
-    runtime.study = StudyRunner(runtime, load_study(study_file(tmp_path)))
-    app = create_app(runtime, AuthPolicy(TOKEN, loopback=False), manage_runtime=False)
-    try:
+    with study_runtime(tmp_path, link, with_viewer) as runtime:
+        app = create_app(runtime, AuthPolicy(TOKEN, loopback=False), manage_runtime=False)
         with TestClient(app, base_url="http://127.0.0.1", headers={"Content-Type": "application/json"}) as client:
             yield client, runtime, link
-    finally:
-        runtime.recording.stop()
-        if with_viewer:
-            runtime.viewer.close()
-        runtime.arbiter.close()
 
 
 @pytest.fixture
