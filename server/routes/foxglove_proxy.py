@@ -15,7 +15,9 @@ import asyncio
 import logging
 
 import websockets
-from fastapi import APIRouter, WebSocket, WebSocketDisconnect
+from fastapi import APIRouter, WebSocket
+
+from server.routes.ws_relay import CLOSED, close_browser, from_browser, relay, send_to_browser
 
 log = logging.getLogger(__name__)
 router = APIRouter(include_in_schema=False)
@@ -43,37 +45,25 @@ async def foxglove_socket(websocket: WebSocket) -> None:
         await websocket.close(code=1011, reason="the Foxglove live server is not reachable")
         return
     await websocket.accept(subprotocol=upstream.subprotocol if upstream.subprotocol in offered else offered[0])
-    tasks = [asyncio.create_task(_to_client(upstream, websocket)), asyncio.create_task(_to_server(websocket, upstream))]
     try:
-        await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+        await relay(upstream, _to_client(upstream, websocket), _to_server(websocket, upstream))
     finally:
-        for task in tasks:
-            task.cancel()
-        await upstream.close()
-        try:
-            await websocket.close()
-        except (RuntimeError, WebSocketDisconnect):
-            pass
+        await close_browser(websocket)
 
 
 async def _to_client(upstream, websocket: WebSocket) -> None:
     try:
         async for message in upstream:
-            send = websocket.send_bytes(message) if isinstance(message, bytes) else websocket.send_text(message)
-            await asyncio.wait_for(send, timeout=SEND_TIMEOUT_S)
+            await asyncio.wait_for(send_to_browser(websocket, message), timeout=SEND_TIMEOUT_S)
     except TimeoutError:
         log.warning("a Foxglove client stopped reading: disconnected")
-    except (websockets.ConnectionClosed, WebSocketDisconnect, RuntimeError):
+    except CLOSED:
         pass
 
 
 async def _to_server(websocket: WebSocket, upstream) -> None:
     try:
-        while True:
-            message = await websocket.receive()
-            if message["type"] == "websocket.disconnect":
-                return
-            data = message.get("bytes")
-            await upstream.send(data if data is not None else message.get("text", ""))
-    except (websockets.ConnectionClosed, WebSocketDisconnect, RuntimeError):
+        async for message in from_browser(websocket):
+            await upstream.send(message)
+    except CLOSED:
         pass

@@ -28,7 +28,7 @@ from typing import Callable
 
 import pydantic
 import websockets
-from fastapi import APIRouter, Request, WebSocket, WebSocketDisconnect
+from fastapi import APIRouter, Request, WebSocket
 from fastapi.responses import HTMLResponse
 
 from rf.fusion.view_budget import ViewBudget
@@ -37,6 +37,7 @@ from server.pacing import pacing_of
 from server.page_policy import content_security_policy, other_loopback_origin
 from server.viewer.client_page import client_page
 from server.viewer.relay_gate import FORWARDED, message_type
+from server.routes.ws_relay import CLOSED, close_browser, from_browser, relay, send_to_browser
 from server.runtime import Runtime
 from server.security import is_loopback_client
 
@@ -96,19 +97,12 @@ async def viewer_socket(websocket: WebSocket) -> None:
         return
     await websocket.accept(subprotocol=upstream.subprotocol)
     tag = _console_tag(websocket.query_params.get("rfTag"))  # the console page holding this view, if any
-    to_browser = asyncio.create_task(_relay_to_browser(upstream, websocket, lambda: viewer.attach_relay(own_port, tag)))
-    to_viser = asyncio.create_task(_relay_to_viser(websocket, upstream))
     try:
-        await asyncio.wait({to_browser, to_viser}, return_when=asyncio.FIRST_COMPLETED)
+        await relay(upstream, _relay_to_browser(upstream, websocket, lambda: viewer.attach_relay(own_port, tag)),
+                    _relay_to_viser(websocket, upstream))
     finally:
-        for task in (to_browser, to_viser):
-            task.cancel()
-        await upstream.close()
-        gate.release(own_port)
-        try:
-            await websocket.close()
-        except (RuntimeError, WebSocketDisconnect):  # already closed by the browser
-            pass
+        gate.release(own_port)  # as soon as its socket is closed
+        await close_browser(websocket)
 
 
 def _console_tag(value: str | None) -> str | None:
@@ -127,7 +121,7 @@ async def _relay_to_browser(upstream, websocket: WebSocket, find_budget: Callabl
         async for message in upstream:
             if budget is None and (budget := find_budget()) is not None and on_loopback:
                 budget.lift_ceiling()  # a browser on this machine: its link is memory
-            send = websocket.send_bytes(message) if isinstance(message, bytes) else websocket.send_text(message)
+            send = send_to_browser(websocket, message)
             if budget is not None:
                 if pacing is not None:
                     pacing.set(budget.pacing_bps())  # follows the operator's budget for this view
@@ -138,18 +132,14 @@ async def _relay_to_browser(upstream, websocket: WebSocket, find_budget: Callabl
                 budget.send_finished(len(message))
     except TimeoutError:
         log.warning("a 3D view stopped reading: disconnected")
-    except (websockets.ConnectionClosed, WebSocketDisconnect, RuntimeError):
+    except CLOSED:
         pass
 
 
 async def _relay_to_viser(websocket: WebSocket, upstream) -> None:
     dropped: set[str | None] = set()  # logged once per kind and connection
     try:
-        while True:
-            message = await websocket.receive()
-            if message["type"] == "websocket.disconnect":
-                return
-            data = message.get("bytes")
+        async for data in from_browser(websocket):
             kind = message_type(data)
             if kind not in FORWARDED:  # only what a view sends: never ShareUrlRequest (a public tunnel)
                 if kind not in dropped:
@@ -157,5 +147,5 @@ async def _relay_to_viser(websocket: WebSocket, upstream) -> None:
                     log.info("3D view relay: dropped a %s message (not one a view sends)", kind or "non-viser")
                 continue
             await upstream.send(data)
-    except (websockets.ConnectionClosed, WebSocketDisconnect, RuntimeError):
+    except CLOSED:
         pass
