@@ -1,4 +1,4 @@
-// The headset's teleop loop, in a dedicated worker (as the console's server/web/teleop_worker.js):
+// The headset's teleop loop, in a dedicated worker (as the console's web/teleop_worker.js):
 // the /api/v1/teleop websocket and the drive messages at a steady SEND_HZ run on this thread, which
 // the renderer (the page's main thread, where WebXR hands out controller state once a frame)
 // cannot hold up. The page posts each frame's controller sample ({type: "sample"}) stamped with
