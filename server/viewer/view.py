@@ -52,6 +52,9 @@ log = logging.getLogger(__name__)
 CameraMode = Literal["follow", "free"]
 LAYERS = ("splats", "live", "changes", "twin", "goals", "trail", "grid")  # changes: new points highlighted
 MAX_POINT_SIZE_M = 0.2
+# viser's start swaps the process's event-loop policy and sys.stdout for its duration: two views
+# starting at once (two runtimes in one process) would each restore what the other had swapped in.
+_START_LOCK = threading.Lock()
 
 
 @contextlib.contextmanager
@@ -142,7 +145,7 @@ class Viewer:
         # viser prints a panel with its own URL even when not verbose: that page is a 3D view with
         # none of the console's controls, reachable only through the relay, so it is not announced.
         banner = io.StringIO()
-        with _uvloop_for_new_loops(), contextlib.redirect_stdout(banner):  # viser makes its loop in its own thread, and waits for it
+        with _START_LOCK, _uvloop_for_new_loops(), contextlib.redirect_stdout(banner):  # viser makes its loop in its own thread, and waits for it
             server = viser.ViserServer(host=self._host, port=self._port, label="Reality Fusion", verbose=False)
         log.debug("viser on loopback port %d (the console's relay: /viewer/ws); its banner: %s",
                   server.get_port(), banner.getvalue().strip())
