@@ -21,6 +21,7 @@ from rf.sim.link import SimLink
 REPO = pathlib.Path(__file__).resolve().parent.parent
 MOUNT = camera_mount(0.08, 0.0, 0.16)
 CAMERA = {"width": 320, "height": 180}
+LATENCY_S = 0.04  # the simulated camera's delivery delay where a test measures the frames' age
 
 
 def frames_through(name: str, steps: int = 12) -> tuple[SimLink, list[RgbdFrame]]:
@@ -55,14 +56,16 @@ def test_every_transport_delivers_the_rendered_frame() -> None:
 def test_uplink_telemetry_names_the_transport_and_counts_its_bytes() -> None:
     figures = {}
     for name in ("raw", "png", "rvl"):
-        link = SimLink(SimLinkConfig(camera=dict(CAMERA, rate_hz=20.0), transport=name), MOUNT)  # its own threads, wall clock
+        camera = dict(CAMERA, rate_hz=20.0, latency_s=LATENCY_S)
+        link = SimLink(SimLinkConfig(camera=camera, transport=name), MOUNT)  # its own threads, wall clock
         link.start()
         time.sleep(2.5)
         figures[name] = status = link.uplink()
         link.close()
         assert status.transport == transport.label(name)
         assert status.frame_rate_hz is not None and 10 <= status.frame_rate_hz <= 22
-        assert status.frame_age_ms is not None and 0 <= status.frame_age_ms < 200
+        # Capture → received in the link's clock (float32 stamps): the camera's delivery delay, plus up to a physics step.
+        assert status.frame_age_ms is not None and LATENCY_S * 1e3 - 0.5 <= status.frame_age_ms < LATENCY_S * 1e3 + 30
     assert figures["rvl"].transport == "compressedDepth rvl (16UC1) + rgb8 colour"
     per_frame = {name: f.mbps * 1e6 / 8 / f.frame_rate_hz for name, f in figures.items()}
     colour_bytes = 320 * 180 * 3
