@@ -17,6 +17,7 @@ import contextlib
 import gc
 import importlib.resources
 import pathlib
+import threading
 from typing import Literal
 
 import uvicorn
@@ -67,6 +68,28 @@ def uvicorn_config(runtime: Runtime, auth: AuthPolicy, **kwargs) -> uvicorn.Conf
                           ws=ServerWebSocketProtocol, **kwargs)
 
 
+# The cycle collector is the process's: apps running in it (two robots' servers, a test beside a
+# server) share one freeze, handed back when the last of them closes.
+_frozen_lock = threading.Lock()
+_frozen_apps = 0
+
+
+def _freeze_start_up() -> None:
+    global _frozen_apps
+    with _frozen_lock:
+        gc.collect()
+        gc.freeze()
+        _frozen_apps += 1
+
+
+def _unfreeze_at_close() -> None:
+    global _frozen_apps
+    with _frozen_lock:
+        _frozen_apps -= 1
+        if _frozen_apps == 0:
+            gc.unfreeze()
+
+
 def create_app(runtime: Runtime, auth: AuthPolicy, manage_runtime: bool = True) -> FastAPI:
     """The app around `runtime`; with `manage_runtime` the app's lifespan starts and closes it."""
 
@@ -78,14 +101,13 @@ def create_app(runtime: Runtime, auth: AuthPolicy, manage_runtime: bool = True) 
             # collector: a full collection scanned them all in ~140 ms with the GIL held, and every
             # teleop ack in that window waited (the remote-link bench's steady RTT p99). Collected
             # first, so no garbage is frozen with them; objects made later are still collected;
-            # closing hands the frozen ones back.
-            gc.collect()
-            gc.freeze()
+            # closing (the last app's in the process) hands the frozen ones back.
+            _freeze_start_up()
         try:
             yield
         finally:
             if manage_runtime:
-                gc.unfreeze()
+                _unfreeze_at_close()
                 runtime.close()
 
     app = FastAPI(
