@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-import gc
 import json
 import math
 import pathlib
@@ -532,15 +531,3 @@ def test_state_stream_is_shared_but_lease_flag_is_per_console(served) -> None:
     assert mine["you_hold_lease"] is True
     assert theirs["you_hold_lease"] is False
     assert wait_for(lambda: state(served)["lease_holder"] is None, 5, "the lease to be released")
-
-
-def test_serving_hides_start_up_objects_from_the_cycle_collector_until_closed() -> None:
-    """A full collection over start-up's objects stalls the event loop (teleop acks) for ~0.1 s."""
-    config = parse_config(SIM_CONFIG, REPO / "configs")
-    runtime = Runtime(config, with_viewer=False)
-    s = Served(runtime, AuthPolicy(None, loopback=True))
-    try:
-        assert gc.get_freeze_count() > 10_000  # the imported libraries and the runtime at least
-    finally:
-        s.close()
-    assert gc.get_freeze_count() == 0

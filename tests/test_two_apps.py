@@ -13,6 +13,7 @@ from rf.config import parse_config
 from server.app import create_app
 from server.auth import AuthPolicy
 from server.runtime import Runtime
+from server.threaded import ThreadedServer
 from test_server_api import REPO, SIM_CONFIG
 
 
@@ -32,3 +33,16 @@ def test_the_first_app_to_close_leaves_the_others_start_up_frozen() -> None:
         # The second closed: the first still runs, its start-up still frozen (less what was freed since).
         assert gc.get_freeze_count() > frozen_by_first // 2
     assert gc.get_freeze_count() == 0  # the last one closed: everything handed back
+
+
+def test_serving_hides_start_up_objects_from_the_cycle_collector_until_closed() -> None:
+    """A full collection over start-up's objects stalls the event loop (teleop acks) for ~0.1 s.
+    (Here, not in test_server_api.py: that module's own server, still running, keeps the freeze.)"""
+    config = parse_config(SIM_CONFIG, REPO / "configs")
+    runtime = Runtime(config, with_viewer=False)
+    s = ThreadedServer(runtime, AuthPolicy(None, loopback=True))
+    try:
+        assert gc.get_freeze_count() > 10_000  # the imported libraries and the runtime at least
+    finally:
+        s.close()
+    assert gc.get_freeze_count() == 0
