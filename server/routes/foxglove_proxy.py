@@ -63,7 +63,7 @@ async def _to_client(upstream, websocket: WebSocket) -> None:
 
 async def _to_server(websocket: WebSocket, upstream) -> None:
     try:
-        async for message in from_browser(websocket):
+        while (message := await from_browser(websocket)) is not None:
             await upstream.send(message)
     except CLOSED:
         pass

@@ -139,7 +139,7 @@ async def _relay_to_browser(upstream, websocket: WebSocket, find_budget: Callabl
 async def _relay_to_viser(websocket: WebSocket, upstream) -> None:
     dropped: set[str | None] = set()  # logged once per kind and connection
     try:
-        async for data in from_browser(websocket):
+        while (data := await from_browser(websocket)) is not None:
             kind = message_type(data)
             if kind not in FORWARDED:  # only what a view sends: never ShareUrlRequest (a public tunnel)
                 if kind not in dropped:

@@ -9,7 +9,7 @@ browser that stopped reading cut off) ends the other, and the upstream is closed
 from __future__ import annotations
 
 import asyncio
-from collections.abc import AsyncIterator, Awaitable, Coroutine
+from collections.abc import Awaitable, Coroutine
 
 import websockets
 from fastapi import WebSocket, WebSocketDisconnect
@@ -24,14 +24,14 @@ def send_to_browser(websocket: WebSocket, message: bytes | str) -> Awaitable[Non
     return websocket.send_bytes(message) if isinstance(message, bytes) else websocket.send_text(message)
 
 
-async def from_browser(websocket: WebSocket) -> AsyncIterator[bytes | str]:
-    """Each frame the browser sends (binary as bytes, text as str), until it disconnects."""
-    while True:
-        message = await websocket.receive()
-        if message["type"] == "websocket.disconnect":
-            return
-        data = message.get("bytes")
-        yield data if data is not None else message.get("text", "")
+async def from_browser(websocket: WebSocket) -> bytes | str | None:
+    """The browser's next frame (binary as bytes, text as str), None once it has disconnected.
+    (A coroutine, not an async generator: a relay that stops mid-way leaves nothing to finalise.)"""
+    message = await websocket.receive()
+    if message["type"] == "websocket.disconnect":
+        return None
+    data = message.get("bytes")
+    return data if data is not None else message.get("text", "")
 
 
 async def relay(upstream, to_browser: Coroutine, to_upstream: Coroutine) -> None:
