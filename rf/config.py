@@ -1,7 +1,7 @@
 """The whole app config: one YAML file composed of each subsystem's own section model.
 
 ```yaml
-link:   {type: sim | rosbridge | opencr | replay, ...}   # that link's config model
+link:   {type: sim | rosbridge | zenoh | opencr | replay, ...}   # that link's config model
 robot:  {camera_mount: {...}, start_pose: {...}}
 scene:  {path: ..., T_world_scene: {...}}        # or `maze:` to generate the sim maze as splats
 fusion: {...}                                    # rf.fusion.FusionConfig
@@ -36,6 +36,7 @@ from rf.goals import GoalsConfig
 from rf.links.opencr import OpencrLinkConfig
 from rf.links.replay import ReplayLinkConfig
 from rf.links.rosbridge import RosbridgeLinkConfig
+from rf.links.zenoh_link import ZenohLinkConfig
 from rf.localise.config import LocaliseConfig
 from rf.record.config import RecordConfig
 from rf.render.cameras import FollowCameraConfig
@@ -205,7 +206,7 @@ class XrConfig(_Section):
 
 
 LinkConfig = Annotated[
-    Union[SimLinkConfig, RosbridgeLinkConfig, OpencrLinkConfig, ReplayLinkConfig], Field(discriminator="type")
+    Union[SimLinkConfig, RosbridgeLinkConfig, ZenohLinkConfig, OpencrLinkConfig, ReplayLinkConfig], Field(discriminator="type")
 ]
 
 
@@ -332,6 +333,8 @@ def parse_config(
     config._base_dir = base_dir.resolve()
     if config.scene.path is not None and not config.scene.path.is_absolute():
         config.scene.path = (base_dir / config.scene.path).resolve()
+    if config.link.type == "zenoh" and config.link.tls is not None:
+        config.link.tls = config.link.tls.resolved(base_dir)
     return config
 
 

@@ -32,6 +32,13 @@ def make_link(config: AppConfig, T_base_camera: vtf.SE3) -> RobotLink:
             log.info("robot.camera_mount is configured: it overrides the robot's %s", link.tf_static_topic)
             link = link.model_copy(update={"tf_static_topic": None})
         return RosbridgeLink(link)
+    if link.type == "zenoh":
+        from rf.links.zenoh_link import ZenohLink
+
+        if "camera_mount" in config.robot.model_fields_set and link.tf_static_topic is not None:
+            log.info("robot.camera_mount is configured: it overrides the robot's %s", link.tf_static_topic)
+            link = link.model_copy(update={"tf_static_topic": None})
+        return ZenohLink(link)
     from rf.links.opencr import OpencrLink
 
     return OpencrLink(link)

@@ -15,7 +15,7 @@ import pytest
 from rf.frames import yaw_of
 from rf.links import ros_messages as rm
 from rf.links.base import VelocityCommand
-from rf.links.rosbridge import _ColorPairing
+from rf.links.color_pairing import ColorPairing
 
 
 def image_msg(pixels: np.ndarray, encoding: str, pad: int = 0, bigendian: bool = False, b64: bool = False) -> dict:
@@ -192,7 +192,7 @@ def test_twist_messages_roundtrip() -> None:
 
 def test_colour_pairing_picks_nearest_stamp_and_stays_bounded() -> None:
     out: list[tuple] = []
-    pairing = _ColorPairing(0.05, lambda d, c: out.append((d, c)))
+    pairing = ColorPairing(0.05, lambda d, c: out.append((d, c)))
     pairing.add_color(0.98, "c0.98")
     pairing.add_depth(1.00, "d1.00")  # 0.98 is within 50 ms, but a closer colour may follow
     assert out == []

@@ -50,6 +50,8 @@ from rf.links import compressed_depth
 from rf.links import ros_messages as rm
 from rf.links.base import LinkDown, LinkEvent, LinkState, RgbdFrame, RobotLink, VelocityCommand
 from rf.links.command_watchdog import CommandWatchdog
+from rf.links.color_pairing import ColorPairing
+from rf.links.quiet_when_idle import QuietWhenIdle
 from rf.links.rosbridge_stereo import RosbridgeStereo, RosbridgeStereoConfig
 from rf.links.tf_static import StaticTransforms, is_optical_frame
 from rf.links.uplink import BackPressure, UplinkMeter, UplinkStatus
@@ -146,74 +148,6 @@ def ros_type(package: str, name: str, ros_version: int) -> str:
     return f"{package}/msg/{name}" if ros_version == 2 else f"{package}/{name}"
 
 
-class QuietWhenIdle:
-    """Which commands to publish: every moving one, then `zero_count` zeros, then nothing.
-
-    The link's own zeros (connect, reconnect, close, its command timeout) bypass this and call
-    `quiet()`; thread-safe, since stops come from any thread.
-    """
-
-    def __init__(self, zero_count: int) -> None:
-        self.zero_count = zero_count
-        self._zeros_left = 0  # quiet from the start: the connect zero has been sent
-        self._lock = threading.Lock()
-
-    def should_publish(self, command: VelocityCommand) -> bool:
-        with self._lock:
-            if not command.is_zero:
-                self._zeros_left = self.zero_count
-                return True
-            if self._zeros_left > 0:
-                self._zeros_left -= 1
-                return True
-            return False
-
-    def quiet(self) -> None:
-        """The robot was just commanded zero by the link itself."""
-        with self._lock:
-            self._zeros_left = 0
-
-
-class _ColorPairing:
-    """Pairs each depth image with the colour image nearest in stamp (within `max_dt_s`).
-
-    Bounded: a few pending depth frames and colour frames at most. A depth frame is emitted with its
-    match, or without colour once a colour newer than it by more than `max_dt_s` shows that no match
-    is coming, or when the pending queue overflows.
-    """
-
-    def __init__(self, max_dt_s: float, emit: Callable[[Any, Any], None], keep: int = 4) -> None:
-        self.max_dt_s = max_dt_s
-        self._emit = emit
-        self._depth: collections.deque = collections.deque()
-        self._color: collections.deque = collections.deque(maxlen=keep)
-        self._keep = keep
-
-    def add_depth(self, stamp_s: float, item: Any) -> None:
-        self._depth.append((stamp_s, item))
-        self._match()
-
-    def add_color(self, stamp_s: float, item: Any) -> None:
-        self._color.append((stamp_s, item))
-        self._match()
-
-    def _match(self) -> None:
-        while self._depth:
-            stamp_s, depth = self._depth[0]
-            best = min(self._color, key=lambda c: abs(c[0] - stamp_s), default=None)
-            if best is not None and abs(best[0] - stamp_s) <= self.max_dt_s:
-                newer_may_be_closer = best is self._color[-1] and best[0] < stamp_s
-                if newer_may_be_closer and len(self._depth) <= self._keep:
-                    return  # the next colour could sit even closer; wait for it
-                self._depth.popleft()
-                self._emit(depth, best[1])
-            elif (self._color and self._color[-1][0] > stamp_s + self.max_dt_s) or len(self._depth) > self._keep:
-                self._depth.popleft()
-                self._emit(depth, None)
-            else:
-                return
-
-
 class RosbridgeLink(RobotLink):
     def __init__(self, config: RosbridgeLinkConfig | None = None) -> None:
         super().__init__()
@@ -232,7 +166,7 @@ class RosbridgeLink(RobotLink):
         self._watchdog = CommandWatchdog(self.config.command_timeout_ms)
         self._idle = QuietWhenIdle(self.config.idle_zero_count)
         self._camera: PinholeCamera | None = None
-        self._pairing = _ColorPairing(self.config.pair_max_dt_ms / 1000.0, self._emit_rgbd)
+        self._pairing = ColorPairing(self.config.pair_max_dt_ms / 1000.0, self._emit_rgbd)
         self._tf = StaticTransforms(self.config.base_frame)
         self._mounts_logged: set[str] = set()
         self._stereo = RosbridgeStereo(self.config.stereo, self.rgbd.publish, self._mount_of) if self.config.stereo else None
