@@ -2,8 +2,9 @@
 
 `sim_maze.yaml` (the embedded default `rf serve` uses without `--config`), `maze.yaml` (the study
 maze), `turtlebot3_rosbridge.yaml` (Jetson + ZED Mini, the paper's), `turtlebot3_realsense_oakd.yaml`
-(stock Burger with a RealSense or OAK-D), `turtlebot3_zedm_stereo.yaml` (the paper's stereo stream)
-and `turtlebot3_opencr.yaml` (real robots: copy one out with `rf config copy NAME DEST` and edit it).
+(stock Burger with a RealSense or OAK-D), `turtlebot3_zedm_stereo.yaml` (the paper's stereo stream),
+`turtlebot3_zenoh.yaml` (ROS 2 over Zenoh; `zenoh/` holds the two-site router configs) and
+`turtlebot3_opencr.yaml` (real robots: copy one out with `rf config copy NAME DEST` and edit it).
 """
 
 from __future__ import annotations

@@ -140,7 +140,7 @@ def test_shipped_configs_load() -> None:
 
     assert config_files.names() == ["maze.yaml", "sim_maze.yaml", "study_paper.yaml", "turtlebot3_opencr.yaml",
                                     "turtlebot3_realsense_oakd.yaml", "turtlebot3_rosbridge.yaml",
-                                    "turtlebot3_zedm_stereo.yaml"]
+                                    "turtlebot3_zedm_stereo.yaml", "turtlebot3_zenoh.yaml"]
     config = load_config(config_files.packaged(config_files.DEFAULT_APP_CONFIG))
     assert config.link.type == "sim"
     assert config.link.maze_path(config.base_dir) == config_files.packaged("maze.yaml")
@@ -160,4 +160,4 @@ def test_config_copy_writes_a_shipped_config_once(tmp_path: pathlib.Path, capsys
     assert err == [f"rf config: cannot write {dest}: File exists",
                    "rf config: no shipped config 'nope.yaml'; shipped: maze.yaml, sim_maze.yaml, "
                    "study_paper.yaml, turtlebot3_opencr.yaml, turtlebot3_realsense_oakd.yaml, turtlebot3_rosbridge.yaml, "
-                   "turtlebot3_zedm_stereo.yaml"]  # fmt: skip
+                   "turtlebot3_zedm_stereo.yaml, turtlebot3_zenoh.yaml"]  # fmt: skip

@@ -383,3 +383,47 @@ def test_config_errors_are_one_line_each(tmp_path) -> None:
     config = parse_config({"link": {"type": "zenoh", "connect": ["tls/r:7447"], "tls": {"root_ca_certificate": "certs/ca.pem"}},
                            "scene": {"enabled": False}}, tmp_path)
     assert config.link.tls.root_ca_certificate == tmp_path / "certs/ca.pem"  # relative to the config file
+
+
+# ---- shipped configs and serving -------------------------------------------------------------------
+
+def test_the_shipped_zenoh_config_and_router_configs_load(monkeypatch) -> None:
+    from rf.config import load_config
+    from server.scene_source import make_link
+
+    # This checkout's configs/ (an editable install's rf.configs may point at another checkout;
+    # tests/test_cli.py checks that `rf config list` names the file).
+    configs = TESTS.parent / "configs"
+    config = load_config(configs / "turtlebot3_zenoh.yaml")
+    link = config.link
+    assert isinstance(link, ZenohLinkConfig) and link.namespace == "/tb3_0" and link.auth.password_env == "RF_ZENOH_PASSWORD"
+    assert isinstance(make_link(config, config.robot.camera_mount.T_base_camera()), ZenohLink)
+    monkeypatch.setenv("RF_ZENOH_PASSWORD", "secret")
+    assert link.session_config()["transport"]["auth"]["usrpwd"] == {"user": "operator", "password": "secret"}
+    for name, endpoint in (("robot_site_router.json5", "tls/operator.example.org:7443"), ("operator_site.json5", "tls/0.0.0.0:7443")):
+        router = zenoh.Config.from_file(str(configs / "zenoh" / name))
+        assert json.loads(router.get_json("mode")) == "router"
+        assert endpoint in json.loads(router.get_json("connect/endpoints")) + json.loads(router.get_json("listen/endpoints"))
+        assert json.loads(router.get_json("transport/link/tls/enable_mtls")) is True
+
+
+def test_rf_serve_with_a_zenoh_robot_reaches_link_up_and_fuses(router, robots, fixtures_dir) -> None:
+    from server.auth import AuthPolicy
+    from server.runtime import Runtime
+    from server.threaded import ThreadedServer
+
+    robots("--mode", "client", "--connect", router, "--token", TOKEN, "--camera-hz", "10")
+    config = parse_config({
+        "link": {"type": "zenoh", "connect": [router], "liveliness_key": TOKEN, **CAMERA},
+        "scene": {"enabled": False}, "localise": {"enabled": False},
+    }, TESTS)
+    served = ThreadedServer(Runtime(config, with_viewer=False), AuthPolicy(None, loopback=True))
+    try:
+        state = lambda: served.http.get("/api/v1/state").json()  # noqa: E731
+        wait_for(lambda: state()["link_state"] == "connected", 20.0, "link up in the served state")
+        wait_for(lambda: state()["frames"]["frames_fused"] >= 20, 40.0, "frames fused by the server")
+        s = state()
+        assert s["uplink"]["transport"].startswith("zenoh compressedDepth rvl")
+        print(f"served: fused {s['frames']['rate_hz']} Hz from a 10 Hz Zenoh robot, uplink {s['uplink']}")
+    finally:
+        served.close()
