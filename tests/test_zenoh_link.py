@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import datetime
 import json
+import math
 import os
 import pathlib
 import select
@@ -59,6 +60,7 @@ class ZenohRobot:
             self.kill()
             raise RuntimeError(f"zenoh robot did not start (got {line!r})")
         self.commands: list[tuple[float, float, float]] = []  # (time.time(), linear m/s, angular rad/s)
+        self.transforms: list[list[str]] = []  # [parent, child, x, y, z, qx, qy, qz, qw] from /tf
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
 
@@ -67,6 +69,8 @@ class ZenohRobot:
             if line.startswith("CMD "):
                 _, t, v, w = line.split()
                 self.commands.append((float(t), float(v), float(w)))
+            elif line.startswith("TF "):
+                self.transforms.append(line.split()[1:])
 
     def kill(self) -> None:
         if self.proc.poll() is None:
@@ -174,6 +178,27 @@ def test_frames_carry_the_robots_mount_and_fuse_into_points(robots, links) -> No
     assert uplink.transport == "zenoh compressedDepth rvl (16UC1) + jpeg colour"
     assert uplink.frame_rate_hz and uplink.mbps
     assert batteries and batteries[-1].voltage_v == pytest.approx(11.9) and batteries[-1].percentage == pytest.approx(0.87)
+
+
+def test_publishes_the_localisers_map_to_odom_on_tf(robots, links) -> None:
+    robot, where = peer_to_peer(robots)
+    link = links(**where, map_to_odom_topic="/tf", map_to_odom_rate_hz=20.0)
+    T_map_odom = vtf.SE3.from_rotation_and_translation(vtf.SO3.from_z_radians(0.5), np.array([1.0, -2.0, 0.0]))
+    link.provide_map_to_odom(lambda: T_map_odom)
+    wait_for(lambda: len(robot.transforms) >= 10, 10.0, "ten map -> odom transforms at the robot")
+    parent, child, *values = robot.transforms[-1]
+    assert (parent, child) == ("map", "odom")
+    qw = math.cos(0.25)
+    assert np.allclose([float(v) for v in values], [1.0, -2.0, 0.0, 0.0, 0.0, math.sin(0.25), qw])
+
+
+def test_without_a_map_to_odom_topic_nothing_goes_to_tf(robots, links) -> None:
+    robot, where = peer_to_peer(robots)
+    link = links(**where)
+    link.provide_map_to_odom(lambda: vtf.SE3.identity())
+    wait_for(lambda: link.connected, 10.0, "the link up")
+    time.sleep(0.5)
+    assert robot.transforms == []
 
 
 def test_rmw_zenoh_keys_with_the_type_hash_and_the_attachment(robots, links) -> None:

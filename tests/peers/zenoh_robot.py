@@ -10,7 +10,8 @@ png | rvl) and JPEG colour as `sensor_msgs/CompressedImage`, with `sensor_msgs/C
 robot-side process does so that the link notices it leave (Zenoh drops the token with the session).
 
 Side channel for tests: every command received on cmd_vel is printed as one line
-`CMD <time.time()> <linear m/s> <angular rad/s>`; "READY" once the session is open.
+`CMD <time.time()> <linear m/s> <angular rad/s>`, every transform received on `/tf` as
+`TF <parent> <child> <x> <y> <z> <qx> <qy> <qz> <qw>`; "READY" once the session is open.
 
 Run:  python -m tests.peers.zenoh_robot --mode peer --listen tcp/127.0.0.1:7448 --token rf/bot/alive
 """
@@ -84,6 +85,12 @@ class ZenohRobot:
                         max(-MAX_ANGULAR_RPS, min(MAX_ANGULAR_RPS, command.angular_rps)))
         print(f"CMD {time.time():.6f} {command.linear_mps!r} {command.angular_rps!r}", flush=True)
 
+    def on_tf(self, sample: zenoh.Sample) -> None:
+        for t in ros2_cdr.decode(self.args.distro, "tf2_msgs/msg/TFMessage", sample.payload.to_bytes())["transforms"]:
+            xyz, q = t["transform"]["translation"], t["transform"]["rotation"]
+            values = " ".join(repr(v) for v in (xyz["x"], xyz["y"], xyz["z"], q["x"], q["y"], q["z"], q["w"]))
+            print(f"TF {t['header']['frame_id']} {t['child_frame_id']} {values}", flush=True)
+
     def header(self, stamp_s: float, frame_id: str) -> dict:
         return {"stamp": rm.ros_stamp(stamp_s, 2), "frame_id": frame_id}
 
@@ -92,6 +99,7 @@ class ZenohRobot:
         tf_type = "tf2_msgs/msg/TFMessage"
         tf_payload = self.encode(tf_type, tf_static_msg())
         keep = [self.session.declare_subscriber(self.keys.subscribe_key("/cmd_vel", self.cmd_type), self.on_cmd)]
+        keep.append(self.session.declare_subscriber(self.keys.subscribe_key("/tf", tf_type), self.on_tf))
         tf_key = self.keys.publish_key("/tf_static", tf_type)
         keep.append(self.session.declare_queryable(self.keys.subscribe_key("/tf_static", tf_type),
                                                    lambda query: query.reply(tf_key, tf_payload)))
