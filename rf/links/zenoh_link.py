@@ -16,8 +16,9 @@ earlier epoch is dropped, never published into the next.
 
 As with rosbridge: cmd_vel only while driving plus `idle_zero_count` zeros (`QuietWhenIdle`), the
 link's own command watchdog, and with `map_to_odom_topic` the localiser's map → odom on `/tf`.
-Camera: `sensor_msgs/CompressedImage` colour (JPEG/PNG) and compressedDepth (PNG or RVL), paired by
-stamp, with `sensor_msgs/CameraInfo`; the mount from `/tf_static` (queried on connect as well as
+Camera: `sensor_msgs/CompressedImage` colour (JPEG/PNG) and compressedDepth (PNG or RVL), decoded on
+the link's `zenoh-camera` thread (newest kept when it falls behind) and paired by stamp, with
+`sensor_msgs/CameraInfo`; the mount from `/tf_static` (queried on connect as well as
 subscribed, since a transient-local publisher sent it before we listened).
 
 Security is Zenoh's own (TLS with a root CA and optionally a client certificate for mutual TLS,
@@ -26,6 +27,7 @@ user/password authentication), written into the session's JSON5 config.
 
 from __future__ import annotations
 
+import collections
 import json
 import logging
 import os
@@ -239,7 +241,11 @@ class ZenohLink(RobotLink):
         self._idle = QuietWhenIdle(cfg.idle_zero_count)
         self._camera: PinholeCamera | None = None
         self._pairing = ColorPairing(cfg.pair_max_dt_ms / 1000.0, self._emit_rgbd)
-        self._pairing_lock = threading.Lock()  # depth and colour arrive on different zenoh threads
+        # Camera messages waiting for the decode thread (depth and colour alternate: a few frames).
+        self._camera_queue: collections.deque[tuple[Callable[[bytes], None], bytes]] = collections.deque(maxlen=6)
+        self._camera_ready = threading.Condition()
+        self._decoder: threading.Thread | None = None
+        self.camera_dropped = 0
         self._tf = StaticTransforms(cfg.base_frame)
         self._T_map_odom: Callable[[], vtf.SE3] | None = None
         self._next_tf_s = 0.0
@@ -263,6 +269,9 @@ class ZenohLink(RobotLink):
         self._set_status(LinkState.CONNECTING, f"opening a zenoh {self.config.mode} session to {self.config.where}")
         self._thread = threading.Thread(target=self._main, name="zenoh-link", daemon=True)
         self._thread.start()
+        if self.config.depth_topic or self.config.color_topic:
+            self._decoder = threading.Thread(target=self._decode_camera, name="zenoh-camera", daemon=True)
+            self._decoder.start()
 
     def send_velocity(self, command: VelocityCommand) -> None:
         with self._lock:
@@ -284,6 +293,10 @@ class ZenohLink(RobotLink):
         if self._thread is not None:
             self._thread.join(timeout=5.0)
         self._close_session()
+        with self._camera_ready:
+            self._camera_ready.notify_all()
+        if self._decoder is not None:
+            self._decoder.join(timeout=5.0)
         self._set_status(LinkState.CLOSED, f"was {self.config.where}")
 
     # ---- commands ------------------------------------------------------------------------------
@@ -381,14 +394,18 @@ class ZenohLink(RobotLink):
     def _close_session(self) -> None:
         with self._lock:
             session, self._session = self._session, None
+            declared, self._declared = self._declared, []
             self._cmd_publisher = self._tf_publisher = None
-            self._declared.clear()
             self._up = False
-        if session is not None:
-            try:
+        try:
+            # Subscribers first: their Python callbacks must not be running when the session (or,
+            # later, the interpreter) goes; zenoh-python aborts the process if one runs at exit.
+            for entity in declared:
+                entity.undeclare()
+            if session is not None:
                 session.close()
-            except zenoh.ZError as exc:
-                log.warning("zenoh session close was not clean: %s", exc)
+        except zenoh.ZError as exc:
+            log.warning("zenoh session close was not clean: %s", exc)
 
     def _reachable(self) -> bool:
         info = self._session.info
@@ -458,12 +475,13 @@ class ZenohLink(RobotLink):
 
     # ---- incoming samples (zenoh's threads) ----------------------------------------------------
     def _handler(self, topic: str, ros_type: str, handle: Callable[[dict], Any]) -> Callable[[Any], None]:
+        """A subscriber callback: small messages are decoded on zenoh's thread, camera messages are
+        queued for the link's decode thread (numba and OpenCV work on zenoh's threads can abort the
+        process at interpreter exit, and would hold up zenoh's delivery meanwhile)."""
         camera = topic in (self.config.depth_topic, self.config.color_topic)
 
-        def on_sample(sample: Any) -> None:
+        def decode(payload: bytes) -> None:
             started_s = time.perf_counter()
-            payload = sample.payload.to_bytes()
-            self.meter.received(len(payload))
             try:
                 handle(ros2_cdr.decode(self.config.ros_distro, ros_type, payload))
             except (rm.RosMessageError, KeyError, TypeError, ValueError, IndexError) as exc:
@@ -472,7 +490,30 @@ class ZenohLink(RobotLink):
             if camera:
                 self.meter.decoded(time.perf_counter() - started_s)
 
+        def on_sample(sample: Any) -> None:
+            payload = sample.payload.to_bytes()
+            self.meter.received(len(payload))
+            if not camera:
+                decode(payload)
+                return
+            with self._camera_ready:
+                if len(self._camera_queue) == self._camera_queue.maxlen:
+                    self.camera_dropped += 1  # the decoder is behind: the oldest goes
+                self._camera_queue.append((decode, payload))
+                self._camera_ready.notify()
+
         return on_sample
+
+    def _decode_camera(self) -> None:
+        """The link's decode thread: camera messages in arrival order, newest kept when behind."""
+        while True:
+            with self._camera_ready:
+                while not self._camera_queue and not self._closing:
+                    self._camera_ready.wait(0.5)
+                if self._closing:
+                    return
+                decode, payload = self._camera_queue.popleft()
+            decode(payload)
 
     def _bad(self, what: str) -> None:
         self.bad_messages += 1
@@ -518,16 +559,14 @@ class ZenohLink(RobotLink):
             return
         item = (stamp_s, depth, scale, camera, self._mount_of(msg))
         if self.config.color_topic:
-            with self._pairing_lock:
-                self._pairing.add_depth(stamp_s, item)
+            self._pairing.add_depth(stamp_s, item)
         else:
             self._emit_rgbd(item, None)
 
     def _on_color(self, msg: dict) -> None:
         color, order = rm.color_from_compressed(msg)
         self._wire["color"] = str(msg.get("format") or "compressed").split(";")[0].strip()
-        with self._pairing_lock:
-            self._pairing.add_color(rm.header_stamp_s(msg), (color, order))
+        self._pairing.add_color(rm.header_stamp_s(msg), (color, order))
 
     def _emit_rgbd(self, depth_item: tuple, color_item: tuple | None) -> None:
         stamp_s, depth, scale, camera, T_base_camera = depth_item
