@@ -204,14 +204,17 @@ def test_without_a_map_to_odom_topic_nothing_goes_to_tf(robots, links) -> None:
 def test_rmw_zenoh_keys_with_the_type_hash_and_the_attachment(robots, links) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     robot = robots("--mode", "peer", "--listen", endpoint, "--token", TOKEN, "--key-scheme", "rmw_zenoh",
-                   "--distro", "jazzy", "--stamped", "--namespace", "/bot1", "--camera-hz", "0")
+                   "--distro", "jazzy", "--stamped", "--namespace", "/bot1", "--camera-hz", "5")
     watcher = zenoh.open(session_config("peer", connect=[endpoint]))
     seen: list[tuple[str, bytes | None]] = []
     twist_hash = ros2_cdr.type_hash("jazzy", "geometry_msgs/msg/TwistStamped")
     key = f"0/bot1/cmd_vel/geometry_msgs::msg::dds_::TwistStamped_/{twist_hash}"
     watcher.declare_subscriber(key, lambda s: seen.append((str(s.key_expr), s.attachment and s.attachment.to_bytes())))
     try:
-        link = links(mode="peer", connect=[endpoint], key_scheme="rmw_zenoh", ros_distro="jazzy", twist_stamped=True, namespace="/bot1")
+        link = links(mode="peer", connect=[endpoint], key_scheme="rmw_zenoh", ros_distro="jazzy", twist_stamped=True,
+                     namespace="/bot1", **CAMERA)
+        frames = []
+        link.rgbd.subscribe(frames.append)
         wait_for(lambda: link.connected, 10.0, "the link up")
         drive(link, VelocityCommand(0.1, 0.0), 0.3)
         wait_for(lambda: any(c[1] == 0.1 for c in robot.commands), 2.0, "the drive at the robot")
@@ -220,6 +223,9 @@ def test_rmw_zenoh_keys_with_the_type_hash_and_the_attachment(robots, links) -> 
         attachment = seen[-1][1]
         assert attachment is not None and len(attachment) == 8 + 8 + 16  # int64 sequence, int64 stamp, GID
         assert int.from_bytes(attachment[:8], "little") == len(seen)
+        # /tf_static went out once, before the link listened: from the advanced publisher's cache.
+        wait_for(lambda: frames and frames[-1].T_base_camera is not None, 30.0, "a frame placed with the robot's mount")
+        assert np.allclose(frames[-1].T_base_camera.translation(), PEER_MOUNT_M)
     finally:
         watcher.close()
 
@@ -452,3 +458,27 @@ def test_rf_serve_with_a_zenoh_robot_reaches_link_up_and_fuses(router, robots, f
         print(f"served: fused {s['frames']['rate_hz']} Hz from a 10 Hz Zenoh robot, uplink {s['uplink']}")
     finally:
         served.close()
+
+
+EXIT_SCRIPT = """
+import subprocess, sys, time
+from rf.links.zenoh_link import ZenohLink, ZenohLinkConfig
+robot = subprocess.Popen([sys.executable, "-m", "peers.zenoh_robot", "--listen", sys.argv[1], "--fixtures", sys.argv[2],
+                          "--camera-hz", "30"], cwd=sys.argv[3], stdout=subprocess.PIPE, text=True)
+robot.stdout.readline()
+link = ZenohLink(ZenohLinkConfig(mode="peer", connect=[sys.argv[1]], depth_topic="/camera/depth/compressedDepth",
+                                 color_topic="/camera/color/compressed", camera_info_topic="/camera/depth/camera_info"))
+link.start()
+time.sleep(3.0)
+link.close()
+robot.kill()
+"""
+
+
+def test_a_process_with_a_streaming_link_exits_cleanly(fixtures_dir) -> None:
+    # With camera decoding on zenoh's own threads, 3 of 5 such runs aborted at exit (rc 134,
+    # "FATAL: exception not rethrown"): `rf serve` must end with its own exit status.
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    run = subprocess.run([sys.executable, "-c", EXIT_SCRIPT, endpoint, str(fixtures_dir), str(TESTS)], capture_output=True,
+                         text=True, timeout=120, env={**os.environ, "PYTHONPATH": f"{TESTS.parent}{os.pathsep}{TESTS}"})
+    assert run.returncode == 0, run.stderr[-2000:]

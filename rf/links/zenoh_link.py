@@ -19,7 +19,7 @@ link's own command watchdog, and with `map_to_odom_topic` the localiser's map â†
 Camera: `sensor_msgs/CompressedImage` colour (JPEG/PNG) and compressedDepth (PNG or RVL), decoded on
 the link's `zenoh-camera` thread (newest kept when it falls behind) and paired by stamp, with
 `sensor_msgs/CameraInfo`; the mount from `/tf_static` (queried on connect as well as
-subscribed, since a transient-local publisher sent it before we listened).
+subscribed with history, since a transient-local publisher sent it before we listened).
 
 Security is Zenoh's own (TLS with a root CA and optionally a client certificate for mutual TLS,
 user/password authentication), written into the session's JSON5 config.
@@ -39,6 +39,7 @@ from typing import Any, Callable, Literal
 
 import viser.transforms as vtf
 import zenoh
+import zenoh.ext
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from rf.camera import PinholeCamera
@@ -362,7 +363,6 @@ class ZenohLink(RobotLink):
         topics: list[tuple[str | None, str, Callable[[dict], None]]] = [
             (cfg.odom_topic, "nav_msgs/msg/Odometry", self._on_odometry),
             (cfg.battery_topic, "sensor_msgs/msg/BatteryState", lambda m: self.battery.publish(rm.battery_from_msg(m))),
-            (cfg.tf_static_topic, "tf2_msgs/msg/TFMessage", self._tf.add),
             (cfg.camera_info_topic, "sensor_msgs/msg/CameraInfo", self._on_camera_info),
             (cfg.depth_topic, "sensor_msgs/msg/CompressedImage", self._on_depth),
             (cfg.color_topic, "sensor_msgs/msg/CompressedImage", self._on_color),
@@ -371,13 +371,21 @@ class ZenohLink(RobotLink):
             if topic:
                 key = self._keys.subscribe_key(topic, ros_type)
                 self._declared.append(session.declare_subscriber(key, self._handler(topic, ros_type, handler)))
+        if cfg.tf_static_topic:
+            # Transient local: rmw_zenoh keeps it in an advanced publisher's cache, which an advanced
+            # subscriber's history reaches (late publishers too); the bridge's publication cache
+            # answers the query in _query_tf_static.
+            tf_type = "tf2_msgs/msg/TFMessage"
+            self._declared.append(zenoh.ext.declare_advanced_subscriber(
+                session, self._keys.subscribe_key(cfg.tf_static_topic, tf_type), self._handler(cfg.tf_static_topic, tf_type, self._tf.add),
+                history=zenoh.ext.HistoryConfig(detect_late_publishers=True)))
         if cfg.liveliness_key:
             self._declared.append(session.liveliness().declare_subscriber(cfg.liveliness_key, self._on_token, history=True))
         self._query_tf_static()
         self._set_status(LinkState.CONNECTING, f"zenoh session open ({cfg.mode}, {cfg.where}); waiting for the robot: {self._missing()}")
 
     def _query_tf_static(self) -> None:
-        """Ask for the robot's latched `/tf_static` (a publication cache answers)."""
+        """Ask for the robot's latched `/tf_static` (a publication cache, as the bridge keeps, answers)."""
         if not self.config.tf_static_topic or self._session is None:
             return
         handler = self._handler(self.config.tf_static_topic, "tf2_msgs/msg/TFMessage", self._tf.add)

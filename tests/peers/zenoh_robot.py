@@ -2,8 +2,9 @@
 
 Plays what zenoh-bridge-ros2dds (or rmw_zenoh) puts on Zenoh for a real robot: ROS 2 CDR samples
 (rosbags' typestore) on the topics' key expressions. It integrates the `cmd_vel` it reads into
-odometry (`--odom-hz`), publishes `/tf_static` (the TurtleBot3 + ZED Mini tree, once at start and
-to every query, as the bridge's publication cache for a transient-local topic answers), and at
+odometry (`--odom-hz`), publishes `/tf_static` (the TurtleBot3 + ZED Mini tree) once at start as a
+transient-local topic is kept: for the bridge scheme answering every query (the bridge's publication
+cache), for rmw_zenoh from an advanced publisher's cache (as rmw_zenoh does), and at
 `--camera-hz` the real Redwood RGB-D frames of the shared fixtures: compressedDepth (`--depth-codec`
 png | rvl) and JPEG colour as `sensor_msgs/CompressedImage`, with `sensor_msgs/CameraInfo`; a
 `sensor_msgs/BatteryState` each second. With `--token KEY` it declares a liveliness token, as a
@@ -27,6 +28,7 @@ import time
 import cv2
 import numpy as np
 import zenoh
+import zenoh.ext
 
 from peers.rosbridge_server import redwood_frames
 from rf.links import compressed_depth, ros2_cdr
@@ -64,7 +66,8 @@ class ZenohRobot:
         self.depths, colors_bgr, self.fx, self.cx, self.cy = redwood_frames(args.fixtures, args.width, args.height)
         self.compressed = [compressed_depth.encode(d, args.depth_codec) for d in self.depths]  # encoded once
         self.jpegs = [cv2.imencode(".jpg", c, [cv2.IMWRITE_JPEG_QUALITY, 90])[1].tobytes() for c in colors_bgr]
-        config: dict = {"mode": args.mode, "scouting": {"multicast": {"enabled": False}}}
+        config: dict = {"mode": args.mode, "scouting": {"multicast": {"enabled": False}},
+                        "timestamping": {"enabled": True}}  # an advanced publisher's cache needs it (rmw_zenoh enables it)
         if args.listen:
             config["listen"] = {"endpoints": args.listen}
         if args.connect:
@@ -101,8 +104,13 @@ class ZenohRobot:
         keep = [self.session.declare_subscriber(self.keys.subscribe_key("/cmd_vel", self.cmd_type), self.on_cmd)]
         keep.append(self.session.declare_subscriber(self.keys.subscribe_key("/tf", tf_type), self.on_tf))
         tf_key = self.keys.publish_key("/tf_static", tf_type)
-        keep.append(self.session.declare_queryable(self.keys.subscribe_key("/tf_static", tf_type),
-                                                   lambda query: query.reply(tf_key, tf_payload)))
+        if args.key_scheme == "rmw_zenoh":
+            tf_static = zenoh.ext.declare_advanced_publisher(self.session, tf_key, cache=zenoh.ext.CacheConfig(max_samples=1),
+                                                             publisher_detection=True)
+            keep.append(tf_static)
+        else:
+            tf_static = self.session.declare_publisher(tf_key)
+            keep.append(self.session.declare_queryable(tf_key, lambda query: query.reply(tf_key, tf_payload)))
         if args.token:
             keep.append(self.session.liveliness().declare_token(args.token))
         odom = self.publisher("/odom", "nav_msgs/msg/Odometry")
@@ -110,7 +118,7 @@ class ZenohRobot:
         depth = self.publisher("/camera/depth/compressedDepth", "sensor_msgs/msg/CompressedImage")
         color = self.publisher("/camera/color/compressed", "sensor_msgs/msg/CompressedImage")
         info = self.publisher("/camera/depth/camera_info", "sensor_msgs/msg/CameraInfo")
-        self.session.put(tf_key, tf_payload)
+        tf_static.put(tf_payload)
         print("READY", flush=True)
         dt = 1.0 / args.odom_hz
         next_camera = next_battery = time.monotonic()
