@@ -476,8 +476,9 @@ robot.kill()
 
 
 def test_a_process_with_a_streaming_link_exits_cleanly(fixtures_dir) -> None:
-    # With camera decoding on zenoh's own threads, 3 of 5 such runs aborted at exit (rc 134,
-    # "FATAL: exception not rethrown"): `rf serve` must end with its own exit status.
+    # Such runs once aborted at exit (rc 134, "FATAL: exception not rethrown", 7 of 10 runs within
+    # ten minutes on a loaded machine), then no more, with or without the link's own camera decode
+    # thread: the cause is not pinned down, so this guards the exit status `rf serve` must keep.
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     run = subprocess.run([sys.executable, "-c", EXIT_SCRIPT, endpoint, str(fixtures_dir), str(TESTS)], capture_output=True,
                          text=True, timeout=120, env={**os.environ, "PYTHONPATH": f"{TESTS.parent}{os.pathsep}{TESTS}"})

@@ -484,8 +484,8 @@ class ZenohLink(RobotLink):
     # ---- incoming samples (zenoh's threads) ----------------------------------------------------
     def _handler(self, topic: str, ros_type: str, handle: Callable[[dict], Any]) -> Callable[[Any], None]:
         """A subscriber callback: small messages are decoded on zenoh's thread, camera messages are
-        queued for the link's decode thread (numba and OpenCV work on zenoh's threads can abort the
-        process at interpreter exit, and would hold up zenoh's delivery meanwhile)."""
+        queued for the link's decode thread, so a 10-20 ms image decode never holds up zenoh's
+        delivery of odometry and liveliness."""
         camera = topic in (self.config.depth_topic, self.config.color_topic)
 
         def decode(payload: bytes) -> None:
