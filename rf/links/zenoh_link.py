@@ -236,8 +236,7 @@ class ZenohLink(RobotLink):
         self._epoch = 0  # increments on every robot presence (CONNECTED)
         self._up = False
         self._ever_connected = False
-        self._sequence = 0
-        self._gid = secrets.token_bytes(16)
+        self._rmw_publishers: dict[int, tuple[int, bytes]] = {}  # id(publisher) → (last sequence number, GID)
         self._watchdog = CommandWatchdog(cfg.command_timeout_ms)
         self._idle = QuietWhenIdle(cfg.idle_zero_count)
         self._camera: PinholeCamera | None = None
@@ -306,9 +305,12 @@ class ZenohLink(RobotLink):
         return ros2_cdr.encode(self.config.ros_distro, self._cmd_type, msg)
 
     def _put(self, publisher: Any, payload: bytes) -> None:
+        """Publish (caller holds the lock); under rmw_zenoh with the attachment its subscribers read:
+        a sequence number and a GID of each publisher's own."""
         if self.config.key_scheme == "rmw_zenoh":
-            self._sequence += 1
-            publisher.put(payload, attachment=rmw_attachment(self._sequence, time.time_ns(), self._gid))
+            sequence, gid = self._rmw_publishers.get(id(publisher), (0, secrets.token_bytes(16)))
+            self._rmw_publishers[id(publisher)] = (sequence + 1, gid)
+            publisher.put(payload, attachment=rmw_attachment(sequence + 1, time.time_ns(), gid))
         else:
             publisher.put(payload)
 
