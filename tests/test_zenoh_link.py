@@ -185,6 +185,7 @@ def test_publishes_the_localisers_map_to_odom_on_tf(robots, links) -> None:
     link = links(**where, map_to_odom_topic="/tf", map_to_odom_rate_hz=20.0)
     T_map_odom = vtf.SE3.from_rotation_and_translation(vtf.SO3.from_z_radians(0.5), np.array([1.0, -2.0, 0.0]))
     link.provide_map_to_odom(lambda: T_map_odom)
+    wait_for(lambda: link.connected, 10.0, "the link up")
     wait_for(lambda: len(robot.transforms) >= 10, 10.0, "ten map -> odom transforms at the robot")
     parent, child, *values = robot.transforms[-1]
     assert (parent, child) == ("map", "odom")
