@@ -28,17 +28,13 @@ import json
 import multiprocessing
 import os
 import pathlib
-import subprocess
-import sys
 import threading
 import time
 
 import numpy as np
 import websockets
 
-REPO = pathlib.Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO))
-sys.path.insert(0, str(REPO / "tests"))
+from shaped_link import REPO, add_remote_address, enter_namespace, link_description, pct, shape_loopback, unshape_loopback
 
 from peers import viser_viewer  # noqa: E402
 from peers.delay_proxy import DelayProxy  # noqa: E402
@@ -48,32 +44,8 @@ from server.runtime import Runtime  # noqa: E402
 from server.threaded import ThreadedServer, free_port  # noqa: E402
 
 REMOTE_IP = "10.200.0.1"
-RATE = "20mbit"
 ONE_WAY_S = 0.025
-QUEUE_PACKETS = 100
 CONFIG = REPO / "configs" / "sim_maze.yaml"
-
-
-def shape_loopback(port: int) -> None:
-    """tc on this namespace's loopback: traffic from and to `port` at RATE, the rest unshaped."""
-    for cmd in (
-        # Segments of one MTU: with GSO a loopback skb is up to 64 kB, and the 100-"packet" queue
-        # would hold 6 MB (2.6 s at 20 Mbit/s) instead of a router's 150 kB.
-        "ip link set lo mtu 1500 gso_max_size 1500 up",
-        "tc qdisc add dev lo root handle 1: htb default 10",
-        "tc class add dev lo parent 1: classid 1:10 htb rate 10gbit",
-        f"tc class add dev lo parent 1: classid 1:20 htb rate {RATE} ceil {RATE}",
-        f"tc class add dev lo parent 1: classid 1:30 htb rate {RATE} ceil {RATE}",
-        f"tc qdisc add dev lo parent 1:20 pfifo limit {QUEUE_PACKETS}",
-        f"tc qdisc add dev lo parent 1:30 pfifo limit {QUEUE_PACKETS}",
-        f"tc filter add dev lo parent 1: protocol ip prio 1 u32 match ip sport {port} 0xffff flowid 1:20",
-        f"tc filter add dev lo parent 1: protocol ip prio 1 u32 match ip dport {port} 0xffff flowid 1:30",
-    ):
-        subprocess.run(cmd.split(), check=True, capture_output=True)
-
-
-def pct(values, q) -> float | None:
-    return float(np.percentile(values, q)) if len(values) else None
 
 
 async def drive(url: str, seconds: float) -> list[tuple[float, float]]:
@@ -147,7 +119,7 @@ def one_case(n_gaussians: int, link: str, viewer: dict, seconds: float) -> dict:
     finally:
         served.close()
         if link == "shaped":
-            subprocess.run("tc qdisc del dev lo root".split(), check=False, capture_output=True)
+            unshape_loopback()
     view = view_figures(frames, sent, seconds)
     loaded_s = view["full_scene_s"]
     steady = [rtt for t, rtt in teleop if loaded_s is not None and t > loaded_s + 1.0]
@@ -190,16 +162,13 @@ def view_figures(frames: list, sent: list, seconds: float) -> dict:
 
 
 def main() -> None:
-    if os.environ.get("RF_BENCH_NETNS") != "1":  # into a private namespace: shaping touches nothing else
-        os.execvpe("unshare", ["unshare", "-rn", sys.executable, *sys.argv],
-                   {**os.environ, "RF_BENCH_NETNS": "1"})
+    enter_namespace()
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=30.0)
     parser.add_argument("--quick", action="store_true", help="the 200k maze on the shaped link only (the test)")
     parser.add_argument("--out", type=pathlib.Path, default=REPO / "bench" / "results" / "remote_link.json")
     args = parser.parse_args()
-    subprocess.run("ip link set lo up".split(), check=True)
-    subprocess.run(f"ip addr add {REMOTE_IP}/32 dev lo".split(), check=True)
+    add_remote_address(REMOTE_IP)
     no_budget, no_preview = {"max_mbps": 10_000.0}, {"scene_preview_gaussians": 0}  # the behaviour before
     cases = [(200_000, "shaped", {})] if args.quick else [
         (200_000, "loopback", {}), (200_000, "remote", no_budget), (200_000, "remote", {}),
@@ -215,8 +184,7 @@ def main() -> None:
               f"age p50 {r['cloud_age_p50_ms']:.0f} ms, RTT p50/p99 {r['rtt_p50_ms']:.0f}/{r['rtt_p99_ms']:.0f} ms "
               f"(p99 {r['rtt_p99_ms_while_scene_loads']:.0f} ms while the scene loads)")
     out = {
-        "link": f"{RATE} each way (tc htb, {QUEUE_PACKETS}-packet queue, MTU 1500) + {2 * ONE_WAY_S * 1e3:.0f} ms "
-                "round trip (delaying proxy); no loss",
+        "link": link_description(ONE_WAY_S),
         "config": "configs/sim_maze.yaml (sim camera 1280x720 @ 30 Hz); scene size per case",
         "seconds_per_case": args.seconds,
         "machine": f"{os.cpu_count()} cores (shared, noisy); the simulator's rendering competes for them",

@@ -14,7 +14,9 @@ FusionPipeline worker (1 cm voxels, 2.5 m range) — what `rf serve` runs for a 
 Per case: uplink Mbit/s, fused Hz, frame age on arrival p50/p99, the throttle back-pressure settled
 on, server CPU ms per received frame (this process: decode + fusion + the link's I/O), and the
 point error against the raw frame (Chamfer p95, computed offline on the same frames: lossless
-transports must be exact). Also: RVL decode of an HD720 frame (median of 50), and the voxel fill
+transports must be exact), with the load and a machine probe (a fixed decode, timed just before
+the case: the shared machine's speed then) beside each case, and its fused rate over the raw HD720
+case's of the same run. Also: RVL decode of an HD720 frame alone (500 times: min and median), and the voxel fill
 of 640x360 against HD720 depth at 1 cm voxels and 2.5 m range (the simulator's maze, ten poses).
 
     python bench/bench_uplink.py [--seconds 20] [--quick]   → bench/results/uplink.json
@@ -35,11 +37,8 @@ import time
 
 import numpy as np
 
-REPO = pathlib.Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO))
-sys.path.insert(0, str(REPO / "tests"))
+from shaped_link import REPO, add_remote_address, enter_namespace, link_description, pct, shape_loopback, unshape_loopback
 
-from peers.delay_proxy import DelayProxy  # noqa: E402
 from peers.rosbridge_server import redwood_frames  # noqa: E402
 from rf.camera import PinholeCamera  # noqa: E402
 from rf.config import load_config  # noqa: E402
@@ -52,9 +51,7 @@ from rf.links.rosbridge import RosbridgeLink  # noqa: E402
 from server.threaded import free_port  # noqa: E402
 
 REMOTE_IP = "10.200.0.2"
-RATE = "20mbit"
 ONE_WAY_S = 0.010
-QUEUE_PACKETS = 100
 CONFIG = REPO / "configs" / "turtlebot3_rosbridge.yaml"
 FIXTURES = pathlib.Path(os.environ.get("RF_FIXTURES", REPO.parent / "shared" / "fixtures"))
 if not FIXTURES.is_dir():
@@ -69,26 +66,6 @@ CASES = [
     ("PNG 640x360", "png", DOWNSCALED, False),
     ("PNG 640x360, shipped config (15 Hz)", "png", DOWNSCALED, True),
 ]
-
-
-def shape_loopback(port: int) -> None:
-    """tc on this namespace's loopback: traffic from and to `port` at RATE, the rest unshaped."""
-    for cmd in (
-        "ip link set lo mtu 1500 gso_max_size 1500 up",  # one-MTU segments (see bench_remote_link.py)
-        "tc qdisc add dev lo root handle 1: htb default 10",
-        "tc class add dev lo parent 1: classid 1:10 htb rate 10gbit",
-        f"tc class add dev lo parent 1: classid 1:20 htb rate {RATE} ceil {RATE}",
-        f"tc class add dev lo parent 1: classid 1:30 htb rate {RATE} ceil {RATE}",
-        f"tc qdisc add dev lo parent 1:20 pfifo limit {QUEUE_PACKETS}",
-        f"tc qdisc add dev lo parent 1:30 pfifo limit {QUEUE_PACKETS}",
-        f"tc filter add dev lo parent 1: protocol ip prio 1 u32 match ip sport {port} 0xffff flowid 1:20",
-        f"tc filter add dev lo parent 1: protocol ip prio 1 u32 match ip dport {port} 0xffff flowid 1:30",
-    ):
-        subprocess.run(cmd.split(), check=True, capture_output=True)
-
-
-def pct(values, q) -> float | None:
-    return float(np.percentile(values, q)) if len(values) else None
 
 
 def start_proxy(listen_port: int, target_port: int) -> subprocess.Popen:
@@ -180,7 +157,7 @@ def one_case(name: str, codec: str, size: tuple[int, int], shipped_throttle: boo
         proxy.wait(timeout=5)
         peer.send_signal(signal.SIGKILL)
         peer.wait(timeout=5)
-        subprocess.run("tc qdisc del dev lo root".split(), check=False, capture_output=True)
+        unshape_loopback()
     window = t1 - t0
     got = [age for t, age in received if t0 <= t < t1]
     done = [(age, proc) for t, age, proc in fused if t0 <= t < t1]
@@ -247,20 +224,36 @@ def point_errors() -> dict:
     return out
 
 
-def rvl_decode_ms() -> dict:
+def rvl_decode_ms(reps: int = 500) -> dict:
+    """RVL decode of an HD720 Redwood frame alone, `reps` times: min (the machine's speed when no
+    other job takes the core) and median (under this run's load), with the load beside them."""
     depth = redwood_frames(str(FIXTURES), *HD720)[0][0]
     stream = rvl.encode(depth)
     rvl.decode(stream, *HD720)
+    load = os.getloadavg()[0]
     times = []
-    for _ in range(50):
+    for _ in range(reps):
         t = time.perf_counter()
         rvl.decode(stream, *HD720)
         times.append((time.perf_counter() - t) * 1e3)
     t = time.perf_counter()
     for _ in range(10):
         rvl.encode(depth)
-    return {"decode_ms_median": float(np.median(times)), "decode_ms_p90": float(np.percentile(times, 90)),
+    return {"reps": reps, "decode_ms_min": float(np.min(times)), "decode_ms_median": float(np.median(times)),
+            "decode_ms_p90": float(np.percentile(times, 90)), "load_average_1min": load,
             "encode_ms_mean": (time.perf_counter() - t) * 100, "bytes": len(stream), "ratio": depth.nbytes / len(stream)}
+
+
+def machine_probe_ms(reps: int = 30) -> float:
+    """A fixed piece of the server's work (RVL decode of the HD720 frame), median of `reps`, timed
+    just before a case: how fast this shared machine ran then — cases that ran slower were slowed."""
+    stream = rvl.encode(redwood_frames(str(FIXTURES), *HD720)[0][0])
+    times = []
+    for _ in range(reps):
+        t = time.perf_counter()
+        rvl.decode(stream, *HD720)
+        times.append(time.perf_counter() - t)
+    return float(np.median(times) * 1e3)
 
 
 def voxel_fill(voxel_m: float = 0.01, max_range_m: float = 2.5, n_poses: int = 10) -> dict:
@@ -292,30 +285,30 @@ def voxel_fill(voxel_m: float = 0.01, max_range_m: float = 2.5, n_poses: int = 1
 
 
 def main() -> None:
-    if os.environ.get("RF_BENCH_NETNS") != "1":  # into a private namespace: shaping touches nothing else
-        os.execvpe("unshare", ["unshare", "-rn", sys.executable, *sys.argv], {**os.environ, "RF_BENCH_NETNS": "1"})
+    enter_namespace()
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=20.0)
     parser.add_argument("--quick", action="store_true", help="raw HD720 and the shipped config only (the test)")
     parser.add_argument("--out", type=pathlib.Path, default=REPO / "bench" / "results" / "uplink.json")
     args = parser.parse_args()
-    subprocess.run("ip link set lo up".split(), check=True)
-    subprocess.run(f"ip addr add {REMOTE_IP}/32 dev lo".split(), check=True)
+    add_remote_address(REMOTE_IP)
     cases = [c for c in CASES if not args.quick or c[0].startswith("raw") or c[3]]
     load_at_start = os.getloadavg()[0]
     errors = point_errors()
     results = []
     for name, codec, size, shipped in cases:
+        load, probe_ms = os.getloadavg()[0], machine_probe_ms()
         r = one_case(name, codec, size, shipped, args.seconds)
-        r.update(point_error=errors[name])
+        r.update(point_error=errors[name], load_average_1min=load, machine_probe_ms=probe_ms)
+        r["fused_hz_over_raw_hd720"] = r["fused_hz"] / max(results[0]["fused_hz"], 1e-9) if results else 1.0
         results.append(r)
         print(f"  {name:38s} {r['uplink_mbps']:5.1f} Mbit/s  fused {r['fused_hz']:4.1f} Hz  age p50/p99 "
               f"{r['frame_age_p50_ms'] or float('nan'):6.0f}/{r['frame_age_p99_ms'] or float('nan'):6.0f} ms  throttle "
               f"{r['throttle_ms_at_end']:4d} ms  CPU {r['server_cpu_ms_per_frame']:5.1f} ms/frame  "
-              f"Chamfer p95 {errors[name]['chamfer_p95_mm']:.2f} mm{' (exact)' if errors[name]['exact'] else ''}", flush=True)
+              f"Chamfer p95 {errors[name]['chamfer_p95_mm']:.2f} mm{' (exact)' if errors[name]['exact'] else ''}  "
+              f"(load {load:.1f}, probe {probe_ms:.1f} ms)", flush=True)
     out = {
-        "link": f"{RATE} each way (tc htb, {QUEUE_PACKETS}-packet queue, MTU 1500) + {2 * ONE_WAY_S * 1e3:.0f} ms "
-                "round trip (delaying proxy); no loss",
+        "link": link_description(ONE_WAY_S),
         "robot": "tests/peers/rosbridge_server.py: Redwood frames 0/1 (640x480 cropped to 640x360, scaled), 30 Hz, "
                  "JPEG colour q80 at the depth's size, CBOR",
         "server": f"{CONFIG.relative_to(REPO)} link settings (back-pressure on), fusion 1 cm voxels, 2.5 m",
@@ -327,7 +320,8 @@ def main() -> None:
         "voxel_fill": voxel_fill(),
         "voxel_fill_2cm": voxel_fill(voxel_m=0.02),
     }
-    print(f"  RVL HD720 decode {out['rvl_hd720']['decode_ms_median']:.2f} ms (median), 640x360 fills "
+    print(f"  RVL HD720 decode min {out['rvl_hd720']['decode_ms_min']:.2f} ms, median {out['rvl_hd720']['decode_ms_median']:.2f} ms "
+          f"({out['rvl_hd720']['reps']} reps, load {out['rvl_hd720']['load_average_1min']:.1f}), 640x360 fills "
           f"{out['voxel_fill']['640x360_fills_of_hd720'] * 100:.1f} % of HD720's 1 cm voxels")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(out, indent=2))

@@ -32,7 +32,7 @@ link:
   tf_static_topic: /tf_static
   base_frame: base_footprint
   compression: cbor                    # binary frames (bench/results/rosbridge.json)
-  throttle_ms: 66                      # at most 15 Hz
+  throttle_ms: 60                      # 15 Hz from a 30 Hz camera (every 2nd frame; 60 ms < 66.7 leaves room for jitter)
   backpressure: true
   max_throttle_ms: 2000
   pair_max_dt_ms: 50

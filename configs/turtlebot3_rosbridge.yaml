@@ -31,7 +31,7 @@ link:
   tf_static_topic: /tf_static
   base_frame: base_footprint
   compression: cbor                    # binary frames: ~8x less CPU than JSON/base64 (bench/results/rosbridge.json)
-  throttle_ms: 66                      # camera at most 15 Hz; 0 = as fast as published
+  throttle_ms: 60                      # 15 Hz from a 30 Hz camera (every 2nd frame; 60 < 66.7 ms absorbs jitter); 0 = all
   backpressure: true                   # frames queueing on the Wi-Fi raise the throttle (up to max_throttle_ms)
   max_throttle_ms: 2000
   pair_max_dt_ms: 50

@@ -21,7 +21,7 @@ def test_each_robot_setup_config_loads_with_a_stream_that_fits_20_mbit(name: str
     assert all(t.endswith("/compressedDepth") for t in _candidates(link.depth_topic))
     assert all(t.endswith("/compressed") for t in _candidates(link.color_topic))
     assert _candidates(link.camera_info_topic) and link.pointcloud_topic is None
-    assert link.throttle_ms >= 66 and link.backpressure and link.compression == "cbor"
+    assert link.throttle_ms >= 60 and link.backpressure and link.compression == "cbor"
     assert config.fusion.voxel_size_m == 0.01 and config.fusion.max_range_m == 2.5
 
 
