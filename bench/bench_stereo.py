@@ -2,13 +2,17 @@
 the whole sim stereo path, and the bytes a pair costs on the uplink.
 
 - Accuracy: the sim renders the ZED Mini–like HD720 pair (63 mm baseline) from the grained maze,
-  JPEG at the shipped quality; `StereoMatcher` matches it at 640 x 360 (scale 0.5) and at HD720
-  (scale 1.0). Error = |stereo depth − exact depth| per pixel of the left camera at the matching
-  scale. "Wall at 2 m": the left camera facing a room wall square-on from 1.8–2.2 m, the wall's
-  pixels, per distance and together (the issue's target: p95 ≤ 2 cm at 2 m, i.e. disparity within
-  0.11 px at 640 x 360). "Corridor": poses in and around the maze, by true depth bin.
-  For comparison, OpenCV's block matcher (`StereoBM`) on the same pairs.
-- Rate at 640 x 360 on this machine's 2 cores: decode (JPEG at half size) + SGBM + depth of one
+  area-sampled (`camera.stereo.supersample`), JPEG at the shipped quality; `StereoMatcher` matches
+  it at 640 x 360 (scale 0.5) and at HD720 (scale 1.0). Error = |stereo depth − exact depth| per
+  pixel of the left camera at the matching scale, and point-to-truth (each stereo point to the
+  nearest point of the exact cloud). "Wall at 2 m": the left camera facing a room wall square-on
+  from 1.8–2.2 m, the pixels whose true depth is within 0.1 m of that (the wall, and the corridor's
+  sides where they pass through it), per distance and together (the issue's target: p95 ≤ 2 cm at
+  2 m; `bound`: Δz = z² Δd / (fx B), 2 cm is 0.11 px at 640 x 360). The error sources, each turned
+  back on alone: SGBM's own sub-pixel fit (its share of disparities on whole pixels shows the pull),
+  and the point-sampled pair (one ray a pixel: the texture aliases). "Corridor": poses in and
+  around the maze, by true depth bin. For comparison, OpenCV's block matcher (`StereoBM`).
+- Rate at 640 x 360 on this machine's 2 cores: decode (JPEG at half size) + SGBM + sub-pixel + depth of one
   pair, median over repetitions; named baseline in the same run: `FusionPipeline.fuse` of the raw
   HD720 depth frame the sim's raw transport sends (the ratio moves less with the load than either).
 - The whole sim stereo path: `SimLink` (`link.transport: stereo`, its own threads: render pair →
@@ -99,29 +103,65 @@ def error_stats(depth: np.ndarray, truth: np.ndarray, select: np.ndarray) -> dic
     }
 
 
-def accuracy(world: SimWorld) -> dict:
+def point_to_truth_m(depth: np.ndarray, truth: np.ndarray, camera, select: np.ndarray) -> np.ndarray:
+    """Distance of each selected stereo point (camera frame) to the nearest point of the true cloud
+    (the sim's exact depth at the same camera, every pixel): a point put on the wrong side of a depth
+    edge but on the surface behind counts as what it is, a point on a surface."""
+    from scipy.spatial import cKDTree
+
+    from rf.fusion.camera_model import backproject
+
+    stereo = backproject(np.where(select & np.isfinite(depth), depth, 0).astype(np.float32), camera).reshape(-1, 3)
+    true = backproject(truth.astype(np.float32), camera).reshape(-1, 3)
+    d, _ = cKDTree(true[true[:, 2] > 0]).query(stereo[stereo[:, 2] > 0])
+    return d
+
+
+def disparity_bound(camera, baseline_m: float, z_m: float = 2.0, dz_m: float = 0.02) -> dict:
+    """Δz = z² Δd / (fx B): the disparity error that makes `dz_m` at `z_m`, and SGBM's 1/16 px step in depth there."""
+    per_px_m = z_m * z_m / (camera.fx * baseline_m)
+    return {"fx_px": round(camera.fx, 2), "baseline_m": baseline_m, "depth_m_per_disparity_px_at_2m": round(per_px_m, 4),
+            "disparity_px_for_2cm_at_2m": round(dz_m / per_px_m, 4), "sgbm_step_1_16px_in_cm_at_2m": round(per_px_m / 16 * 100, 2)}
+
+
+# (name, the sim's stereo world, matcher): the shipped pipeline, and each error source turned back on alone.
+def variants(world: SimWorld, point_sampled: SimWorld) -> list[tuple[str, SimWorld, StereoMatcherConfig]]:
+    return [
+        ("640x360", world, StereoMatcherConfig(scale=0.5)),
+        ("640x360, SGBM's own sub-pixel (subpixel_iterations 0)", world, StereoMatcherConfig(scale=0.5, subpixel_iterations=0)),
+        ("640x360, point-sampled pair (supersample 1)", point_sampled, StereoMatcherConfig(scale=0.5)),
+        ("640x360, point-sampled, SGBM's own sub-pixel (the pipeline before)", point_sampled,
+         StereoMatcherConfig(scale=0.5, subpixel_iterations=0)),
+        ("1280x720", world, StereoMatcherConfig(scale=1.0)),
+    ]  # fmt: skip
+
+
+def accuracy(world: SimWorld, point_sampled: SimWorld) -> dict:
     out: dict = {}
-    for scale in (0.5, 1.0):
-        matcher = StereoMatcher(StereoMatcherConfig(scale=scale))
-        walls, bm_walls, by_distance = [], [], {}
+    for name, w, config in variants(world, point_sampled):
+        matcher = StereoMatcher(config)
+        walls, bm_walls, by_distance, to_truth, integer_near = [], [], {}, [], []
         for distance_m in WALL_DISTANCES_M:
-            pose = wall_pose(world, distance_m)
-            pair = world.capture_stereo_at(pose, 0.0)
+            pose = wall_pose(w, distance_m)
+            pair = w.capture_stereo_at(pose, 0.0)
             result = matcher.compute(pair.left, pair.right, pair.camera)
-            truth = truth_at(world, pose, result.camera.left)
+            truth = truth_at(w, pose, result.camera.left)
             wall = np.abs(truth - distance_m) < 0.1
             walls.append((result.depth_m[wall], truth[wall]))
-            bm_walls.append((block_matcher_depth(pair, scale)[wall], truth[wall]))
+            bm_walls.append((block_matcher_depth(pair, config.scale)[wall], truth[wall]))
             by_distance[f"{distance_m} m"] = error_stats(result.depth_m[wall], truth[wall], np.ones(int(wall.sum()), bool))
+            to_truth.append(point_to_truth_m(result.depth_m, truth, result.camera.left, wall))
+            d = result.disparity[wall]
+            d = d[np.isfinite(d)]
+            integer_near.append(np.abs(d - np.round(d)) <= 1 / 32)  # pixel locking: share within 1/32 px of a whole pixel
         corridor: list = []
         bm_corridor: list = []
         for pose in CORRIDOR_POSES:
-            pair = world.capture_stereo_at(pose, 0.0)
+            pair = w.capture_stereo_at(pose, 0.0)
             result = matcher.compute(pair.left, pair.right, pair.camera)
-            truth = truth_at(world, pose, result.camera.left)
+            truth = truth_at(w, pose, result.camera.left)
             corridor.append((result.depth_m.ravel(), truth.ravel()))
-            bm_corridor.append((block_matcher_depth(pair, scale).ravel(), truth.ravel()))
-        size = f"{result.camera.left.width}x{result.camera.left.height}"
+            bm_corridor.append((block_matcher_depth(pair, config.scale).ravel(), truth.ravel()))
 
         def joined(items):
             return np.concatenate([a for a, _ in items]), np.concatenate([b for _, b in items])
@@ -130,20 +170,29 @@ def accuracy(world: SimWorld) -> dict:
         zb, tb = joined(bm_walls)
         zc, tc = joined(corridor)
         zbc, tbc = joined(bm_corridor)
-        out[size] = {
+        pt = np.concatenate(to_truth)
+        out[name] = {
+            "size": f"{result.camera.left.width}x{result.camera.left.height}",
+            "matcher": config.model_dump(),
+            "supersample": w.config.camera.stereo.supersample,
             "num_disparities": matcher.num_disparities(result.camera),
+            "bound": disparity_bound(result.camera.left, result.camera.baseline_m),
             "wall_2m": error_stats(z, t, np.ones(t.shape, bool)),
+            "wall_2m_point_to_truth": {"p50_cm": round(float(np.percentile(pt, 50)) * 100, 2),
+                                       "p95_cm": round(float(np.percentile(pt, 95)) * 100, 2)},
+            "wall_2m_disparities_on_whole_pixels": round(float(np.mean(np.concatenate(integer_near))), 3),
             "wall_by_distance": by_distance,
             "wall_2m_stereo_bm": error_stats(zb, tb, np.ones(tb.shape, bool)),
             "corridor": {f"{lo}-{hi} m": error_stats(zc, tc, (tc >= lo) & (tc < hi)) for lo, hi in DEPTH_BINS_M},
             "corridor_all": error_stats(zc, tc, tc > 0),
             "corridor_all_stereo_bm": error_stats(zbc, tbc, tbc > 0),
         }
-        w = out[size]["wall_2m"]
-        print(f"{size}: wall at 2 m p50 {w['p50_cm']} cm p95 {w['p95_cm']} cm matched {w['matched_fraction']:.2f}; "
-              f"StereoBM p95 {out[size]['wall_2m_stereo_bm'].get('p95_cm')} cm; corridor all p95 {out[size]['corridor_all']['p95_cm']} cm "
-              f"matched {out[size]['corridor_all']['matched_fraction']:.2f} (StereoBM {out[size]['corridor_all_stereo_bm'].get('p95_cm')} cm, "
-              f"matched {out[size]['corridor_all_stereo_bm']['matched_fraction']:.2f})")  # fmt: skip
+        r = out[name]
+        wl = r["wall_2m"]
+        print(f"{name}: wall at 1.8-2.2 m depth error p50 {wl['p50_cm']} p95 {wl['p95_cm']} cm, point-to-truth p95 "
+              f"{r['wall_2m_point_to_truth']['p95_cm']} cm, matched {wl['matched_fraction']:.2f}, on whole pixels "
+              f"{r['wall_2m_disparities_on_whole_pixels']:.2f} (2 cm = {r['bound']['disparity_px_for_2cm_at_2m']} px); corridor p95 "
+              f"{r['corridor_all']['p95_cm']} cm matched {r['corridor_all']['matched_fraction']:.2f}")  # fmt: skip
     return out
 
 
@@ -223,7 +272,7 @@ def whole_path(seconds: float, rate_hz: float, transport: str = "stereo") -> dic
 def bytes_per_frame(world: SimWorld) -> dict:
     cam = world.camera.camera
     out: dict = {"image": f"{cam.width}x{cam.height}"}
-    views = [view.color[:, :, ::-1] for pose in CORRIDOR_POSES for view in world.render_stereo(pose)]  # BGR
+    views = [image for pose in CORRIDOR_POSES for image in world.stereo_images(pose)]  # BGR, as the camera sends them
     half = [cv2.resize(v, (cam.width // 2, cam.height // 2), interpolation=cv2.INTER_AREA) for v in views]
     for quality in (80, 90, 95):
         for name, images in (("", views), ("_half", half)):  # HD720, and the camera's 2x downscale (640 x 360)
@@ -247,8 +296,9 @@ def main() -> None:
     args = parser.parse_args()
     load_before = os.getloadavg()
     world = SimWorld(SimLinkConfig(manual_step=True, transport="stereo"), MOUNT)
+    point_sampled = SimWorld(SimLinkConfig(manual_step=True, transport="stereo", camera={"stereo": {"supersample": 1}}), MOUNT)
     results: dict = {"machine": platform.platform(), "cpus": os.cpu_count(), "load_average_before": load_before}
-    results["accuracy"] = accuracy(world)
+    results["accuracy"] = accuracy(world, point_sampled)
     results["rate_640x360"] = rate(world, args.reps)
     results["bytes"] = bytes_per_frame(world)
     # Baseline in the same run: the raw transport (exact HD720 depth, no matching) at the same rate.

@@ -17,7 +17,7 @@ from rf.fusion.config import FusionConfig
 from rf.fusion.errors import FusionInputError
 from rf.fusion.pipeline import FusionPipeline
 from rf.fusion.pose_buffer import PoseBuffer
-from rf.fusion.stereo import StereoCamera, StereoMatcher, StereoMatcherConfig
+from rf.fusion.stereo import StereoCamera, StereoMatcher, StereoMatcherConfig, refine_disparity
 from rf.links.base import RgbdFrame
 from rf.links.stereo_stream import StereoPair, StereoPairing, StereoWorker, stereo_frame
 from rf.sim.camera import SimCamera
@@ -89,6 +89,30 @@ def depth_errors(world: SimWorld, pose_2d, config: StereoMatcherConfig | None = 
     return result, truth
 
 
+@pytest.mark.parametrize("true_px", [10.25, 10.75])
+def test_subpixel_refinement_removes_sgbm_s_pull_to_whole_pixels(true_px: float) -> None:
+    """A smooth random texture and its copy shifted by a quarter-pixel disparity: SGBM's own
+    sub-pixel fit lands ~0.19-0.25 px off (toward whole pixels, measured), the refinement within
+    0.05 px (p50) and 0.1 px (p95), every pixel kept."""
+    rng = np.random.default_rng(0)
+    h, w = 180, 320
+    texture = cv2.GaussianBlur(rng.uniform(0, 255, (h, w + 40)).astype(np.float32), (0, 0), 1.2)
+    texture = (texture - texture.min()) * (255 / (texture.max() - texture.min()))
+    columns = np.ascontiguousarray(np.broadcast_to(np.arange(w, dtype=np.float32) + 20, (h, w)))
+    rows = np.ascontiguousarray(np.broadcast_to(np.arange(h, dtype=np.float32)[:, None], (h, w)))
+    left, right = (np.clip(cv2.remap(texture, columns + dx, rows, cv2.INTER_CUBIC), 0, 255).astype(np.uint8)
+                   for dx in (0.0, true_px))  # left u shows what right u − d does  # fmt: skip
+    pair = StereoCamera(PinholeCamera(200, 200, 159.5, 89.5, w, h), 0.063, 159.5)
+    sgbm = StereoMatcher(StereoMatcherConfig(scale=1.0, subpixel_iterations=0, min_depth_m=0.5))
+    disparity = sgbm.match(cv2.cvtColor(left, cv2.COLOR_GRAY2BGR), right, pair).disparity
+    core = np.s_[20:-20, 40:-20]  # away from the borders (and the left edge, with no match)
+    before = np.abs(disparity[core] - true_px)
+    after = np.abs(refine_disparity(left, right, disparity)[core] - true_px)
+    assert np.isfinite(after).all() and np.isfinite(before).all()
+    assert np.median(before) > 0.15, np.percentile(before, [50, 95])
+    assert np.median(after) < 0.05 and np.percentile(after, 95) < 0.1, np.percentile(after, [50, 95])
+
+
 def wall_at(world: SimWorld, distance_m: float) -> tuple[float, float, float]:
     """The base where the left camera faces the east room wall square-on from `distance_m`."""
     return (float(world.geometry.room_half_xy[0]) - distance_m - 0.08, 1.45, 0.0)
@@ -96,9 +120,10 @@ def wall_at(world: SimWorld, distance_m: float) -> tuple[float, float, float]:
 
 def test_stereo_depth_of_a_wall_at_2m_is_within_its_bound(world) -> None:
     """HD720 JPEG pair matched at 640 x 360, a wall square-on at 1.8–2.2 m: p95 depth error over
-    the wall's pixels ≤ 8 cm, p50 ≤ 7 cm, the wall nearly all matched. The issue's target (2 cm
-    p95 at 2 m) is NOT met: it needs disparity within 0.11 px (fx·B = 22.3 px·m here), and SGBM's
-    sub-pixel estimate locks toward whole pixels by up to ~0.35 px, by distance (bench_stereo)."""
+    the pixels at that depth ≤ 4 cm, p50 ≤ 1.5 cm (measured 3.1 and 0.8), > 85 % matched. The
+    issue's target (2 cm p95 at 2 m) is NOT met: it needs disparity within 0.11 px (fx·B = 22.3
+    px·m here). SGBM's own sub-pixel fit, which locks toward whole pixels, gives 6.5 and 3.0 cm
+    (the refinement off, or the pair point-sampled: both fail this test; bench_stereo)."""
     errors = []
     for distance_m in (1.8, 1.9, 2.0, 2.1, 2.2):
         result, truth = depth_errors(world, wall_at(world, distance_m))
@@ -107,10 +132,10 @@ def test_stereo_depth_of_a_wall_at_2m_is_within_its_bound(world) -> None:
         assert wall.sum() > 20_000
         z = result.depth_m[wall]
         matched = np.isfinite(z)
-        assert matched.mean() > 0.9, distance_m
+        assert matched.mean() > 0.85, distance_m
         errors.append(np.abs(z[matched] - truth[wall][matched]))
     err = np.concatenate(errors)
-    assert np.percentile(err, 95) <= 0.08 and np.median(err) <= 0.07, np.percentile(err, [50, 95])
+    assert np.percentile(err, 95) <= 0.04 and np.median(err) <= 0.015, np.percentile(err, [50, 95])
 
 
 def test_stereo_depth_near_is_exact_to_millimetres_and_far_within_centimetres(world) -> None:
@@ -165,13 +190,21 @@ def test_filters_leave_occluded_pixels_without_depth(corridor_strict) -> None:
     assert off < 0.01 * np.count_nonzero(np.isfinite(strict.depth_m))
 
 
+@pytest.fixture(scope="module")
+def corridor_sgbm_only(world, corridor_strict):
+    """The corridor matched by SGBM and its filters alone (the sub-pixel refinement, which leaves out
+    what it cannot fit, off: it would hide part of what a loosened filter lets through)."""
+    pose, _, truth, occluded = corridor_strict
+    return pose, depth_errors(world, pose, StereoMatcherConfig(subpixel_iterations=0))[0], truth, occluded
+
+
 @pytest.mark.parametrize("loosened", [{"lr_max_diff_px": 16}, {"uniqueness_ratio": 0}, {"speckle_window_px": 0}])
-def test_each_filter_removes_guesses(world, corridor_strict, loosened) -> None:
+def test_each_filter_removes_guesses(world, corridor_sgbm_only, loosened) -> None:
     """Each filter on its own: loosened, more occluded pixels get a depth and more pixels are far
     off (measured: left-right check 637 → 797 occluded pixels matched, uniqueness 637 → 665,
     speckle 637 → 1020)."""
-    pose, strict, truth, occluded = corridor_strict
-    loose, _ = depth_errors(world, pose, StereoMatcherConfig(**loosened))
+    pose, strict, truth, occluded = corridor_sgbm_only
+    loose, _ = depth_errors(world, pose, StereoMatcherConfig(subpixel_iterations=0, **loosened))
     s_occ, s_off = guesses(strict, truth, occluded)
     l_occ, l_off = guesses(loose, truth, occluded)
     assert l_occ + l_off > s_occ + s_off and l_occ > s_occ, (s_occ, s_off, l_occ, l_off)

@@ -18,6 +18,15 @@ Pixel geometry: disparity d at left pixel u matches right pixel u − d; the rig
 +baseline along the left optical x axis, so `P_right[0, 3] = −fx · baseline` (ROS CameraInfo).
 SGBM reports disparity in 1/16 px; the smallest depth it can see is set by how many disparities
 it searches (`min_depth_m` → `num_disparities`, a multiple of 16).
+
+Sub-pixel: depth error grows as Δz = z² Δd / (fx B): at 640 x 360 (fx 353 px) with the ZED Mini's
+63 mm, 0.1 px of disparity is 1.8 cm at 2 m. SGBM's own sub-pixel step (a parabola through the
+costs of the best disparity and its neighbours) pulls the estimate toward whole pixels ("pixel
+locking": on a wall 2 m away its disparities pile up on integers, up to 0.3 px off, 6.5 cm p95;
+bench/bench_stereo.py). `refine_disparity` replaces it with a few Lucas–Kanade steps on the
+images themselves (least squares of the intensity difference over a window, along the rows), which
+has no pull toward the pixel grid; pixels it moves by more than half a pixel (windows across a
+depth edge, where no single disparity fits) are left out.
 """
 
 from __future__ import annotations
@@ -157,12 +166,16 @@ class StereoMatcherConfig(BaseModel):
     speckle_window_px: int = Field(100, ge=0, le=10000, description="disparity islands smaller than this are dropped; 0 off")
     speckle_range_px: int = Field(2, ge=0, le=16, description="largest disparity step inside one island")
     mode: Literal["sgbm_3way", "sgbm", "hh"] = "sgbm_3way"
+    subpixel_iterations: int = Field(
+        3, ge=0, le=10, description="Lucas-Kanade steps refining SGBM's disparity (0: SGBM's own sub-pixel fit, which pulls toward whole pixels)"
+    )
+    subpixel_window_px: int = Field(13, ge=3, le=31, description="window of the refinement, odd, pixels at the matching scale")
 
-    @field_validator("block_size")
+    @field_validator("block_size", "subpixel_window_px")
     @classmethod
-    def _odd(cls, value: int) -> int:
+    def _odd(cls, value: int, info) -> int:
         if value % 2 == 0:
-            raise ValueError(f"block_size must be odd, not {value}")
+            raise ValueError(f"{info.field_name} must be odd, not {value}")
         return value
 
     @property
@@ -262,6 +275,8 @@ class StereoMatcher:
         raw = self._matcher(scaled).compute(grey_l, right_grey)  # (h, w) int16, 1/16 px; < 0: none
         disparity = raw.astype(np.float32) * np.float32(1.0 / 16.0)
         disparity[raw <= 0] = np.nan
+        if self.config.subpixel_iterations:
+            disparity = refine_disparity(grey_l, right_grey, disparity, self.config.subpixel_window_px, self.config.subpixel_iterations)
         depth = camera_model.depth_from_disparity(disparity, scaled.Q)
         return StereoDepth(depth, disparity, left_bgr, scaled)
 
@@ -269,6 +284,42 @@ class StereoMatcher:
         """`decode` then `match`."""
         colour, grey_r = self.decode(left, right, order)
         return self.match(colour, grey_r, camera)
+
+
+def refine_disparity(
+    grey_left: np.ndarray, grey_right: np.ndarray, disparity: np.ndarray, window_px: int = 13, iterations: int = 3,
+    max_shift_px: float = 0.5, blur_px: float = 1.0,
+) -> np.ndarray:
+    """Sub-pixel disparity by Lucas–Kanade along the rows, starting from `disparity`.
+
+    grey_left, grey_right: (h, w) uint8 rectified images; disparity: (h, w) float32 pixels, NaN =
+    none (left pixel u matches right pixel u − d). Each step warps the right image by the current
+    disparity, and per pixel solves min Σ_window (L − R_warped + δ·∂R/∂x)² for δ (Gaussian-weighted
+    window of `window_px`, the images blurred by `blur_px` first so the linearisation holds over a
+    pixel). Returns (h, w) float32: refined where it stayed within `max_shift_px` of the start,
+    NaN where it did not (or where there was no start).
+    """
+    L = cv2.GaussianBlur(grey_left.astype(np.float32), (0, 0), blur_px)
+    R = cv2.GaussianBlur(grey_right.astype(np.float32), (0, 0), blur_px)
+    h, w = L.shape
+    columns = np.broadcast_to(np.arange(w, dtype=np.float32), (h, w))
+    rows = np.ascontiguousarray(np.broadcast_to(np.arange(h, dtype=np.float32)[:, None], (h, w)))
+    R_x = cv2.Sobel(R, cv2.CV_32F, 1, 0, ksize=3, scale=1 / 8)
+    L_x = cv2.Sobel(L, cv2.CV_32F, 1, 0, ksize=3, scale=1 / 8)
+    valid = np.isfinite(disparity)
+    start = np.where(valid, disparity, 0).astype(np.float32)
+    d = start.copy()
+    sigma = window_px / 4.0
+    for _ in range(iterations):
+        map_x = columns - d
+        warped = cv2.remap(R, map_x, rows, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        # The gradient of both images (at the match): symmetric, so the step has no bias of its own.
+        g = 0.5 * (cv2.remap(R_x, map_x, rows, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE) + L_x)
+        eg = cv2.GaussianBlur((L - warped) * g, (window_px, window_px), sigma)
+        gg = cv2.GaussianBlur(g * g, (window_px, window_px), sigma)
+        d -= np.clip(eg / np.maximum(gg, np.float32(1e-2)), -0.5, 0.5)
+    keep = valid & (np.abs(d - start) <= max_shift_px)
+    return np.where(keep, d, np.float32(np.nan)).astype(np.float32)
 
 
 def disparity_image(disparity: np.ndarray, max_px: float | None = None) -> np.ndarray:

@@ -25,6 +25,7 @@ import viser.transforms as vtf
 
 from rf.fusion.errors import FusionInputError
 from rf.fusion.stereo import StereoCamera, StereoMatcher, StereoMatcherConfig
+from rf.latest_worker import LatestWorker
 from rf.links.base import RgbdFrame
 
 log = logging.getLogger(__name__)
@@ -117,7 +118,7 @@ class StereoStats:
 
 
 class StereoWorker:
-    """A thread that matches the newest submitted pair and publishes its `RgbdFrame`.
+    """A thread (`rf.latest_worker`) that matches the newest submitted pair and publishes its `RgbdFrame`.
 
     `submit` returns at once (safe on an event loop); `publish` is called from the worker's thread.
     """
@@ -125,70 +126,47 @@ class StereoWorker:
     def __init__(self, config: StereoMatcherConfig, publish: Callable[[RgbdFrame], None], name: str = "stereo") -> None:
         self._matcher = StereoMatcher(config)
         self._publish = publish
-        self._name = name
-        self._cond = threading.Condition()
-        self._pending: StereoPair | None = None
-        self._closed = False
-        self._thread: threading.Thread | None = None
+        self._worker: LatestWorker[StereoPair] = LatestWorker(self._match, f"{name}-matcher")
+        self._lock = threading.Lock()  # guards the counters
         self._submitted = self._matched = self._superseded = self._failed = 0
         self._last_match_s: float | None = None
 
     @property
     def stats(self) -> StereoStats:
-        with self._cond:
+        with self._lock:
             return StereoStats(self._submitted, self._matched, self._superseded, self._failed, self._last_match_s)
 
     def start(self) -> None:
-        with self._cond:
-            if self._closed:
-                raise RuntimeError("the stereo worker is closed")
-            if self._thread is None:
-                self._thread = threading.Thread(target=self._run, name=f"{self._name}-matcher", daemon=True)
-                self._thread.start()
+        self._worker.start()
 
     def submit(self, pair: StereoPair) -> None:
-        with self._cond:
-            if self._closed:
-                return
-            self._submitted += 1
-            if self._pending is not None:
-                self._superseded += 1
-            self._pending = pair
-            self._cond.notify()
+        superseded = self._worker.submit(pair)
+        if superseded is not None:
+            with self._lock:
+                self._submitted += 1
+                self._superseded += superseded
 
     def close(self, timeout_s: float = 5.0) -> None:
-        with self._cond:
-            self._closed = True
-            self._pending = None
-            self._cond.notify_all()
-            thread = self._thread
-        if thread is not None and thread is not threading.current_thread():
-            thread.join(timeout_s)
+        self._worker.close(timeout_s)
 
-    def _run(self) -> None:
-        while True:
-            with self._cond:
-                self._cond.wait_for(lambda: self._pending is not None or self._closed)
-                if self._closed:
-                    return
-                pair, self._pending = self._pending, None
-            t0 = time.perf_counter()
-            try:
-                frame = stereo_frame(pair, self._matcher)
-            except FusionInputError as exc:
-                self._count_failure(f"stereo pair at t={pair.stamp_s:.3f} dropped: {exc}")
-                continue
-            except Exception:  # a bug must not kill the worker: count it, log it, keep going
-                log.exception("stereo matching failed")
-                self._count_failure(None)
-                continue
-            with self._cond:
-                self._matched += 1
-                self._last_match_s = time.perf_counter() - t0
-            self._publish(frame)
+    def _match(self, pair: StereoPair) -> None:
+        t0 = time.perf_counter()
+        try:
+            frame = stereo_frame(pair, self._matcher)
+        except FusionInputError as exc:
+            self._count_failure(f"stereo pair at t={pair.stamp_s:.3f} dropped: {exc}")
+            return
+        except Exception:  # a bug must not kill the worker: count it, log it, keep going
+            log.exception("stereo matching failed")
+            self._count_failure(None)
+            return
+        with self._lock:
+            self._matched += 1
+            self._last_match_s = time.perf_counter() - t0
+        self._publish(frame)
 
     def _count_failure(self, message: str | None) -> None:
-        with self._cond:
+        with self._lock:
             self._failed += 1
             failed = self._failed
         if message is not None:

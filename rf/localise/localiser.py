@@ -37,6 +37,7 @@ from rf.fusion.errors import PoseUnavailable
 from rf.fusion.live_cloud import LiveCloud
 from rf.fusion.pipeline import transform_points
 from rf.fusion.pose_buffer import PoseBuffer
+from rf.latest_worker import LatestWorker
 from rf.localise.config import LocaliseConfig
 from rf.localise.planar import apply_at, delta_at, limit, planar
 from rf.localise.planar_gicp import align_planar
@@ -106,10 +107,7 @@ class Localiser:
         self._registrations = 0
         self._accepted = 0
         self._not_before_s: float | None = None  # frames captured earlier are skipped (see reset)
-        self._cond = threading.Condition()
-        self._pending: LiveCloud | None = None
-        self._thread: threading.Thread | None = None
-        self._closed = False
+        self._worker: LatestWorker[LiveCloud] = LatestWorker(self._process_logged, "localiser")
 
     @property
     def active(self) -> bool:
@@ -232,37 +230,19 @@ class Localiser:
 
     # ------------------------------------------------------------------ latest-wins worker
     def start(self) -> None:
-        with self._cond:
-            if self._thread is None and not self._closed and self.active:
-                self._thread = threading.Thread(target=self._run, name="localiser", daemon=True)
-                self._thread.start()
+        if self.active and not self._worker.closed:
+            self._worker.start()
 
     def submit(self, cloud: LiveCloud) -> None:
         """Hand a cloud to the worker (returns at once); the newest one waiting wins."""
-        with self._cond:
-            if self._closed or self._thread is None:
-                return
-            self._pending = cloud
-            self._cond.notify_all()
+        if self._worker.started:
+            self._worker.submit(cloud)
 
     def close(self, timeout_s: float = 5.0) -> None:
-        with self._cond:
-            self._closed = True
-            self._pending = None
-            self._cond.notify_all()
-            thread = self._thread
-        if thread is not None and thread is not threading.current_thread():
-            thread.join(timeout_s)
+        self._worker.close(timeout_s)
 
-    def _run(self) -> None:
-        while True:
-            with self._cond:
-                self._cond.wait_for(lambda: self._pending is not None or self._closed)
-                if self._closed:
-                    return
-                cloud, self._pending = self._pending, None
-            try:
-                self.process(cloud)
-            except Exception:  # a bug must not stop localisation for good: log it, keep the last correction
-                log.exception("registration of a frame failed")
-
+    def _process_logged(self, cloud: LiveCloud) -> None:
+        try:
+            self.process(cloud)
+        except Exception:  # a bug must not stop localisation for good: log it, keep the last correction
+            log.exception("registration of a frame failed")

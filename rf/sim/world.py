@@ -110,6 +110,11 @@ class SimWorld:
             self.geometry, self.texture, self.config.camera.intrinsics(), self.config.camera.min_depth_m,
             self.config.camera.max_depth_m,
         )
+        ss = camera.stereo.supersample if self.config.transport == "stereo" else 1
+        self._stereo_render = self.camera if ss == 1 else SimCamera(
+            self.geometry, self.texture, self.config.camera.intrinsics().scaled(camera.width * ss, camera.height),
+            camera.min_depth_m, camera.max_depth_m,
+        )  # fmt: skip
         if hasattr(self, "robot"):
             self.robot.geometry = self.geometry
 
@@ -260,19 +265,33 @@ class SimWorld:
         (the right's P[0, 3] = −fx · baseline); `StereoCamera.from_camera_infos` reads them back."""
         return self.stereo_camera.camera_infos(ros_version)
 
-    def render_stereo(self, pose_2d: tuple[float, float, float]) -> tuple[RenderedView, RenderedView]:
-        """(left, right) exact views with the base at world pose (x, y, yaw): the left is the camera's."""
+    def _stereo_poses(self, pose_2d: tuple[float, float, float]) -> tuple[vtf.SE3, vtf.SE3]:
+        """(T_world_left, T_world_right) with the base at world pose (x, y, yaw)."""
         T_world_left = se2_to_se3(*pose_2d) @ self.T_base_camera
         T_left_right = vtf.SE3.from_translation(np.array([self.config.camera.stereo.baseline_m, 0.0, 0.0]))
-        return self.camera.render(T_world_left), self.camera.render(T_world_left @ T_left_right)
+        return T_world_left, T_world_left @ T_left_right
+
+    def render_stereo(self, pose_2d: tuple[float, float, float]) -> tuple[RenderedView, RenderedView]:
+        """(left, right) exact views (one ray a pixel) with the base at world pose (x, y, yaw): the left is the camera's."""
+        T_world_left, T_world_right = self._stereo_poses(pose_2d)
+        return self.camera.render(T_world_left), self.camera.render(T_world_right)
+
+    def stereo_images(self, pose_2d: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray]:
+        """(left, right) (H, W, 3) uint8 BGR images the stereo camera takes: each pixel the mean of
+        `camera.stereo.supersample` rays across its width, not one ray through its centre."""
+        size = (self.camera.camera.width, self.camera.camera.height)
+        images = []
+        for T in self._stereo_poses(pose_2d):
+            bgr = np.ascontiguousarray(self._stereo_render.render(T).color[:, :, ::-1])
+            images.append(bgr if self._stereo_render is self.camera else cv2.resize(bgr, size, interpolation=cv2.INTER_AREA))
+        return images[0], images[1]
 
     def capture_stereo_at(self, pose_2d: tuple[float, float, float], stamp_s: float) -> StereoPair:
-        """What the robot's stereo camera sends: both views as JPEG, with the pair's camera_info."""
-        left, right = self.render_stereo(pose_2d)
+        """What the robot's stereo camera sends: both images as JPEG, with the pair's camera_info."""
         quality = [cv2.IMWRITE_JPEG_QUALITY, self.config.camera.stereo.jpeg_quality]
         encoded = []
-        for view in (left, right):
-            ok, jpeg = cv2.imencode(".jpg", np.ascontiguousarray(view.color[:, :, ::-1]), quality)  # RGB → BGR
+        for image in self.stereo_images(pose_2d):
+            ok, jpeg = cv2.imencode(".jpg", image, quality)
             if not ok:
                 raise RuntimeError("JPEG encoding of a stereo image failed")
             encoded.append(jpeg.tobytes())
