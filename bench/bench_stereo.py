@@ -36,24 +36,28 @@ import os
 import pathlib
 import platform
 import statistics
+import sys
 import time
 
 import cv2
 import numpy as np
 import viser.transforms as vtf
 
-from rf.frames import camera_mount, se2_to_se3
-from rf.fusion.camera_model import depth_from_disparity
-from rf.fusion.config import FusionConfig
-from rf.fusion.pipeline import FusionPipeline
-from rf.fusion.pose_buffer import PoseBuffer
-from rf.fusion.stereo import StereoMatcher, StereoMatcherConfig
-from rf.links.base import Odometry, VelocityCommand
-from rf.links.stereo_stream import stereo_frame
-from rf.sim.camera import SimCamera
-from rf.sim.config import SimLinkConfig
-from rf.sim.link import SimLink
-from rf.sim.world import SimWorld
+REPO = pathlib.Path(__file__).resolve().parent.parent
+sys.path[:0] = [str(REPO), str(REPO / "tests")]  # this checkout's project, and the tests' helpers
+
+from rf.frames import camera_mount, se2_to_se3  # noqa: E402
+from rf.fusion.camera_model import depth_from_disparity  # noqa: E402
+from rf.fusion.config import FusionConfig  # noqa: E402
+from rf.fusion.pipeline import FusionPipeline  # noqa: E402
+from rf.fusion.pose_buffer import PoseBuffer  # noqa: E402
+from rf.fusion.stereo import StereoMatcher, StereoMatcherConfig  # noqa: E402
+from rf.links.base import Odometry, VelocityCommand  # noqa: E402
+from rf.links.stereo_stream import stereo_frame  # noqa: E402
+from rf.sim.camera import SimCamera  # noqa: E402
+from rf.sim.config import SimLinkConfig  # noqa: E402
+from rf.sim.world import SimWorld  # noqa: E402
+from support import sim_into_fusion  # noqa: E402
 
 MOUNT = camera_mount(0.08, 0.0, 0.16)
 RESULTS = pathlib.Path(__file__).resolve().parent / "results" / "stereo.json"
@@ -237,25 +241,14 @@ def rate(world: SimWorld, reps: int) -> dict:
 
 def whole_path(seconds: float, rate_hz: float, transport: str = "stereo") -> dict:
     config = SimLinkConfig(transport=transport, camera={"rate_hz": rate_hz})
-    link = SimLink(config, MOUNT)
-    poses = PoseBuffer()
-    pipeline = FusionPipeline(FusionConfig(), MOUNT, link.T_world_odom, poses)
-    stamps: list[float] = []
-    pipeline.clouds.subscribe(lambda cloud: stamps.append(cloud.stamp_s))
-    link.odometry.subscribe(poses.add)
-    link.rgbd.subscribe(pipeline.submit)
-    pipeline.start()
-    link.start()
     cpu0, t0 = time.process_time(), time.monotonic()
-    try:
+    with sim_into_fusion(config, MOUNT) as (link, _, clouds):
         end = t0 + seconds
         while time.monotonic() < end:
             link.send_velocity(VelocityCommand(0.0, 0.3))
             time.sleep(0.05)
-    finally:
         cpu, wall = time.process_time() - cpu0, time.monotonic() - t0
-        link.close()
-        pipeline.close()
+    stamps = [cloud.stamp_s for cloud in clouds]
     steady = [s for s in stamps if s >= stamps[0] + 1.0] if stamps else []
     hz = (len(steady) - 1) / (steady[-1] - steady[0]) if len(steady) > 2 else 0.0
     out = {"transport": transport, "camera_rate_hz": rate_hz, "seconds": round(wall, 1), "fused_hz": round(hz, 1),

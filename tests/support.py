@@ -1,11 +1,18 @@
-"""Helpers several test modules share: polling for a condition, a link that records commands."""
+"""Helpers several test modules (and benches) share: polling for a condition, a link that records
+commands, the threaded simulator feeding a fusion worker."""
 
 from __future__ import annotations
 
+import contextlib
 import time
-from typing import Callable, TypeVar
+from typing import Callable, Iterator, TypeVar
 
+import viser.transforms as vtf
+
+from rf.fusion import FusionConfig, FusionPipeline, LiveCloud, PoseBuffer
 from rf.links.base import LinkDown, LinkState, RobotLink, VelocityCommand
+from rf.sim.config import SimLinkConfig
+from rf.sim.link import SimLink
 
 T = TypeVar("T")
 
@@ -60,3 +67,26 @@ def app_routes(routes, prefix: str = "") -> list[tuple[str, object]]:
         else:
             found.append((prefix + getattr(route, "path", ""), route))
     return found
+
+
+@contextlib.contextmanager
+def sim_into_fusion(
+    config: SimLinkConfig, T_base_camera: vtf.SE3, pose_buffer_s: float | None = None
+) -> Iterator[tuple[SimLink, FusionPipeline, list[LiveCloud]]]:
+    """The threaded simulator's odometry into a PoseBuffer and its frames into a FusionPipeline
+    worker (default fusion settings), as `rf serve` wires a link, minus the views; both started.
+    Yields (link, pipeline, every cloud fused, in order); both closed on exit."""
+    link = SimLink(config, T_base_camera)
+    poses = PoseBuffer() if pose_buffer_s is None else PoseBuffer(pose_buffer_s)
+    pipeline = FusionPipeline(FusionConfig(), T_base_camera, link.T_world_odom, poses)
+    clouds: list[LiveCloud] = []
+    pipeline.clouds.subscribe(clouds.append)
+    link.odometry.subscribe(poses.add)
+    link.rgbd.subscribe(pipeline.submit)
+    pipeline.start()
+    link.start()
+    try:
+        yield link, pipeline, clouds
+    finally:
+        link.close()
+        pipeline.close()

@@ -16,8 +16,7 @@ from rf.fusion import FusionConfig, FusionPipeline, LiveCloud, PoseBuffer, pipel
 from rf.frames import camera_mount
 from rf.links.base import Odometry, RgbdFrame, VelocityCommand
 from rf.sim.config import SimLinkConfig
-from rf.sim.link import SimLink
-from support import wait_for
+from support import sim_into_fusion, wait_for
 
 MOUNT = camera_mount(0.08, 0.0, 0.16)
 CAM = PinholeCamera(30.0, 30.0, 15.5, 11.5, 32, 24)
@@ -157,21 +156,10 @@ def test_lagging_odometry_delays_frames_but_keeps_their_rate(latency_s: float) -
     waits for its pose, yet all are fused (the single-slot worker managed 7.4 Hz at 0.15 s)."""
     config = SimLinkConfig(odometry={"latency_s": latency_s},
                            camera={"width": 64, "height": 36, "rate_hz": 30.0})
-    link = SimLink(config, MOUNT)
-    poses = PoseBuffer()
-    pipe = FusionPipeline(FusionConfig(), MOUNT, link.T_world_odom, poses)
-    stamps: list[float] = []
-    pipe.clouds.subscribe(lambda cloud: stamps.append(cloud.stamp_s))
-    link.odometry.subscribe(poses.add)
-    link.rgbd.subscribe(pipe.submit)
-    pipe.start()
-    link.start()
-    try:
+    with sim_into_fusion(config, MOUNT) as (link, pipe, clouds):
         link.send_velocity(VelocityCommand(0.1, 0.4))
         time.sleep(4.0)
-    finally:
-        link.close()
-        pipe.close()
+    stamps = [cloud.stamp_s for cloud in clouds]
     fused = [t for t in stamps if t >= stamps[0] + 0.5]  # after start-up
     rate_hz = (len(fused) - 1) / (fused[-1] - fused[0])
     s = pipe.stats

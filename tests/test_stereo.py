@@ -13,10 +13,7 @@ import viser.transforms as vtf
 
 from rf.camera import PinholeCamera
 from rf.frames import camera_mount
-from rf.fusion.config import FusionConfig
 from rf.fusion.errors import FusionInputError
-from rf.fusion.pipeline import FusionPipeline
-from rf.fusion.pose_buffer import PoseBuffer
 from rf.fusion.stereo import StereoCamera, StereoMatcher, StereoMatcherConfig, refine_disparity
 from rf.links.base import RgbdFrame
 from rf.links.stereo_stream import StereoPair, StereoPairing, StereoWorker, stereo_frame
@@ -24,7 +21,7 @@ from rf.sim.camera import SimCamera
 from rf.sim.config import SimLinkConfig
 from rf.sim.link import SimLink
 from rf.sim.world import SimWorld
-from support import wait_for
+from support import sim_into_fusion, wait_for
 
 MOUNT = camera_mount(0.08, 0.0, 0.16)
 HD720 = PinholeCamera.from_fov(np.radians(54.0), 1280, 720)
@@ -342,20 +339,8 @@ def test_manual_stepping_with_stereo_publishes_matched_frames(world) -> None:
 def test_sim_link_threads_fuse_the_stereo_stream() -> None:
     """The whole sim path: render pair → JPEG → match on the worker → RgbdFrame → fusion."""
     config = SimLinkConfig(transport="stereo", camera={"rate_hz": 10.0, "stereo": {"matcher": {"scale": 0.25}}})
-    link = SimLink(config, MOUNT)
-    poses = PoseBuffer(10.0)
-    pipeline = FusionPipeline(FusionConfig(), MOUNT, link.T_world_odom, poses)
-    clouds = []
-    pipeline.clouds.subscribe(clouds.append)
-    link.odometry.subscribe(poses.add)
-    link.rgbd.subscribe(pipeline.submit)
-    pipeline.start()
-    link.start()
-    try:
+    with sim_into_fusion(config, MOUNT, pose_buffer_s=10.0) as (link, _, clouds):
         wait_for(lambda: len(clouds) >= 3, timeout_s=30, what="three fused stereo clouds")
-    finally:
-        link.close()
-        pipeline.close()
     assert link.stereo is not None and link.stereo.stats.matched >= 3
     cloud = clouds[-1]
     assert cloud.points_world.shape[0] > 1000

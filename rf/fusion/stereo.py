@@ -167,9 +167,9 @@ class StereoMatcherConfig(BaseModel):
     speckle_range_px: int = Field(2, ge=0, le=16, description="largest disparity step inside one island")
     mode: Literal["sgbm_3way", "sgbm", "hh"] = "sgbm_3way"
     subpixel_iterations: int = Field(
-        3, ge=0, le=10, description="Lucas-Kanade steps refining SGBM's disparity (0: SGBM's own sub-pixel fit, which pulls toward whole pixels)"
+        2, ge=0, le=10, description="Lucas-Kanade steps refining SGBM's disparity (0: SGBM's own sub-pixel fit, which pulls toward whole pixels)"
     )
-    subpixel_window_px: int = Field(13, ge=3, le=31, description="window of the refinement, odd, pixels at the matching scale")
+    subpixel_window_px: int = Field(9, ge=3, le=31, description="window of the refinement, odd, pixels at the matching scale")
 
     @field_validator("block_size", "subpixel_window_px")
     @classmethod
@@ -287,7 +287,7 @@ class StereoMatcher:
 
 
 def refine_disparity(
-    grey_left: np.ndarray, grey_right: np.ndarray, disparity: np.ndarray, window_px: int = 13, iterations: int = 3,
+    grey_left: np.ndarray, grey_right: np.ndarray, disparity: np.ndarray, window_px: int = 9, iterations: int = 2,
     max_shift_px: float = 0.5, blur_px: float = 1.0,
 ) -> np.ndarray:
     """Sub-pixel disparity by Lucas–Kanade along the rows, starting from `disparity`.

@@ -44,12 +44,10 @@ class SimStereoConfig(_Model):
         "maze's texture has none: the fine detail real surfaces have and matching needs (the splats keep the maze's "
         "texture; it costs the renderer ~1.5-2x)",
     )  # fmt: skip
-    supersample: int = pydantic.Field(
-        4, ge=1, le=8,
-        description="rays across each pixel along its row, averaged, as a camera pixel integrates the light over its "
-        "width: one ray a pixel, the maze's sharp texture aliases and the sub-pixel disparity (which runs along the "
-        "rows) is lost — 2 cm at 2 m is 0.11 px at 640 x 360 (bench/bench_stereo.py); costs the renderer this many times",
-    )  # fmt: skip
+    # A camera pixel integrates the light over its width; one ray a pixel, the maze's sharp texture
+    # aliases and the sub-pixel disparity (along the rows: 2 cm at 2 m is 0.11 px at 640 x 360) is
+    # lost (bench/bench_stereo.py). Costs the renderer this many times.
+    supersample: int = pydantic.Field(4, ge=1, le=8, description="rays across each pixel along its row, averaged")
     matcher: StereoMatcherConfig = StereoMatcherConfig()
 
 
