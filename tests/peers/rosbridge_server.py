@@ -123,8 +123,10 @@ class Subscription:
                     if wait > 0:
                         await asyncio.sleep(wait)
                     message = self.queue.popleft()
-                    await self.ws.send(encode({"op": "publish", "topic": self.topic, "msg": message}, self.compression))
+                    # Stamped before the send, as rosbridge_library's MessageHandler.handle_message
+                    # does: throttle_rate spaces the starts of publishes, not the gaps between them.
                     self.last_sent = time.monotonic()
+                    await self.ws.send(encode({"op": "publish", "topic": self.topic, "msg": message}, self.compression))
         except websockets.exceptions.ConnectionClosed:
             pass
 
