@@ -22,19 +22,18 @@ room size) shaped. Packet loss is not emulated (a user-space proxy cannot drop T
 
 from __future__ import annotations
 
-import argparse
 import asyncio
 import json
 import multiprocessing
 import os
-import pathlib
 import threading
 import time
 
 import numpy as np
 import websockets
 
-from shaped_link import REPO, add_remote_address, enter_namespace, link_description, pct, shape_loopback, unshape_loopback
+import shaped_link
+from shaped_link import REPO, link_description, pct, shape_loopback, unshape_loopback
 
 from peers import viser_viewer  # noqa: E402
 from peers.delay_proxy import DelayProxy  # noqa: E402
@@ -162,13 +161,7 @@ def view_figures(frames: list, sent: list, seconds: float) -> dict:
 
 
 def main() -> None:
-    enter_namespace()
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=30.0)
-    parser.add_argument("--quick", action="store_true", help="the 200k maze on the shaped link only (the test)")
-    parser.add_argument("--out", type=pathlib.Path, default=REPO / "bench" / "results" / "remote_link.json")
-    args = parser.parse_args()
-    add_remote_address(REMOTE_IP)
+    args = shaped_link.start(__doc__, REMOTE_IP, 30.0, "the 200k maze on the shaped link only (the test)", "remote_link.json")
     no_budget, no_preview = {"max_mbps": 10_000.0}, {"scene_preview_gaussians": 0}  # the behaviour before
     cases = [(200_000, "shaped", {})] if args.quick else [
         (200_000, "loopback", {}), (200_000, "remote", no_budget), (200_000, "remote", {}),

@@ -24,7 +24,6 @@ of 640x360 against HD720 depth at 1 cm voxels and 2.5 m range (the simulator's m
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
@@ -37,7 +36,8 @@ import time
 
 import numpy as np
 
-from shaped_link import REPO, add_remote_address, enter_namespace, link_description, pct, shape_loopback, unshape_loopback
+import shaped_link
+from shaped_link import REPO, link_description, pct, shape_loopback, unshape_loopback
 
 from peers.rosbridge_server import redwood_frames  # noqa: E402
 from rf.camera import PinholeCamera  # noqa: E402
@@ -285,13 +285,7 @@ def voxel_fill(voxel_m: float = 0.01, max_range_m: float = 2.5, n_poses: int = 1
 
 
 def main() -> None:
-    enter_namespace()
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=20.0)
-    parser.add_argument("--quick", action="store_true", help="raw HD720 and the shipped config only (the test)")
-    parser.add_argument("--out", type=pathlib.Path, default=REPO / "bench" / "results" / "uplink.json")
-    args = parser.parse_args()
-    add_remote_address(REMOTE_IP)
+    args = shaped_link.start(__doc__, REMOTE_IP, 20.0, "raw HD720 and the shipped config only (the test)", "uplink.json")
     cases = [c for c in CASES if not args.quick or c[0].startswith("raw") or c[3]]
     load_at_start = os.getloadavg()[0]
     errors = point_errors()

@@ -10,6 +10,7 @@ delay comes from a user-space proxy (tests/peers/delay_proxy.py): the kernel has
 
 from __future__ import annotations
 
+import argparse
 import os
 import pathlib
 import subprocess
@@ -24,6 +25,19 @@ for _path in (REPO, REPO / "tests"):
         sys.path.insert(0, str(_path))
 RATE = "20mbit"
 QUEUE_PACKETS = 100
+
+
+def start(doc: str, remote_ip: str, seconds: float, quick_help: str, results_name: str) -> argparse.Namespace:
+    """A shaped bench's start: into its own namespace, its arguments (--seconds per case, --quick,
+    --out, default bench/results/`results_name`), and `remote_ip` on the loopback for the far end."""
+    enter_namespace()
+    parser = argparse.ArgumentParser(description=doc.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=seconds)
+    parser.add_argument("--quick", action="store_true", help=quick_help)
+    parser.add_argument("--out", type=pathlib.Path, default=REPO / "bench" / "results" / results_name)
+    args = parser.parse_args()
+    add_remote_address(remote_ip)
+    return args
 
 
 def enter_namespace() -> None:
