@@ -203,8 +203,10 @@ def accuracy(world: SimWorld, point_sampled: SimWorld) -> dict:
 def rate(world: SimWorld, reps: int) -> dict:
     pair = world.capture_stereo_at(CORRIDOR_POSES[0], 0.0)
     matcher = StereoMatcher(StereoMatcherConfig(scale=0.5))
+    sgbm_only = StereoMatcher(StereoMatcherConfig(scale=0.5, subpixel_iterations=0))  # what the refinement adds
     stereo_frame(pair, matcher)  # warm: matcher buffers
-    decode, match, total = [], [], []
+    stereo_frame(pair, sgbm_only)
+    decode, match, total, unrefined = [], [], [], []
     for _ in range(reps):
         t0 = time.perf_counter()
         colour, grey = matcher.decode(pair.left, pair.right)
@@ -213,7 +215,9 @@ def rate(world: SimWorld, reps: int) -> dict:
         t2 = time.perf_counter()
         stereo_frame(pair, matcher)
         t3 = time.perf_counter()
-        decode.append(t1 - t0), match.append(t2 - t1), total.append(t3 - t2)
+        sgbm_only.match(colour, grey, pair.camera)
+        t4 = time.perf_counter()
+        decode.append(t1 - t0), match.append(t2 - t1), total.append(t3 - t2), unrefined.append(t4 - t3)
     # Baseline: fusing the raw HD720 depth frame the raw transport sends (1 cm voxels).
     raw_world = SimWorld(SimLinkConfig(manual_step=True), MOUNT)
     raw = raw_world.capture_frame_at(CORRIDOR_POSES[0], 1.0)
@@ -227,14 +231,16 @@ def rate(world: SimWorld, reps: int) -> dict:
         t0 = time.perf_counter()
         pipeline.fuse(raw)
         base.append(time.perf_counter() - t0)
-    ms = {k: round(statistics.median(v) * 1000, 2) for k, v in (("decode", decode), ("match", match), ("pair", total), ("raw_fuse", base))}
+    ms = {k: round(statistics.median(v) * 1000, 2)
+          for k, v in (("decode", decode), ("match", match), ("match_sgbm_only", unrefined), ("pair", total), ("raw_fuse", base))}
     out = {
         "cv2_threads": cv2.getNumThreads(),
         "median_ms": ms,
         "pair_hz": round(1000 / ms["pair"], 1),
         "pair_over_raw_fuse_ratio": round(ms["pair"] / ms["raw_fuse"], 2),
+        "match_over_sgbm_only_ratio": round(ms["match"] / ms["match_sgbm_only"], 2),
     }
-    print(f"640x360 pair: decode {ms['decode']} + match {ms['match']} → {ms['pair']} ms ({out['pair_hz']} Hz); "
+    print(f"640x360 pair: decode {ms['decode']} + match {ms['match']} (SGBM alone {ms['match_sgbm_only']}) → {ms['pair']} ms ({out['pair_hz']} Hz); "
           f"baseline raw HD720 fuse {ms['raw_fuse']} ms; ratio {out['pair_over_raw_fuse_ratio']}")  # fmt: skip
     return out
 
