@@ -38,6 +38,8 @@ link:
       speckle_window_px: 100
       speckle_range_px: 2
       mode: sgbm_3way
+      subpixel_iterations: 2           # Lucas-Kanade steps after SGBM (0: SGBM's own fit, pulled to whole pixels)
+      subpixel_window_px: 9
   # The camera mount (T_base_camera) comes from the robot's static TF: base_frame → the left
   # image's header.frame_id (zed_left_camera_optical_frame on 4.x).
   tf_static_topic: /tf_static
