@@ -2,13 +2,17 @@
 the whole sim stereo path, and the bytes a pair costs on the uplink.
 
 - Accuracy: the sim renders the ZED Mini–like HD720 pair (63 mm baseline) from the grained maze,
-  JPEG at the shipped quality; `StereoMatcher` matches it at 640 x 360 (scale 0.5) and at HD720
-  (scale 1.0). Error = |stereo depth − exact depth| per pixel of the left camera at the matching
-  scale. "Wall at 2 m": the left camera facing a room wall square-on from 1.8–2.2 m, the wall's
-  pixels, per distance and together (the issue's target: p95 ≤ 2 cm at 2 m, i.e. disparity within
-  0.11 px at 640 x 360). "Corridor": poses in and around the maze, by true depth bin.
-  For comparison, OpenCV's block matcher (`StereoBM`) on the same pairs.
-- Rate at 640 x 360 on this machine's 2 cores: decode (JPEG at half size) + SGBM + depth of one
+  area-sampled (`camera.stereo.supersample`), JPEG at the shipped quality; `StereoMatcher` matches
+  it at 640 x 360 (scale 0.5) and at HD720 (scale 1.0). Error = |stereo depth − exact depth| per
+  pixel of the left camera at the matching scale, and point-to-truth (each stereo point to the
+  nearest point of the exact cloud). "Wall at 2 m": the left camera facing a room wall square-on
+  from 1.8–2.2 m, the pixels whose true depth is within 0.1 m of that (the wall, and the corridor's
+  sides where they pass through it), per distance and together (the issue's target: p95 ≤ 2 cm at
+  2 m; `bound`: Δz = z² Δd / (fx B), 2 cm is 0.11 px at 640 x 360). The error sources, each turned
+  back on alone: SGBM's own sub-pixel fit (its share of disparities on whole pixels shows the pull),
+  and the point-sampled pair (one ray a pixel: the texture aliases). "Corridor": poses in and
+  around the maze, by true depth bin. For comparison, OpenCV's block matcher (`StereoBM`).
+- Rate at 640 x 360 on this machine's 2 cores: decode (JPEG at half size) + SGBM + sub-pixel + depth of one
   pair, median over repetitions; named baseline in the same run: `FusionPipeline.fuse` of the raw
   HD720 depth frame the sim's raw transport sends (the ratio moves less with the load than either).
 - The whole sim stereo path: `SimLink` (`link.transport: stereo`, its own threads: render pair →
@@ -32,24 +36,28 @@ import os
 import pathlib
 import platform
 import statistics
+import sys
 import time
 
 import cv2
 import numpy as np
 import viser.transforms as vtf
 
-from rf.frames import camera_mount, se2_to_se3
-from rf.fusion.camera_model import depth_from_disparity
-from rf.fusion.config import FusionConfig
-from rf.fusion.pipeline import FusionPipeline
-from rf.fusion.pose_buffer import PoseBuffer
-from rf.fusion.stereo import StereoMatcher, StereoMatcherConfig
-from rf.links.base import Odometry, VelocityCommand
-from rf.links.stereo_stream import stereo_frame
-from rf.sim.camera import SimCamera
-from rf.sim.config import SimLinkConfig
-from rf.sim.link import SimLink
-from rf.sim.world import SimWorld
+REPO = pathlib.Path(__file__).resolve().parent.parent
+sys.path[:0] = [str(REPO), str(REPO / "tests")]  # this checkout's project, and the tests' helpers
+
+from rf.frames import camera_mount, se2_to_se3  # noqa: E402
+from rf.fusion.camera_model import depth_from_disparity  # noqa: E402
+from rf.fusion.config import FusionConfig  # noqa: E402
+from rf.fusion.pipeline import FusionPipeline  # noqa: E402
+from rf.fusion.pose_buffer import PoseBuffer  # noqa: E402
+from rf.fusion.stereo import StereoMatcher, StereoMatcherConfig  # noqa: E402
+from rf.links.base import Odometry, VelocityCommand  # noqa: E402
+from rf.links.stereo_stream import stereo_frame  # noqa: E402
+from rf.sim.camera import SimCamera  # noqa: E402
+from rf.sim.config import SimLinkConfig  # noqa: E402
+from rf.sim.world import SimWorld  # noqa: E402
+from support import sim_into_fusion  # noqa: E402
 
 MOUNT = camera_mount(0.08, 0.0, 0.16)
 RESULTS = pathlib.Path(__file__).resolve().parent / "results" / "stereo.json"
@@ -99,29 +107,65 @@ def error_stats(depth: np.ndarray, truth: np.ndarray, select: np.ndarray) -> dic
     }
 
 
-def accuracy(world: SimWorld) -> dict:
+def point_to_truth_m(depth: np.ndarray, truth: np.ndarray, camera, select: np.ndarray) -> np.ndarray:
+    """Distance of each selected stereo point (camera frame) to the nearest point of the true cloud
+    (the sim's exact depth at the same camera, every pixel): a point put on the wrong side of a depth
+    edge but on the surface behind counts as what it is, a point on a surface."""
+    from scipy.spatial import cKDTree
+
+    from rf.fusion.camera_model import backproject
+
+    stereo = backproject(np.where(select & np.isfinite(depth), depth, 0).astype(np.float32), camera).reshape(-1, 3)
+    true = backproject(truth.astype(np.float32), camera).reshape(-1, 3)
+    d, _ = cKDTree(true[true[:, 2] > 0]).query(stereo[stereo[:, 2] > 0])
+    return d
+
+
+def disparity_bound(camera, baseline_m: float, z_m: float = 2.0, dz_m: float = 0.02) -> dict:
+    """Δz = z² Δd / (fx B): the disparity error that makes `dz_m` at `z_m`, and SGBM's 1/16 px step in depth there."""
+    per_px_m = z_m * z_m / (camera.fx * baseline_m)
+    return {"fx_px": round(camera.fx, 2), "baseline_m": baseline_m, "depth_m_per_disparity_px_at_2m": round(per_px_m, 4),
+            "disparity_px_for_2cm_at_2m": round(dz_m / per_px_m, 4), "sgbm_step_1_16px_in_cm_at_2m": round(per_px_m / 16 * 100, 2)}
+
+
+# (name, the sim's stereo world, matcher): the shipped pipeline, and each error source turned back on alone.
+def variants(world: SimWorld, point_sampled: SimWorld) -> list[tuple[str, SimWorld, StereoMatcherConfig]]:
+    return [
+        ("640x360", world, StereoMatcherConfig(scale=0.5)),
+        ("640x360, SGBM's own sub-pixel (subpixel_iterations 0)", world, StereoMatcherConfig(scale=0.5, subpixel_iterations=0)),
+        ("640x360, point-sampled pair (supersample 1)", point_sampled, StereoMatcherConfig(scale=0.5)),
+        ("640x360, point-sampled, SGBM's own sub-pixel (the pipeline before)", point_sampled,
+         StereoMatcherConfig(scale=0.5, subpixel_iterations=0)),
+        ("1280x720", world, StereoMatcherConfig(scale=1.0)),
+    ]  # fmt: skip
+
+
+def accuracy(world: SimWorld, point_sampled: SimWorld) -> dict:
     out: dict = {}
-    for scale in (0.5, 1.0):
-        matcher = StereoMatcher(StereoMatcherConfig(scale=scale))
-        walls, bm_walls, by_distance = [], [], {}
+    for name, w, config in variants(world, point_sampled):
+        matcher = StereoMatcher(config)
+        walls, bm_walls, by_distance, to_truth, integer_near = [], [], {}, [], []
         for distance_m in WALL_DISTANCES_M:
-            pose = wall_pose(world, distance_m)
-            pair = world.capture_stereo_at(pose, 0.0)
+            pose = wall_pose(w, distance_m)
+            pair = w.capture_stereo_at(pose, 0.0)
             result = matcher.compute(pair.left, pair.right, pair.camera)
-            truth = truth_at(world, pose, result.camera.left)
+            truth = truth_at(w, pose, result.camera.left)
             wall = np.abs(truth - distance_m) < 0.1
             walls.append((result.depth_m[wall], truth[wall]))
-            bm_walls.append((block_matcher_depth(pair, scale)[wall], truth[wall]))
+            bm_walls.append((block_matcher_depth(pair, config.scale)[wall], truth[wall]))
             by_distance[f"{distance_m} m"] = error_stats(result.depth_m[wall], truth[wall], np.ones(int(wall.sum()), bool))
+            to_truth.append(point_to_truth_m(result.depth_m, truth, result.camera.left, wall))
+            d = result.disparity[wall]
+            d = d[np.isfinite(d)]
+            integer_near.append(np.abs(d - np.round(d)) <= 1 / 32)  # pixel locking: share within 1/32 px of a whole pixel
         corridor: list = []
         bm_corridor: list = []
         for pose in CORRIDOR_POSES:
-            pair = world.capture_stereo_at(pose, 0.0)
+            pair = w.capture_stereo_at(pose, 0.0)
             result = matcher.compute(pair.left, pair.right, pair.camera)
-            truth = truth_at(world, pose, result.camera.left)
+            truth = truth_at(w, pose, result.camera.left)
             corridor.append((result.depth_m.ravel(), truth.ravel()))
-            bm_corridor.append((block_matcher_depth(pair, scale).ravel(), truth.ravel()))
-        size = f"{result.camera.left.width}x{result.camera.left.height}"
+            bm_corridor.append((block_matcher_depth(pair, config.scale).ravel(), truth.ravel()))
 
         def joined(items):
             return np.concatenate([a for a, _ in items]), np.concatenate([b for _, b in items])
@@ -130,28 +174,39 @@ def accuracy(world: SimWorld) -> dict:
         zb, tb = joined(bm_walls)
         zc, tc = joined(corridor)
         zbc, tbc = joined(bm_corridor)
-        out[size] = {
+        pt = np.concatenate(to_truth)
+        out[name] = {
+            "size": f"{result.camera.left.width}x{result.camera.left.height}",
+            "matcher": config.model_dump(),
+            "supersample": w.config.camera.stereo.supersample,
             "num_disparities": matcher.num_disparities(result.camera),
+            "bound": disparity_bound(result.camera.left, result.camera.baseline_m),
             "wall_2m": error_stats(z, t, np.ones(t.shape, bool)),
+            "wall_2m_point_to_truth": {"p50_cm": round(float(np.percentile(pt, 50)) * 100, 2),
+                                       "p95_cm": round(float(np.percentile(pt, 95)) * 100, 2)},
+            "wall_2m_disparities_on_whole_pixels": round(float(np.mean(np.concatenate(integer_near))), 3),
             "wall_by_distance": by_distance,
             "wall_2m_stereo_bm": error_stats(zb, tb, np.ones(tb.shape, bool)),
             "corridor": {f"{lo}-{hi} m": error_stats(zc, tc, (tc >= lo) & (tc < hi)) for lo, hi in DEPTH_BINS_M},
             "corridor_all": error_stats(zc, tc, tc > 0),
             "corridor_all_stereo_bm": error_stats(zbc, tbc, tbc > 0),
         }
-        w = out[size]["wall_2m"]
-        print(f"{size}: wall at 2 m p50 {w['p50_cm']} cm p95 {w['p95_cm']} cm matched {w['matched_fraction']:.2f}; "
-              f"StereoBM p95 {out[size]['wall_2m_stereo_bm'].get('p95_cm')} cm; corridor all p95 {out[size]['corridor_all']['p95_cm']} cm "
-              f"matched {out[size]['corridor_all']['matched_fraction']:.2f} (StereoBM {out[size]['corridor_all_stereo_bm'].get('p95_cm')} cm, "
-              f"matched {out[size]['corridor_all_stereo_bm']['matched_fraction']:.2f})")  # fmt: skip
+        r = out[name]
+        wl = r["wall_2m"]
+        print(f"{name}: wall at 1.8-2.2 m depth error p50 {wl['p50_cm']} p95 {wl['p95_cm']} cm, point-to-truth p95 "
+              f"{r['wall_2m_point_to_truth']['p95_cm']} cm, matched {wl['matched_fraction']:.2f}, on whole pixels "
+              f"{r['wall_2m_disparities_on_whole_pixels']:.2f} (2 cm = {r['bound']['disparity_px_for_2cm_at_2m']} px); corridor p95 "
+              f"{r['corridor_all']['p95_cm']} cm matched {r['corridor_all']['matched_fraction']:.2f}")  # fmt: skip
     return out
 
 
 def rate(world: SimWorld, reps: int) -> dict:
     pair = world.capture_stereo_at(CORRIDOR_POSES[0], 0.0)
     matcher = StereoMatcher(StereoMatcherConfig(scale=0.5))
+    sgbm_only = StereoMatcher(StereoMatcherConfig(scale=0.5, subpixel_iterations=0))  # what the refinement adds
     stereo_frame(pair, matcher)  # warm: matcher buffers
-    decode, match, total = [], [], []
+    stereo_frame(pair, sgbm_only)
+    decode, match, total, unrefined = [], [], [], []
     for _ in range(reps):
         t0 = time.perf_counter()
         colour, grey = matcher.decode(pair.left, pair.right)
@@ -160,7 +215,9 @@ def rate(world: SimWorld, reps: int) -> dict:
         t2 = time.perf_counter()
         stereo_frame(pair, matcher)
         t3 = time.perf_counter()
-        decode.append(t1 - t0), match.append(t2 - t1), total.append(t3 - t2)
+        sgbm_only.match(colour, grey, pair.camera)
+        t4 = time.perf_counter()
+        decode.append(t1 - t0), match.append(t2 - t1), total.append(t3 - t2), unrefined.append(t4 - t3)
     # Baseline: fusing the raw HD720 depth frame the raw transport sends (1 cm voxels).
     raw_world = SimWorld(SimLinkConfig(manual_step=True), MOUNT)
     raw = raw_world.capture_frame_at(CORRIDOR_POSES[0], 1.0)
@@ -174,39 +231,30 @@ def rate(world: SimWorld, reps: int) -> dict:
         t0 = time.perf_counter()
         pipeline.fuse(raw)
         base.append(time.perf_counter() - t0)
-    ms = {k: round(statistics.median(v) * 1000, 2) for k, v in (("decode", decode), ("match", match), ("pair", total), ("raw_fuse", base))}
+    ms = {k: round(statistics.median(v) * 1000, 2)
+          for k, v in (("decode", decode), ("match", match), ("match_sgbm_only", unrefined), ("pair", total), ("raw_fuse", base))}
     out = {
         "cv2_threads": cv2.getNumThreads(),
         "median_ms": ms,
         "pair_hz": round(1000 / ms["pair"], 1),
         "pair_over_raw_fuse_ratio": round(ms["pair"] / ms["raw_fuse"], 2),
+        "match_over_sgbm_only_ratio": round(ms["match"] / ms["match_sgbm_only"], 2),
     }
-    print(f"640x360 pair: decode {ms['decode']} + match {ms['match']} → {ms['pair']} ms ({out['pair_hz']} Hz); "
+    print(f"640x360 pair: decode {ms['decode']} + match {ms['match']} (SGBM alone {ms['match_sgbm_only']}) → {ms['pair']} ms ({out['pair_hz']} Hz); "
           f"baseline raw HD720 fuse {ms['raw_fuse']} ms; ratio {out['pair_over_raw_fuse_ratio']}")  # fmt: skip
     return out
 
 
 def whole_path(seconds: float, rate_hz: float, transport: str = "stereo") -> dict:
     config = SimLinkConfig(transport=transport, camera={"rate_hz": rate_hz})
-    link = SimLink(config, MOUNT)
-    poses = PoseBuffer()
-    pipeline = FusionPipeline(FusionConfig(), MOUNT, link.T_world_odom, poses)
-    stamps: list[float] = []
-    pipeline.clouds.subscribe(lambda cloud: stamps.append(cloud.stamp_s))
-    link.odometry.subscribe(poses.add)
-    link.rgbd.subscribe(pipeline.submit)
-    pipeline.start()
-    link.start()
     cpu0, t0 = time.process_time(), time.monotonic()
-    try:
+    with sim_into_fusion(config, MOUNT) as (link, _, clouds):
         end = t0 + seconds
         while time.monotonic() < end:
             link.send_velocity(VelocityCommand(0.0, 0.3))
             time.sleep(0.05)
-    finally:
         cpu, wall = time.process_time() - cpu0, time.monotonic() - t0
-        link.close()
-        pipeline.close()
+    stamps = [cloud.stamp_s for cloud in clouds]
     steady = [s for s in stamps if s >= stamps[0] + 1.0] if stamps else []
     hz = (len(steady) - 1) / (steady[-1] - steady[0]) if len(steady) > 2 else 0.0
     out = {"transport": transport, "camera_rate_hz": rate_hz, "seconds": round(wall, 1), "fused_hz": round(hz, 1),
@@ -223,7 +271,7 @@ def whole_path(seconds: float, rate_hz: float, transport: str = "stereo") -> dic
 def bytes_per_frame(world: SimWorld) -> dict:
     cam = world.camera.camera
     out: dict = {"image": f"{cam.width}x{cam.height}"}
-    views = [view.color[:, :, ::-1] for pose in CORRIDOR_POSES for view in world.render_stereo(pose)]  # BGR
+    views = [image for pose in CORRIDOR_POSES for image in world.stereo_images(pose)]  # BGR, as the camera sends them
     half = [cv2.resize(v, (cam.width // 2, cam.height // 2), interpolation=cv2.INTER_AREA) for v in views]
     for quality in (80, 90, 95):
         for name, images in (("", views), ("_half", half)):  # HD720, and the camera's 2x downscale (640 x 360)
@@ -247,8 +295,9 @@ def main() -> None:
     args = parser.parse_args()
     load_before = os.getloadavg()
     world = SimWorld(SimLinkConfig(manual_step=True, transport="stereo"), MOUNT)
+    point_sampled = SimWorld(SimLinkConfig(manual_step=True, transport="stereo", camera={"stereo": {"supersample": 1}}), MOUNT)
     results: dict = {"machine": platform.platform(), "cpus": os.cpu_count(), "load_average_before": load_before}
-    results["accuracy"] = accuracy(world)
+    results["accuracy"] = accuracy(world, point_sampled)
     results["rate_640x360"] = rate(world, args.reps)
     results["bytes"] = bytes_per_frame(world)
     # Baseline in the same run: the raw transport (exact HD720 depth, no matching) at the same rate.
