@@ -3,6 +3,8 @@
 ```yaml
 link:   {type: sim | rosbridge | opencr | replay, ...}   # that link's config model
 robot:  {camera_mount: {...}, start_pose: {...}}
+# or, for several robots in one world (instead of `link:` and `robot:`):
+robots: [{name, colour, link: {...}, camera_mount: {...}, start_pose: {...}, teleop_caps: {...}}, ...]
 scene:  {path: ..., T_world_scene: {...}}        # or `maze:` to generate the sim maze as splats
 fusion: {...}                                    # rf.fusion.FusionConfig
 localise: {enabled: true, ...}                   # rf.localise.LocaliseConfig (map → odom)
@@ -13,15 +15,21 @@ server: {host: 127.0.0.1, port: 8000, token: null}
 record: {dir: null, on_start: false, ...}          # rf.record.RecordConfig (MCAP sessions)
 ```
 
+A config with `link:` (and `robot:`) serves one robot named `DEFAULT_ROBOT_NAME` ("burger");
+`robots:` lists several, the first being the default robot (the one the single-robot routes
+drive). `AppConfig.fleet()` gives each robot's own config either way.
+
 `load_config(path)` reads and validates it; every problem comes back as one `ConfigError` naming
 the file and the field. Relative paths are resolved against the config file's folder.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import ipaddress
 import os
 import pathlib
+import re
 import urllib.parse
 from typing import Annotated, Any, Mapping, Union
 
@@ -41,6 +49,7 @@ from rf.record.config import RecordConfig
 from rf.render.cameras import FollowCameraConfig
 from rf.robot.config import TeleopConfig
 from rf.sim.config import SimLinkConfig
+from rf.sim.maze import Pose2D as SimPose2D
 
 
 class ConfigError(ValueError):
@@ -82,6 +91,32 @@ class StartPoseConfig(_Section):
 class RobotConfig(_Section):
     camera_mount: CameraMountConfig = CameraMountConfig()
     start_pose: StartPoseConfig = StartPoseConfig()
+
+
+DEFAULT_ROBOT_NAME = "burger"  # the one robot of a config with `link:`/`robot:` (no `robots:` list)
+ROBOT_NAME = re.compile(r"^[a-z0-9][a-z0-9_-]{0,31}$")  # a URL path segment as it is: /api/v1/robots/{name}
+# Each robot's colour when its entry gives none: the first is the view's own accent (its trail),
+# then colours far from it and from each other.
+PALETTE = ((230, 120, 30), (40, 150, 230), (60, 190, 90), (200, 70, 200), (230, 200, 40), (230, 60, 60))
+
+
+def _colour(value: Any) -> tuple[int, int, int]:
+    """"#rrggbb" or [r, g, b] (0..255) → (r, g, b); ValueError naming the problem otherwise."""
+    if isinstance(value, str):
+        if not re.fullmatch(r"#[0-9a-fA-F]{6}", value):
+            raise ValueError(f"colour must be '#rrggbb' or [r, g, b], got {value!r}")
+        return tuple(int(value[i:i + 2], 16) for i in (1, 3, 5))  # type: ignore[return-value]
+    if (isinstance(value, (list, tuple)) and len(value) == 3
+            and all(isinstance(c, int) and not isinstance(c, bool) and 0 <= c <= 255 for c in value)):
+        return tuple(value)  # type: ignore[return-value]
+    raise ValueError(f"colour must be '#rrggbb' or [r, g, b] with whole numbers 0..255, got {value!r}")
+
+
+class TeleopCapsConfig(_Section):
+    """One robot's own speed caps, lower than (or equal to) the shared `teleop:` section's."""
+
+    max_linear_mps: float | None = Field(None, gt=0.0)
+    max_angular_rps: float | None = Field(None, gt=0.0)
 
 
 class Sim3Config(_Section):
@@ -282,11 +317,49 @@ class ServerConfig(_Section):
         return os.environ.get("RF_TOKEN") or None
 
 
+class RobotEntryConfig(_Section):
+    """One robot of a `robots:` list: its own link, mount, start pose, colour and caps."""
+
+    name: str = Field(description="unique, URL-safe (a-z, 0-9, '-', '_'; up to 32): /api/v1/robots/{name}")
+    colour: tuple[int, int, int] | None = Field(
+        None, description="its twin's and live points' colour: '#rrggbb' or [r, g, b]; null: the next of the palette")
+    link: LinkConfig
+    camera_mount: CameraMountConfig = CameraMountConfig()
+    start_pose: StartPoseConfig = StartPoseConfig()
+    teleop_caps: TeleopCapsConfig = TeleopCapsConfig()
+
+    @pydantic.field_validator("name")
+    @classmethod
+    def _url_safe(cls, name: str) -> str:
+        if not ROBOT_NAME.fullmatch(name):
+            raise ValueError(f"robot name {name!r} must be 1-32 of a-z, 0-9, '-', '_' (starting with a letter or digit)")
+        return name
+
+    @pydantic.field_validator("colour", mode="before")
+    @classmethod
+    def _colour(cls, value: Any) -> Any:
+        return None if value is None else _colour(value)
+
+
+@dataclasses.dataclass(frozen=True)
+class FleetMember:
+    """One served robot: its name, colour and the app config as that robot sees it (its own
+    `link`, `robot` and `teleop`; every other section shared)."""
+
+    name: str
+    colour: tuple[int, int, int]
+    config: "AppConfig"
+
+
 class AppConfig(_Section):
     _base_dir: pathlib.Path = pydantic.PrivateAttr(default_factory=pathlib.Path.cwd)
 
-    link: LinkConfig
+    # With `robots:` these two are the first robot's (filled in by `_one_or_many`).
+    link: LinkConfig = Field(None, validate_default=False)  # type: ignore[assignment]
     robot: RobotConfig = RobotConfig()
+    robots: list[RobotEntryConfig] | None = Field(
+        None, min_length=1, max_length=16,
+        description="several robots in one world (instead of link: and robot:); the first is the default robot")
     scene: SceneConfig = SceneConfig()
     fusion: FusionConfig = FusionConfig()
     localise: LocaliseConfig = LocaliseConfig()
@@ -296,6 +369,56 @@ class AppConfig(_Section):
     goals: GoalsConfig = GoalsConfig()
     server: ServerConfig = ServerConfig()
     record: RecordConfig = RecordConfig()
+
+    @pydantic.model_validator(mode="before")
+    @classmethod
+    def _link_or_robots(cls, data: Any) -> Any:
+        if isinstance(data, Mapping) and data.get("robots") is not None:
+            both = [k for k in ("link", "robot") if k in data]
+            if both:
+                raise ValueError(f"give either robots: or {' and '.join(both)}: (one robot), not both")
+        elif isinstance(data, Mapping) and "link" not in data:
+            raise ValueError("link: is required (or robots:, a list of robots each with its link)")
+        return data
+
+    @pydantic.model_validator(mode="after")
+    def _one_or_many(self) -> "AppConfig":
+        if self.robots is None:
+            return self
+        names = [r.name for r in self.robots]
+        repeated = sorted({n for n in names if names.count(n) > 1})
+        if repeated:
+            raise ValueError(f"robot names must be unique: {', '.join(repeated)} appear more than once")
+        first = self.robots[0]
+        self.link, self.robot = first.link, RobotConfig(camera_mount=first.camera_mount, start_pose=first.start_pose)
+        for entry in self.robots:
+            caps = entry.teleop_caps
+            for field, cap in (("max_linear_mps", caps.max_linear_mps), ("max_angular_rps", caps.max_angular_rps)):
+                if cap is not None and cap > getattr(self.teleop, field):
+                    raise ValueError(f"robot {entry.name!r}: teleop_caps.{field} {cap} is above teleop.{field} "
+                                     f"{getattr(self.teleop, field)}")
+        return self
+
+    def fleet(self) -> list[FleetMember]:
+        """Every served robot, the default first: one named `DEFAULT_ROBOT_NAME` without `robots:`."""
+        if self.robots is None:
+            return [FleetMember(DEFAULT_ROBOT_NAME, PALETTE[0], self)]
+        members = []
+        for i, entry in enumerate(self.robots):
+            caps = {k: v for k, v in entry.teleop_caps.model_dump().items() if v is not None}
+            link = entry.link
+            if link.type == "sim" and link.start_pose is None and "start_pose" in entry.model_fields_set:
+                # A simulated robot starts where its entry says odom's origin is (not its route's start).
+                pose = entry.start_pose
+                link = link.model_copy(update={"start_pose": SimPose2D(x_m=pose.x_m, y_m=pose.y_m, yaw_rad=pose.yaw_rad)})
+            config = self.model_copy(update={
+                "link": link,
+                "robot": RobotConfig(camera_mount=entry.camera_mount, start_pose=entry.start_pose),
+                "teleop": self.teleop.model_copy(update=caps),  # checked against the shared caps above
+            })
+            config._base_dir = self._base_dir
+            members.append(FleetMember(entry.name, entry.colour or PALETTE[i % len(PALETTE)], config))
+        return members
 
     @property
     def base_dir(self) -> pathlib.Path:
@@ -359,10 +482,13 @@ __all__ = [
     "AppConfig",
     "CameraMountConfig",
     "ConfigError",
+    "DEFAULT_ROBOT_NAME",
+    "FleetMember",
     "GamepadMapping",
     "LinkConfig",
     "MazeSceneConfig",
     "RobotConfig",
+    "RobotEntryConfig",
     "SceneConfig",
     "ServerConfig",
     "StartPoseConfig",

@@ -29,7 +29,8 @@ from server.auth import COOKIE, AuthPolicy, TokenGateMiddleware
 from server.models import ErrorBody, ValidationErrorBody
 from server.pacing import PacedWebSocketsProtocol
 from server.page_policy import PagePolicyMiddleware, content_security_policy, other_loopback_origin
-from server.routes import api, foxglove_proxy, live_points, recording, session, study, teleop_ws, viewer_proxy
+from server.fleet import Fleet
+from server.routes import api, foxglove_proxy, live_points, recording, robots, session, study, teleop_ws, viewer_proxy
 from server.routes.render import RenderLimits, make_render_router
 from server.routes.xr import make_xr_router
 from server.runtime import Runtime
@@ -51,7 +52,7 @@ def _web_dir() -> pathlib.Path:
 WEB_DIR = _web_dir()
 
 
-def uvicorn_config(runtime: Runtime, auth: AuthPolicy, **kwargs) -> uvicorn.Config:
+def uvicorn_config(runtime: Runtime | Fleet, auth: AuthPolicy, **kwargs) -> uvicorn.Config:
     """uvicorn's settings for this app (`kwargs`: where to listen, TLS, log level).
 
     No permessage-deflate, although browsers offer it: uvicorn compresses on the event loop, where
@@ -61,19 +62,22 @@ def uvicorn_config(runtime: Runtime, auth: AuthPolicy, **kwargs) -> uvicorn.Conf
     its own messages in a worker thread (`rf.fusion.cloud_packet`). Websockets run
     `ServerWebSocketProtocol`: the routes can pace a view's connection (`server.pacing`), and a
     client that stops reading is cut off within `ws_ping_interval_s + ws_ping_timeout_s`."""
-    server = runtime.config.server
+    server = (runtime.default if isinstance(runtime, Fleet) else runtime).config.server
     return uvicorn.Config(create_app(runtime, auth), ws_ping_interval=server.ws_ping_interval_s,
                           ws_ping_timeout=server.ws_ping_timeout_s, ws_per_message_deflate=False,
                           ws=ServerWebSocketProtocol, **kwargs)
 
 
-def create_app(runtime: Runtime, auth: AuthPolicy, manage_runtime: bool = True) -> FastAPI:
-    """The app around `runtime`; with `manage_runtime` the app's lifespan starts and closes it."""
+def create_app(runtime: Runtime | Fleet, auth: AuthPolicy, manage_runtime: bool = True) -> FastAPI:
+    """The app around `runtime` (one robot) or a fleet of them; with `manage_runtime` the app's
+    lifespan starts and closes them. The single-robot routes drive the fleet's default robot."""
+    fleet = runtime if isinstance(runtime, Fleet) else Fleet([runtime])
+    runtime = fleet.default
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI):
         if manage_runtime:
-            runtime.start()
+            fleet.start()
             # Hide what start-up made (torch, the scene, the maze: ~330k objects) from the cycle
             # collector: a full collection scanned them all in ~140 ms with the GIL held, and every
             # teleop ack in that window waited (the remote-link bench's steady RTT p99). Collected
@@ -86,7 +90,7 @@ def create_app(runtime: Runtime, auth: AuthPolicy, manage_runtime: bool = True) 
         finally:
             if manage_runtime:
                 gc.unfreeze()
-                runtime.close()
+                fleet.close()
 
     app = FastAPI(
         title="Reality Fusion control API",
@@ -104,10 +108,12 @@ def create_app(runtime: Runtime, auth: AuthPolicy, manage_runtime: bool = True) 
     )
     app.add_middleware(PagePolicyMiddleware)  # added last: outermost, so the guard's refusals get it too
     app.add_exception_handler(RequestValidationError, _validation_error)
-    app.state.runtime = runtime
+    app.state.runtime = runtime  # the default robot's
+    app.state.fleet = fleet
+    app.state.shared_states = {robot.name: SharedState(robot, fleet) for robot in fleet}
     app.state.auth = auth
     app.state.open_viewing = server_config.open_viewing
-    app.state.shared_state = SharedState(runtime)
+    app.state.shared_state = app.state.shared_states[runtime.name]
     # The error bodies every route really answers with (the 422 is `_validation_error`'s).
     errors = {
         400: {"model": ErrorBody, "description": "Host header not allowed (DNS rebinding guard)"},
@@ -115,6 +121,8 @@ def create_app(runtime: Runtime, auth: AuthPolicy, manage_runtime: bool = True) 
         422: {"model": ValidationErrorBody, "description": "malformed request; nothing changed"},
     }
     app.include_router(api.router, responses=errors)
+    app.include_router(robots.router, responses=errors)
+    app.include_router(robots.per_robot, responses={**errors, **api.refusals(404)})
     app.include_router(teleop_ws.router)
     app.include_router(viewer_proxy.router)
     # Recording, replay and study refuse what the session is not doing (409) and need the token.

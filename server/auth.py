@@ -31,6 +31,8 @@ from fastapi import Depends, HTTPException, Request, WebSocket, status
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from starlette.types import ASGIApp, Receive, Scope, Send
 
+from server.security import single_robot_path
+
 COOKIE = "rf_token"
 bearer_scheme = HTTPBearer(
     auto_error=False,
@@ -138,7 +140,7 @@ class TokenGateMiddleware:
     def _passes(self, scope: Scope) -> bool:
         if not self.policy.required or self.policy.check(presented_token(scope)):
             return True
-        path = scope.get("path", "")
+        path = single_robot_path(scope.get("path", ""))
         if scope["type"] == "websocket":
             return path == TELEOP_SOCKET or self.open_viewing
         method = scope.get("method", "GET")

@@ -69,6 +69,8 @@ ConsoleTag = Annotated[str, Field(
 class CameraModeRequest(_Request):
     mode: Literal["follow", "free"]
     console_tag: ConsoleTag
+    robot: str | None = Field(None, max_length=32, description="the robot a follow camera follows (GET "
+                              "/api/v1/robots); null: the default robot")
 
 
 class XrModeRequest(_Request):

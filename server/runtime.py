@@ -1,5 +1,8 @@
 """Everything one served robot needs, wired together: link → pose buffer, fusion, arbiter, viewer.
 
+With several robots (`server.fleet`) each has its own Runtime; the default robot's holds the
+scene, the viser view and the renderer, and the others (`host=` it) share them.
+
 ```
 link.odometry ─► PoseBuffer ─► twin / follow camera / state / goals
 link.rgbd, link.points ─► FusionPipeline ─► ChangeMarker ─► clouds ─► Viewer (latest wins), frame telemetry
@@ -18,7 +21,7 @@ import time
 import numpy as np
 import viser.transforms as vtf
 
-from rf.config import AppConfig
+from rf.config import DEFAULT_ROBOT_NAME, PALETTE, AppConfig
 from rf.frames import yaw_of
 from rf.fusion import FusionPipeline, LiveCloud, PoseBuffer, PoseUnavailable
 from rf.links.base import BatteryState, LinkEvent, Odometry, RobotLink, Topic
@@ -57,8 +60,14 @@ class FrameMeter:
 
 
 class Runtime:
-    def __init__(self, config: AppConfig, link: RobotLink | None = None, with_viewer: bool = True) -> None:
+    def __init__(self, config: AppConfig, link: RobotLink | None = None, with_viewer: bool = True,
+                 name: str = DEFAULT_ROBOT_NAME, colour: tuple[int, int, int] = PALETTE[0],
+                 host: "Runtime | None" = None, tinted: bool = False) -> None:
+        """`host`: the default robot's runtime, whose scene and viewer this robot shares (a fleet's
+        other robots); `tinted`: the view draws this robot's twin in its colour (several robots)."""
         self.config = config
+        self.name, self.colour = name, colour
+        self._host = host
         self.T_base_camera = config.robot.camera_mount.T_base_camera()
         self.T_world_odom_start = config.robot.start_pose.T_world_odom()  # odom's origin in the world, uncorrected
         self.link = link if link is not None else make_link(config, self.T_base_camera)
@@ -92,13 +101,18 @@ class Runtime:
         self.server_events: Topic[LinkEvent] = Topic("server.events")
         # A viewer short of budget gets the far field thinned from twice the fusion's own voxel upward.
         self.far_voxel_start_m = 2 * max(config.fusion.voxel_size_m, 0.005)
-        self.viewer: Viewer | None = None
-        if with_viewer:
+        self.viewer: Viewer | None = host.viewer if host is not None else None  # shared, not owned
+        if with_viewer and host is None:
             self.viewer = Viewer(
                 # viser checks no Origin, Host or token: loopback only, reached through /viewer/ws.
                 config.viewer, "127.0.0.1", config.server.viser_port, self.pose_now, self.goals,
                 camera_xyz_m=config.robot.camera_mount.xyz_m, far_voxel_start_m=self.far_voxel_start_m,
+                twin_colour=colour if tinted else None,
             )
+        # What the viewers draw and the live-points websocket sends: this robot's clouds, or with
+        # several robots every robot's combined (`server.fleet.FleetCloud` sets them).
+        self.view_clouds: Topic[LiveCloud] = self.clouds
+        self.view_last = lambda: self.frames.last
         self._unsubscribe: list = []
         self.scene: GaussianScene | None = None
         self.scene_load_s: float | None = None
@@ -113,6 +127,12 @@ class Runtime:
         """Read (or generate) the configured scene, once; `rf serve` calls it before announcing
         anything, so a missing or corrupt scene file is a one-line error, not a failed start-up."""
         if self.scene_load_s is not None:
+            return
+        if self._host is not None:  # one scene for the whole fleet, read by the default robot
+            self._host.load_scene()
+            self.scene, self.scene_load_s = self._host.scene, self._host.scene_load_s
+            if self.scene is not None and self.config.localise.enabled and self._host.localiser.target is not None:
+                self._use_target(self._host.localiser.target)
             return
         started = time.perf_counter()
         self.scene = load_world_scene(self.config)
@@ -134,19 +154,21 @@ class Runtime:
             self.clouds.subscribe(self.frames.add),
         ]
         self.load_scene()
-        if self.viewer is not None:
+        if self.viewer is not None and self._host is None:
             self.viewer.start()
-            subs.append(self.clouds.subscribe(self.viewer.submit_cloud))
+            subs.append(self.view_clouds.subscribe(self.viewer.submit_cloud))
             if self.scene is not None:
                 self.viewer.set_scene(to_viser(self.scene))
+        elif self.viewer is not None:  # a fleet's other robot: its twin in the shared view
+            self.viewer.add_robot(self.name, self.colour, self.pose_now, self.config.robot.camera_mount.xyz_m)
         self._unsubscribe = subs
         self.fusion.start()
         self.localiser.start()
         self.arbiter.start()
-        if self.config.record.foxglove_port is not None:
+        if self.config.record.foxglove_port is not None and self._host is None:  # the default robot's session
             port = self.foxglove.start(self.config.record.foxglove_port)
             log.info("Foxglove live: foxglove-sdk on loopback port %d, reached through /api/v1/foxglove", port)
-        if self.config.record.on_start:  # before the link starts: the file has the session's first message
+        if self.config.record.on_start and self._host is None:  # before the link starts: the file has the session's first message
             self.recording.start()
         self.link.provide_map_to_odom(self.localiser.T_world_odom)  # world is REP-105's map
         self.link.start()
@@ -160,13 +182,17 @@ class Runtime:
         self.localiser.close()
         self.recording.stop()  # after the link and fusion: their last messages are in the file
         self.foxglove.stop()
-        if self.viewer is not None:
+        if self.viewer is not None and self._host is None:
             self.viewer.close()
 
     def _build_target(self) -> None:
         """The localiser's registration target from the scene (cached beside a scene file)."""
         cfg = self.config.localise
-        target = build_target(self.scene, cfg.target, self.config.scene.path, self.config.scene.T_world_scene, cfg.threads)
+        self._use_target(build_target(self.scene, cfg.target, self.config.scene.path, self.config.scene.T_world_scene,
+                                      cfg.threads))
+
+    def _use_target(self, target) -> None:
+        cfg = self.config.localise
         self.localiser.target = target  # before localiser.start(): its worker reads it from then on
         if cfg.changes.enabled:
             self.changes = ChangeMarker(target, cfg.changes, cfg.threads)
@@ -248,13 +274,14 @@ class Runtime:
 
     def render_inputs(self) -> RenderInputs:
         """The latest scene, live cloud and pose for the headless render route (no copies)."""
-        with self._renderer_lock:  # the renderer's tensors are built on the first render only
-            if self._renderer is None and self.scene is not None:
-                self._renderer = Renderer(self.scene)
-        cloud = self.frames.last
+        owner = self._host or self  # one renderer for the fleet's one scene
+        with owner._renderer_lock:  # the renderer's tensors are built on the first render only
+            if owner._renderer is None and owner.scene is not None:
+                owner._renderer = Renderer(owner.scene)
+        cloud = self.view_last()  # every robot's points; the twin and follow camera this robot's
         shown = self.viewer.layers if self.viewer is not None else {}  # the 3D view's switches
         return RenderInputs(
-            renderer=self._renderer,
+            renderer=owner._renderer,
             points_world=cloud.points_world if cloud else None,
             point_colors=cloud.display_colors(self.highlight_changes()) if cloud else None,
             T_world_base=self.pose_now(),

@@ -33,6 +33,19 @@ from starlette.types import ASGIApp, Receive, Scope, Send
 
 STATE_CHANGING = frozenset({"POST", "PUT", "PATCH", "DELETE"})
 ALWAYS_OPEN_PATHS = frozenset({"/api/v1/stop", "/api/v1/estop"})
+_ROBOT_PREFIX = "/api/v1/robots/"
+
+
+def single_robot_path(path: str) -> str:
+    """/api/v1/robots/NAME/rest → /api/v1/rest: a fleet robot's route, named as its default-robot
+    twin is in the open-path rules (here and `server.auth`); any other path as it is."""
+    if path.startswith(_ROBOT_PREFIX):
+        name, _, rest = path[len(_ROBOT_PREFIX):].partition("/")
+        if name and rest:
+            return "/api/v1/" + rest
+    return path
+
+
 _DEFAULT_PORTS = {"http": 80, "https": 443, "ws": 80, "wss": 443}
 
 
@@ -153,7 +166,7 @@ class BrowserGuardMiddleware:
         path = scope.get("path", "")
         is_ws = scope["type"] == "websocket"
         method = scope.get("method", "GET")
-        if not is_ws and (method not in STATE_CHANGING or path in ALWAYS_OPEN_PATHS):
+        if not is_ws and (method not in STATE_CHANGING or single_robot_path(path) in ALWAYS_OPEN_PATHS):
             return None
         origin = headers.get("origin")
         if origin is not None and not self.guard.origin_allowed(origin, scope.get("scheme", "http"), host or ""):

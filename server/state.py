@@ -78,8 +78,11 @@ class SharedState:
     Used from the event loop only (no lock needed).
     """
 
-    def __init__(self, runtime: Runtime) -> None:
+    def __init__(self, runtime: Runtime, fleet=None) -> None:
+        """`fleet` (a `server.fleet.Fleet` of several robots): each snapshot also lists every robot
+        (`robots`: name, colour, pose, link state, lease holder), so a console sees them all."""
         self._runtime = runtime
+        self._fleet = fleet if fleet is not None and len(fleet) > 1 else None
         self._max_age_s = 0.5 / runtime.config.server.state_rate_hz
         self._built_s = -float("inf")
         self._dump: dict = {}
@@ -89,5 +92,10 @@ class SharedState:
         now_s = time.perf_counter()
         if now_s - self._built_s >= self._max_age_s:
             self._dump = build_state(self._runtime).model_dump(mode="json")  # NaN → null, as GET /state
+            self._dump["robot"] = self._runtime.name
+            if self._fleet is not None:
+                from server.routes.robots import summaries  # the routes import this module
+
+                self._dump["robots"] = [s.model_dump(mode="json") for s in summaries(self._fleet)]
             self._built_s = now_s
         return self._dump

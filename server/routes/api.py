@@ -1,4 +1,9 @@
-"""REST control API under /api/v1 (typed, OpenAPI at /docs)."""
+"""REST control API under /api/v1 (typed, OpenAPI at /docs).
+
+The routes of one robot (`robot_router`: state, drive, stop, e-stop, lease, caps, goals, the
+localiser's reset) are served twice: under /api/v1 for the default robot, and under
+/api/v1/robots/{robot} for any robot of the fleet (`server.routes.robots`); `runtime_of` gives
+each call its robot's runtime."""
 
 from __future__ import annotations
 
@@ -40,6 +45,7 @@ from server.state import build_state
 from server.study import StudyLocked
 
 router = APIRouter(prefix="/api/v1", tags=["control"])
+robot_router = APIRouter(tags=["control"])  # one robot's routes, without their prefix
 auth = [Depends(require_token)]
 _REFUSALS = {
     401: "a valid token is required",
@@ -62,7 +68,14 @@ def refusal(code: int, description: str) -> dict:
 
 
 def runtime_of(request: Request) -> Runtime:
-    return request.app.state.runtime
+    """The runtime of the robot the path names (/api/v1/robots/{robot}/...), else the default robot's."""
+    name = request.path_params.get("robot")
+    if name is None:
+        return request.app.state.runtime
+    try:
+        return request.app.state.fleet.get(name)
+    except KeyError as exc:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, str(exc)) from None
 
 
 def refuse_during_trial(request: Request, what: str) -> None:
@@ -88,12 +101,12 @@ def http_error(exc: Exception) -> HTTPException:
     raise exc
 
 
-@router.get("/state", response_model=State)
+@robot_router.get("/state", response_model=State)
 def get_state(request: Request) -> State:
     return build_state(runtime_of(request))
 
 
-@router.post("/drive", response_model=Ok, dependencies=auth, responses=refusals(401, 409, 415, 503))
+@robot_router.post("/drive", response_model=Ok, dependencies=auth, responses=refusals(401, 409, 415, 503))
 def drive(body: DriveRequest, request: Request) -> Ok:
     """Drive at an absolute twist for `lifetime_s` (within the caps; beyond them: 422)."""
     arbiter = runtime_of(request).arbiter
@@ -109,7 +122,7 @@ def drive(body: DriveRequest, request: Request) -> Ok:
 
 # Stop and e-stop run on asyncio's own executor, not the request thread pool that renders and
 # other sync handlers can fill: stopping must not queue behind them.
-@router.post("/stop", response_model=Ok)
+@robot_router.post("/stop", response_model=Ok)
 async def stop(request: Request) -> Ok:
     """Zero velocity now (open to everyone: stopping is always safe)."""
     await asyncio.to_thread(runtime_of(request).arbiter.stop)
@@ -117,7 +130,7 @@ async def stop(request: Request) -> Ok:
     return Ok()
 
 
-@router.post(
+@robot_router.post(
     "/estop",
     response_model=Ok,
     openapi_extra={"requestBody": {"required": False, "content": {
@@ -149,7 +162,7 @@ async def _estop_body(request: Request) -> tuple[str, str | None]:
     return (str(reason)[:200] if reason else "operator"), (lease_id if isinstance(lease_id, str) else None)
 
 
-@router.post("/estop/reset", response_model=Ok, dependencies=auth, responses={
+@robot_router.post("/estop/reset", response_model=Ok, dependencies=auth, responses={
     **refusals(401, 415), **refusal(409, "a lease is held and this call did not present its lease_id")})
 def estop_reset(request: Request, body: EStopResetRequest | None = None) -> Ok:
     """Unlatch the e-stop: the driver's act. While a lease is held, only a call presenting its
@@ -169,14 +182,14 @@ def estop_reset(request: Request, body: EStopResetRequest | None = None) -> Ok:
     return Ok(detail="e-stop reset; nothing moves until a fresh command" if was_latched else "e-stop was not latched")
 
 
-@router.post("/localise/reset", response_model=Ok, dependencies=auth, responses=refusals(401, 415))
+@robot_router.post("/localise/reset", response_model=Ok, dependencies=auth, responses=refusals(401, 415))
 def localise_reset(request: Request) -> Ok:
     """Put the map → odom correction back to the configured start pose."""
     runtime_of(request).localiser.reset()
     return Ok(detail="localisation reset to the start pose")
 
 
-@router.post("/lease/acquire", response_model=LeaseResponse, dependencies=auth, responses=refusals(401, 409, 415))
+@robot_router.post("/lease/acquire", response_model=LeaseResponse, dependencies=auth, responses=refusals(401, 409, 415))
 def lease_acquire(request: Request, body: LeaseAcquireRequest | None = None) -> LeaseResponse:
     arbiter = runtime_of(request).arbiter
     holder = body.holder if body else "operator"
@@ -189,7 +202,7 @@ def lease_acquire(request: Request, body: LeaseAcquireRequest | None = None) -> 
     return LeaseResponse(lease_id=lease.lease_id, holder=lease.holder, timeout_s=arbiter.config.lease_timeout_s)
 
 
-@router.post("/lease/release", response_model=Ok, dependencies=auth, responses=refusals(401, 409, 415))
+@robot_router.post("/lease/release", response_model=Ok, dependencies=auth, responses=refusals(401, 409, 415))
 def lease_release(body: LeaseReleaseRequest, request: Request) -> Ok:
     arbiter = runtime_of(request).arbiter
     holder = arbiter.lease_holder
@@ -200,7 +213,7 @@ def lease_release(body: LeaseReleaseRequest, request: Request) -> Ok:
     return Ok(detail="lease released; robot stopped")
 
 
-@router.put("/teleop/caps", response_model=Ok, dependencies=auth, responses=refusals(401, 409, 415))
+@robot_router.put("/teleop/caps", response_model=Ok, dependencies=auth, responses=refusals(401, 409, 415))
 def set_caps(body: CapsRequest, request: Request) -> Ok:
     """Lower (or restore) the speed caps; never above the configured ones (422); not during a
     study trial (409: its condition sets them)."""
@@ -239,10 +252,13 @@ def set_camera(body: CameraModeRequest, request: Request) -> Ok:
     condition locks the camera, another mode is refused (409)."""
     viewer = _viewer(request)
     refuse_camera_change(request, body.mode, "a camera")
+    if body.robot is not None and body.robot not in request.app.state.fleet.robots:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no robot named {body.robot!r} is served here")
+    follow = None if body.robot == request.app.state.fleet.default.name else body.robot
     ids = _views_of(viewer, body.console_tag)
     for cid in ids:
         try:
-            viewer.set_camera_mode(cid, body.mode)
+            viewer.set_camera_mode(cid, body.mode, follow)
         except KeyError:  # that view disconnected meanwhile
             pass
     return Ok(detail=f"{body.mode} camera for {len(ids)} view(s)")
@@ -316,12 +332,12 @@ def _goals_response(runtime: Runtime) -> GoalsResponse:
     )
 
 
-@router.get("/goals", response_model=GoalsResponse)
+@robot_router.get("/goals", response_model=GoalsResponse)
 def get_goals(request: Request) -> GoalsResponse:
     return _goals_response(runtime_of(request))
 
 
-@router.post("/goals", response_model=GoalsResponse, dependencies=auth, responses=refusals(401, 409, 415))
+@robot_router.post("/goals", response_model=GoalsResponse, dependencies=auth, responses=refusals(401, 409, 415))
 def select_goals(body: GoalSelectRequest, request: Request) -> GoalsResponse:
     """Show a route's goals from its first (null clears them); not during a study trial (409:
     the trial's route is its condition's, and selecting would restart its timer)."""
@@ -335,3 +351,6 @@ def select_goals(body: GoalSelectRequest, request: Request) -> GoalsResponse:
     if select_route is not None and body.route is not None:
         select_route(body.route)
     return _goals_response(runtime)
+
+
+router.include_router(robot_router)  # the default robot's, under /api/v1 (after every route above is on it)

@@ -1,6 +1,7 @@
 """/api/v1/live/points: the live fused cloud as binary messages (`rf.fusion.cloud_packet`).
 
-Watch-only, like the viewer: no token, nothing it receives moves the robot. Each connection
+With several robots (`server.fleet`) the cloud is every robot's, combined, each robot's points
+tinted toward its colour. Watch-only, like the viewer: no token, nothing it receives moves the robot. Each connection
 gets the newest cloud when it is ready to take one (latest wins: a slow client skips frames, it
 never queues them), within two budgets: its own point budget (`?max_points=`, default
 `DEFAULT_POINT_BUDGET`, newest frame first: what the headset can draw; a JSON text message
@@ -137,10 +138,11 @@ async def live_points(websocket: WebSocket) -> None:
         link_budget.lift_ceiling()  # a headset page on this machine: its link is memory
     client = _Client(websocket, budget, runtime.highlight_changes, link_budget, runtime.config.viewer.near_field_m,
                      runtime.far_voxel_start_m, deflate=not on_loopback)  # deflating for memory only costs time
-    last = runtime.frames.last
+    last = runtime.view_last()
     if last is not None:
         client.on_cloud(last)
-    unsubscribe = runtime.clouds.subscribe(client.on_cloud)  # marked: new points known, as frames.last
+    # Marked (new points known), as frames.last; with several robots every robot's, each tinted.
+    unsubscribe = runtime.view_clouds.subscribe(client.on_cloud)
     tasks = [asyncio.create_task(client.send_loop()), asyncio.create_task(client.receive_loop())]
     try:
         done, _ = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)

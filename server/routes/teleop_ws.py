@@ -15,6 +15,11 @@ Where a token is set (`?token=`, the cookie or a Bearer header), a socket withou
 and e-stop and nothing else, and gets no telemetry (with `server.open_viewing`: the telemetry, and
 still no driving). The connection holds at most one lease; when it closes, the lease is released
 and the robot stopped.
+
+Several robots: `?robot=NAME` (or the path /api/v1/robots/NAME/teleop) picks the robot this socket
+drives and whose telemetry it gets (default: the default robot); one lease per robot, so two
+sockets may drive two robots at once. An unknown name is answered with an error message and the
+close code 4404.
 """
 
 from __future__ import annotations
@@ -261,9 +266,18 @@ class _Session:
 
 
 @router.websocket("/api/v1/teleop")
+@router.websocket("/api/v1/robots/{robot}/teleop")
 async def teleop(websocket: WebSocket) -> None:
     await websocket.accept()
-    session = _Session(websocket, websocket.app.state.runtime, websocket.app.state.shared_state)
+    name = websocket.path_params.get("robot") or websocket.query_params.get("robot")
+    fleet = websocket.app.state.fleet
+    runtime = fleet.default if name is None else fleet.robots.get(name)
+    if runtime is None:
+        message = f"no robot named {name!r} is served here; robots: {', '.join(fleet.robots)}"
+        await websocket.send_text(json.dumps({"type": "error", "error": message}))
+        await websocket.close(code=4404, reason=message[:120])
+        return
+    session = _Session(websocket, runtime, websocket.app.state.shared_states[runtime.name])
     # Telemetry (the robot's pose, its camera's frame stats, the study) is viewing: token or open viewing.
     state_task = asyncio.create_task(session.state_loop()) if session.may_view else None
     failed = False

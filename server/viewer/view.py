@@ -14,6 +14,10 @@ latest cloud (latest wins, never a queue). Each client has its own `ViewBudget`:
 is thinned near field first to the points that fit its budget and sent at most at the rate the
 budget allows (`cloud_rate_hz` at most), and not while the previous send to it still waits for its
 network (the `/viewer/ws` relay reports each send to the client's budget).
+
+Several robots (`server.fleet`): the live cloud is every robot's, combined; each other robot
+(`add_robot`) has its twin under `/robots/<name>` in its colour, and each view follows the robot
+its console drives (`set_camera_mode(..., robot=)`), that robot's twin cut in half in that view.
 """
 
 from __future__ import annotations
@@ -88,6 +92,8 @@ class _ClientView:
     target: np.ndarray | None = None
     twin_cut: bool | None = None  # which twin variant this client shows now
     twin_handles: list = dataclasses.field(default_factory=list)
+    follow_robot: str | None = None  # a fleet's other robot this view follows; None: the default robot
+    robot_twins: dict = dataclasses.field(default_factory=dict)  # other robot → (cut, its mesh handles)
     console_tag: str | None = None
     mode_dropdown: object | None = None
     live: object | None = None  # this client's live point-cloud handle
@@ -105,15 +111,18 @@ class Viewer:
         goals: GoalTracker,
         camera_xyz_m: tuple[float, float, float],
         far_voxel_start_m: float,
+        twin_colour: tuple[int, int, int] | None = None,
     ) -> None:
+        """`twin_colour`: the default robot's colour among several (its twin tinted); None: as built."""
         self.config = config
         self._far_voxel_start_m = far_voxel_start_m
         self.follow: FollowCameraConfig = config.follow
         self._host, self._port = host, port
         self._pose_now = pose_now
         self._goals = goals
-        self._twin_full = burger_meshes(camera_xyz_m)
-        self._twin_cut = burger_meshes(camera_xyz_m, cut_x_m=BODY_CENTER_X_M)
+        self._twin_full = _tinted(burger_meshes(camera_xyz_m), twin_colour)
+        self._twin_cut = _tinted(burger_meshes(camera_xyz_m, cut_x_m=BODY_CENTER_X_M), twin_colour)
+        self._robots: dict[str, _OtherRobot] = {}  # a fleet's other robots, by name
         self._lock = threading.Lock()
         # Held around every change of the shared scene nodes (the live cloud replaced by its sender
         # thread, goals, trail) and of the layer/point-size state, so a view change from REST or
@@ -174,6 +183,23 @@ class Viewer:
             thread = threading.Thread(target=target, name=name, daemon=True)
             thread.start()
             self._threads.append(thread)
+
+    def add_robot(self, name: str, colour: tuple[int, int, int], pose_now: Callable[[], vtf.SE3 | None],
+                  camera_xyz_m: tuple[float, float, float]) -> None:
+        """Show another robot of the fleet: its twin in `colour` at `pose_now()` in every view (after `start`)."""
+        robot = _OtherRobot(name, pose_now, _tinted(burger_meshes(camera_xyz_m), colour),
+                            _tinted(burger_meshes(camera_xyz_m, cut_x_m=BODY_CENTER_X_M), colour))
+        assert self.server is not None, "add_robot after start"
+        robot.root = self.server.scene.add_frame(f"/robots/{name}", show_axes=False, visible=self._layers["twin"])
+        with self._lock:
+            self._robots[name] = robot
+        for view in self.clients().values():
+            self._show_robot_twin(view, robot)
+
+    def robot_names(self) -> list[str]:
+        """The other robots this view shows besides the default one."""
+        with self._lock:
+            return list(self._robots)
 
     def close(self) -> None:
         self._stop.set()
@@ -378,6 +404,8 @@ class Viewer:
         }
         if name == "twin":
             self._twin_root.visible = visible
+            for robot in list(self._robots.values()):
+                robot.root.visible = visible
         for handle in handles.get(name, []):
             if handle is not None:
                 handle.visible = visible
@@ -409,6 +437,10 @@ class Viewer:
                 self._view_by_port[port] = view
         client.camera.up_direction = (0.0, 0.0, 1.0)
         self._show_twin(view, cut=False)
+        with self._lock:
+            robots = list(self._robots.values())
+        for robot in robots:
+            self._show_robot_twin(view, robot)
         dropdown = client.gui.add_dropdown("Camera", ("free", "follow"), initial_value="free", order=-1.0,
                                            hint="follow: behind the robot; free: orbit and fly")
         dropdown.on_update(lambda _: self._apply_mode_dropdown(client.client_id, dropdown))
@@ -438,6 +470,22 @@ class Viewer:
         ]
         view.twin_cut = cut
 
+    def _show_robot_twin(self, view: _ClientView, robot: "_OtherRobot") -> None:
+        """Another robot's twin in this view: cut in half while the view follows it."""
+        cut = view.mode == "follow" and view.follow_robot == robot.name
+        shown = view.robot_twins.get(robot.name)
+        if shown is not None and shown[0] == cut:
+            return
+        for handle in shown[1] if shown is not None else []:
+            handle.remove()
+        view.robot_twins[robot.name] = (cut, [
+            view.client.scene.add_mesh_simple(
+                f"/robots/{robot.name}/{mesh.name}", mesh.vertices, mesh.faces, color=mesh.color, flat_shading=True,
+                cast_shadow=False, receive_shadow=False,
+            )
+            for mesh in (robot.cut if cut else robot.full)
+        ])
+
     def clients(self) -> dict[int, _ClientView]:
         with self._lock:
             return dict(self._clients)
@@ -464,18 +512,26 @@ class Viewer:
             for client_id in self.clients():
                 self.set_camera_mode(client_id, mode)
 
-    def set_camera_mode(self, client_id: int, mode: CameraMode) -> None:
+    def set_camera_mode(self, client_id: int, mode: CameraMode, robot: str | None = None) -> None:
+        """`robot`: which robot a follow camera follows (a fleet's other robot by name; None: the
+        default robot, also the one this view's `add_robot`-less server has)."""
         if mode not in ("follow", "free"):
             raise ValueError(f"camera mode must be 'follow' or 'free', not {mode!r}")
         with self._lock:
             view = self._clients.get(client_id)
+            robots = dict(self._robots)
         if view is None:
             raise KeyError(f"no viewer client {client_id}")
-        if mode == "follow" and view.mode != "follow":
+        if robot is not None and robot not in robots:
+            robot = None  # the default robot (a name the routes have checked is one of the fleet's)
+        if mode == "follow" and (view.mode != "follow" or view.follow_robot != robot):
             view.eye = np.asarray(view.client.camera.position, dtype=np.float64)
             view.target = np.asarray(view.client.camera.look_at, dtype=np.float64)
         view.mode = mode
-        self._show_twin(view, cut=(mode == "follow"))
+        view.follow_robot = robot
+        self._show_twin(view, cut=(mode == "follow" and robot is None))
+        for other in robots.values():
+            self._show_robot_twin(view, other)
         if view.mode_dropdown is not None and view.mode_dropdown.value != mode:
             view.mode_dropdown.value = mode
 
@@ -489,24 +545,35 @@ class Viewer:
                 server = self.server
                 if T_world_base is None or server is None:
                     continue
+                with self._lock:
+                    robots = dict(self._robots)
+                others = {name: robot.pose_now() for name, robot in robots.items()}
                 # On viser's loop, not this thread: viser's buffers are not safe to wake from here
                 # (server.viewer.viser_loop).
-                run_on_loop(server.get_event_loop(), lambda: self._camera_tick(T_world_base, alpha))
+                run_on_loop(server.get_event_loop(), lambda: self._camera_tick(T_world_base, alpha, others))
             except Exception:  # one bad frame of the view must not end the loop
                 log.exception("viewer camera update failed")
 
-    def _camera_tick(self, T_world_base: vtf.SE3, alpha: float) -> None:
-        """Twin pose, trail and follow cameras for one camera period (on viser's event loop)."""
+    def _camera_tick(self, T_world_base: vtf.SE3, alpha: float, others: dict[str, vtf.SE3 | None] | None = None) -> None:
+        """Twin poses, trail and follow cameras for one camera period (on viser's event loop)."""
         self._twin_root.wxyz = T_world_base.rotation().wxyz
         self._twin_root.position = T_world_base.translation()
+        others = others or {}
+        for name, T_world_other in others.items():
+            robot = self._robots.get(name)
+            if robot is not None and T_world_other is not None:
+                robot.root.wxyz = T_world_other.rotation().wxyz
+                robot.root.position = T_world_other.translation()
         now_s = time.monotonic()
         if now_s - self._last_trail_s > 0.2:
             self._last_trail_s = now_s
             self._update_trail(np.asarray(T_world_base.translation(), dtype=np.float64))
-        eye, target = self.follow.eye_and_target(T_world_base)
+        eye_target = {None: self.follow.eye_and_target(T_world_base)}
+        eye_target.update({name: self.follow.eye_and_target(T) for name, T in others.items() if T is not None})
         for view in self.clients().values():
-            if view.mode != "follow":
+            if view.mode != "follow" or view.follow_robot not in eye_target:
                 continue
+            eye, target = eye_target[view.follow_robot]
             if view.eye is None or view.target is None:
                 view.eye, view.target = eye, target
             view.eye = view.eye + alpha * (eye - view.eye)
@@ -514,6 +581,24 @@ class Viewer:
             with view.client.atomic():
                 view.client.camera.position = view.eye
                 view.client.camera.look_at = view.target
+
+
+@dataclasses.dataclass
+class _OtherRobot:
+    """A fleet's robot besides the default one, as the view draws it."""
+
+    name: str
+    pose_now: Callable[[], vtf.SE3 | None]
+    full: list[TwinMesh]
+    cut: list[TwinMesh]
+    root: object | None = None  # its frame in the shared scene (the twin's meshes are per view under it)
+
+
+def _tinted(meshes: list[TwinMesh], colour: tuple[int, int, int] | None) -> list[TwinMesh]:
+    """The twin's meshes blended half-way toward `colour` (None: unchanged), so each robot reads as its own."""
+    if colour is None:
+        return meshes
+    return [dataclasses.replace(m, color=tuple(int(0.5 * a + 0.5 * b) for a, b in zip(m.color, colour))) for m in meshes]
 
 
 def _client_port(server: viser.ViserServer | None, client_id: int) -> int | None:
