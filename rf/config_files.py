@@ -1,7 +1,7 @@
 """The shipped configs, installed with the package and found through `importlib.resources`.
 
-`sim_maze.yaml` (the embedded default `rf serve` uses without `--config`), `maze.yaml` (the study
-maze), `turtlebot3_rosbridge.yaml` (Jetson + ZED Mini, the paper's), `turtlebot3_realsense_oakd.yaml`
+`sim_maze.yaml` (the embedded default `rf serve` uses without `--config`), `sim_fleet.yaml` (three
+simulated robots in one maze), `maze.yaml` (the study maze), `turtlebot3_rosbridge.yaml` (Jetson + ZED Mini, the paper's), `turtlebot3_realsense_oakd.yaml`
 (stock Burger with a RealSense or OAK-D), `turtlebot3_zedm_stereo.yaml` (the paper's stereo stream)
 and `turtlebot3_opencr.yaml` (real robots: copy one out with `rf config copy NAME DEST` and edit it).
 """

@@ -36,7 +36,7 @@ def serve(args: argparse.Namespace) -> int:
     from server.app import uvicorn_config
     from server.lan import reachable_hosts
     from server.auth import AuthPolicy
-    from server.runtime import Runtime
+    from server.fleet import Fleet
 
     overrides: dict = {"server": {}}
     if args.host is not None:
@@ -72,8 +72,9 @@ def serve(args: argparse.Namespace) -> int:
         print(f"rf serve: cannot listen on {host}:{config.server.port}: {why}{hint}", file=sys.stderr)
         return 2
     try:
-        runtime = Runtime(config)
-        runtime.load_scene()
+        fleet = Fleet.from_config(config)  # one robot, or each of `robots:`
+        fleet.load_scene()
+        runtime = fleet.default
     except (SceneFileError, SimConfigError, ConfigError) as exc:
         sock.close()
         print(f"rf serve: {exc}", file=sys.stderr)
@@ -105,7 +106,9 @@ def serve(args: argparse.Namespace) -> int:
         print(f"rf serve: headset {base}xr/{query}", file=sys.stderr, flush=True)
         print(f"rf serve: console {base}{query}", file=sys.stderr, flush=True)  # the console's link last
     ssl = {"ssl_certfile": str(tls[0]), "ssl_keyfile": str(tls[1])} if tls else {}
-    server = uvicorn.Server(uvicorn_config(runtime, auth, log_level="warning", **ssl))
+    if len(fleet) > 1:
+        log.info("robots: %s (the default: %s)", ", ".join(fleet.robots), runtime.name)
+    server = uvicorn.Server(uvicorn_config(fleet, auth, log_level="warning", **ssl))
     try:
         server.run(sockets=[sock])
     except KeyboardInterrupt:  # Ctrl-C: uvicorn has shut down and re-raises the signal; a stop, not a crash

@@ -26,7 +26,9 @@ import numpy as np
 from rf.config import AppConfig
 from rf.fusion import LiveCloud
 from rf.links.base import RobotLink, Topic
+from rf.sim.bodies import SimBodies
 from server.runtime import Runtime
+from server.scene_source import make_link
 
 TINT = 0.35  # how far each robot's live points are blended toward its colour: still readable as photos
 STALE_CLOUD_S = 2.0  # a robot whose camera sent nothing for this long shows no points (not a frozen frame)
@@ -109,9 +111,14 @@ class Fleet:
     def from_config(cls, config: AppConfig, link: RobotLink | None = None, with_viewer: bool = True) -> "Fleet":
         """A `Runtime` per robot of `config.fleet()`; `link` (tests) replaces the default robot's."""
         members = config.fleet()
-        default = Runtime(members[0].config, link, with_viewer, name=members[0].name, colour=members[0].colour,
+        bodies = SimBodies() if len(members) > 1 else None  # simulated robots in one maze see and bump each other
+        links = [link if i == 0 and link is not None
+                 else make_link(m.config, m.config.robot.camera_mount.T_base_camera(), bodies, m.name, m.colour)
+                 if m.config.link.type == "sim" else None for i, m in enumerate(members)]
+        default = Runtime(members[0].config, links[0], with_viewer, name=members[0].name, colour=members[0].colour,
                           tinted=len(members) > 1)
-        others = [Runtime(m.config, name=m.name, colour=m.colour, host=default) for m in members[1:]]
+        others = [Runtime(m.config, links[i + 1], name=m.name, colour=m.colour, host=default)
+                  for i, m in enumerate(members[1:])]
         return cls([default, *others])
 
     def get(self, name: str) -> Runtime:

@@ -14,13 +14,15 @@ from rf.scene.gaussians import GaussianScene
 log = logging.getLogger(__name__)
 
 
-def make_link(config: AppConfig, T_base_camera: vtf.SE3) -> RobotLink:
-    """The link the config's `link.type` names."""
+def make_link(config: AppConfig, T_base_camera: vtf.SE3, sim_bodies=None, name: str = "burger",
+              colour: tuple[int, int, int] = (230, 120, 30)) -> RobotLink:
+    """The link the config's `link.type` names; a simulated one shares `sim_bodies`
+    (`rf.sim.bodies.SimBodies`) with the fleet's other simulated robots, as `name` in `colour`."""
     link = config.link
     if link.type == "sim":
         from rf.sim.link import SimLink
 
-        return SimLink(link, T_base_camera, maze=_maze(config))
+        return SimLink(link, T_base_camera, maze=_maze(config), bodies=sim_bodies, name=name, colour=colour)
     if link.type == "replay":
         from rf.links.replay import ReplayLink
 

@@ -138,7 +138,7 @@ def test_written_scenes_respect_the_umask(tmp_path: pathlib.Path, umask: int, mo
 def test_shipped_configs_load() -> None:
     from rf.config import load_config
 
-    assert config_files.names() == ["maze.yaml", "sim_maze.yaml", "study_paper.yaml", "turtlebot3_opencr.yaml",
+    assert config_files.names() == ["maze.yaml", "sim_fleet.yaml", "sim_maze.yaml", "study_paper.yaml", "turtlebot3_opencr.yaml",
                                     "turtlebot3_realsense_oakd.yaml", "turtlebot3_rosbridge.yaml",
                                     "turtlebot3_zedm_stereo.yaml"]
     config = load_config(config_files.packaged(config_files.DEFAULT_APP_CONFIG))
@@ -158,6 +158,6 @@ def test_config_copy_writes_a_shipped_config_once(tmp_path: pathlib.Path, capsys
     assert main(["config", "copy", "nope.yaml", str(tmp_path / "x.yaml")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [f"rf config: cannot write {dest}: File exists",
-                   "rf config: no shipped config 'nope.yaml'; shipped: maze.yaml, sim_maze.yaml, "
+                   "rf config: no shipped config 'nope.yaml'; shipped: maze.yaml, sim_fleet.yaml, sim_maze.yaml, "
                    "study_paper.yaml, turtlebot3_opencr.yaml, turtlebot3_realsense_oakd.yaml, turtlebot3_rosbridge.yaml, "
                    "turtlebot3_zedm_stereo.yaml"]  # fmt: skip

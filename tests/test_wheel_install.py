@@ -41,6 +41,7 @@ SHIPPED = [
     "server/web/docs/index.html",
     "server/web/docs/dist/docs.js",
     "rf/configs/sim_maze.yaml",
+    "rf/configs/sim_fleet.yaml",
     "rf/configs/maze.yaml",
     "rf/configs/turtlebot3_rosbridge.yaml",
     "rf/configs/turtlebot3_realsense_oakd.yaml",

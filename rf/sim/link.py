@@ -27,6 +27,7 @@ from rf.links.base import LinkDown, LinkState, RgbdFrame, RobotLink, VelocityCom
 from rf.links.stereo_stream import StereoWorker
 from rf.links.uplink import UplinkMeter, UplinkStatus
 from rf.sim import transport
+from rf.sim.bodies import SimBodies
 from rf.sim.config import SimLinkConfig
 from rf.sim.maze import Goal, MazeConfig
 from rf.sim.world import Delivery, SimWorld
@@ -39,10 +40,13 @@ CATCH_UP_STEPS = 20  # physics steps run back to back at most when behind the wa
 class SimLink(RobotLink):
     """A simulated TurtleBot3 Burger with an RGB-D camera in the study maze."""
 
-    def __init__(self, config: SimLinkConfig, T_base_camera: vtf.SE3, maze: MazeConfig | None = None) -> None:
+    def __init__(self, config: SimLinkConfig, T_base_camera: vtf.SE3, maze: MazeConfig | None = None,
+                 bodies: SimBodies | None = None, name: str = "burger", colour: tuple[int, int, int] = (230, 120, 30)) -> None:
+        """`bodies`, `name`, `colour`: this robot among several in one maze (`rf.sim.bodies`)."""
         super().__init__()
         self.config = config
-        self.world = SimWorld(config, T_base_camera, maze=maze, epoch_s=time.time(), inline_camera=config.manual_step)
+        self.world = SimWorld(config, T_base_camera, maze=maze, epoch_s=time.time(), inline_camera=config.manual_step,
+                              bodies=bodies, name=name, colour=colour)
         self._lock = threading.Lock()  # guards the world
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []

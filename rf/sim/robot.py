@@ -6,13 +6,15 @@ contact-free fraction of the arc (bisection along the arc, so contact is found t
 micrometre and the disc can never tunnel: one step moves at most max speed × dt, millimetres,
 far less than any wall's thickness). The translation then stops (speed zeroed: the robot rests
 against the wall) and the rest of the step's rotation is applied on the spot, which a disc can
-always do. Backing away, or turning away and driving, is free again.
+always do. Backing away, or turning away and driving, is free again. Other robots in the same
+maze (`rf.sim.bodies`) are discs it keeps clear of in the same way.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Callable
 
 import pydantic
 
@@ -68,11 +70,14 @@ class StepResult:
 class DiffDriveRobot:
     """State and dynamics of the base; not thread-safe (the world serialises access)."""
 
-    def __init__(self, geometry: MazeGeometry, params: BurgerParams, x_m: float, y_m: float, yaw_rad: float) -> None:
+    def __init__(self, geometry: MazeGeometry, params: BurgerParams, x_m: float, y_m: float, yaw_rad: float,
+                 others_clearance: Callable[[float, float, float], float] | None = None) -> None:
+        """`others_clearance(x, y, radius)`: the gap to the nearest other robot (several in one maze)."""
         clearance = geometry.circle_clearance(x_m, y_m, params.radius_m)
         if clearance < 0:
             raise ValueError(f"start pose ({x_m}, {y_m}) puts the robot {-clearance:.3f} m into the geometry")
         self.geometry = geometry
+        self.others_clearance = others_clearance
         self.params = params
         self.x_m, self.y_m, self.yaw_rad = float(x_m), float(y_m), wrap_angle(float(yaw_rad))
         self.linear_mps = 0.0  # actual body speeds
@@ -90,9 +95,11 @@ class DiffDriveRobot:
         return self.target_linear_mps, self.target_angular_rps
 
     def clearance_m(self, x_m: float | None = None, y_m: float | None = None) -> float:
-        return self.geometry.circle_clearance(
-            self.x_m if x_m is None else x_m, self.y_m if y_m is None else y_m, self.params.radius_m
-        )
+        x_m, y_m = self.x_m if x_m is None else x_m, self.y_m if y_m is None else y_m
+        walls = self.geometry.circle_clearance(x_m, y_m, self.params.radius_m)
+        if self.others_clearance is None:
+            return walls
+        return min(walls, self.others_clearance(x_m, y_m, self.params.radius_m))
 
     def step(self, dt_s: float) -> StepResult:
         p = self.params

@@ -28,6 +28,7 @@ from rf.fusion.stereo import StereoCamera, StereoMatcher
 from rf.links.base import BatteryState, LinkEvent, Odometry, RgbdFrame
 from rf.links.diff_drive_odometry import wrap_angle
 from rf.links.stereo_stream import StereoPair, stereo_frame
+from rf.sim.bodies import Body, SimBodies, draw_bodies
 from rf.sim.camera import RenderedView, SimCamera
 from rf.sim.config import SimLinkConfig
 from rf.sim.geometry import MazeGeometry, build_geometry
@@ -56,8 +57,14 @@ class SimWorld:
         maze: MazeConfig | None = None,
         epoch_s: float = 0.0,
         inline_camera: bool = True,
+        bodies: SimBodies | None = None,
+        name: str = "burger",
+        colour: tuple[int, int, int] = (230, 120, 30),
     ) -> None:
+        """`bodies`: the other robots in this maze (a fleet), kept clear of and seen; `name` and
+        `colour`: this robot's there."""
         self.config = config
+        self.bodies, self.name, self.colour = bodies, name, colour
         self.scene_maze = maze if maze is not None else load_maze(config.maze_path())  # what the splats show
         if config.route not in self.scene_maze.routes:
             raise SimConfigError(f"route {config.route!r} is not in the maze (routes: {sorted(self.scene_maze.routes)})")
@@ -66,9 +73,10 @@ class SimWorld:
         self._build_world({b.name: b.min_xy for b in config.extra_boxes})
         start = config.start_pose or self.maze.routes[config.route].start
         try:
-            self.robot = DiffDriveRobot(self.geometry, config.robot, start.x_m, start.y_m, start.yaw_rad)
+            self.robot = self._new_robot(start.x_m, start.y_m, start.yaw_rad)
         except ValueError as exc:
             raise SimConfigError(str(exc)) from exc
+        self._publish_body()
         self.start_pose: Pose2D = start
         self.T_world_odom = se2_to_se3(start.x_m, start.y_m, start.yaw_rad)
         self.epoch_s = float(epoch_s)
@@ -180,12 +188,24 @@ class SimWorld:
         The odometry takes the move as driven without error, so `T_world_odom` stays valid.
         """
         try:
-            self.robot = DiffDriveRobot(self.geometry, self.config.robot, x_m, y_m, yaw_rad)
+            self.robot = self._new_robot(x_m, y_m, yaw_rad)
         except ValueError as exc:
             raise SimConfigError(str(exc)) from exc
+        self._publish_body()
         T_odom_base = self.T_world_odom.inverse() @ se2_to_se3(x_m, y_m, yaw_rad)
         x, y = T_odom_base.translation()[:2]
         self._odom = (float(x), float(y), yaw_of(T_odom_base))
+
+    def _new_robot(self, x_m: float, y_m: float, yaw_rad: float) -> DiffDriveRobot:
+        others = None
+        if self.bodies is not None:
+            bodies, name = self.bodies, self.name
+            others = lambda x, y, r: bodies.clearance_m(name, x, y, r)  # noqa: E731
+        return DiffDriveRobot(self.geometry, self.config.robot, x_m, y_m, yaw_rad, others)
+
+    def _publish_body(self) -> None:
+        if self.bodies is not None:
+            self.bodies.update(self.name, Body(self.name, self.robot.x_m, self.robot.y_m, self.config.robot.radius_m, self.colour))
 
     def _check_goal(self) -> LinkEvent | None:
         if self.goal_index >= len(self.goals):
@@ -237,7 +257,10 @@ class SimWorld:
             return stereo_frame(self.capture_stereo_at(pose_2d, stamp_s), self._stereo_matcher)
         T_world_camera = se2_to_se3(*pose_2d) @ self.T_base_camera
         view = self.camera.render(T_world_camera)
-        depth = view.depth_m
+        depth, rgb = view.depth_m, view.color
+        if self.bodies is not None:  # the fleet's other robots, in front of the maze where nearer
+            depth, rgb = draw_bodies(depth, rgb, self.camera.camera, T_world_camera, self.bodies.others(self.name),
+                                     c.max_depth_m)
         if c.depth_noise_m_at_1m > 0:
             noise = self._camera_rng.standard_normal(depth.shape, dtype=np.float32)
             depth = np.where(depth > 0, depth + np.float32(c.depth_noise_m_at_1m) * depth * depth * noise, 0)
@@ -246,7 +269,7 @@ class SimWorld:
             depth = np.where(self._camera_rng.random(depth.shape, dtype=np.float32) < c.dropout_fraction, 0, depth)
             depth = depth.astype(np.float32)
         return RgbdFrame(
-            stamp_s=stamp_s, depth=depth, depth_scale_m=1.0, camera=self.camera.camera, color=view.color, color_order="rgb"
+            stamp_s=stamp_s, depth=depth, depth_scale_m=1.0, camera=self.camera.camera, color=rgb, color_order="rgb"
         )
 
     @property
@@ -305,6 +328,7 @@ class SimWorld:
     def _physics_step(self, dt_s: float) -> None:
         x0, y0 = self.robot.x_m, self.robot.y_m
         result = self.robot.step(dt_s)
+        self._publish_body()
         self.sim_time_s += dt_s
         if self._moves and self._moves[0][0] <= self.sim_time_s + 1e-9:
             self._move_boxes()
@@ -338,7 +362,12 @@ class SimWorld:
             self._post("battery", self._battery())
 
     def _nearest_box(self) -> str:
+        """What the robot bumped into: the nearest box, or another robot ("robot NAME") if nearer."""
         g, x, y = self.geometry, self.robot.x_m, self.robot.y_m
         dx = np.maximum(np.maximum(g.box_min_xy[:, 0] - x, x - g.box_max_xy[:, 0]), 0.0)
         dy = np.maximum(np.maximum(g.box_min_xy[:, 1] - y, y - g.box_max_xy[:, 1]), 0.0)
-        return self.maze.all_boxes()[int(np.argmin(np.hypot(dx, dy)))].name
+        gaps = np.hypot(dx, dy)
+        robot = self.bodies.nearest(self.name, x, y) if self.bodies is not None else None
+        if robot is not None and robot[1] < float(gaps.min()):
+            return f"robot {robot[0]}"
+        return self.maze.all_boxes()[int(np.argmin(gaps))].name
