@@ -30,7 +30,10 @@ from test_server_api import REPO, SIM_CONFIG
 
 TOKEN = "s3cret-token"
 BEARER = {"Authorization": f"Bearer {TOKEN}"}
-OPEN = {("POST", "/api/v1/stop"), ("POST", "/api/v1/estop")}
+# The default robot's stop and e-stop, under /api/v1 and under its name (server.routes.robots).
+OPEN = {("POST", "/api/v1/stop"), ("POST", "/api/v1/estop"),
+        ("POST", "/api/v1/robots/burger/stop"), ("POST", "/api/v1/robots/burger/estop")}
+TELEOP_SOCKETS = ("/api/v1/teleop", "/api/v1/robots/{robot}/teleop")
 SUBPROTOCOLS = {"/viewer/ws": [f"viser-v{viser.__version__}"], "/api/v1/foxglove": ["foxglove.sdk.v1"]}
 
 
@@ -61,7 +64,7 @@ def http_routes(server: ThreadedServer) -> list[tuple[str, str]]:
     for path, route in app_routes(_app(server).routes):
         if isinstance(route, Route):
             for method in route.methods or ():
-                found.add((method, re.sub(r"\{[^}]+\}", "x", path)))
+                found.add((method, re.sub(r"\{[^}]+\}", "x", path.replace("{robot}", "burger"))))
         elif isinstance(route, Mount):
             found.add(("GET", path + "/console.js"))
     assert {("GET", "/"), ("GET", "/api/v1/state"), ("POST", "/api/v1/drive"), ("GET", "/viewer/"),
@@ -118,7 +121,7 @@ def test_with_the_token_the_routes_answer(guarded) -> None:
 
 def test_without_the_token_no_websocket_opens_but_the_teleop_one_which_only_stops(guarded) -> None:
     for path in websocket_paths(guarded):
-        if path != "/api/v1/teleop":
+        if path not in TELEOP_SOCKETS:
             assert handshake(guarded, path) == 401, path
             assert handshake(guarded, path, additional_headers=BEARER) == 101, path
     assert handshake(guarded, "/api/v1/live/points?token=" + TOKEN) == 101

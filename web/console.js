@@ -18,6 +18,8 @@ const rf = {
   keys: new Set(), stick: null, pad: null, padArmed: false, mode: "free", viewStep: 0, viewLateMs: null,
   tag: sessionStorage.getItem("rf-console-tag") || Math.random().toString(36).slice(2) + Date.now().toString(36),
   token: sessionStorage.getItem("rf-token") || "",
+  // Several robots: the one this console drives (null: the server's default robot) and all of them.
+  robot: sessionStorage.getItem("rf-robot") || null, robots: [],
 };
 sessionStorage.setItem("rf-console-tag", rf.tag);
 window.rf = rf; // for tests and the curious
@@ -45,10 +47,16 @@ function banner(text, kind) {
   clearTimeout(banner.t); banner.t = setTimeout(() => { b.hidden = true; }, 4000);
 }
 
+// The picked robot's own route (/api/v1/robots/NAME/...); the default robot's without a pick.
+const robotPath = (path) => (rf.robot ? "robots/" + encodeURIComponent(rf.robot) + "/" + path : path);
+
 // ---------------------------------------------------------------- teleop worker
 function teleopUrl() {
   const proto = location.protocol === "https:" ? "wss:" : "ws:";
-  const q = rf.token ? "?token=" + encodeURIComponent(rf.token) : "";
+  const params = new URLSearchParams();
+  if (rf.token) params.set("token", rf.token);
+  if (rf.robot) params.set("robot", rf.robot);
+  const q = params.toString() ? "?" + params : "";
   return proto + "//" + location.host + "/api/v1/teleop" + q;
 }
 
@@ -212,24 +220,24 @@ $("estop").addEventListener("click", async () => {
   // (the audit log shows the press twice).
   dropInputs(); toTeleop({ type: "estop" });
   // The lease id says the driver pressed it (a study counts only the driver's e-stops).
-  try { await api("POST", "estop", { reason: "console e-stop button", ...(rf.leaseId ? { lease_id: rf.leaseId } : {}) }); } catch (e) { banner(e.message); }
+  try { await api("POST", robotPath("estop"), { reason: "console e-stop button", ...(rf.leaseId ? { lease_id: rf.leaseId } : {}) }); } catch (e) { banner(e.message); }
 });
 // The reset is the driver's: it goes over the teleop socket, which holds this console's lease (the
 // server refuses it, with the reason shown in the banner, while someone else drives).
 $("estop-reset").addEventListener("click", () => { dropInputs(); toTeleop({ type: "estop_reset" }); });
-$("loc-reset").addEventListener("click", () => api("POST", "localise/reset").catch((e) => banner(e.message)));
+$("loc-reset").addEventListener("click", () => api("POST", robotPath("localise/reset")).catch((e) => banner(e.message)));
 $("lease-btn").addEventListener("click", () => {
   if (rf.leaseMine) releaseLease(); else acquire();
 });
 for (const b of document.querySelectorAll(".seg button")) b.addEventListener("click", () => setMode(b.dataset.mode));
-$("route").addEventListener("change", (e) => api("POST", "goals", { route: e.target.value || null }).catch((err) => banner(err.message)));
+$("route").addEventListener("change", (e) => api("POST", robotPath("goals"), { route: e.target.value || null }).catch((err) => banner(err.message)));
 $("token").addEventListener("change", (e) => {
   rf.token = e.target.value; sessionStorage.setItem("rf-token", rf.token); toTeleop({ type: "reconnect", url: teleopUrl() });
 });
 
 async function setMode(mode, attempt = 0) {
   try {
-    await api("PUT", "camera", { mode, console_tag: rf.tag });
+    await api("PUT", "camera", { mode, console_tag: rf.tag, robot: rf.robot });  // follow: the robot driven here
     rf.mode = mode;
     for (const b of document.querySelectorAll(".seg button")) b.classList.toggle("on", b.dataset.mode === mode);
   } catch (e) {
@@ -258,7 +266,7 @@ const showBudget = slider("budget", (x) => (rf.stream && rf.stream.ceiling_mbps 
   api("PUT", "view/stream", { console_tag: rf.tag, max_mbps: x >= top ? null : x }).catch((e) => banner(e.message));
 });
 function putCaps() {
-  api("PUT", "teleop/caps", { max_linear_mps: +$("cap-v").value, max_angular_rps: +$("cap-w").value }).catch((e) => banner(e.message));
+  api("PUT", robotPath("teleop/caps"), { max_linear_mps: +$("cap-v").value, max_angular_rps: +$("cap-w").value }).catch((e) => banner(e.message));
 }
 
 // ---------------------------------------------------------------- telemetry
@@ -320,12 +328,63 @@ function render() {
   for (const box of layers.querySelectorAll("input")) box.checked = !!s.layers[box.dataset.layer];
   // A study trial's condition fixes the layers, caps, route and camera: those controls are off
   // and say why (the server refuses the changes anyway, 409).
+  if (s.robots) renderRobots(s.robots);
   const lock = (s.study && s.study.lock_reason) || "";
   const locked = [...layers.querySelectorAll("input"), $("cap-v"), $("cap-w"), $("route"), ...document.querySelectorAll(".seg button")];
   for (const el of locked) { el.disabled = !!lock; el.title = lock; }
   $("lock-note").hidden = !lock;
   $("lock-note").textContent = lock ? "Locked: " + lock : "";
   if (s.camera_lock) for (const b of document.querySelectorAll(".seg button")) b.classList.toggle("on", b.dataset.mode === s.camera_lock);
+}
+
+// ---------------------------------------------------------------- several robots
+const rgb = (c) => `rgb(${c[0]}, ${c[1]}, ${c[2]})`;
+
+// The picker lists the robots (GET /api/v1/robots), each in its colour; shown only with several.
+async function loadRobots() {
+  try { rf.robots = (await api("GET", "robots")).robots; } catch (e) { return; }
+  if (rf.robots.length < 2) { rf.robot = null; return; }
+  if (!rf.robots.some((r) => r.name === rf.robot)) rf.robot = rf.robots[0].name;
+  const sel = $("robot");
+  for (const r of rf.robots) {
+    const o = new Option(r.name, r.name);
+    o.style.color = rgb(r.colour);
+    sel.add(o);
+  }
+  sel.value = rf.robot;
+  $("robot-pick").hidden = false;
+  for (const el of document.querySelectorAll(".fleet-row")) el.hidden = false;
+  showPicked();
+  sel.addEventListener("change", () => pickRobot(sel.value));
+}
+
+function showPicked() {
+  const r = rf.robots.find((x) => x.name === rf.robot);
+  if (r) $("robot-swatch").style.background = rgb(r.colour);
+}
+
+// Another robot: let go of this one (the socket closes: the server stops it and frees its lease),
+// drive and watch the other; the follow camera follows it.
+function pickRobot(name) {
+  dropInputs();
+  rf.robot = name; sessionStorage.setItem("rf-robot", name);
+  rf.leaseMine = false; rf.leaseId = null; rf.state = null;
+  showPicked();
+  toTeleop({ type: "reconnect", url: teleopUrl() });
+  if (rf.mode === "follow") setMode("follow");
+  $("route").value = "";
+  refreshGoals();
+}
+
+function renderRobots(robots) {
+  const dd = $("t-robots");
+  dd.replaceChildren(...robots.map((r) => {
+    const span = document.createElement("span");
+    const swatch = document.createElement("span");
+    swatch.className = "swatch"; swatch.style.background = rgb(r.colour);
+    span.append(swatch, `${r.name}${r.name === rf.robot ? " (here)" : ""}: ${r.estop ? "E-STOP" : (r.lease_holder || "free")}`);
+    return span;
+  }));
 }
 
 // What the 3D view's scene is doing: the server sends each view a preview, then the whole scene,
@@ -407,7 +466,7 @@ function governView() {
 
 async function refreshGoals() {
   try {
-    const g = await api("GET", "goals");
+    const g = await api("GET", robotPath("goals"));
     const sel = $("route");
     if (sel.options.length === 1) for (const name of Object.keys(g.routes)) sel.add(new Option(name, name));
     if (document.activeElement !== sel) sel.value = g.active_route || "";
@@ -440,6 +499,7 @@ async function main() {
     if (document.hidden) releaseLease("tab hidden");
   });
   window.addEventListener("pagehide", () => stopAll());
+  await loadRobots();
   startTeleop();
   setInterval(sample, 1000 / SAMPLE_HZ);
   setInterval(refreshGoals, 1000);

@@ -1,0 +1,98 @@
+"""Two operator consoles in Debian's Chromium (Playwright) drive two simulated robots of one server:
+each picks its robot in the console's picker, takes control and drives with the keyboard; each
+console's 3D view shows both robots' twins (each in its colour) and both robots' live points, and
+its telemetry is its own robot's. Screenshots of both consoles go to $RF_SHOTS (when set)."""
+
+from __future__ import annotations
+
+import os
+import pathlib
+
+import pytest
+
+from conftest import require
+from rf.config import parse_config
+from server.auth import AuthPolicy
+from server.fleet import Fleet
+from server.threaded import ThreadedServer, free_port
+from support import wait_for
+from test_console_browser import CHROMIUM, CHROMIUM_ARGS
+
+pytestmark = pytest.mark.browser
+REPO = pathlib.Path(__file__).resolve().parent.parent
+CAMERA = {"width": 96, "height": 54, "rate_hz": 5}
+
+
+def fleet_config():
+    """Two simulated robots facing each other across the maze's northern passage; a light scene."""
+    sim = {"type": "sim", "maze": "maze.yaml", "camera": CAMERA}
+    return parse_config({
+        "robots": [
+            {"name": "north", "colour": "#e6781e", "link": {**sim, "route": "A"},
+             "start_pose": {"x_m": -1.5, "y_m": 0.7, "yaw_rad": 0.0}},
+            {"name": "south", "colour": "#2896e6", "link": {**sim, "route": "D"},
+             "start_pose": {"x_m": 1.5, "y_m": -0.7, "yaw_rad": 3.14159}},
+        ],
+        "scene": {"maze": {"n_gaussians": 4000, "seed": 0}},
+        "viewer": {"cloud_rate_hz": 3, "camera_rate_hz": 10, "scene_preview_gaussians": 0, "point_size_m": 0.03},
+        "teleop": {"lease_timeout_s": 10.0},  # software WebGL can stall a page for seconds
+        "server": {"viser_port": free_port()},
+    }, REPO / "configs")
+
+
+def test_two_consoles_drive_two_robots_and_each_view_shows_both() -> None:
+    require("chromium", os.path.exists(CHROMIUM), "apt-get install chromium (make system-packages)")
+    from playwright.sync_api import sync_playwright
+
+    fleet = Fleet.from_config(fleet_config())
+    served = ThreadedServer(fleet, AuthPolicy(None, loopback=True))
+    viewer = fleet.default.viewer
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+            pages = {}
+            for name in ("north", "south"):
+                page = browser.new_context(viewport={"width": 900, "height": 560}).new_page()
+                page.goto(served.url + "/")
+                page.wait_for_function("() => window.rf && window.rf.robots.length === 2", timeout=30_000)
+                page.select_option("#robot", name)
+                page.wait_for_function(f"() => rf.state && rf.state.robot === '{name}'", timeout=30_000)
+                pages[name] = page
+            wait_for(lambda: len(viewer.clients()) == 2, 60, "both 3D views to connect")
+            # Each view has the other robot's twin beside the default robot's own.
+            wait_for(lambda: all("south" in v.robot_twins for v in viewer.clients().values()), 30, "the twins")
+            for name, page in pages.items():
+                assert page.is_visible("#robot-pick") and page.text_content("#t-robots").count("free") == 2
+                page.click("#lease-btn")
+                page.wait_for_function("() => rf.leaseMine", timeout=20_000)
+                page.click("#cam-follow")  # the follow camera follows the robot this console drives
+            wait_for(lambda: {v.follow_robot for v in viewer.clients().values()} == {None, "south"}, 30,
+                     "each view to follow its console's robot")
+            before = {r.name: r.pose_2d() for r in fleet}
+            for page in pages.values():
+                page.bring_to_front()
+                page.keyboard.down("KeyW")
+            # Two pages hold keys at once: each drives its own robot through its own socket.
+            wait_for(lambda: all(abs(r.pose_2d()[0] - before[r.name][0]) > 0.03 for r in fleet), 30,
+                     "both robots to drive forward")
+            for page in pages.values():
+                page.keyboard.up("KeyW")
+            north_x, south_x = fleet.get("north").pose_2d()[0], fleet.get("south").pose_2d()[0]
+            assert north_x > before["north"][0] and south_x < before["south"][0]  # each forward along its heading
+            for name, page in pages.items():
+                held = page.evaluate("() => rf.state.robots.map((r) => [r.name, r.lease_holder !== null])")
+                assert held == [["north", True], ["south", True]]
+                assert page.evaluate("() => rf.state.robot") == name
+            wait_for(lambda: fleet.combined.last is not None
+                     and (fleet.combined.last.points_world[:, 0] < -1.1).any()
+                     and (fleet.combined.last.points_world[:, 0] > 1.1).any(), 30, "both robots' live points")
+            shots = os.environ.get("RF_SHOTS")
+            if shots:
+                pathlib.Path(shots).mkdir(parents=True, exist_ok=True)
+                for name, page in pages.items():
+                    page.click("#cam-free")
+                    page.wait_for_timeout(3000)
+                    page.screenshot(path=f"{shots}/fleet_console_{name}.png")
+            browser.close()
+    finally:
+        served.close()
