@@ -40,6 +40,7 @@ def fleet_config():
     }, REPO / "configs")
 
 
+@pytest.mark.timeout(480)  # two browsers with software WebGL on a shared 2-core machine
 def test_two_consoles_drive_two_robots_and_each_view_shows_both() -> None:
     require("chromium", os.path.exists(CHROMIUM), "apt-get install chromium (make system-packages)")
     from playwright.sync_api import sync_playwright
@@ -63,11 +64,18 @@ def test_two_consoles_drive_two_robots_and_each_view_shows_both() -> None:
             wait_for(lambda: all("south" in v.robot_twins for v in viewer.clients().values()), 30, "the twins")
             for name, page in pages.items():
                 assert page.is_visible("#robot-pick") and page.text_content("#t-robots").count("free") == 2
+                assert f"{name} (here)" in page.text_content("#t-robots")
+            for name, page in pages.items():
                 page.click("#lease-btn")
                 page.wait_for_function("() => rf.leaseMine", timeout=20_000)
                 page.click("#cam-follow")  # the follow camera follows the robot this console drives
-            wait_for(lambda: {v.follow_robot for v in viewer.clients().values()} == {None, "south"}, 30,
-                     "each view to follow its console's robot")
+            try:
+                wait_for(lambda: sorted((v.mode, v.follow_robot or "") for v in viewer.clients().values())
+                         == [("follow", ""), ("follow", "south")], 60, "each view to follow its console's robot")
+            except AssertionError as exc:
+                views = [(v.mode, v.follow_robot, v.console_tag) for v in viewer.clients().values()]
+                banners = [p.text_content("#banner") for p in pages.values()]
+                raise AssertionError(f"{exc}: views {views}, banners {banners}") from None
             before = {r.name: r.pose_2d() for r in fleet}
             for page in pages.values():
                 page.bring_to_front()
@@ -92,7 +100,7 @@ def test_two_consoles_drive_two_robots_and_each_view_shows_both() -> None:
                 for name, page in pages.items():
                     page.click("#cam-free")
                     page.wait_for_timeout(3000)
-                    page.screenshot(path=f"{shots}/fleet_console_{name}.png")
+                    page.screenshot(path=f"{shots}/fleet_console_{name}.png", timeout=180_000)
             browser.close()
     finally:
         served.close()

@@ -498,8 +498,9 @@ class Viewer:
         if self.camera_lock is not None and dropdown.value != self.camera_lock:
             dropdown.value = self.camera_lock  # locked by the study: the pick snaps back
             return
-        try:
-            self.set_camera_mode(client_id, dropdown.value)
+        view = self.clients().get(client_id)
+        try:  # the panel's own switch keeps the robot the view follows
+            self.set_camera_mode(client_id, dropdown.value, view.follow_robot if view is not None else None)
         except (KeyError, ValueError):
             view = self.clients().get(client_id)
             if view is not None:
