@@ -53,7 +53,7 @@ def test_two_consoles_drive_two_robots_and_each_view_shows_both() -> None:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
             pages = {}
             for name in ("north", "south"):
-                page = browser.new_context(viewport={"width": 900, "height": 560}).new_page()
+                page = browser.new_context(viewport={"width": 1280, "height": 760}).new_page()
                 page.goto(served.url + "/")
                 page.wait_for_function("() => window.rf && window.rf.robots.length === 2", timeout=30_000)
                 page.select_option("#robot", name)
@@ -97,9 +97,11 @@ def test_two_consoles_drive_two_robots_and_each_view_shows_both() -> None:
             shots = os.environ.get("RF_SHOTS")
             if shots:
                 pathlib.Path(shots).mkdir(parents=True, exist_ok=True)
-                for name, page in pages.items():
+                for page in pages.values():
                     page.click("#cam-free")
-                    page.wait_for_timeout(3000)
+                wait_for(lambda: all(v.mode == "free" for v in viewer.clients().values()), 60, "the free cameras")
+                for name, page in pages.items():
+                    page.wait_for_timeout(8000)  # software WebGL under load: a few frames
                     page.screenshot(path=f"{shots}/fleet_console_{name}.png", timeout=180_000)
             browser.close()
     finally:
