@@ -131,7 +131,8 @@ def create_app(runtime: Runtime | Fleet, auth: AuthPolicy, manage_runtime: bool 
     app.include_router(study.router, responses=session_refusals)
     app.include_router(session.router, responses=errors)
     limits = RenderLimits.from_config(server_config)
-    app.include_router(make_render_router(runtime.render_inputs, limits), responses=errors)
+    robot_inputs = lambda name: fleet.robots[name].render_inputs if name in fleet.robots else None  # noqa: E731
+    app.include_router(make_render_router(runtime.render_inputs, limits, robot_inputs), responses=errors)
     app.include_router(make_xr_router(runtime, WEB_DIR), responses=errors)
     app.include_router(live_points.router)
     app.include_router(foxglove_proxy.router)

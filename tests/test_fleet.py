@@ -192,18 +192,30 @@ def test_an_unknown_robot_is_404_naming_the_served_ones(served) -> None:
 
 
 def test_each_operators_live_points_show_both_robots(served) -> None:
+    def camera_xy(name: str) -> np.ndarray:
+        p = state(served, name)["pose_world"]
+        return np.array([p["x_m"] + 0.08 * math.cos(p["yaw_rad"]), p["y_m"] + 0.08 * math.sin(p["yaw_rad"])])
+
+    reach_m = 2.5 + 0.05  # the cameras' range
+    cameras = {name: camera_xy(name) for name in ("a", "b")}  # 3 m apart: each sees what the other cannot
+
+    def only(points: np.ndarray, name: str) -> np.ndarray:
+        other = "b" if name == "a" else "a"
+        near = lambda n: np.hypot(*(points[:, :2] - cameras[n]).T) <= reach_m  # noqa: E731
+        return near(name) & ~near(other)
+
     async def one_cloud():
         async with websockets.connect(served.url.replace("http", "ws") + "/api/v1/live/points") as ws:
-            for _ in range(20):
-                points, colors, _, _ = decode_cloud(await asyncio.wait_for(ws.recv(), 5.0))
-                if (points[:, 0] < -1.1).any() and (points[:, 0] > 1.1).any():
+            for _ in range(40):
+                points, colors, _, _ = decode_cloud(await asyncio.wait_for(ws.recv(), 10.0))
+                if only(points, "a").sum() > 50 and only(points, "b").sum() > 50:
                     return points, colors
-            raise AssertionError("20 clouds, none with both robots' points")
+            raise AssertionError("40 clouds, none with both robots' points")
 
     points, colors = asyncio.run(one_cloud())
     # Each robot's own points are tinted toward its colour: a's (orange) redder than b's (blue).
-    west, east = colors[points[:, 0] < -1.1].astype(float), colors[points[:, 0] > 1.1].astype(float)
-    assert (west[:, 0] - west[:, 2]).mean() > (east[:, 0] - east[:, 2]).mean() + 30
+    mine_a, mine_b = colors[only(points, "a")].astype(float), colors[only(points, "b")].astype(float)
+    assert (mine_a[:, 0] - mine_a[:, 2]).mean() > (mine_b[:, 0] - mine_b[:, 2]).mean() + 30
 
 
 @pytest.fixture(scope="module")
@@ -306,3 +318,15 @@ def test_the_fleet_cloud_drops_a_robot_whose_camera_went_quiet(monkeypatch) -> N
     combined.add("b", cloud(2.0))
     assert len(combined.last) == 3 and (combined.last.points_world == 2.0).all()
     assert (combined.last.colors[:, 0] > 80).all()  # tinted toward red
+
+
+def test_the_render_takes_a_robot(served) -> None:
+    def follow(robot: str | None) -> httpx.Response:
+        params = {"view": "follow", "width": 64, "height": 48, "layers": "live,twin"} | ({"robot": robot} if robot else {})
+        return served.http.get("/api/v1/render", params=params)
+
+    default, a, b = follow(None), follow("a"), follow("b")
+    assert default.status_code == a.status_code == b.status_code == 200, b.text
+    assert a.content != b.content  # b's follow camera, at the other end of the maze
+    r = follow("nope")
+    assert r.status_code == 404 and "nope" in r.json()["detail"]

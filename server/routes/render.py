@@ -8,6 +8,8 @@
     format=png|jpeg, quality (JPEG 1..100)
     layers=splats,live,twin,goals        what to draw (default: what the 3D view shows); the follow
                                          view cuts the twin in half as the 3D view's follow mode does
+    robot=NAME                           several robots: whose twin and follow camera (default: the
+                                         default robot's); the live points are every robot's
 
 Bad sizes and malformed poses are 422 with a message; a follow view before any odometry is 409.
 Rendering is bounded so that the route is no CPU or memory sink: a pixel budget
@@ -71,8 +73,10 @@ def _need(name: str, value: float | None) -> float:
 
 
 def make_render_router(get_render_inputs: Callable[[], RenderInputs],
-                       limits: RenderLimits = RenderLimits.from_config()) -> APIRouter:
-    """The render route; `get_render_inputs` returns the latest scene/cloud/pose (no copies)."""
+                       limits: RenderLimits = RenderLimits.from_config(),
+                       robot_inputs: Callable[[str], Callable[[], RenderInputs] | None] | None = None) -> APIRouter:
+    """The render route; `get_render_inputs` returns the latest scene/cloud/pose (no copies);
+    `robot_inputs(name)` the same for a fleet's robot by name (None: no such robot, 404)."""
     router = APIRouter(tags=["render"])
     lock = threading.Lock()
     slots = threading.BoundedSemaphore(limits.max_concurrent)  # released by the render thread itself
@@ -84,11 +88,12 @@ def make_render_router(get_render_inputs: Callable[[], RenderInputs],
             slots.release()
 
     def render_sync(progress: dict, view: str, pose: tuple[float, ...], width: int, height: int, fov_deg: float | None,
-                    fmt: str, quality: int, layers: frozenset[str] | None) -> bytes:  # fmt: skip
+                    fmt: str, quality: int, layers: frozenset[str] | None,
+                    inputs_of: Callable[[], RenderInputs] = get_render_inputs) -> bytes:  # fmt: skip
         # In the thread pool: the first call may build the server's Renderer (tensors, covariances).
         # `progress` says how far it got, for the timeout's message.
         progress["stage"] = "preparing the renderer"
-        inputs = get_render_inputs()
+        inputs = inputs_of()
         inputs = dataclasses.replace(
             inputs, layers=inputs.layers if layers is None else layers,
             twin_cut_x_m=BODY_CENTER_X_M if view == "follow" else None,  # as the 3D view's follow mode
@@ -139,6 +144,8 @@ def make_render_router(get_render_inputs: Callable[[], RenderInputs],
         target_z: float | None = _coordinate("look-at target, world m"),
         layers: str | None = Query(None, description=f"comma-separated, of {','.join(RENDER_LAYERS)} (empty: none); "
                                    "default: the layers the 3D view shows"),  # fmt: skip
+        robot: str | None = Query(None, max_length=32, description="whose twin and follow camera (GET /api/v1/robots); "
+                                  "default: the default robot's"),
     ) -> Response:
         if width * height > limits.max_pixels:
             raise HTTPException(422, f"{width}×{height} is {width * height} pixels, beyond this server's budget of "
@@ -148,6 +155,11 @@ def make_render_router(get_render_inputs: Callable[[], RenderInputs],
             chosen = frozenset(filter(None, (name.strip() for name in layers.split(","))))
             if chosen - set(RENDER_LAYERS):
                 raise HTTPException(422, f"unknown layer(s) {sorted(chosen - set(RENDER_LAYERS))}; layers: {list(RENDER_LAYERS)}")
+        inputs_of = get_render_inputs
+        if robot is not None:
+            inputs_of = robot_inputs(robot) if robot_inputs is not None else None
+            if inputs_of is None:
+                raise HTTPException(404, f"no robot named {robot!r} is served here")
         if view == "pose":
             names = ("x", "y", "z", "qw", "qx", "qy", "qz")
             pose = tuple(_need(n, v) for n, v in zip(names, (x, y, z, qw, qx, qy, qz)))
@@ -162,7 +174,7 @@ def make_render_router(get_render_inputs: Callable[[], RenderInputs],
         started = time.perf_counter()
         progress: dict = {"stage": "waiting for a worker thread"}
         job = asyncio.ensure_future(run_in_threadpool(render_in_slot, progress, view, pose, width, height, fov_deg, format,
-                                                        quality, chosen))
+                                                        quality, chosen, inputs_of))
         try:
             body = await asyncio.wait_for(asyncio.shield(job), timeout=limits.timeout_s)
         except TimeoutError:
