@@ -15,6 +15,7 @@ from rf.config import parse_config
 from server.auth import AuthPolicy
 from server.fleet import Fleet
 from server.threaded import ThreadedServer, free_port
+from server.viewer.viser_loop import run_on_loop
 from support import wait_for
 from test_console_browser import CHROMIUM, CHROMIUM_ARGS
 
@@ -50,10 +51,12 @@ def test_two_consoles_drive_two_robots_and_each_view_shows_both() -> None:
     viewer = fleet.default.viewer
     try:
         with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+            # A browser each: a page in a browser's background draws no frames and its view's socket
+            # misses its pings (two operators at two machines, as it would be).
+            browsers = [p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS) for _ in range(2)]
             pages = {}
-            for name in ("north", "south"):
-                page = browser.new_context(viewport={"width": 1280, "height": 760}).new_page()
+            for name, browser in zip(("north", "south"), browsers):
+                page = browser.new_page(viewport={"width": 1280, "height": 760})
                 page.goto(served.url + "/")
                 page.wait_for_function("() => window.rf && window.rf.robots.length === 2", timeout=30_000)
                 page.select_option("#robot", name)
@@ -78,7 +81,6 @@ def test_two_consoles_drive_two_robots_and_each_view_shows_both() -> None:
                 raise AssertionError(f"{exc}: views {views}, banners {banners}") from None
             before = {r.name: r.pose_2d() for r in fleet}
             for page in pages.values():
-                page.bring_to_front()
                 page.keyboard.down("KeyW")
             # Two pages hold keys at once: each drives its own robot through its own socket.
             wait_for(lambda: all(abs(r.pose_2d()[0] - before[r.name][0]) > 0.03 for r in fleet), 30,
@@ -100,9 +102,17 @@ def test_two_consoles_drive_two_robots_and_each_view_shows_both() -> None:
                 for page in pages.values():
                     page.click("#cam-free")
                 wait_for(lambda: all(v.mode == "free" for v in viewer.clients().values()), 60, "the free cameras")
+
+                def overview():  # both robots and both clouds in one frame (on viser's loop, as the view's own updates)
+                    for v in viewer.clients().values():
+                        v.client.camera.position = (0.0, -2.4, 2.4)
+                        v.client.camera.look_at = (0.0, 0.0, 0.0)
+
+                run_on_loop(viewer.server.get_event_loop(), overview)
                 for name, page in pages.items():
                     page.wait_for_timeout(8000)  # software WebGL under load: a few frames
                     page.screenshot(path=f"{shots}/fleet_console_{name}.png", timeout=180_000)
-            browser.close()
+            for browser in browsers:
+                browser.close()
     finally:
         served.close()
