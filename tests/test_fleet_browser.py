@@ -105,10 +105,13 @@ def test_two_consoles_drive_two_robots_and_each_view_shows_both() -> None:
 
                 def overview():  # both robots and both clouds in one frame (on viser's loop, as the view's own updates)
                     for v in viewer.clients().values():
-                        v.client.camera.position = (0.0, -2.4, 2.4)
-                        v.client.camera.look_at = (0.0, 0.0, 0.0)
+                        v.client.camera.position = (0.5, -1.75, 1.35)  # inside the room, under its ceiling
+                        v.client.camera.look_at = (-0.2, 0.1, 0.0)
 
                 run_on_loop(viewer.server.get_event_loop(), overview)
+                # Without the change highlight (magenta: the small test scene explains few points),
+                # each robot's points show their own tint.
+                assert served.http.put("/api/v1/view", json={"layers": {"changes": False}}).status_code == 200
                 for name, page in pages.items():
                     page.wait_for_timeout(8000)  # software WebGL under load: a few frames
                     page.screenshot(path=f"{shots}/fleet_console_{name}.png", timeout=180_000)
