@@ -353,7 +353,10 @@ async function loadRobots() {
   }
   sel.value = rf.robot;
   $("robot-pick").hidden = false;
-  for (const el of document.querySelectorAll(".fleet-row")) el.hidden = false;
+  // The telemetry's "robots" row exists only with several robots (one robot: the panel as it was).
+  const dt = document.createElement("dt"), dd = document.createElement("dd");
+  dt.textContent = "robots"; dd.id = "t-robots"; dd.title = "every robot served: its colour, who drives it";
+  document.querySelector(".telemetry dl").append(dt, dd);
   showPicked();
   sel.addEventListener("change", () => pickRobot(sel.value));
 }
