@@ -12,6 +12,8 @@ from __future__ import annotations
 import json
 import logging
 import pathlib
+import threading
+import time
 
 import numpy as np
 import pytest
@@ -96,6 +98,10 @@ def test_a_slow_sink_and_a_fast_camera_for_ten_minutes(tmp_path):
     assert len(intervals) >= SIM_S / 1.0 and intervals.max() <= 1.0  # flushed at least every second
     # Late by at most the stats messages and one message (odometry: 3 writes) written after it fell due.
     assert intervals.max() <= config.flush_interval_s + 6 * WRITE_S + 1e-9
+    # What a kill would lose of the odometry: its oldest receipt in a chunk to the chunk's flush
+    # (the writer behind the whole time: the wait in the queue included).
+    at_risk = np.array(recorder.at_risk_s)
+    assert len(at_risk) == len(intervals) and at_risk.max() <= 1.0
     rec = Recording(tmp_path / "behind.mcap")
     assert rec.complete
     stats_at = [(t * 1e-9, m) for _, t, m in rec.messages([ch.STATS])]
@@ -115,6 +121,7 @@ def test_a_slow_sink_and_a_fast_camera_for_ten_minutes(tmp_path):
         "sim_s": SIM_S, "write_s_per_message": WRITE_S, "frames": produced["frames"], "dropped_depth": dropped,
         "odometry": produced["odometry"], "flushes": len(intervals), "flush_interval_s_max": float(intervals.max()),
         "flush_interval_s_median": float(np.median(intervals)),
+        "at_risk_s_max": float(at_risk.max()), "at_risk_s_median": float(np.median(at_risk)),
         "chunk_bytes_median": int(np.median(recorder.chunk_bytes)), "chunk_bytes_max": int(max(recorder.chunk_bytes)),
     }, indent=1))
 
@@ -162,3 +169,66 @@ def test_the_runtime_shows_a_failed_recorder_as_an_event(tmp_path, monkeypatch):
     assert "No space left on device" in event.message
     assert "No space left on device" in runtime.recording.status()["error"]
     runtime.recording.stop()
+
+
+ENCODE_S = 1.5  # one frame's JPEG + PNG encoding on a loaded machine (measured up to ~1 s at load 35)
+
+
+def test_flushes_and_odometry_do_not_wait_for_a_slow_frame_encode(tmp_path, monkeypatch):
+    """Real threads and clocks: each depth frame's encoding burns `ENCODE_S` of Python (holding the
+    GIL between switches, as a loaded machine's encode does) while odometry comes at 20 Hz. The file
+    is flushed on its deadlines all the same, and what a kill would lose of the odometry (at risk:
+    a chunk's oldest receipt to its flush) stays within the flush interval plus the scheduling noise
+    this machine shows meanwhile (a thread that sleeps 10 ms at a time, measuring how late it wakes).
+    The old single writer flushed between frames: at risk ≥ ENCODE_S."""
+    real_depth_png = ch.depth_png
+
+    def slow_depth_png(*args):
+        end = time.perf_counter() + ENCODE_S
+        while time.perf_counter() < end:
+            pass
+        return real_depth_png(*args)
+
+    monkeypatch.setattr(ch, "depth_png", slow_depth_png)
+    config = RecordConfig(frame_queue=2, flush_interval_s=0.5)
+    recorder = SessionRecorder(tmp_path / "slow-encode.mcap", config, vtf.SE3.identity(), vtf.SE3.identity())
+    camera = PinholeCamera.from_fov(1.0, 8, 6)
+    depth = np.full((6, 8), 1.5, np.float32)
+    stop = threading.Event()
+    late_s: list[float] = []
+
+    def probe() -> None:  # this machine's wake-up lateness while the test runs
+        while not stop.is_set():
+            t0 = time.perf_counter()
+            time.sleep(0.01)
+            late_s.append(time.perf_counter() - t0 - 0.01)
+
+    def produce() -> None:
+        i = 0
+        while not stop.is_set():
+            recorder.on_odometry(Odometry(time.time(), vtf.SE3.from_translation(np.array([0.001 * i, 0.0, 0.0]))))
+            if i % 2 == 0:
+                recorder.on_rgbd(RgbdFrame(time.time(), depth, 1.0, camera))
+            i += 1
+            time.sleep(0.05)
+
+    recorder.start()
+    threads = [threading.Thread(target=probe), threading.Thread(target=produce)]
+    for thread in threads:
+        thread.start()
+    time.sleep(6.0)
+    stop.set()
+    for thread in threads:
+        thread.join()
+    stats = recorder.close()
+
+    assert stats["error"] is None and stats["written"][ch.DEPTH] >= 2 and stats["dropped"][ch.DEPTH] > 0
+    noise_s = max(late_s)
+    bound_s = config.flush_interval_s + 2 * noise_s + 0.1
+    assert max(recorder.at_risk_s) <= bound_s, (recorder.at_risk_s, noise_s)
+    assert max(recorder.flush_intervals_s) <= bound_s, (recorder.flush_intervals_s, noise_s)
+    assert len(recorder.flush_intervals_s) >= 6.0 / bound_s - 2
+    # Frames: at most the queue's wait (the oldest are dropped), one encode and a flush interval.
+    assert max(recorder.frame_at_risk_s) <= (config.frame_queue + 1) * ENCODE_S + bound_s
+    rec = Recording(tmp_path / "slow-encode.mcap")
+    assert float(rec.metadata()["max_at_risk_s"]) == pytest.approx(max(recorder.at_risk_s))

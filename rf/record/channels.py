@@ -93,6 +93,13 @@ JSON_SCHEMAS: dict[str, tuple[str, dict]] = {
             "queued_messages": {"type": "integer"}, "queued_frames": {"type": "integer"},
             "flushes": {"type": "integer"},
             "last_flush_interval_s": {"type": ["number", "null"]}, "max_flush_interval_s": {"type": ["number", "null"]},
+            "flush_intervals_s": {"type": "array", "items": {"type": "number"},
+                                  "description": "between the flushes since the last stats message"},
+            "at_risk_s": {"type": "array", "items": {"type": "number"},
+                          "description": "at each of those: receipt of the chunk's oldest message (not a frame) to the flush"},
+            "max_at_risk_s": {"type": ["number", "null"], "description": "most receipt time a kill would have lost: "
+                              "at a flush, from its chunk's oldest message (not a frame) to the flush"},
+            "max_frame_at_risk_s": {"type": ["number", "null"], "description": "the same for frames"},
             "last_chunk_bytes": {"type": ["integer", "null"]}, "max_chunk_bytes": {"type": ["integer", "null"]},
         },
     }),

@@ -6,15 +6,24 @@ odometry and events go on an unbounded queue and are never dropped (they are sma
 to images); images and clouds go on a bounded one and are dropped (and counted per channel) when
 the writer falls behind. Encoding (PNG, JPEG, protobuf) happens on the writer thread.
 
-The writer is a loop, never a recursion: each turn writes every small message waiting, then one
-frame, and between any two messages checks the clock, so that however far behind it is, every
-`flush_interval_s` the open chunk is closed and flushed to the OS and each second a stats message
-(written and dropped per channel, queue depths, flush intervals, chunk sizes) goes into the file.
+Two writer threads, loops (never a recursion), share the sink under a lock held only to hand over
+bytes already encoded. The message writer writes the small messages as they come and, at each
+deadline whatever arrives or not, closes and flushes the open chunk to the OS
+(`flush_interval_s`) and each second writes a stats message (written and dropped per channel,
+queue depths, flush intervals, data at risk, chunk sizes); nothing it does between two deadline
+checks is bigger than one small message. The frame writer encodes (JPEG, PNG, point clouds: the
+slow part, over a second a frame on a loaded machine) outside the lock, so neither flushes nor
+odometry wait for a frame. A full frame queue drops its oldest frame, so a frame waits at most
+`frame_queue` frames' time. (Before, one thread wrote frames between the deadline checks: in
+`rf serve` beside busy loops, 1.8 s between flushes; `bench/bench_record_flush.py`.)
+
 A process killed with SIGKILL leaves a file readable (with the `mcap` reader, or repaired with
-`mcap recover`) up to its last flushed chunk: at most `flush_interval_s` plus one message's write
-of data is lost. `close()` writes the counts as the summary's `recorder` metadata, then the summary
-and footer (a complete, indexed MCAP that seeks). A writer that fails says so (`on_failure`, the
-log) and stops writing; the session goes on.
+`mcap recover`) up to its last flushed chunk. What a kill loses is measured as it happens: at each
+flush, *at risk* is the receipt time from the chunk's oldest message to the flush, the writers'
+lag included, for the small messages (`at_risk_s`) and the frames (`frame_at_risk_s`) apart.
+`close()` writes the counts as the summary's `recorder` metadata, then the summary and footer (a
+complete, indexed MCAP that seeks). A writer that fails says so (`on_failure`, the log) and stops
+writing; the session goes on.
 
 Clocks (see `rf.record.channels`): `log_time` is the receipt time (`clock`, the wall clock);
 header stamps and `publish_time` are capture times in the link's clock (`link_clock`).
@@ -80,9 +89,12 @@ class SessionRecorder:
         self._metadata = dict(metadata or {})
         self._messages: queue.SimpleQueue[tuple[str, Any, float]] = queue.SimpleQueue()  # never dropped
         self._frames: queue.Queue[tuple[str, Any, float]] = queue.Queue(maxsize=config.frame_queue)
-        self._wake = threading.Event()
         self._stop = threading.Event()
         self._lock = threading.Lock()  # guards the counters below
+        # The sink, the flush bookkeeping and the map -> odom written last: both writers hand over
+        # encoded bytes under it and the message writer flushes under it (re-entrant: a periodic
+        # write is several messages).
+        self._sink_lock = threading.RLock()
         self._written: collections.Counter[str] = collections.Counter()
         self._dropped: collections.Counter[str] = collections.Counter()
         self._bytes: collections.Counter[str] = collections.Counter()
@@ -94,9 +106,15 @@ class SessionRecorder:
         self._stopped_s: float | None = None
         self._error: str | None = None
         self._thread: threading.Thread | None = None
+        self._frame_thread: threading.Thread | None = None
         self._last_flush_s = self._last_periodic_s = 0.0
-        self._written_since_flush = False
+        # Receipt time of the oldest message / frame written since the last flush.
+        self._oldest_unflushed_s: float | None = None
+        self._oldest_unflushed_frame_s: float | None = None
         self.flush_intervals_s: list[float] = []  # between consecutive flushes that wrote a chunk
+        self.at_risk_s: list[float] = []  # at each of those: receipt of its oldest message -> the flush (clock)
+        self.frame_at_risk_s: list[float] = []  # the same for its oldest frame (flushes with a frame)
+        self._reported_flushes = self._reported_at_risk = 0  # entries of the lists already in a stats message
         self.chunk_bytes: list[int] = []  # file bytes each of those flushes wrote
         self._written_T_world_odom: vtf.SE3 | None = None
 
@@ -140,16 +158,20 @@ class SessionRecorder:
 
     def _put(self, kind: str, item: Any) -> None:
         self._messages.put((kind, item, self._clock()))
-        self._wake.set()
 
     def _put_frame(self, topic: str, item: Any) -> None:
-        try:
-            self._frames.put_nowait((topic, item, self._clock()))
-        except queue.Full:
-            with self._lock:
-                self._dropped[topic] += 1
-            return
-        self._wake.set()
+        entry = (topic, item, self._clock())
+        while True:
+            try:
+                self._frames.put_nowait(entry)
+                return
+            except queue.Full:  # the oldest goes: what is written stays at most `frame_queue` frames old
+                try:
+                    old_topic = self._frames.get_nowait()[0]
+                except queue.Empty:
+                    continue
+                with self._lock:
+                    self._dropped[old_topic] += 1
 
     # ------------------------------------------------------------------ lifecycle
     def start(self, thread: bool = True) -> None:
@@ -160,7 +182,9 @@ class SessionRecorder:
         self._last_flush_s = self._last_periodic_s = self._monotonic()
         if thread:
             self._thread = threading.Thread(target=self._run, name="session-recorder", daemon=True)
+            self._frame_thread = threading.Thread(target=self._run_frames, name="session-recorder-frames", daemon=True)
             self._thread.start()
+            self._frame_thread.start()
         log.info("recording to %s", self.path or type(self._sink).__name__)
 
     def close(self) -> dict:
@@ -168,10 +192,10 @@ class SessionRecorder:
         if self._sink is None:
             return self.stats()
         self._stop.set()
-        self._wake.set()
         if self._thread is not None:
+            self._frame_thread.join()
             self._thread.join()
-            self._thread = None
+            self._thread = self._frame_thread = None
         else:
             while self.write_pending() and not self._idle():
                 pass
@@ -201,6 +225,8 @@ class SessionRecorder:
                 "bytes": dict(self._bytes),
                 "flushes": len(self.flush_intervals_s),
                 "max_flush_interval_s": max(self.flush_intervals_s, default=None),
+                "max_at_risk_s": max(self.at_risk_s, default=None),
+                "max_frame_at_risk_s": max(self.frame_at_risk_s, default=None),
                 "max_chunk_bytes": max(self.chunk_bytes, default=None),
                 "error": self._error,
             }
@@ -210,48 +236,75 @@ class SessionRecorder:
         summary = {f"written {t}": n for t, n in sorted(stats["written"].items())}
         summary.update({f"dropped {t}": n for t, n in sorted(stats["dropped"].items())})
         summary.update(flushes=stats["flushes"], max_flush_interval_s=stats["max_flush_interval_s"],
+                       max_at_risk_s=stats["max_at_risk_s"], max_frame_at_risk_s=stats["max_frame_at_risk_s"],
                        max_chunk_bytes=stats["max_chunk_bytes"], flush_interval_s=self.config.flush_interval_s)
         return summary
 
     # ------------------------------------------------------------------ writer
     def _run(self) -> None:
+        """The message writer: small messages as they come, the flushes and stats at their deadlines."""
         while True:
-            self._wake.wait(timeout=self._wait_s())
-            self._wake.clear()
-            stopping = self._stop.is_set()
-            if not self.write_pending():
+            with self._sink_lock:
+                due_s = min(self._last_flush_s + self.config.flush_interval_s, self._last_periodic_s + STATS_PERIOD_S)
+            try:
+                kind, item, received_s = self._messages.get(timeout=min(0.1, max(0.0, due_s - self._monotonic())))
+            except queue.Empty:
+                if self._stop.is_set() and (self._frame_thread is None or not self._frame_thread.is_alive()):
+                    return  # (the frame writer's last frames are in, and so are the messages)
+            else:
+                if self._guarded(self._write_message, kind, item, received_s) is False:
+                    return
+            if not self._flush_if_due():
                 return
-            if stopping and self._idle():
+
+    def _run_frames(self) -> None:
+        """The frame writer: encodes outside the sink's lock, hands over under it."""
+        while True:
+            try:
+                topic, item, received_s = self._frames.get(timeout=0.1)
+            except queue.Empty:
+                if self._stop.is_set():
+                    return
+                continue
+            if self._guarded(self._write_frame, topic, item, received_s) is False:
                 return
+
+    def _guarded(self, write: Callable[..., Any], *args: Any) -> Any:
+        """`write(*args)`'s result, or False once the writer has failed (now or before)."""
+        if self._error is not None:
+            return False
+        try:
+            return write(*args)
+        except Exception as exc:  # a full disk must not take the robot down; say so and stop writing
+            self._fail(f"recording {self.path or '(live)'} failed, no more messages are written: {exc}", exc_info=True)
+            return False
 
     def _idle(self) -> bool:
         return self._messages.empty() and self._frames.empty()
 
-    def _wait_s(self) -> float:
-        """Until the next flush or periodic message is due (at most 0.1 s)."""
-        now_s = self._monotonic()
-        due_s = min(self._last_flush_s + self.config.flush_interval_s, self._last_periodic_s + STATS_PERIOD_S)
-        return min(0.1, max(0.0, due_s - now_s))
-
     def write_pending(self) -> bool:
         """Write what is queued until both queues are empty, flushing and writing the periodic
-        messages whenever they fall due on the way; False once the writer has failed."""
-        if self._error is not None:
-            return False
-        try:
-            while True:
-                wrote = self._write_next()
-                now_s = self._monotonic()
-                if now_s - self._last_flush_s >= self.config.flush_interval_s:
-                    self._flush(now_s)
-                if now_s - self._last_periodic_s >= STATS_PERIOD_S:  # (after the flush: it is due first)
-                    self._last_periodic_s = now_s
-                    self._write_periodic()
-                if not wrote:
-                    return True
-        except Exception as exc:  # a full disk must not take the robot down; say so and stop writing
-            self._fail(f"recording {self.path or '(live)'} failed, no more messages are written: {exc}", exc_info=True)
-            return False
+        messages whenever they fall due on the way; one thread does it all (`start(thread=False)`: the
+        fake clock's tests). False once the writer has failed."""
+        while True:
+            wrote = self._guarded(self._write_next)
+            if self._error is not None or not self._flush_if_due():
+                return False
+            if not wrote:
+                return True
+
+    def _flush_if_due(self) -> bool:
+        """Flush, then write the periodic messages, whichever is due; False once the writer has failed."""
+        return self._guarded(self._flush_if_due_locked) is not False
+
+    def _flush_if_due_locked(self) -> None:
+        with self._sink_lock:
+            now_s = self._monotonic()
+            if now_s - self._last_flush_s >= self.config.flush_interval_s:
+                self._flush(now_s)
+            if now_s - self._last_periodic_s >= STATS_PERIOD_S:  # (after the flush: it is due first)
+                self._last_periodic_s = now_s
+                self._write_periodic()
 
     def _write_next(self) -> bool:
         """One message: a small one if any waits (they never wait behind frames), else one frame."""
@@ -271,11 +324,17 @@ class SessionRecorder:
 
     def _flush(self, now_s: float) -> None:
         written = self._sink.flush()
-        if self._written_since_flush:
+        oldest = [t for t in (self._oldest_unflushed_s, self._oldest_unflushed_frame_s) if t is not None]
+        if oldest:
+            flushed_s = self._clock()
             self.flush_intervals_s.append(now_s - self._last_flush_s)
+            if self._oldest_unflushed_s is not None:
+                self.at_risk_s.append(flushed_s - self._oldest_unflushed_s)
+            if self._oldest_unflushed_frame_s is not None:
+                self.frame_at_risk_s.append(flushed_s - self._oldest_unflushed_frame_s)
             if written is not None:
                 self.chunk_bytes.append(written)
-        self._written_since_flush = False
+        self._oldest_unflushed_s = self._oldest_unflushed_frame_s = None
         self._last_flush_s = now_s
 
     def _fail(self, message: str, exc_info: bool = False) -> None:
@@ -293,10 +352,16 @@ class SessionRecorder:
         self._write_scene(t_s, received_s)  # re-sent so a Foxglove seek finds the twin and goals
         self._write_world_odom(t_s, received_s, force=True)
         stats = self.stats()
+        new = slice(self._reported_flushes, len(self.flush_intervals_s))
+        new_risk = slice(self._reported_at_risk, len(self.at_risk_s))
+        self._reported_flushes, self._reported_at_risk = len(self.flush_intervals_s), len(self.at_risk_s)
         self._json(ch.STATS, {
             "stamp_s": t_s, "written": stats["written"], "dropped": stats["dropped"],
             "queued_messages": self._messages.qsize(), "queued_frames": self._frames.qsize(),
             "flushes": stats["flushes"],
+            "flush_intervals_s": self.flush_intervals_s[new], "at_risk_s": self.at_risk_s[new_risk],
+            "max_at_risk_s": stats["max_at_risk_s"],
+            "max_frame_at_risk_s": stats["max_frame_at_risk_s"],
             "last_flush_interval_s": self.flush_intervals_s[-1] if self.flush_intervals_s else None,
             "max_flush_interval_s": stats["max_flush_interval_s"],
             "last_chunk_bytes": self.chunk_bytes[-1] if self.chunk_bytes else None,
@@ -306,10 +371,11 @@ class SessionRecorder:
     def _write_world_odom(self, t_s: float, received_s: float, force: bool = False) -> None:
         """map → odom (and the camera mount) when the localiser's correction changed, or `force`."""
         T_world_odom = self._T_world_odom()
-        if not force and T_world_odom is self._written_T_world_odom:
-            return
-        self._written_T_world_odom = T_world_odom
-        self._proto(ch.TF, ch.fixed_transforms(t_s, T_world_odom, self.T_base_camera), t_s, received_s)
+        with self._sink_lock:
+            if not force and T_world_odom is self._written_T_world_odom:
+                return
+            self._written_T_world_odom = T_world_odom
+            self._proto(ch.TF, ch.fixed_transforms(t_s, T_world_odom, self.T_base_camera), t_s, received_s)
 
     def _write_message(self, kind: str, item: Any, received_s: float) -> None:
         if kind == "odometry":
@@ -348,25 +414,37 @@ class SessionRecorder:
     def _write_frame(self, topic: str, item: Any, received_s: float) -> None:
         if topic == ch.CLOUD:
             cloud: LiveCloud = item
-            self._proto(ch.CLOUD, ch.point_cloud(cloud), cloud.stamp_s, received_s)
+            self._proto(ch.CLOUD, ch.point_cloud(cloud), cloud.stamp_s, received_s, frame=True)
             return
         frame: RgbdFrame = item
         t_s = frame.stamp_s
-        # Calibration and colour first: a reader meeting the depth image has the rest of the frame.
-        self._proto(ch.CALIBRATION, ch.calibration(t_s, frame.camera), t_s, received_s)
+        # All three encoded first, then handed over together (calibration and colour first: a reader
+        # meeting the depth image has the rest of the frame).
+        messages = [(ch.CALIBRATION, ch.calibration(t_s, frame.camera))]
         if frame.color is not None:
-            self._proto(ch.COLOR, ch.color_jpeg(t_s, frame.color, frame.color_order, self.config.jpeg_quality), t_s, received_s)
-        self._proto(ch.DEPTH, ch.depth_png(t_s, frame.depth, frame.depth_scale_m), t_s, received_s)
+            messages.append((ch.COLOR, ch.color_jpeg(t_s, frame.color, frame.color_order, self.config.jpeg_quality)))
+        messages.append((ch.DEPTH, ch.depth_png(t_s, frame.depth, frame.depth_scale_m)))
+        for topic, message in messages:
+            self._proto(topic, message, t_s, received_s, frame=True)
 
-    def _proto(self, topic: str, message: Any, t_s: float, received_s: float) -> None:
-        self._count(topic, self._sink.write_proto(topic, message, ch.stamp_ns(received_s), ch.stamp_ns(t_s)))
+    # The message is already built (images encoded) when these take the sink's lock.
+    def _proto(self, topic: str, message: Any, t_s: float, received_s: float, frame: bool = False) -> None:
+        with self._sink_lock:
+            self._count(topic, self._sink.write_proto(topic, message, ch.stamp_ns(received_s), ch.stamp_ns(t_s)),
+                        received_s, frame)
 
     def _json(self, topic: str, payload: dict, t_s: float, received_s: float) -> None:
         name, schema = ch.JSON_SCHEMAS[topic]
-        self._count(topic, self._sink.write_json(topic, name, schema, payload, ch.stamp_ns(received_s), ch.stamp_ns(t_s)))
+        with self._sink_lock:
+            self._count(topic, self._sink.write_json(topic, name, schema, payload, ch.stamp_ns(received_s),
+                                                     ch.stamp_ns(t_s)), received_s)
 
-    def _count(self, topic: str, size: int) -> None:
-        self._written_since_flush = True
+    def _count(self, topic: str, size: int, received_s: float, frame: bool = False) -> None:
+        if frame:
+            if self._oldest_unflushed_frame_s is None or received_s < self._oldest_unflushed_frame_s:
+                self._oldest_unflushed_frame_s = received_s
+        elif self._oldest_unflushed_s is None or received_s < self._oldest_unflushed_s:
+            self._oldest_unflushed_s = received_s
         with self._lock:
             self._written[topic] += 1
             self._bytes[topic] += size

@@ -38,6 +38,8 @@ class RecordingStatus(BaseModel):
     bytes: dict[str, int] = Field(default_factory=dict, description="bytes per topic before compression")
     flushes: int = Field(0, description="chunks closed and flushed to the OS")
     max_flush_interval_s: float | None = Field(None, description="longest time between two flushes so far")
+    max_at_risk_s: float | None = Field(None, description="most receipt time a kill would have lost so far: at a "
+                                        "flush, from its chunk's oldest message to the flush")
     max_chunk_bytes: int | None = Field(None, description="largest flushed chunk (compressed, with its index)")
     error: str | None = Field(None, description="why the writer stopped; the session goes on unrecorded")
 
