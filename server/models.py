@@ -216,6 +216,8 @@ class State(BaseModel):
                                 "when simulated), which capture stamps and ages use")
     link_lag_s: float | None = Field(None, description="how far the simulator runs behind the wall clock "
                                      "(it catches up; non-zero only while the machine cannot keep up); null: not a simulator")
+    link_lag_bound_s: float = Field(description="above this lag the console warns: the teleop watchdog period, an "
+                                    "input's validity (the simulated robot answers later than an input stays valid)")
     pose_world: Pose2D | None = Field(description="the pose the operator sees: odometry placed by the localiser's correction")
     odom_pose_world: Pose2D | None = Field(description="odometry alone: the configured start pose × odometry")
     truth_pose_world: Pose2D | None = Field(description="the simulator's ground truth (sim link only)")

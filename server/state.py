@@ -27,6 +27,7 @@ def build_state(runtime: Runtime) -> State:
         stamp_s=time.time(),
         link_stamp_s=now_s,
         link_lag_s=runtime.link_lag_s(),
+        link_lag_bound_s=runtime.config.teleop.watchdog_s,
         pose_world=Pose2D(x_m=pose[0], y_m=pose[1], yaw_rad=pose[2]) if pose else None,
         odom_pose_world=Pose2D.of(runtime.raw_pose_now()),
         truth_pose_world=truth_pose(runtime),

@@ -285,6 +285,11 @@ function render() {
   $("t-rtt").textContent = rf.rtt ? `${rf.rtt.last.toFixed(0)} · p99 ${rf.rtt.p99.toFixed(0)}` : "—";
   $("t-age").textContent = s.frames.age_s === null ? "—" : (s.frames.age_s * 1000).toFixed(0);
   $("t-rate").textContent = fmt(s.frames.rate_hz, 1);
+  // null: not a simulator (a real robot's clock is the wall's)
+  const lagOver = s.link_lag_s !== null && s.link_lag_s > s.link_lag_bound_s;
+  $("t-lag").textContent = s.link_lag_s === null ? "—" : `${(s.link_lag_s * 1000).toFixed(0)} ms` +
+    (lagOver ? ` (over ${(s.link_lag_bound_s * 1000).toFixed(0)})` : "");  // said, not only coloured
+  $("t-lag").dataset.over = lagOver ? "yes" : "no";
   $("t-points").textContent = s.frames.points === null ? "—" : s.frames.points.toLocaleString("en") +
     (s.frames.new_points ? ` · ${s.frames.new_points.toLocaleString("en")} new` : "");
   $("t-uplink").textContent = uplinkText(s.uplink);
