@@ -32,7 +32,11 @@ def localise_status(runtime: Runtime, now_s: float) -> LocaliseStatus:
     )
 
 
-def truth_pose(runtime: Runtime) -> Pose2D | None:
-    """Ground truth `T_world_base`, where the link knows it (the simulator)."""
-    true_pose = getattr(runtime.link, "true_pose", None)
-    return Pose2D.of(true_pose()) if true_pose is not None else None
+def truth_pose(runtime: Runtime, stamp_s: float | None = None) -> Pose2D | None:
+    """Ground truth `T_world_base` where the link knows it (the simulator): at `stamp_s` (the
+    shown pose's link-clock time) while the link still has it, else now."""
+    truth = runtime.true_pose_at(stamp_s) if stamp_s is not None else None
+    if truth is None:
+        true_pose = getattr(runtime.link, "true_pose", None)
+        truth = true_pose() if true_pose is not None else None
+    return Pose2D.of(truth)

@@ -220,7 +220,9 @@ class State(BaseModel):
                                     "input's validity (the simulated robot answers later than an input stays valid)")
     pose_world: Pose2D | None = Field(description="the pose the operator sees: odometry placed by the localiser's correction")
     odom_pose_world: Pose2D | None = Field(description="odometry alone: the configured start pose × odometry")
-    truth_pose_world: Pose2D | None = Field(description="the simulator's ground truth (sim link only)")
+    pose_stamp_s: float | None = Field(None, description="the link-clock time pose_world and truth_pose_world are "
+                                       "for (the odometry's: now, or its newest sample when now is past it)")
+    truth_pose_world: Pose2D | None = Field(description="the simulator's ground truth at pose_stamp_s (sim link only)")
     localise: LocaliseStatus
     linear_mps: float | None = Field(description="measured (odometry)")
     angular_rps: float | None

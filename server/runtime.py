@@ -209,12 +209,18 @@ class Runtime:
         return lag_s() if lag_s is not None else None
 
     def shown_pose_error_m(self) -> float | None:
-        """Distance between the pose the operator sees and the ground truth (sim only; else None)."""
-        true_pose = getattr(self.link, "true_pose", None)
-        shown = self.pose_now()
-        if true_pose is None or shown is None:
-            return None
-        return float(np.hypot(*(shown.translation() - true_pose().translation())[:2]))
+        """Distance between the pose the operator sees and the ground truth at the same link-clock
+        stamp (sim only; else None)."""
+        sample = self.shown_pose_sample()
+        truth = self.true_pose_at(sample[0]) if sample is not None else None
+        return None if truth is None else float(np.hypot(*(sample[1].translation() - truth.translation())[:2]))
+
+    def true_pose_at(self, stamp_s: float) -> vtf.SE3 | None:
+        """The link's ground truth `T_world_base` at `stamp_s` (the simulator), else None. A truth
+        read "now" beside a pose of another moment differs by the motion between the two: on a
+        loaded machine, 14 cm at 0.2 m/s."""
+        true_pose_at = getattr(self.link, "true_pose_at", None)
+        return true_pose_at(stamp_s) if true_pose_at is not None else None
 
     @property
     def T_world_odom(self) -> vtf.SE3:
@@ -225,11 +231,22 @@ class Runtime:
         """`T_odom_base` interpolated to now in the link's clock (the newest sample when now is past
         it: no extrapolation). Not the wall clock: a simulator ahead of or behind it would show a
         pose from another moment."""
+        sample = self.odom_pose_sample()
+        return None if sample is None else sample[1]
+
+    def odom_pose_sample(self) -> tuple[float, vtf.SE3] | None:
+        """(stamp_s, `T_odom_base`): `odom_pose_now` with the link-clock time it is for."""
+        now_s = self.link_now_s()
         try:
-            return self.poses.pose_at(self.link_now_s())
+            return now_s, self.poses.pose_at(now_s)
         except PoseUnavailable:
             latest = self.poses.latest()
-            return None if latest is None else latest.T_odom_base
+            return None if latest is None else (latest.stamp_s, latest.T_odom_base)
+
+    def shown_pose_sample(self) -> tuple[float, vtf.SE3] | None:
+        """(stamp_s, `T_world_base`): `pose_now` with the link-clock time it is for."""
+        sample = self.odom_pose_sample()
+        return None if sample is None else (sample[0], self.localiser.T_world_odom() @ sample[1])
 
     def pose_now(self) -> vtf.SE3 | None:
         """`T_world_base` now, placed with the localiser's correction: what the operator sees."""

@@ -14,7 +14,7 @@ def build_state(runtime: Runtime) -> State:
     now_s = runtime.link_now_s()  # ages are of capture stamps: the link's clock
     arbiter = runtime.arbiter.state()
     link_status = runtime.link.status
-    pose = runtime.pose_2d()
+    shown = runtime.shown_pose_sample()  # the shown pose and the truth for one link-clock stamp
     latest = runtime.poses.latest()
     battery = runtime.battery
     cloud = runtime.frames.last
@@ -28,9 +28,10 @@ def build_state(runtime: Runtime) -> State:
         link_stamp_s=now_s,
         link_lag_s=runtime.link_lag_s(),
         link_lag_bound_s=runtime.config.teleop.watchdog_s,
-        pose_world=Pose2D(x_m=pose[0], y_m=pose[1], yaw_rad=pose[2]) if pose else None,
+        pose_world=Pose2D.of(shown[1] if shown is not None else None),
         odom_pose_world=Pose2D.of(runtime.raw_pose_now()),
-        truth_pose_world=truth_pose(runtime),
+        pose_stamp_s=shown[0] if shown is not None else None,
+        truth_pose_world=truth_pose(runtime, shown[0] if shown is not None else None),
         localise=localise_status(runtime, now_s),
         linear_mps=latest.linear_mps if latest else None,
         angular_rps=latest.angular_rps if latest else None,

@@ -17,12 +17,15 @@ the operator's: it decodes and matches the newest pair and publishes the depth o
 
 from __future__ import annotations
 
+import collections
 import logging
+import math
 import threading
 import time
 
 import viser.transforms as vtf
 
+from rf.frames import se2_to_se3
 from rf.links.base import LinkDown, LinkState, RgbdFrame, RobotLink, VelocityCommand
 from rf.links.stereo_stream import StereoWorker
 from rf.links.uplink import UplinkMeter, UplinkStatus
@@ -33,6 +36,7 @@ from rf.sim.world import Delivery, SimWorld
 
 log = logging.getLogger(__name__)
 
+TRUTH_HISTORY_S = 5.0  # simulated seconds of ground truth kept for `true_pose_at`
 CATCH_UP_STEPS = 20  # physics steps run back to back at most when behind the wall clock
 
 
@@ -48,6 +52,10 @@ class SimLink(RobotLink):
         self._threads: list[threading.Thread] = []
         self._started = False
         self._started_at: tuple[float, float] | None = None  # (monotonic s, sim s) at start
+        # Ground truth by simulated time, each physics step of the last TRUTH_HISTORY_S: what the
+        # robot's pose was at a stamp (the shown pose is for the stamp of its odometry, not for now).
+        self._truth: collections.deque[tuple[float, float, float, float]] = collections.deque(
+            maxlen=max(2, int(TRUTH_HISTORY_S * config.physics_hz)))
         self._closed = False
         self._carry = transport.make_carrier(config.transport)
         self.meter = UplinkMeter()
@@ -107,6 +115,7 @@ class SimLink(RobotLink):
             raise RuntimeError("SimLink.step is for manual_step: true; this link runs its own threads")
         with self._lock:
             due = self.world.step(dt_s)
+            self._truth.append((self.world.now_s, *self.world.true_pose_2d()))
         self._publish(due)
 
     def select_route(self, name: str) -> None:
@@ -133,6 +142,8 @@ class SimLink(RobotLink):
         with self._lock:
             self.world.place_at(x_m, y_m, yaw_rad)
             self.world.select_route(name)
+            self._truth.clear()  # no pose between the old place and the new one
+            self._truth.append((self.world.now_s, x_m, y_m, yaw_rad))
             return self.world.now_s
 
     def goals(self) -> tuple[str, list[Goal], int]:
@@ -144,6 +155,23 @@ class SimLink(RobotLink):
         """Ground-truth `T_world_base` (tests, debugging)."""
         with self._lock:
             return self.world.true_pose()
+
+    def true_pose_at(self, stamp_s: float) -> vtf.SE3 | None:
+        """Ground-truth `T_world_base` at `stamp_s` (the link's clock), interpolated between physics
+        steps; None outside the last `TRUTH_HISTORY_S`."""
+        with self._lock:
+            history = list(self._truth)
+            if history and history[-1][0] < stamp_s <= self.world.now_s + 1e-9:  # (placed since the last step)
+                history.append((self.world.now_s, *self.world.true_pose_2d()))
+        if not history or not history[0][0] - 1e-9 <= stamp_s <= history[-1][0] + 1e-9:
+            return None
+        for (t0, x0, y0, a0), (t1, x1, y1, a1) in zip(reversed(history[:-1]), reversed(history)):
+            if t0 <= stamp_s:  # the newest pair around it (queried stamps are recent)
+                f = 0.0 if t1 <= t0 else min(1.0, (stamp_s - t0) / (t1 - t0))
+                yaw = a0 + f * math.remainder(a1 - a0, math.tau)
+                return se2_to_se3(x0 + f * (x1 - x0), y0 + f * (y1 - y0), yaw)
+        t, x, y, a = history[-1]
+        return se2_to_se3(x, y, a)
 
     # -- threads -------------------------------------------------------------------------------------
     def _publish(self, due: list[Delivery]) -> None:
@@ -172,6 +200,7 @@ class SimLink(RobotLink):
             for _ in range(CATCH_UP_STEPS):
                 with self._lock:
                     due = self.world.step(dt)
+                    self._truth.append((self.world.now_s, *self.world.true_pose_2d()))
                 self._publish(due)
                 next_tick += period
                 if next_tick > time.monotonic():
