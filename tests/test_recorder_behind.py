@@ -232,3 +232,17 @@ def test_flushes_and_odometry_do_not_wait_for_a_slow_frame_encode(tmp_path, monk
     assert max(recorder.frame_at_risk_s) <= (config.frame_queue + 1) * ENCODE_S + bound_s
     rec = Recording(tmp_path / "slow-encode.mcap")
     assert float(rec.metadata()["max_at_risk_s"]) == pytest.approx(max(recorder.at_risk_s))
+
+
+def test_a_late_writer_records_the_correction_shown_with_each_sample(tmp_path):
+    """The writer gets to an odometry sample after the localiser moved on: its `/robot/pose` and
+    map → odom are still the correction the operator saw with it (taken on receipt)."""
+    corrections = [vtf.SE3.from_translation(np.array([0.5, 0.0, 0.0]))]
+    recorder = SessionRecorder(tmp_path / "late.mcap", RecordConfig(), lambda: corrections[-1], vtf.SE3.identity())
+    recorder.start(thread=False)
+    recorder.on_odometry(Odometry(1.0, vtf.SE3.from_translation(np.array([1.0, 0.0, 0.0]))))
+    corrections.append(vtf.SE3.from_translation(np.array([0.9, 0.0, 0.0])))  # the localiser moves on ...
+    assert recorder.write_pending()  # ... before the writer writes the sample
+    recorder.close()
+    poses = [m for _, _, m in Recording(tmp_path / "late.mcap").messages([ch.ROBOT_POSE])]
+    assert [p.pose.position.x for p in poses] == [pytest.approx(1.5)]

@@ -120,7 +120,9 @@ class SessionRecorder:
 
     # ------------------------------------------------------------------ listeners (quick, thread-safe)
     def on_odometry(self, odom: Odometry) -> None:
-        self._put("odometry", odom)
+        # With the correction in force now: what the operator sees with this sample, however late
+        # the writer gets to it.
+        self._put("odometry", (odom, self._T_world_odom()))
 
     def on_sent(self, sent: SentCommand) -> None:
         self._put("command", (self._link_clock(), sent))
@@ -368,9 +370,11 @@ class SessionRecorder:
             "max_chunk_bytes": stats["max_chunk_bytes"],
         }, t_s, received_s)
 
-    def _write_world_odom(self, t_s: float, received_s: float, force: bool = False) -> None:
-        """map → odom (and the camera mount) when the localiser's correction changed, or `force`."""
-        T_world_odom = self._T_world_odom()
+    def _write_world_odom(self, t_s: float, received_s: float, force: bool = False,
+                          T_world_odom: vtf.SE3 | None = None) -> None:
+        """map → odom (and the camera mount) when the localiser's correction (`T_world_odom`, else
+        the one in force now) changed, or `force`."""
+        T_world_odom = T_world_odom if T_world_odom is not None else self._T_world_odom()
         with self._sink_lock:
             if not force and T_world_odom is self._written_T_world_odom:
                 return
@@ -379,11 +383,11 @@ class SessionRecorder:
 
     def _write_message(self, kind: str, item: Any, received_s: float) -> None:
         if kind == "odometry":
-            odom: Odometry = item
-            self._write_world_odom(odom.stamp_s, received_s)
+            odom, T_world_odom = item
+            self._write_world_odom(odom.stamp_s, received_s, T_world_odom=T_world_odom)
             self._proto(ch.ODOM, ch.odometry(odom), odom.stamp_s, received_s)
             self._proto(ch.TF, ch.odom_transform(odom), odom.stamp_s, received_s)
-            self._proto(ch.ROBOT_POSE, ch.pose_in_world(odom.stamp_s, self._T_world_odom() @ odom.T_odom_base),
+            self._proto(ch.ROBOT_POSE, ch.pose_in_world(odom.stamp_s, T_world_odom @ odom.T_odom_base),
                         odom.stamp_s, received_s)
         elif kind == "command":
             t_s, sent = item
