@@ -91,8 +91,12 @@ def child(out: pathlib.Path) -> None:
     try:
         http.post("/api/v1/study/participant", json={"participant": 1, "lease_id": lease_id})
         for _ in range(3):
-            assert http.post("/api/v1/study/start", json={"lease_id": lease_id}).status_code == 200
             deadline = time.monotonic() + 300
+            while http.get("/api/v1/study").json()["phase"] not in ("ready", "done") and time.monotonic() < deadline:
+                time.sleep(0.2)  # (the last trial's end: preparing the next)
+            r = http.post("/api/v1/study/start", json={"lease_id": lease_id})
+            assert r.status_code == 200, r.text
+            time.sleep(1.0)
             while http.get("/api/v1/study").json()["phase"] == "running" and time.monotonic() < deadline:
                 time.sleep(0.2)
     finally:

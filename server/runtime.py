@@ -217,8 +217,8 @@ class Runtime:
 
     def true_pose_at(self, stamp_s: float) -> vtf.SE3 | None:
         """The link's ground truth `T_world_base` at `stamp_s` (the simulator), else None. A truth
-        read "now" beside a pose of another moment differs by the motion between the two: on a
-        loaded machine, 14 cm at 0.2 m/s."""
+        read "now" beside a pose of another moment differs by the motion between the two (a loaded
+        machine's simulator advanced up to 7 simulated seconds while one state was built)."""
         true_pose_at = getattr(self.link, "true_pose_at", None)
         return true_pose_at(stamp_s) if true_pose_at is not None else None
 

@@ -1,8 +1,8 @@
 """The shown pose and the simulator's truth are compared at one link-clock stamp.
 
 The shown pose is odometry's, interpolated to now or (now past it) its newest sample; the truth
-read "now" beside it differs by the motion since that sample, which on a loaded machine (the
-state built while the simulator catches up) was 14 cm at 0.2 m/s in a study trial: no
+read "now" beside it differs by the motion since that sample (and, on a loaded machine, by what
+the simulator did while the state was built: up to 7 simulated seconds measured), which is no
 localisation error. Here odometry arrives 0.2 s late (its `latency_s`), so its newest sample is
 always 0.2 s old: the truth now is 4 cm ahead of it, the truth at the pose's stamp is on it.
 """
