@@ -105,6 +105,7 @@ class StudyRunner:
         self._unsubscribe: list = []
         self.last_result: TrialResult | None = None
         self.start_errors_m: list[float] = []  # shown − true position at each trial's start (sim)
+        self.backlog_dropped_s = 0.0  # the simulator's catching-up given up at the last start state
 
     # ------------------------------------------------------------------ queries
     @property
@@ -247,7 +248,8 @@ class StudyRunner:
                     f"{' (practice)' if practice else ''}: {trial.condition} on route {trial.route} from its start",
                     condition=trial.condition, route=trial.route, camera=condition.camera, layers=condition.layers,
                     max_linear_mps=condition.max_linear_mps, max_angular_rps=condition.max_angular_rps,
-                    pose_world=list(rt.pose_2d() or ()), practice=practice, redo=self._redo)
+                    pose_world=list(rt.pose_2d() or ()), practice=practice, redo=self._redo,
+                    sim_backlog_dropped_s=self.backlog_dropped_s)
             self._unsubscribe = [
                 rt.link.odometry.subscribe(self._on_odometry),
                 rt.link.events.subscribe(self._on_event),
@@ -295,6 +297,13 @@ class StudyRunner:
             rt.viewer.lock_camera(condition.camera)
         rt.goals.select(None)
         self._place(trial.route)
+        drop_backlog = getattr(rt.link, "drop_backlog", None)  # the simulator: no catching up during a trial
+        if drop_backlog is not None:
+            dropped_s = self.backlog_dropped_s = drop_backlog()
+            if dropped_s > 0.1:
+                rt.note("sim_backlog_dropped", f"the simulator was {dropped_s:.1f} s behind the wall clock; the trial "
+                        "runs at its speed from here instead of catching up", level=logging.WARNING,
+                        dropped_s=dropped_s)
         if rt.viewer is not None:
             rt.viewer.clear_trail()
         error = rt.shown_pose_error_m()

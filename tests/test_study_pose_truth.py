@@ -18,6 +18,7 @@ from rf.config import parse_config
 from rf.links.base import VelocityCommand
 from server.runtime import Runtime
 from server.state import build_state
+from support import wait_for
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
 LATENCY_S, SPEED_MPS = 0.2, 0.2
@@ -70,3 +71,30 @@ def test_true_pose_at_interpolates_and_knows_its_span(runtime) -> None:
     assert np.linalg.norm(halfway.translation() - expected) < 1e-4
     assert link.true_pose_at(start_s - 10.0) is None and link.true_pose_at(link.now_s() + 1.0) is None
     assert np.allclose(link.true_pose_at(link.now_s()).translation(), link.true_pose().translation())
+
+
+def test_a_trial_start_drops_the_simulators_backlog_and_keeps_its_clock() -> None:
+    """A simulator held up (a busy start-up) would catch up by running the robot many times faster
+    than real time during the next trial; `drop_backlog` (the study's start state) goes on at its
+    speed from there: the lag counts from zero, the clock carries on without a jump."""
+    from rf.sim.config import SimLinkConfig
+    from rf.sim.link import SimLink
+    import time
+    import viser.transforms as vtf
+
+    link = SimLink(SimLinkConfig(camera={"enabled": False}, physics_hz=1000.0), vtf.SE3.identity())
+    step = link.world.step
+
+    def slow_step(dt_s):  # a busy machine: at most ~500 of the 1000 steps a second
+        time.sleep(0.002)
+        return step(dt_s)
+
+    link.world.step = slow_step
+    link.start()
+    try:
+        wait_for(lambda: link.lag_s() > 0.5, 10.0, "the simulator to fall behind")
+        before_s = link.now_s()
+        assert link.drop_backlog() > 0.5
+        assert link.lag_s() < 0.1 and abs(link.now_s() - before_s) < 0.05  # no jump in its clock
+    finally:
+        link.close()

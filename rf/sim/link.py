@@ -209,6 +209,18 @@ class SimLink(RobotLink):
             if delay > 0:
                 self._stop.wait(delay)
 
+    def drop_backlog(self) -> float:
+        """Stop catching up: the simulation goes on at `speed_factor` from where it is, its clock
+        (stamps) unchanged, and `lag_s` counts from here. A study trial starts so: catching up a
+        backlog (a busy start-up leaves tens of seconds) runs the robot many times faster than the
+        participant's hand, and the camera and localiser, paced by the wall clock, fall behind
+        it. Returns the backlog dropped, in wall seconds."""
+        dropped_s = self.lag_s()
+        with self._lock:
+            if self._started_at is not None:
+                self._started_at = (time.monotonic(), self.world.sim_time_s)
+        return dropped_s
+
     def lag_s(self) -> float:
         """How far the simulation is behind the wall clock, in wall seconds (0: keeping up)."""
         with self._lock:
