@@ -84,7 +84,7 @@ GROUPS = (
              "server.routes.teleop_ws.x_teleop__mutmut_*", "server.routes.session.*")),
     Group("security", ("server/security.py", "server/auth.py"),
           ("tests/test_server_security.py::test_browser_guard_unit", "tests/test_browser_guard.py",
-           "tests/test_token_rules.py", "tests/test_live_points_guard.py"),
+           "tests/test_auth_unit.py", "tests/test_token_rules.py", "tests/test_live_points_guard.py"),
           ("server.security.*", "server.auth.*")),
     Group("study", ("server/study.py",), ("tests/test_study_runner.py", "tests/test_token_rules.py"),
           tuple(f"server.study.xǁStudyRunnerǁ{f}__mutmut_*" for f in (

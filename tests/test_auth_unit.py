@@ -10,6 +10,8 @@ this file tries each layer on a bare app of its own.
 
 from __future__ import annotations
 
+import asyncio
+
 import pytest
 from fastapi import Depends, FastAPI, WebSocket
 from starlette.testclient import TestClient, WebSocketDenialResponse
@@ -27,7 +29,7 @@ def scope(kind: str = "http", headers: dict[str, str] | None = None, query: byte
 
 
 def test_listening_beyond_loopback_without_a_token_is_refused_saying_how_to_set_one() -> None:
-    with pytest.raises(ValueError, match="set server.token or RF_TOKEN"):
+    with pytest.raises(ValueError, match=r"^refusing to listen beyond loopback without a token: set server.token or RF_TOKEN$"):
         AuthPolicy(None, loopback=False)
     assert not AuthPolicy(None, loopback=True).required and AuthPolicy("t", loopback=False).required
     assert "pass-w0rd" not in repr(AuthPolicy("pass-w0rd", loopback=True))  # logs never show it
@@ -79,7 +81,7 @@ def test_require_token_refuses_without_the_token_and_takes_bearer_or_cookie() ->
             r = client.post("/guarded", headers=headers)
             assert r.status_code == 401, (headers, r.status_code)
             assert r.headers["www-authenticate"] == "Bearer"
-            assert "Authorization: Bearer <token>" in r.json()["detail"]
+            assert r.json()["detail"] == "a valid token is required for this action (Authorization: Bearer <token>)"
         assert client.post("/guarded", headers={"Authorization": f"Bearer {TOKEN}"}).json() == {"ok": True}
         client.cookies.set(COOKIE, TOKEN)
         assert client.post("/guarded").json() == {"ok": True}
@@ -132,8 +134,8 @@ def gate_refused(r, head: bool = False) -> None:
     if head:  # no body
         return
     assert int(r.headers["content-length"]) == len(r.content)
-    detail = r.json()["detail"]
-    assert "Authorization: Bearer <token>" in detail and "/?token=" in detail, detail  # both ways to present it
+    assert r.json()["detail"] == ("a valid token is required (Authorization: Bearer <token>, or open the link "
+                                  "`rf serve` printed, /?token=…)")  # both ways to present it
 
 
 def test_the_gate_refuses_everything_without_the_token_but_stopping_and_the_login_link() -> None:
@@ -170,3 +172,25 @@ def test_open_viewing_lets_reads_and_sockets_through_without_the_token_and_nothi
             assert ws.receive_json() == {"open": True}
         gate_refused(client.post("/api/v1/drive"))
         gate_refused(client.put("/api/v1/teleop/caps"))
+
+
+def test_without_the_denial_extension_the_gate_closes_a_tokenless_websocket_with_1008() -> None:
+    """A server without the websocket denial response extension raises on its messages: the gate
+    then refuses the handshake with a close, policy violation, saying why."""
+
+    async def app(scope, receive, send) -> None:
+        raise AssertionError("a tokenless websocket reached the app")
+
+    sent: list[dict] = []
+
+    async def receive() -> dict:
+        return {"type": "websocket.connect"}
+
+    async def send(message: dict) -> None:
+        if message["type"].startswith("websocket.http."):
+            raise RuntimeError("no denial response extension")
+        sent.append(message)
+
+    gate = TokenGateMiddleware(app, AuthPolicy(TOKEN, loopback=False), open_viewing=False)
+    asyncio.run(gate({"type": "websocket", "path": "/api/v1/live/points", "headers": []}, receive, send))
+    assert sent == [{"type": "websocket.close", "code": 1008, "reason": "a valid token is required"}]

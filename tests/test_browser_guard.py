@@ -46,13 +46,20 @@ def test_rest_refusals_are_json_and_change_nothing(rig) -> None:
     body = '{"holder": "evil"}'
     json_type = {"Content-Type": "application/json"}
     refused(client.post("/api/v1/lease/acquire", content=body, headers={**json_type, "Host": "rebound.evil.example"}),
-            400, "server.allowed_hosts")
+            400, "add it to server.allowed_hosts if you reach the server by that name")
     refused(client.post("/api/v1/lease/acquire", content=body, headers={**json_type, "Origin": "http://evil.example"}),
-            403, "may not control this server")
-    refused(client.post("/api/v1/lease/acquire", content=body, headers={"Content-Type": "text/plain"}),
-            415, "application/json")
+            403, "may not control this server (same origin or server.allowed_origins only)")
+    for headers in ({"Content-Type": "text/plain"}, {}):  # a body without a type too
+        r = client.post("/api/v1/lease/acquire", content=body, headers=headers)
+        refused(r, 415, "application/json")
+        assert r.json()["detail"] == "state-changing requests take a JSON body: send Content-Type: application/json"
     assert runtime.arbiter.lease_holder is None
     assert client.post("/api/v1/lease/acquire", content=body, headers=json_type).status_code == 200  # the console's own
+    # ... and under TLS its https origin (the scheme the request came in by, not http)
+    assert client.post("https://127.0.0.1/api/v1/lease/release", content='{"lease_id": "x"}',
+                       headers={**json_type, "Origin": "https://127.0.0.1"}).status_code != 403
+    refused(client.post("https://127.0.0.1/api/v1/lease/release", content='{"lease_id": "x"}',
+                        headers={**json_type, "Origin": "http://127.0.0.1"}), 403, "may not control this server")
     r = client.post("/api/v1/estop", content="x", headers={"Content-Type": "text/plain", "Origin": "http://evil.example"})
     assert r.status_code == 200 and runtime.arbiter.state().estop  # stopping is never refused
 
