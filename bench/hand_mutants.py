@@ -64,11 +64,16 @@ BUGS = (
         "return path == TELEOP_SOCKET or self.open_viewing",
         "return path.startswith(\"/api/\") or self.open_viewing",
         ("tests/test_token_mode.py",)),
-    Bug("caps_route_skips_token", "token gate lets PUT /api/v1/teleop/caps through (open like stop), and the route has no token dependency",
-        "server/auth.py",
-        "OPEN_WITHOUT_TOKEN = frozenset({(\"POST\", \"/api/v1/stop\"), (\"POST\", \"/api/v1/estop\")})",
-        "OPEN_WITHOUT_TOKEN = frozenset({(\"POST\", \"/api/v1/stop\"), (\"POST\", \"/api/v1/estop\"), (\"PUT\", \"/api/v1/teleop/caps\")})",
+    Bug("caps_route_drops_token_dependency", "PUT /api/v1/teleop/caps loses its require_token dependency (the token gate still refuses in front)",
+        "server/routes/api.py",
+        '@router.put("/teleop/caps", response_model=Ok, dependencies=auth, responses=refusals(401, 409, 415))',
+        '@router.put("/teleop/caps", response_model=Ok, responses=refusals(401, 409, 415))',
         ("tests/test_token_rules.py",)),
+    Bug("gate_lets_state_changes_with_a_query_token_through", "the token gate passes any request naming ?token= (not only GET /), whatever the token",
+        "server/auth.py",
+        'if path == "/" and method in READ_ONLY_METHODS and "token" in query:',
+        'if "token" in query:',
+        ("tests/test_auth_unit.py",)),
     Bug("ws_estop_needs_token", "an e-stop over the teleop websocket is refused without the token",
         "server/routes/teleop_ws.py",
         "        if kind == \"estop\":\n",
@@ -197,6 +202,11 @@ def main() -> int:
         results.append({"name": bug.name, "what": bug.what, "file": bug.file,
                         "patch": {"old": bug.old, "new": bug.new}, "tests": list(bug.tests),
                         "outcome": outcome, "seconds": seconds, "pytest": summary})
+    if args.only and args.out.exists():  # a rerun of some bugs keeps the others' last results
+        rerun = {r["name"] for r in results}
+        kept = [r for r in json.loads(args.out.read_text())["results"] if r["name"] not in rerun]
+        order = {b.name: i for i, b in enumerate(BUGS)}
+        results = sorted(kept + results, key=lambda r: order.get(r["name"], len(order)))
     caught = sum(r["outcome"] == "caught" for r in results)
     report = {
         "when_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),

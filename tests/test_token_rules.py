@@ -184,3 +184,19 @@ def test_token_cookie_is_httponly_strict_and_secure_under_tls(guarded, scheme: s
     assert flags[0] == f"rf_token={TOKEN}".lower()
     assert "httponly" in flags and "samesite=strict" in flags
     assert ("secure" in flags) is secure
+
+
+def test_every_state_changing_route_declares_the_token(guarded) -> None:
+    """Each route that changes state carries `require_token` itself (the gate in front backs it up,
+    tests/test_auth_unit.py tries it alone), so OpenAPI and Swagger show it needs the token;
+    stopping alone does not."""
+    client, _, _ = guarded
+    doc = client.get("/openapi.json", headers=WITH_TOKEN).json()
+    operations = {(method.upper(), path): op for path, ops in doc["paths"].items() for method, op in ops.items()}
+    changing = {k for k in operations if k[0] in {"POST", "PUT", "PATCH", "DELETE"}}
+    assert {("PUT", "/api/v1/teleop/caps"), ("POST", "/api/v1/recording/start"), ("POST", "/api/v1/study/abort"),
+            ("PUT", "/api/v1/view")} <= changing
+    for key in changing - {("POST", "/api/v1/stop"), ("POST", "/api/v1/estop")}:
+        assert operations[key].get("security") == [{"HTTPBearer": []}], key
+    for key in (("POST", "/api/v1/stop"), ("POST", "/api/v1/estop")):
+        assert "security" not in operations[key], key

@@ -38,7 +38,8 @@ def served():
         },
         REPO / "configs",
     )
-    s = ThreadedServer(Runtime(config), AuthPolicy(None, loopback=True))
+    # Start-up (the scene, the simulator, viser) is not what is measured: at load 34 it took over 30 s.
+    s = ThreadedServer(Runtime(config), AuthPolicy(None, loopback=True), start_timeout_s=120)
     yield s
     s.close()
 

@@ -1,0 +1,231 @@
+"""The REST routes' own logic, in process: what each one changes, the status and words of each
+refusal, and the audit record each call leaves (the real app over Starlette's test client, the
+runtime not started: a recording link shows what the arbiter was made to send).
+
+Quick enough to run per mutant (`make mutate`'s routes group). tests/test_server_api.py and
+tests/test_audit.py drive the same routes over a real socket against the simulator.
+"""
+
+from __future__ import annotations
+
+import logging
+import pathlib
+
+import numpy as np
+import pytest
+import viser.transforms as vtf
+
+from rf.config import parse_config
+from rf.links.base import LinkState
+from server.app import create_app
+from server.auth import AuthPolicy
+from server.runtime import Runtime
+from support import RecordingLink, local_test_client
+
+REPO = pathlib.Path(__file__).resolve().parent.parent
+MAX_LINEAR_MPS, MAX_ANGULAR_RPS = 0.22, 2.0
+
+
+class RouteLink(RecordingLink):
+    """A recording link that also keeps the routes the simulator was told to time."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.routes: list[str] = []
+
+    def select_route(self, route: str) -> None:
+        self.routes.append(route)
+
+
+@pytest.fixture
+def rig(tmp_path):
+    link = RouteLink()
+    link.start()
+    config = parse_config({
+        "link": {"type": "sim", "maze": "maze.yaml", "camera": {"enabled": False}},
+        "scene": {"enabled": False},
+        "teleop": {"max_linear_mps": MAX_LINEAR_MPS, "max_angular_rps": MAX_ANGULAR_RPS},
+        "record": {"dir": str(tmp_path / "recordings")},
+    }, REPO / "configs")
+    runtime = Runtime(config, link=link, with_viewer=False)
+    events = []
+    runtime.arbiter.events.subscribe(events.append)
+    with local_test_client(create_app(runtime, AuthPolicy(None, loopback=True), manage_runtime=False)) as client:
+        yield client, runtime, link, events
+    runtime.recording.stop()
+    runtime.arbiter.close()
+
+
+def audited(caplog) -> list[tuple[str, str, str | None]]:
+    return [(r.audit, r.outcome.split(":")[0], r.holder) for r in caplog.records if hasattr(r, "audit")]
+
+
+def refused(r, status: int, detail: str) -> None:
+    assert r.status_code == status, (r.status_code, r.text)
+    assert r.json()["detail"] == detail, r.json()
+
+
+def test_lease_and_drive_routes_change_what_they_say_and_refuse_with_the_reason(rig, caplog) -> None:
+    caplog.set_level(logging.INFO, logger="rf.audit")
+    client, runtime, link, _ = rig
+    arbiter = runtime.arbiter
+    r = client.post("/api/v1/lease/acquire", json={"holder": "desk"})
+    assert r.status_code == 200
+    lease = r.json()
+    assert lease["holder"] == "desk" and lease["timeout_s"] == arbiter.config.lease_timeout_s and lease["lease_id"]
+    assert arbiter.lease_holder == "desk" and arbiter.holds_lease(lease["lease_id"])
+    other = client.post("/api/v1/lease/acquire", json={"holder": "intruder"})
+    assert other.status_code == 409 and "desk" in other.json()["detail"], other.text
+    taken = []
+    arbiter.targets.subscribe(taken.append)
+    twist = {"lease_id": lease["lease_id"], "linear_mps": 0.1, "angular_rps": -0.5, "lifetime_s": 0.25}
+    assert client.post("/api/v1/drive", json=twist).json() == {"ok": True, "detail": ""}
+    assert len(taken) == 1 and (taken[0].linear_mps, taken[0].angular_rps, taken[0].deadman) == (0.1, -0.5, True)
+    beyond = client.post("/api/v1/drive", json={**twist, "angular_rps": -MAX_ANGULAR_RPS - 0.1})
+    assert beyond.status_code == 422 and "angular_rps" in beyond.json()["detail"], beyond.text  # refused, not clamped
+    forged = client.post("/api/v1/drive", json={**twist, "lease_id": "forged"})
+    assert forged.status_code == 409, forged.text
+    assert len(taken) == 1  # neither refusal was taken
+    wrong = client.post("/api/v1/lease/release", json={"lease_id": "forged"})
+    refused(wrong, 409, "this lease id does not hold the drive lease")
+    assert arbiter.lease_holder == "desk"
+    sent_before = len(link.sent)
+    assert client.post("/api/v1/lease/release", json={"lease_id": lease["lease_id"]}).json() == {
+        "ok": True, "detail": "lease released; robot stopped"}
+    assert arbiter.lease_holder is None and len(link.sent) > sent_before and link.sent[-1].is_zero
+    anonymous = client.post("/api/v1/lease/acquire")  # no body: the default holder
+    assert anonymous.status_code == 200 and anonymous.json()["holder"] == "operator"
+    assert audited(caplog) == [
+        ("lease.acquire", "ok", "desk"), ("lease.acquire", "refused", "intruder"), ("drive", "ok", "desk"),
+        ("drive", "refused", "desk"), ("drive", "refused", "desk"), ("lease.release", "refused", "desk"),
+        ("lease.release", "ok", "desk"), ("lease.acquire", "ok", "operator"),
+    ]
+    drive = next(r for r in caplog.records if getattr(r, "audit", None) == "drive")
+    assert (drive.linear_mps, drive.angular_rps, drive.lifetime_s, drive.client) == (0.1, -0.5, 0.25, "testclient:50000")
+    refusal = [r for r in caplog.records if getattr(r, "audit", None) == "drive"][1]
+    assert refusal.outcome.startswith("refused: ") and "angular_rps" in refusal.outcome
+
+
+def test_a_drive_is_refused_with_409_while_the_e_stop_is_latched_and_503_while_the_link_is_down(rig) -> None:
+    client, runtime, link, _ = rig
+    lease_id = client.post("/api/v1/lease/acquire", json={"holder": "desk"}).json()["lease_id"]
+    twist = {"lease_id": lease_id, "linear_mps": 0.1, "angular_rps": 0.0}
+    runtime.arbiter.estop("pytest")
+    latched = client.post("/api/v1/drive", json=twist)
+    assert latched.status_code == 409 and "e-stop is latched" in latched.json()["detail"], latched.text
+    runtime.arbiter.reset_estop(lease_id)
+    link._set_status(LinkState.DISCONNECTED, "cable out")
+    down = client.post("/api/v1/drive", json=twist)
+    assert down.status_code == 503 and "cable out" in down.json()["detail"], down.text
+
+
+def test_caps_are_lowered_within_the_configured_ones_and_audited(rig, caplog) -> None:
+    caplog.set_level(logging.INFO, logger="rf.audit")
+    client, runtime, _, _ = rig
+    assert client.put("/api/v1/teleop/caps", json={"max_linear_mps": 0.1, "max_angular_rps": 1.0}).json() == {
+        "ok": True, "detail": ""}
+    assert runtime.arbiter.caps == (0.1, 1.0)
+    above = client.put("/api/v1/teleop/caps", json={"max_linear_mps": MAX_LINEAR_MPS + 0.01, "max_angular_rps": 1.0})
+    assert above.status_code == 422 and "max_linear_mps" in above.json()["detail"], above.text
+    assert runtime.arbiter.caps == (0.1, 1.0)
+    assert audited(caplog) == [("caps", "ok", None), ("caps", "refused", None)]
+    caps = next(r for r in caplog.records if getattr(r, "audit", None) == "caps")
+    assert (caps.max_linear_mps, caps.max_angular_rps) == (0.1, 1.0)
+
+
+def test_stop_zeroes_and_estop_latches_with_its_reason_and_who_pressed_it(rig, caplog) -> None:
+    caplog.set_level(logging.INFO, logger="rf.audit")
+    client, runtime, link, events = rig
+    lease_id = client.post("/api/v1/lease/acquire", json={"holder": "desk"}).json()["lease_id"]
+    sent_before = len(link.sent)
+    assert client.post("/api/v1/stop").json() == {"ok": True, "detail": ""}
+    assert len(link.sent) == sent_before + 1 and link.sent[-1].is_zero
+    for body, reason, by_driver in (
+        ({"reason": "cable", "lease_id": lease_id}, "cable", True),  # the driver's own press
+        ({"reason": "x" * 300, "lease_id": "forged"}, "x" * 200, False),  # a long reason is cut; not the driver
+        ({"reason": ""}, "operator", False),
+        ("not json at all", "operator", False),  # any body at all latches
+        ({"reason": "r", "lease_id": 7}, "r", False),
+    ):
+        runtime.arbiter.reset_estop(lease_id)
+        kwargs = {"json": body} if isinstance(body, dict) else {"content": body}
+        r = client.post("/api/v1/estop", **kwargs)
+        assert r.json() == {"ok": True, "detail": "e-stop latched"}, r.text
+        state = runtime.arbiter.state()
+        assert state.estop and state.estop_reason == reason, (body, state.estop_reason)
+        assert state.estop_latches[0].sender == "rest testclient:50000"
+        press = [e for e in events if e.kind == "estop"][-1]
+        assert press.data["by_driver"] is by_driver, body
+    assert client.post("/api/v1/estop").json()["detail"] == "e-stop latched"  # no body at all
+    assert audited(caplog)[1:3] == [("stop", "ok", "desk"), ("estop", "ok", None)]  # a press credited to no lease
+    press = next(r for r in caplog.records if getattr(r, "audit", None) == "estop")
+    assert (press.reason, press.lease_holder, press.by_driver) == ("cable", "desk", True)
+
+
+def test_the_e_stop_reset_is_the_drivers_and_says_what_it_did(rig, caplog) -> None:
+    caplog.set_level(logging.INFO, logger="rf.audit")
+    client, runtime, _, _ = rig
+    assert client.post("/api/v1/estop/reset").json() == {"ok": True, "detail": "e-stop was not latched"}
+    lease_id = client.post("/api/v1/lease/acquire", json={"holder": "desk"}).json()["lease_id"]
+    runtime.arbiter.estop("pytest")
+    for body in ({}, {"lease_id": "forged"}):
+        r = client.post("/api/v1/estop/reset", json=body)
+        assert r.status_code == 409, r.text
+        assert r.json()["detail"].endswith(": only the driver may reset the e-stop (send the lease_id from lease/acquire)")
+        assert runtime.arbiter.state().estop
+    r = client.post("/api/v1/estop/reset", json={"lease_id": lease_id})
+    assert r.json() == {"ok": True, "detail": "e-stop reset; nothing moves until a fresh command"}
+    assert not runtime.arbiter.state().estop
+    assert audited(caplog) == [("estop.reset", "ok", None), ("lease.acquire", "ok", "desk"),
+                               ("estop.reset", "refused", None), ("estop.reset", "refused", None),
+                               ("estop.reset", "ok", "desk")]
+
+
+def test_localise_reset_puts_the_correction_back_to_the_start(rig) -> None:
+    client, runtime, _, _ = rig
+    start = runtime.localiser.T_world_odom().as_matrix()
+    runtime.localiser.reset(vtf.SE3.from_translation(np.array([1.0, 2.0, 0.0])))
+    assert not np.allclose(runtime.localiser.T_world_odom().as_matrix(), start)
+    r = client.post("/api/v1/localise/reset")
+    assert r.json() == {"ok": True, "detail": "localisation reset to the start pose"}
+    assert np.allclose(runtime.localiser.T_world_odom().as_matrix(), start)
+
+
+def test_the_3d_view_routes_say_when_there_is_no_view(rig) -> None:
+    client, _, _, _ = rig
+    detail = "this server runs without the 3D view"
+    refused(client.put("/api/v1/camera", json={"mode": "follow", "console_tag": "abcdefgh12"}), 503, detail)
+    refused(client.put("/api/v1/view", json={"layers": {"splats": False}}), 503, detail)
+    refused(client.put("/api/v1/view/stream", json={"console_tag": "abcdefgh12", "max_mbps": 1.0}), 503, detail)
+    refused(client.put("/api/v1/view/splats", json={"console_tag": "abcdefgh12", "detail": "preview"}), 503, detail)
+    refused(client.get("/api/v1/view/stream", params={"console_tag": "abcdefgh12"}), 503, detail)
+    assert client.put("/api/v1/xr/mode", json={"mode": "follow"}).json() == {"ok": True, "detail": "follow view"}
+
+
+def test_goals_show_a_route_from_its_first_and_the_simulator_times_it(rig) -> None:
+    client, runtime, link, _ = rig
+    listed = client.get("/api/v1/goals").json()
+    route = next(name for name in listed["routes"] if name != listed["active_route"])
+    r = client.post("/api/v1/goals", json={"route": route})
+    assert r.status_code == 200 and r.json()["active_route"] == route and r.json()["next_index"] == 0
+    assert link.routes == [route] and runtime.goals.status().active_route == route
+    unknown = client.post("/api/v1/goals", json={"route": "no-such-route"})
+    assert unknown.status_code == 422 and "no-such-route" in unknown.json()["detail"], unknown.text
+    assert runtime.goals.status().active_route == route
+    cleared = client.post("/api/v1/goals", json={"route": None})
+    assert cleared.status_code == 200 and cleared.json()["active_route"] is None
+    assert link.routes == [route]  # clearing times nothing
+    assert client.get("/api/v1/goals").json()["active_route"] is None
+
+
+def test_state_and_session_read_the_runtime(rig) -> None:
+    client, runtime, _, _ = rig
+    runtime.arbiter.estop("pytest")
+    state = client.get("/api/v1/state").json()
+    assert state["estop"] is True and state["estop_reason"] == "pytest"
+    session = client.get("/api/v1/session").json()
+    assert session == {"recording": session["recording"], "replay": None, "study": None}
+    assert session["recording"]["recording"] is False
+    refused(client.get("/api/v1/study"), 409, "no study is loaded (rf serve --study STUDY.yaml)")
+    refused(client.post("/api/v1/study/participant", json={"participant": 1}), 409,
+            "no study is loaded (rf serve --study STUDY.yaml)")
