@@ -76,7 +76,8 @@ GROUPS = (
     # tests/test_server_security.py's over a real server), viewer_proxy.py (the relay, held by the
     # browser tests) and xr.py (files and ETags, tests/test_xr_routes.py).
     Group("routes", ("server/routes/*",),
-          ("tests/test_token_rules.py", "tests/test_live_points_guard.py", "tests/test_teleop_ws.py"),
+          ("tests/test_routes_unit.py", "tests/test_token_rules.py", "tests/test_live_points_guard.py",
+           "tests/test_teleop_ws.py"),
           tuple(f"server.routes.api.x_{f}__mutmut_*" for f in (
               "get_state", "drive", "stop", "estop", "estop_reset", "localise_reset", "lease_acquire",
               "lease_release", "set_caps", "set_camera", "set_view", "select_goals"))

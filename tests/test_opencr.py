@@ -316,6 +316,27 @@ def test_a_zero_lost_on_the_way_to_the_board_is_sent_again(port_path: str, board
         lk.close()
 
 
+def test_the_links_own_zero_lost_on_the_way_is_sent_again(port_path: str, board: SimulatedOpencr) -> None:
+    """The arbiter's zero and then the link's own stale-command zero both go unanswered: the watch
+    stays armed until a zero is answered, so the link sends it again and the wheels stop (the
+    board's heartbeat check never fires: the heartbeat keeps changing)."""
+    lk = make_link(port_path, command_timeout_ms=300)
+    events = []
+    lk.events.subscribe(events.append)
+    lk.start()
+    try:
+        wait_for(lambda: lk.connected)
+        lk.send_velocity(VelocityCommand(0.1, 0.0))
+        wait_for(lambda: board.ground_truth().linear_mps > 0, what="the robot to move")
+        board.lose_next_velocity_writes(2)
+        lk.send_velocity(VelocityCommand.zero())  # lost; then the link's own zero is lost too
+        wait_for(lambda: board.ground_truth().linear_mps == 0.0, timeout_s=3.0, what="the link's zero sent again")
+        assert board.cmd_writes[-1][1] == (0, 0, 0, 0, 0, 0) and board.heartbeat_stops == 0 and lk.connected
+        assert any(e.kind == "command_timeout" for e in events)
+    finally:
+        lk.close()
+
+
 def test_a_board_that_stops_answering_is_reported_down_and_the_arbiter_zeroes(port_path: str,
                                                                               board: SimulatedOpencr) -> None:
     from rf.robot import TeleopArbiter, TeleopConfig
