@@ -204,7 +204,8 @@ def main() -> int:
                         "outcome": outcome, "seconds": seconds, "pytest": summary})
     if args.only and args.out.exists():  # a rerun of some bugs keeps the others' last results
         rerun = {r["name"] for r in results}
-        kept = [r for r in json.loads(args.out.read_text())["results"] if r["name"] not in rerun]
+        kept = [r for r in json.loads(args.out.read_text())["results"] if r["name"] not in rerun
+                and any(b.name == r["name"] for b in BUGS)]
         order = {b.name: i for i, b in enumerate(BUGS)}
         results = sorted(kept + results, key=lambda r: order.get(r["name"], len(order)))
     caught = sum(r["outcome"] == "caught" for r in results)

@@ -58,18 +58,23 @@ def session(tmp_path_factory):
     """Record 10 s of driving (forward, then a left arc) via REST; the file and the stop reply."""
     out = tmp_path_factory.mktemp("rec")
     config = parse_config(sim_config(out), REPO / "configs")
-    server = ThreadedServer(Runtime(config, with_viewer=False), AuthPolicy(None, loopback=True))
+    # (Start-up is not what is measured: at load 28 it took over the default 30 s.)
+    server = ThreadedServer(Runtime(config, with_viewer=False), AuthPolicy(None, loopback=True), start_timeout_s=120)
     try:
         http = server.http
         wait_for(lambda: server.runtime.link.connected, what="sim link")
         fused_before = server.runtime.fusion.stats.fused
         # What the session published while it recorded: the baseline the file is held to (how fast
         # the sim and the arbiter run on this machine is bench/bench_record.py's figure).
-        published = {"odometry": 0, "rgbd": 0, "sent": 0}
+        published = {"odometry": 0, "rgbd": 0, "sent": 0}  # from before recording/start to after recording/stop
+        surely = {"odometry": 0, "rgbd": 0, "sent": 0}  # from start's reply to stop's request: all recorded
+        window = {"open": False}
 
         def counter(name: str):
             def count(_) -> None:
                 published[name] += 1
+                if window["open"]:
+                    surely[name] += 1
             return count
 
         rt = server.runtime
@@ -77,6 +82,7 @@ def session(tmp_path_factory):
                        rt.arbiter.sent.subscribe(counter("sent"))]
         r = http.post("/api/v1/recording/start", json={"name": "drive"})
         assert r.status_code == 200, r.text
+        window["open"] = True
         assert http.post("/api/v1/recording/start", json={"name": "again"}).status_code == 409
         lease_id = http.post("/api/v1/lease/acquire", json={"holder": "pytest"}).json()["lease_id"]
         start, inputs = time.monotonic(), 0
@@ -92,6 +98,7 @@ def session(tmp_path_factory):
             time.sleep(0.1)
         http.post("/api/v1/estop", json={"reason": "end of test drive"})
         time.sleep(0.5)
+        window["open"] = False
         stop = http.post("/api/v1/recording/stop", json={})
         for off in unsubscribe:
             off()
@@ -102,7 +109,7 @@ def session(tmp_path_factory):
         server.close()
     path = pathlib.Path(stop.json()["path"])
     return {"path": path, "stop": stop.json(), "fused": fused, "config": config, "inputs": inputs,
-            "published": published}
+            "published": published, "surely": surely}
 
 
 def test_recording_holds_every_channel_with_foxglove_schemas(session):
@@ -120,20 +127,22 @@ def test_recording_holds_every_channel_with_foxglove_schemas(session):
     assert {c.topic: c.count for c in info.channels} == session["stop"]["written"]
     duration = info.duration_s
     assert SESSION_S - 1.0 < duration < SESSION_S + 2.0
-    # Against what the session published while recording (the counters subscribe just before the
-    # recorder and leave just after it: more, by the start and stop round trips, up to 0.3 s at 2x
-    # load): small messages are never dropped, frames a writer behind drops are counted.
-    published, dropped = session["published"], session["stop"]["dropped"]
+    # Against what the session published: no fewer than it published while the recording surely ran
+    # (from recording/start's reply to recording/stop's request), no more than it published from
+    # before the one to after the other (the round trips took seconds at load 30): small messages
+    # are never dropped, frames a writer behind drops are counted.
+    published, surely, dropped = session["published"], session["surely"], session["stop"]["dropped"]
     assert set(dropped) <= {ch.DEPTH, ch.COLOR, ch.CLOUD}, dropped
-    assert 0.9 * published["odometry"] <= info.count(ch.ODOM) <= published["odometry"]
+    assert surely["odometry"] > 0 and surely["rgbd"] > 0 and surely["sent"] > 0, surely
+    assert surely["odometry"] <= info.count(ch.ODOM) <= published["odometry"]
     assert info.count(ch.ROBOT_POSE) == info.count(ch.ODOM)
     # /tf: odom → base_link per sample, map → odom with the mount once and each second after.
     # (Each second on an idle machine; a loaded one stretches the seconds a little.)
     assert duration / 2 <= info.count(ch.TF) - info.count(ch.ODOM) <= duration + 2
     assert duration / 2 <= info.count(ch.STATS) <= duration + 1
     assert info.count(ch.DEPTH) == info.count(ch.COLOR) == info.count(ch.CALIBRATION) > 0
-    assert 0.9 * published["rgbd"] <= info.count(ch.DEPTH) + dropped.get(ch.DEPTH, 0) <= published["rgbd"]
-    assert 0.9 * published["sent"] <= info.count(ch.COMMAND) <= published["sent"]
+    assert surely["rgbd"] <= info.count(ch.DEPTH) + dropped.get(ch.DEPTH, 0) <= published["rgbd"]
+    assert surely["sent"] <= info.count(ch.COMMAND) <= published["sent"]
     assert info.count(ch.CLOUD) == pytest.approx(session["fused"] / 5, abs=3)  # every 5th cloud
     assert info.count(ch.INPUT) == session["inputs"]  # every drive input taken, none dropped
     kinds = [kind for _, kind, _ in info.events]
@@ -183,7 +192,7 @@ def test_recorded_messages_decode_to_the_session(session):
 def test_driving_is_refused_while_replaying_and_replay_controls(session):
     config = parse_config({"link": {"type": "replay", "file": str(session["path"]), "rate": 1.0},
                            "scene": {"enabled": False}}, REPO / "configs")
-    server = ThreadedServer(Runtime(config, with_viewer=False), AuthPolicy(None, loopback=True))
+    server = ThreadedServer(Runtime(config, with_viewer=False), AuthPolicy(None, loopback=True), start_timeout_s=120)
     try:
         http = server.http
         wait_for(lambda: http.get("/api/v1/replay").json()["position_s"] > 0.5, what="replay playing")
@@ -316,12 +325,15 @@ def test_a_stalled_writer_drops_only_frames_and_never_blocks_the_callers(tmp_pat
     assert commands == pytest.approx([0.001 * i for i in range(120)])  # none lost, in order
 
 
-def test_close_writes_every_command_and_event_queued_before_it(tmp_path):
-    """A burst queued while the writer idles, then close() at once: every message is in the file, in order."""
+@pytest.mark.parametrize("n", [1, 3, 5000])
+def test_close_writes_every_command_and_event_queued_before_it(tmp_path, n: int):
+    """Messages queued while the writer idles, then close() at once: every one is in the file, in
+    order. A burst keeps the writer busy until close(); one or a few (the last zero and the e-stop
+    just before a trial's recording stops) are still queued when the writer wakes to find it stopping."""
     recorder = SessionRecorder(tmp_path / "burst.mcap", RecordConfig(), vtf.SE3.identity(), vtf.SE3.identity())
     recorder.start()
     time.sleep(0.3)  # the writer has been round its loop and waits for more
-    n, t0 = 5000, time.time()
+    t0 = time.time()
     for i in range(n):
         recorder.on_sent(SentCommand(VelocityCommand(1e-5 * i, 0.0), time.perf_counter(), "drive", None))
         recorder.on_event(LinkEvent(t0 + i * 1e-4, "collision", f"bump {i}"))
