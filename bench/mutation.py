@@ -74,7 +74,10 @@ GROUPS = (
     # The routes themselves (decorated: bench/mutmut_decorated.py): auth, refusals, state changes,
     # the live-points stream, the teleop socket's route. Not here: render.py (its bounds are
     # tests/test_server_security.py's over a real server), viewer_proxy.py (the relay, held by the
-    # browser tests) and xr.py (files and ETags, tests/test_xr_routes.py).
+    # browser tests), xr.py (files and ETags, tests/test_xr_routes.py), foxglove_proxy.py (a byte
+    # relay, tests/test_foxglove_proxy.py against foxglove-sdk) and ws_frames.py (frame limits, the
+    # teleop group's tests/test_teleop_ws.py). Of api.py, the listed routes (the helpers they call
+    # are counted where they are reached: http_error in the teleop group).
     Group("routes", ("server/routes/*",),
           ("tests/test_routes_unit.py", "tests/test_token_rules.py", "tests/test_live_points_guard.py",
            "tests/test_teleop_ws.py"),
@@ -90,6 +93,8 @@ GROUPS = (
     Group("study", ("server/study.py",), ("tests/test_study_runner.py", "tests/test_token_rules.py"),
           tuple(f"server.study.xǁStudyRunnerǁ{f}__mutmut_*" for f in (
               "select_participant", "start", "abort", "_prepare", "_end", "trial"))),
+    # Not config.py (pydantic bounds), target.py (the map build, tests/test_localise.py, minutes a
+    # run) nor evaluate.py (bench metrics).
     Group("localise", ("rf/localise/localiser.py", "rf/localise/planar.py", "rf/localise/planar_gicp.py",
                        "rf/localise/changes.py"),
           ("tests/test_localise_gates.py",
@@ -97,6 +102,9 @@ GROUPS = (
            "tests/test_localise.py::test_delta_at_and_apply_at_are_inverse"),
           ("rf.localise.localiser.*", "rf.localise.planar.*", "rf.localise.planar_gicp.*", "rf.localise.changes.*")),
     Group("opencr", ("rf/links/opencr.py",), ("tests/test_opencr.py",), ("rf.links.opencr.*",)),
+    # The writer (what is written, what is dropped, close()); not channels.py/reader.py/export.py
+    # (encoding and decoding: tests/test_record.py's session round trip, a minute a run), cli.py
+    # or config.py.
     Group("record", ("rf/record/recorder.py", "rf/record/sinks.py"),
           ("tests/test_record.py::test_a_stalled_writer_drops_only_frames_and_never_blocks_the_callers",
            "tests/test_record.py::test_close_writes_every_command_and_event_queued_before_it"),

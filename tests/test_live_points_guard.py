@@ -20,6 +20,7 @@ from rf.fusion.live_cloud import LiveCloud
 from server.app import create_app
 from server.auth import AuthPolicy
 from server.runtime import Runtime
+from support import RecordingLink
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
 POINTS = 20_000
@@ -35,7 +36,9 @@ def app():
         "viewer": {"max_mbps": CEILING_MBPS, "cloud_rate_hz": RATE_HZ, "min_cloud_rate_hz": RATE_HZ,
                    "near_field_points": 100},
     }, REPO / "configs")
-    runtime = Runtime(config, with_viewer=False)
+    link = RecordingLink()  # the clouds are set below: no simulator to build (seconds per mutant)
+    link.start()
+    runtime = Runtime(config, link=link, with_viewer=False)
     rng = np.random.default_rng(0)
     runtime.frames.last = LiveCloud(
         rng.uniform(-1, 1, (POINTS, 3)).astype(np.float32), rng.integers(0, 255, (POINTS, 3), np.uint8),
