@@ -229,3 +229,60 @@ def test_state_and_session_read_the_runtime(rig) -> None:
     refused(client.get("/api/v1/study"), 409, "no study is loaded (rf serve --study STUDY.yaml)")
     refused(client.post("/api/v1/study/participant", json={"participant": 1}), 409,
             "no study is loaded (rf serve --study STUDY.yaml)")
+
+
+@pytest.fixture
+def study_rig(tmp_path, rig):
+    import yaml
+
+    from rf.study.design import load_study
+    from server.study import StudyRunner
+
+    client, runtime, link, events = rig
+    data = yaml.safe_load((REPO / "configs" / "study_paper.yaml").read_text())
+    data["results_dir"] = str(tmp_path / "results")
+    (tmp_path / "study.yaml").write_text(yaml.safe_dump(data))
+    runtime.study = StudyRunner(runtime, load_study(tmp_path / "study.yaml"))
+    yield client, runtime
+
+
+def test_study_actions_are_the_drivers_while_a_lease_is_held(study_rig) -> None:
+    client, runtime = study_rig
+    assert client.get("/api/v1/study").json()["phase"] == "idle"
+    lease_id = client.post("/api/v1/lease/acquire", json={"holder": "desk"}).json()["lease_id"]
+    for path, action, body in (("participant", "participant", {"participant": 1}), ("start", "start", {}),
+                               ("abort", "abort", {"reason": "pytest"}), ("redo", "redo", {"participant": 1, "position": 1})):
+        for lease in (None, "forged"):
+            r = client.post(f"/api/v1/study/{path}", json={**body, **({"lease_id": lease} if lease else {})})
+            refused(r, 409, f"study {action} refused: desk holds the drive lease and study actions are the driver's "
+                            "(send its lease_id)")
+    assert runtime.study.phase == "idle"
+    refusal = [e for e in runtime.events if e.kind == "study_refused"][-1]
+    assert refusal.data == {"what": "study.redo", "by": "testclient:50000"}
+    r = client.post("/api/v1/study/participant", json={"participant": 1, "lease_id": lease_id})
+    assert r.status_code == 200 and r.json()["phase"] == "ready" and r.json()["participant"] == 1
+    r = client.post("/api/v1/study/start", json={"lease_id": lease_id, "practice": True})
+    assert r.status_code == 200 and r.json()["phase"] == "running" and r.json()["practice"] is True
+    r = client.post("/api/v1/study/start", json={"lease_id": lease_id})  # a trial is running already
+    assert r.status_code == 409 and r.json()["detail"], r.text
+    r = client.post("/api/v1/study/abort", json={"lease_id": lease_id, "reason": "pytest"})
+    assert r.status_code == 200 and r.json()["last_result"]["status"] == "aborted"
+    r = client.post("/api/v1/study/redo", json={"lease_id": lease_id, "participant": 1, "position": 2})
+    assert r.status_code == 200 and r.json()["phase"] == "ready", r.text
+    bad = client.post("/api/v1/study/redo", json={"lease_id": lease_id, "participant": 1, "position": 99})
+    assert bad.status_code == 409 and "position must be 1.." in bad.json()["detail"], bad.text
+    assert client.get("/api/v1/session").json()["study"]["phase"] == "ready"
+
+
+def test_recording_routes_refuse_twice_with_the_reason(rig, tmp_path) -> None:
+    client, runtime, _, _ = rig
+    assert client.get("/api/v1/recording").json()["recording"] is False
+    refused(client.post("/api/v1/recording/stop", json={}), 409, "not recording")
+    assert client.post("/api/v1/recording/start", json={"name": "one"}).status_code == 200
+    assert client.get("/api/v1/recording").json()["recording"] is True
+    busy = client.post("/api/v1/recording/start", json={"name": "two"})
+    assert busy.status_code == 409 and busy.json()["detail"], busy.text
+    assert client.post("/api/v1/recording/stop", json={}).status_code == 200
+    again = client.post("/api/v1/recording/start", json={"name": "one"})  # that file exists
+    refused(again, 409, f"a recording {tmp_path / 'recordings' / 'one.mcap'} exists already")
+    assert runtime.recording.status() is None
