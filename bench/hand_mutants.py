@@ -208,6 +208,8 @@ def main() -> int:
                 and any(b.name == r["name"] for b in BUGS)]
         order = {b.name: i for i, b in enumerate(BUGS)}
         results = sorted(kept + results, key=lambda r: order.get(r["name"], len(order)))
+        for entry in json.loads(args.out.read_text())["baseline"]:  # and the selections' clean runs
+            baseline.setdefault(tuple(entry["tests"]), entry)
     caught = sum(r["outcome"] == "caught" for r in results)
     report = {
         "when_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
