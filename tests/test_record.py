@@ -83,6 +83,7 @@ def session(tmp_path_factory):
         r = http.post("/api/v1/recording/start", json={"name": "drive"})
         assert r.status_code == 200, r.text
         window["open"] = True
+        surely["fused"] = -server.runtime.fusion.stats.fused
         assert http.post("/api/v1/recording/start", json={"name": "again"}).status_code == 409
         lease_id = http.post("/api/v1/lease/acquire", json={"holder": "pytest"}).json()["lease_id"]
         start, inputs = time.monotonic(), 0
@@ -99,6 +100,7 @@ def session(tmp_path_factory):
         http.post("/api/v1/estop", json={"reason": "end of test drive"})
         time.sleep(0.5)
         window["open"] = False
+        surely["fused"] += server.runtime.fusion.stats.fused
         stop = http.post("/api/v1/recording/stop", json={})
         for off in unsubscribe:
             off()
@@ -143,7 +145,8 @@ def test_recording_holds_every_channel_with_foxglove_schemas(session):
     assert info.count(ch.DEPTH) == info.count(ch.COLOR) == info.count(ch.CALIBRATION) > 0
     assert surely["rgbd"] <= info.count(ch.DEPTH) + dropped.get(ch.DEPTH, 0) <= published["rgbd"]
     assert surely["sent"] <= info.count(ch.COMMAND) <= published["sent"]
-    assert info.count(ch.CLOUD) == pytest.approx(session["fused"] / 5, abs=3)  # every 5th cloud
+    # Every 5th cloud fused, counted in the same two windows.
+    assert surely["fused"] // 5 <= info.count(ch.CLOUD) + dropped.get(ch.CLOUD, 0) <= session["fused"] // 5 + 1
     assert info.count(ch.INPUT) == session["inputs"]  # every drive input taken, none dropped
     kinds = [kind for _, kind, _ in info.events]
     assert "lease_acquired" in kinds and "estop" in kinds
