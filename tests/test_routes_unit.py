@@ -286,3 +286,35 @@ def test_recording_routes_refuse_twice_with_the_reason(rig, tmp_path) -> None:
     again = client.post("/api/v1/recording/start", json={"name": "one"})  # that file exists
     refused(again, 409, f"a recording {tmp_path / 'recordings' / 'one.mcap'} exists already")
     assert runtime.recording.status() is None
+
+
+def test_a_ready_trial_locks_caps_layers_and_route_with_the_reason_and_notes_each_attempt(study_rig) -> None:
+    """(The camera lock needs a 3D view: tests/test_study_lock.py tries it over a real server.)"""
+    client, runtime = study_rig
+    assert client.post("/api/v1/study/participant", json={"participant": 1}).status_code == 200
+    reason = runtime.study.lock_reason()
+    assert reason is not None
+    caps_before, route_before = runtime.arbiter.caps, runtime.goals.status().active_route
+    for method, path, body, what in (
+        ("PUT", "/api/v1/teleop/caps", {"max_linear_mps": 0.01, "max_angular_rps": 0.1}, "a speed-cap change"),
+        ("POST", "/api/v1/goals", {"route": None}, "a route change to None"),
+    ):
+        r = client.request(method, path, json=body)
+        refused(r, 409, f"{what} refused: {reason}")
+        assert runtime.events[-1].kind == "study_refused"
+        assert runtime.events[-1].data == {"what": what, "by": "testclient:50000"}
+    assert runtime.arbiter.caps == caps_before and runtime.goals.status().active_route == route_before
+
+
+def test_caps_and_reset_are_credited_to_the_lease_holder_and_the_sender(rig, caplog) -> None:
+    caplog.set_level(logging.INFO, logger="rf.audit")
+    client, runtime, _, events = rig
+    lease_id = client.post("/api/v1/lease/acquire", json={"holder": "desk"}).json()["lease_id"]
+    assert client.put("/api/v1/teleop/caps", json={"max_linear_mps": 0.1, "max_angular_rps": 1.0}).status_code == 200
+    assert client.put("/api/v1/teleop/caps", json={"max_linear_mps": 9.0, "max_angular_rps": 1.0}).status_code == 422
+    caps = [r for r in caplog.records if getattr(r, "audit", None) == "caps"]
+    assert [(r.holder, r.max_linear_mps) for r in caps] == [("desk", 0.1), ("desk", 9.0)]
+    runtime.arbiter.estop("pytest")
+    assert client.post("/api/v1/estop/reset", json={"lease_id": lease_id}).status_code == 200
+    reset = [e for e in events if e.kind == "estop_reset"][-1]
+    assert reset.data["sender"] == "rest testclient:50000"
