@@ -16,7 +16,7 @@ test) or "equivalent" with a one-line reason — keyed by mutant name and checke
 mutant's diff, so a verdict goes stale when the code under it changes. Writes
 bench/results/mutation.json (or --out).
 
-    python bench/mutation.py [--groups robot,teleop] [--tree DIR] [--out FILE] [--max-children 2] [--no-run]
+    python bench/mutation.py [--groups robot,teleop] [--functions GLOB,...] [--tree DIR] [--out FILE] [--max-children 2] [--no-run]
 
 `--tree` scores another checkout (a `git archive` of an older commit, for a before/after).
 """
@@ -235,6 +235,8 @@ def main() -> int:
     parser.add_argument("--out", type=pathlib.Path, default=REPO / "bench" / "results" / "mutation.json")
     parser.add_argument("--max-children", type=int, default=2)
     parser.add_argument("--no-run", action="store_true", help="re-score the last run's results under build/mutate")
+    parser.add_argument("--functions", default="",
+                        help="comma-separated mutant-name globs: only these of the group's functions (a quick rerun of some)")
     args = parser.parse_args()
     by_name = {g.name: g for g in GROUPS}
     unknown = [n for n in args.groups.split(",") if n not in by_name]
@@ -247,7 +249,10 @@ def main() -> int:
     for name in args.groups.split(","):
         print(f"== {name}", flush=True)
         seconds = results.get(name, {}).get("seconds")
-        results[name] = run_group(by_name[name], args.tree.resolve(), root, args.max_children, triage,
+        group = by_name[name]
+        if args.functions:
+            group = dataclasses.replace(group, functions=tuple(args.functions.split(",")))
+        results[name] = run_group(group, args.tree.resolve(), root, args.max_children, triage,
                                   run=not args.no_run)
         if args.no_run:  # re-scored, not re-run: the run's time still stands
             results[name]["seconds"] = seconds
