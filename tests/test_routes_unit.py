@@ -104,6 +104,7 @@ def test_lease_and_drive_routes_change_what_they_say_and_refuse_with_the_reason(
     assert (drive.linear_mps, drive.angular_rps, drive.lifetime_s, drive.client) == (0.1, -0.5, 0.25, "testclient:50000")
     refusal = [r for r in caplog.records if getattr(r, "audit", None) == "drive"][1]
     assert refusal.outcome.startswith("refused: ") and "angular_rps" in refusal.outcome
+    assert (refusal.linear_mps, refusal.angular_rps) == (0.1, -MAX_ANGULAR_RPS - 0.1)  # what was asked, refused
 
 
 def test_a_drive_is_refused_with_409_while_the_e_stop_is_latched_and_503_while_the_link_is_down(rig) -> None:
@@ -281,7 +282,7 @@ def test_recording_routes_refuse_twice_with_the_reason(rig, tmp_path) -> None:
     assert client.post("/api/v1/recording/start", json={"name": "one"}).status_code == 200
     assert client.get("/api/v1/recording").json()["recording"] is True
     busy = client.post("/api/v1/recording/start", json={"name": "two"})
-    assert busy.status_code == 409 and busy.json()["detail"], busy.text
+    refused(busy, 409, f"already recording to {tmp_path / 'recordings' / 'one.mcap'}")
     assert client.post("/api/v1/recording/stop", json={}).status_code == 200
     again = client.post("/api/v1/recording/start", json={"name": "one"})  # that file exists
     refused(again, 409, f"a recording {tmp_path / 'recordings' / 'one.mcap'} exists already")
@@ -318,3 +319,19 @@ def test_caps_and_reset_are_credited_to_the_lease_holder_and_the_sender(rig, cap
     assert client.post("/api/v1/estop/reset", json={"lease_id": lease_id}).status_code == 200
     reset = [e for e in events if e.kind == "estop_reset"][-1]
     assert reset.data["sender"] == "rest testclient:50000"
+
+
+def test_goals_on_a_link_that_times_nothing(tmp_path) -> None:
+    """A real robot's link has no `select_route`: showing a route still works."""
+    link = RecordingLink()
+    link.start()
+    config = parse_config({"link": {"type": "sim", "maze": "maze.yaml", "camera": {"enabled": False}},
+                           "scene": {"enabled": False}}, REPO / "configs")
+    runtime = Runtime(config, link=link, with_viewer=False)
+    try:
+        with local_test_client(create_app(runtime, AuthPolicy(None, loopback=True), manage_runtime=False)) as client:
+            route = next(iter(client.get("/api/v1/goals").json()["routes"]))
+            r = client.post("/api/v1/goals", json={"route": route})
+            assert r.status_code == 200 and r.json()["active_route"] == route, r.text
+    finally:
+        runtime.arbiter.close()
