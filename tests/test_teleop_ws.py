@@ -214,6 +214,20 @@ def test_malformed_messages_answer_an_error_naming_the_problem(rig, text: str, e
     assert [t.seq for t in taken] == [5]
 
 
+def test_a_binary_frame_answers_an_error_and_the_connection_carries_on(rig) -> None:
+    client, runtime, _ = rig
+    taken = []
+    runtime.arbiter.targets.subscribe(taken.append)
+    with connect(client) as ws:
+        console = Console(ws)
+        console.acquire()
+        for _ in range(2):  # each one answered, none ends the connection
+            ws.send_bytes(b'{"type": "joy"}')
+            assert console.reply() == {"type": "error", "error": "binary frames are not accepted: send JSON text"}
+        assert console.joy(5)["ok"] is True
+    assert [t.seq for t in taken] == [5]
+
+
 def test_late_input_is_refused_and_the_check_survives_bad_stamps(rig) -> None:
     client, runtime, link = rig
     taken = []
