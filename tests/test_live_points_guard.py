@@ -7,6 +7,7 @@ handshake completes, and only a page on the server's own loopback gets the byte 
 from __future__ import annotations
 
 import pathlib
+import re
 
 import numpy as np
 import pytest
@@ -19,6 +20,7 @@ from rf.fusion.cloud_packet import BYTES_PER_POINT, decode_cloud
 from rf.fusion.live_cloud import LiveCloud
 from server.app import create_app
 from server.auth import AuthPolicy
+from server.routes.live_points import MAX_POINT_BUDGET, parse_budget
 from server.runtime import Runtime
 from support import RecordingLink
 
@@ -69,3 +71,25 @@ def test_the_byte_ceiling_is_lifted_only_on_the_servers_loopback(app) -> None:
     for peer in (("192.168.1.20", 50000), ("10.0.0.7", 50000), ("testclient", 50000)):
         n = len(first_cloud(app, peer))
         assert 0 < n <= per_cloud_points, (peer, n, per_cloud_points)
+
+
+@pytest.mark.parametrize("value, budget", [(1, 1), ("1", 1), (" 42 ", 42), (MAX_POINT_BUDGET, MAX_POINT_BUDGET),
+                                           (str(MAX_POINT_BUDGET), MAX_POINT_BUDGET)])
+def test_a_point_budget_is_1_to_the_maximum(value, budget: int) -> None:
+    assert parse_budget(value) == budget
+
+
+@pytest.mark.parametrize("value, words", [
+    (0, f"max_points must be 1..{MAX_POINT_BUDGET}, got 0"), (MAX_POINT_BUDGET + 1, f"got {MAX_POINT_BUDGET + 1}"),
+    (True, "got True"), (2.0, "got 2.0"), (None, "got None"), ("1.5", "max_points must be a whole number, got '1.5'"),
+    ("-3", "max_points must be a whole number, got '-3'"), ("", "a whole number"),
+])
+def test_a_bad_point_budget_is_refused_naming_it(value, words: str) -> None:
+    with pytest.raises(ValueError, match=re.escape(words)):
+        parse_budget(value)
+
+
+def test_a_page_on_loopback_gets_its_own_point_budget_newest_first(app) -> None:
+    with TestClient(app, client=("127.0.0.1", 50000)) as client, \
+            client.websocket_connect("ws://127.0.0.1/api/v1/live/points?max_points=500") as ws:
+        assert len(decode_cloud(ws.receive_bytes())[0]) == 500

@@ -227,6 +227,8 @@ def test_state_and_session_read_the_runtime(rig) -> None:
     session = client.get("/api/v1/session").json()
     assert session == {"recording": session["recording"], "replay": None, "study": None}
     assert session["recording"]["recording"] is False
+    assert client.post("/api/v1/recording/start", json={"name": "session"}).status_code == 200
+    assert client.get("/api/v1/session").json()["recording"]["recording"] is True
     refused(client.get("/api/v1/study"), 409, "no study is loaded (rf serve --study STUDY.yaml)")
     refused(client.post("/api/v1/study/participant", json={"participant": 1}), 409,
             "no study is loaded (rf serve --study STUDY.yaml)")
