@@ -16,7 +16,7 @@ test) or "equivalent" with a one-line reason — keyed by mutant name and checke
 mutant's diff, so a verdict goes stale when the code under it changes. Writes
 bench/results/mutation.json (or --out).
 
-    python bench/mutation.py [--groups robot,teleop] [--tree DIR] [--out FILE] [--max-children 2] [--no-run]
+    python bench/mutation.py [--groups robot,teleop] [--functions GLOB,...] [--tree DIR] [--out FILE] [--max-children 2] [--no-run]
 
 `--tree` scores another checkout (a `git archive` of an older commit, for a before/after).
 """
@@ -74,9 +74,13 @@ GROUPS = (
     # The routes themselves (decorated: bench/mutmut_decorated.py): auth, refusals, state changes,
     # the live-points stream, the teleop socket's route. Not here: render.py (its bounds are
     # tests/test_server_security.py's over a real server), viewer_proxy.py (the relay, held by the
-    # browser tests) and xr.py (files and ETags, tests/test_xr_routes.py).
+    # browser tests), xr.py (files and ETags, tests/test_xr_routes.py), foxglove_proxy.py (a byte
+    # relay, tests/test_foxglove_proxy.py against foxglove-sdk) and ws_frames.py (frame limits, the
+    # teleop group's tests/test_teleop_ws.py). Of api.py, the listed routes (the helpers they call
+    # are counted where they are reached: http_error in the teleop group).
     Group("routes", ("server/routes/*",),
-          ("tests/test_token_rules.py", "tests/test_live_points_guard.py", "tests/test_teleop_ws.py"),
+          ("tests/test_routes_unit.py", "tests/test_token_rules.py", "tests/test_live_points_guard.py",
+           "tests/test_teleop_ws.py"),
           tuple(f"server.routes.api.x_{f}__mutmut_*" for f in (
               "get_state", "drive", "stop", "estop", "estop_reset", "localise_reset", "lease_acquire",
               "lease_release", "set_caps", "set_camera", "set_view", "select_goals"))
@@ -84,11 +88,13 @@ GROUPS = (
              "server.routes.teleop_ws.x_teleop__mutmut_*", "server.routes.session.*")),
     Group("security", ("server/security.py", "server/auth.py"),
           ("tests/test_server_security.py::test_browser_guard_unit", "tests/test_browser_guard.py",
-           "tests/test_token_rules.py", "tests/test_live_points_guard.py"),
+           "tests/test_auth_unit.py", "tests/test_token_rules.py", "tests/test_live_points_guard.py"),
           ("server.security.*", "server.auth.*")),
     Group("study", ("server/study.py",), ("tests/test_study_runner.py", "tests/test_token_rules.py"),
           tuple(f"server.study.xǁStudyRunnerǁ{f}__mutmut_*" for f in (
               "select_participant", "start", "abort", "_prepare", "_end", "trial"))),
+    # Not config.py (pydantic bounds), target.py (the map build, tests/test_localise.py, minutes a
+    # run) nor evaluate.py (bench metrics).
     Group("localise", ("rf/localise/localiser.py", "rf/localise/planar.py", "rf/localise/planar_gicp.py",
                        "rf/localise/changes.py"),
           ("tests/test_localise_gates.py",
@@ -96,6 +102,9 @@ GROUPS = (
            "tests/test_localise.py::test_delta_at_and_apply_at_are_inverse"),
           ("rf.localise.localiser.*", "rf.localise.planar.*", "rf.localise.planar_gicp.*", "rf.localise.changes.*")),
     Group("opencr", ("rf/links/opencr.py",), ("tests/test_opencr.py",), ("rf.links.opencr.*",)),
+    # The writer (what is written, what is dropped, close()); not channels.py/reader.py/export.py
+    # (encoding and decoding: tests/test_record.py's session round trip, a minute a run), cli.py
+    # or config.py.
     Group("record", ("rf/record/recorder.py", "rf/record/sinks.py"),
           ("tests/test_record.py::test_a_stalled_writer_drops_only_frames_and_never_blocks_the_callers",
            "tests/test_record.py::test_close_writes_every_command_and_event_queued_before_it"),
@@ -226,6 +235,8 @@ def main() -> int:
     parser.add_argument("--out", type=pathlib.Path, default=REPO / "bench" / "results" / "mutation.json")
     parser.add_argument("--max-children", type=int, default=2)
     parser.add_argument("--no-run", action="store_true", help="re-score the last run's results under build/mutate")
+    parser.add_argument("--functions", default="",
+                        help="comma-separated mutant-name globs: only these of the group's functions (a quick rerun of some)")
     args = parser.parse_args()
     by_name = {g.name: g for g in GROUPS}
     unknown = [n for n in args.groups.split(",") if n not in by_name]
@@ -238,7 +249,10 @@ def main() -> int:
     for name in args.groups.split(","):
         print(f"== {name}", flush=True)
         seconds = results.get(name, {}).get("seconds")
-        results[name] = run_group(by_name[name], args.tree.resolve(), root, args.max_children, triage,
+        group = by_name[name]
+        if args.functions:
+            group = dataclasses.replace(group, functions=tuple(args.functions.split(",")))
+        results[name] = run_group(group, args.tree.resolve(), root, args.max_children, triage,
                                   run=not args.no_run)
         if args.no_run:  # re-scored, not re-run: the run's time still stands
             results[name]["seconds"] = seconds
