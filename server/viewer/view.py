@@ -127,6 +127,10 @@ class Viewer:
         self._twin_cut = _tinted(burger_meshes(camera_xyz_m, cut_x_m=BODY_CENTER_X_M), twin_colour)
         self._robots: dict[str, _OtherRobot] = {}  # a fleet's other robots, by name
         self._lock = threading.Lock()
+        # A view's Camera dropdown is set from the trial lock, the REST camera route and the
+        # console's relay (which removes it): one at a time, or a value update can reach the
+        # browser after the removal ("Tried to update non-existent component").
+        self._dropdown_lock = threading.Lock()
         # Held around every change of the shared scene nodes (the live cloud replaced by its sender
         # thread, goals, trail) and of the layer/point-size state, so a view change from REST or
         # the panel never meets a node being replaced, and applies as a whole.
@@ -297,9 +301,10 @@ class Viewer:
             return None
         if console_tag and view.console_tag is None:
             view.console_tag = console_tag
-            dropdown, view.mode_dropdown = view.mode_dropdown, None
-            if dropdown is not None:
-                dropdown.remove()
+            with self._dropdown_lock:
+                dropdown, view.mode_dropdown = view.mode_dropdown, None
+                if dropdown is not None:
+                    dropdown.remove()
         return view.budget
 
     def budget_reports(self, client_ids: list[int]) -> dict[int, BudgetReport]:
@@ -498,16 +503,20 @@ class Viewer:
 
     def _apply_mode_dropdown(self, client_id: int, dropdown) -> None:
         # viser does not hold a dropdown to its options: a client can send any value.
-        if self.camera_lock is not None and dropdown.value != self.camera_lock:
-            dropdown.value = self.camera_lock  # locked by the study: the pick snaps back
-            return
         view = self.clients().get(client_id)
+        if self.camera_lock is not None and dropdown.value != self.camera_lock:
+            self._snap_dropdown(view, dropdown, self.camera_lock)  # locked by the study: the pick snaps back
+            return
         try:  # the panel's own switch keeps the robot the view follows
             self.set_camera_mode(client_id, dropdown.value, view.follow_robot if view is not None else None)
         except (KeyError, ValueError):
-            view = self.clients().get(client_id)
             if view is not None:
-                dropdown.value = view.mode
+                self._snap_dropdown(view, dropdown, view.mode)
+
+    def _snap_dropdown(self, view: _ClientView | None, dropdown, mode: CameraMode) -> None:
+        with self._dropdown_lock:
+            if view is not None and view.mode_dropdown is dropdown:  # not removed meanwhile
+                dropdown.value = mode
 
     def lock_camera(self, mode: CameraMode | None) -> None:
         """Force `mode` on every view (now and on connect) and refuse switching; None unlocks."""
@@ -536,8 +545,9 @@ class Viewer:
         self._show_twin(view, cut=(mode == "follow" and robot is None))
         for other in robots.values():
             self._show_robot_twin(view, other)
-        if view.mode_dropdown is not None and view.mode_dropdown.value != mode:
-            view.mode_dropdown.value = mode
+        with self._dropdown_lock:
+            if view.mode_dropdown is not None and view.mode_dropdown.value != mode:
+                view.mode_dropdown.value = mode
 
     def _camera_loop(self) -> None:
         period_s = 1.0 / self.config.camera_rate_hz
