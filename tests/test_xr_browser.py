@@ -66,13 +66,13 @@ def browser():
         browser.close()
 
 
-def open_xr_page(browser, url: str, errors: list[str]):
+def open_xr_page(browser, url: str, errors: list[str], query: str = ""):
     page = browser.new_page(viewport={"width": 640, "height": 400})
     page.add_init_script(path=str(IWER_BUNDLE))
     page.add_init_script(INSTALL_IWER)
     page.on("console", lambda m: errors.append(f"{m.text} @ {m.location}") if m.type == "error" else None)
     page.on("pageerror", lambda e: errors.append(str(e)))
-    page.goto(url + "/xr/")
+    page.goto(url + "/xr/" + query)
     return page
 
 

@@ -15,7 +15,12 @@ import { Teleop } from "./teleop.js";
 import { Twin } from "./twin.js";
 
 const $ = (id) => document.getElementById(id);
-const token = new URLSearchParams(location.search).get("token") || sessionStorage.getItem("rf-token") || "";
+const params = new URLSearchParams(location.search);
+const token = params.get("token") || sessionStorage.getItem("rf-token") || "";
+// Several robots: /xr/?robot=NAME drives that robot (its own teleop socket, lease, e-stop and
+// goals); without it the server's default robot. The other robots' twins are drawn in their colour.
+const robot = params.get("robot") || "";
+const robotApi = (path) => "/api/v1/" + (robot ? "robots/" + encodeURIComponent(robot) + "/" : "") + path;
 const xr = {
   state: null, mode: "exo", session: null, sessionMode: null, scene: { status: "loading", error: null, count: 0 },
   live: { messages: 0, points: 0, bytes: 0, ingestMs: [], inflateMs: [], lastSeq: null, skipped: 0, error: null, stamp_s: null },
@@ -66,6 +71,10 @@ function lockedMode(s) {
 
 async function main() {
   const config = await getJson("/api/v1/xr/config");
+  if (robot) {
+    const served = (await getJson("/api/v1/robots")).robots.map((r) => r.name);
+    if (!served.includes(robot)) throw new Error(`no robot named "${robot}" here (robots: ${served.join(", ")})`);
+  }
   const twinModel = await getJson("/api/v1/robot/twin.json");
 
   // alpha: in immersive-ar the clear colour must let the passthrough show.
@@ -95,6 +104,8 @@ async function main() {
   const orbit = new OrbitControls(camera, renderer.domElement);
 
   const twin = new Twin(world, twinModel);
+  const otherTwins = new Map(); // robot name → Twin (tinted), from the telemetry's `robots`
+  xr.otherTwins = otherTwins;
   const live = new LivePoints(world, config.point_budget, xr.live);
   const controls = new XrControls(config.follow);
   const hud = new Hud($("hud-box"));
@@ -104,7 +115,7 @@ async function main() {
   const goals = new THREE.Group(); goals.name = "goals"; world.add(goals);
   const layers = { splats: null, live: live.points, twin: twin.root, goals, trail: trail.line };
 
-  const teleop = new Teleop(token, {
+  const teleop = new Teleop(token, robotApi, {
     state: (s) => { xr.state = s; },
     refusal: (text) => toast(text),
     // A trigger held through a dropped connection must be let go before driving resumes.
@@ -273,7 +284,7 @@ async function main() {
   }
   addEventListener("resize", fitWindow);
   renderer.xr.addEventListener("sessionend", fitWindow); // after three.js has stopped presenting
-  setInterval(() => getJson("/api/v1/goals").then((g) => { xr.goals = g; showGoals(goals, g); }).catch(() => {}), 2000);
+  setInterval(() => getJson(robotApi("goals")).then((g) => { xr.goals = g; showGoals(goals, g); }).catch(() => {}), 2000);
 
   const clock = new THREE.Clock();
   let hudDue = 0, placed = false;
@@ -284,6 +295,7 @@ async function main() {
     const s = xr.state;
     const pose = s && s.pose_world;
     twin.update(pose, dt);
+    updateOtherTwins(s, dt);
     if (pose && !placed && !xr.session) { placeFlatCamera(camera, orbit, pose); placed = true; }
     if (pose) trail.add(pose);
     applyLayers();
@@ -313,6 +325,16 @@ async function main() {
     if (now > hudDue) { hud.draw(statusLines(hudView()), xr.toasts.current(now)); hudDue = now + 250; }
   });
 
+  /** The robots this page does not drive, each at its telemetry pose in its colour. */
+  function updateOtherTwins(s, dt) {
+    for (const r of (s && s.robots) || []) {
+      if (r.name === drivenRobot(s)) continue;
+      let other = otherTwins.get(r.name);
+      if (!other) { other = new Twin(world, twinModel, { name: "twin-" + r.name, tintRgb: r.colour }); otherTwins.set(r.name, other); }
+      other.update(r.pose_world, dt);
+    }
+  }
+
   function bannerView(now) {
     const trigger = xr.session ? controls.last.trigger > 0.5 : false;
     const reset = controls.resetProgress(now);
@@ -334,8 +356,16 @@ async function main() {
       state: xr.state, online: teleop.online, mode: xr.mode, cameraLock: lockedMode(xr.state),
       leaseMine: teleop.leaseMine, triggerHeld: controls.last.trigger > 0.5, driving: teleop.driving,
       goal, study: studyLine(xr.state && xr.state.study),
+      robot: xr.state && xr.state.robots && xr.state.robots.length > 1 ? drivenRobot(xr.state) : null,
     };
   }
+}
+
+/** The name of the robot this page drives: the URL's, else the fleet's default. */
+function drivenRobot(s) {
+  if (robot) return robot;
+  const d = ((s && s.robots) || []).find((r) => r.default);
+  return d ? d.name : null;
 }
 
 function placeFlatCamera(camera, orbit, pose) {

@@ -78,6 +78,7 @@ export function statusLines(view) {
   const red = "#ff6a5a", green = "#7ee08a";
   if (!view.online || !s) return [["server: offline (reconnecting)", red], ["the robot is stopped", red]];
   const lines = [];
+  if (view.robot) lines.push([`robot ${view.robot}`, "#9ecbff"]); // several robots: which one this headset drives
   lines.push([`link ${s.link_state}  ·  ${view.mode === "ego" ? "egocentric" : "exocentric"}${view.cameraLock ? " (locked)" : ""}`,
     s.link_state === "connected" ? green : red]);
   lines.push(s.estop ? [`E-STOP: ${s.estop_reason}`, "#ff4a3a"] : ["e-stop clear (both grips to latch)"]);

@@ -4,8 +4,10 @@
 // of the sample it is sending). The server's TeleopArbiter clamps, ramps and runs the 300 ms
 // watchdog; neither side keeps a command alive on its own.
 export class Teleop {
-  /** handlers: {state(s | null), refusal(text), linkLost(wasDriving), resetReply({ok, error})} */
-  constructor(token, handlers) {
+  /** robotApi(path): the driven robot's /api/v1 path; handlers: {state(s | null), refusal(text),
+   * linkLost(wasDriving), resetReply({ok, error})} */
+  constructor(token, robotApi, handlers) {
+    this.robotApi = robotApi;
     this.handlers = handlers;
     this.leaseMine = false;
     this.online = false;
@@ -18,7 +20,7 @@ export class Teleop {
     this.worker.onmessage = (ev) => this.onMessage(ev.data);
     const proto = location.protocol === "https:" ? "wss:" : "ws:";
     const q = token ? "?token=" + encodeURIComponent(token) : "";
-    this.worker.postMessage({ type: "start", url: proto + "//" + location.host + "/api/v1/teleop" + q });
+    this.worker.postMessage({ type: "start", url: proto + "//" + location.host + robotApi("teleop") + q });
   }
 
   onMessage(m) {
@@ -44,7 +46,7 @@ export class Teleop {
     const headers = { "Content-Type": "application/json" };
     if (token) headers.Authorization = "Bearer " + token;
     try {
-      await fetch("/api/v1/estop", { method: "POST", headers, body: JSON.stringify({ reason }) });
+      await fetch(this.robotApi("estop"), { method: "POST", headers, body: JSON.stringify({ reason }) });
     } catch (e) { this.handlers.refusal("e-stop request failed: " + e.message); }
   }
 

@@ -2,7 +2,7 @@
 // the headless renderer and this page), whole or cut in half, at the telemetry pose.
 import * as THREE from "three";
 
-function meshGroup(parts) {
+function meshGroup(parts, tintRgb) {
   const group = new THREE.Group();
   for (const part of parts) {
     const geometry = new THREE.BufferGeometry();
@@ -10,7 +10,9 @@ function meshGroup(parts) {
     geometry.setIndex(part.faces);
     geometry.computeVertexNormals();
     const [r, g, b] = part.rgb;
-    const material = new THREE.MeshLambertMaterial({ color: new THREE.Color(r / 255, g / 255, b / 255), flatShading: true, side: THREE.DoubleSide });
+    const color = new THREE.Color(r / 255, g / 255, b / 255);
+    if (tintRgb) color.lerp(new THREE.Color(tintRgb[0] / 255, tintRgb[1] / 255, tintRgb[2] / 255), 0.6); // another robot: its colour
+    const material = new THREE.MeshLambertMaterial({ color, flatShading: true, side: THREE.DoubleSide });
     const mesh = new THREE.Mesh(geometry, material);
     mesh.name = part.name;
     group.add(mesh);
@@ -19,11 +21,12 @@ function meshGroup(parts) {
 }
 
 export class Twin {
-  constructor(parent, model) {
+  /** options: {name, tintRgb}: another robot's twin (named "twin-NAME", tinted with its colour). */
+  constructor(parent, model, { name = "twin", tintRgb = null } = {}) {
     this.root = new THREE.Group(); // base_footprint in the world frame
-    this.root.name = "twin";
-    this.full = meshGroup(model.full);
-    this.cut = meshGroup(model.cut);
+    this.root.name = name;
+    this.full = meshGroup(model.full, tintRgb);
+    this.cut = meshGroup(model.cut, tintRgb);
     this.root.add(this.full, this.cut);
     this.setCut(false);
     this.root.visible = false; // until a pose arrives
