@@ -55,12 +55,26 @@ OPERATIONS = [  # (method, path) of every operation in the spec; checked against
     ("POST", "/api/v1/study/start"), ("POST", "/api/v1/study/abort"), ("POST", "/api/v1/study/redo"), ("GET", "/api/v1/session"),
     ("GET", "/api/v1/xr/config"), ("GET", "/api/v1/robot/twin.json"), ("GET", "/api/v1/scene.spz"), ("HEAD", "/api/v1/scene.spz"), ("PUT", "/api/v1/xr/mode"),
     ("POST", "/api/v1/localise/reset"),
+    ("GET", "/api/v1/robots"), ("GET", "/api/v1/robots/{robot}/state"), ("POST", "/api/v1/robots/{robot}/drive"),
+    ("POST", "/api/v1/robots/{robot}/stop"), ("POST", "/api/v1/robots/{robot}/estop"),
+    ("POST", "/api/v1/robots/{robot}/estop/reset"), ("POST", "/api/v1/robots/{robot}/localise/reset"),
+    ("POST", "/api/v1/robots/{robot}/lease/acquire"), ("POST", "/api/v1/robots/{robot}/lease/release"),
+    ("PUT", "/api/v1/robots/{robot}/teleop/caps"), ("GET", "/api/v1/robots/{robot}/goals"),
+    ("POST", "/api/v1/robots/{robot}/goals"),
 ]
 
 
 @pytest.fixture(scope="module")
 def api_schema(served):
     return schemathesis.openapi.from_url(f"{served.url}/openapi.json")
+
+
+def can_be_invalid(parameter) -> bool:
+    """False for a free string in the path (/robots/{robot}: every name is a valid request, answered
+    404 when no robot has it), which negative generation cannot break."""
+    schema = parameter.definition.get("schema", {})
+    free_string = schema.get("type") == "string" and not set(schema) - {"type", "title", "description"}
+    return not (parameter.location.value == "path" and free_string)
 
 
 def test_the_operation_list_is_the_whole_spec(api_schema) -> None:
@@ -72,7 +86,7 @@ def test_the_operation_list_is_the_whole_spec(api_schema) -> None:
 @pytest.mark.parametrize("method, path", OPERATIONS, ids=[f"{m} {p}" for m, p in OPERATIONS])
 def test_no_operation_answers_5xx_or_off_spec(api_schema, served, method: str, path: str, mode) -> None:
     operation = api_schema[path][method]
-    if mode is GenerationMode.NEGATIVE and not (list(operation.iter_parameters())
+    if mode is GenerationMode.NEGATIVE and not (any(map(can_be_invalid, operation.iter_parameters()))
                                                  or operation.get_request_payload_content_types()):
         return  # nothing to make invalid: the positive run covers it
 
