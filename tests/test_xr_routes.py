@@ -79,6 +79,15 @@ def test_scene_spz_head_is_the_get_headers_without_a_body(served) -> None:
     assert cached.status_code == 304
 
 
+def test_every_operation_has_its_own_openapi_id(served) -> None:
+    """GET and HEAD scene.spz were one route for two methods, and so one operation id twice
+    (FastAPI warned; OpenAPI clients generate one function per id)."""
+    spec = served.http.get("/openapi.json").json()
+    ids = [op["operationId"] for path in spec["paths"].values() for op in path.values()]
+    assert len(ids) == len(set(ids)), sorted(i for i in ids if ids.count(i) > 1)
+    assert spec["paths"]["/api/v1/scene.spz"].keys() >= {"get", "head"}
+
+
 def test_a_page_beyond_loopback_gets_the_same_scene_at_the_view_budgets_pace(served) -> None:
     on_loopback = served.http.get("/api/v1/scene.spz")
     # 0.1 Mbit/s: paced at 0.125 (over LINK_SHARE), 15.6 kB/s; the ~19 kB scene's second 16 kB

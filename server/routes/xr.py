@@ -118,8 +118,11 @@ def make_xr_router(runtime: Runtime, web_dir: pathlib.Path) -> APIRouter:
             twin_json["frame"] = "base_footprint"
         return twin_json
 
-    @router.api_route("/api/v1/scene.spz", methods=["GET", "HEAD"],
-                      responses={200: {"content": {"application/octet-stream": {}}}, 304: {}, 404: {}})
+    spz_responses = {200: {"content": {"application/octet-stream": {}}}, 304: {}, 404: {}}
+
+    # Two routes, not one api_route for both methods: OpenAPI needs an operation id each.
+    @router.get("/api/v1/scene.spz", responses=spz_responses, operation_id="scene_spz")
+    @router.head("/api/v1/scene.spz", responses=spz_responses, operation_id="scene_spz_headers")
     async def scene_spz(request: Request) -> Response:
         """The registered 3DGS scene in the world frame (REP-103, z up; `.spz` stores it as RUB)."""
         scene = runtime.scene

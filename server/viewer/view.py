@@ -341,7 +341,7 @@ class Viewer:
     def _draw_goals_locked(self, status: GoalStatus) -> None:
         if self.server is None:
             return
-        for handle in self._goal_handles:
+        for handle in reversed(self._goal_handles):  # a label before its marker: removing a node removes its children
             handle.remove()
         self._goal_handles = []
         if status.active_route is None:
