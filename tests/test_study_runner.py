@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import asyncio
 import pathlib
+import threading
 
 import pytest
 
@@ -85,6 +86,13 @@ def test_a_view_connecting_during_a_camera_locked_trial_comes_up_locked(study_wi
         async def check() -> None:
             await asyncio.to_thread(wait_for, lambda: viewer.clients(), 10.0, "the view connected")
             await asyncio.to_thread(wait_for, locked, 5.0, "the view in the locked mode")
+            # Its set-up returned (locking set the dropdown, whose own callback sets the mode again):
+            # the view's camera can still be set from another thread.
+            (client_id,) = viewer.clients()
+            again = threading.Thread(target=viewer.set_camera_mode, args=(client_id, "follow"), daemon=True)
+            again.start()
+            again.join(5.0)
+            assert not again.is_alive(), "setting the locked view's camera hangs"
 
         asyncio.run(watch(url, 1.0, on_open=check, gate=viewer.relay_gate))
         assert seen[-1] == ["follow"], seen[-5:]

@@ -162,7 +162,11 @@ def test_every_state_changing_route_declares_the_token(guarded) -> None:
     changing = {k for k in operations if k[0] in {"POST", "PUT", "PATCH", "DELETE"}}
     assert {("PUT", "/api/v1/teleop/caps"), ("POST", "/api/v1/recording/start"), ("POST", "/api/v1/study/abort"),
             ("PUT", "/api/v1/view")} <= changing
-    for key in changing - {("POST", "/api/v1/stop"), ("POST", "/api/v1/estop")}:
+    # Stopping is open, the default robot's and each robot's of a fleet (/api/v1/robots/{robot}/...).
+    stopping = {(m, prefix + action) for m in ("POST",) for action in ("stop", "estop")
+                for prefix in ("/api/v1/", "/api/v1/robots/{robot}/")}
+    assert stopping <= changing
+    for key in changing - stopping:
         assert operations[key].get("security") == [{"HTTPBearer": []}], key
-    for key in (("POST", "/api/v1/stop"), ("POST", "/api/v1/estop")):
+    for key in stopping:
         assert "security" not in operations[key], key

@@ -130,7 +130,7 @@ class Viewer:
         # A view's Camera dropdown is set from the trial lock, the REST camera route and the
         # console's relay (which removes it): one at a time, or a value update can reach the
         # browser after the removal ("Tried to update non-existent component").
-        self._dropdown_lock = threading.Lock()
+        self._dropdown_lock = threading.RLock()  # re-entered: a value set calls the dropdown's own callback
         # Held around every change of the shared scene nodes (the live cloud replaced by its sender
         # thread, goals, trail) and of the layer/point-size state, so a view change from REST or
         # the panel never meets a node being replaced, and applies as a whole.
@@ -449,7 +449,10 @@ class Viewer:
             robots = list(self._robots.values())
         for robot in robots:
             self._show_robot_twin(view, robot)
-        dropdown = client.gui.add_dropdown("Camera", ("free", "follow"), initial_value="free", order=-1.0,
+        # Made in the locked mode, if any: an update right after the add could outlive them both in
+        # viser's send buffer (a console's relay removes the dropdown at once: the browser then saw
+        # "Tried to update non-existent component").
+        dropdown = client.gui.add_dropdown("Camera", ("free", "follow"), initial_value=self.camera_lock or "free", order=-1.0,
                                            hint="follow: behind the robot; free: orbit and fly")
         dropdown.on_update(lambda _: self._apply_mode_dropdown(client.client_id, dropdown))
         view.mode_dropdown = dropdown
