@@ -7,10 +7,12 @@ drives the same endpoint over a real socket against the simulator.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import pathlib
 import time
+from collections.abc import Iterator
 
 import pytest
 from starlette.testclient import TestClient
@@ -85,6 +87,19 @@ def connect(client: TestClient, query: str = ""):
     return client.websocket_connect("ws://127.0.0.1/api/v1/teleop" + query)
 
 
+@contextlib.contextmanager
+def holding_the_lease(client: TestClient, topic=None) -> Iterator[tuple[Console, list]]:
+    """A console that has taken the lease as "desk", and everything `topic` (one of the arbiter's,
+    if given) publishes from before it connected."""
+    seen = []
+    if topic is not None:
+        topic.subscribe(seen.append)
+    with connect(client) as ws:
+        console = Console(ws)
+        console.acquire()
+        yield console, seen
+
+
 def test_acquire_joy_ack_and_release(rig) -> None:
     client, runtime, link = rig
     taken = []
@@ -133,9 +148,7 @@ def test_a_second_console_cannot_take_or_use_the_lease(rig) -> None:
 
 def test_closing_the_connection_releases_and_stops(rig) -> None:
     client, runtime, link = rig
-    with connect(client) as ws:
-        console = Console(ws)
-        console.acquire()
+    with holding_the_lease(client) as (console, _):
         console.joy(1)
         sent_before = len(link.sent)
     deadline = time.monotonic() + 5.0
@@ -160,11 +173,7 @@ def test_a_watcher_disconnecting_leaves_the_driver_alone(rig) -> None:
 
 def test_stop_and_estop_act_before_any_validation(rig) -> None:
     client, runtime, link = rig
-    sent = []
-    runtime.arbiter.sent.subscribe(sent.append)
-    with connect(client) as ws:
-        console = Console(ws)
-        console.acquire()
+    with holding_the_lease(client, runtime.arbiter.sent) as (console, sent):
         console.joy(1)
         console.send({"type": "stop", "seq": "not-a-number", "extra": True})
         console.send({"type": "ping", "seq": 2})
@@ -201,11 +210,7 @@ def test_ping_answers_pong_without_a_lease(rig) -> None:
 ])
 def test_malformed_messages_answer_an_error_naming_the_problem(rig, text: str, error: str) -> None:
     client, runtime, link = rig
-    taken = []
-    runtime.arbiter.targets.subscribe(taken.append)
-    with connect(client) as ws:
-        console = Console(ws)
-        console.acquire()
+    with holding_the_lease(client, runtime.arbiter.targets) as (console, taken):
         console.send(text)
         reply = console.reply()
         assert reply["type"] == "error" and reply["error"].startswith(error), reply
@@ -216,13 +221,9 @@ def test_malformed_messages_answer_an_error_naming_the_problem(rig, text: str, e
 
 def test_a_binary_frame_answers_an_error_and_the_connection_carries_on(rig) -> None:
     client, runtime, _ = rig
-    taken = []
-    runtime.arbiter.targets.subscribe(taken.append)
-    with connect(client) as ws:
-        console = Console(ws)
-        console.acquire()
+    with holding_the_lease(client, runtime.arbiter.targets) as (console, taken):
         for _ in range(2):  # each one answered, none ends the connection
-            ws.send_bytes(b'{"type": "joy"}')
+            console.ws.send_bytes(b'{"type": "joy"}')
             assert console.reply() == {"type": "error", "error": "binary frames are not accepted: send JSON text"}
         assert console.joy(5)["ok"] is True
     assert [t.seq for t in taken] == [5]
@@ -230,11 +231,7 @@ def test_a_binary_frame_answers_an_error_and_the_connection_carries_on(rig) -> N
 
 def test_late_input_is_refused_and_the_check_survives_bad_stamps(rig) -> None:
     client, runtime, link = rig
-    taken = []
-    runtime.arbiter.targets.subscribe(taken.append)
-    with connect(client) as ws:
-        console = Console(ws)
-        console.acquire()
+    with holding_the_lease(client, runtime.arbiter.targets) as (console, taken):
         now_ms = time.perf_counter() * 1e3
         assert console.joy(1, client_time_ms=now_ms)["ok"] is True
         console.send(json.dumps({"type": "joy", "seq": 2, "client_time_ms": math.nan, "linear": 1.0,
@@ -335,14 +332,12 @@ def test_a_failing_handler_stops_the_robot_and_closes_with_1011(rig, monkeypatch
         await handle(self, text, received_s)
 
     monkeypatch.setattr(teleop_ws._Session, "handle", failing)
-    with connect(client) as ws:
-        console = Console(ws)
-        console.acquire()
+    with holding_the_lease(client) as (console, _):
         console.joy(1)
         console.send("boom")
         with pytest.raises(WebSocketDisconnect) as closed:
             for _ in range(40):
-                ws.receive_json()
+                console.ws.receive_json()
         assert closed.value.code == 1011
     assert runtime.arbiter.lease_holder is None and link.sent[-1].is_zero
 
@@ -357,9 +352,7 @@ def test_the_handler_refuses_a_non_finite_stamp_without_relying_on_the_schema(ri
 
     monkeypatch.setitem(teleop_ws._MESSAGES, "joy", Lenient)
     client, runtime, link = rig
-    with connect(client) as ws:
-        console = Console(ws)
-        console.acquire()
+    with holding_the_lease(client) as (console, _):
         console.send(json.dumps({"type": "joy", "seq": 1, "client_time_ms": math.nan, "linear": 1.0,
                                  "angular": 0.0, "deadman": True}))
         ack = console.reply()  # valid JSON: the non-finite stamp is echoed as null
