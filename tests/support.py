@@ -1,8 +1,10 @@
 """Helpers several test modules (and benches) share: polling for a condition, a link that records
-commands, the threaded simulator feeding a fusion worker."""
+commands, the threaded simulator feeding a fusion worker, a websocket handshake refused by a
+middleware on a server without the denial response extension."""
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import time
 from typing import Callable, Iterator, TypeVar
@@ -46,6 +48,29 @@ class RecordingLink(RobotLink):
 
     def close(self) -> None:
         self._set_status(LinkState.CLOSED)
+
+
+def refused_without_denial_extension(middleware_around: Callable, scope: dict) -> list[dict]:
+    """What `middleware_around(app)` sends when it refuses the websocket handshake `scope` on a
+    server without the websocket denial response extension (uvicorn has it; others may not): that
+    server raises on the extension's messages, so a refusal falls back to a close. `app` fails the
+    test if the handshake reaches it."""
+
+    async def app(scope, receive, send) -> None:
+        raise AssertionError("a refused websocket handshake reached the app")
+
+    sent: list[dict] = []
+
+    async def receive() -> dict:
+        return {"type": "websocket.connect"}
+
+    async def send(message: dict) -> None:
+        if message["type"].startswith("websocket.http."):
+            raise RuntimeError("no denial response extension")
+        sent.append(message)
+
+    asyncio.run(middleware_around(app)(scope, receive, send))
+    return sent
 
 
 def local_test_client(app):

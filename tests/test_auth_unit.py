@@ -10,13 +10,12 @@ this file tries each layer on a bare app of its own.
 
 from __future__ import annotations
 
-import asyncio
-
 import pytest
 from fastapi import Depends, FastAPI, WebSocket
 from starlette.testclient import TestClient, WebSocketDenialResponse
 
 from server.auth import COOKIE, AuthPolicy, TokenGateMiddleware, presented_token, require_token, websocket_authorised
+from support import refused_without_denial_extension
 
 TOKEN = "s3cret=="  # base64-like: its padding holds '=' (a cookie value may)
 
@@ -177,20 +176,7 @@ def test_open_viewing_lets_reads_and_sockets_through_without_the_token_and_nothi
 def test_without_the_denial_extension_the_gate_closes_a_tokenless_websocket_with_1008() -> None:
     """A server without the websocket denial response extension raises on its messages: the gate
     then refuses the handshake with a close, policy violation, saying why."""
-
-    async def app(scope, receive, send) -> None:
-        raise AssertionError("a tokenless websocket reached the app")
-
-    sent: list[dict] = []
-
-    async def receive() -> dict:
-        return {"type": "websocket.connect"}
-
-    async def send(message: dict) -> None:
-        if message["type"].startswith("websocket.http."):
-            raise RuntimeError("no denial response extension")
-        sent.append(message)
-
-    gate = TokenGateMiddleware(app, AuthPolicy(TOKEN, loopback=False), open_viewing=False)
-    asyncio.run(gate({"type": "websocket", "path": "/api/v1/live/points", "headers": []}, receive, send))
+    sent = refused_without_denial_extension(
+        lambda app: TokenGateMiddleware(app, AuthPolicy(TOKEN, loopback=False), open_viewing=False),
+        {"type": "websocket", "path": "/api/v1/live/points", "headers": []})
     assert sent == [{"type": "websocket.close", "code": 1008, "reason": "a valid token is required"}]

@@ -4,7 +4,6 @@ against a real uvicorn server are tests/test_server_security.py's): each refusal
 
 from __future__ import annotations
 
-import asyncio
 import pathlib
 import socket
 
@@ -16,7 +15,7 @@ from server.app import create_app
 from server.auth import AuthPolicy
 from server.runtime import Runtime
 from server.security import BrowserGuard, BrowserGuardMiddleware, _is_json
-from support import RecordingLink
+from support import RecordingLink, refused_without_denial_extension
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
 
@@ -117,22 +116,9 @@ def test_a_refused_websocket_handshake_is_a_json_denial(rig) -> None:
 def test_without_the_denial_extension_a_refused_websocket_is_closed_with_1008_and_the_reason() -> None:
     """A server without the websocket denial response extension (uvicorn has it; others may not)
     raises on its messages: the handshake is then refused with a close, policy violation."""
-    async def app(scope, receive, send) -> None:
-        raise AssertionError("a refused websocket reached the app")
-
-    sent: list[dict] = []
-
-    async def receive() -> dict:
-        return {"type": "websocket.connect"}
-
-    async def send(message: dict) -> None:
-        if message["type"].startswith("websocket.http."):
-            raise RuntimeError("no denial response extension")
-        sent.append(message)
-
-    middleware = BrowserGuardMiddleware(app, BrowserGuard.from_config("127.0.0.1"))
-    scope = {"type": "websocket", "path": "/api/v1/teleop", "headers": [(b"host", b"rebound.evil.example")]}
-    asyncio.run(middleware(scope, receive, send))
+    sent = refused_without_denial_extension(
+        lambda app: BrowserGuardMiddleware(app, BrowserGuard.from_config("127.0.0.1")),
+        {"type": "websocket", "path": "/api/v1/teleop", "headers": [(b"host", b"rebound.evil.example")]})
     assert len(sent) == 1 and sent[0]["type"] == "websocket.close" and sent[0]["code"] == 1008, sent
     reason = sent[0]["reason"]
     assert reason.startswith("Host 'rebound.evil.example' is not a name") and len(reason) == 120  # a close frame holds 123 bytes
