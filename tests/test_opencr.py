@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import pathlib
@@ -40,6 +41,20 @@ def board(port_path: str) -> Iterator[SimulatedOpencr]:
 def make_link(port_path: str, **overrides: object) -> OpencrLink:
     cfg = OpencrLinkConfig(port=port_path, reconnect_min_s=0.05, reconnect_max_s=0.2, **overrides)
     return OpencrLink(cfg)
+
+
+@contextlib.contextmanager
+def connected_link(port_path: str, **overrides: object) -> Iterator[tuple[OpencrLink, list]]:
+    """`make_link`'s link, started and connected, and every event it publishes; closed on exit."""
+    lk = make_link(port_path, **overrides)
+    events = []
+    lk.events.subscribe(events.append)
+    lk.start()
+    try:
+        wait_for(lambda: lk.connected)
+        yield lk, events
+    finally:
+        lk.close()
 
 
 @pytest.fixture
@@ -282,28 +297,18 @@ def test_shipped_config_parses() -> None:
 
 
 def test_link_commands_zero_when_commands_stop_coming(port_path: str, board: SimulatedOpencr) -> None:
-    lk = make_link(port_path, command_timeout_ms=300)
-    events = []
-    lk.events.subscribe(events.append)
-    lk.start()
-    try:
-        wait_for(lambda: lk.connected)
+    with connected_link(port_path, command_timeout_ms=300) as (lk, events):
         lk.send_velocity(VelocityCommand(0.1, 0.0))  # … and then the arbiter falls silent
         wait_for(lambda: any(e.kind == "command_timeout" for e in events), what="the link's own stop")
         assert board.cmd_writes[-1][1] == (0, 0, 0, 0, 0, 0)
         assert board.heartbeat_stops == 0  # the link stopped it, not the board's heartbeat check
         assert lk.connected
-    finally:
-        lk.close()
 
 
 def test_a_zero_lost_on_the_way_to_the_board_is_sent_again(port_path: str, board: SimulatedOpencr) -> None:
     """The arbiter's zero goes unanswered (lost on the wire): the link keeps its watch on the last
     moving command and commands zero again itself, so the wheels stop."""
-    lk = make_link(port_path, command_timeout_ms=300)
-    lk.start()
-    try:
-        wait_for(lambda: lk.connected)
+    with connected_link(port_path, command_timeout_ms=300) as (lk, _):
         lk.send_velocity(VelocityCommand(0.1, 0.0))
         wait_for(lambda: board.ground_truth().linear_mps > 0, what="the robot to move")
         board.lose_next_velocity_writes(1)
@@ -312,20 +317,13 @@ def test_a_zero_lost_on_the_way_to_the_board_is_sent_again(port_path: str, board
         assert lk.timeouts == timeouts + 1 and board.ground_truth().linear_mps > 0  # it did not arrive
         wait_for(lambda: board.ground_truth().linear_mps == 0.0, timeout_s=3.0, what="the zero sent again")
         assert board.cmd_writes[-1][1] == (0, 0, 0, 0, 0, 0) and board.heartbeat_stops == 0 and lk.connected
-    finally:
-        lk.close()
 
 
 def test_the_links_own_zero_lost_on_the_way_is_sent_again(port_path: str, board: SimulatedOpencr) -> None:
     """The arbiter's zero and then the link's own stale-command zero both go unanswered: the watch
     stays armed until a zero is answered, so the link sends it again and the wheels stop (the
     board's heartbeat check never fires: the heartbeat keeps changing)."""
-    lk = make_link(port_path, command_timeout_ms=300)
-    events = []
-    lk.events.subscribe(events.append)
-    lk.start()
-    try:
-        wait_for(lambda: lk.connected)
+    with connected_link(port_path, command_timeout_ms=300) as (lk, events):
         lk.send_velocity(VelocityCommand(0.1, 0.0))
         wait_for(lambda: board.ground_truth().linear_mps > 0, what="the robot to move")
         board.lose_next_velocity_writes(2)
@@ -333,8 +331,6 @@ def test_the_links_own_zero_lost_on_the_way_is_sent_again(port_path: str, board:
         wait_for(lambda: board.ground_truth().linear_mps == 0.0, timeout_s=3.0, what="the link's zero sent again")
         assert board.cmd_writes[-1][1] == (0, 0, 0, 0, 0, 0) and board.heartbeat_stops == 0 and lk.connected
         assert any(e.kind == "command_timeout" for e in events)
-    finally:
-        lk.close()
 
 
 def test_a_board_that_stops_answering_is_reported_down_and_the_arbiter_zeroes(port_path: str,
