@@ -89,7 +89,9 @@ def test_a_bad_point_budget_is_refused_naming_it(value, words: str) -> None:
         parse_budget(value)
 
 
-def test_a_page_on_loopback_gets_its_own_point_budget_newest_first(app) -> None:
+def test_a_page_on_loopback_gets_the_point_budget_it_asks_for(app) -> None:
+    """(Which points fill it, the newest frame first, is select_points': tests/test_cloud_packet.py.
+    Here every point is of the newest frame.)"""
     with TestClient(app, client=("127.0.0.1", 50000)) as client, \
             client.websocket_connect("ws://127.0.0.1/api/v1/live/points?max_points=500") as ws:
         assert len(decode_cloud(ws.receive_bytes())[0]) == 500
