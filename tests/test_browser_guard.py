@@ -55,8 +55,9 @@ def test_rest_refusals_are_json_and_change_nothing(rig) -> None:
     assert runtime.arbiter.lease_holder is None
     assert client.post("/api/v1/lease/acquire", content=body, headers=json_type).status_code == 200  # the console's own
     # ... and under TLS its https origin (the scheme the request came in by, not http)
-    assert client.post("https://127.0.0.1/api/v1/lease/release", content='{"lease_id": "x"}',
-                       headers={**json_type, "Origin": "https://127.0.0.1"}).status_code != 403
+    r = client.post("https://127.0.0.1/api/v1/lease/release", content='{"lease_id": "x"}',
+                    headers={**json_type, "Origin": "https://127.0.0.1"})
+    assert (r.status_code, r.json()["detail"]) == (409, "this lease id does not hold the drive lease")  # the route's
     refused(client.post("https://127.0.0.1/api/v1/lease/release", content='{"lease_id": "x"}',
                         headers={**json_type, "Origin": "http://127.0.0.1"}), 403, "may not control this server")
     r = client.post("/api/v1/estop", content="x", headers={"Content-Type": "text/plain", "Origin": "http://evil.example"})
