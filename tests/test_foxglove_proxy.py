@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import json
 import os
+import time
 
 import pytest
 import websockets
@@ -20,7 +21,9 @@ from server.auth import AuthPolicy
 from server.recording import BROWSER_BLOCKED_PORTS
 from server.runtime import Runtime
 from server.threaded import ThreadedServer
+from support import wait_for
 from test_console_browser import CHROMIUM, CHROMIUM_ARGS
+from test_hostile_clients import SLACK_S, client_frame, close_times, never_reading_socket, port_of
 from test_server_api import REPO, SIM_CONFIG
 
 EVIL = "http://evil.example"
@@ -101,3 +104,33 @@ def test_with_a_token_set_foxglove_needs_it(guarded) -> None:
     assert advertised(foxglove_url(guarded, "?token=guess")) == 401
     assert {"/odom", "/tf"} <= advertised(foxglove_url(guarded, "?token=" + TOKEN))
     assert {"/odom", "/tf"} <= advertised(foxglove_url(guarded), additional_headers={"Authorization": f"Bearer {TOKEN}"})
+
+
+def connections_to(port: int) -> int:
+    """Established TCP connections to 127.0.0.1:`port` (their client ends: the relay's upstreams)."""
+    count = 0
+    for line in open("/proc/net/tcp").read().splitlines()[1:]:
+        remote, state = line.split()[2], line.split()[3]
+        count += remote == f"0100007F:{port:04X}" and state == "01"
+    return count
+
+
+def test_a_client_that_stops_reading_is_cut_off_and_its_upstream_closed(served) -> None:
+    """A Foxglove client that subscribes to everything and then never reads (not even pings): the
+    server cuts it off within the keepalive, and the relay closes its connection to foxglove-sdk,
+    which would otherwise go on queueing the channels for nobody."""
+    require("/proc/net/tcp", os.path.exists("/proc/net/tcp"), "Linux: the relay's upstream is counted there")
+    config, sdk_port = served.runtime.config.server, served.runtime.foxglove.port
+    limit_s = config.ws_ping_interval_s + config.ws_ping_timeout_s
+    before = connections_to(sdk_port)
+    opened_s = time.monotonic()
+    sock = never_reading_socket(port_of(served), "/api/v1/foxglove", subprotocol="foxglove.sdk.v1")
+    try:
+        wait_for(lambda: connections_to(sdk_port) == before + 1, 10, "the relay's upstream connection")
+        subscribe = {"op": "subscribe", "subscriptions": [{"id": i, "channelId": i} for i in range(1, 33)]}
+        sock.sendall(client_frame(0x1, json.dumps(subscribe).encode()))  # the SDK numbers channels from 1
+        closed_at = close_times([sock], opened_s, limit_s + 20)
+    finally:
+        sock.close()
+    assert closed_at and closed_at[0] <= limit_s + SLACK_S, closed_at
+    wait_for(lambda: connections_to(sdk_port) == before, 5, "the relay's upstream connection to close")

@@ -92,14 +92,15 @@ def port_of(served) -> int:
     return int(served.url.rsplit(":", 1)[1])
 
 
-def never_reading_socket(port: int, path: str) -> socket.socket:
+def never_reading_socket(port: int, path: str, subprotocol: str | None = None) -> socket.socket:
     """A websocket opened by hand that never reads anything, not even the handshake's answer."""
     sock = socket.socket()
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)  # before connect: a small window
     sock.connect(("127.0.0.1", port))
     key = base64.b64encode(os.urandom(16)).decode()
+    offer = f"Sec-WebSocket-Protocol: {subprotocol}\r\n" if subprotocol else ""
     sock.sendall((f"GET {path} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
-                  f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n\r\n").encode())
+                  f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n{offer}\r\n").encode())
     return sock
 
 
