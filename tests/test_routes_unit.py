@@ -236,16 +236,12 @@ def test_state_and_session_read_the_runtime(rig) -> None:
 
 @pytest.fixture
 def study_rig(tmp_path, rig):
-    import yaml
-
     from rf.study.design import load_study
     from server.study import StudyRunner
+    from study_support import study_file
 
     client, runtime, link, events = rig
-    data = yaml.safe_load((REPO / "configs" / "study_paper.yaml").read_text())
-    data["results_dir"] = str(tmp_path / "results")
-    (tmp_path / "study.yaml").write_text(yaml.safe_dump(data))
-    runtime.study = StudyRunner(runtime, load_study(tmp_path / "study.yaml"))
+    runtime.study = StudyRunner(runtime, load_study(study_file(tmp_path)))
     yield client, runtime
 
 
