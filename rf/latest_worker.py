@@ -3,15 +3,19 @@
 For work that takes longer than items arrive and where only the newest item matters (matching a
 stereo pair, registering a frame to the map): `submit` returns at once (safe on an event loop or
 a link's I/O thread); at most one item waits, and a newer one replaces it. `handle` runs on the
-worker's thread, one item at a time; it must catch its own errors (an exception ends the thread).
+worker's thread, one item at a time; an exception it raises is logged (with the worker's name) and
+the worker takes the next item: a bug in one frame must not leave `submit` feeding a dead thread.
 """
 
 from __future__ import annotations
 
+import logging
 import threading
 from typing import Callable, Generic, TypeVar
 
 T = TypeVar("T")
+
+log = logging.getLogger(__name__)
 
 
 class LatestWorker(Generic[T]):
@@ -68,4 +72,7 @@ class LatestWorker(Generic[T]):
                 if self._closed:
                     return
                 item, self._pending = self._pending, None
-            self._handle(item)
+            try:
+                self._handle(item)
+            except Exception:
+                log.exception("the %s worker's handler failed; it goes on with the next item", self._name)

@@ -3,6 +3,7 @@ most one item waits, a newer one replaces it, nothing queues; close drops what w
 
 from __future__ import annotations
 
+import logging
 import threading
 
 import pytest
@@ -40,3 +41,23 @@ def test_close_drops_the_waiting_item_and_start_after_close_refuses() -> None:
     assert worker.closed and not worker.started and handled == []
     with pytest.raises(RuntimeError, match="closed"):
         worker.start()
+
+
+def test_a_handler_that_raises_is_logged_and_the_worker_takes_the_next_item(caplog) -> None:
+    handled: list[int] = []
+
+    def handle(item: int) -> None:
+        if item == 0:
+            raise ValueError("a bad frame")
+        handled.append(item)
+
+    worker: LatestWorker[int] = LatestWorker(handle, "test-latest")
+    worker.start()
+    with caplog.at_level(logging.ERROR, logger="rf.latest_worker"):
+        worker.submit(0)
+        wait_for(lambda: any("test-latest" in r.getMessage() for r in caplog.records), what="the failure logged")
+        worker.submit(1)
+        wait_for(lambda: handled == [1], what="the next item handled by the same worker")
+    worker.close()
+    (record,) = [r for r in caplog.records if "test-latest" in r.getMessage()]
+    assert record.exc_info is not None and "a bad frame" in str(record.exc_info[1])

@@ -23,7 +23,6 @@ same synchronously (tests, benchmarks).
 from __future__ import annotations
 
 import dataclasses
-import logging
 import math
 import threading
 import time
@@ -43,7 +42,6 @@ from rf.localise.planar import apply_at, delta_at, limit, planar
 from rf.localise.planar_gicp import align_planar
 from rf.localise.target import RegistrationTarget
 
-log = logging.getLogger(__name__)
 
 Status = Literal["tracking", "degenerate", "lost", "off"]
 
@@ -107,7 +105,7 @@ class Localiser:
         self._registrations = 0
         self._accepted = 0
         self._not_before_s: float | None = None  # frames captured earlier are skipped (see reset)
-        self._worker: LatestWorker[LiveCloud] = LatestWorker(self._process_logged, "localiser")
+        self._worker: LatestWorker[LiveCloud] = LatestWorker(self.process, "localiser")
 
     @property
     def active(self) -> bool:
@@ -240,9 +238,3 @@ class Localiser:
 
     def close(self, timeout_s: float = 5.0) -> None:
         self._worker.close(timeout_s)
-
-    def _process_logged(self, cloud: LiveCloud) -> None:
-        try:
-            self.process(cloud)
-        except Exception:  # a bug must not stop localisation for good: log it, keep the last correction
-            log.exception("registration of a frame failed")
