@@ -246,3 +246,40 @@ def test_a_late_writer_records_the_correction_shown_with_each_sample(tmp_path):
     recorder.close()
     poses = [m for _, _, m in Recording(tmp_path / "late.mcap").messages([ch.ROBOT_POSE])]
     assert [p.pose.position.x for p in poses] == [pytest.approx(1.5)]
+
+
+class FailingFrameSink(McapSink):
+    """A sink whose frames fail to write (the frame writer's own failure), the small messages fine."""
+
+    def write_proto(self, topic, message, log_ns, publish_ns):
+        if topic == ch.DEPTH:
+            raise OSError(5, "Input/output error")
+        return super().write_proto(topic, message, log_ns, publish_ns)
+
+
+def test_a_failing_frame_writer_stops_the_message_writer_too_and_nothing_queues_after(tmp_path, caplog):
+    """The frame writer fails: it is reported once, the message writer stops as well (no more
+    odometry written, no more flushes), and what the listeners give afterwards is not kept (no
+    writer would ever drain it)."""
+    failures: list[str] = []
+    recorder = SessionRecorder(None, RecordConfig(), vtf.SE3.identity(), vtf.SE3.identity(),
+                               sink=FailingFrameSink(tmp_path / "frames.mcap", chunk_size_bytes=1 << 20),
+                               on_failure=failures.append)
+    recorder.start()
+    camera = PinholeCamera(fx=50.0, fy=50.0, cx=16.0, cy=12.0, width=32, height=24)
+    recorder.on_odometry(Odometry(0.0, vtf.SE3.identity()))
+    wait_for(lambda: recorder.stats()["written"].get(ch.ODOM), what="the first odometry written")
+    recorder.on_rgbd(RgbdFrame(1.0, np.ones((24, 32), np.float32), 1.0, camera))
+    wait_for(lambda: failures, what="the frame writer's failure report")
+    wait_for(lambda: not recorder._thread.is_alive() and not recorder._frame_thread.is_alive(),
+             what="both writers stopped")
+    written, flushes = recorder.stats()["written"], recorder.stats()["flushes"]
+    for i in range(50):
+        recorder.on_odometry(Odometry(2.0 + i, vtf.SE3.identity()))
+        recorder.on_rgbd(RgbdFrame(2.0 + i, np.ones((24, 32), np.float32), 1.0, camera))
+    assert recorder._messages.qsize() == 0 and recorder._frames.qsize() == 0
+    recorder.close()
+    assert len(failures) == 1 and "Input/output error" in failures[0]
+    assert recorder.stats()["written"] == written and recorder.stats()["flushes"] == flushes
+    assert "Input/output error" in recorder.stats()["error"] and not recorder.stats()["recording"]
+    assert any(r.levelno == logging.ERROR and "Input/output error" in r.getMessage() for r in caplog.records)

@@ -159,9 +159,13 @@ class SessionRecorder:
             self._put_frame(ch.CLOUD, cloud)
 
     def _put(self, kind: str, item: Any) -> None:
+        if self._error is not None:  # no writer drains the unbounded queue any more: it would only grow
+            return
         self._messages.put((kind, item, self._clock()))
 
     def _put_frame(self, topic: str, item: Any) -> None:
+        if self._error is not None:
+            return
         entry = (topic, item, self._clock())
         while True:
             try:
