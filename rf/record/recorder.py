@@ -15,7 +15,8 @@ checks is bigger than one small message. The frame writer encodes (JPEG, PNG, po
 slow part, over a second a frame on a loaded machine) outside the lock, so neither flushes nor
 odometry wait for a frame. A full frame queue drops its oldest frame, so a frame waits at most
 `frame_queue` frames' time. (Before, one thread wrote frames between the deadline checks: in
-`rf serve` beside busy loops, 1.8 s between flushes; `bench/bench_record_flush.py`.)
+`rf serve` beside busy loops, up to 1.1 s between flushes and 1.7 s at risk;
+`bench/results/record_flush.json`.)
 
 A process killed with SIGKILL leaves a file readable (with the `mcap` reader, or repaired with
 `mcap recover`) up to its last flushed chunk. What a kill loses is measured as it happens: at each
