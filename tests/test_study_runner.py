@@ -1,7 +1,8 @@
 """The study runner's safety and its hold on every view, in process (a recording link, the real
 3D view on loopback): a participant's trial is prepared with the robot stopped before it is put
 at the route's start, and a view that connects or reloads during a camera-locked trial comes up
-in the locked mode. (tests/test_study.py runs whole sessions against the simulator.)"""
+in the locked mode; and, against the real simulator, a trial's collision is counted in its row.
+(tests/test_study.py runs whole sessions against the simulator.)"""
 
 from __future__ import annotations
 
@@ -97,3 +98,64 @@ def test_a_view_connecting_during_a_camera_locked_trial_comes_up_locked(study_wi
         asyncio.run(watch(url, 1.0, on_open=check, gate=viewer.relay_gate))
         assert seen[-1] == ["follow"], seen[-5:]
         wait_for(lambda: not viewer.clients(), what="the view gone")
+
+
+def test_a_trial_in_which_the_simulated_robot_hits_a_wall_counts_the_collision(tmp_path) -> None:
+    """The real simulator (its own threads, 4× speed) and the arbiter's thread: the driver enters
+    the maze on route A, turns north and drives into wall_north; the aborted trial's row counts
+    the simulator's collision event (and only while the trial runs: none before it)."""
+    import csv
+
+    import yaml
+
+    from rf.config import parse_config
+    from rf.frames import yaw_of
+    from rf.study.design import load_study
+    from server.runtime import Runtime
+    from server.study import StudyRunner
+    from study_support import REPO
+
+    config = parse_config({
+        "link": {"type": "sim", "maze": "maze.yaml", "speed_factor": 4.0, "camera": {"enabled": False}},
+        "scene": {"enabled": False}, "robot": {"start_pose": {"x_m": -1.5, "y_m": 0.7, "yaw_rad": 0.0}},
+        "teleop": {"max_linear_mps": 0.22, "max_angular_rps": 2.0},
+        "record": {"dir": str(tmp_path / "recordings")},
+    }, REPO / "configs")
+    data = yaml.safe_load((REPO / "configs" / "study_paper.yaml").read_text())
+    data["results_dir"] = str(tmp_path / "results")
+    for condition in data["conditions"].values():  # quicker than the paper's caps, still capped
+        condition["max_linear_mps"], condition["max_angular_rps"] = 0.2, 1.5
+    (tmp_path / "study.yaml").write_text(yaml.safe_dump(data))
+    runtime = Runtime(config, with_viewer=False)
+    link = runtime.link
+    link.start()
+    runtime.arbiter.start()
+    runtime.study = StudyRunner(runtime, load_study(tmp_path / "study.yaml"))
+    try:
+        participant = next(p + 1 for p, trials in enumerate(runtime.study.sessions) if trials[0].route == "A")
+        lease = runtime.arbiter.acquire_lease("pytest")
+        runtime.study.select_participant(participant)
+        runtime.study.start()
+        collisions: list = []
+        unsubscribe = link.events.subscribe(lambda e: collisions.append(e) if e.kind == "collision" else None)
+
+        def drive_until(linear_mps: float, angular_rps: float, done, what: str) -> None:
+            def step() -> bool:
+                runtime.arbiter.set_velocity(lease.lease_id, linear_mps, angular_rps, 0.3)
+                return done(link.true_pose())
+            wait_for(step, timeout_s=60.0, what=what, poll_s=0.02)
+
+        drive_until(0.2, 0.0, lambda T: T.translation()[0] > -0.6, "the robot inside the maze")
+        assert not collisions, [e.message for e in collisions]
+        drive_until(0.0, 1.5, lambda T: yaw_of(T) > 1.45, "the robot facing north")
+        drive_until(0.2, 0.0, lambda _: bool(collisions), "the robot against wall_north")
+        unsubscribe()
+        assert "wall_north" in collisions[0].message
+        runtime.study.abort("hit the wall")
+    finally:
+        runtime.recording.stop()
+        runtime.arbiter.close()
+        link.close()
+    (row,) = list(csv.DictReader(open(runtime.study.results_path)))
+    assert row["status"] == "aborted" and row["route"] == "A"
+    assert int(row["collisions"]) == len(collisions) >= 1
