@@ -23,8 +23,8 @@ A process killed with SIGKILL leaves a file readable (with the `mcap` reader, or
 flush, *at risk* is the receipt time from the chunk's oldest message to the flush, the writers'
 lag included, for the small messages (`at_risk_s`) and the frames (`frame_at_risk_s`) apart.
 `close()` writes the counts as the summary's `recorder` metadata, then the summary and footer (a
-complete, indexed MCAP that seeks). A writer that fails says so (`on_failure`, the log) and stops
-writing; the session goes on.
+complete, indexed MCAP that seeks). A writer that fails says so (`on_failure`, the log) and both
+stop writing (the listeners queue nothing more); the session goes on.
 
 Clocks (see `rf.record.channels`): `log_time` is the receipt time (`clock`, the wall clock);
 header stamps and `publish_time` are capture times in the link's clock (`link_clock`).
