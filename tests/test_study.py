@@ -356,11 +356,12 @@ def test_a_scripted_participant_runs_three_conditions_twice_from_a_known_start(t
         splits = [float(row[f"split_T{k}_s"]) for k in (1, 2, 3)]
         assert all(s > 0 for s in splits) and sum(splits) == pytest.approx(task_s, abs=0.05)
         assert 0 < float(row["mean_speed_mps"]) <= float(row["max_speed_mps"]) <= CAP_LINEAR * 1.01
-        assert int(row["estops"]) == 0 and int(row["collisions"]) >= 0
+        assert int(row["estops"]) == 0
         recording = Recording(row["recording"])
         assert recording.complete
         events = recording.info().events
         kinds = [k for _, k, _ in events]
+        assert int(row["collisions"]) == kinds.count("collision")  # the row's count is the trial's bumps
         assert kinds.count("goal_reached") == 3 and kinds.count("trial_start_state") == 1
         finished = [m for _, k, m in events if k == "route_finished"]
         assert len(finished) == 1 and f"route {row['route']} finished" in finished[0]
