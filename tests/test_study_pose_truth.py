@@ -98,3 +98,20 @@ def test_a_trial_start_drops_the_simulators_backlog_and_keeps_its_clock() -> Non
         assert link.lag_s() < 0.1 and abs(link.now_s() - before_s) < 0.05  # no jump in its clock
     finally:
         link.close()
+
+
+def test_a_second_trial_has_no_truth_from_before_its_robot_was_placed(runtime) -> None:
+    """Placing the robot for the next trial forgets the last trial's ground truth: a stamp from
+    before the move has no truth (not the old route's pose), the move's own stamp is the new start."""
+    link = runtime.link
+    for _ in range(50):
+        link.send_velocity(VelocityCommand(SPEED_MPS, 0.0))
+        link.step(0.01)
+    before_s = link.now_s() - 0.1
+    assert link.true_pose_at(before_s) is not None  # route A's drive, still in the history
+    placed_s = link.place_at_route_start("B")
+    assert link.true_pose_at(before_s) is None
+    x, y, _ = link.route_start("B")
+    assert np.allclose(link.true_pose_at(placed_s).translation()[:2], (x, y))
+    link.step(0.01)
+    assert np.allclose(link.true_pose_at(placed_s).translation()[:2], (x, y))  # at rest there since
