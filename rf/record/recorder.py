@@ -15,15 +15,16 @@ checks is bigger than one small message. The frame writer encodes (JPEG, PNG, po
 slow part, over a second a frame on a loaded machine) outside the lock, so neither flushes nor
 odometry wait for a frame. A full frame queue drops its oldest frame, so a frame waits at most
 `frame_queue` frames' time. (Before, one thread wrote frames between the deadline checks: in
-`rf serve` beside busy loops, 1.8 s between flushes; `bench/bench_record_flush.py`.)
+`rf serve` beside busy loops, up to 1.1 s between flushes and 1.7 s at risk;
+`bench/results/record_flush.json`.)
 
 A process killed with SIGKILL leaves a file readable (with the `mcap` reader, or repaired with
 `mcap recover`) up to its last flushed chunk. What a kill loses is measured as it happens: at each
 flush, *at risk* is the receipt time from the chunk's oldest message to the flush, the writers'
 lag included, for the small messages (`at_risk_s`) and the frames (`frame_at_risk_s`) apart.
 `close()` writes the counts as the summary's `recorder` metadata, then the summary and footer (a
-complete, indexed MCAP that seeks). A writer that fails says so (`on_failure`, the log) and stops
-writing; the session goes on.
+complete, indexed MCAP that seeks). A writer that fails says so (`on_failure`, the log) and both
+stop writing (the listeners queue nothing more); the session goes on.
 
 Clocks (see `rf.record.channels`): `log_time` is the receipt time (`clock`, the wall clock);
 header stamps and `publish_time` are capture times in the link's clock (`link_clock`).
@@ -159,9 +160,13 @@ class SessionRecorder:
             self._put_frame(ch.CLOUD, cloud)
 
     def _put(self, kind: str, item: Any) -> None:
+        if self._error is not None:  # no writer drains the unbounded queue any more: it would only grow
+            return
         self._messages.put((kind, item, self._clock()))
 
     def _put_frame(self, topic: str, item: Any) -> None:
+        if self._error is not None:
+            return
         entry = (topic, item, self._clock())
         while True:
             try:
