@@ -60,6 +60,11 @@ def clean(served):
         assert served.http.post(f"/api/v1/robots/{name}/estop/reset").status_code == 200
 
 
+def robot_socket(served, name: str) -> str:
+    """The per-robot teleop socket's path form, /api/v1/robots/NAME/teleop."""
+    return served.ws_url.replace("/api/v1/teleop", f"/api/v1/robots/{name}/teleop")
+
+
 def state(served, name: str) -> dict:
     r = served.http.get(f"/api/v1/robots/{name}/state")
     assert r.status_code == 200, r.text
@@ -180,15 +185,16 @@ def test_an_unknown_robot_is_404_naming_the_served_ones(served) -> None:
         assert r.status_code == 404, (path, r.text)
         assert "robots: a, b" in r.json()["detail"]
 
-    async def connect():
-        async with websockets.connect(f"{served.ws_url}?robot=nope") as ws:
+    async def connect(url: str):
+        async with websockets.connect(url) as ws:
             message = json.loads(await ws.recv())
             with pytest.raises(websockets.ConnectionClosed) as closed:
                 await ws.recv()
             return message, closed.value.rcvd.code
 
-    message, code = asyncio.run(connect())
-    assert code == 4404 and "no robot named 'nope'" in message["error"]
+    for url in (f"{served.ws_url}?robot=nope", robot_socket(served, "nope")):
+        message, code = asyncio.run(connect(url))
+        assert code == 4404 and "no robot named 'nope'" in message["error"], url
 
 
 def test_each_operators_live_points_show_both_robots(served) -> None:
@@ -244,12 +250,15 @@ def test_per_robot_routes_need_the_token_except_stopping(guarded) -> None:
     assert guarded.http.post("/api/v1/robots/b/estop/reset", headers=bearer,
                              json={"lease_id": lease_b}).status_code == 200
 
-    async def untokened_socket():  # the socket opens, takes stop/e-stop only, and sends no telemetry
-        async with websockets.connect(f"{guarded.ws_url}?robot=b") as ws:
+    async def untokened_socket(url: str):  # the socket opens, takes stop/e-stop only, and sends no telemetry
+        async with websockets.connect(url) as ws:
             await ws.send(json.dumps({"type": "acquire", "holder": "mallory"}))
             return json.loads(await asyncio.wait_for(ws.recv(), 5.0))
 
-    assert "token is required" in asyncio.run(untokened_socket())["error"]
+    # The robot by query and by path (/api/v1/robots/b/teleop): the same rules.
+    for url in (f"{guarded.ws_url}?robot=b", robot_socket(guarded, "b")):
+        assert "token is required" in asyncio.run(untokened_socket(url))["error"], url
+    assert guarded.http.get("/api/v1/robots/b/state", headers=bearer).json()["lease_holder"] == "bob"  # not mallory
 
 
 def test_per_robot_routes_refuse_another_origin(guarded) -> None:
@@ -258,13 +267,14 @@ def test_per_robot_routes_refuse_another_origin(guarded) -> None:
     assert r.status_code == 403, r.text
     assert guarded.http.post("/api/v1/robots/b/estop", json={}, headers=bearer).status_code == 200  # still open
 
-    async def evil_socket():
-        async with websockets.connect(f"{guarded.ws_url}?robot=b&token={TOKEN}", origin="https://evil.example"):
+    async def evil_socket(url: str):
+        async with websockets.connect(url, origin="https://evil.example"):
             pass
 
-    with pytest.raises(websockets.InvalidStatus) as refused:
-        asyncio.run(evil_socket())
-    assert refused.value.response.status_code == 403
+    for url in (f"{guarded.ws_url}?robot=b&token={TOKEN}", f"{robot_socket(guarded, 'b')}?token={TOKEN}"):
+        with pytest.raises(websockets.InvalidStatus) as refused:
+            asyncio.run(evil_socket(url))
+        assert refused.value.response.status_code == 403, url
 
 
 def test_the_shipped_fleet_config_loads_three_robots() -> None:
