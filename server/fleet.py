@@ -51,16 +51,18 @@ class FleetCloud:
 
     def __init__(self, robots: list[Runtime]) -> None:
         self._order = [r.name for r in robots]
-        self._colours = {r.name: np.asarray(r.colour, np.float32) for r in robots}
+        # colour' = (1 - TINT)·colour + TINT·robot's: the robot's share made once, the blend in float32
+        # (a float64 blend of a 40k-point cloud took ~8x as long, on every arrival).
+        self._tint = {r.name: (np.float32(1 - TINT), np.float32(TINT) * np.asarray(r.colour, np.float32))
+                      for r in robots}
         self._latest: dict[str, tuple[float, LiveCloud]] = {}  # name → (monotonic arrival, tinted cloud)
         self._lock = threading.Lock()
         self.clouds: Topic[LiveCloud] = Topic("fleet.clouds")
         self.last: LiveCloud | None = None
 
     def add(self, name: str, cloud: LiveCloud) -> None:
-        colour = self._colours[name]
-        tinted = dataclasses.replace(
-            cloud, colors=((1 - TINT) * cloud.colors + TINT * colour).astype(np.uint8))
+        keep, share = self._tint[name]
+        tinted = dataclasses.replace(cloud, colors=(cloud.colors * keep + share).astype(np.uint8))
         now_s = time.monotonic()
         with self._lock:
             self._latest[name] = (now_s, tinted)
