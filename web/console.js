@@ -333,7 +333,7 @@ function render() {
   for (const box of layers.querySelectorAll("input")) box.checked = !!s.layers[box.dataset.layer];
   // A study trial's condition fixes the layers, caps, route and camera: those controls are off
   // and say why (the server refuses the changes anyway, 409).
-  if (s.robots) renderRobots(s.robots);
+  if (s.robots && $("t-robots")) renderRobots(s.robots);  // the row: made by loadRobots
   const lock = (s.study && s.study.lock_reason) || "";
   const locked = [...layers.querySelectorAll("input"), $("cap-v"), $("cap-w"), $("route"), ...document.querySelectorAll(".seg button")];
   for (const el of locked) { el.disabled = !!lock; el.title = lock; }
@@ -347,9 +347,13 @@ const rgb = (c) => `rgb(${c[0]}, ${c[1]}, ${c[2]})`;
 
 // The picker lists the robots (GET /api/v1/robots), each in its colour; shown only with several.
 async function loadRobots() {
-  try { rf.robots = (await api("GET", "robots")).robots; } catch (e) { return; }
+  // A pick kept in sessionStorage from an earlier server may name a robot this one lacks: without
+  // the list (or without that robot) it is dropped, never sent (the socket would close 4404, again
+  // on every reconnect, and every route would be 404).
+  try { rf.robots = (await api("GET", "robots")).robots; } catch (e) { rf.robot = null; return; }
   if (rf.robots.length < 2) { rf.robot = null; return; }
   if (!rf.robots.some((r) => r.name === rf.robot)) rf.robot = rf.robots[0].name;
+  sessionStorage.setItem("rf-robot", rf.robot);
   const sel = $("robot");
   for (const r of rf.robots) {
     const o = new Option(r.name, r.name);
