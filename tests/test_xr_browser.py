@@ -46,10 +46,15 @@ BENIGN = ("GPU stall due to ReadPixels",)
 SHOTS = os.environ.get("RF_XR_SHOTS")
 
 
-@pytest.fixture(scope="module")
-def served():
+def require_xr_page() -> None:
+    """Chromium and the built XR bundles (IWER's and the page's), which every XR page test needs."""
     require("chromium", os.path.exists(CHROMIUM), "apt-get install chromium (make system-packages)")
     require("the XR bundles", IWER_BUNDLE.is_file() and XR_BUNDLE.is_file(), "make setup (npm ci, npm run build)")
+
+
+@pytest.fixture(scope="module")
+def served():
+    require_xr_page()
     runtime = Runtime(light_browser_config())
     server = Served(runtime, AuthPolicy(None, loopback=True))
     yield server, runtime

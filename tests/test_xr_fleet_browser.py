@@ -6,44 +6,31 @@ the page."""
 from __future__ import annotations
 
 import math
-import os
 
 import pytest
 
-from conftest import require
 from server.auth import AuthPolicy
 from server.fleet import Fleet
 from server.threaded import ThreadedServer
 from support import wait_for
-from test_console_browser import CHROMIUM, CHROMIUM_ARGS, pose, wait_stopped
+from test_console_browser import pose, wait_stopped
 from test_fleet_browser import fleet_config
-from test_xr_browser import IWER_BUNDLE, XR_BUNDLE, drive_forward, enter_vr, neutral, open_xr_page
+from test_xr_browser import browser, drive_forward, enter_vr, neutral, open_xr_page, require_xr_page, xr_shot  # noqa: F401 (browser: the fixture)
 
 pytestmark = pytest.mark.browser
 
 
 @pytest.fixture(scope="module")
 def served():
-    require("chromium", os.path.exists(CHROMIUM), "apt-get install chromium (make system-packages)")
-    require("the XR bundles", IWER_BUNDLE.is_file() and XR_BUNDLE.is_file(), "make setup (npm ci, npm run build)")
+    require_xr_page()
     fleet = Fleet.from_config(fleet_config())
     server = ThreadedServer(fleet, AuthPolicy(None, loopback=True))
     yield server, fleet
     server.close()
 
 
-@pytest.fixture(scope="module")
-def browser():
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-        yield browser
-        browser.close()
-
-
 @pytest.mark.timeout(300)
-def test_the_headset_drives_the_robot_its_url_names_and_shows_the_other(served, browser) -> None:
+def test_the_headset_drives_the_robot_its_url_names_and_shows_the_other(served, browser, tmp_path) -> None:
     server, fleet = served
     south, north = fleet.get("south"), fleet.get("north")
     errors: list[str] = []
@@ -59,6 +46,7 @@ def test_the_headset_drives_the_robot_its_url_names_and_shows_the_other(served, 
         assert math.hypot(shown["x_m"] - nx, shown["y_m"] - ny) < 0.05
         enter_vr(page)
         page.wait_for_function("() => rfxr.hud.lines.includes('robot south')", timeout=10_000)  # the HUD names it
+        xr_shot(page, tmp_path / "xr_fleet_south.png")  # for people to look at ($RF_XR_SHOTS)
         n0, s0 = pose(north), pose(south)
         try:
             drive_forward(page, south)
