@@ -70,8 +70,11 @@ def refusal(code: int, description: str) -> dict:
 def runtime_of(request: Request) -> Runtime:
     """The runtime of the robot the path names (/api/v1/robots/{robot}/...), else the default robot's."""
     name = request.path_params.get("robot")
-    if name is None:
-        return request.app.state.runtime
+    return request.app.state.runtime if name is None else runtime_of_name(request, name)
+
+
+def runtime_of_name(request: Request, name: str) -> Runtime:
+    """The fleet's robot `name`; 404 naming the served robots for another name."""
     try:
         return request.app.state.fleet.get(name)
     except KeyError as exc:
@@ -252,8 +255,8 @@ def set_camera(body: CameraModeRequest, request: Request) -> Ok:
     condition locks the camera, another mode is refused (409)."""
     viewer = _viewer(request)
     refuse_camera_change(request, body.mode, "a camera")
-    if body.robot is not None and body.robot not in request.app.state.fleet.robots:
-        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no robot named {body.robot!r} is served here")
+    if body.robot is not None:
+        runtime_of_name(request, body.robot)  # 404 for a robot not served
     follow = None if body.robot == request.app.state.fleet.default.name else body.robot
     ids = _views_of(viewer, body.console_tag)
     for cid in ids:

@@ -13,7 +13,7 @@ from __future__ import annotations
 from fastapi import APIRouter, Depends, HTTPException, Path, Request, status
 from pydantic import BaseModel, Field
 
-from server.fleet import Fleet
+from server.fleet import Fleet, UnknownRobot
 from server.models import Pose2D
 from server.routes.api import robot_router
 
@@ -55,9 +55,10 @@ def list_robots(request: Request) -> RobotsResponse:
 
 def named_robot(request: Request, robot: str = Path(description="a robot's name, from GET /api/v1/robots")) -> None:
     """404 before anything else for a robot this server does not serve."""
-    if robot not in request.app.state.fleet.robots:
-        raise HTTPException(status.HTTP_404_NOT_FOUND, f"no robot named {robot!r} is served here; robots: "
-                                                       f"{', '.join(request.app.state.fleet.robots)}")
+    try:
+        request.app.state.fleet.get(robot)
+    except UnknownRobot as exc:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, str(exc)) from None
 
 
 per_robot = APIRouter(prefix="/api/v1/robots/{robot}", dependencies=[Depends(named_robot)], tags=["robots"])

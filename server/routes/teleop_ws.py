@@ -38,6 +38,7 @@ from starlette.websockets import WebSocketState
 from rf.robot import CommandRejected, EStopLatched, LeaseError, LinkUnavailable, NotRearmed
 from server.audit import client_of, record
 from server.auth import websocket_authorised
+from server.fleet import UnknownRobot
 from server.models import AcquireMessage, JoystickMessage, SimpleMessage
 from server.routes.ws_frames import BadFrame, parse_json, receive_text
 from server.runtime import Runtime
@@ -271,9 +272,10 @@ async def teleop(websocket: WebSocket) -> None:
     await websocket.accept()
     name = websocket.path_params.get("robot") or websocket.query_params.get("robot")
     fleet = websocket.app.state.fleet
-    runtime = fleet.default if name is None else fleet.robots.get(name)
-    if runtime is None:
-        message = f"no robot named {name!r} is served here; robots: {', '.join(fleet.robots)}"
+    try:
+        runtime = fleet.default if name is None else fleet.get(name)
+    except UnknownRobot as exc:
+        message = str(exc)
         await websocket.send_text(json.dumps({"type": "error", "error": message}))
         await websocket.close(code=4404, reason=message[:120])
         return
