@@ -203,11 +203,6 @@ class Viewer:
         for view in self.clients().values():
             self._show_robot_twin(view, robot)
 
-    def robot_names(self) -> list[str]:
-        """The other robots this view shows besides the default one."""
-        with self._lock:
-            return list(self._robots)
-
     def close(self) -> None:
         self._stop.set()
         self._cloud_ready.set()
