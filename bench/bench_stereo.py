@@ -8,13 +8,17 @@ the whole sim stereo path, and the bytes a pair costs on the uplink.
   nearest point of the exact cloud). "Wall at 2 m": the left camera facing a room wall square-on
   from 1.8–2.2 m, the pixels whose true depth is within 0.1 m of that (the wall, and the corridor's
   sides where they pass through it), per distance and together (the issue's target: p95 ≤ 2 cm at
-  2 m; `bound`: Δz = z² Δd / (fx B), 2 cm is 0.11 px at 640 x 360). The error sources, each turned
-  back on alone: SGBM's own sub-pixel fit (its share of disparities on whole pixels shows the pull),
-  and the point-sampled pair (one ray a pixel: the texture aliases). "Corridor": poses in and
+  2 m; `bound`: Δz = z² Δd / (fx B), 2 cm is 0.11 px at 640 x 360). Each filter off alone: the
+  support check (`min_support` 0), the smoothing (`smooth_radius_px` 0: the pipeline before it);
+  80 disparities (`min_depth_m` 0.3); the error sources, each turned back on alone: SGBM's own
+  sub-pixel fit (its share of disparities on whole pixels shows the pull), and the point-sampled
+  pair (one ray a pixel: the texture aliases). "Corridor": poses in and
   around the maze, by true depth bin. For comparison, OpenCV's block matcher (`StereoBM`).
-- Rate at 640 x 360 on this machine's 2 cores: decode (JPEG at half size) + SGBM + sub-pixel + depth of one
-  pair, median over repetitions; named baseline in the same run: `FusionPipeline.fuse` of the raw
-  HD720 depth frame the sim's raw transport sends (the ratio moves less with the load than either).
+- Rate at 640 x 360 on this machine's 2 cores: decode (JPEG at half size), SGBM, sub-pixel
+  refinement, smoothing, and the whole pair (also with 80 disparities, min_depth_m 0.3), median
+  over repetitions interleaved in one loop; named baseline in the same loop: `FusionPipeline.fuse`
+  of the raw HD720 depth frame the sim's raw transport sends (the ratio moves less with the load
+  than either).
 - The whole sim stereo path: `SimLink` (`link.transport: stereo`, its own threads: render pair →
   JPEG → `StereoWorker` → `RgbdFrame`) into a `FusionPipeline` worker, the robot turning on the
   spot; fused clouds per second, pairs matched/superseded, process CPU share; baseline in the same
@@ -128,14 +132,16 @@ def disparity_bound(camera, baseline_m: float, z_m: float = 2.0, dz_m: float = 0
             "disparity_px_for_2cm_at_2m": round(dz_m / per_px_m, 4), "sgbm_step_1_16px_in_cm_at_2m": round(per_px_m / 16 * 100, 2)}
 
 
-# (name, the sim's stereo world, matcher): the shipped pipeline, and each error source turned back on alone.
+# (name, the sim's stereo world, matcher): the shipped pipeline, each filter off alone, and each error source turned back on alone.
 def variants(world: SimWorld, point_sampled: SimWorld) -> list[tuple[str, SimWorld, StereoMatcherConfig]]:
     return [
         ("640x360", world, StereoMatcherConfig(scale=0.5)),
-        ("640x360, SGBM's own sub-pixel (subpixel_iterations 0)", world, StereoMatcherConfig(scale=0.5, subpixel_iterations=0)),
+        ("640x360, no support check (min_support 0)", world, StereoMatcherConfig(scale=0.5, min_support=0.0)),
+        ("640x360, no smoothing (smooth_radius_px 0: the pipeline before)", world, StereoMatcherConfig(scale=0.5, smooth_radius_px=0)),
+        ("640x360, 80 disparities (min_depth_m 0.3)", world, StereoMatcherConfig(scale=0.5, min_depth_m=0.3)),
+        ("640x360, SGBM's own sub-pixel (subpixel_iterations 0, no smoothing)", world,
+         StereoMatcherConfig(scale=0.5, subpixel_iterations=0, smooth_radius_px=0)),
         ("640x360, point-sampled pair (supersample 1)", point_sampled, StereoMatcherConfig(scale=0.5)),
-        ("640x360, point-sampled, SGBM's own sub-pixel (the pipeline before)", point_sampled,
-         StereoMatcherConfig(scale=0.5, subpixel_iterations=0)),
         ("1280x720", world, StereoMatcherConfig(scale=1.0)),
     ]  # fmt: skip
 
@@ -201,23 +207,21 @@ def accuracy(world: SimWorld, point_sampled: SimWorld) -> dict:
 
 
 def rate(world: SimWorld, reps: int) -> dict:
+    """Median ms of each stage of the shipped 640 x 360 pipeline, the whole pair with the shipped
+    matcher, with 80 disparities (min_depth_m 0.3) and without the smoothing (the pipeline before
+    it), and the named baseline, interleaved in one loop so the shared machine's load falls on all
+    of them alike."""
+    from rf.fusion.stereo import refine_disparity, smooth_disparity
+
     pair = world.capture_stereo_at(CORRIDOR_POSES[0], 0.0)
-    matcher = StereoMatcher(StereoMatcherConfig(scale=0.5))
-    sgbm_only = StereoMatcher(StereoMatcherConfig(scale=0.5, subpixel_iterations=0))  # what the refinement adds
-    stereo_frame(pair, matcher)  # warm: matcher buffers
-    stereo_frame(pair, sgbm_only)
-    decode, match, total, unrefined = [], [], [], []
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        colour, grey = matcher.decode(pair.left, pair.right)
-        t1 = time.perf_counter()
-        matcher.match(colour, grey, pair.camera)
-        t2 = time.perf_counter()
-        stereo_frame(pair, matcher)
-        t3 = time.perf_counter()
-        sgbm_only.match(colour, grey, pair.camera)
-        t4 = time.perf_counter()
-        decode.append(t1 - t0), match.append(t2 - t1), total.append(t3 - t2), unrefined.append(t4 - t3)
+    shipped = StereoMatcherConfig(scale=0.5)
+    matcher = StereoMatcher(shipped)
+    near_03 = StereoMatcher(StereoMatcherConfig(scale=0.5, min_depth_m=0.3))
+    before = StereoMatcher(StereoMatcherConfig(scale=0.5, smooth_radius_px=0))  # the pipeline before the smoothing
+    colour, grey = matcher.decode(pair.left, pair.right)
+    camera = pair.camera.scaled(grey.shape[1], grey.shape[0])
+    grey_l = cv2.cvtColor(colour, cv2.COLOR_BGR2GRAY)
+    sgbm = matcher._matcher(camera)
     # Baseline: fusing the raw HD720 depth frame the raw transport sends (1 cm voxels).
     raw_world = SimWorld(SimLinkConfig(manual_step=True), MOUNT)
     raw = raw_world.capture_frame_at(CORRIDOR_POSES[0], 1.0)
@@ -225,23 +229,50 @@ def rate(world: SimWorld, reps: int) -> dict:
     poses.add(Odometry(0.5, vtf.SE3.identity()))
     poses.add(Odometry(1.5, vtf.SE3.identity()))
     pipeline = FusionPipeline(FusionConfig(), MOUNT, raw_world.T_world_odom, poses)
-    pipeline.fuse(raw)
-    base = []
+    state: dict = {}
+
+    def sgbm_step():
+        raw_d = sgbm.compute(grey_l, grey)
+        d = raw_d.astype(np.float32) * np.float32(1 / 16)
+        d[raw_d <= 0] = np.nan
+        state["d"] = d
+
+    def refine_step():
+        state["r"] = refine_disparity(grey_l, grey, state["d"], shipped.subpixel_window_px, shipped.subpixel_iterations)
+
+    stages = {
+        "decode": lambda: matcher.decode(pair.left, pair.right),
+        "sgbm": sgbm_step,
+        "refine": refine_step,
+        "smooth": lambda: smooth_disparity(state["r"], shipped.smooth_radius_px, shipped.smooth_tolerance_px, shipped.min_support),
+        "match": lambda: matcher.match(colour, grey, pair.camera),
+        "pair": lambda: stereo_frame(pair, matcher),
+        "pair_min_depth_0.3m": lambda: stereo_frame(pair, near_03),
+        "pair_no_smoothing": lambda: stereo_frame(pair, before),
+        "raw_fuse": lambda: pipeline.fuse(raw),
+    }
+    times: dict = {name: [] for name in stages}
+    for step in stages.values():  # warm: matcher buffers, numba
+        step()
     for _ in range(reps):
-        t0 = time.perf_counter()
-        pipeline.fuse(raw)
-        base.append(time.perf_counter() - t0)
-    ms = {k: round(statistics.median(v) * 1000, 2)
-          for k, v in (("decode", decode), ("match", match), ("match_sgbm_only", unrefined), ("pair", total), ("raw_fuse", base))}
+        for name, step in stages.items():
+            t0 = time.perf_counter()
+            step()
+            times[name].append(time.perf_counter() - t0)
+    ms = {k: round(statistics.median(v) * 1000, 2) for k, v in times.items()}
     out = {
         "cv2_threads": cv2.getNumThreads(),
+        "num_disparities": {"shipped": matcher.num_disparities(camera), "min_depth_0.3m": near_03.num_disparities(camera)},
         "median_ms": ms,
         "pair_hz": round(1000 / ms["pair"], 1),
+        "pair_min_depth_0.3m_hz": round(1000 / ms["pair_min_depth_0.3m"], 1),
+        "pair_no_smoothing_hz": round(1000 / ms["pair_no_smoothing"], 1),
         "pair_over_raw_fuse_ratio": round(ms["pair"] / ms["raw_fuse"], 2),
-        "match_over_sgbm_only_ratio": round(ms["match"] / ms["match_sgbm_only"], 2),
+        "sgbm_share_of_match": round(ms["sgbm"] / ms["match"], 2),
     }
-    print(f"640x360 pair: decode {ms['decode']} + match {ms['match']} (SGBM alone {ms['match_sgbm_only']}) → {ms['pair']} ms ({out['pair_hz']} Hz); "
-          f"baseline raw HD720 fuse {ms['raw_fuse']} ms; ratio {out['pair_over_raw_fuse_ratio']}")  # fmt: skip
+    print(f"640x360 pair: {ms['pair']} ms ({out['pair_hz']} Hz) = decode {ms['decode']} + match {ms['match']} (SGBM {ms['sgbm']}, "
+          f"refinement {ms['refine']}, smoothing {ms['smooth']}); with 80 disparities (0.3 m) {ms['pair_min_depth_0.3m']} ms "
+          f"({out['pair_min_depth_0.3m_hz']} Hz); without the smoothing {ms['pair_no_smoothing']} ms; baseline raw HD720 fuse {ms['raw_fuse']} ms; ratio {out['pair_over_raw_fuse_ratio']}")  # fmt: skip
     return out
 
 

@@ -14,7 +14,10 @@ route function (`server.routes.api.x_set_caps__mutmut_3`).
 Every survivor needs a verdict in bench/mutation_triage.json — "test-missing" (then add the
 test) or "equivalent" with a one-line reason — keyed by mutant name and checked against the
 mutant's diff, so a verdict goes stale when the code under it changes. Writes
-bench/results/mutation.json (or --out).
+bench/results/mutation.json (or --out): a run of some groups replaces only those groups there,
+each with when it ran, its seconds, the 1-minute load before and after and the runs it replaced
+(`earlier_runs`: a group's before and after); `--functions` reruns some functions and merges
+them onto the group's last full run when that run scored the same source (`files_sha`).
 
     python bench/mutation.py [--groups robot,teleop] [--functions GLOB,...] [--tree DIR] [--out FILE] [--max-children 2] [--no-run]
 
@@ -27,6 +30,7 @@ import argparse
 import dataclasses
 import datetime
 import fnmatch
+import hashlib
 import json
 import os
 import pathlib
@@ -37,9 +41,15 @@ import time
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
 TRIAGE = REPO / "bench" / "mutation_triage.json"
-COPIED = ("rf", "server", "tests", "configs", "web", "pyproject.toml")
+# bench/: tests/test_recorder_behind.py writes its figure to bench/results/.
+COPIED = ("rf", "server", "tests", "configs", "web", "bench", "pyproject.toml")
 # Lines whose only content is a log call or a schema description: not behaviour the tests hold.
 DO_NOT_MUTATE_PATTERNS = (r"^\s*log\.(debug|info|warning|exception)\(", r"description=")
+# mutmut ends a mutant's run after (its tests' stats-run seconds + 1) × this, in wall-clock seconds
+# (twice that in CPU seconds). Its default, 15, let a mutant that deadlocks the OpenCR link's I/O
+# thread hold a worker for over two minutes; 5 is still five times the slowest selection's own time
+# (a timeout counts as killed, so it must not cut a slow-but-passing run short on a loaded machine).
+TIMEOUT_MULTIPLIER = 5.0
 # mutmut's exit-code meanings (mutmut.stats.status_by_exit_code), grouped for the score.
 KILLED = {"killed", "timeout", "caught by type check"}
 
@@ -97,17 +107,30 @@ GROUPS = (
     # run) nor evaluate.py (bench metrics).
     Group("localise", ("rf/localise/localiser.py", "rf/localise/planar.py", "rf/localise/planar_gicp.py",
                        "rf/localise/changes.py"),
+          # Of test_localise_changes.py, the synthetic ones (not the maze's: 0.7 to 4 s a run).
           ("tests/test_localise_gates.py",
            "tests/test_localise_changes.py::test_growing_reaches_threshold_m_from_a_seed_not_only_the_cluster_radius",
+           "tests/test_localise_changes.py::test_speckle_filter_drops_isolated_points",
+           "tests/test_localise_changes.py::test_highlight_colour_only_with_the_layer_on",
+           "tests/test_localise_changes.py::test_moved_box_moves_in_the_world_at_its_time",
+           "tests/test_localise_changes.py::test_extra_box_config_errors_name_the_problem",
            "tests/test_localise.py::test_delta_at_and_apply_at_are_inverse"),
           ("rf.localise.localiser.*", "rf.localise.planar.*", "rf.localise.planar_gicp.*", "rf.localise.changes.*")),
     Group("opencr", ("rf/links/opencr.py",), ("tests/test_opencr.py",), ("rf.links.opencr.*",)),
-    # The writer (what is written, what is dropped, close()); not channels.py/reader.py/export.py
-    # (encoding and decoding: tests/test_record.py's session round trip, a minute a run), cli.py
-    # or config.py.
+    # The writer (what each listener writes, what is dropped, flushes and stats, failures,
+    # close()); not channels.py/reader.py/export.py (encoding and decoding: tests/test_record.py's
+    # session round trip, a minute a run), cli.py or config.py. Of test_recorder_behind.py, not
+    # the ten simulated minutes (7 s a run, reaching 32 of the 42 functions: it made every
+    # surviving mutant cost 7 s; tests/test_recorder_messages.py's four seconds hold the flushes
+    # and stats in 0.1 s) nor the two that time a slow frame encode or a runtime (9 s and 5 s).
     Group("record", ("rf/record/recorder.py", "rf/record/sinks.py"),
-          ("tests/test_record.py::test_a_stalled_writer_drops_only_frames_and_never_blocks_the_callers",
-           "tests/test_record.py::test_close_writes_every_command_and_event_queued_before_it"),
+          ("tests/test_recorder_messages.py",
+           "tests/test_record.py::test_a_stalled_writer_drops_only_frames_and_never_blocks_the_callers",
+           "tests/test_record.py::test_close_writes_every_command_and_event_queued_before_it",
+           "tests/test_record.py::test_exports_give_the_corrected_and_the_odometry_trajectory",
+           "tests/test_recorder_behind.py::test_a_failing_recorder_reports_itself_and_the_callers_carry_on",
+           "tests/test_recorder_behind.py::test_a_late_writer_records_the_correction_shown_with_each_sample",
+           "tests/test_recorder_behind.py::test_a_failing_frame_writer_stops_the_message_writer_too_and_nothing_queues_after"),
           ("rf.record.recorder.*", "rf.record.sinks.*")),
 )
 
@@ -144,8 +167,9 @@ def stage(group: Group, tree: pathlib.Path, root: pathlib.Path) -> pathlib.Path:
         "", "[tool.mutmut]",
         f'source_paths = {toml_list(["rf", "server"])}',
         f"only_mutate = {toml_list(group.files)}",
-        f'also_copy = {toml_list(["configs", "web"])}',
+        f'also_copy = {toml_list(["configs", "web", "bench"])}',
         f"pytest_add_cli_args_test_selection = {toml_list(tests)}",
+        f"timeout_multiplier = {TIMEOUT_MULTIPLIER}",
         "do_not_mutate_patterns = [" + ", ".join("'" + p + "'" for p in DO_NOT_MUTATE_PATTERNS) + "]",
         "",
     ])
@@ -193,20 +217,45 @@ def diff_of(where: pathlib.Path, name: str) -> str:
                      if line[:1] in "-+" and not line.startswith(("---", "+++"))).strip()
 
 
-def run_group(group: Group, tree: pathlib.Path, root: pathlib.Path, max_children: int,
-              triage: dict[str, dict], run: bool = True) -> dict:
+def files_sha(group: Group, tree: pathlib.Path) -> str:
+    """A hash of the group's mutated files: a partial rerun merges only onto a run of the same source."""
+    digest = hashlib.sha256()
+    for pattern in group.files:
+        for path in sorted(tree.glob(pattern)):
+            if path.is_file() and path.suffix == ".py":
+                digest.update(str(path.relative_to(tree)).encode() + b"\0" + path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
+def loadavg() -> float:
+    return float(pathlib.Path("/proc/loadavg").read_text().split()[0])
+
+
+def run_group(group: Group, tree: pathlib.Path, root: pathlib.Path, max_children: int, run: bool = True) -> tuple[dict, dict[str, str]]:
+    """(the group's result, mutant name → status of the mutants this run scored)."""
     where = root / group.name
     seconds = None
+    load = None
     if run:
         where = stage(group, tree, root)
         t0 = time.monotonic()
+        load_before = loadavg()
         done = mutmut(where, "run", "--max-children", str(max_children), *group.functions, log=where / "mutmut.log")
         seconds = round(time.monotonic() - t0, 1)
+        load = {"before": load_before, "after": loadavg()}
         if done.returncode != 0:
             raise SystemExit(f"mutmut failed for group {group.name} (exit {done.returncode}); see {where / 'mutmut.log'}")
     found = {name: status for name, status in statuses(where, group).items() if status != "not checked"}
     if not found:
         raise SystemExit(f"group {group.name}: no mutants found for {group.functions}")
+    result = {"files": list(group.files), "tests": present_tests(group, tree), "functions": list(group.functions),
+              "files_sha": files_sha(group, tree), "when_utc": now_utc(), "seconds": seconds,
+              "load_1min": load, "max_children": max_children}
+    return result, found
+
+
+def score(result: dict, found: dict[str, str], where: pathlib.Path, triage: dict[str, dict]) -> dict:
+    """Fill `result` with the counts and the triaged survivors of `found` (every mutant of the group)."""
     counts: dict[str, int] = {}
     for status in found.values():
         counts[status] = counts.get(status, 0) + 1
@@ -221,11 +270,21 @@ def run_group(group: Group, tree: pathlib.Path, root: pathlib.Path, max_children
         survivors.append({"mutant": name, "status": status, "diff": diff,
                           "verdict": verdict["verdict"], "reason": verdict["reason"]})
     killed = sum(n for s, n in counts.items() if s in KILLED)
-    return {
-        "files": list(group.files), "tests": present_tests(group, tree), "functions": list(group.functions),
-        "mutants": len(found), "killed": killed, "counts": counts,
-        "score": killed / len(found), "seconds": seconds, "survivors": survivors,
-    }
+    # Every mutant not plainly killed, by name: with `mutants` that is the whole run, so a rerun of
+    # some functions (--functions) can be merged exactly onto it.
+    not_killed = {name: status for name, status in sorted(found.items()) if status != "killed"}
+    return result | {"mutants": len(found), "killed": killed, "counts": counts, "score": killed / len(found),
+                     "survivors": survivors, "not_killed": not_killed}
+
+
+def merged(previous: dict, found: dict[str, str], names: dict[str, str]) -> dict[str, str]:
+    """Every mutant's status: the previous full run's (`names`: all its mutants' names) with `found` over it."""
+    statuses = {name: previous.get("not_killed", {}).get(name, "killed") for name in names}
+    return statuses | found
+
+
+def now_utc() -> str:
+    return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
 
 
 def main() -> int:
@@ -244,21 +303,41 @@ def main() -> int:
         parser.error(f"unknown group(s) {unknown}; known: {sorted(by_name)}")
     triage = {k: v for k, v in json.loads(TRIAGE.read_text()).items() if not k.startswith("_")} if TRIAGE.exists() else {}
     root = args.tree.resolve() / "build" / "mutate"
-    # A run of some groups keeps the other groups' last results in the report.
+    # A run of some groups keeps the other groups' last results in the report (each with its own
+    # when_utc, seconds and load).
     results = json.loads(args.out.read_text())["groups"] if args.out.exists() else {}
     for name in args.groups.split(","):
         print(f"== {name}", flush=True)
-        seconds = results.get(name, {}).get("seconds")
-        group = by_name[name]
+        full = by_name[name]
+        group = dataclasses.replace(full, functions=tuple(args.functions.split(","))) if args.functions else full
+        previous = results.get(name)
+        result, found = run_group(group, args.tree.resolve(), root, args.max_children, run=not args.no_run)
         if args.functions:
-            group = dataclasses.replace(group, functions=tuple(args.functions.split(",")))
-        results[name] = run_group(group, args.tree.resolve(), root, args.max_children, triage,
-                                  run=not args.no_run)
-        if args.no_run:  # re-scored, not re-run: the run's time still stands
-            results[name]["seconds"] = seconds
+            # Some functions rerun: merged onto the group's last full run, if it scored this source.
+            if previous is None or "not_killed" not in previous or previous.get("files_sha") != result["files_sha"]:
+                print(f"   {name}: no full run of this source in {args.out} to merge onto; reporting only "
+                      f"the {len(found)} rerun mutants", flush=True)
+            else:
+                every = statuses(root / name, full)  # every mutant of the group (unrun ones 'not checked')
+                found = merged(previous, found, every)
+                result |= {"functions": previous["functions"], "seconds": previous["seconds"],
+                           "load_1min": previous["load_1min"], "when_utc": previous["when_utc"],
+                           "reruns": previous.get("reruns", []) + [
+                               {"when_utc": result["when_utc"], "functions": list(group.functions),
+                                "seconds": result["seconds"], "load_1min": result["load_1min"]}]}
+        elif args.no_run and previous is not None:  # re-scored, not re-run: the run's time still stands
+            result |= {k: previous.get(k) for k in ("seconds", "load_1min", "when_utc", "max_children", "reruns")
+                       if k in previous}
+        results[name] = score(result, found, root / name, triage)
+        if previous is not None:  # the runs this one replaced, in short: a group's before and after
+            earlier = previous.get("earlier_runs", [])
+            if not (args.functions or args.no_run):
+                earlier = earlier + [{k: previous.get(k) for k in (
+                    "when_utc", "mutants", "killed", "score", "seconds", "load_1min", "files_sha", "tests")}]
+            results[name]["earlier_runs"] = earlier
         r = results[name]
-        print(f"   {r['killed']}/{r['mutants']} killed ({100 * r['score']:.1f} %) in {r['seconds']} s; "
-              f"{len(r['survivors'])} survivors", flush=True)
+        print(f"   {r['killed']}/{r['mutants']} killed ({100 * r['score']:.1f} %) in {r['seconds']} s "
+              f"(load {r['load_1min']}); {len(r['survivors'])} survivors", flush=True)
     results = {g.name: results[g.name] for g in GROUPS if g.name in results}
     total = sum(r["mutants"] for r in results.values())
     killed = sum(r["killed"] for r in results.values())
@@ -270,9 +349,12 @@ def main() -> int:
 
     report = {
         "tool": f"mutmut {mutmut_package.__version__}",
-        "when_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "when_utc": now_utc(),
         "machine": "2-core shared dev box",
         "score": killed / total, "killed": killed, "mutants": total,
+        # The groups' own run times added up (each ran at its own time and load: see the group).
+        "seconds_total": round(sum(r["seconds"] or 0.0 for r in results.values()), 1),
+        "groups_not_run": [g.name for g in GROUPS if g.name not in results],
         "survivors_by_verdict": by_verdict,
         "not_mutated": "decorated functions other than routes and property getters (bench/mutmut_decorated.py); "
                        "log lines and schema descriptions (do_not_mutate_patterns)",

@@ -40,6 +40,9 @@ link:
       mode: sgbm_3way
       subpixel_iterations: 2           # Lucas-Kanade steps after SGBM (0: SGBM's own fit, pulled to whole pixels)
       subpixel_window_px: 9
+      smooth_radius_px: 4              # edge-preserving smoothing of the disparity, ±4 px along rows then columns (0: off)
+      smooth_tolerance_px: 0.5         # neighbours averaged while each ±k pair's mean is this close to the pixel
+      min_support: 0.5                 # confidence: pixels whose window stops short (edges, hole rims) are left out; 0 keeps all
   # The camera mount (T_base_camera) comes from the robot's static TF: base_frame → the left
   # image's header.frame_id (zed_left_camera_optical_frame on 4.x).
   tf_static_topic: /tf_static

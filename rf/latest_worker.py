@@ -3,8 +3,9 @@
 For work that takes longer than items arrive and where only the newest item matters (matching a
 stereo pair, registering a frame to the map): `submit` returns at once (safe on an event loop or
 a link's I/O thread); at most one item waits, and a newer one replaces it. `handle` runs on the
-worker's thread, one item at a time; an exception it raises is logged (with the worker's name) and
-the worker takes the next item: a bug in one frame must not leave `submit` feeding a dead thread.
+worker's thread, one item at a time; an exception it raises is logged (with the worker's name; the
+same error on the items after it only once, until an item succeeds) and the worker takes the next
+item: a bug in one frame must not leave `submit` feeding a dead thread.
 """
 
 from __future__ import annotations
@@ -66,6 +67,7 @@ class LatestWorker(Generic[T]):
             thread.join(timeout_s)
 
     def _run(self) -> None:
+        failed = ""  # the last item's error: the same one again is not logged again (a frame rate of tracebacks)
         while True:
             with self._cond:
                 self._cond.wait_for(lambda: self._pending is not None or self._closed)
@@ -74,5 +76,8 @@ class LatestWorker(Generic[T]):
                 item, self._pending = self._pending, None
             try:
                 self._handle(item)
-            except Exception:
-                log.exception("the %s worker's handler failed; it goes on with the next item", self._name)
+                failed = ""
+            except Exception as exc:
+                if repr(exc) != failed:
+                    log.exception("the %s worker's handler failed; it goes on with the next item", self._name)
+                failed = repr(exc)

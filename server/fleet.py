@@ -108,6 +108,8 @@ class Fleet:
                 robot.clouds.subscribe(lambda cloud, name=robot.name: self.combined.add(name, cloud))
         for robot in robots[1:]:
             robot.view_clouds, robot.view_last = self.default.view_clouds, self.default.view_last
+        for robot in robots:
+            robot.fleet_peers = [r for r in robots if r is not robot]
 
     @classmethod
     def from_config(cls, config: AppConfig, link: RobotLink | None = None, with_viewer: bool = True) -> "Fleet":

@@ -30,7 +30,7 @@ from rf.robot import TeleopArbiter
 from server.goals import GoalTracker, goal_markers
 from server.recording import FoxgloveLive, RecordingControl
 from rf.render.renderer import Renderer
-from rf.render.view import RENDER_LAYERS, RenderInputs
+from rf.render.view import RENDER_LAYERS, FleetTwin, RenderInputs
 from rf.scene.gaussians import GaussianScene
 from rf.scene.viser_arrays import to_viser
 from server.scene_source import load_world_scene, make_link, routes_for
@@ -68,6 +68,7 @@ class Runtime:
         self.config = config
         self.name, self.colour = name, colour
         self._host = host
+        self.fleet_peers: list[Runtime] = []  # the fleet's other robots (server.fleet.Fleet sets them), drawn in renders
         self.T_base_camera = config.robot.camera_mount.T_base_camera()
         self.T_world_odom_start = config.robot.start_pose.T_world_odom()  # odom's origin in the world, uncorrected
         self.link = link if link is not None else make_link(config, self.T_base_camera)
@@ -306,6 +307,9 @@ class Runtime:
             layers=frozenset(name for name in RENDER_LAYERS if shown.get(name, True)),
             goals=goal_markers(self.goals.status()),
             camera_xyz_m=self.config.robot.camera_mount.xyz_m,
+            twin_colour=self.colour if self.fleet_peers else None,
+            fleet_twins=tuple(FleetTwin(T, peer.colour, peer.config.robot.camera_mount.xyz_m)
+                              for peer in self.fleet_peers if (T := peer.pose_now()) is not None),
         )
 
     def pose_2d(self) -> tuple[float, float, float] | None:

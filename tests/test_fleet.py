@@ -6,11 +6,13 @@ Real uvicorn, real websockets, real simulators (their cameras at a small size)."
 from __future__ import annotations
 
 import asyncio
+import os
 import json
 import math
 import pathlib
 import time
 
+import cv2
 import httpx
 import numpy as np
 import pytest
@@ -340,3 +342,21 @@ def test_the_render_takes_a_robot(served) -> None:
     assert a.content != b.content  # b's follow camera, at the other end of the maze
     r = follow("nope")
     assert r.status_code == 404 and "nope" in r.json()["detail"]
+
+
+def test_a_render_for_one_robot_draws_the_others_twins_in_their_colours(served) -> None:
+    """Looking at b in a render made for a: b's twin is there (it was only the chosen robot's),
+    tinted toward b's blue, not a's orange."""
+    wait_for(lambda: state(served, "b")["pose_world"] is not None, 10.0, "b's first pose")
+    b = state(served, "b")["pose_world"]
+    look = {"view": "look_at", "eye_x": b["x_m"], "eye_y": b["y_m"] - 0.8, "eye_z": 0.6,
+            "target_x": b["x_m"], "target_y": b["y_m"], "target_z": 0.1, "width": 96, "height": 72, "layers": "twin"}
+    r = served.http.get("/api/v1/render", params=look | {"robot": "a"})
+    assert r.status_code == 200, r.text
+    rgb = cv2.cvtColor(cv2.imdecode(np.frombuffer(r.content, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB).astype(float)
+    drawn = rgb.sum(axis=2) > 0  # the background is black
+    if os.environ.get("RF_SHOTS"):
+        cv2.imwrite(os.path.join(os.environ["RF_SHOTS"], "fleet_render_b_for_a.png"), cv2.imdecode(np.frombuffer(r.content, np.uint8), cv2.IMREAD_COLOR))
+    assert drawn.mean() > 0.01, f"b's twin fills {drawn.mean():.3f} of a render aimed at it"
+    red, _, blue = rgb[drawn].mean(axis=0)
+    assert blue > red + 20, (red, blue)

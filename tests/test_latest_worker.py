@@ -61,3 +61,32 @@ def test_a_handler_that_raises_is_logged_and_the_worker_takes_the_next_item(capl
     worker.close()
     (record,) = [r for r in caplog.records if "test-latest" in r.getMessage()]
     assert record.exc_info is not None and "a bad frame" in str(record.exc_info[1])
+
+
+def test_the_same_failure_item_after_item_is_logged_once_until_an_item_succeeds(caplog) -> None:
+    """A handler failing on every frame must not log a traceback per frame."""
+    outcome = {"fail": True}
+    done: list[int] = []
+
+    def handle(item: int) -> None:
+        done.append(item)
+        if outcome["fail"]:
+            raise ValueError("no map yet")
+
+    worker: LatestWorker[int] = LatestWorker(handle, "test-latest")
+    worker.start()
+
+    def run(item: int) -> None:
+        worker.submit(item)
+        wait_for(lambda: item in done, what=f"item {item} handled")
+
+    with caplog.at_level(logging.ERROR, logger="rf.latest_worker"):
+        for item in (0, 1, 2):
+            run(item)
+        assert len(caplog.records) == 1
+        outcome["fail"] = False
+        run(3)
+        outcome["fail"] = True
+        run(4)  # failing again after a success: logged again
+        wait_for(lambda: len(caplog.records) == 2, what="the new failure logged")
+    worker.close()

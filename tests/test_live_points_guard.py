@@ -95,3 +95,34 @@ def test_a_page_on_loopback_gets_the_point_budget_it_asks_for(app) -> None:
     with TestClient(app, client=("127.0.0.1", 50000)) as client, \
             client.websocket_connect("ws://127.0.0.1/api/v1/live/points?max_points=500") as ws:
         assert len(decode_cloud(ws.receive_bytes())[0]) == 500
+
+
+def small_cloud(new: bool) -> LiveCloud:
+    rng = np.random.default_rng(3)
+    n = 200
+    return LiveCloud(rng.uniform(-2, 2, (n, 3)).astype(np.float32), np.full((n, 3), 90, np.uint8), np.zeros(n, np.uint8),
+                     12.5, 0.01, {}, vtf.SE3.identity(), new_mask=np.full(n, new))
+
+
+def test_a_message_is_deflated_only_when_asked_and_decodes_the_same() -> None:
+    from rf.fusion.cloud_packet import DEFLATED, HEADER
+    from server.routes.live_points import cloud_message
+
+    cloud = small_cloud(new=False)
+    plain, n_plain = cloud_message(cloud, 1000, 4, deflate=False)
+    packed, n_packed = cloud_message(cloud, 1000, 4, deflate=True)
+    flags = [HEADER.unpack_from(m)[2] & DEFLATED for m in (plain, packed)]
+    assert flags == [0, DEFLATED] and n_plain == n_packed == 200
+    for (a, b) in zip(decode_cloud(plain), decode_cloud(packed)):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_new_points_are_highlighted_only_when_asked() -> None:
+    from rf.fusion.live_cloud import HIGHLIGHT_RGB
+    from server.routes.live_points import cloud_message
+
+    cloud = small_cloud(new=True)
+    _, shown, _, _ = decode_cloud(cloud_message(cloud, 1000, 1, highlight_changes=True)[0])
+    _, plain, _, _ = decode_cloud(cloud_message(cloud, 1000, 1, highlight_changes=False)[0])
+    assert np.abs(shown.astype(int) - np.array(HIGHLIGHT_RGB)).max() <= 8  # (RGB565 on the wire)
+    assert np.abs(plain.astype(int) - 90).max() <= 8

@@ -9,6 +9,7 @@ distance off them. So each figure the localiser reports has a value the test kno
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -202,3 +203,65 @@ def test_limit_bounds_the_turn_and_the_shift_in_both_directions() -> None:
         np.testing.assert_allclose(step.d_m, [sign * 0.06, sign * 0.08])
         small = limit(RobotDelta(np.array([sign * 0.01, 0.0]), sign * 0.01), 0.5, 0.1, 0.05)
         assert small.dyaw_rad == pytest.approx(sign * 0.005) and small.d_m[0] == pytest.approx(sign * 0.005)
+
+
+# ------------------------------------------------------------------------------------ the state shown
+def test_the_state_says_what_the_localiser_did_and_why() -> None:
+    """Off (disabled, or no map) and why; lost before a frame; then each registration counted,
+    the accepted ones and the last good stamp, the last fit's figures and the shown correction."""
+    off = Localiser(LocaliseConfig(enabled=False), target(), IDENTITY, IDENTITY, PoseBuffer()).state()
+    assert (off.status, off.reason) == ("off", "localise.enabled is false")
+    no_map = Localiser(LocaliseConfig(), None, IDENTITY, IDENTITY, PoseBuffer()).state()
+    assert (no_map.status, no_map.reason) == ("off", "no splat map to register to")
+    loc = localiser(smoothing_s=0.0)
+    before = loc.state()
+    assert (before.status, before.reason, before.registrations, before.accepted) == ("lost", "no frame registered yet", 0, 0)
+    assert before.fitness is None and before.information_min is None and before.last_good_stamp_s is None
+    assert before.last_duration_s is None
+    (good, _), (refused, shown) = run(loc, frame_points(), 1) + run(loc, frame_points()[:10], 1, first_s=1.5)
+    assert good.status == "tracking" and refused.status == "lost"
+    state = loc.state()
+    assert (state.status, state.reason) == ("lost", refused.reason)
+    assert (state.registrations, state.accepted, state.last_good_stamp_s) == (2, 1, 1.0)
+    assert state.fitness == refused.fitness and state.information_min == refused.information_min
+    assert state.last_duration_s == refused.duration_s and state.T_world_odom is shown
+    (again, _), = run(loc, frame_points(), 1, first_s=2.0)
+    state = loc.state()
+    assert (state.status, state.reason) == ("tracking", again.reason) and state.fitness == again.fitness == 1.0
+    assert (state.registrations, state.accepted, state.last_good_stamp_s) == (3, 2, 2.0)
+
+
+def test_each_outcome_reports_its_frame_points_and_figures() -> None:
+    """Tracking, held (degenerate) and each refusal: the frame's stamp, the points after thinning,
+    the fit's fitness and information where a fit ran, the time it took (never a placeholder)."""
+    start = se2_to_se3(0.04, 0.0, 0.0)
+    (tracking, _), = run(localiser(smoothing_s=0.0), frame_points(), 1, first_s=2.5)
+    n = tracking.points
+    assert (tracking.stamp_s, tracking.status, tracking.reason, tracking.fitness) == (2.5, "tracking", "", 1.0)
+    assert frame_points().shape[0] - 20 < n <= frame_points().shape[0] and tracking.information_min > 0
+    (held, _), = run(localiser(start, walls="x"), frame_points("x"), 1, first_s=2.5)
+    assert (held.stamp_s, held.status, held.fitness) == (2.5, "degenerate", 1.0) and held.points > 0
+    assert held.information_min is not None and re.search(r"\(([+-]\d\.\d\d), ([+-]\d\.\d\d), ([+-]\d\.\d\d)\)", held.reason)
+    direction = [float(v) for v in re.search(r"\(([+-]\d\.\d\d), ([+-]\d\.\d\d), ([+-]\d\.\d\d)\)", held.reason).groups()]
+    assert abs(direction[1]) == 1.0 and direction[0] == 0.0  # the walls at x = ±1 leave y free
+    (jump, _), = run(localiser(start, max_jump_m=0.03), frame_points(), 1, first_s=2.5)
+    assert (jump.stamp_s, jump.status, jump.points, jump.fitness) == (2.5, "lost", n, 1.0)
+    assert jump.information_min == pytest.approx(tracking.information_min, rel=0.05)
+    points = np.concatenate([frame_points(), outliers(0.10)])
+    (poor, _), = run(localiser(min_fitness=0.99), points, 1, first_s=2.5)
+    assert (poor.stamp_s, poor.status, poor.points) == (2.5, "lost", n + 28) and poor.information_min is not None
+    (few, _), = run(localiser(min_points=61), frame_points()[:60], 1, first_s=2.5)
+    assert (few.stamp_s, few.status, few.points, few.fitness, few.information_min) == (2.5, "lost", 60, None, None)
+    for result in (tracking, held, jump, poor, few):
+        assert 0.0 < result.duration_s < 5.0, result
+
+
+def test_the_shown_correction_follows_the_estimate_with_the_smoothing_time_constant() -> None:
+    """Started 2 cm off, each good frame 0.1 s apart: the shown correction closes the gap by
+    1 − exp(−0.1 / smoothing_s) a frame (no rate bound reached), the first frame only sets the clock."""
+    smoothing_s = 0.5
+    loc = localiser(se2_to_se3(0.02, 0.0, 0.0), smoothing_s=smoothing_s, max_rate_mps=1.0)
+    xs = [shown.translation()[0] for _, shown in run(loc, frame_points(), 6)]
+    keep = math.exp(-0.1 / smoothing_s)
+    assert xs[0] == pytest.approx(0.02, abs=1e-9)
+    np.testing.assert_allclose(xs[1:], [0.02 * keep ** k for k in range(1, 6)], atol=2e-4)  # (the fit's own error)

@@ -6,6 +6,7 @@ import contextlib
 import math
 import os
 import pathlib
+import re
 import threading
 import time
 from typing import Iterator
@@ -20,7 +21,7 @@ from rf.frames import yaw_of
 from rf.links import dynamixel as dxl
 from rf.links.base import LinkDown, LinkState, Odometry, VelocityCommand
 from rf.links.diff_drive_odometry import DiffDriveOdometry
-from rf.links.opencr import OpencrLink, OpencrLinkConfig, imu_yaw_rad, to_centi_units, velocity_block
+from rf.links.opencr import OpencrError, OpencrLink, OpencrLinkConfig, imu_yaw_rad, to_centi_units, velocity_block
 from support import wait_for
 
 require("a pseudo-terminal", hasattr(os, "openpty"), "needs os.openpty (POSIX)")
@@ -93,6 +94,8 @@ def test_imu_yaw_and_unusable_quaternions() -> None:
     half = 0.35
     assert imu_yaw_rad(np.array([math.cos(half), 0.0, 0.0, math.sin(half)], np.float32)) == pytest.approx(0.7, abs=1e-6)
     assert imu_yaw_rad(np.array([2 * math.cos(half), 0.0, 0.0, 2 * math.sin(half)])) == pytest.approx(0.7)  # scale-free
+    assert imu_yaw_rad(np.array([0.5 * math.cos(half), 0.0, 0.0, 0.5 * math.sin(half)])) == pytest.approx(0.7)  # and shorter
+    assert imu_yaw_rad(np.array([1.0, 0.0, 0.0, 0.0])) == 0.0
     assert imu_yaw_rad(np.zeros(4, np.float32)) is None  # an IMU not yet initialised: heading from the wheels
     assert imu_yaw_rad(np.array([math.nan, 0.0, 0.0, 0.0])) is None
 
@@ -201,12 +204,19 @@ def test_stopped_link_stops_heartbeat_and_board_stops_wheels(port_path: str, boa
     lk._close_port()
 
 
-def test_close_commands_zero(link: OpencrLink, board: SimulatedOpencr) -> None:
+def test_close_commands_zero(link: OpencrLink, board: SimulatedOpencr, port_path: str) -> None:
+    io_thread = next(t for t in threading.enumerate() if t.name == "opencr-link")
+    assert io_thread.daemon  # an unclosed link never holds the process open
+    assert link.timeouts == 0  # a healthy board answered every request so far
     link.send_velocity(VelocityCommand(0.1, 0.5))
     link.close()
     assert board.cmd_writes[-1][1] == (0, 0, 0, 0, 0, 0)
-    assert link.status.state is LinkState.CLOSED
-    with pytest.raises(LinkDown):
+    # Every write at 150 is the 24-byte block alone: one byte more would set profile acceleration (174).
+    assert board.cmd_write_lengths and set(board.cmd_write_lengths) == {24}
+    assert link.status.state is LinkState.CLOSED and link.status.detail == f"was {port_path}"
+    # close() returns once the I/O thread is gone, not while it may still be using the port.
+    assert "opencr-link" not in [t.name for t in threading.enumerate()]
+    with pytest.raises(LinkDown, match=re.escape(f"OpenCR on {port_path} is not connected (was {port_path})")):
         link.send_velocity(VelocityCommand(0.1, 0.0))
 
 
@@ -214,7 +224,8 @@ def test_unplug_is_reported_and_a_new_board_at_the_same_path_is_picked_up(port_p
     first = SimulatedOpencr(port_path)
     lk = make_link(port_path)
     states: list[LinkState] = []
-    lk.status_changed.subscribe(lambda s: states.append(s.state))
+    details: list[tuple[LinkState, str]] = []
+    lk.status_changed.subscribe(lambda s: (states.append(s.state), details.append((s.state, s.detail))))
     lk.start()
     second = None
     try:
@@ -222,6 +233,9 @@ def test_unplug_is_reported_and_a_new_board_at_the_same_path_is_picked_up(port_p
         lk.send_velocity(VelocityCommand(0.1, 0.0))
         first.unplug()
         wait_for(lambda: lk.status.state is LinkState.DISCONNECTED, what="the link to report the unplug")
+        # First "<port> lost: <the port error>" (the error's own words), then the failed reopenings.
+        lost = next(d for state, d in details if state is LinkState.DISCONNECTED)
+        assert lost.startswith(f"{port_path} lost: ") and lost != f"{port_path} lost: None", lost
         assert port_path in lk.status.detail
         with pytest.raises(LinkDown, match="not connected"):
             lk.send_velocity(VelocityCommand(0.1, 0.0))
@@ -240,16 +254,19 @@ def test_unplug_is_reported_and_a_new_board_at_the_same_path_is_picked_up(port_p
     assert LinkState.DISCONNECTED in states
 
 
-def test_wrong_model_number_is_refused_with_the_port_named(port_path: str) -> None:
-    impostor = SimulatedOpencr(port_path, model_number=0x0406)  # an XM430, say
+@pytest.mark.parametrize("model", [0x0406, 0x9000])  # an XM430, say; a model number with its top bit set
+def test_wrong_model_number_is_refused_with_the_port_named(port_path: str, model: int) -> None:
+    impostor = SimulatedOpencr(port_path, model_number=model)
     lk = make_link(port_path)
     events = []
     lk.events.subscribe(events.append)
+    t0 = time.time()
     lk.start()
     try:
         wait_for(lambda: lk.status.state is LinkState.DISCONNECTED and "refusing" in lk.status.detail)
-        assert port_path in lk.status.detail and "0x0406" in lk.status.detail and "0x5000" in lk.status.detail
-        assert events and events[0].kind == "refused"
+        assert port_path in lk.status.detail and f"0x{model:04x}" in lk.status.detail and "0x5000" in lk.status.detail
+        assert events and events[0].kind == "refused" and events[0].message == lk.status.detail
+        assert events[0].data == {"port": port_path, "model_number": model} and t0 <= events[0].stamp_s <= time.time()
         with pytest.raises(LinkDown):
             lk.send_velocity(VelocityCommand(0.1, 0.0))
         assert impostor.read_table(149, "<B") == (0,)  # never touched: no torque
@@ -300,7 +317,7 @@ def test_link_commands_zero_when_commands_stop_coming(port_path: str, board: Sim
     with connected_link(port_path, command_timeout_ms=300) as (lk, events):
         lk.send_velocity(VelocityCommand(0.1, 0.0))  # … and then the arbiter falls silent
         wait_for(lambda: any(e.kind == "command_timeout" for e in events), what="the link's own stop")
-        assert board.cmd_writes[-1][1] == (0, 0, 0, 0, 0, 0)
+        assert board.cmd_writes[-1][1] == (0, 0, 0, 0, 0, 0) and set(board.cmd_write_lengths) == {24}
         assert board.heartbeat_stops == 0  # the link stopped it, not the board's heartbeat check
         assert lk.connected
 
@@ -367,4 +384,123 @@ def test_a_board_that_stops_answering_is_reported_down_and_the_arbiter_zeroes(po
         assert board.ground_truth().linear_mps == 0.0
     finally:
         arbiter.close()
+        lk.close()
+
+
+def test_the_heading_is_the_imus_when_configured_and_the_wheels_otherwise(port_path: str, board: SimulatedOpencr) -> None:
+    """The IMU turns 0.5 rad while the wheels stand still (they would have slipped): odometry with
+    odometry_yaw='imu' turns with it, with 'wheels' it does not."""
+    for source, expected_yaw_rad in (("imu", 0.5), ("wheels", 0.0)):
+        with connected_link(port_path, odometry_yaw=source) as (lk, _):
+            samples: list[Odometry] = []
+            lk.odometry.subscribe(samples.append)
+            wait_for(lambda: len(samples) >= 2, what="odometry")
+            board.offset_imu_yaw(0.5)
+            wait_for(lambda: len(samples) >= 6, what="odometry after the IMU turned")
+            assert yaw_of(samples[-1].T_odom_base) == pytest.approx(expected_yaw_rad, abs=1e-4), source
+            board.offset_imu_yaw(0.0)
+
+
+def test_state_is_read_at_read_hz_stamped_now_and_the_heartbeat_beats_at_its_period(port_path: str,
+                                                                                    board: SimulatedOpencr) -> None:
+    """At read_hz = 5 the odometry stamps are 0.2 s apart (a late thread makes them later, never
+    sooner) and within the read's round trip of the wall clock; at heartbeat_ms = 100 no more than
+    about 10 beats a second reach the board (a loaded host only ever makes fewer)."""
+    with connected_link(port_path, read_hz=5.0, heartbeat_ms=100) as (lk, _):
+        samples: list[Odometry] = []
+        lk.odometry.subscribe(samples.append)
+        beats, t0 = board.heartbeat_writes, time.monotonic()
+        wait_for(lambda: len(samples) >= 8, timeout_s=10.0, what="eight state reads")
+        beats_per_s = (board.heartbeat_writes - beats) / (time.monotonic() - t0)
+        assert abs(samples[-1].stamp_s - time.time()) < 0.5  # stamped in wall-clock seconds, now
+        gaps_s = np.diff([s.stamp_s for s in samples])
+        assert gaps_s.min() > 0.15, gaps_s  # not read faster than read_hz
+        assert np.median(gaps_s) < 0.3, gaps_s  # nor at half of it
+        assert beats_per_s < 13, beats_per_s
+
+
+def test_a_silent_board_is_down_after_failures_before_down_unanswered_requests(port_path: str,
+                                                                               board: SimulatedOpencr) -> None:
+    """Only the I/O thread asks (nothing is driving): the fifth unanswered request in a row, not the sixth, reports it down."""
+    with connected_link(port_path, failures_before_down=5) as (lk, _):
+        statuses, timeouts_then = [], []
+        lk.status_changed.subscribe(lambda s: (statuses.append(s), timeouts_then.append(lk.timeouts)))
+        timeouts = lk.timeouts
+        board.go_silent()
+        wait_for(lambda: lk.status.state is LinkState.DISCONNECTED, timeout_s=5.0, what="the link reported down")
+        assert statuses[0].detail == f"{port_path} lost: {port_path}: 5 requests in a row went unanswered"
+        assert timeouts_then[0] == timeouts + 5  # five counted, and no answer before them counted as one
+
+
+def test_an_error_reply_names_the_port_and_the_boards_error(link: OpencrLink, board: SimulatedOpencr,
+                                                            port_path: str) -> None:
+    with pytest.raises(OpencrError, match=re.escape(f"{port_path}: device 200 reports ")):
+        link._write(0, b"\x00")  # the model number is read-only: the board answers with an error byte
+    assert link.connected  # an error reply is an answer: the link stays up
+
+
+@pytest.mark.parametrize("how", ["unplugged", "closed"])
+def test_a_port_that_fails_under_a_command_is_reported_lost_and_the_command_refused(port_path: str,
+                                                                                   board: SimulatedOpencr, how: str) -> None:
+    """The caller's own write finds the port gone, unplugged or already closed (the I/O thread
+    stopped first, so the caller is the one to see it): LinkDown naming the port and its error,
+    and the link reported lost."""
+    lk = make_link(port_path)
+    lk.start()
+    try:
+        wait_for(lambda: lk.connected)
+        lk._stop.set()
+        lk._thread.join(timeout=2.0)  # still CONNECTED, port open, nobody else on it
+        if how == "closed":
+            lk._close_port()
+        else:
+            board.unplug()
+        with pytest.raises(LinkDown, match=re.escape(f"OpenCR on {port_path} vanished: ")) as down:
+            lk.send_velocity(VelocityCommand(0.1, 0.0))
+        cause = str(down.value.__cause__)
+        assert cause and str(down.value).endswith(cause)
+        if how == "closed":
+            assert cause == f"{port_path} is not open"
+        assert lk.status.state is LinkState.DISCONNECTED and lk.status.detail == f"{port_path} lost: {cause}"
+    finally:
+        lk._close_port()
+
+
+def test_a_board_that_appears_late_and_loses_its_first_zero_is_retried_until_connected(port_path: str) -> None:
+    """No device yet (several attempts, one status for them), then a board whose first velocity
+    write (the zero on connect) is lost: that reason shown, then connected on the next attempt."""
+    lk = make_link(port_path)  # reconnect_min_s 0.05, max 0.2
+    statuses = []
+    lk.status_changed.subscribe(statuses.append)
+    lk.start()
+    board = None
+    try:
+        wait_for(lambda: lk.status.state is LinkState.DISCONNECTED, what="the missing port reported")
+        time.sleep(0.5)  # a few more attempts at 0.05 s, 0.1 s, 0.2 s, 0.2 s
+        board = SimulatedOpencr(port_path, lose_velocity_writes=1)
+        wait_for(lambda: lk.connected, timeout_s=5.0, what="the link to connect to the late board")
+        assert [s.state for s in statuses] == [LinkState.CONNECTING, LinkState.DISCONNECTED, LinkState.DISCONNECTED,
+                                               LinkState.CONNECTED], statuses
+        assert statuses[0].detail == f"opening {port_path}" and statuses[3].detail == f"{port_path} model 0x5000"
+        assert port_path in statuses[1].detail and "no answer" not in statuses[1].detail
+        assert statuses[2].detail == f"no answer from {port_path}"
+        assert statuses[3].reconnects == 0  # a first connection, not a reconnection
+        assert board.cmd_writes[0][1] == (0, 0, 0, 0, 0, 0)
+    finally:
+        lk.close()
+        if board is not None:
+            board.unplug()
+
+
+def test_a_board_that_does_not_answer_ping_is_reported_and_taken_once_it_does(port_path: str,
+                                                                              board: SimulatedOpencr) -> None:
+    board.go_silent()
+    lk = make_link(port_path)
+    lk.start()
+    try:
+        wait_for(lambda: lk.status.state is LinkState.DISCONNECTED, what="the silent board reported")
+        assert lk.status.detail == f"{port_path}: no device 200 answers PING (is this an OpenCR with TurtleBot3 firmware?)"
+        board.go_silent(False)
+        wait_for(lambda: lk.connected, timeout_s=5.0, what="the link to connect once the board answers")
+    finally:
         lk.close()

@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import pathlib
+import subprocess
+import sys
+import textwrap
+
 import cv2
 import numpy as np
 import pytest
@@ -16,6 +21,7 @@ from rf.scene.io import save_scene
 from server.routes.render import make_render_router
 from tests.render_scenes import wall
 
+REPO = pathlib.Path(__file__).resolve().parent.parent
 LOOK_X = {"view": "look_at", "eye_x": 0, "eye_y": 0, "eye_z": 0, "target_x": 1, "target_y": 0, "target_z": 0}
 
 
@@ -175,3 +181,29 @@ def test_a_render_past_its_timeout_says_why(state: dict) -> None:
     assert detail.startswith("the render took longer than 0.001 s (server.render_timeout_s); it was still ")
     assert "ask for a smaller width x height or fewer layers, or raise server.render_timeout_s" in detail
     assert any(stage in detail for stage in ("worker thread", "preparing", "waiting for the render", "Gaussians at 1024x768"))
+
+
+def test_a_process_exiting_with_a_render_in_flight_exits_cleanly() -> None:
+    """A render still running when the process ends (timed out, or the server stopped mid-render)
+    finishes before the interpreter goes: on the loop's daemon pool it was killed inside torch and
+    the process aborted (exit 134, "terminate called without an active exception")."""
+    script = textwrap.dedent("""
+        from fastapi import FastAPI
+        from fastapi.testclient import TestClient
+        from rf.render.renderer import Renderer
+        from rf.render.view import RenderInputs
+        from server.routes.render import RenderLimits, make_render_router
+        from tests.render_scenes import wall
+
+        inputs = RenderInputs(Renderer(wall(2.0), "cpu"))
+        app = FastAPI()
+        app.include_router(make_render_router(lambda: inputs, RenderLimits(4096 * 4096, 2, 0.001)))
+        with TestClient(app) as client:
+            r = client.get("/api/v1/render", params={"view": "look_at", "eye_x": 0, "eye_y": 0, "eye_z": 0,
+                           "target_x": 1, "target_y": 0, "target_z": 0, "width": 1024, "height": 768})
+        assert r.status_code == 503, r.text
+        print("503 and out")
+    """)
+    done = subprocess.run([sys.executable, "-c", script], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert "503 and out" in done.stdout, done.stderr[-2000:]
+    assert done.returncode == 0, f"exit {done.returncode}: {done.stderr[-500:]}"

@@ -333,3 +333,94 @@ def test_goals_on_a_link_that_times_nothing(tmp_path) -> None:
             assert r.status_code == 200 and r.json()["active_route"] == route, r.text
     finally:
         runtime.arbiter.close()
+
+
+@pytest.fixture
+def view_rig(tmp_path):
+    """`rig` with the runtime's own 3D view: its viser server on a free loopback port, no page
+    connected (so no view has a console tag), and the paper's study loaded."""
+    from rf.study.design import load_study
+    from server.study import StudyRunner
+    from server.threaded import free_port
+    from study_support import study_file
+
+    link = RouteLink()
+    link.start()
+    config = parse_config({
+        "link": {"type": "sim", "maze": "maze.yaml", "camera": {"enabled": False}},
+        "scene": {"enabled": False},
+        "record": {"dir": str(tmp_path / "recordings")},
+        "server": {"viser_port": free_port()},
+    }, REPO / "configs")
+    runtime = Runtime(config, link=link, with_viewer=True)
+    runtime.viewer.start()
+    runtime.study = StudyRunner(runtime, load_study(study_file(tmp_path)))
+    try:
+        with local_test_client(create_app(runtime, AuthPolicy(None, loopback=True), manage_runtime=False)) as client:
+            yield client, runtime
+    finally:
+        runtime.viewer.close()
+        runtime.arbiter.close()
+
+
+def test_layers_and_point_size_change_together_and_a_trial_refuses_only_a_layer_that_differs(view_rig) -> None:
+    client, runtime = view_rig
+    viewer = runtime.viewer
+    assert client.put("/api/v1/view", json={"layers": {"grid": False}, "point_size_m": 0.02}).json() == {
+        "ok": True, "detail": ""}
+    assert viewer.layers["grid"] is False and viewer.point_size_m == 0.02
+    assert client.post("/api/v1/study/participant", json={"participant": 1}).status_code == 200
+    reason = runtime.study.lock_reason()
+    shown = viewer.layers
+    flipped = next(name for name in shown if name != "grid")
+    r = client.put("/api/v1/view", json={"layers": {"grid": False, flipped: not shown[flipped]}})
+    refused(r, 409, f"a layer change {({flipped: not shown[flipped]})} refused: {reason}")  # only what changes
+    assert viewer.layers == shown and runtime.events[-1].kind == "study_refused"
+    same = client.put("/api/v1/view", json={"layers": shown, "point_size_m": 0.03})  # no layer changes: taken
+    assert same.status_code == 200, same.text
+    assert viewer.layers == shown and viewer.point_size_m == 0.03
+
+
+def test_a_camera_change_is_refused_while_locked_and_needs_a_connected_view(view_rig) -> None:
+    client, runtime = view_rig
+    none_here = "no connected 3D view has this console tag"
+    refused(client.put("/api/v1/camera", json={"mode": "follow", "console_tag": "abcdefgh12"}), 404, none_here)
+    assert client.post("/api/v1/study/participant", json={"participant": 1}).status_code == 200
+    lock = runtime.study.camera_lock
+    other = "follow" if lock == "free" else "free"
+    refused(client.put("/api/v1/camera", json={"mode": other, "console_tag": "abcdefgh12"}), 409,
+            f"a camera switch to {other} (locked to {lock}) refused: {runtime.study.lock_reason()}")
+    assert runtime.events[-1].kind == "study_refused"
+    # The locked mode itself is not refused (it then looks for the page's views).
+    refused(client.put("/api/v1/camera", json={"mode": lock, "console_tag": "abcdefgh12"}), 404, none_here)
+
+
+def test_session_shows_the_replay_when_the_link_replays_a_recording(tmp_path) -> None:
+    from rf.links.base import Odometry
+    from rf.links.replay import ReplayLink, ReplayLinkConfig
+    from rf.record.config import RecordConfig
+    from rf.record.recorder import SessionRecorder
+
+    path = tmp_path / "drive.mcap"
+    now_s = [100.0]  # each sample received at its own stamp: a 2 s recording
+    recorder = SessionRecorder(path, RecordConfig(), vtf.SE3.identity(), vtf.SE3.identity(), clock=lambda: now_s[0])
+    recorder.start(thread=False)
+    for i in range(5):
+        now_s[0] = 100.0 + 0.5 * i
+        recorder.on_odometry(Odometry(now_s[0], vtf.SE3.from_translation(np.array([0.1 * i, 0.0, 0.0]))))
+    recorder.write_pending()
+    recorder.close()
+    link = ReplayLink(ReplayLinkConfig(file=path))
+    config = parse_config({
+        "link": {"type": "sim", "maze": "maze.yaml", "camera": {"enabled": False}}, "scene": {"enabled": False},
+        "record": {"dir": str(tmp_path / "recordings")},
+    }, REPO / "configs")
+    runtime = Runtime(config, link=link, with_viewer=False)
+    try:
+        with local_test_client(create_app(runtime, AuthPolicy(None, loopback=True), manage_runtime=False)) as client:
+            session = client.get("/api/v1/session").json()
+        assert session["replay"] == link.state() and session["replay"]["file"] == str(path)
+        assert session["replay"]["duration_s"] == pytest.approx(2.0) and session["recording"]["recording"] is False
+    finally:
+        runtime.arbiter.close()
+        link.close()

@@ -100,7 +100,7 @@ def test_subpixel_refinement_removes_sgbm_s_pull_to_whole_pixels(true_px: float)
     left, right = (np.clip(cv2.remap(texture, columns + dx, rows, cv2.INTER_CUBIC), 0, 255).astype(np.uint8)
                    for dx in (0.0, true_px))  # left u shows what right u − d does  # fmt: skip
     pair = StereoCamera(PinholeCamera(200, 200, 159.5, 89.5, w, h), 0.063, 159.5)
-    sgbm = StereoMatcher(StereoMatcherConfig(scale=1.0, subpixel_iterations=0, min_depth_m=0.5))
+    sgbm = StereoMatcher(StereoMatcherConfig(scale=1.0, subpixel_iterations=0, smooth_radius_px=0, min_depth_m=0.5))
     disparity = sgbm.match(cv2.cvtColor(left, cv2.COLOR_GRAY2BGR), right, pair).disparity
     core = np.s_[20:-20, 40:-20]  # away from the borders (and the left edge, with no match)
     before = np.abs(disparity[core] - true_px)
@@ -115,35 +115,50 @@ def wall_at(world: SimWorld, distance_m: float) -> tuple[float, float, float]:
     return (float(world.geometry.room_half_xy[0]) - distance_m - 0.08, 1.45, 0.0)
 
 
-def test_stereo_depth_of_a_wall_at_2m_is_within_its_bound(world) -> None:
-    """HD720 JPEG pair matched at 640 x 360, a wall square-on at 1.8–2.2 m: p95 depth error over
-    the pixels at that depth ≤ 4 cm, p50 ≤ 1.5 cm (measured 3.1 and 0.8), > 85 % matched. The
-    issue's target (2 cm p95 at 2 m) is NOT met: it needs disparity within 0.11 px (fx·B = 22.3
-    px·m here). SGBM's own sub-pixel fit, which locks toward whole pixels, gives 6.5 and 3.0 cm
-    (the refinement off, or the pair point-sampled: both fail this test; bench_stereo)."""
-    errors = []
+def wall_errors(world: SimWorld, config: StereoMatcherConfig | None = None) -> tuple[np.ndarray, float]:
+    """(|depth error| of the matched wall pixels, m; the share matched) over a wall square-on at 1.8–2.2 m."""
+    errors, matched_share = [], []
     for distance_m in (1.8, 1.9, 2.0, 2.1, 2.2):
-        result, truth = depth_errors(world, wall_at(world, distance_m))
+        result, truth = depth_errors(world, wall_at(world, distance_m), config)
         assert result.depth_m.shape == (360, 640) and result.color.shape == (360, 640, 3)
         wall = np.abs(truth - distance_m) < 0.1  # the wall's pixels (the corridor's sides are nearer)
         assert wall.sum() > 20_000
         z = result.depth_m[wall]
         matched = np.isfinite(z)
-        assert matched.mean() > 0.85, distance_m
+        matched_share.append(matched.mean())
         errors.append(np.abs(z[matched] - truth[wall][matched]))
-    err = np.concatenate(errors)
-    assert np.percentile(err, 95) <= 0.04 and np.median(err) <= 0.015, np.percentile(err, [50, 95])
+    return np.concatenate(errors), float(min(matched_share))
+
+
+def test_stereo_depth_of_a_wall_at_2m_is_within_its_bound(world) -> None:
+    """HD720 JPEG pair matched at 640 x 360, a wall square-on at 1.8–2.2 m: the issue's target,
+    p95 depth error over the pixels at that depth ≤ 2 cm (it needs the disparity within 0.11 px:
+    fx·B = 22.3 px·m here), p50 ≤ 0.7 cm (measured 1.46 and 0.39), > 80 % matched at each distance
+    (measured 85 % at 2.1 m, the fewest; 90 % there with the support check off).
+    Without the edge-preserving smoothing the refined disparity's noise gives 2.9 cm, and SGBM's own
+    sub-pixel fit (which locks toward whole pixels) 6.5 cm: both fail this test (bench_stereo)."""
+    err, matched = wall_errors(world)
+    assert matched > 0.8
+    assert np.percentile(err, 95) <= 0.02 and np.median(err) <= 0.007, np.percentile(err, [50, 95])
+
+
+def test_without_the_smoothing_the_wall_misses_its_bound(world) -> None:
+    """What the smoothing buys, on the same wall: the refined disparity alone is > 2.5 cm p95."""
+    err, _ = wall_errors(world, StereoMatcherConfig(smooth_radius_px=0))
+    assert np.percentile(err, 95) > 0.025, np.percentile(err, [50, 95])
 
 
 def test_stereo_depth_near_is_exact_to_millimetres_and_far_within_centimetres(world) -> None:
     """A corridor view (walls at a slant, floor, far wall): p95 error of the matched pixels by true
-    depth; hardly anything matched is more than 0.3 m off (no phantom surfaces)."""
+    depth; hardly anything matched is more than 0.3 m off (no phantom surfaces). Matched: 57 % of
+    the pixels in range (67 % without the support check, which leaves out the rims of holes and
+    edges: test_the_support_check_...)."""
     result, truth = depth_errors(world, (-1.5, 0.7, 0.0))
     ok = np.isfinite(result.depth_m) & (truth > 0)
     err, t = np.abs(result.depth_m - truth)[ok], truth[ok]
     assert np.percentile(err[t < 1.0], 95) < 0.01
     assert np.percentile(err[(t >= 1.0) & (t < 2.0)], 95) < 0.06
-    assert ok.sum() > 0.6 * (truth > 0).sum()
+    assert ok.sum() > 0.55 * (truth > 0).sum()
     assert np.mean(err > 0.3) < 0.006  # edge fattening along depth edges
 
 
@@ -189,10 +204,11 @@ def test_filters_leave_occluded_pixels_without_depth(corridor_strict) -> None:
 
 @pytest.fixture(scope="module")
 def corridor_sgbm_only(world, corridor_strict):
-    """The corridor matched by SGBM and its filters alone (the sub-pixel refinement, which leaves out
-    what it cannot fit, off: it would hide part of what a loosened filter lets through)."""
+    """The corridor matched by SGBM and its filters alone (the sub-pixel refinement and the support
+    check, which leave out what they cannot fit, off: they would hide part of what a loosened filter
+    lets through)."""
     pose, _, truth, occluded = corridor_strict
-    return pose, depth_errors(world, pose, StereoMatcherConfig(subpixel_iterations=0))[0], truth, occluded
+    return pose, depth_errors(world, pose, StereoMatcherConfig(subpixel_iterations=0, smooth_radius_px=0))[0], truth, occluded
 
 
 @pytest.mark.parametrize("loosened", [{"lr_max_diff_px": 16}, {"uniqueness_ratio": 0}, {"speckle_window_px": 0}])
@@ -201,10 +217,24 @@ def test_each_filter_removes_guesses(world, corridor_sgbm_only, loosened) -> Non
     off (measured: left-right check 637 → 797 occluded pixels matched, uniqueness 637 → 665,
     speckle 637 → 1020)."""
     pose, strict, truth, occluded = corridor_sgbm_only
-    loose, _ = depth_errors(world, pose, StereoMatcherConfig(subpixel_iterations=0, **loosened))
+    loose, _ = depth_errors(world, pose, StereoMatcherConfig(subpixel_iterations=0, smooth_radius_px=0, **loosened))
     s_occ, s_off = guesses(strict, truth, occluded)
     l_occ, l_off = guesses(loose, truth, occluded)
     assert l_occ + l_off > s_occ + s_off and l_occ > s_occ, (s_occ, s_off, l_occ, l_off)
+
+
+def test_the_support_check_leaves_out_what_its_neighbours_do_not_bear_out(world, corridor_strict) -> None:
+    """The confidence filter (`min_support`): pixels whose smoothing window stops short — beside
+    depth edges, isolated values — are left out. Off (0), the corridor view's occluded pixels with
+    a depth and matched pixels > 10 cm off are 592 and 593; on, 48 and 14, for 13 % fewer matched
+    pixels (measured)."""
+    pose, strict, truth, occluded = corridor_strict
+    loose, _ = depth_errors(world, pose, StereoMatcherConfig(min_support=0.0))
+    s_occ, s_off = guesses(strict, truth, occluded)
+    l_occ, l_off = guesses(loose, truth, occluded)
+    assert 4 * (s_occ + s_off) < l_occ + l_off and s_occ < l_occ and s_off < l_off, (s_occ, s_off, l_occ, l_off)
+    kept = np.count_nonzero(np.isfinite(strict.depth_m)) / np.count_nonzero(np.isfinite(loose.depth_m))
+    assert 0.8 < kept < 1.0, kept  # the price, in matched pixels
 
 
 def test_a_blank_pair_gives_no_depth() -> None:

@@ -69,7 +69,9 @@ def test_selecting_a_participant_stops_the_robot_before_it_is_placed(study) -> N
     assert link.log[-1][1].is_zero
 
 
-def test_a_view_connecting_during_a_camera_locked_trial_comes_up_locked(study_with_view) -> None:
+def test_a_view_connecting_during_a_camera_locked_trial_comes_up_locked(study_with_view, recwarn) -> None:
+    """...and once: the connect and the dropdown's own callback both set the locked mode, and each
+    swapped the view's twin for the cut one, removing the same meshes twice."""
     runtime, _ = study_with_view
     participant = next(p + 1 for p, trials in enumerate(runtime.study.sessions)
                        if runtime.study.design.conditions[trials[0].condition].camera == "follow")
@@ -98,6 +100,8 @@ def test_a_view_connecting_during_a_camera_locked_trial_comes_up_locked(study_wi
         asyncio.run(watch(url, 1.0, on_open=check, gate=viewer.relay_gate))
         assert seen[-1] == ["follow"], seen[-5:]
         wait_for(lambda: not viewer.clients(), what="the view gone")
+    removed_twice = [str(w.message) for w in recwarn if "already removed node" in str(w.message)]
+    assert not removed_twice, removed_twice
 
 
 def test_a_trial_in_which_the_simulated_robot_hits_a_wall_counts_the_collision(tmp_path) -> None:
@@ -159,3 +163,88 @@ def test_a_trial_in_which_the_simulated_robot_hits_a_wall_counts_the_collision(t
     (row,) = list(csv.DictReader(open(runtime.study.results_path)))
     assert row["status"] == "aborted" and row["route"] == "A"
     assert int(row["collisions"]) == len(collisions) >= 1
+
+
+class ReportingPlacingLink(PlacingLink):
+    """A placing link whose odometry reports the robot at its new place (as the simulator's does
+    soon after a move), so a prepare does not wait out PLACE_TIMEOUT_S for a first sample."""
+
+    def select_route(self, route: str) -> None:  # the simulator times the study's goals too
+        self.log.append(("timed", route))
+
+    def route_start(self, route: str) -> tuple[float, float, float]:
+        import viser.transforms as vtf
+
+        from rf.links.base import Odometry
+
+        self.odometry.publish(Odometry(1.0, vtf.SE3.identity()))  # after the move (its time: 0.0)
+        return super().route_start(route)
+
+
+@pytest.fixture
+def quick_study(tmp_path):
+    with study_runtime(tmp_path, ReportingPlacingLink(), False) as runtime:
+        yield runtime
+
+
+@pytest.mark.parametrize("practice", [False, True])
+def test_a_trial_records_to_the_results_dir_under_its_own_name_unless_an_operator_records(quick_study,
+                                                                                          practice) -> None:
+    import re
+
+    from rf.record.reader import Recording
+    from server.study import StudyError
+
+    runtime = quick_study
+    runner = runtime.study
+    phases = []  # the study's phase whenever the arbiter sends (the start state's stop)
+    runtime.arbiter.sent.subscribe(lambda _: phases.append(runner.phase))
+    runner.select_participant(1)
+    assert phases and set(phases) == {"preparing"}  # selecting moves the robot to the start too
+    with pytest.raises(StudyError, match="^no trial is running$"):  # ready, not started
+        runner.abort("too soon")
+    trial = runner.trial
+    phases.clear()
+    assert runner.start(practice=practice)["phase"] == "running" and runner.phase == "running"
+    assert phases and set(phases) == {"preparing"}  # the robot is moved with the trial not ready
+    # The start state, noted with the condition it enforces; the route shown and timed by the link.
+    condition = runner.design.conditions[trial.condition]
+    noted = [e for e in runtime.events if e.kind == "trial_start_state"][-1]
+    assert noted.message == (f"P01 trial {trial.position}{' (practice)' if practice else ''}: {trial.condition} on "
+                             f"route {trial.route} from its start")
+    assert noted.data == {
+        "condition": trial.condition, "route": trial.route, "camera": condition.camera, "layers": condition.layers,
+        "max_linear_mps": condition.max_linear_mps, "max_angular_rps": condition.max_angular_rps,
+        "pose_world": list(runtime.pose_2d() or ()), "practice": practice, "redo": False,
+        "sim_backlog_dropped_s": runner.backlog_dropped_s}
+    assert runtime.goals.status().active_route == trial.route and runtime.link.log[-1] == ("timed", trial.route)
+    telemetry = runner.telemetry()
+    assert telemetry["phase"] == "running" and telemetry["route"] == trial.route and telemetry["practice"] is practice
+    path = pathlib.Path(runtime.recording.status()["path"])
+    stem = f"{runner.design.name}_P01_t{trial.position}_{trial.condition}_{trial.route}" + ("_practice" if practice else "")
+    assert path.parent == runner.design.results_dir and re.fullmatch(re.escape(stem) + r"_\d{8}T\d{12}\.mcap", path.name)
+    runner.abort("test over")
+    assert runner.phase == "ready"
+    # The aborted trial's row: who, which trial, why, no task time (it did not finish), its file.
+    import csv
+
+    with open(runner.results_path, newline="") as f:
+        row = list(csv.DictReader(f))[-1]
+    assert {k: row[k] for k in ("participant", "trial_id", "order_index", "condition", "route", "status", "practice",
+                                "redo", "abort_reason", "task_time_s", "task_time_wall_s", "recording")} == {
+        "participant": "P01", "trial_id": f"P01-{trial.position}", "order_index": str(trial.position),
+        "condition": trial.condition, "route": trial.route, "status": "aborted", "practice": str(practice),
+        "redo": "False", "abort_reason": "test over", "task_time_s": "", "task_time_wall_s": "", "recording": str(path)}
+    assert runner.last_result.status == "aborted" and runner.trial == trial  # the same trial ready again
+    with pytest.raises(StudyError, match="^no trial is running$"):  # nothing runs once aborted
+        runner.abort("again")
+    runtime.recording.stop()
+    expected = {"study": runner.design.name, "participant": "P01", "position": str(trial.position),
+                "condition": trial.condition, "route": trial.route, "practice": str(practice), "redo": "False"}
+    metadata = Recording(path).metadata()
+    assert {k: metadata.get(k) for k in expected} == expected
+    # An operator's recording already running is kept: the trial writes no file of its own.
+    own = runtime.recording.start("operator", runner.design.results_dir)
+    runner.start(practice=practice)
+    assert pathlib.Path(runtime.recording.status()["path"]) == own
+    runner.abort("test over")

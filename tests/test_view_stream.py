@@ -152,8 +152,11 @@ def test_the_splats_layer_hides_every_views_splats(served) -> None:
     splats = [visible for f in frames for name, visible in f.visibility if name == "/scene/splats"]
     # Shown when added, then hidden and shown again by the layer: the whole scene, when it follows
     # the preview while the layer is off, is added hidden. Repeats merged: shown, hidden, shown.
+    # The add's "shown" may never reach the view: viser's send buffer replaces a node's unsent
+    # visibility message with the next one for the same node (its redundancy key), and on a busy
+    # machine the hide came before the buffer was flushed (CI: hidden, hidden, shown).
     runs = [v for i, v in enumerate(splats) if i == 0 or v != splats[i - 1]]
-    assert runs == [True, False, True], splats
+    assert runs in ([True, False, True], [False, True]), splats
 
 
 def test_a_console_keeps_its_view_on_the_preview_and_gets_the_whole_scene_back(served) -> None:

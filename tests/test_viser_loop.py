@@ -39,7 +39,13 @@ def busy_loop():
         ready.set()
         await asyncio.sleep(3600)
 
-    thread = threading.Thread(target=lambda: loop.run_until_complete(main()), daemon=True)
+    def run() -> None:
+        try:
+            loop.run_until_complete(main())
+        except asyncio.CancelledError:  # the teardown below cancels main with the waiters
+            pass
+
+    thread = threading.Thread(target=run, daemon=True)
     thread.start()
     ready.wait(5)
     interval = sys.getswitchinterval()
@@ -56,7 +62,7 @@ def pulse_for(seconds: float, pulse) -> list[Exception]:
     while time.monotonic() < end:
         try:
             pulse()
-        except RuntimeError as exc:
+        except (RuntimeError, asyncio.InvalidStateError) as exc:  # the two faces of the race (see below)
             errors.append(exc)
     return errors
 
@@ -70,7 +76,9 @@ def test_setting_the_event_from_another_thread_races_the_loop(busy_loop) -> None
         event.set()
 
     errors = pulse_for(3.0, pulse)
-    assert errors and all("deque mutated during iteration" in str(e) for e in errors)
+    # Mostly "deque mutated during iteration"; now and then set() meets a waiter's future that the
+    # loop finished between set()'s done() check and its set_result() (InvalidStateError).
+    assert errors and all("deque mutated during iteration" in str(e) or isinstance(e, asyncio.InvalidStateError) for e in errors)
 
 
 def test_the_same_changes_run_on_the_loop_never_race(busy_loop) -> None:

@@ -61,16 +61,21 @@ class ZenohRobot:
             raise RuntimeError(f"zenoh robot did not start (got {line!r})")
         self.commands: list[tuple[float, float, float]] = []  # (time.time(), linear m/s, angular rad/s)
         self.transforms: list[list[str]] = []  # [parent, child, x, y, z, qx, qy, qz, qw] from /tf
+        self.unparsed: list[str] = []  # side-channel lines of neither form (the fixture fails the test on any)
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
 
     def _read(self) -> None:
+        # Keeps reading past a bad line: a reader that died on one stopped counting everything after
+        # it, and the robot then blocked on its full stdout pipe.
         for line in self.proc.stdout:
-            if line.startswith("CMD "):
-                _, t, v, w = line.split()
-                self.commands.append((float(t), float(v), float(w)))
-            elif line.startswith("TF "):
-                self.transforms.append(line.split()[1:])
+            fields = line.split()
+            if fields[:1] == ["CMD"] and len(fields) == 4:
+                self.commands.append((float(fields[1]), float(fields[2]), float(fields[3])))
+            elif fields[:1] == ["TF"] and len(fields) == 10:
+                self.transforms.append(fields[1:])
+            else:
+                self.unparsed.append(line)
 
     def kill(self) -> None:
         if self.proc.poll() is None:
@@ -95,6 +100,7 @@ def robots(fixtures_dir) -> Iterator[Callable[..., ZenohRobot]]:
     yield make
     for robot in made:
         robot.kill()
+    assert not [line for robot in made for line in robot.unparsed], "the robot's side channel had lines the test could not read"
 
 
 @pytest.fixture
@@ -177,7 +183,10 @@ def test_frames_carry_the_robots_mount_and_fuse_into_points(robots, links) -> No
     uplink = link.uplink()
     assert uplink.transport == "zenoh compressedDepth rvl (16UC1) + jpeg colour"
     assert uplink.frame_rate_hz and uplink.mbps
-    assert batteries and batteries[-1].voltage_v == pytest.approx(11.9) and batteries[-1].percentage == pytest.approx(0.87)
+    # The robot sends a battery state a second (its first before the link listened): three frames
+    # can come sooner (CI: none yet).
+    wait_for(lambda: batteries, 5.0, "a battery state")
+    assert batteries[-1].voltage_v == pytest.approx(11.9) and batteries[-1].percentage == pytest.approx(0.87)
 
 
 def test_publishes_the_localisers_map_to_odom_on_tf(robots, links) -> None:
@@ -186,11 +195,34 @@ def test_publishes_the_localisers_map_to_odom_on_tf(robots, links) -> None:
     T_map_odom = vtf.SE3.from_rotation_and_translation(vtf.SO3.from_z_radians(0.5), np.array([1.0, -2.0, 0.0]))
     link.provide_map_to_odom(lambda: T_map_odom)
     wait_for(lambda: link.connected, 10.0, "the link up")
-    wait_for(lambda: len(robot.transforms) >= 10, 10.0, "ten map -> odom transforms at the robot")
+    try:
+        wait_for(lambda: len(robot.transforms) >= 10, 10.0, "ten map -> odom transforms at the robot")
+    except AssertionError as exc:  # should it recur (a CI run timed out here once), say what each side saw
+        raise AssertionError(f"{exc}; robot saw {len(robot.transforms)} /tf and {len(robot.commands)} cmd_vel, "
+                             f"its reader {'alive' if robot._reader.is_alive() else 'dead'} ({len(robot.unparsed)} unparsed lines), exit {robot.proc.poll()}; "
+                             f"link {link.status}, supervisor {'alive' if link._thread.is_alive() else 'dead'}") from exc
     parent, child, *values = robot.transforms[-1]
     assert (parent, child) == ("map", "odom")
     qw = math.cos(0.25)
     assert np.allclose([float(v) for v in values], [1.0, -2.0, 0.0, 0.0, 0.0, math.sin(0.25), qw])
+
+
+def test_a_failing_map_to_odom_does_not_stop_the_command_watchdog(robots, links) -> None:
+    """map → odom is published on the thread that runs the watchdog: the localiser raising there
+    must not leave a moving command on the robot."""
+    robot, where = peer_to_peer(robots)
+    link = links(**where, map_to_odom_topic="/tf", command_timeout_ms=300)
+
+    def broken() -> vtf.SE3:
+        raise RuntimeError("localiser bug")
+
+    link.provide_map_to_odom(broken)
+    wait_for(lambda: link.connected, 10.0, "the link up")
+    time.sleep(0.2)  # a few supervisor passes, each calling broken()
+    link.send_velocity(VelocityCommand(0.1, 0.0))
+    wait_for(lambda: robot.commands and robot.commands[-1][1] == 0.1, 2.0, "the drive at the robot")
+    wait_for(lambda: robot.commands[-1][1:] == (0.0, 0.0), 2.0, "the watchdog's zero at the robot")
+    assert robot.transforms == []
 
 
 def test_without_a_map_to_odom_topic_nothing_goes_to_tf(robots, links) -> None:
@@ -235,7 +267,9 @@ def test_a_robot_in_another_namespace_is_not_driven(robots, links) -> None:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     robot = robots("--mode", "peer", "--listen", endpoint, "--token", TOKEN, "--namespace", "/bot2", "--camera-hz", "0")
     link = links(mode="peer", connect=[endpoint], namespace="/bot1")
-    time.sleep(1.5)
+    # The robot is there (its token seen) before its odometry could be: then a second of /bot2's 30 Hz.
+    wait_for(lambda: "no odometry on /odom" in link.status.detail, 10.0, "the robot's token at the link")
+    time.sleep(1.0)
     assert link.status.state is LinkState.CONNECTING and "no odometry on /odom" in link.status.detail
     with pytest.raises(LinkDown, match="down"):
         link.send_velocity(VelocityCommand(0.1, 0.0))

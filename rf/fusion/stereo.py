@@ -27,6 +27,21 @@ bench/bench_stereo.py). `refine_disparity` replaces it with a few Lucas–Kanade
 images themselves (least squares of the intensity difference over a window, along the rows), which
 has no pull toward the pixel grid; pixels it moves by more than half a pixel (windows across a
 depth edge, where no single disparity fits) are left out.
+
+What the refinement leaves is noise spread over whole surfaces, not only beside depth edges: on the
+sim's wall at 2 m the p95 of the pixels 8 px or more from any depth edge is as large as of all of
+them (2.4–3.5 cm by distance), and dropping the least confident 15 % (by the Lucas–Kanade residual,
+the texture, or the local disparity range) still leaves p95 ≥ 2.0 cm. Real depth cameras smooth
+their disparity where neighbours agree (librealsense's edge-preserving spatial filter, the ZED
+SDK's depth filtering); `smooth_disparity` does so, along each row and then each column: a pixel
+becomes the mean of the widest symmetric window (up to `smooth_radius_px` each side) in which every
+pair of pixels at ±k averages to within `smooth_tolerance_px` of it. A plane's disparity is affine
+in (u, v), so on a slanted wall or the floor the pairs agree and the mean is unbiased; across a
+depth edge the pair straddling it does not, and the window stops before it. The window's reach is
+also the pixel's confidence (its support): where it reaches less than `min_support` of the radius
+(beside a depth edge, an isolated value, a sliver between two edges) the pixel is left out — on
+the sim's corridor views that drops ~10 % of the matched pixels and nearly all of those more than
+30 cm off (bench/results/stereo.json).
 """
 
 from __future__ import annotations
@@ -42,6 +57,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 from rf.camera import PinholeCamera
 from rf.fusion import camera_model
 from rf.fusion.errors import FusionInputError
+from rf.jit import jit
 
 ZED_MINI_BASELINE_M = 0.063
 
@@ -170,6 +186,16 @@ class StereoMatcherConfig(BaseModel):
         2, ge=0, le=10, description="Lucas-Kanade steps refining SGBM's disparity (0: SGBM's own sub-pixel fit, which pulls toward whole pixels)"
     )
     subpixel_window_px: int = Field(9, ge=3, le=31, description="window of the refinement, odd, pixels at the matching scale")
+    smooth_radius_px: int = Field(
+        4, ge=0, le=15, description="edge-preserving smoothing: mean over ±this many pixels along the row, then the column (0: off)"
+    )
+    smooth_tolerance_px: float = Field(
+        0.5, gt=0.0, le=4.0, description="a pair of neighbours agrees when their mean disparity is within this of the pixel's"
+    )
+    min_support: float = Field(
+        0.5, ge=0.0, le=1.0,
+        description="confidence: share of the row's and the column's reach (inside the image) that must agree with the pixel; 0 keeps all",
+    )  # fmt: skip
 
     @field_validator("block_size", "subpixel_window_px")
     @classmethod
@@ -277,6 +303,9 @@ class StereoMatcher:
         disparity[raw <= 0] = np.nan
         if self.config.subpixel_iterations:
             disparity = refine_disparity(grey_l, right_grey, disparity, self.config.subpixel_window_px, self.config.subpixel_iterations)
+        if self.config.smooth_radius_px:
+            c = self.config
+            disparity = smooth_disparity(disparity, c.smooth_radius_px, c.smooth_tolerance_px, c.min_support)
         depth = camera_model.depth_from_disparity(disparity, scaled.Q)
         return StereoDepth(depth, disparity, left_bgr, scaled)
 
@@ -320,6 +349,40 @@ def refine_disparity(
         d -= np.clip(eg / np.maximum(gg, np.float32(1e-2)), -0.5, 0.5)
     keep = valid & (np.abs(d - start) <= max_shift_px)
     return np.where(keep, d, np.float32(np.nan)).astype(np.float32)
+
+
+def smooth_disparity(disparity: np.ndarray, radius_px: int, tolerance_px: float, min_support: float = 0.0) -> np.ndarray:
+    """Edge-preserving smoothing with a support check: a pass along the rows, then the columns.
+
+    disparity: (h, w) float32 pixels, NaN = none. In each pass a pixel becomes the mean of the
+    window ±k around it, k the largest (≤ `radius_px`, inside the image) for which each pair at
+    ±1 … ±k averages to within `tolerance_px` of the pixel (a NaN ends it); the pixel is left out
+    (NaN) where k < `min_support` × its reach in the image. Returns (h, w) float32.
+    """
+    rows = _smooth_rows(np.ascontiguousarray(disparity, dtype=np.float32), radius_px, tolerance_px, min_support)
+    return np.ascontiguousarray(_smooth_rows(np.ascontiguousarray(rows.T), radius_px, tolerance_px, min_support).T)
+
+
+@jit
+def _smooth_rows(d: np.ndarray, radius: int, tolerance: float, min_support: float) -> np.ndarray:
+    h, w = d.shape
+    out = np.full((h, w), np.nan, np.float32)
+    for y in range(h):
+        for x in range(w):
+            centre = d[y, x]
+            if centre != centre:  # NaN: nothing matched
+                continue
+            reach = min(radius, x, w - 1 - x)  # pairs inside the image
+            total, k = centre, 0
+            while k < reach:
+                left, right = d[y, x - k - 1], d[y, x + k + 1]
+                if not abs(0.5 * (left + right) - centre) <= tolerance:  # across an edge, or a NaN
+                    break
+                total += left + right
+                k += 1
+            if reach == 0 or k >= min_support * reach:
+                out[y, x] = total / (2 * k + 1)
+    return out
 
 
 def disparity_image(disparity: np.ndarray, max_px: float | None = None) -> np.ndarray:

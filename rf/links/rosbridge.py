@@ -52,6 +52,7 @@ from rf.links.base import LinkDown, LinkEvent, LinkState, RgbdFrame, RobotLink, 
 from rf.links.command_watchdog import CommandWatchdog
 from rf.links.color_pairing import ColorPairing
 from rf.links.quiet_when_idle import QuietWhenIdle
+from rf.links.ros_link_config import RosLinkConfig
 from rf.links.rosbridge_stereo import RosbridgeStereo, RosbridgeStereoConfig
 from rf.links.tf_static import StaticTransforms, is_optical_frame
 from rf.links.uplink import BackPressure, UplinkMeter, UplinkStatus
@@ -68,7 +69,7 @@ def _candidates(value: CameraTopic) -> list[str]:
     return [value] if isinstance(value, str) else list(value or [])
 
 
-class RosbridgeLinkConfig(BaseModel):
+class RosbridgeLinkConfig(RosLinkConfig):
     """`link:` section for a robot behind rosbridge_server (default port 9090)."""
 
     model_config = ConfigDict(extra="forbid")
@@ -76,12 +77,8 @@ class RosbridgeLinkConfig(BaseModel):
     type: Literal["rosbridge"] = "rosbridge"
     url: str = "ws://localhost:9090"
     ros_version: Union[Literal[1, 2], Literal["auto"]] = "auto"  # "auto": learnt from rosapi, else 2
-    cmd_vel_topic: str = "/cmd_vel"
     cmd_vel_type: str = "auto"  # "auto" → ask /rosapi/topic_type; else e.g. geometry_msgs/msg/Twist
     twist_stamped: bool = False  # used when the type is not discovered (Jazzy+: true)
-    cmd_frame_id: str = "base_link"
-    odom_topic: str | None = "/odom"
-    battery_topic: str | None = "/battery_state"
     # Camera topics: a name, or a list of names of which the first that exists is used (asked from
     # /rosapi/topics; without rosapi, the first).
     depth_topic: CameraTopic = None  # sensor_msgs/Image, 16UC1 (mm) or 32FC1 (m); or <topic>/compressedDepth
@@ -95,10 +92,6 @@ class RosbridgeLinkConfig(BaseModel):
     # The paper's stereo stream instead: rectified left/right JPEG + camera_info, matched here.
     stereo: RosbridgeStereoConfig | None = None
     pointcloud_axes: Literal["auto", "optical", "body"] = "auto"  # auto: frame_id ending in _optical_frame / _frame_optical
-    # T_base_camera from the robot's static TF tree, base_frame → the depth image's header.frame_id;
-    # null: robot.camera_mount from the config (which, when given, also overrides the TF).
-    tf_static_topic: str | None = "/tf_static"
-    base_frame: str = "base_footprint"
     compression: Literal["none", "cbor"] = "none"
     throttle_ms: int = Field(0, ge=0)  # minimum spacing of heavy (camera) messages
     # Back-pressure: frames that wait on the uplink longer than max_queue_ms (beyond the link's own
@@ -106,9 +99,6 @@ class RosbridgeLinkConfig(BaseModel):
     backpressure: bool = True
     max_queue_ms: float = Field(100.0, gt=0)  # the fusion worker's backlog bound (rf.fusion.pipeline.MAX_BACKLOG_S)
     max_throttle_ms: int = Field(2000, gt=0)
-    pair_max_dt_ms: float = Field(50.0, gt=0)  # depth and colour closer than this belong together
-    reconnect_min_s: float = Field(0.25, gt=0)
-    reconnect_max_s: float = Field(3.0, gt=0)
     connect_timeout_s: float = Field(3.0, gt=0)
     service_timeout_s: float = Field(1.0, gt=0)
     # Websocket keepalive: a silent drop (Wi-Fi gone, no TCP reset) is noticed within interval +
@@ -117,18 +107,6 @@ class RosbridgeLinkConfig(BaseModel):
     ping_timeout_s: float = Field(5.0, gt=0)
     send_timeout_s: float = Field(1.0, gt=0)
     max_message_mb: float = Field(64.0, gt=0)
-    # Defence in depth under the arbiter: a moving command not renewed for this long is followed by
-    # a zero from the link (TurtleBot3's ROS 2 node keeps the last cmd_vel forever). None disables.
-    command_timeout_ms: int | None = Field(500, gt=0)
-    # After the last moving command, this many zeros go out (a lost message must not leave the robot
-    # moving), then the link falls quiet until the next moving command.
-    idle_zero_count: int = Field(5, ge=1, le=100)
-    # The localiser's correction for the robot's TF tree; null: not published (the robot may run a
-    # localiser of its own, which owns map → odom).
-    map_to_odom_topic: str | None = None
-    map_frame: str = "map"
-    odom_frame: str = "odom"
-    map_to_odom_rate_hz: float = Field(10.0, gt=0, le=100)
 
     @model_validator(mode="after")
     def _depth_needs_intrinsics(self) -> "RosbridgeLinkConfig":
@@ -138,8 +116,6 @@ class RosbridgeLinkConfig(BaseModel):
             raise ValueError("color_topic is paired with depth frames: set depth_topic too")
         if any(isinstance(v, list) and not v for v in (getattr(self, r) for r in _CAMERA_ROLES)):
             raise ValueError("a camera topic list must name at least one topic (or use null)")
-        if self.reconnect_max_s < self.reconnect_min_s:
-            raise ValueError("reconnect_max_s must be at least reconnect_min_s")
         return self
 
 

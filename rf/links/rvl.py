@@ -79,10 +79,14 @@ def _encode(pixels: np.ndarray, out_words: np.ndarray) -> int:
 
 @jit
 def _decode(words: np.ndarray, out: np.ndarray) -> int:
-    """words: (M,) uint32 of the stream; out: (N,) uint16 to fill. Returns a status code.
+    """words: (M,) uint32 of the stream; out: (N,) uint16, zeroed, to fill. Returns a status code.
 
-    One code-reading site for the three kinds of code (zeros run, non-zeros run, a value), told
-    apart by `phase`: one tight loop that LLVM keeps in registers.
+    A zeros run only moves the output position (`out` starts zeroed: no fill), and the values of
+    a non-zeros run are read in their own loop, with no test of what kind of code comes next
+    (15 % faster than one code-reading site for all three kinds: bench_uplink's RVL decode).
+    The code reader is written out at both sites on purpose: as a jitted helper returning the
+    reader's state it made the decode 6x slower (median 13.9 against 2.3 ms, bench_rvl, load 0.6),
+    and numba's inline="always" does not load from the disk cache this kernel uses.
     """
     n = out.shape[0]
     n_words = words.shape[0]
@@ -91,12 +95,11 @@ def _decode(words: np.ndarray, out: np.ndarray) -> int:
     nibbles = 0  # nibbles left in `word`
     previous = 0
     o = 0
-    phase = 0  # 0: a zeros run comes next, 1: a non-zeros run, 2: one of `remaining` values
-    remaining = 0
+    zeros_next = True  # runs alternate: zeros, non-zeros (then that many values), zeros, ...
     while o < n:
-        value = 0
+        count = 0
         shift = 0
-        while True:
+        while True:  # a run's length
             if nibbles == 0:
                 if w >= n_words:
                     return _TRUNCATED
@@ -106,28 +109,42 @@ def _decode(words: np.ndarray, out: np.ndarray) -> int:
             nibble = word >> np.uint32(28)
             word = np.uint32(word << np.uint32(4))
             nibbles -= 1
-            value |= int(nibble & np.uint32(0x7)) << shift
+            count |= int(nibble & np.uint32(0x7)) << shift
             if not nibble & np.uint32(0x8):
                 break
             shift += 3
             if shift > 30:
                 return _VALUE
-        if phase == 2:
+        if o + count > n:
+            return _OVERRUN
+        if zeros_next:
+            o += count
+            zeros_next = False
+            continue
+        zeros_next = True
+        end = o + count
+        while o < end:
+            value = 0
+            shift = 0
+            while True:  # one pixel's code
+                if nibbles == 0:
+                    if w >= n_words:
+                        return _TRUNCATED
+                    word = words[w]
+                    w += 1
+                    nibbles = 8
+                nibble = word >> np.uint32(28)
+                word = np.uint32(word << np.uint32(4))
+                nibbles -= 1
+                value |= int(nibble & np.uint32(0x7)) << shift
+                if not nibble & np.uint32(0x8):
+                    break
+                shift += 3
+                if shift > 30:
+                    return _VALUE
             previous = (previous + ((value >> 1) ^ -(value & 1))) & 0xFFFF  # zig-zag back to a difference
             out[o] = previous
             o += 1
-            remaining -= 1
-            if remaining == 0:
-                phase = 0
-        elif o + value > n:
-            return _OVERRUN
-        elif phase == 0:
-            out[o:o + value] = 0
-            o += value
-            phase = 1
-        else:
-            remaining = value
-            phase = 2 if value else 0
     return _OK
 
 
@@ -148,7 +165,7 @@ def decode(stream: bytes | memoryview | np.ndarray, width: int, height: int) -> 
     data = np.frombuffer(stream, dtype=np.uint8)
     usable = data.shape[0] - data.shape[0] % 4  # a publisher's trailing bytes beyond the last word
     words = data[:usable].view("<u4").astype(np.uint32, copy=False)
-    out = np.empty(width * height, dtype=np.uint16)
+    out = np.zeros(width * height, dtype=np.uint16)  # the zeros runs are left as they are
     status = _decode(words, out)
     if status == _TRUNCATED:
         raise RvlError(f"RVL stream of {data.shape[0]} bytes ends before its {width}x{height} pixels")

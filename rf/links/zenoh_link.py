@@ -49,6 +49,7 @@ from rf.links.base import LinkDown, LinkState, RgbdFrame, RobotLink, VelocityCom
 from rf.links.color_pairing import ColorPairing
 from rf.links.command_watchdog import CommandWatchdog
 from rf.links.quiet_when_idle import QuietWhenIdle
+from rf.links.ros_link_config import RosLinkConfig
 from rf.links.tf_static import StaticTransforms
 from rf.links.uplink import UplinkMeter, UplinkStatus
 from rf.links.zenoh_keys import KeyScheme, TopicKeys
@@ -117,7 +118,7 @@ class ZenohAuthConfig(BaseModel):
         return value
 
 
-class ZenohLinkConfig(BaseModel):
+class ZenohLinkConfig(RosLinkConfig):
     """`link:` section for a ROS 2 robot reached through Zenoh."""
 
     model_config = ConfigDict(extra="forbid")
@@ -131,30 +132,15 @@ class ZenohLinkConfig(BaseModel):
     namespace: str = ""  # the robot's prefix, e.g. /bot1 (the bridge's `namespace`, or the ROS namespace)
     domain_id: int = Field(0, ge=0, le=232)  # rmw_zenoh only (ROS_DOMAIN_ID)
     ros_distro: ros2_cdr.RosDistro = "humble"  # the message definitions (and type hashes) to use
-    cmd_vel_topic: str = "/cmd_vel"
     twist_stamped: bool = False  # Jazzy's TurtleBot3 takes geometry_msgs/TwistStamped
-    cmd_frame_id: str = "base_link"
-    odom_topic: str | None = "/odom"
-    battery_topic: str | None = "/battery_state"
     depth_topic: str | None = None  # sensor_msgs/CompressedImage, compressedDepth (png or rvl)
     color_topic: str | None = None  # sensor_msgs/CompressedImage (JPEG or PNG)
     camera_info_topic: str | None = None  # intrinsics of the depth image
-    tf_static_topic: str | None = "/tf_static"
-    base_frame: str = "base_footprint"
-    pair_max_dt_ms: float = Field(50.0, gt=0)
     # The robot is present while a liveliness token matching this key expression is alive (None:
     # not watched). A robot side declares one of its own (see the README), or use the tokens
     # rmw_zenoh (`@ros2_lv/<domain>/**`) or the bridge (`@/*/@ros2_lv/**`) declare.
     liveliness_key: str | None = None
     odom_timeout_s: float | None = Field(1.0, gt=0)  # odometry older than this: the robot is gone
-    reconnect_min_s: float = Field(0.25, gt=0)
-    reconnect_max_s: float = Field(3.0, gt=0)
-    command_timeout_ms: int | None = Field(500, gt=0)
-    idle_zero_count: int = Field(5, ge=1, le=100)
-    map_to_odom_topic: str | None = None
-    map_frame: str = "map"
-    odom_frame: str = "odom"
-    map_to_odom_rate_hz: float = Field(10.0, gt=0, le=100)
     tls: ZenohTlsConfig | None = None
     auth: ZenohAuthConfig | None = None
     # Anything else for zenoh's session config, merged over what the fields above produce
@@ -169,8 +155,6 @@ class ZenohLinkConfig(BaseModel):
             raise ValueError("color_topic is paired with depth frames: set depth_topic too")
         if self.mode == "client" and not self.connect:
             raise ValueError("client mode needs at least one connect endpoint (the router)")
-        if self.reconnect_max_s < self.reconnect_min_s:
-            raise ValueError("reconnect_max_s must be at least reconnect_min_s")
         if self.tls is None and any(e.startswith(("tls/", "quic/")) for e in self.connect + self.listen):
             raise ValueError("tls/ and quic/ endpoints need a tls: section (root_ca_certificate at least)")
         return self
@@ -347,8 +331,15 @@ class ZenohLink(RobotLink):
                 self._set_status(LinkState.DISCONNECTED, f"zenoh session to {cfg.where} could not open: {exc}", retry_in_s=backoff)
                 self._wake.wait(backoff)
                 backoff = min(backoff * 2.0, cfg.reconnect_max_s)
+        failed = ""  # the last pass's error, logged once per kind rather than at the poll rate
         while not self._closing:
-            self._supervise()
+            try:
+                self._supervise()
+                failed = ""
+            except Exception as exc:  # e.g. the localiser's map → odom raised: the watchdog must go on
+                if repr(exc) != failed:
+                    log.exception("zenoh %s: supervisor pass failed; continuing", cfg.where)
+                failed = repr(exc)
             self._wake.wait(_POLL_S)
             self._wake.clear()
 
@@ -406,6 +397,7 @@ class ZenohLink(RobotLink):
             session, self._session = self._session, None
             declared, self._declared = self._declared, []
             self._cmd_publisher = self._tf_publisher = None
+            self._rmw_publishers.clear()  # a next session's publishers (ids reused) start at 1 with GIDs of their own
             self._up = False
         try:
             # Subscribers first: their Python callbacks must not be running when the session (or,

@@ -22,6 +22,15 @@ from rf.robot.burger_model import DEFAULT_CAMERA_XYZ_M
 OCCLUDING_ALPHA = 0.5
 
 
+@dataclasses.dataclass(frozen=True)
+class FleetTwin:
+    """Another robot of the fleet, drawn whole in a render: its pose, colour and camera mount."""
+
+    T_world_base: vtf.SE3
+    colour: tuple[int, int, int]  # 0..255, the twin blended half-way toward it (as the 3D view does)
+    camera_xyz_m: tuple[float, float, float] = DEFAULT_CAMERA_XYZ_M
+
+
 @dataclasses.dataclass
 class RenderInputs:
     """What the server hands the render endpoint for one request (latest values, not copies).
@@ -37,6 +46,8 @@ class RenderInputs:
                    the twin never hides the live points; None: the whole twin.
     goals:         goal markers (x_m, y_m, rgb 0..255) on the floor, as the 3D view draws them.
     camera_xyz_m:  where the twin's camera block sits on its base (the configured mount).
+    twin_colour:   several robots: this robot's colour (its twin tinted as in the 3D view); None: as built.
+    fleet_twins:   the other robots that have a pose, each drawn whole in its colour (the twin layer).
     """
 
     renderer: Renderer | None
@@ -50,6 +61,8 @@ class RenderInputs:
     twin_cut_x_m: float | None = None
     goals: tuple[tuple[float, float, tuple[int, int, int]], ...] = ()
     camera_xyz_m: tuple[float, float, float] = DEFAULT_CAMERA_XYZ_M
+    twin_colour: tuple[int, int, int] | None = None
+    fleet_twins: tuple[FleetTwin, ...] = ()
 
 
 RENDER_LAYERS = ("splats", "live", "twin", "goals")
@@ -84,24 +97,29 @@ def render_view(inputs: RenderInputs, camera: RenderCamera) -> Frame:
         draw_points(rgb, depth, camera, inputs.points_world, inputs.point_colors, inputs.point_radius_px)
     if inputs.goals and "goals" in inputs.layers:
         _draw_goals(rgb, depth, camera, inputs.goals)
-    if inputs.T_world_base is not None and "twin" in inputs.layers:
-        _draw_twin(rgb, depth, camera, inputs.T_world_base, inputs.twin_cut_x_m, inputs.camera_xyz_m)
+    if "twin" in inputs.layers:
+        if inputs.T_world_base is not None:
+            _draw_twin(rgb, depth, camera, inputs.T_world_base, inputs.twin_cut_x_m, inputs.camera_xyz_m, inputs.twin_colour)
+        for other in inputs.fleet_twins:  # never cut: the follow view cuts only the robot it follows
+            _draw_twin(rgb, depth, camera, other.T_world_base, None, other.camera_xyz_m, other.colour)
     return Frame(rgb=(rgb.numpy() * 255.0 + 0.5).astype(np.uint8), depth=depth.numpy())
 
 
 def _draw_twin(rgb: torch.Tensor, depth: torch.Tensor, camera: RenderCamera, T_world_base: vtf.SE3,
-               cut_x_m: float | None, camera_xyz_m: tuple[float, float, float]) -> None:  # fmt: skip
-    """The Burger proxy at `T_world_base` (only x ≤ `cut_x_m` when given), headlight-shaded, discs
-    sized to close its surfaces."""
+               cut_x_m: float | None, camera_xyz_m: tuple[float, float, float],
+               colour: tuple[int, int, int] | None = None) -> None:  # fmt: skip
+    """The Burger proxy at `T_world_base` (only x ≤ `cut_x_m` when given), blended half-way toward
+    `colour` when given, headlight-shaded, discs sized to close its surfaces."""
     twin = burger_points(camera_xyz_m=camera_xyz_m)
     keep = twin.points_base[:, 0] <= cut_x_m if cut_x_m is not None else slice(None)
+    albedo = twin.colors[keep] if colour is None else 0.5 * twin.colors[keep] + 0.5 * np.asarray(colour, np.float32) / 255.0
     M = T_world_base.as_matrix()
     p_world = twin.points_base[keep] @ M[:3, :3].T + M[:3, 3]  # (N, 3)
     n_world = twin.normals_base[keep] @ M[:3, :3].T
     to_eye = camera.position_world - p_world
     dist = np.linalg.norm(to_eye, axis=1).clip(1e-6)
     shade = 0.35 + 0.65 * np.abs(np.sum(n_world * to_eye, axis=1)) / dist  # (N,)
-    colors = np.clip(twin.colors[keep] * shade[:, None], 0.0, 1.0).astype(np.float32)
+    colors = np.clip(albedo * shade[:, None], 0.0, 1.0).astype(np.float32)
     _draw_surface(rgb, depth, camera, p_world, colors, twin.spacing_m)
 
 

@@ -8,8 +8,9 @@
     format=png|jpeg, quality (JPEG 1..100)
     layers=splats,live,twin,goals        what to draw (default: what the 3D view shows); the follow
                                          view cuts the twin in half as the 3D view's follow mode does
-    robot=NAME                           several robots: whose twin and follow camera (default: the
-                                         default robot's); the live points are every robot's
+    robot=NAME                           several robots: whose follow camera (and whose twin it cuts;
+                                         default: the default robot's); every robot's twin, in its
+                                         colour, and live points are drawn
 
 Bad sizes and malformed poses are 422 with a message; a follow view before any odometry is 409.
 Rendering is bounded so that the route is no CPU or memory sink: a pixel budget
@@ -22,13 +23,14 @@ small CPU two concurrent renders only slow each other down, and the renderer's t
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import dataclasses
+import functools
 import threading
 import time
 from typing import Callable, Literal
 
 from fastapi import APIRouter, HTTPException, Query
-from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import Response
 
 from rf.config import ServerConfig
@@ -80,6 +82,11 @@ def make_render_router(get_render_inputs: Callable[[], RenderInputs],
     router = APIRouter(tags=["render"])
     lock = threading.Lock()
     slots = threading.BoundedSemaphore(limits.max_concurrent)  # released by the render thread itself
+    # Its own workers, not the event loop's pool: those are daemon threads, and a render still in
+    # torch when the interpreter exits (a timed-out one, or Ctrl-C mid-render) aborted the process
+    # ("terminate called without an active exception", exit 134). These are joined at exit, each
+    # after its one bounded render.
+    workers = concurrent.futures.ThreadPoolExecutor(limits.max_concurrent, thread_name_prefix="render")
 
     def render_in_slot(progress: dict, *args) -> bytes:
         try:
@@ -144,7 +151,7 @@ def make_render_router(get_render_inputs: Callable[[], RenderInputs],
         target_z: float | None = _coordinate("look-at target, world m"),
         layers: str | None = Query(None, description=f"comma-separated, of {','.join(RENDER_LAYERS)} (empty: none); "
                                    "default: the layers the 3D view shows"),  # fmt: skip
-        robot: str | None = Query(None, max_length=32, description="whose twin and follow camera (GET /api/v1/robots); "
+        robot: str | None = Query(None, max_length=32, description="whose follow camera (GET /api/v1/robots); "
                                   "default: the default robot's"),
     ) -> Response:
         if width * height > limits.max_pixels:
@@ -173,8 +180,8 @@ def make_render_router(get_render_inputs: Callable[[], RenderInputs],
                                 headers={"Retry-After": "1"})
         started = time.perf_counter()
         progress: dict = {"stage": "waiting for a worker thread"}
-        job = asyncio.ensure_future(run_in_threadpool(render_in_slot, progress, view, pose, width, height, fov_deg, format,
-                                                        quality, chosen, inputs_of))
+        job = asyncio.get_running_loop().run_in_executor(workers, functools.partial(
+            render_in_slot, progress, view, pose, width, height, fov_deg, format, quality, chosen, inputs_of))
         try:
             body = await asyncio.wait_for(asyncio.shield(job), timeout=limits.timeout_s)
         except TimeoutError:

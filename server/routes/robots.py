@@ -10,12 +10,12 @@ The teleop websocket takes `?robot=NAME` (`server.routes.teleop_ws`).
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Depends, HTTPException, Path, Request, status
+from fastapi import APIRouter, Depends, Path, Request
 from pydantic import BaseModel, Field
 
-from server.fleet import Fleet, UnknownRobot
+from server.fleet import Fleet
 from server.models import Pose2D
-from server.routes.api import robot_router
+from server.routes.api import robot_router, runtime_of_name
 
 router = APIRouter(prefix="/api/v1", tags=["robots"])
 
@@ -55,10 +55,7 @@ def list_robots(request: Request) -> RobotsResponse:
 
 def named_robot(request: Request, robot: str = Path(description="a robot's name, from GET /api/v1/robots")) -> None:
     """404 before anything else for a robot this server does not serve."""
-    try:
-        request.app.state.fleet.get(robot)
-    except UnknownRobot as exc:
-        raise HTTPException(status.HTTP_404_NOT_FOUND, str(exc)) from None
+    runtime_of_name(request, robot)
 
 
 per_robot = APIRouter(prefix="/api/v1/robots/{robot}", dependencies=[Depends(named_robot)], tags=["robots"])

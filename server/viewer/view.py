@@ -135,6 +135,9 @@ class Viewer:
         # thread, goals, trail) and of the layer/point-size state, so a view change from REST or
         # the panel never meets a node being replaced, and applies as a whole.
         self._scene_lock = threading.RLock()
+        # A twin swap (whole ↔ cut in half) reads the meshes a view shows, removes them and adds the
+        # others: as one step, or two threads setting the camera at once removed the same meshes twice.
+        self._twin_lock = threading.Lock()
         self._clients: dict[int, _ClientView] = {}
         self._latest_cloud = None
         self._cloud_seq = 0
@@ -200,8 +203,9 @@ class Viewer:
         robot.root = self.server.scene.add_frame(f"/robots/{name}", show_axes=False, visible=self._layers["twin"])
         with self._lock:
             self._robots[name] = robot
-        for view in self.clients().values():
-            self._show_robot_twin(view, robot)
+        with self._twin_lock:
+            for view in self.clients().values():
+                self._show_robot_twin(view, robot)
 
     def close(self) -> None:
         self._stop.set()
@@ -439,11 +443,12 @@ class Viewer:
             if port is not None:
                 self._view_by_port[port] = view
         client.camera.up_direction = (0.0, 0.0, 1.0)
-        self._show_twin(view, cut=False)
         with self._lock:
             robots = list(self._robots.values())
-        for robot in robots:
-            self._show_robot_twin(view, robot)
+        with self._twin_lock:
+            self._show_twin(view, cut=False)
+            for robot in robots:
+                self._show_robot_twin(view, robot)
         # Made in the locked mode, if any: an update right after the add could outlive them both in
         # viser's send buffer (a console's relay removes the dropdown at once: the browser then saw
         # "Tried to update non-existent component").
@@ -462,6 +467,7 @@ class Viewer:
             self._view_by_port = {p: v for p, v in self._view_by_port.items() if v is not view}
 
     def _show_twin(self, view: _ClientView, cut: bool) -> None:
+        """The default robot's twin in this view, whole or cut in half (caller holds `_twin_lock`)."""
         if view.twin_cut == cut:
             return
         for handle in view.twin_handles:
@@ -477,7 +483,7 @@ class Viewer:
         view.twin_cut = cut
 
     def _show_robot_twin(self, view: _ClientView, robot: "_OtherRobot") -> None:
-        """Another robot's twin in this view: cut in half while the view follows it."""
+        """Another robot's twin in this view: cut in half while the view follows it (caller holds `_twin_lock`)."""
         cut = view.mode == "follow" and view.follow_robot == robot.name
         shown = view.robot_twins.get(robot.name)
         if shown is not None and shown[0] == cut:
@@ -535,14 +541,15 @@ class Viewer:
             raise KeyError(f"no viewer client {client_id}")
         if robot is not None and robot not in robots:
             robot = None  # the default robot (a name the routes have checked is one of the fleet's)
-        if mode == "follow" and (view.mode != "follow" or view.follow_robot != robot):
-            view.eye = np.asarray(view.client.camera.position, dtype=np.float64)
-            view.target = np.asarray(view.client.camera.look_at, dtype=np.float64)
-        view.mode = mode
-        view.follow_robot = robot
-        self._show_twin(view, cut=(mode == "follow" and robot is None))
-        for other in robots.values():
-            self._show_robot_twin(view, other)
+        with self._twin_lock:  # the mode and the twins it shows as one step: the last call wins both
+            if mode == "follow" and (view.mode != "follow" or view.follow_robot != robot):
+                view.eye = np.asarray(view.client.camera.position, dtype=np.float64)
+                view.target = np.asarray(view.client.camera.look_at, dtype=np.float64)
+            view.mode = mode
+            view.follow_robot = robot
+            self._show_twin(view, cut=(mode == "follow" and robot is None))
+            for other in robots.values():
+                self._show_robot_twin(view, other)
         with self._dropdown_lock:
             if view.mode_dropdown is not None and view.mode_dropdown.value != mode:
                 view.mode_dropdown.value = mode
@@ -555,21 +562,23 @@ class Viewer:
             try:
                 T_world_base = self._pose_now()
                 server = self.server
-                if T_world_base is None or server is None:
-                    continue
                 with self._lock:
                     robots = dict(self._robots)
                 others = {name: robot.pose_now() for name, robot in robots.items()}
+                if server is None or (T_world_base is None and all(T is None for T in others.values())):
+                    continue  # each robot's twin moves from its own first pose, not the default robot's
                 # On viser's loop, not this thread: viser's buffers are not safe to wake from here
                 # (server.viewer.viser_loop).
                 run_on_loop(server.get_event_loop(), lambda: self._camera_tick(T_world_base, alpha, others))
             except Exception:  # one bad frame of the view must not end the loop
                 log.exception("viewer camera update failed")
 
-    def _camera_tick(self, T_world_base: vtf.SE3, alpha: float, others: dict[str, vtf.SE3 | None] | None = None) -> None:
-        """Twin poses, trail and follow cameras for one camera period (on viser's event loop)."""
-        self._twin_root.wxyz = T_world_base.rotation().wxyz
-        self._twin_root.position = T_world_base.translation()
+    def _camera_tick(self, T_world_base: vtf.SE3 | None, alpha: float, others: dict[str, vtf.SE3 | None] | None = None) -> None:
+        """Twin poses, trail and follow cameras for one camera period (on viser's event loop);
+        `T_world_base` None: the default robot has no pose yet (the others' twins still move)."""
+        if T_world_base is not None:
+            self._twin_root.wxyz = T_world_base.rotation().wxyz
+            self._twin_root.position = T_world_base.translation()
         others = others or {}
         for name, T_world_other in others.items():
             robot = self._robots.get(name)
@@ -577,10 +586,10 @@ class Viewer:
                 robot.root.wxyz = T_world_other.rotation().wxyz
                 robot.root.position = T_world_other.translation()
         now_s = time.monotonic()
-        if now_s - self._last_trail_s > 0.2:
+        if T_world_base is not None and now_s - self._last_trail_s > 0.2:
             self._last_trail_s = now_s
             self._update_trail(np.asarray(T_world_base.translation(), dtype=np.float64))
-        eye_target = {None: self.follow.eye_and_target(T_world_base)}
+        eye_target = {} if T_world_base is None else {None: self.follow.eye_and_target(T_world_base)}
         eye_target.update({name: self.follow.eye_and_target(T) for name, T in others.items() if T is not None})
         for view in self.clients().values():
             if view.mode != "follow" or view.follow_robot not in eye_target:

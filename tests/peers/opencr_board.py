@@ -72,7 +72,8 @@ class GroundTruth:
 class SimulatedOpencr:
     """Board state and the thread serving it on a pty. Thread-safe accessors for tests."""
 
-    def __init__(self, path: str, model_number: int = MODEL_NUMBER, battery_v: float = 12.0) -> None:
+    def __init__(self, path: str, model_number: int = MODEL_NUMBER, battery_v: float = 12.0,
+                 lose_velocity_writes: int = 0) -> None:
         self.path = path
         self._master, self._slave = os.openpty()
         tty.setraw(self._slave)  # bytes pass through unchanged: no echo, no CR/LF translation
@@ -92,13 +93,15 @@ class SimulatedOpencr:
         self._lock = threading.Lock()
         self._parser = dxl.PacketParser()
         self._corrupt_replies = 0
-        self._lost_velocity_writes = 0  # velocity writes to lose on the wire (not applied, not answered)
+        self._lost_velocity_writes = lose_velocity_writes  # velocity writes to lose on the wire (not applied, not answered)
         self._silent = False  # answers nothing (a hung board, a USB hub that stopped passing data)
         self._heartbeat_seen = (self._table[ADDR_HEARTBEAT], time.monotonic())
         self.heartbeat_writes = 0
         self.heartbeat_stops = 0  # times the board zeroed motion because the heartbeat went stale
         self.last_heartbeat_stop_delay_s: float | None = None  # last beat → that zeroing (board clock)
         self.cmd_writes: list[tuple[float, tuple[int, ...]]] = []  # (time, six i32) per write at 150
+        self.cmd_write_lengths: list[int] = []  # bytes of each write starting at 150 (24: the block alone)
+        self._imu_yaw_offset_rad = 0.0  # an IMU that disagrees with the wheels (they slip, it does not)
         self._start = time.monotonic()
         self._last_step = self._start
         self._stop = threading.Event()
@@ -127,6 +130,11 @@ class SimulatedOpencr:
         """The next `count` velocity writes never arrive: not applied, not answered."""
         with self._lock:
             self._lost_velocity_writes += count
+
+    def offset_imu_yaw(self, offset_rad: float) -> None:
+        """Report the IMU heading `offset_rad` off the wheels' (as if the wheels had slipped)."""
+        with self._lock:
+            self._imu_yaw_offset_rad = offset_rad
 
     def go_silent(self, silent: bool = True) -> None:
         """Stop (or resume) answering anything; while silent nothing written is applied either."""
@@ -200,6 +208,8 @@ class SimulatedOpencr:
                     self._lost_velocity_writes -= 1
                     return None
                 self._table[address:end] = data
+                if address == ADDR_CMD_VELOCITY:
+                    self.cmd_write_lengths.append(len(data))
                 if address <= ADDR_HEARTBEAT < end:
                     self.heartbeat_writes += 1
                 if address <= ADDR_CMD_VELOCITY and end >= ADDR_CMD_VELOCITY + 24:
@@ -244,7 +254,7 @@ class SimulatedOpencr:
             struct.pack_into("<2i", self._table, ADDR_PRESENT_VELOCITY_LEFT, *rpm_units)
             struct.pack_into("<2i", self._table, ADDR_PRESENT_POSITION_LEFT, *wrapped)
             struct.pack_into("<f", self._table, ADDR_IMU_ANGULAR_VELOCITY_Z, w)
-            half = t.yaw_rad / 2
+            half = (t.yaw_rad + self._imu_yaw_offset_rad) / 2
             struct.pack_into("<4f", self._table, ADDR_IMU_ORIENTATION_W, math.cos(half), 0.0, 0.0, math.sin(half))
 
 

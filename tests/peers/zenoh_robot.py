@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 import threading
 import time
 
@@ -38,6 +39,16 @@ from rf.links.zenoh_keys import TopicKeys
 MAX_LINEAR_MPS = 0.22
 MAX_ANGULAR_RPS = 2.84
 CAMERA_FRAME = "zed_left_camera_frame_optical"
+_SAY_LOCK = threading.Lock()
+
+
+def say(line: str) -> None:
+    """One side-channel line as one write. cmd_vel and /tf arrive on different zenoh threads, and
+    print() writes the text and its newline separately: two threads printing at once interleaved
+    ("CMD ...TF map odom ...", then an empty line), which the test's reader could not parse."""
+    with _SAY_LOCK:
+        sys.stdout.write(line + "\n")
+        sys.stdout.flush()
 
 
 def tf_static_msg() -> dict:
@@ -86,13 +97,13 @@ class ZenohRobot:
         with self.lock:
             self.cmd = (max(-MAX_LINEAR_MPS, min(MAX_LINEAR_MPS, command.linear_mps)),
                         max(-MAX_ANGULAR_RPS, min(MAX_ANGULAR_RPS, command.angular_rps)))
-        print(f"CMD {time.time():.6f} {command.linear_mps!r} {command.angular_rps!r}", flush=True)
+        say(f"CMD {time.time():.6f} {command.linear_mps!r} {command.angular_rps!r}")
 
     def on_tf(self, sample: zenoh.Sample) -> None:
         for t in ros2_cdr.decode(self.args.distro, "tf2_msgs/msg/TFMessage", sample.payload.to_bytes())["transforms"]:
             xyz, q = t["transform"]["translation"], t["transform"]["rotation"]
             values = " ".join(repr(v) for v in (xyz["x"], xyz["y"], xyz["z"], q["x"], q["y"], q["z"], q["w"]))
-            print(f"TF {t['header']['frame_id']} {t['child_frame_id']} {values}", flush=True)
+            say(f"TF {t['header']['frame_id']} {t['child_frame_id']} {values}")
 
     def header(self, stamp_s: float, frame_id: str) -> dict:
         return {"stamp": rm.ros_stamp(stamp_s, 2), "frame_id": frame_id}
@@ -119,7 +130,7 @@ class ZenohRobot:
         color = self.publisher("/camera/color/compressed", "sensor_msgs/msg/CompressedImage")
         info = self.publisher("/camera/depth/camera_info", "sensor_msgs/msg/CameraInfo")
         tf_static.put(tf_payload)
-        print("READY", flush=True)
+        say("READY")
         dt = 1.0 / args.odom_hz
         next_camera = next_battery = time.monotonic()
         frame_index = 0
