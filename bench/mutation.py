@@ -108,7 +108,7 @@ GROUPS = (
     Group("localise", ("rf/localise/localiser.py", "rf/localise/planar.py", "rf/localise/planar_gicp.py",
                        "rf/localise/changes.py"),
           # Of test_localise_changes.py, the synthetic ones (not the maze's: 0.7 to 4 s a run).
-          ("tests/test_localise_gates.py",
+          ("tests/test_localise_gates.py", "tests/test_planar_gicp.py", "tests/test_change_mask.py",
            "tests/test_localise_changes.py::test_growing_reaches_threshold_m_from_a_seed_not_only_the_cluster_radius",
            "tests/test_localise_changes.py::test_speckle_filter_drops_isolated_points",
            "tests/test_localise_changes.py::test_highlight_colour_only_with_the_layer_on",

@@ -55,8 +55,6 @@ def align_planar(
 ) -> PlanarFit:
     """Fit `T_world_odom` so the source points (N, 3 odom) lie on the target; `source_covs` (N, 3, 3)."""
     T = T_init
-    pivot = np.array([pivot_xy[0], pivot_xy[1], 0.0])
-    H = np.zeros((3, 3))
     values, held = np.zeros(3), np.zeros((0, 3))
     converged, pairs, iterations = False, 0, 0
     for iterations in range(1, max_iterations + 1):
@@ -74,7 +72,7 @@ def align_planar(
         C = target.covs[index[ok]] + R @ source_covs[ok] @ R.T  # (M, 3, 3)
         W = np.linalg.inv(C)
         r = target.points_world[index[ok]] - q_ok  # (M, 3) residuals
-        d = q_ok - pivot
+        d = q_ok[:, :2] - pivot_xy  # (M, 2) from the pivot
         J = np.zeros((pairs, 3, 3))  # d q / d (x, y, yaw about the pivot)
         J[:, 0, 0] = 1.0
         J[:, 1, 1] = 1.0
