@@ -50,8 +50,10 @@ DO_NOT_MUTATE_PATTERNS = (r"^\s*log\.(debug|info|warning|exception)\(", r"descri
 # thread hold a worker for over two minutes; 5 is still five times the slowest selection's own time
 # (a timeout counts as killed, so it must not cut a slow-but-passing run short on a loaded machine).
 TIMEOUT_MULTIPLIER = 5.0
-# mutmut's exit-code meanings (mutmut.stats.status_by_exit_code), grouped for the score.
-KILLED = {"killed", "timeout", "caught by type check"}
+# mutmut's exit-code meanings (mutmut.stats.status_by_exit_code), grouped for the score. "segfault"
+# is a test run that died of SIGSEGV (the mutant crashed it: None handed to small_gicp's C++) or of
+# SIGKILL (the runner's kill after the CPU limit): either way the selected tests did not pass.
+KILLED = {"killed", "timeout", "caught by type check", "segfault"}
 
 
 @dataclasses.dataclass(frozen=True)
