@@ -22,7 +22,7 @@ from rf.frames import se2_to_se3, yaw_of
 from rf.fusion import LiveCloud, PoseBuffer
 from rf.links.base import Odometry
 from rf.localise import LocaliseConfig, Localiser, TargetConfig, build_target
-from rf.localise.localiser import prepare_source
+from rf.localise.localiser import Registration, prepare_source
 from rf.localise.planar import RobotDelta, delta_at, limit
 from rf.localise.planar_gicp import align_planar
 from rf.localise.target import RegistrationTarget
@@ -436,7 +436,11 @@ class _Recorded(Localiser):
 
     def process(self, cloud: LiveCloud):
         self.gate.wait()
-        result = super().process(cloud)
+        try:
+            result = super().process(cloud)
+        except Exception as exc:  # to the test at once, not after its wait
+            self.results.put(exc)
+            raise
         self.results.put(result)
         return result
 
@@ -459,8 +463,8 @@ def test_submit_registers_the_cloud_on_the_localiser_thread_and_close_stops_it()
     loc.start()
     (thread,) = set(_localiser_threads()) - set(before)  # named for thread dumps and the worker's log
     loc.submit(cloud(frame_points(), 1.5))
-    result = loc.results.get(timeout=30)
-    assert result is not None and result.stamp_s == 1.5 and result.status == "tracking"
+    result = loc.results.get(timeout=10)  # a registration takes ~50 ms: the bound only ends a hang
+    assert isinstance(result, Registration) and result.stamp_s == 1.5 and result.status == "tracking"
     assert loc.state().registrations == 1
     loc.close()
     assert not thread.is_alive()
@@ -484,7 +488,7 @@ def test_close_returns_after_its_timeout_while_a_registration_is_stuck() -> None
     closer = threading.Thread(target=loc.close, args=(0.05,), daemon=True)
     try:
         closer.start()
-        closer.join(timeout=30)  # generous: a hang, not a delay, is what this catches
+        closer.join(timeout=10)  # generous: a hang, not a delay, is what this catches
         assert not closer.is_alive()
     finally:
         loc.gate.set()
