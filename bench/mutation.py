@@ -50,8 +50,10 @@ DO_NOT_MUTATE_PATTERNS = (r"^\s*log\.(debug|info|warning|exception)\(", r"descri
 # thread hold a worker for over two minutes; 5 is still five times the slowest selection's own time
 # (a timeout counts as killed, so it must not cut a slow-but-passing run short on a loaded machine).
 TIMEOUT_MULTIPLIER = 5.0
-# mutmut's exit-code meanings (mutmut.stats.status_by_exit_code), grouped for the score.
-KILLED = {"killed", "timeout", "caught by type check"}
+# mutmut's exit-code meanings (mutmut.stats.status_by_exit_code), grouped for the score. "segfault"
+# is a test run that died of SIGSEGV (the mutant crashed it: None handed to small_gicp's C++) or of
+# SIGKILL (the runner's kill after the CPU limit): either way the selected tests did not pass.
+KILLED = {"killed", "timeout", "caught by type check", "segfault"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -108,7 +110,7 @@ GROUPS = (
     Group("localise", ("rf/localise/localiser.py", "rf/localise/planar.py", "rf/localise/planar_gicp.py",
                        "rf/localise/changes.py"),
           # Of test_localise_changes.py, the synthetic ones (not the maze's: 0.7 to 4 s a run).
-          ("tests/test_localise_gates.py",
+          ("tests/test_localise_gates.py", "tests/test_planar_gicp.py", "tests/test_change_mask.py",
            "tests/test_localise_changes.py::test_growing_reaches_threshold_m_from_a_seed_not_only_the_cluster_radius",
            "tests/test_localise_changes.py::test_speckle_filter_drops_isolated_points",
            "tests/test_localise_changes.py::test_highlight_colour_only_with_the_layer_on",
