@@ -165,6 +165,13 @@ def test_too_few_points_after_thinning_are_refused() -> None:
     assert "points after thinning" not in enough.reason
 
 
+def test_min_points_below_the_covariance_neighbours_is_a_config_error() -> None:
+    """A frame with fewer points than target.neighbours gets no covariances: min_points must refuse it."""
+    with pytest.raises(ValueError, match=re.escape("min_points (9) must be at least target.neighbours (10)")):
+        LocaliseConfig(min_points=9, target=TargetConfig(neighbours=10))
+    assert LocaliseConfig(min_points=10, target=TargetConfig(neighbours=10)).min_points == 10
+
+
 def test_a_fit_that_has_not_converged_within_max_iterations_is_refused() -> None:
     start = se2_to_se3(0.04, 0.0, 0.0)
     (result, shown), = run(localiser(start, max_iterations=1), frame_points(), 1)

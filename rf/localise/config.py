@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 
 class _Model(BaseModel):
@@ -66,3 +66,12 @@ class LocaliseConfig(_Model):
     threads: int = Field(1, ge=1, le=16, description="small_gicp threads per registration")
     target: TargetConfig = TargetConfig()
     changes: ChangeConfig = ChangeConfig()
+
+    @model_validator(mode="after")
+    def _enough_points_for_covariances(self) -> "LocaliseConfig":
+        # A frame's covariances are estimated from target.neighbours of its own points; a frame with
+        # fewer gets none (small_gicp leaves them unset), so min_points must refuse such frames.
+        if self.min_points < self.target.neighbours:
+            raise ValueError(f"min_points ({self.min_points}) must be at least target.neighbours "
+                             f"({self.target.neighbours}): a frame's covariances are estimated from that many of its points")
+        return self
