@@ -6,6 +6,8 @@ the robot along them.
 
 from __future__ import annotations
 
+from typing import Annotated
+
 from pydantic import BaseModel, ConfigDict, Field
 
 
@@ -22,4 +24,5 @@ class GoalsConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
     radius_m: float = Field(0.12, gt=0.0, le=5.0, description="base within this of a goal reaches it")
-    routes: dict[str, list[GoalPoint]] = Field(default_factory=dict)
+    # A name, never "": the server's GoalTracker takes a falsy route for none (it would never time it).
+    routes: dict[Annotated[str, Field(min_length=1)], list[GoalPoint]] = Field(default_factory=dict)

@@ -257,8 +257,7 @@ class StudyRunner:
                 rt.goals.changed.subscribe(self._on_goals),
             ]
             status = rt.goals.select(trial.route)  # the first goal appears: the paper's timer starts
-            self._running.started_s = status.started_s if status.started_s is not None else self._running.started_s
-            self._running.started_wall_s = status.started_wall_s or self._running.started_wall_s
+            self._running.started_s, self._running.started_wall_s = status.started_s, status.started_wall_s
             select_route = getattr(rt.link, "select_route", None)  # the simulator times its own goals too
             if select_route is not None:
                 select_route(trial.route)
@@ -395,13 +394,13 @@ class StudyRunner:
             return
         running.finishing = True
         # Closing the recording joins its writer: not on the link's odometry thread.
-        threading.Thread(target=self._complete, name="study-trial-end", daemon=True).start()
+        threading.Thread(target=self._complete, args=(running,), name="study-trial-end", daemon=True).start()
 
-    def _complete(self) -> None:
+    def _complete(self, running: _Running) -> None:
         with self._lock:
-            if self.phase != "running":
+            if self._running is not running:  # aborted before this got the lock (and maybe started again)
                 return
-            practice = self._running.practice
+            practice = running.practice
             self._end("completed", "")
             if practice:  # the real trial of this condition comes next
                 self._prepare()
@@ -424,11 +423,15 @@ class StudyRunner:
         self._running = None
         rt.arbiter.stop()
         goals = rt.goals.status()
-        finished = status == "completed" and goals.finished_s is not None
-        end_s = goals.finished_s if finished else rt.link_now_s()
-        end_wall_s = goals.finished_wall_s if finished else time.time()
+        if status == "completed":  # the route's last goal reached (`_complete`): the goal tracker timed it
+            task_time_s = goals.finished_s - running.started_s
+            end_wall_s = goals.finished_wall_s
+            task_time_wall_s = end_wall_s - running.started_wall_s
+        else:
+            task_time_s = task_time_wall_s = None
+            end_wall_s = time.time()
         reached = [e.data["stamp_link_s"] for e in goals.events
-                   if e.kind == "goal_reached" and e.data.get("stamp_link_s", -np.inf) >= running.started_s]
+                   if e.kind == "goal_reached" and e.data["stamp_link_s"] >= running.started_s]
         marks = [running.started_s] + reached
         splits = [b - a for a, b in zip(marks, marks[1:])]
         if running.recording:
@@ -440,8 +443,7 @@ class StudyRunner:
             order_index=trial.position, condition=trial.condition, route=trial.route, status=status,
             practice=running.practice, redo=running.redo, abort_reason=reason,
             start_time_utc=_utc(running.started_wall_s), end_time_utc=_utc(end_wall_s),
-            task_time_s=(end_s - running.started_s) if status == "completed" else None,
-            task_time_wall_s=(end_wall_s - running.started_wall_s) if status == "completed" else None,
+            task_time_s=task_time_s, task_time_wall_s=task_time_wall_s,
             splits_s=splits, collisions=running.collisions, estops=running.estops,
             estops_driveby=running.estops_driveby, path_length_m=running.path_length_m,
             mean_speed_mps=float(np.mean(speeds)), max_speed_mps=float(np.max(speeds)), recording=running.recording,

@@ -248,3 +248,242 @@ def test_a_trial_records_to_the_results_dir_under_its_own_name_unless_an_operato
     runner.start(practice=practice)
     assert pathlib.Path(runtime.recording.status()["path"]) == own
     runner.abort("test over")
+    assert pathlib.Path(runtime.recording.status()["path"]) == own  # still running after the trial
+    with open(runner.results_path, newline="") as f:
+        assert list(csv.DictReader(f))[-1]["recording"] == ""
+
+
+class ClockedLink(ReportingPlacingLink):
+    """A reporting placing link with the simulator's `now_s`: the link clock (the goal tracker's and
+    the runner's) is the test's `clock_s`. `place_error`: what putting the robot down raises."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.clock_s = 0.0
+        self.place_error: Exception | None = None
+
+    def now_s(self) -> float:
+        return self.clock_s
+
+    def place_at_route_start(self, route: str) -> float:
+        if self.place_error is not None:
+            raise self.place_error
+        return super().place_at_route_start(route)
+
+
+class WallClock:
+    """Stands in for server.goals' `time` module: the goal tracker's wall clock is the test's `now_s`."""
+
+    def __init__(self, now_s: float) -> None:
+        self.now_s = now_s
+
+    def time(self) -> float:
+        return self.now_s
+
+
+@pytest.fixture
+def timed_study(tmp_path, monkeypatch):
+    """(runtime, link, wall): the study over a ClockedLink, the goal tracker's wall clock at 1000 s."""
+    import server.goals
+
+    wall = WallClock(1000.0)
+    monkeypatch.setattr(server.goals, "time", wall)
+    link = ClockedLink()
+    with study_runtime(tmp_path, link, False) as runtime:
+        yield runtime, link, wall
+
+
+def reach_goals(runtime, stamps_link_s, wall=None, walls_s=()) -> None:
+    """The robot reaches the running trial's goals in turn at `stamps_link_s` (and, given, the
+    tracker's wall clock at `walls_s`), as the runtime feeds the tracker from odometry."""
+    route = runtime.study.trial.route
+    goals = runtime.goals.status().routes[route]
+    assert len(stamps_link_s) == len(goals)
+    for k, ((x_m, y_m), stamp_s) in enumerate(zip(goals, stamps_link_s)):
+        if walls_s:
+            wall.now_s = walls_s[k]
+        runtime.goals.update(x_m, y_m, stamp_s)
+
+
+def ended(runner) -> None:
+    """Wait for the trial's end (written on its own thread, under the runner's lock)."""
+    wait_for(lambda: runner.status()["phase"] != "running", what="the trial's end")
+
+
+def rows(runner) -> list[dict]:
+    import csv
+
+    with open(runner.results_path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_a_completed_trial_s_row_times_it_by_the_goal_tracker_in_link_and_wall_clocks(timed_study) -> None:
+    """Task time: the first goal shown (the tracker's route start) to the last reached (its finish),
+    not the trial's start state before it nor the link's clock when the row is written; splits per
+    goal; what happened during the trial counted; the next trial ready, the recording closed."""
+    from rf.links.base import LinkEvent, Odometry
+
+    import viser.transforms as vtf
+    import numpy as np
+
+    runtime, link, wall = timed_study
+    runner = runtime.study
+    runner.select_participant(1)
+    trial = runner.trial
+    link.clock_s = 10.0
+    # The link's clock moves on between the start state (noted) and the first goal shown.
+    runtime.server_events.subscribe(
+        lambda e: setattr(link, "clock_s", 10.25) if e.kind == "trial_start_state" else None)
+    runner.start()
+    # During the trial: odometry 5 m apart at 0.1 and 0.4 m/s (backwards), two collisions, one
+    # e-stop by the driver and one by someone else.
+    link.odometry.publish(Odometry(10.5, vtf.SE3.identity(), 0.1))
+    link.odometry.publish(Odometry(11.0, vtf.SE3.from_translation(np.array([3.0, 4.0, 0.0])), -0.4))
+    for wall_name in ("wall_a", "wall_b"):
+        link.events.publish(LinkEvent(0.0, "collision", f"bumped {wall_name}"))
+    runtime.arbiter.estop("the driver's", by_driver=True)
+    runtime.arbiter.estop("a passer-by's", by_driver=False)
+    runtime.arbiter.reset_estop()
+    link.clock_s = 30.0  # the link's now when the row is written: not the finish
+    reach_goals(runtime, (12.25, 15.75, 19.25), wall, (1010.0, 1020.0, 1042.5))
+    ended(runner)
+    (row,) = rows(runner)
+    assert {k: row[k] for k in (
+        "participant", "trial_id", "order_index", "status", "practice", "redo", "abort_reason", "start_time_utc",
+        "end_time_utc", "task_time_s", "task_time_wall_s", "split_T1_s", "split_T2_s", "split_T3_s", "collisions",
+        "estops", "estops_driveby", "path_length_m", "mean_speed_mps", "max_speed_mps")} == {
+        "participant": "P01", "trial_id": f"P01-{trial.position}", "order_index": str(trial.position),
+        "status": "completed", "practice": "False", "redo": "False", "abort_reason": "",
+        "start_time_utc": "1970-01-01T00:16:40.000+00:00", "end_time_utc": "1970-01-01T00:17:22.500+00:00",
+        "task_time_s": "9.0000", "task_time_wall_s": "42.5000",  # 19.25 − 10.25 s; 1042.5 − 1000 s
+        "split_T1_s": "2.000", "split_T2_s": "3.500", "split_T3_s": "3.500",
+        "collisions": "2", "estops": "1", "estops_driveby": "1",
+        "path_length_m": "5.0000", "mean_speed_mps": "0.2500", "max_speed_mps": "0.4000"}
+    assert runner.last_result.task_time_s == 9.0
+    assert runner.phase == "ready" and runner.trial == runner.sessions[0][1]  # the participant's next trial
+    assert runtime.recording.status() is None and row["recording"]  # its own recording, closed
+    assert runtime.goals.status().active_route is None  # no goal shown until the next start
+
+
+def test_a_participant_s_session_skips_completed_trials_until_done(timed_study) -> None:
+    """Selecting a participant again readies their first trial not completed (other participants'
+    rows and practice runs do not count); a goal reached at the route's start instant is its
+    trial's (split 0), earlier trials' goals are not; after the last trial the participant is done
+    with no trial locked; a redo of a completed trial is marked."""
+    runtime, link, _ = timed_study
+    runner = runtime.study
+
+    def run(start_link_s: float, first_goal_s: float, practice: bool = False) -> dict:
+        link.clock_s = start_link_s
+        runner.start(practice=practice)
+        reach_goals(runtime, (first_goal_s, first_goal_s + 1.0, first_goal_s + 2.5))
+        ended(runner)
+        return rows(runner)[-1]
+
+    runner.select_participant(1)
+    run(100.0, 101.0)
+    assert runner.trial.position == 2
+    runner.select_participant(2)
+    assert runner.trial == runner.sessions[1][0]  # P01's completed trial is not P02's
+    runner.select_participant(1)
+    assert runner.trial == runner.sessions[0][1]
+    practice = run(200.0, 201.0, practice=True)
+    assert (practice["practice"], practice["status"], practice["order_index"]) == ("True", "completed", "2")
+    assert runner.trial.position == 2  # the real trial of the condition comes next
+    runner.select_participant(1)
+    assert runner.trial.position == 2  # a completed practice run is not a completed trial
+    second = run(300.0, 300.0)
+    assert (second["task_time_s"], second["split_T1_s"], second["split_T2_s"], second["split_T3_s"]) == (
+        "2.5000", "0.000", "1.000", "1.500")
+    assert (second["mean_speed_mps"], second["max_speed_mps"], second["path_length_m"]) == (
+        "0.0000", "0.0000", "0.0000")  # no odometry during the trial
+    run(400.0, 401.0)
+    assert runner.phase == "done" and runner.trial is None and runner.lock_reason() is None
+    assert runner.telemetry()["condition"] is None and runner.camera_lock is None
+    runner.select_participant(1)
+    assert runner.phase == "done" and runner.trial is None
+    assert [(r["order_index"], r["status"], r["practice"]) for r in rows(runner)] == [
+        ("1", "completed", "False"), ("2", "completed", "True"), ("2", "completed", "False"),
+        ("3", "completed", "False")]
+    runner.redo(1, 2)
+    redo = run(500.0, 501.0)
+    assert (redo["order_index"], redo["status"], redo["redo"]) == ("2", "completed", "True")
+    assert runner.phase == "done"
+
+
+def test_a_trial_aborted_and_started_again_as_its_last_goal_is_reached_is_not_ended_by_that_finish(
+        timed_study) -> None:
+    """The finish's end runs on its own thread; an abort and a new start can take the runner first
+    (the experimenter's requests). That end must leave the new run alone (it had completed it at
+    once, timed to the link's now)."""
+    runtime, link, _ = timed_study
+    runner = runtime.study
+    runner.select_participant(1)
+    link.clock_s = 100.0
+    runner.start()
+    with runner._lock:  # held here, the finish's end waits while the abort and the start run
+        reach_goals(runtime, (101.0, 102.0, 103.0))
+        ends = [t for t in threading.enumerate() if t.name == "study-trial-end"]
+        assert ends
+        runner.abort("restarted")
+        runner.start()
+    for end in ends:
+        end.join(5.0)
+        assert not end.is_alive()
+    assert [(r["order_index"], r["status"]) for r in rows(runner)] == [("1", "aborted")]
+    assert runner.phase == "running" and runner.trial.position == 1
+    runner.abort("test over")
+
+
+def test_a_start_refused_or_failing_leaves_the_trial_ready(timed_study) -> None:
+    from rf.links.base import LinkDown
+    from server.study import StudyError
+
+    runtime, link, _ = timed_study
+    runner = runtime.study
+    with pytest.raises(StudyError, match=r"^no trial is ready to start \(phase idle\); choose a participant$"):
+        runner.start()
+    runner.select_participant(1)
+    trial = runner.trial
+    link.place_error = LinkDown("the simulator is closed")
+    with pytest.raises(LinkDown):
+        runner.start()
+    assert runner.phase == "ready" and runner.trial == trial and runtime.recording.status() is None
+    link.place_error = None
+    runner.start()
+    assert runner.phase == "running" and runner.trial == trial
+    runner.abort("test over")
+
+
+def test_a_trial_s_recording_is_named_by_its_utc_start_whatever_the_local_zone(quick_study, monkeypatch) -> None:
+    import datetime
+    import re
+    import time
+
+    runner = quick_study.study
+    runner.select_participant(1)
+    try:
+        with monkeypatch.context() as m:
+            m.setenv("TZ", "UTC-14")  # POSIX: local time 14 h ahead of UTC
+            time.tzset()
+            before = datetime.datetime.now(datetime.timezone.utc)
+            runner.start()
+            after = datetime.datetime.now(datetime.timezone.utc)
+    finally:
+        time.tzset()
+    name = pathlib.Path(quick_study.recording.status()["path"]).name
+    stamp = datetime.datetime.strptime(re.search(r"_(\d{8}T\d{12})\.mcap$", name).group(1), "%Y%m%dT%H%M%S%f")
+    assert before <= stamp.replace(tzinfo=datetime.timezone.utc) <= after, name
+    runner.abort("test over")
+
+
+def test_a_route_named_empty_is_refused_at_load() -> None:
+    """The goal tracker takes a falsy route for none: "" would be shown but never timed (the trial's
+    task time starts at the tracker's route start)."""
+    from pydantic import ValidationError
+
+    from rf.goals import GoalsConfig
+
+    with pytest.raises(ValidationError, match="at least 1 character"):
+        GoalsConfig(routes={"": [{"x_m": 0.0, "y_m": 0.0}]})
+    assert list(GoalsConfig(routes={"A": [{"x_m": 0.0, "y_m": 0.0}]}).routes) == ["A"]
