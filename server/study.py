@@ -242,7 +242,6 @@ class StudyRunner:
                     "study": self.design.name, "participant": f"P{trial.participant:02d}",
                     "position": trial.position, "condition": trial.condition, "route": trial.route,
                     "practice": practice, "redo": self._redo}))
-            self._running = _Running(trial, rt.link_now_s(), time.time(), recording, practice, self._redo)
             condition = self.design.conditions[trial.condition]
             rt.note("trial_start_state", f"P{trial.participant:02d} trial {trial.position}"
                     f"{' (practice)' if practice else ''}: {trial.condition} on route {trial.route} from its start",
@@ -250,14 +249,16 @@ class StudyRunner:
                     max_linear_mps=condition.max_linear_mps, max_angular_rps=condition.max_angular_rps,
                     pose_world=list(rt.pose_2d() or ()), practice=practice, redo=self._redo,
                     sim_backlog_dropped_s=self.backlog_dropped_s)
+            status = rt.goals.select(trial.route)  # the first goal appears: the paper's timer starts
+            self._running = _Running(trial, status.started_s, status.started_wall_s, recording, practice, self._redo)
+            # From here (the robot stands stopped at the route's start): its odometry, collisions,
+            # e-stops and goals reached are the trial's.
             self._unsubscribe = [
                 rt.link.odometry.subscribe(self._on_odometry),
                 rt.link.events.subscribe(self._on_event),
                 rt.arbiter.events.subscribe(self._on_event),
                 rt.goals.changed.subscribe(self._on_goals),
             ]
-            status = rt.goals.select(trial.route)  # the first goal appears: the paper's timer starts
-            self._running.started_s, self._running.started_wall_s = status.started_s, status.started_wall_s
             select_route = getattr(rt.link, "select_route", None)  # the simulator times its own goals too
             if select_route is not None:
                 select_route(trial.route)
