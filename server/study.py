@@ -250,6 +250,9 @@ class StudyRunner:
                     pose_world=list(rt.pose_2d() or ()), practice=practice, redo=self._redo,
                     sim_backlog_dropped_s=self.backlog_dropped_s)
             status = rt.goals.select(trial.route)  # the first goal appears: the paper's timer starts
+            select_route = getattr(rt.link, "select_route", None)  # the simulator times its own goals too
+            if select_route is not None:
+                select_route(trial.route)
             self._running = _Running(trial, status.started_s, status.started_wall_s, recording, practice, self._redo)
             # From here (the robot stands stopped at the route's start): its odometry, collisions,
             # e-stops and goals reached are the trial's.
@@ -259,9 +262,6 @@ class StudyRunner:
                 rt.arbiter.events.subscribe(self._on_event),
                 rt.goals.changed.subscribe(self._on_goals),
             ]
-            select_route = getattr(rt.link, "select_route", None)  # the simulator times its own goals too
-            if select_route is not None:
-                select_route(trial.route)
             self.phase = "running"
             log.info("study %s: P%02d trial %d (%s, route %s)%s started", self.design.name, trial.participant,
                      trial.position, trial.condition, trial.route, " practice" if practice else "")

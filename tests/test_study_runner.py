@@ -487,3 +487,29 @@ def test_a_route_named_empty_is_refused_at_load() -> None:
     with pytest.raises(ValidationError, match="at least 1 character"):
         GoalsConfig(routes={"": [{"x_m": 0.0, "y_m": 0.0}]})
     assert list(GoalsConfig(routes={"A": [{"x_m": 0.0, "y_m": 0.0}]}).routes) == ["A"]
+
+
+def test_an_odometry_sample_in_flight_as_the_trial_is_aborted_is_dropped_quietly(timed_study, caplog) -> None:
+    """The link hands a sample to its listeners in turn, and the experimenter's abort can land
+    between two of them (here: from the listener before the runner's): the runner's listener then
+    finds no trial, neither failing nor counting the sample into the aborted trial's row."""
+    import logging
+
+    import numpy as np
+    import viser.transforms as vtf
+
+    from rf.links.base import Odometry
+
+    runtime, link, _ = timed_study
+    runner = runtime.study
+    runner.select_participant(1)
+    link.odometry.subscribe(lambda odom: runner.abort("aborted mid-sample") if odom.stamp_s == 50.0 else None)
+    runner.start()  # its listeners come after the one above
+    link.odometry.publish(Odometry(49.0, vtf.SE3.identity()))
+    with caplog.at_level(logging.ERROR):
+        link.odometry.publish(Odometry(50.0, vtf.SE3.from_translation(np.array([1.0, 0.0, 0.0])), 0.3))
+    assert not [r.getMessage() for r in caplog.records if r.levelno >= logging.ERROR]
+    row = rows(runner)[-1]
+    assert (row["status"], row["abort_reason"], row["path_length_m"], row["max_speed_mps"]) == (
+        "aborted", "aborted mid-sample", "0.0000", "0.0000")
+    assert runner.phase == "ready"
