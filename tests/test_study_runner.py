@@ -2,7 +2,9 @@
 3D view on loopback): a participant's trial is prepared with the robot stopped before it is put
 at the route's start, and a view that connects or reloads during a camera-locked trial comes up
 in the locked mode; and, against the real simulator, a trial's collision is counted in its row.
-(tests/test_study.py runs whole sessions against the simulator.)"""
+With a link clock and the goal tracker's wall clock set by the test: what a completed trial's row
+says (task times, splits, counts), a participant's session to 'done', a start that fails, a finish
+or a sample racing an abort. (tests/test_study.py runs whole sessions against the simulator.)"""
 
 from __future__ import annotations
 
@@ -321,10 +323,10 @@ def test_a_completed_trial_s_row_times_it_by_the_goal_tracker_in_link_and_wall_c
     """Task time: the first goal shown (the tracker's route start) to the last reached (its finish),
     not the trial's start state before it nor the link's clock when the row is written; splits per
     goal; what happened during the trial counted; the next trial ready, the recording closed."""
-    from rf.links.base import LinkEvent, Odometry
-
-    import viser.transforms as vtf
     import numpy as np
+    import viser.transforms as vtf
+
+    from rf.links.base import LinkEvent, Odometry
 
     runtime, link, wall = timed_study
     runner = runtime.study
