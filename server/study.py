@@ -242,7 +242,6 @@ class StudyRunner:
                     "study": self.design.name, "participant": f"P{trial.participant:02d}",
                     "position": trial.position, "condition": trial.condition, "route": trial.route,
                     "practice": practice, "redo": self._redo}))
-            self._running = _Running(trial, rt.link_now_s(), time.time(), recording, practice, self._redo)
             condition = self.design.conditions[trial.condition]
             rt.note("trial_start_state", f"P{trial.participant:02d} trial {trial.position}"
                     f"{' (practice)' if practice else ''}: {trial.condition} on route {trial.route} from its start",
@@ -250,18 +249,19 @@ class StudyRunner:
                     max_linear_mps=condition.max_linear_mps, max_angular_rps=condition.max_angular_rps,
                     pose_world=list(rt.pose_2d() or ()), practice=practice, redo=self._redo,
                     sim_backlog_dropped_s=self.backlog_dropped_s)
+            status = rt.goals.select(trial.route)  # the first goal appears: the paper's timer starts
+            select_route = getattr(rt.link, "select_route", None)  # the simulator times its own goals too
+            if select_route is not None:
+                select_route(trial.route)
+            self._running = _Running(trial, status.started_s, status.started_wall_s, recording, practice, self._redo)
+            # From here (the robot stands stopped at the route's start): its odometry, collisions,
+            # e-stops and goals reached are the trial's.
             self._unsubscribe = [
                 rt.link.odometry.subscribe(self._on_odometry),
                 rt.link.events.subscribe(self._on_event),
                 rt.arbiter.events.subscribe(self._on_event),
                 rt.goals.changed.subscribe(self._on_goals),
             ]
-            status = rt.goals.select(trial.route)  # the first goal appears: the paper's timer starts
-            self._running.started_s = status.started_s if status.started_s is not None else self._running.started_s
-            self._running.started_wall_s = status.started_wall_s or self._running.started_wall_s
-            select_route = getattr(rt.link, "select_route", None)  # the simulator times its own goals too
-            if select_route is not None:
-                select_route(trial.route)
             self.phase = "running"
             log.info("study %s: P%02d trial %d (%s, route %s)%s started", self.design.name, trial.participant,
                      trial.position, trial.condition, trial.route, " practice" if practice else "")
@@ -395,13 +395,13 @@ class StudyRunner:
             return
         running.finishing = True
         # Closing the recording joins its writer: not on the link's odometry thread.
-        threading.Thread(target=self._complete, name="study-trial-end", daemon=True).start()
+        threading.Thread(target=self._complete, args=(running,), name="study-trial-end", daemon=True).start()
 
-    def _complete(self) -> None:
+    def _complete(self, running: _Running) -> None:
         with self._lock:
-            if self.phase != "running":
+            if self._running is not running:  # aborted before this got the lock (and maybe started again)
                 return
-            practice = self._running.practice
+            practice = running.practice
             self._end("completed", "")
             if practice:  # the real trial of this condition comes next
                 self._prepare()
@@ -424,11 +424,15 @@ class StudyRunner:
         self._running = None
         rt.arbiter.stop()
         goals = rt.goals.status()
-        finished = status == "completed" and goals.finished_s is not None
-        end_s = goals.finished_s if finished else rt.link_now_s()
-        end_wall_s = goals.finished_wall_s if finished else time.time()
+        if status == "completed":  # the route's last goal reached (`_complete`): the goal tracker timed it
+            task_time_s = goals.finished_s - running.started_s
+            end_wall_s = goals.finished_wall_s
+            task_time_wall_s = end_wall_s - running.started_wall_s
+        else:
+            task_time_s = task_time_wall_s = None
+            end_wall_s = time.time()
         reached = [e.data["stamp_link_s"] for e in goals.events
-                   if e.kind == "goal_reached" and e.data.get("stamp_link_s", -np.inf) >= running.started_s]
+                   if e.kind == "goal_reached" and e.data["stamp_link_s"] >= running.started_s]
         marks = [running.started_s] + reached
         splits = [b - a for a, b in zip(marks, marks[1:])]
         if running.recording:
@@ -440,8 +444,7 @@ class StudyRunner:
             order_index=trial.position, condition=trial.condition, route=trial.route, status=status,
             practice=running.practice, redo=running.redo, abort_reason=reason,
             start_time_utc=_utc(running.started_wall_s), end_time_utc=_utc(end_wall_s),
-            task_time_s=(end_s - running.started_s) if status == "completed" else None,
-            task_time_wall_s=(end_wall_s - running.started_wall_s) if status == "completed" else None,
+            task_time_s=task_time_s, task_time_wall_s=task_time_wall_s,
             splits_s=splits, collisions=running.collisions, estops=running.estops,
             estops_driveby=running.estops_driveby, path_length_m=running.path_length_m,
             mean_speed_mps=float(np.mean(speeds)), max_speed_mps=float(np.max(speeds)), recording=running.recording,
