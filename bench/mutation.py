@@ -123,8 +123,10 @@ GROUPS = (
     # the ten simulated minutes (7 s a run, reaching 32 of the 42 functions: it made every
     # surviving mutant cost 7 s; tests/test_recorder_messages.py's four seconds hold the flushes
     # and stats in 0.1 s) nor the two that time a slow frame encode or a runtime (9 s and 5 s).
+    # The live Foxglove sink: tests/test_record_foxglove_live.py's client on the sink alone (0.2 s;
+    # test_record.py's test_foxglove_live_serves_the_same_channels runs a sim session for it).
     Group("record", ("rf/record/recorder.py", "rf/record/sinks.py"),
-          ("tests/test_recorder_messages.py",
+          ("tests/test_recorder_messages.py", "tests/test_record_foxglove_live.py",
            "tests/test_record.py::test_a_stalled_writer_drops_only_frames_and_never_blocks_the_callers",
            "tests/test_record.py::test_close_writes_every_command_and_event_queued_before_it",
            "tests/test_record.py::test_exports_give_the_corrected_and_the_odometry_trajectory",
