@@ -148,11 +148,16 @@ def test_wheel_only_odometry(port_path: str, board: SimulatedOpencr) -> None:
 
 
 def test_battery_voltage(link: OpencrLink) -> None:
+    odometry_stamps_s: list[float] = []
+    link.odometry.subscribe(lambda odom: odometry_stamps_s.append(odom.stamp_s))
     got = []
     link.battery.subscribe(got.append)
     link.config.battery_period_s = 0.05
-    wait_for(lambda: bool(got), what="battery reading")
+    wait_for(lambda: len(got) >= 2, what="two battery readings")
     assert got[0].voltage_v == pytest.approx(12.0)
+    # Stamped like the odometry of the same state read (the second reading's read came after both
+    # subscriptions, so its odometry is in the list).
+    assert got[1].stamp_s in odometry_stamps_s
 
 
 def test_corrupted_reply_is_rejected_and_survived(port_path: str, board: SimulatedOpencr) -> None:
@@ -202,6 +207,61 @@ def test_stopped_link_stops_heartbeat_and_board_stops_wheels(port_path: str, boa
     # loaded machine): the 500 ms rule, then promptly (a 5 ms physics step, plus jitter).
     assert 0.5 <= board.last_heartbeat_stop_delay_s < 0.8
     lk._close_port()
+
+
+def test_the_port_is_opened_at_the_baud_rate_with_writes_that_time_out(link: OpencrLink) -> None:
+    """A port that stops taking bytes (a hung USB hub) must not hold a caller's send_velocity, or the
+    I/O thread, for long: a write gives up within 0.5 s (SerialTimeoutException, a SerialException:
+    the link is reported lost). The board's own pty ignores the rate and never stops draining, so
+    these are read off the open port."""
+    port = link._port
+    assert port.baudrate == link.config.baudrate == 1_000_000
+    assert port.write_timeout is not None and 0 < port.write_timeout <= 0.5
+
+
+def test_close_waits_for_the_io_thread(link: OpencrLink) -> None:
+    """A listener of the link's odometry (called on its I/O thread) is still busy when close() is
+    called: close() returns only once it has finished and the thread is gone."""
+    inside, release = threading.Event(), threading.Event()
+
+    def busy_listener(_: Odometry) -> None:
+        inside.set()
+        assert release.wait(10)
+
+    link.odometry.subscribe(busy_listener)
+    assert inside.wait(5)
+    closer = threading.Thread(target=link.close)
+    closer.start()
+    closer.join(0.5)  # close() itself waits up to 2 s for the thread, so it cannot be done yet
+    closing_while_busy = closer.is_alive()
+    release.set()
+    closer.join(10)
+    assert closing_while_busy and not closer.is_alive()
+    assert "opencr-link" not in [t.name for t in threading.enumerate()]
+
+
+class WatchedStop(threading.Event):
+    """The link's stop event, keeping how long each wait on it was allowed to last."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.waits_s: list[float | None] = []
+
+    def wait(self, timeout: float | None = None) -> bool:
+        self.waits_s.append(timeout)
+        return super().wait(timeout)
+
+
+def test_reconnect_attempts_back_off_doubling_up_to_reconnect_max_s(port_path: str) -> None:
+    """No port: the waits between attempts double from reconnect_min_s and stay at reconnect_max_s."""
+    lk = OpencrLink(OpencrLinkConfig(port=port_path, reconnect_min_s=0.01, reconnect_max_s=0.08))
+    lk._stop = stop = WatchedStop()
+    lk.start()
+    try:
+        wait_for(lambda: len(stop.waits_s) >= 6, what="six attempts")
+    finally:
+        lk.close()
+    assert stop.waits_s[:6] == [0.01, 0.02, 0.04, 0.08, 0.08, 0.08]  # (doubling is exact in binary)
 
 
 def test_close_commands_zero(link: OpencrLink, board: SimulatedOpencr, port_path: str) -> None:
