@@ -60,6 +60,10 @@ class Group:
     files: tuple[str, ...]  # modules to mutate, repository paths
     tests: tuple[str, ...]  # test files that hold them
     functions: tuple[str, ...]  # mutant-name globs: which functions of `files` count
+    # mutmut's process_isolation: "fork" forks each mutant's run from the process that ran the
+    # stats; "forkserver" from a server that only collected the tests (for tests that start
+    # something not fork-safe: foxglove-sdk's runtime threads, once started, are gone in a fork).
+    process_isolation: str = "fork"
 
 
 GROUPS = (
@@ -133,7 +137,7 @@ GROUPS = (
            "tests/test_recorder_behind.py::test_a_failing_recorder_reports_itself_and_the_callers_carry_on",
            "tests/test_recorder_behind.py::test_a_late_writer_records_the_correction_shown_with_each_sample",
            "tests/test_recorder_behind.py::test_a_failing_frame_writer_stops_the_message_writer_too_and_nothing_queues_after"),
-          ("rf.record.recorder.*", "rf.record.sinks.*")),
+          ("rf.record.recorder.*", "rf.record.sinks.*"), process_isolation="forkserver"),
 )
 
 
@@ -172,6 +176,7 @@ def stage(group: Group, tree: pathlib.Path, root: pathlib.Path) -> pathlib.Path:
         f'also_copy = {toml_list(["configs", "web", "bench"])}',
         f"pytest_add_cli_args_test_selection = {toml_list(tests)}",
         f"timeout_multiplier = {TIMEOUT_MULTIPLIER}",
+        f'process_isolation = "{group.process_isolation}"',
         "do_not_mutate_patterns = [" + ", ".join("'" + p + "'" for p in DO_NOT_MUTATE_PATTERNS) + "]",
         "",
     ])
