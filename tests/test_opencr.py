@@ -219,25 +219,28 @@ def test_the_port_is_opened_at_the_baud_rate_with_writes_that_time_out(link: Ope
     assert port.write_timeout is not None and 0 < port.write_timeout <= 0.5
 
 
-def test_close_waits_for_the_io_thread(link: OpencrLink) -> None:
-    """A listener of the link's odometry (called on its I/O thread) is still busy when close() is
-    called: close() returns only once it has finished and the thread is gone."""
+def test_close_waits_for_the_io_thread_and_gives_up_on_a_stuck_one(link: OpencrLink) -> None:
+    """A listener of the link's odometry (called on its I/O thread) does not return: close() waits
+    for the thread (it has not returned half a second on) but not for ever (it gives up after its
+    own 2 s), so a bug elsewhere cannot hang the server's shutdown."""
     inside, release = threading.Event(), threading.Event()
 
-    def busy_listener(_: Odometry) -> None:
+    def stuck_listener(_: Odometry) -> None:
         inside.set()
-        assert release.wait(10)
+        assert release.wait(30)
 
-    link.odometry.subscribe(busy_listener)
+    link.odometry.subscribe(stuck_listener)
     assert inside.wait(5)
     closer = threading.Thread(target=link.close)
     closer.start()
-    closer.join(0.5)  # close() itself waits up to 2 s for the thread, so it cannot be done yet
-    closing_while_busy = closer.is_alive()
+    closer.join(0.5)  # close() waits up to 2 s for the thread, so it cannot be done yet
+    waited = closer.is_alive()
+    closer.join(10)  # ... and no longer than that (10: a loaded machine's slack)
+    gave_up = not closer.is_alive()
     release.set()
     closer.join(10)
-    assert closing_while_busy and not closer.is_alive()
-    assert "opencr-link" not in [t.name for t in threading.enumerate()]
+    assert waited and gave_up and link.status.state is LinkState.CLOSED
+    wait_for(lambda: "opencr-link" not in [t.name for t in threading.enumerate()], what="the I/O thread to end")
 
 
 class WatchedStop(threading.Event):
