@@ -15,6 +15,7 @@ from fastapi import Depends, FastAPI, WebSocket
 from starlette.testclient import TestClient, WebSocketDenialResponse
 
 from server.auth import COOKIE, AuthPolicy, TokenGateMiddleware, presented_token, require_token, websocket_authorised
+from server.security import single_robot_path
 from support import refused_without_denial_extension
 
 TOKEN = "s3cret=="  # base64-like: its padding holds '=' (a cookie value may)
@@ -113,10 +114,12 @@ def gated_app(open_viewing: bool) -> FastAPI:
         return None
 
     for method, path in (("POST", "/api/v1/stop"), ("POST", "/api/v1/estop"), ("POST", "/api/v1/drive"),
-                         ("PUT", "/api/v1/teleop/caps"), ("GET", "/api/v1/stop")):
+                         ("PUT", "/api/v1/teleop/caps"), ("GET", "/api/v1/stop"),
+                         ("POST", "/api/v1/robots/b1/stop"), ("POST", "/api/v1/robots/b1/estop"),
+                         ("POST", "/api/v1/robots/b1/drive"), ("POST", "/api/v1/robots/stop")):
         app.add_api_route(path, lambda: {"ok": True}, methods=[method], name=f"{method} {path}")
 
-    for path in ("/api/v1/teleop", "/api/v1/live/points"):
+    for path in ("/api/v1/teleop", "/api/v1/live/points", "/api/v1/robots/b1/teleop", "/api/v1/robots/b1/live/points"):
         @app.websocket(path)
         async def ws(websocket: WebSocket) -> None:
             await websocket.accept()
@@ -161,6 +164,34 @@ def test_the_gate_refuses_everything_without_the_token_but_stopping_and_the_logi
             assert client.get("/api/v1/state", headers=headers).json() == {"state": 1}
         with client.websocket_connect(f"/api/v1/live/points?token={TOKEN}") as ws:
             assert ws.receive_json() == {"open": True}
+
+
+@pytest.mark.parametrize("path, rule_path", [
+    ("/api/v1/robots/b1/stop", "/api/v1/stop"),
+    ("/api/v1/robots/b1/estop/reset", "/api/v1/estop/reset"),  # the rest whole, not its last part
+    ("/api/v1/robots/b1/", "/api/v1/robots/b1/"),  # no route under the robot: as it is
+    ("/api/v1/robots/b1", "/api/v1/robots/b1"),
+    ("/api/v1/robots//stop", "/api/v1/robots//stop"),  # no name: as it is
+    ("/api/v1/robots", "/api/v1/robots"),
+    ("/api/v1/stop", "/api/v1/stop"),
+    ("/viewer/robots/b1/stop", "/viewer/robots/b1/stop"),  # only under the API's robots prefix
+])
+def test_a_fleet_robots_path_is_named_as_its_default_robot_twin_for_the_rules(path: str, rule_path: str) -> None:
+    assert single_robot_path(path) == rule_path
+
+
+def test_the_gate_opens_a_fleet_robots_stop_and_teleop_socket_as_the_default_robots_and_nothing_else() -> None:
+    with TestClient(gated_app(open_viewing=False)) as client:
+        assert client.post("/api/v1/robots/b1/stop").json() == {"ok": True}
+        assert client.post("/api/v1/robots/b1/estop").json() == {"ok": True}
+        gate_refused(client.post("/api/v1/robots/b1/drive"))
+        gate_refused(client.post("/api/v1/robots/stop"))  # no robot named: not the stop route
+        with client.websocket_connect("/api/v1/robots/b1/teleop") as ws:
+            assert ws.receive_json() == {"open": True}
+        with pytest.raises(WebSocketDenialResponse) as refused:
+            with client.websocket_connect("/api/v1/robots/b1/live/points"):
+                pass
+        gate_refused(refused.value)
 
 
 def test_open_viewing_lets_reads_and_sockets_through_without_the_token_and_nothing_else() -> None:

@@ -8,6 +8,7 @@ import pathlib
 import socket
 
 import pytest
+from fastapi import FastAPI
 from starlette.testclient import TestClient, WebSocketDenialResponse
 
 from rf.config import parse_config
@@ -112,6 +113,23 @@ def test_a_refused_websocket_handshake_is_a_json_denial(rig) -> None:
         with client.websocket_connect("ws://127.0.0.1/api/v1/teleop", headers={"Origin": "http://evil.example"}):
             pass
     refused(denied.value, 403, "may not control this server")
+
+
+def test_a_fleet_robots_stop_and_estop_pass_from_any_origin_and_its_other_routes_do_not() -> None:
+    """Stopping is never refused (a page of any origin may stop a robot); under a fleet robot's
+    prefix too, and only its stop and e-stop."""
+    app = FastAPI()
+    for path in ("/api/v1/robots/b1/stop", "/api/v1/robots/b1/estop", "/api/v1/robots/b1/drive", "/api/v1/robots/stop"):
+        app.add_api_route(path, lambda: {"ok": True}, methods=["POST"], name=path)
+    app.add_middleware(BrowserGuardMiddleware, guard=BrowserGuard.from_config("127.0.0.1"))
+    foreign = {"Origin": "http://evil.example", "Content-Type": "text/plain"}
+    with TestClient(app, base_url="http://127.0.0.1") as client:
+        assert client.post("/api/v1/robots/b1/stop", content="x", headers=foreign).json() == {"ok": True}
+        assert client.post("/api/v1/robots/b1/estop", content="x", headers=foreign).json() == {"ok": True}
+        refused(client.post("/api/v1/robots/b1/drive", content="{}", headers={**foreign, "Content-Type": "application/json"}),
+                403, "may not control this server")
+        refused(client.post("/api/v1/robots/stop", content="{}", headers={**foreign, "Content-Type": "application/json"}),
+                403, "may not control this server")
 
 
 def test_without_the_denial_extension_a_refused_websocket_is_closed_with_1008_and_the_reason() -> None:
