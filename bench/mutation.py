@@ -87,15 +87,17 @@ GROUPS = (
     # browser tests), xr.py (files and ETags, tests/test_xr_routes.py), foxglove_proxy.py (a byte
     # relay, tests/test_foxglove_proxy.py against foxglove-sdk) and ws_frames.py (frame limits, the
     # teleop group's tests/test_teleop_ws.py). Of api.py, the listed routes (the helpers they call
-    # are counted where they are reached: http_error in the teleop group).
+    # are counted where they are reached: http_error in the teleop group), and runtime_of/runtime_of_name,
+    # which pick each call's robot (the default one, or the fleet's named one: 404 naming the served
+    # ones). robots.py: the robots listing and the per-robot routes' 404 (server.fleet's robots).
     Group("routes", ("server/routes/*",),
           ("tests/test_routes_unit.py", "tests/test_token_rules.py", "tests/test_live_points_guard.py",
            "tests/test_teleop_ws.py"),
           tuple(f"server.routes.api.x_{f}__mutmut_*" for f in (
               "get_state", "drive", "stop", "estop", "estop_reset", "localise_reset", "lease_acquire",
-              "lease_release", "set_caps", "set_camera", "set_view", "select_goals"))
-          + ("server.routes.recording.x_recording_*", "server.routes.study.*", "server.routes.live_points.*",
-             "server.routes.teleop_ws.x_teleop__mutmut_*", "server.routes.session.*")),
+              "lease_release", "set_caps", "set_camera", "set_view", "select_goals", "runtime_of", "runtime_of_name"))
+          + ("server.routes.robots.*", "server.routes.recording.x_recording_*", "server.routes.study.*",
+             "server.routes.live_points.*", "server.routes.teleop_ws.x_teleop__mutmut_*", "server.routes.session.*")),
     Group("security", ("server/security.py", "server/auth.py"),
           ("tests/test_server_security.py::test_browser_guard_unit", "tests/test_browser_guard.py",
            "tests/test_auth_unit.py", "tests/test_token_rules.py", "tests/test_live_points_guard.py"),

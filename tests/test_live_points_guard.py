@@ -16,7 +16,7 @@ from starlette.testclient import TestClient
 from starlette.testclient import WebSocketDenialResponse
 
 from rf.config import parse_config
-from rf.fusion.cloud_packet import BYTES_PER_POINT, decode_cloud
+from rf.fusion.cloud_packet import BYTES_PER_POINT, decode_cloud, select_points
 from rf.fusion.live_cloud import LiveCloud
 from server.app import create_app
 from server.auth import AuthPolicy
@@ -126,3 +126,34 @@ def test_new_points_are_highlighted_only_when_asked() -> None:
     _, plain, _, _ = decode_cloud(cloud_message(cloud, 1000, 1, highlight_changes=False)[0])
     assert np.abs(shown.astype(int) - np.array(HIGHLIGHT_RGB)).max() <= 8  # (RGB565 on the wire)
     assert np.abs(plain.astype(int) - 90).max() <= 8
+
+
+def test_the_links_cut_keeps_the_near_field_and_thins_the_far_field_from_its_start_voxel() -> None:
+    from rf.fusion.view_thinning import thin_near_first
+    from server.routes.live_points import LinkThinning, cloud_message
+
+    rng = np.random.default_rng(5)
+    n = 2000  # a 2 m cube, the camera 0.5 m off its centre
+    cloud = LiveCloud(rng.uniform(-1, 1, (n, 3)).astype(np.float32), np.full((n, 3), 90, np.uint8),
+                      np.zeros(n, np.uint8), 12.5, 0.01, {}, vtf.SE3.from_translation(np.array([0.5, 0.0, 0.0])))
+    camera_world = np.array([0.5, 0.0, 0.0], np.float32)
+    cuts = {}
+    for far_voxel_start_m in (0.1, 0.3):  # the far field's first voxel size decides how much of it fits
+        link = LinkThinning(max_points=400, near_m=0.3, far_voxel_start_m=far_voxel_start_m)
+        message, kept = cloud_message(cloud, 1000, 1, link=link)
+        # The newest 1000 by the point budget, then the link's cut of those around the camera.
+        budgeted = cloud.points_world[select_points(cloud.age_frames, 1000)]
+        expected = budgeted[thin_near_first(budgeted, camera_world, 400, 0.3, far_voxel_start_m).keep]
+        points = decode_cloud(message)[0]
+        assert kept == len(points) == len(expected) < 400  # one point a voxel beyond 0.3 m fits
+        np.testing.assert_allclose(points, expected, atol=0.01)  # (quantised on the wire)
+        cuts[far_voxel_start_m] = kept
+    assert cuts[0.1] != cuts[0.3]
+
+
+def test_the_messages_defaults_are_highlighted_and_not_deflated() -> None:
+    """bench/bench_xr.py's figures are of messages made with the defaults."""
+    from server.routes.live_points import cloud_message
+
+    cloud = small_cloud(new=True)
+    assert cloud_message(cloud, 1000, 2) == cloud_message(cloud, 1000, 2, highlight_changes=True, deflate=False)

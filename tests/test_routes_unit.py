@@ -424,3 +424,133 @@ def test_session_shows_the_replay_when_the_link_replays_a_recording(tmp_path) ->
     finally:
         runtime.arbiter.close()
         link.close()
+
+
+class TaggedViews:
+    """The 3D view's side of PUT /camera, for views no browser has to open: each view's console tag
+    (`views`: client id → tag), the mode and followed robot each was set to, and the ids of views
+    that disconnected after the route listed them (the real viewer then raises KeyError)."""
+
+    def __init__(self, views: dict[int, str], gone: tuple[int, ...] = ()) -> None:
+        self.views, self.gone = views, gone
+        self.modes: dict[int, tuple[str, str | None]] = {}
+
+    def client_ids_for_tag(self, tag: str) -> list[int]:
+        return [cid for cid, t in self.views.items() if t == tag]
+
+    def set_camera_mode(self, client_id: int, mode: str, robot: str | None = None) -> None:
+        if client_id in self.gone:
+            raise KeyError(f"no viewer client {client_id}")
+        self.modes[client_id] = (mode, robot)
+
+
+ROBOT_A_RGB, ROBOT_B_RGB = (230, 120, 30), (40, 150, 230)
+
+
+@pytest.fixture
+def fleet_rig(tmp_path):
+    """Two robots served in process: a (the default, on a route-timing link) and b, each with its
+    own recording link, arbiter and lease."""
+    from server.fleet import Fleet
+
+    config = parse_config({
+        "link": {"type": "sim", "maze": "maze.yaml", "camera": {"enabled": False}},
+        "scene": {"enabled": False},
+        "record": {"dir": str(tmp_path / "recordings")},
+    }, REPO / "configs")
+    links = {"a": RouteLink(), "b": RecordingLink()}
+    for link in links.values():
+        link.start()
+    a = Runtime(config, link=links["a"], with_viewer=False, name="a", colour=ROBOT_A_RGB)
+    b = Runtime(config, link=links["b"], name="b", colour=ROBOT_B_RGB, host=a)
+    try:
+        with local_test_client(create_app(Fleet([a, b]), AuthPolicy(None, loopback=True), manage_runtime=False)) as client:
+            yield client, a, b, links
+    finally:
+        a.arbiter.close()
+        b.arbiter.close()
+
+
+def test_the_robots_listing_says_each_robots_state_the_default_first(fleet_rig) -> None:
+    from rf.links.base import Odometry
+
+    client, a, b, links = fleet_rig
+    listed = client.get("/api/v1/robots").json()["robots"]
+    assert listed == [
+        {"name": "a", "colour": list(ROBOT_A_RGB), "default": True, "link_state": "connected", "lease_holder": None,
+         "estop": False, "pose_world": None},  # no odometry yet: no pose
+        {"name": "b", "colour": list(ROBOT_B_RGB), "default": False, "link_state": "connected", "lease_holder": None,
+         "estop": False, "pose_world": None},
+    ]
+    # b alone leased, e-stopped, its link down and its odometry in: only b's entry says so.
+    assert client.post("/api/v1/robots/b/lease/acquire", json={"holder": "desk-b"}).status_code == 200
+    b.arbiter.estop("pytest")
+    links["b"]._set_status(LinkState.DISCONNECTED, "cable out")
+    T_odom_base = vtf.SE3.from_rotation_and_translation(vtf.SO3.from_z_radians(0.3), np.array([0.5, 0.2, 0.0]))
+    b.poses.add(Odometry(b.link_now_s(), T_odom_base))
+    x_m, y_m, yaw_rad = b.pose_2d()
+    assert len({x_m, y_m, yaw_rad}) == 3  # three different numbers: a swapped field would show
+    listed = client.get("/api/v1/robots").json()["robots"]
+    assert listed[0] == {"name": "a", "colour": list(ROBOT_A_RGB), "default": True, "link_state": "connected",
+                         "lease_holder": None, "estop": False, "pose_world": None}
+    assert listed[1] == {"name": "b", "colour": list(ROBOT_B_RGB), "default": False, "link_state": "disconnected",
+                         "lease_holder": "desk-b", "estop": True,
+                         "pose_world": {"x_m": x_m, "y_m": y_m, "yaw_rad": yaw_rad}}
+
+
+def test_a_robots_own_routes_act_on_that_robot_and_an_unknown_one_is_404_naming_the_served(fleet_rig) -> None:
+    client, a, b, links = fleet_rig
+    r = client.post("/api/v1/robots/b/lease/acquire", json={"holder": "desk-b"})
+    assert r.status_code == 200 and b.arbiter.lease_holder == "desk-b" and a.arbiter.lease_holder is None
+    twist = {"lease_id": r.json()["lease_id"], "linear_mps": 0.04, "angular_rps": 0.0}
+    taken = {name: [] for name in "ab"}
+    for name, runtime in (("a", a), ("b", b)):
+        runtime.arbiter.targets.subscribe(taken[name].append)
+    r = client.post("/api/v1/robots/b/drive", json=twist)
+    assert r.status_code == 200, r.text
+    assert [t.linear_mps for t in taken["b"]] == [0.04] and taken["a"] == []
+    assert client.post("/api/v1/drive", json=twist).status_code == 409  # /api/v1/...: the default robot, a
+    b.arbiter.estop("pytest")
+    assert client.get("/api/v1/robots/b/state").json()["estop"] is True
+    assert client.get("/api/v1/state").json()["estop"] is False
+    served = "robots: a, b"
+    # (An unknown robot is 404 before the body is read: drive's empty body would be 422.)
+    for method, path in (("GET", "/api/v1/robots/c/state"), ("POST", "/api/v1/robots/c/stop"),
+                         ("POST", "/api/v1/robots/c/lease/acquire"), ("POST", "/api/v1/robots/c/drive")):
+        refused(client.request(method, path, json={}), 404, f"no robot named 'c' is served here; {served}")
+
+
+def test_a_camera_change_reaches_every_view_of_the_console_following_the_named_robot(fleet_rig) -> None:
+    client, a, _, _ = fleet_rig
+    # Views 1 and 2 are this console's (1 closes while the route works), 3 is another console's.
+    a.viewer = views = TaggedViews({1: "console-one", 2: "console-one", 3: "console-two"}, gone=(1,))
+    body = {"mode": "follow", "console_tag": "console-one"}
+    assert client.put("/api/v1/camera", json=body).json() == {"ok": True, "detail": "follow camera for 2 view(s)"}
+    assert views.modes == {2: ("follow", None)}  # no robot named: the default robot
+    assert client.put("/api/v1/camera", json={**body, "robot": "b"}).status_code == 200
+    assert views.modes == {2: ("follow", "b")}
+    assert client.put("/api/v1/camera", json={**body, "mode": "free", "robot": "a"}).json()["detail"] == (
+        "free camera for 2 view(s)")
+    assert views.modes == {2: ("free", None)}  # the default robot by its name: the same as none
+    refused(client.put("/api/v1/camera", json={**body, "robot": "c"}), 404,
+            "no robot named 'c' is served here; robots: a, b")
+    assert views.modes == {2: ("free", None)}
+
+
+def test_a_locked_camera_refuses_only_the_other_mode_with_the_reason(fleet_rig, tmp_path) -> None:
+    from rf.study.design import load_study
+    from server.study import StudyRunner
+    from study_support import study_file
+
+    client, a, _, _ = fleet_rig
+    a.study = StudyRunner(a, load_study(study_file(tmp_path)))
+    assert client.post("/api/v1/study/participant", json={"participant": 1}).status_code == 200
+    lock = a.study.camera_lock
+    other = "follow" if lock == "free" else "free"
+    a.viewer = views = TaggedViews({1: "console-one"})  # after the trial's set-up, which locks a real view
+    refused(client.put("/api/v1/camera", json={"mode": other, "console_tag": "console-one"}), 409,
+            f"a camera switch to {other} (locked to {lock}) refused: {a.study.lock_reason()}")
+    assert a.events[-1].data == {"what": f"a camera switch to {other} (locked to {lock})", "by": "testclient:50000"}
+    assert views.modes == {}
+    assert client.put("/api/v1/camera", json={"mode": lock, "console_tag": "console-one"}).status_code == 200
+    assert views.modes == {1: (lock, None)}

@@ -342,6 +342,32 @@ def test_a_failing_handler_stops_the_robot_and_closes_with_1011(rig, monkeypatch
     assert runtime.arbiter.lease_holder is None and link.sent[-1].is_zero
 
 
+def test_a_client_gone_between_two_receives_is_no_failure_and_its_lease_is_released(rig, monkeypatch, caplog) -> None:
+    """Starlette raises WebSocketDisconnected (a RuntimeError) for a receive after it has seen the
+    client's disconnect: that is a console leaving, not the server failing (no error logged)."""
+    from starlette.websockets import WebSocketState
+
+    from server.routes import teleop_ws
+
+    client, runtime, link = rig
+    receive = teleop_ws.receive_text
+
+    async def then_gone(websocket) -> str:
+        text = await receive(websocket)
+        if "leave" in text:  # the disconnect seen meanwhile (by starlette, as on a client's close)
+            websocket.client_state = WebSocketState.DISCONNECTED
+            return await receive(websocket)
+        return text
+
+    monkeypatch.setattr(teleop_ws, "receive_text", then_gone)
+    with holding_the_lease(client) as (console, _):
+        console.joy(1)
+        console.send("leave")
+        wait_for(lambda: runtime.arbiter.lease_holder is None, 5.0, "the lease to be released")
+    assert link.sent[-1].is_zero
+    assert not [r for r in caplog.records if "teleop websocket failed" in r.getMessage()]
+
+
 def test_the_handler_refuses_a_non_finite_stamp_without_relying_on_the_schema(rig, monkeypatch) -> None:
     """Were the schema ever to let NaN through, the late-input check still refuses it."""
     from server.models import JoystickMessage
