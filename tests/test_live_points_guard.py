@@ -22,7 +22,7 @@ from server.app import create_app
 from server.auth import AuthPolicy
 from server.routes.live_points import MAX_POINT_BUDGET, parse_budget
 from server.runtime import Runtime
-from support import RecordingLink
+from support import RecordingLink, wait_for
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
 POINTS = 20_000
@@ -157,3 +157,90 @@ def test_the_messages_defaults_are_highlighted_and_not_deflated() -> None:
 
     cloud = small_cloud(new=True)
     assert cloud_message(cloud, 1000, 2) == cloud_message(cloud, 1000, 2, highlight_changes=True, deflate=False)
+
+
+def test_a_bad_budget_at_connect_is_an_error_message_and_the_close_code_1008(app) -> None:
+    from starlette.websockets import WebSocketDisconnect
+
+    value = "x" * 200  # a long refusal: the close reason is its first 120 characters
+    with pytest.raises(ValueError) as bad:
+        parse_budget(value)
+    with TestClient(app, client=("127.0.0.1", 50000)) as client, \
+            client.websocket_connect(f"ws://127.0.0.1/api/v1/live/points?max_points={value}") as ws:
+        assert ws.receive_json() == {"type": "error", "error": str(bad.value)}
+        with pytest.raises(WebSocketDisconnect) as closed:
+            ws.receive_bytes()
+    assert (closed.value.code, closed.value.reason) == (1008, str(bad.value)[:120])
+
+
+def test_a_budget_message_sets_the_next_clouds_budget_and_a_bad_one_is_answered(app) -> None:
+    from rf.fusion.live_cloud import HIGHLIGHT_RGB
+
+    runtime = app.state.runtime
+    with TestClient(app, client=("127.0.0.1", 50000)) as client, \
+            client.websocket_connect("ws://127.0.0.1/api/v1/live/points") as ws:
+        points, _, _, seq = decode_cloud(ws.receive_bytes())
+        assert (len(points), seq) == (POINTS, 1)
+        ws.send_text('{"max_points": 50}')
+        ws.send_text('{"max_points": 0}')
+        ws.send_text("[50]")  # not an object: no budget in it
+        # Answered in order: once both errors are in, the budget of 50 was taken before them.
+        assert ws.receive_json() == {"type": "error", "error": f"max_points must be 1..{MAX_POINT_BUDGET}, got 0"}
+        assert ws.receive_json() == {"type": "error", "error": f"max_points must be 1..{MAX_POINT_BUDGET}, got None"}
+        runtime.view_clouds.publish(small_cloud(new=True))  # the next fused cloud, its points new
+        points, colors, _, seq = decode_cloud(ws.receive_bytes())
+        assert (len(points), seq) == (50, 2)
+        # New points highlighted (no 3D view: its changes layer is on), RGB565 on the wire.
+        assert np.abs(colors.astype(int) - np.array(HIGHLIGHT_RGB)).max() <= 8
+
+
+def test_a_remote_pages_clouds_are_cut_to_its_link_deflated_and_planned_at_their_deflated_size(app) -> None:
+    """A page beyond loopback: each cloud within the link's plan (`ViewBudget`, from the packet's
+    8 bytes a point), deflated; the plan after a cloud follows what its deflated points cost."""
+    from rf.fusion.cloud_packet import DEFLATED, HEADER
+    from rf.fusion.view_budget import ViewBudget
+    from server.routes.live_points import DEFAULT_POINT_BUDGET, LinkThinning, cloud_message
+
+    runtime = app.state.runtime
+    viewer = runtime.config.viewer
+    budget = ViewBudget.of(viewer, BYTES_PER_POINT)  # told what the route's own budget is told
+    clouds = [runtime.frames.last] * 2  # the same cloud again: only the plan changes
+    with TestClient(app, client=("192.168.1.20", 50000)) as client, \
+            client.websocket_connect("ws://127.0.0.1/api/v1/live/points") as ws:
+        plans = []
+        for i, cloud in enumerate(clouds):
+            if i:
+                runtime.view_clouds.publish(cloud)
+            message = ws.receive_bytes()
+            plans.append(budget.plan(min(len(cloud), DEFAULT_POINT_BUDGET)))
+            link = LinkThinning(plans[-1].max_points, viewer.near_field_m, runtime.far_voxel_start_m)
+            expected, n = cloud_message(cloud, DEFAULT_POINT_BUDGET, i + 1, True, link, deflate=True)
+            assert HEADER.unpack_from(message)[2] & DEFLATED, i
+            assert message == expected, (i, len(decode_cloud(message)[0]), n)
+            budget.sent(n, None, len(message))
+    # The second plan follows the first message's bytes a point (random points barely deflate: a little over 8).
+    assert plans[1].max_points != plans[0].max_points
+
+
+def test_a_page_leaving_is_no_failure_and_a_failing_send_is_logged(app, monkeypatch, caplog) -> None:
+    from server.routes import live_points
+
+    runtime = app.state.runtime
+    listeners = len(runtime.view_clouds._listeners)
+    with TestClient(app, client=("127.0.0.1", 50000)) as client:
+        with client.websocket_connect("ws://127.0.0.1/api/v1/live/points") as ws:
+            ws.receive_bytes()
+        # The route ends with the page (its subscription gone), not with an error.
+        wait_for(lambda: len(runtime.view_clouds._listeners) == listeners, 5.0, "the route to unsubscribe")
+        assert not [r for r in caplog.records if r.name == live_points.log.name]
+        failure = ValueError("encoder bug")  # (a RuntimeError is starlette's for a socket gone: not logged)
+
+        def failing(*args, **kwargs):
+            raise failure
+
+        monkeypatch.setattr(live_points, "cloud_message", failing)
+        with client.websocket_connect("ws://127.0.0.1/api/v1/live/points") as ws:
+            wait_for(lambda: len(runtime.view_clouds._listeners) == listeners, 5.0, "the failed route to end")
+    logged = [r for r in caplog.records if r.name == live_points.log.name]
+    assert [(r.levelname, r.getMessage()) for r in logged] == [("ERROR", "live points websocket failed")]
+    assert logged[0].exc_info[1] is failure

@@ -342,6 +342,24 @@ def test_a_failing_handler_stops_the_robot_and_closes_with_1011(rig, monkeypatch
     assert runtime.arbiter.lease_holder is None and link.sent[-1].is_zero
 
 
+def test_a_robot_not_served_is_an_error_and_the_close_code_4404_in_either_form(rig) -> None:
+    from starlette.websockets import WebSocketDisconnect
+
+    client, runtime, _ = rig
+    name = "r" * 100  # a long name: the close reason is the message's first 120 characters
+    message = f"no robot named {name!r} is served here; robots: {runtime.name}"
+    for path in (f"/api/v1/robots/{name}/teleop", f"/api/v1/teleop?robot={name}"):
+        with client.websocket_connect("ws://127.0.0.1" + path) as ws:
+            assert ws.receive_json() == {"type": "error", "error": message}, path
+            with pytest.raises(WebSocketDisconnect) as closed:
+                ws.receive_json()
+        assert (closed.value.code, closed.value.reason) == (4404, message[:120]), path
+    for path in (f"/api/v1/robots/{runtime.name}/teleop", f"/api/v1/teleop?robot={runtime.name}"):
+        with client.websocket_connect("ws://127.0.0.1" + path) as ws:  # the served robot, by its name
+            ws.send_text(json.dumps({"type": "ping", "seq": 1}))
+            assert Console(ws).reply()["type"] == "pong", path
+
+
 def test_a_client_gone_between_two_receives_is_no_failure_and_its_lease_is_released(rig, monkeypatch, caplog) -> None:
     """Starlette raises WebSocketDisconnected (a RuntimeError) for a receive after it has seen the
     client's disconnect: that is a console leaving, not the server failing (no error logged)."""
