@@ -204,7 +204,7 @@ def test_a_remote_pages_clouds_are_cut_to_its_link_deflated_and_planned_at_their
     runtime = app.state.runtime
     viewer = runtime.config.viewer
     budget = ViewBudget.of(viewer, BYTES_PER_POINT)  # told what the route's own budget is told
-    clouds = [runtime.frames.last] * 2  # the same cloud again: only the plan changes
+    clouds = [runtime.frames.last] * 3  # the same cloud again: only the plan changes
     with TestClient(app, client=("192.168.1.20", 50000)) as client, \
             client.websocket_connect("ws://127.0.0.1/api/v1/live/points") as ws:
         plans = []
@@ -218,7 +218,7 @@ def test_a_remote_pages_clouds_are_cut_to_its_link_deflated_and_planned_at_their
             assert HEADER.unpack_from(message)[2] & DEFLATED, i
             assert message == expected, (i, len(decode_cloud(message)[0]), n)
             budget.sent(n, None, len(message))
-    # The second plan follows the first message's bytes a point (random points barely deflate: a little over 8).
+    # The next plan follows the last message's bytes a point (random points barely deflate: a little over 8).
     assert plans[1].max_points != plans[0].max_points
 
 
@@ -244,3 +244,28 @@ def test_a_page_leaving_is_no_failure_and_a_failing_send_is_logged(app, monkeypa
     logged = [r for r in caplog.records if r.name == live_points.log.name]
     assert [(r.levelname, r.getMessage()) for r in logged] == [("ERROR", "live points websocket failed")]
     assert logged[0].exc_info[1] is failure
+
+
+def test_a_remote_pages_socket_is_paced_to_its_links_ceiling(app) -> None:
+    """Under uvicorn (server.pacing) each websocket carries its `SocketPacing`; here a stand-in in
+    the scope records the rate the route sets before each cloud: the ceiling over LINK_SHARE."""
+    from rf.fusion.view_budget import LINK_SHARE
+    from server.pacing import PACING_EXTENSION
+
+    class Rates:
+        def __init__(self) -> None:
+            self.set_bytes_per_s: list[float | None] = []
+
+        def set(self, bytes_per_s: float | None) -> None:
+            self.set_bytes_per_s.append(bytes_per_s)
+
+    rates = Rates()
+
+    async def paced(scope, receive, send):
+        scope.setdefault("extensions", {})[PACING_EXTENSION] = rates
+        await app(scope, receive, send)
+
+    with TestClient(paced, client=("192.168.1.20", 50000)) as client, \
+            client.websocket_connect("ws://127.0.0.1/api/v1/live/points") as ws:
+        ws.receive_bytes()
+    assert rates.set_bytes_per_s == [pytest.approx(CEILING_MBPS * 1e6 / 8 / LINK_SHARE)]

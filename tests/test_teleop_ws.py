@@ -386,6 +386,32 @@ def test_a_client_gone_between_two_receives_is_no_failure_and_its_lease_is_relea
     assert not [r for r in caplog.records if "teleop websocket failed" in r.getMessage()]
 
 
+def test_a_failure_after_the_socket_closed_ends_the_route_quietly(rig, monkeypatch) -> None:
+    """The 1011 close after a failure is best effort: on a socket already closed (here by the
+    failing handler itself) it raises inside the route, and nothing escapes it."""
+    from starlette.websockets import WebSocketDisconnect
+
+    from server.routes import teleop_ws
+
+    client, runtime, link = rig
+    handle = teleop_ws._Session.handle
+
+    async def close_then_fail(self, text: str, received_s: float) -> None:
+        if "boom" in text:
+            await self.ws.close(code=1000)
+            raise ValueError("handler bug after the close")
+        await handle(self, text, received_s)
+
+    monkeypatch.setattr(teleop_ws._Session, "handle", close_then_fail)
+    with holding_the_lease(client) as (console, _):  # exits cleanly only if the route raised nothing
+        console.send("boom")
+        with pytest.raises(WebSocketDisconnect) as closed:
+            for _ in range(40):
+                console.ws.receive_json()
+        assert closed.value.code == 1000
+    assert runtime.arbiter.lease_holder is None and link.sent[-1].is_zero
+
+
 def test_the_handler_refuses_a_non_finite_stamp_without_relying_on_the_schema(rig, monkeypatch) -> None:
     """Were the schema ever to let NaN through, the late-input check still refuses it."""
     from server.models import JoystickMessage
