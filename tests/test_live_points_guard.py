@@ -204,7 +204,12 @@ def test_a_remote_pages_clouds_are_cut_to_its_link_deflated_and_planned_at_their
     runtime = app.state.runtime
     viewer = runtime.config.viewer
     budget = ViewBudget.of(viewer, BYTES_PER_POINT)  # told what the route's own budget is told
-    clouds = [runtime.frames.last] * 3  # the same cloud again: only the plan changes
+    # Then a cloud mostly beyond the near field (1.5 m) around the camera: its far field is thinned
+    # from runtime.far_voxel_start_m up; the same cloud again, only the plan changes.
+    rng = np.random.default_rng(7)
+    far = LiveCloud(rng.uniform(-8, 8, (POINTS, 3)).astype(np.float32), rng.integers(0, 255, (POINTS, 3), np.uint8),
+                    np.zeros(POINTS, np.uint8), 101.0, 0.0, {}, vtf.SE3.identity())
+    clouds = [runtime.frames.last, far, far]
     with TestClient(app, client=("192.168.1.20", 50000)) as client, \
             client.websocket_connect("ws://127.0.0.1/api/v1/live/points") as ws:
         plans = []
@@ -219,7 +224,7 @@ def test_a_remote_pages_clouds_are_cut_to_its_link_deflated_and_planned_at_their
             assert message == expected, (i, len(decode_cloud(message)[0]), n)
             budget.sent(n, None, len(message))
     # The next plan follows the last message's bytes a point (random points barely deflate: a little over 8).
-    assert plans[1].max_points != plans[0].max_points
+    assert plans[2].max_points != plans[1].max_points
 
 
 def test_a_page_leaving_is_no_failure_and_a_failing_send_is_logged(app, monkeypatch, caplog) -> None:

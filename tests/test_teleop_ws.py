@@ -318,7 +318,9 @@ def test_rest_estop_takes_its_reason_from_any_body(rig, body: str | None, reason
     assert state.estop and state.estop_reason == reason and link.sent[-1].is_zero
 
 
-def test_a_failing_handler_stops_the_robot_and_closes_with_1011(rig, monkeypatch) -> None:
+# A RuntimeError (starlette's for a socket gone, here a bug) and any other exception: both a failure.
+@pytest.mark.parametrize("error", [RuntimeError, ValueError])
+def test_a_failing_handler_stops_the_robot_and_closes_with_1011(rig, monkeypatch, error) -> None:
     from starlette.websockets import WebSocketDisconnect
 
     from server.routes import teleop_ws
@@ -328,7 +330,7 @@ def test_a_failing_handler_stops_the_robot_and_closes_with_1011(rig, monkeypatch
 
     async def failing(self, text: str, received_s: float) -> None:
         if "boom" in text:
-            raise RuntimeError("handler bug")
+            raise error("handler bug")
         await handle(self, text, received_s)
 
     monkeypatch.setattr(teleop_ws._Session, "handle", failing)
