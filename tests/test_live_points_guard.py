@@ -16,13 +16,13 @@ from starlette.testclient import TestClient
 from starlette.testclient import WebSocketDenialResponse
 
 from rf.config import parse_config
-from rf.fusion.cloud_packet import BYTES_PER_POINT, decode_cloud
+from rf.fusion.cloud_packet import BYTES_PER_POINT, decode_cloud, select_points
 from rf.fusion.live_cloud import LiveCloud
 from server.app import create_app
 from server.auth import AuthPolicy
 from server.routes.live_points import MAX_POINT_BUDGET, parse_budget
 from server.runtime import Runtime
-from support import RecordingLink
+from support import RecordingLink, wait_for
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
 POINTS = 20_000
@@ -126,3 +126,151 @@ def test_new_points_are_highlighted_only_when_asked() -> None:
     _, plain, _, _ = decode_cloud(cloud_message(cloud, 1000, 1, highlight_changes=False)[0])
     assert np.abs(shown.astype(int) - np.array(HIGHLIGHT_RGB)).max() <= 8  # (RGB565 on the wire)
     assert np.abs(plain.astype(int) - 90).max() <= 8
+
+
+def test_the_links_cut_keeps_the_near_field_and_thins_the_far_field_from_its_start_voxel() -> None:
+    from rf.fusion.view_thinning import thin_near_first
+    from server.routes.live_points import LinkThinning, cloud_message
+
+    rng = np.random.default_rng(5)
+    n = 2000  # a 2 m cube, the camera 0.5 m off its centre
+    cloud = LiveCloud(rng.uniform(-1, 1, (n, 3)).astype(np.float32), np.full((n, 3), 90, np.uint8),
+                      np.zeros(n, np.uint8), 12.5, 0.01, {}, vtf.SE3.from_translation(np.array([0.5, 0.0, 0.0])))
+    camera_world = np.array([0.5, 0.0, 0.0], np.float32)
+    cuts = {}
+    for far_voxel_start_m in (0.1, 0.3):  # the far field's first voxel size decides how much of it fits
+        link = LinkThinning(max_points=400, near_m=0.3, far_voxel_start_m=far_voxel_start_m)
+        message, kept = cloud_message(cloud, 1000, 1, link=link)
+        # The newest 1000 by the point budget, then the link's cut of those around the camera.
+        budgeted = cloud.points_world[select_points(cloud.age_frames, 1000)]
+        expected = budgeted[thin_near_first(budgeted, camera_world, 400, 0.3, far_voxel_start_m).keep]
+        points = decode_cloud(message)[0]
+        assert kept == len(points) == len(expected) < 400  # one point a voxel beyond 0.3 m fits
+        np.testing.assert_allclose(points, expected, atol=0.01)  # (quantised on the wire)
+        cuts[far_voxel_start_m] = kept
+    assert cuts[0.1] != cuts[0.3]
+
+
+def test_the_messages_defaults_are_highlighted_and_not_deflated() -> None:
+    """bench/bench_xr.py's figures are of messages made with the defaults."""
+    from server.routes.live_points import cloud_message
+
+    cloud = small_cloud(new=True)
+    assert cloud_message(cloud, 1000, 2) == cloud_message(cloud, 1000, 2, highlight_changes=True, deflate=False)
+
+
+def test_a_bad_budget_at_connect_is_an_error_message_and_the_close_code_1008(app) -> None:
+    from starlette.websockets import WebSocketDisconnect
+
+    value = "x" * 200  # a long refusal: the close reason is its first 120 characters
+    with pytest.raises(ValueError) as bad:
+        parse_budget(value)
+    with TestClient(app, client=("127.0.0.1", 50000)) as client, \
+            client.websocket_connect(f"ws://127.0.0.1/api/v1/live/points?max_points={value}") as ws:
+        assert ws.receive_json() == {"type": "error", "error": str(bad.value)}
+        with pytest.raises(WebSocketDisconnect) as closed:
+            ws.receive_bytes()
+    assert (closed.value.code, closed.value.reason) == (1008, str(bad.value)[:120])
+
+
+def test_a_budget_message_sets_the_next_clouds_budget_and_a_bad_one_is_answered(app) -> None:
+    from rf.fusion.live_cloud import HIGHLIGHT_RGB
+
+    runtime = app.state.runtime
+    with TestClient(app, client=("127.0.0.1", 50000)) as client, \
+            client.websocket_connect("ws://127.0.0.1/api/v1/live/points") as ws:
+        points, _, _, seq = decode_cloud(ws.receive_bytes())
+        assert (len(points), seq) == (POINTS, 1)
+        ws.send_text('{"max_points": 50}')
+        ws.send_text('{"max_points": 0}')
+        ws.send_text("[50]")  # not an object: no budget in it
+        # Answered in order: once both errors are in, the budget of 50 was taken before them.
+        assert ws.receive_json() == {"type": "error", "error": f"max_points must be 1..{MAX_POINT_BUDGET}, got 0"}
+        assert ws.receive_json() == {"type": "error", "error": f"max_points must be 1..{MAX_POINT_BUDGET}, got None"}
+        runtime.view_clouds.publish(small_cloud(new=True))  # the next fused cloud, its points new
+        points, colors, _, seq = decode_cloud(ws.receive_bytes())
+        assert (len(points), seq) == (50, 2)
+        # New points highlighted (no 3D view: its changes layer is on), RGB565 on the wire.
+        assert np.abs(colors.astype(int) - np.array(HIGHLIGHT_RGB)).max() <= 8
+
+
+def test_a_remote_pages_clouds_are_cut_to_its_link_deflated_and_planned_at_their_deflated_size(app) -> None:
+    """A page beyond loopback: each cloud within the link's plan (`ViewBudget`, from the packet's
+    8 bytes a point), deflated; the plan after a cloud follows what its deflated points cost."""
+    from rf.fusion.cloud_packet import DEFLATED, HEADER
+    from rf.fusion.view_budget import ViewBudget
+    from server.routes.live_points import DEFAULT_POINT_BUDGET, LinkThinning, cloud_message
+
+    runtime = app.state.runtime
+    viewer = runtime.config.viewer
+    budget = ViewBudget.of(viewer, BYTES_PER_POINT)  # told what the route's own budget is told
+    # Then a cloud mostly beyond the near field (1.5 m) around the camera: its far field is thinned
+    # from runtime.far_voxel_start_m up; the same cloud again, only the plan changes.
+    rng = np.random.default_rng(7)
+    far = LiveCloud(rng.uniform(-8, 8, (POINTS, 3)).astype(np.float32), rng.integers(0, 255, (POINTS, 3), np.uint8),
+                    np.zeros(POINTS, np.uint8), 101.0, 0.0, {}, vtf.SE3.identity())
+    clouds = [runtime.frames.last, far, far]
+    with TestClient(app, client=("192.168.1.20", 50000)) as client, \
+            client.websocket_connect("ws://127.0.0.1/api/v1/live/points") as ws:
+        plans = []
+        for i, cloud in enumerate(clouds):
+            if i:
+                runtime.view_clouds.publish(cloud)
+            message = ws.receive_bytes()
+            plans.append(budget.plan(min(len(cloud), DEFAULT_POINT_BUDGET)))
+            link = LinkThinning(plans[-1].max_points, viewer.near_field_m, runtime.far_voxel_start_m)
+            expected, n = cloud_message(cloud, DEFAULT_POINT_BUDGET, i + 1, True, link, deflate=True)
+            assert HEADER.unpack_from(message)[2] & DEFLATED, i
+            assert message == expected, (i, len(decode_cloud(message)[0]), n)
+            budget.sent(n, None, len(message))
+    # The next plan follows the last message's bytes a point (random points barely deflate: a little over 8).
+    assert plans[2].max_points != plans[1].max_points
+
+
+def test_a_page_leaving_is_no_failure_and_a_failing_send_is_logged(app, monkeypatch, caplog) -> None:
+    from server.routes import live_points
+
+    runtime = app.state.runtime
+    listeners = len(runtime.view_clouds._listeners)
+    with TestClient(app, client=("127.0.0.1", 50000)) as client:
+        with client.websocket_connect("ws://127.0.0.1/api/v1/live/points") as ws:
+            ws.receive_bytes()
+        # The route ends with the page (its subscription gone), not with an error.
+        wait_for(lambda: len(runtime.view_clouds._listeners) == listeners, 5.0, "the route to unsubscribe")
+        assert not [r for r in caplog.records if r.name == live_points.log.name]
+        failure = ValueError("encoder bug")  # (a RuntimeError is starlette's for a socket gone: not logged)
+
+        def failing(*args, **kwargs):
+            raise failure
+
+        monkeypatch.setattr(live_points, "cloud_message", failing)
+        with client.websocket_connect("ws://127.0.0.1/api/v1/live/points") as ws:
+            wait_for(lambda: len(runtime.view_clouds._listeners) == listeners, 5.0, "the failed route to end")
+    logged = [r for r in caplog.records if r.name == live_points.log.name]
+    assert [(r.levelname, r.getMessage()) for r in logged] == [("ERROR", "live points websocket failed")]
+    assert logged[0].exc_info[1] is failure
+
+
+def test_a_remote_pages_socket_is_paced_to_its_links_ceiling(app) -> None:
+    """Under uvicorn (server.pacing) each websocket carries its `SocketPacing`; here a stand-in in
+    the scope records the rate the route sets before each cloud: the ceiling over LINK_SHARE."""
+    from rf.fusion.view_budget import LINK_SHARE
+    from server.pacing import PACING_EXTENSION
+
+    class Rates:
+        def __init__(self) -> None:
+            self.set_bytes_per_s: list[float | None] = []
+
+        def set(self, bytes_per_s: float | None) -> None:
+            self.set_bytes_per_s.append(bytes_per_s)
+
+    rates = Rates()
+
+    async def paced(scope, receive, send):
+        scope.setdefault("extensions", {})[PACING_EXTENSION] = rates
+        await app(scope, receive, send)
+
+    with TestClient(paced, client=("192.168.1.20", 50000)) as client, \
+            client.websocket_connect("ws://127.0.0.1/api/v1/live/points") as ws:
+        ws.receive_bytes()
+    assert rates.set_bytes_per_s == [pytest.approx(CEILING_MBPS * 1e6 / 8 / LINK_SHARE)]

@@ -318,7 +318,9 @@ def test_rest_estop_takes_its_reason_from_any_body(rig, body: str | None, reason
     assert state.estop and state.estop_reason == reason and link.sent[-1].is_zero
 
 
-def test_a_failing_handler_stops_the_robot_and_closes_with_1011(rig, monkeypatch) -> None:
+# A RuntimeError (starlette's for a socket gone, here a bug) and any other exception: both a failure.
+@pytest.mark.parametrize("error", [RuntimeError, ValueError])
+def test_a_failing_handler_stops_the_robot_and_closes_with_1011(rig, monkeypatch, error) -> None:
     from starlette.websockets import WebSocketDisconnect
 
     from server.routes import teleop_ws
@@ -328,7 +330,7 @@ def test_a_failing_handler_stops_the_robot_and_closes_with_1011(rig, monkeypatch
 
     async def failing(self, text: str, received_s: float) -> None:
         if "boom" in text:
-            raise RuntimeError("handler bug")
+            raise error("handler bug")
         await handle(self, text, received_s)
 
     monkeypatch.setattr(teleop_ws._Session, "handle", failing)
@@ -339,6 +341,76 @@ def test_a_failing_handler_stops_the_robot_and_closes_with_1011(rig, monkeypatch
             for _ in range(40):
                 console.ws.receive_json()
         assert closed.value.code == 1011
+    assert runtime.arbiter.lease_holder is None and link.sent[-1].is_zero
+
+
+def test_a_robot_not_served_is_an_error_and_the_close_code_4404_in_either_form(rig) -> None:
+    from starlette.websockets import WebSocketDisconnect
+
+    client, runtime, _ = rig
+    name = "r" * 100  # a long name: the close reason is the message's first 120 characters
+    message = f"no robot named {name!r} is served here; robots: {runtime.name}"
+    for path in (f"/api/v1/robots/{name}/teleop", f"/api/v1/teleop?robot={name}"):
+        with client.websocket_connect("ws://127.0.0.1" + path) as ws:
+            assert ws.receive_json() == {"type": "error", "error": message}, path
+            with pytest.raises(WebSocketDisconnect) as closed:
+                ws.receive_json()
+        assert (closed.value.code, closed.value.reason) == (4404, message[:120]), path
+    for path in (f"/api/v1/robots/{runtime.name}/teleop", f"/api/v1/teleop?robot={runtime.name}"):
+        with client.websocket_connect("ws://127.0.0.1" + path) as ws:  # the served robot, by its name
+            ws.send_text(json.dumps({"type": "ping", "seq": 1}))
+            assert Console(ws).reply()["type"] == "pong", path
+
+
+def test_a_client_gone_between_two_receives_is_no_failure_and_its_lease_is_released(rig, monkeypatch, caplog) -> None:
+    """Starlette raises WebSocketDisconnected (a RuntimeError) for a receive after it has seen the
+    client's disconnect: that is a console leaving, not the server failing (no error logged)."""
+    from starlette.websockets import WebSocketState
+
+    from server.routes import teleop_ws
+
+    client, runtime, link = rig
+    receive = teleop_ws.receive_text
+
+    async def then_gone(websocket) -> str:
+        text = await receive(websocket)
+        if "leave" in text:  # the disconnect seen meanwhile (by starlette, as on a client's close)
+            websocket.client_state = WebSocketState.DISCONNECTED
+            return await receive(websocket)
+        return text
+
+    monkeypatch.setattr(teleop_ws, "receive_text", then_gone)
+    with holding_the_lease(client) as (console, _):
+        console.joy(1)
+        console.send("leave")
+        wait_for(lambda: runtime.arbiter.lease_holder is None, 5.0, "the lease to be released")
+    assert link.sent[-1].is_zero
+    assert not [r for r in caplog.records if "teleop websocket failed" in r.getMessage()]
+
+
+def test_a_failure_after_the_socket_closed_ends_the_route_quietly(rig, monkeypatch) -> None:
+    """The 1011 close after a failure is best effort: on a socket already closed (here by the
+    failing handler itself) it raises inside the route, and nothing escapes it."""
+    from starlette.websockets import WebSocketDisconnect
+
+    from server.routes import teleop_ws
+
+    client, runtime, link = rig
+    handle = teleop_ws._Session.handle
+
+    async def close_then_fail(self, text: str, received_s: float) -> None:
+        if "boom" in text:
+            await self.ws.close(code=1000)
+            raise ValueError("handler bug after the close")
+        await handle(self, text, received_s)
+
+    monkeypatch.setattr(teleop_ws._Session, "handle", close_then_fail)
+    with holding_the_lease(client) as (console, _):  # exits cleanly only if the route raised nothing
+        console.send("boom")
+        with pytest.raises(WebSocketDisconnect) as closed:
+            for _ in range(40):
+                console.ws.receive_json()
+        assert closed.value.code == 1000
     assert runtime.arbiter.lease_holder is None and link.sent[-1].is_zero
 
 
