@@ -93,16 +93,20 @@ GROUPS = (
     # browser tests), xr.py (files and ETags, tests/test_xr_routes.py), foxglove_proxy.py (a byte
     # relay, tests/test_foxglove_proxy.py against foxglove-sdk) and ws_frames.py (frame limits, the
     # teleop group's tests/test_teleop_ws.py). Of api.py, the listed routes (the helpers they call
-    # are counted where they are reached: http_error in the teleop group), and runtime_of/runtime_of_name,
+    # are counted where they are reached: http_error in the teleop group), with _views_of (a console
+    # tag's views, 404 for none) and _goals_response, and runtime_of/runtime_of_name,
     # which pick each call's robot (the default one, or the fleet's named one: 404 naming the served
-    # ones). robots.py: the robots listing and the per-robot routes' 404 (server.fleet's robots).
+    # ones). Of recording.py, the recording and replay routes and _replay (409 unless replaying).
+    # robots.py: the robots listing and the per-robot routes' 404 (server.fleet's robots).
     Group("routes", ("server/routes/*",),
           ("tests/test_routes_unit.py", "tests/test_token_rules.py", "tests/test_live_points_guard.py",
            "tests/test_teleop_ws.py"),
           tuple(f"server.routes.api.x_{f}__mutmut_*" for f in (
               "get_state", "drive", "stop", "estop", "estop_reset", "localise_reset", "lease_acquire",
-              "lease_release", "set_caps", "set_camera", "set_view", "select_goals", "runtime_of", "runtime_of_name"))
-          + ("server.routes.robots.*", "server.routes.recording.x_recording_*", "server.routes.study.*",
+              "lease_release", "set_caps", "set_camera", "set_view", "select_goals", "runtime_of", "runtime_of_name",
+              "set_xr_mode", "get_stream", "set_stream", "set_splats", "_views_of", "get_goals", "_goals_response"))
+          + ("server.routes.robots.*", "server.routes.recording.x_recording_*", "server.routes.recording.x_replay_*",
+             "server.routes.recording.x__replay__mutmut_*", "server.routes.study.*",
              "server.routes.live_points.*", "server.routes.teleop_ws.x_teleop__mutmut_*", "server.routes.session.*")),
     Group("security", ("server/security.py", "server/auth.py"),
           ("tests/test_server_security.py::test_browser_guard_unit", "tests/test_browser_guard.py",
@@ -331,7 +335,7 @@ def main() -> int:
             else:
                 every = statuses(root / name, full)  # every mutant of the group (unrun ones 'not checked')
                 found = merged(previous, found, every)
-                result |= {"functions": previous["functions"], "seconds": previous["seconds"],
+                result |= {"functions": list(full.functions), "seconds": previous["seconds"],
                            "load_1min": previous["load_1min"], "when_utc": previous["when_utc"],
                            "reruns": previous.get("reruns", []) + [
                                {"when_utc": result["when_utc"], "functions": list(group.functions),

@@ -427,13 +427,22 @@ def test_session_shows_the_replay_when_the_link_replays_a_recording(tmp_path) ->
 
 
 class TaggedViews:
-    """The 3D view's side of PUT /camera, for views no browser has to open: each view's console tag
-    (`views`: client id → tag), the mode and followed robot each was set to, and the ids of views
-    that disconnected after the route listed them (the real viewer then raises KeyError)."""
+    """The 3D view's side of PUT /camera and of view/stream and view/splats, for views no browser
+    has to open: each view's console tag (`views`: client id → tag), the mode and followed robot
+    each was set to, and the ids of views that disconnected after the route listed them (the real
+    viewer then raises KeyError). Each view has the real live-cloud budget the configured `viewer`
+    section gives it (`budgets`), its splat detail (`details`) and a scene of SCENE_GAUSSIANS of
+    which view n has n × 100 (so each view's report shows which view it is)."""
 
-    def __init__(self, views: dict[int, str], gone: tuple[int, ...] = ()) -> None:
+    SCENE_GAUSSIANS = 5000
+
+    def __init__(self, views: dict[int, str], gone: tuple[int, ...] = (), viewer_config=None) -> None:
+        from rf.fusion.view_budget import ViewBudget
+
         self.views, self.gone = views, gone
         self.modes: dict[int, tuple[str, str | None]] = {}
+        self.budgets = {cid: ViewBudget.of(viewer_config) for cid in views} if viewer_config is not None else {}
+        self.details = dict.fromkeys(views, "whole")
 
     def client_ids_for_tag(self, tag: str) -> list[int]:
         return [cid for cid, t in self.views.items() if t == tag]
@@ -442,6 +451,23 @@ class TaggedViews:
         if client_id in self.gone:
             raise KeyError(f"no viewer client {client_id}")
         self.modes[client_id] = (mode, robot)
+
+    def budget_reports(self, client_ids: list[int]):
+        return {cid: self.budgets[cid].report() for cid in client_ids if cid in self.budgets}
+
+    def scene_progress(self, client_id: int) -> tuple[int, int]:
+        return 100 * client_id, self.SCENE_GAUSSIANS
+
+    def splat_detail(self, client_id: int) -> str:
+        return self.details[client_id]
+
+    def set_splat_detail(self, client_ids: list[int], detail: str) -> None:
+        for cid in client_ids:
+            self.details[cid] = detail
+
+    def set_budget_override(self, client_ids: list[int], mbps: float | None) -> None:
+        for cid in client_ids:
+            self.budgets[cid].set_override(mbps)
 
 
 ROBOT_A_RGB, ROBOT_B_RGB = (230, 120, 30), (40, 150, 230)
@@ -554,3 +580,140 @@ def test_a_locked_camera_refuses_only_the_other_mode_with_the_reason(fleet_rig, 
     assert views.modes == {}
     assert client.put("/api/v1/camera", json={"mode": lock, "console_tag": "console-one"}).status_code == 200
     assert views.modes == {1: (lock, None)}
+
+
+def test_a_consoles_stream_ceiling_and_splat_detail_reach_exactly_its_views_and_null_restores_the_ceiling(rig) -> None:
+    import dataclasses
+
+    client, runtime, _, _ = rig
+    configured_mbps = runtime.config.viewer.max_mbps
+    override_mbps = configured_mbps / 4  # below the configured ceiling, so it is the budget
+    # Views 1 and 2 are this console's, 3 is another console's.
+    runtime.viewer = views = TaggedViews({1: "console-one", 2: "console-one", 3: "console-two"},
+                                         viewer_config=runtime.config.viewer)
+
+    def shown(tag: str) -> list[dict]:
+        r = client.get("/api/v1/view/stream", params={"console_tag": tag})
+        assert r.status_code == 200, r.text
+        return r.json()["views"]
+
+    def expected(cid: int) -> dict:
+        return {**dataclasses.asdict(views.budgets[cid].report()), "scene_gaussians": 100 * cid,
+                "scene_total_gaussians": TaggedViews.SCENE_GAUSSIANS, "splat_detail": views.details[cid]}
+
+    none_here = "no connected 3D view has this console tag"
+    refused(client.put("/api/v1/view/stream", json={"console_tag": "console-six", "max_mbps": override_mbps}),
+            404, none_here)
+    refused(client.put("/api/v1/view/splats", json={"console_tag": "console-six", "detail": "preview"}), 404, none_here)
+    assert shown("console-six") == []  # reading a tag with no view yet is not an error (it is still connecting)
+    assert all(b.report().override_mbps is None for b in views.budgets.values())
+    assert set(views.details.values()) == {"whole"}
+
+    assert client.put("/api/v1/view/stream", json={"console_tag": "console-one", "max_mbps": override_mbps}).json() == {
+        "ok": True, "detail": ""}
+    assert [views.budgets[cid].report().override_mbps for cid in (1, 2, 3)] == [
+        pytest.approx(override_mbps), pytest.approx(override_mbps), None]
+    assert client.put("/api/v1/view/splats", json={"console_tag": "console-one", "detail": "preview"}).json() == {
+        "ok": True, "detail": ""}
+    assert views.details == {1: "preview", 2: "preview", 3: "whole"}
+    one = shown("console-one")
+    assert one == [expected(1), expected(2)]
+    assert [(v["override_mbps"], v["budget_mbps"], v["splat_detail"]) for v in one] == [
+        (pytest.approx(override_mbps), pytest.approx(override_mbps), "preview")] * 2
+    assert shown("console-two") == [expected(3)]
+    assert shown("console-two")[0]["budget_mbps"] == pytest.approx(configured_mbps)
+
+    assert client.put("/api/v1/view/stream", json={"console_tag": "console-one", "max_mbps": None}).status_code == 200
+    assert [(v["override_mbps"], v["budget_mbps"]) for v in shown("console-one")] == [
+        (None, pytest.approx(configured_mbps))] * 2  # the configured ceiling again
+    assert client.put("/api/v1/view/splats", json={"console_tag": "console-one", "detail": "whole"}).status_code == 200
+    assert views.details == {1: "whole", 2: "whole", 3: "whole"}
+
+
+def test_goals_show_every_field_of_the_trackers_progress(rig) -> None:
+    client, runtime, _, _ = rig
+    route = sorted(client.get("/api/v1/goals").json()["routes"])[0]
+    assert client.post("/api/v1/goals", json={"route": route}).status_code == 200
+    goals = runtime.goals.status().routes[route]
+
+    def expected() -> dict:
+        s = runtime.goals.status()
+        return {"routes": {k: [list(g) for g in v] for k, v in s.routes.items()}, "active_route": s.active_route,
+                "next_index": s.next_index, "reached": s.reached, "started_s": s.started_s,
+                "finished_s": s.finished_s,
+                "events": [{"stamp_s": e.stamp_s, "kind": e.kind, "message": e.message} for e in s.events]}
+
+    runtime.goals.update(*goals[0], stamp_s=runtime.goals.status().started_s + 3.0)
+    partway = client.get("/api/v1/goals").json()
+    assert partway == expected()
+    assert (partway["next_index"], partway["reached"], partway["finished_s"]) == (1, 1, None)
+    assert partway["started_s"] is not None and [e["kind"] for e in partway["events"][-2:]] == ["route_started", "goal_reached"]
+    for i, goal in enumerate(goals[1:], start=2):
+        runtime.goals.update(*goal, stamp_s=partway["started_s"] + 3.0 * i)
+    finished = client.get("/api/v1/goals").json()
+    assert finished == expected()
+    assert (finished["next_index"], finished["reached"]) == (None, len(goals))
+    assert finished["finished_s"] == pytest.approx(partway["started_s"] + 3.0 * len(goals))
+
+
+def test_the_xr_mode_is_refused_only_for_the_other_mode_while_a_trial_locks_the_camera(study_rig) -> None:
+    client, runtime = study_rig
+    assert client.post("/api/v1/study/participant", json={"participant": 1}).status_code == 200
+    lock = runtime.study.camera_lock
+    other = "follow" if lock == "free" else "free"
+    refused(client.put("/api/v1/xr/mode", json={"mode": other}), 409,
+            f"an XR mode switch to {other} (locked to {lock}) refused: {runtime.study.lock_reason()}")
+    assert runtime.events[-1].data == {"what": f"an XR mode switch to {other} (locked to {lock})",
+                                       "by": "testclient:50000"}
+    assert client.put("/api/v1/xr/mode", json={"mode": lock}).json() == {"ok": True, "detail": f"{lock} view"}
+
+
+def test_the_replay_routes_refuse_with_409_when_the_link_is_not_a_replay(rig) -> None:
+    client, _, _, _ = rig
+    not_replaying = "this server is not replaying (link.type is not replay)"
+    refused(client.get("/api/v1/replay"), 409, not_replaying)
+    for path, body in (("pause", {"paused": True}), ("seek", {"position_s": 0.0}), ("rate", {"rate": 2.0})):
+        refused(client.post(f"/api/v1/replay/{path}", json=body), 409, not_replaying)
+
+
+def test_the_replay_routes_pause_seek_and_rate_the_link_and_show_its_state(tmp_path) -> None:
+    from rf.links.base import Odometry
+    from rf.links.replay import ReplayLink, ReplayLinkConfig
+    from rf.record.config import RecordConfig
+    from rf.record.recorder import SessionRecorder
+
+    path = tmp_path / "drive.mcap"
+    now_s = [100.0]  # each sample received at its own stamp: a 2 s recording
+    recorder = SessionRecorder(path, RecordConfig(), vtf.SE3.identity(), vtf.SE3.identity(), clock=lambda: now_s[0])
+    recorder.start(thread=False)
+    for i in range(5):
+        now_s[0] = 100.0 + 0.5 * i
+        recorder.on_odometry(Odometry(now_s[0], vtf.SE3.from_translation(np.array([0.1 * i, 0.0, 0.0]))))
+    recorder.write_pending()
+    recorder.close()
+    link = ReplayLink(ReplayLinkConfig(file=path))  # not started: no player thread moves its position
+    config = parse_config({
+        "link": {"type": "sim", "maze": "maze.yaml", "camera": {"enabled": False}}, "scene": {"enabled": False},
+        "record": {"dir": str(tmp_path / "recordings")},
+    }, REPO / "configs")
+    runtime = Runtime(config, link=link, with_viewer=False)
+
+    def taken(r) -> dict:
+        assert r.status_code == 200, r.text
+        assert r.json() == link.state()
+        return r.json()
+
+    try:
+        with local_test_client(create_app(runtime, AuthPolicy(None, loopback=True), manage_runtime=False)) as client:
+            start = taken(client.get("/api/v1/replay"))
+            assert (start["file"], start["position_s"], start["rate"], start["paused"]) == (str(path), 0.0, 1.0, False)
+            assert taken(client.post("/api/v1/replay/pause", json={"paused": True}))["paused"] is True
+            assert taken(client.post("/api/v1/replay/pause", json={"paused": False}))["paused"] is False
+            assert taken(client.post("/api/v1/replay/seek", json={"position_s": 1.5}))["position_s"] == pytest.approx(1.5)
+            assert taken(client.post("/api/v1/replay/rate", json={"rate": 4.0}))["rate"] == 4.0
+            beyond = client.post("/api/v1/replay/seek", json={"position_s": 3.0})  # past the 2 s recording
+            refused(beyond, 422, "position_s must be in [0, 2.000], not 3.0")
+            assert link.state()["position_s"] == pytest.approx(1.5)
+    finally:
+        runtime.arbiter.close()
+        link.close()
