@@ -69,7 +69,9 @@ class Group:
 
 
 GROUPS = (
-    Group("robot", ("rf/robot/*",), ("tests/test_arbiter.py", "tests/test_lease.py"), ("rf.robot.*",)),
+    # The arbiter and the lease (not the Burger's model and mesh: the twin's geometry, drawn by the views).
+    Group("robot", ("rf/robot/arbiter.py", "rf/robot/lease.py"), ("tests/test_arbiter.py", "tests/test_lease.py"),
+          ("rf.robot.arbiter.*", "rf.robot.lease.*")),
     # (Before tests/test_command_watchdog.py, the watchdog's unit test lived in test_opencr.py.)
     Group("watchdog", ("rf/links/command_watchdog.py",),
           ("tests/test_command_watchdog.py", "tests/test_opencr.py::test_command_watchdog_fires_only_for_a_stale_moving_command"),
