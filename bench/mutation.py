@@ -106,7 +106,8 @@ GROUPS = (
           tuple(f"server.routes.api.x_{f}__mutmut_*" for f in (
               "get_state", "drive", "stop", "estop", "estop_reset", "localise_reset", "lease_acquire",
               "lease_release", "set_caps", "set_camera", "set_view", "select_goals", "runtime_of", "runtime_of_name",
-              "set_xr_mode", "get_stream", "set_stream", "set_splats", "_views_of", "get_goals", "_goals_response"))
+              "set_xr_mode", "get_stream", "set_stream", "set_splats", "_views_of", "get_goals", "_goals_response",
+              "_viewer", "refuse_camera_change", "refuse_during_trial"))
           + ("server.routes.robots.*", "server.routes.recording.x_recording_*", "server.routes.recording.x_replay_*",
              "server.routes.recording.x__replay__mutmut_*", "server.routes.study.*",
              "server.routes.live_points.*", "server.routes.teleop_ws.x_teleop__mutmut_*", "server.routes.session.*")),
