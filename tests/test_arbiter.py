@@ -751,3 +751,156 @@ def test_thread_is_a_named_daemon() -> None:
         assert thread.daemon  # a stuck link must not keep the process alive
     finally:
         arbiter.close()
+
+
+# ------------------------------------------------------- the e-stop's record, its reset, the audit events
+# (tests/test_estop_reset.py holds these end to end; here at the arbiter alone, in the mutation group's
+# quick selection.)
+def events_of(arbiter: TeleopArbiter) -> list:
+    events: list = []
+    arbiter.events.subscribe(events.append)
+    return events
+
+
+def test_lease_events_name_the_holder_and_carry_a_wall_clock_stamp(rig) -> None:
+    link, clock, arbiter, lease_id, _ = rig
+    events = events_of(arbiter)
+    arbiter.release_lease(lease_id)
+    before_s = time.time()
+    arbiter.acquire_lease("second driver")
+    after_s = time.time()
+    assert [(e.kind, e.message, e.data) for e in events] == [
+        ("lease_released", "drive lease released", {}),
+        ("lease_acquired", "second driver holds the drive lease", {"holder": "second driver"})]
+    assert before_s <= events[1].stamp_s <= after_s  # time.time(), not the arbiter's monotonic clock
+
+
+def test_estop_event_and_latch_carry_who_pressed_it_and_why(rig) -> None:
+    link, clock, arbiter, lease_id, _ = rig
+    events = events_of(arbiter)
+    before_s = time.time()
+    arbiter.estop("both grips", "teleop 127.0.0.1:5001 xr", by_driver=True)
+    arbiter.estop()  # the defaults: an operator's press at the server itself, driver unknown
+    after_s = time.time()
+    assert [(e.kind, e.message, e.data) for e in events] == [
+        ("estop", "e-stop latched: both grips",
+         {"reason": "both grips", "sender": "teleop 127.0.0.1:5001 xr", "by_driver": True}),
+        ("estop", "e-stop latched: operator", {"reason": "operator", "sender": "local", "by_driver": None})]
+    assert all(before_s <= e.stamp_s <= after_s for e in events)
+    first, second = arbiter.state().estop_latches
+    assert (first.reason, first.sender) == ("both grips", "teleop 127.0.0.1:5001 xr")
+    assert (second.reason, second.sender) == ("operator", "local")
+    assert before_s <= first.stamp_s <= second.stamp_s <= after_s
+
+
+def test_reset_event_names_its_sender(rig) -> None:
+    link, clock, arbiter, lease_id, _ = rig
+    arbiter.estop("test")
+    events = events_of(arbiter)
+    assert arbiter.reset_estop(lease_id, "rest 127.0.0.1:5003") is True
+    arbiter.estop("test")
+    assert arbiter.reset_estop(lease_id) is True  # the default sender: the server itself
+    assert arbiter.reset_estop(lease_id) is False  # not latched: no event
+    resets = [(e.kind, e.message, e.data) for e in events if e.kind != "estop"]
+    assert resets == [("estop_reset", "e-stop reset by rest 127.0.0.1:5003", {"sender": "rest 127.0.0.1:5003"}),
+                      ("estop_reset", "e-stop reset by local", {"sender": "local"})]
+
+
+def test_presses_are_counted_each_once_and_stored_up_to_the_cap(rig) -> None:
+    from rf.robot.arbiter import MAX_ESTOP_LATCHES
+
+    link, clock, arbiter, lease_id, _ = rig
+    state = arbiter.state()
+    assert state.estop_presses == 0 and state.estop_latches == () and state.needs_release is False
+    for n in range(1, MAX_ESTOP_LATCHES + 3):
+        arbiter.estop(f"press {n}")
+        assert arbiter.state().estop_presses == n
+    state = arbiter.state()
+    assert [p.reason for p in state.estop_latches] == [f"press {n}" for n in range(1, MAX_ESTOP_LATCHES + 1)]
+    assert state.estop_reason == "press 1"
+    arbiter.reset_estop(lease_id)
+    state = arbiter.state()
+    assert state.estop_presses == 0 and state.estop_latches == () and state.needs_release is True
+
+
+def test_reset_while_a_lease_is_held_is_its_holders_only(rig) -> None:
+    link, clock, arbiter, lease_id, _ = rig
+    arbiter.estop("test")
+    for presented in (None, "guessed-id"):
+        with pytest.raises(LeaseError, match="held by 'tester', not by this client"):
+            arbiter.reset_estop(presented, "intruder")
+        assert arbiter.state().estop and not arbiter.state().needs_release
+    arbiter.release_lease(lease_id)
+    assert arbiter.reset_estop(None, "anyone") is True  # no lease held: any caller may
+    assert arbiter.reset_estop(None, "anyone") is False
+
+
+NOT_REARMED = r"^the e-stop was reset: let go of the deadman \(or centre the stick\), then press it again to drive$"
+
+
+@pytest.mark.parametrize("linear, angular", [(1.0, 0.0), (0.0, 1.0), (-0.5, 0.0), (0.0, -0.5), (1.0, 1.0)])
+def test_after_a_reset_a_held_deadman_with_the_stick_off_centre_is_refused(rig, linear, angular) -> None:
+    from rf.robot import NotRearmed
+
+    link, clock, arbiter, lease_id, _ = rig
+    arbiter.estop("test")
+    arbiter.reset_estop(lease_id)
+    with pytest.raises(NotRearmed, match=NOT_REARMED):
+        arbiter.set_joystick(lease_id, linear, angular, deadman=True)
+    assert arbiter.state().needs_release is True and run_ticks(arbiter, clock, 1).is_zero
+
+
+@pytest.mark.parametrize("linear, angular, deadman", [(1.0, -1.0, False), (0.0, 0.0, True), (0.05, 0.0, True)])
+def test_after_a_reset_a_released_input_rearms(rig, linear, angular, deadman) -> None:
+    """Deadman up (stick anywhere) or the stick centred (inside the dead zone) with it held: let go."""
+    link, clock, arbiter, lease_id, _ = rig
+    arbiter.estop("test")
+    arbiter.reset_estop(lease_id)
+    arbiter.set_joystick(lease_id, linear, angular, deadman=deadman)
+    assert arbiter.state().needs_release is False
+    assert run_ticks(arbiter, clock, 1).is_zero  # letting go itself moves nothing
+    arbiter.set_joystick(lease_id, 1.0, 0.0, deadman=True)  # pressed again: drives
+    assert run_ticks(arbiter, clock, 1).linear_mps > 0
+
+
+def test_a_rest_twist_after_a_reset_rearms_the_joystick_too(rig) -> None:
+    link, clock, arbiter, lease_id, _ = rig
+    arbiter.estop("test")
+    arbiter.reset_estop(lease_id)
+    arbiter.set_velocity(lease_id, 0.02, 0.0, 0.2)  # the fresh, deliberate command
+    assert arbiter.state().needs_release is False
+    arbiter.set_joystick(lease_id, 1.0, 0.0, deadman=True)
+    assert run_ticks(arbiter, clock, 1).linear_mps > 0
+
+
+class ReplayLink(RecordingLink):
+    @property
+    def drive_refusal(self) -> str | None:
+        return "a replayed recording takes no drive input"
+
+
+def test_a_link_that_refuses_driving_says_why() -> None:
+    link, clock = ReplayLink(), FakeClock()
+    link.start()
+    arbiter = TeleopArbiter(link, TeleopConfig(), clock=clock)
+    lease_id = arbiter.acquire_lease("t").lease_id
+    with pytest.raises(LinkUnavailable, match="^a replayed recording takes no drive input$"):
+        arbiter.set_joystick(lease_id, 1.0, 0.0, deadman=True)
+    assert run_ticks(arbiter, clock, 1).is_zero
+
+
+def test_a_failing_listener_neither_stops_the_robot_nor_hides_which_stream_it_was_on(rig, caplog) -> None:
+    link, clock, arbiter, lease_id, _ = rig
+
+    def broken(value) -> None:
+        raise RuntimeError("listener bug")
+
+    for topic in (arbiter.sent, arbiter.targets, arbiter.events):
+        topic.subscribe(broken)
+    arbiter.set_joystick(lease_id, 1.0, 0.0, deadman=True)
+    assert run_ticks(arbiter, clock, 1).linear_mps > 0
+    arbiter.estop("test")
+    assert link.sent[-1].is_zero and arbiter.state().estop
+    logged = {r.getMessage() for r in caplog.records if r.levelname == "ERROR"}
+    assert logged == {"listener of teleop.sent failed", "listener of teleop.targets failed",
+                      "listener of teleop.events failed"}

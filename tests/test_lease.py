@@ -78,3 +78,14 @@ def test_an_expired_lease_cannot_be_released() -> None:
     lease = leases.acquire("driver", 100.0)
     assert leases.release(lease.lease_id, 104.0) is False
     assert leases.current(104.0) is None
+
+
+@pytest.mark.parametrize("presented", ["\ud800", "\ud800\u00e9", "é" * 22])
+def test_an_id_that_is_not_ascii_is_refused_not_an_error(presented: str) -> None:
+    """A lone surrogate (JSON "\\ud800") or non-ASCII text: a refusal, never a server error."""
+    leases = LeaseManager(3.0)
+    lease = leases.acquire("driver", 100.0)
+    with pytest.raises(LeaseError, match="not by this client"):
+        leases.check(presented, 100.5)
+    assert leases.release(presented, 100.5) is False
+    assert leases.current(100.5) is lease and lease.last_seen_s == 100.0
