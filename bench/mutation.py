@@ -138,17 +138,23 @@ GROUPS = (
     # the ten simulated minutes (7 s a run, reaching 32 of the 42 functions: it made every
     # surviving mutant cost 7 s; tests/test_recorder_messages.py's four seconds hold the flushes
     # and stats in 0.1 s) nor the two that time a slow frame encode or a runtime (9 s and 5 s).
-    # The live Foxglove sink: tests/test_record_foxglove_live.py's client on the sink alone (0.2 s;
-    # test_record.py's test_foxglove_live_serves_the_same_channels runs a sim session for it).
     Group("record", ("rf/record/recorder.py", "rf/record/sinks.py"),
-          ("tests/test_recorder_messages.py", "tests/test_record_foxglove_live.py",
+          ("tests/test_recorder_messages.py",
            "tests/test_record.py::test_a_stalled_writer_drops_only_frames_and_never_blocks_the_callers",
            "tests/test_record.py::test_close_writes_every_command_and_event_queued_before_it",
            "tests/test_record.py::test_exports_give_the_corrected_and_the_odometry_trajectory",
            "tests/test_recorder_behind.py::test_a_failing_recorder_reports_itself_and_the_callers_carry_on",
            "tests/test_recorder_behind.py::test_a_late_writer_records_the_correction_shown_with_each_sample",
            "tests/test_recorder_behind.py::test_a_failing_frame_writer_stops_the_message_writer_too_and_nothing_queues_after"),
-          ("rf.record.recorder.*", "rf.record.sinks.*"), process_isolation="forkserver"),
+          ("rf.record.recorder.*", "rf.record.sinks.xǁSinkǁ*", "rf.record.sinks.xǁMcapSinkǁ*")),
+    # The live Foxglove sink: tests/test_record_foxglove_live.py's client on the sink alone (0.2 s;
+    # test_record.py's test_foxglove_live_serves_the_same_channels runs a sim session for it). A
+    # group of its own, run from a fork server: foxglove-sdk's runtime threads, once started, are
+    # gone in a fork; the recorder's mutants fork from the stats run instead, whose warm caches
+    # (numba, codecs) a fork server's children each build again (in one group from a fork server
+    # the two took 1245 s at load 5-10; apart, 556 + 33 s at load 1.6-3.3).
+    Group("foxglove_live", ("rf/record/sinks.py",), ("tests/test_record_foxglove_live.py",),
+          ("rf.record.sinks.xǁFoxgloveLiveSinkǁ*",), process_isolation="forkserver"),
 )
 
 
