@@ -7,8 +7,10 @@ drives the same endpoint over a real socket against the simulator.
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import json
+import logging
 import math
 import pathlib
 import time
@@ -62,10 +64,14 @@ def app_of():
     """(app, runtime, link) for a loopback policy or, with `guarded=True`, a token one."""
     made = []
 
-    def make(guarded: bool = False):
+    def make(guarded: bool = False, server: dict | None = None, teleop: dict | None = None):
+        """`server`, `teleop`: settings over CONFIG's (e.g. open_viewing, watchdog_s)."""
         link = RecordingLink()
         link.start()
-        runtime = Runtime(parse_config(CONFIG, REPO / "configs"), link=link, with_viewer=False)
+        config = {**CONFIG, "server": {**CONFIG["server"], **(server or {})}}
+        if teleop is not None:
+            config["teleop"] = teleop
+        runtime = Runtime(parse_config(config, REPO / "configs"), link=link, with_viewer=False)
         auth = AuthPolicy(TOKEN, loopback=False) if guarded else AuthPolicy(None, loopback=True)
         made.append(runtime)
         return create_app(runtime, auth, manage_runtime=False), runtime, link
@@ -438,11 +444,11 @@ def test_the_handler_refuses_a_non_finite_stamp_without_relying_on_the_schema(ri
 class FakeSocket:
     """Just enough of a Starlette WebSocket for `_Session.handle`: replies land in `sent`."""
 
-    def __init__(self, app) -> None:
+    def __init__(self, app, query_string: bytes = b"") -> None:
         self.app = app
         self.query_params: dict = {}
         self.cookies: dict = {}
-        self.scope: dict = {"type": "websocket", "headers": [], "query_string": b""}
+        self.scope: dict = {"type": "websocket", "headers": [], "query_string": query_string}
         self.client = None  # no peer address (the audit log says "unknown")
         self.sent: list[dict] = []
 
@@ -451,8 +457,6 @@ class FakeSocket:
 
 
 def test_late_means_more_than_the_watchdog_to_the_tenth_of_a_millisecond(app_of) -> None:
-    import asyncio
-
     from server.routes.teleop_ws import _Session
 
     app, runtime, link = app_of()
@@ -473,3 +477,198 @@ def test_late_means_more_than_the_watchdog_to_the_tenth_of_a_millisecond(app_of)
     acks = [m for m in socket.sent if m["type"] == "ack"]
     assert [a["ok"] for a in acks] == [True, True, False, True], acks
     assert acks[2]["error"] == "input arrived 300 ms late (beyond the 300 ms watchdog): ignored"
+
+
+# ------------------------------------------------- one session in process: audit, e-stop, refusals
+JOY = {"type": "joy", "seq": 1, "client_time_ms": 0.0, "linear": 1.0, "angular": 0.0, "deadman": True}
+
+
+def session_of(app, runtime, query_string: bytes = b""):
+    """A `_Session` on a FakeSocket (no peer address: its sender is "teleop unknown ...")."""
+    from server.routes.teleop_ws import _Session
+
+    socket = FakeSocket(app, query_string)
+    return _Session(socket, runtime, app.state.shared_state), socket  # type: ignore[arg-type]
+
+
+def handled(session, *messages: dict) -> list[dict]:
+    """Hand `messages` to the session in order; its replies to them. All are stamped 0 ms and
+    received at 10 s, so none is ever late."""
+    first = len(session.ws.sent)
+
+    async def run() -> None:
+        for message in messages:
+            await session.handle(json.dumps(message), 10.0)
+
+    asyncio.run(run())
+    return session.ws.sent[first:]
+
+
+def audited(caplog: pytest.LogCaptureFixture) -> list[tuple[str, str, str | None]]:
+    """(action, outcome, holder) of each audit record so far, oldest first."""
+    return [(r.audit, r.outcome, r.holder) for r in caplog.records if r.name == "rf.audit"]
+
+
+def test_console_driving_is_audited_at_its_edges_with_the_lease_holder(app_of, caplog) -> None:
+    """drive.start when accepted input first moves the robot, drive.stop when it no longer does
+    (the release), nothing for the input in between, for a centred stick or for refused input."""
+    caplog.set_level(logging.INFO, logger="rf.audit")
+    app, runtime, link = app_of()
+    session, _ = session_of(app, runtime)
+    handled(session, {"type": "stop"})  # no lease yet: the stop is no holder's
+    handled(session, {"type": "acquire", "holder": "desk"})
+    assert audited(caplog) == [("stop", "ok", None), ("lease.acquire", "ok", "desk")]
+    caplog.clear()
+    centred = handled(session, {**JOY, "linear": 0.0})  # deadman held, stick centred: not driving
+    assert centred[0]["ok"] is True and audited(caplog) == []
+    acks = handled(session, {**JOY, "seq": 2}, {**JOY, "seq": 3})  # forward at full stick, twice
+    assert [a["ok"] for a in acks] == [True, True]
+    assert audited(caplog) == [("drive.start", "ok", "desk")]  # once, on the edge
+    handled(session, {"type": "stop"}, {"type": "release"})
+    assert audited(caplog) == [("drive.start", "ok", "desk"), ("stop", "ok", "desk"),
+                               ("drive.stop", "ok", "desk"), ("lease.release", "ok", "desk")]
+    caplog.clear()
+    refused = handled(session, {**JOY, "seq": 4})  # full stick, but no lease any more
+    assert refused[0]["ok"] is False and audited(caplog) == []  # neither a start nor another stop
+    session.close()  # nothing held: nothing to release
+    assert audited(caplog) == []
+
+
+def test_closing_a_session_releases_its_lease_once_and_audits_it(app_of, caplog) -> None:
+    caplog.set_level(logging.INFO, logger="rf.audit")
+    app, runtime, link = app_of()
+    idle, _ = session_of(app, runtime)
+    handled(idle, {"type": "acquire", "holder": "desk"})
+    caplog.clear()
+    idle.close()  # held but never drove: a release, no drive.stop
+    assert audited(caplog) == [("lease.release", "client gone", "desk")]
+    assert runtime.arbiter.lease_holder is None and link.sent[-1].is_zero
+    idle.close()  # a second close: nothing left to release or record
+    assert audited(caplog) == [("lease.release", "client gone", "desk")]
+    driver, _ = session_of(app, runtime)
+    handled(driver, {"type": "acquire", "holder": "driver"}, JOY)
+    caplog.clear()
+    driver.close()  # gone while driving: the drive ends, then the lease
+    assert audited(caplog) == [("drive.stop", "ok", "driver"), ("lease.release", "client gone", "driver")]
+    assert runtime.arbiter.lease_holder is None
+
+
+def test_a_refused_acquire_is_audited_with_the_label_asked_for(app_of, caplog) -> None:
+    caplog.set_level(logging.INFO, logger="rf.audit")
+    app, runtime, link = app_of()
+    driver, _ = session_of(app, runtime)
+    watcher, _ = session_of(app, runtime)
+    handled(driver, {"type": "acquire", "holder": "desk"})
+    caplog.clear()
+    reply = handled(watcher, {"type": "acquire", "holder": "watcher"})[0]
+    assert reply["ok"] is False and "held by 'desk'" in reply["error"]
+    assert audited(caplog) == [("lease.acquire", f"refused: {reply['error']}", "watcher")]
+    watcher.close()  # it never held a lease: its going releases and records nothing
+    assert audited(caplog) == [("lease.acquire", f"refused: {reply['error']}", "watcher")]
+    assert runtime.arbiter.lease_holder == "desk"
+
+
+def test_a_console_estop_is_credited_to_its_sender_and_says_whether_the_driver_pressed(app_of, caplog) -> None:
+    """The press's sender (with its lease label when it is the driver's) goes into the e-stop's
+    record of presses, `by_driver` into its event, and both, with the lease holder, into the audit."""
+    caplog.set_level(logging.INFO, logger="rf.audit")
+    app, runtime, link = app_of()
+    events = []
+    runtime.arbiter.events.subscribe(events.append)
+    driver, _ = session_of(app, runtime)
+    watcher, _ = session_of(app, runtime)
+    handled(driver, {"type": "acquire", "holder": "desk"})
+    caplog.clear()
+    handled(driver, {"type": "estop"})
+    handled(watcher, {"type": "estop"})
+    state = runtime.arbiter.state()
+    assert [(p.reason, p.sender) for p in state.estop_latches] == [
+        ("console e-stop", "teleop unknown desk"), ("console e-stop", "teleop unknown")]
+    assert [(e.data["sender"], e.data["by_driver"]) for e in events if e.kind == "estop"] == [
+        ("teleop unknown desk", True), ("teleop unknown", False)]
+    records = [r for r in caplog.records if r.name == "rf.audit"]
+    assert [(r.audit, r.outcome, r.holder, r.reason, r.lease_holder) for r in records] == [
+        ("estop", "ok", "desk", "console e-stop", "desk"), ("estop", "ok", None, "console e-stop", "desk")]
+
+
+def test_the_driver_resets_the_estop_over_the_socket(app_of) -> None:
+    app, runtime, link = app_of()
+    driver, _ = session_of(app, runtime)
+    handled(driver, {"type": "acquire", "holder": "desk"}, {"type": "estop"})
+    assert runtime.arbiter.state().estop
+    assert handled(driver, {"type": "estop_reset"}) == [{"type": "estop_reset", "ok": True}]
+    assert not runtime.arbiter.state().estop
+
+
+def test_without_the_token_a_reset_is_answered_in_its_own_shape(app_of) -> None:
+    """The console and the headset read a reset's answer as {"type": "estop_reset", "ok", "error"}."""
+    app, runtime, link = app_of(guarded=True)
+    runtime.arbiter.estop("operator")
+    tokenless, _ = session_of(app, runtime)
+    assert handled(tokenless, {"type": "estop_reset"}) == [{
+        "type": "estop_reset", "ok": False,
+        "error": "a valid token is required: without it this socket takes stop and e-stop only"}]
+    assert runtime.arbiter.state().estop
+
+
+def test_open_viewing_without_the_token_watches_but_never_drives(app_of) -> None:
+    """With `server.open_viewing` a tokenless socket passes the viewing check; the drive check
+    still refuses its acquire and its joystick input (with the token, both are taken)."""
+    app, runtime, link = app_of(guarded=True, server={"open_viewing": True})
+    taken = []
+    runtime.arbiter.targets.subscribe(taken.append)
+    refusal = "a valid ?token= is required to drive from this address"
+    viewer, _ = session_of(app, runtime)
+    assert viewer.may_view and not viewer.authorised
+    assert handled(viewer, {"type": "acquire", "holder": "viewer"}) == [{"type": "lease", "ok": False, "error": refusal}]
+    assert runtime.arbiter.lease_holder is None
+    driver, _ = session_of(app, runtime, f"token={TOKEN}".encode())
+    assert handled(driver, {"type": "acquire", "holder": "desk"})[0]["ok"] is True
+    viewer.lease_id = driver.lease_id  # even naming the live lease, the viewer's input is refused
+    assert handled(viewer, JOY) == [{"type": "ack", "seq": 1, "client_time_ms": 0.0, "ok": False, "error": refusal}]
+    assert handled(driver, {**JOY, "seq": 2})[0]["ok"] is True
+    assert [t.seq for t in taken] == [2]
+
+
+def test_late_input_is_refused_naming_the_configured_watchdog_in_ms(app_of) -> None:
+    app, runtime, link = app_of(teleop={"watchdog_s": 0.6})
+    session, socket = session_of(app, runtime)
+
+    async def run() -> None:
+        await session.handle(json.dumps({"type": "acquire", "holder": "desk"}), 10.0)
+        await session.handle(json.dumps({**JOY, "client_time_ms": 0.0}), 10.0)  # offset 10 000 ms
+        # Above the least offset so far, less its creep of 1 ms per s: 499 ms (in time), 698 ms (late).
+        await session.handle(json.dumps({**JOY, "seq": 2, "client_time_ms": 500.0}), 11.0)
+        await session.handle(json.dumps({**JOY, "seq": 3, "client_time_ms": 1300.0}), 12.0)
+
+    asyncio.run(run())
+    acks = [m for m in socket.sent if m["type"] == "ack"]
+    assert [a["ok"] for a in acks] == [True, True, False], acks
+    assert acks[2]["error"] == "input arrived 698 ms late (beyond the 600 ms watchdog): ignored"
+
+
+def test_a_reply_that_is_not_json_is_refused_before_it_is_sent(app_of) -> None:
+    """A NaN would reach the browser as invalid JSON: send raises instead and sends nothing."""
+    app, runtime, link = app_of()
+    session, socket = session_of(app, runtime)
+    with pytest.raises(ValueError, match="not JSON compliant"):
+        asyncio.run(session.send({"type": "pong", "client_time_ms": math.nan}))
+    assert socket.sent == []
+
+
+def test_a_console_that_stops_reading_is_a_slow_console_after_the_send_timeout(app_of, monkeypatch) -> None:
+    from server.routes import teleop_ws
+
+    class Stalled(FakeSocket):
+        async def send_text(self, text: str) -> None:
+            await asyncio.Event().wait()  # its send buffer never drains
+
+    monkeypatch.setattr(teleop_ws, "SEND_TIMEOUT_S", 0.05)
+    app, runtime, link = app_of()
+    session = teleop_ws._Session(Stalled(app), runtime, app.state.shared_state)  # type: ignore[arg-type]
+
+    async def send() -> None:  # the outer bound only ends a send that never times out by itself
+        await asyncio.wait_for(session.send({"type": "pong"}), timeout=30.0)
+
+    with pytest.raises(teleop_ws.SlowConsole):
+        asyncio.run(send())
