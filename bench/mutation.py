@@ -295,9 +295,11 @@ def score(result: dict, found: dict[str, str], where: pathlib.Path, triage: dict
 
 
 def merged(previous: dict, found: dict[str, str], names: dict[str, str]) -> dict[str, str]:
-    """Every mutant's status: the previous full run's (`names`: all its mutants' names) with `found` over it."""
+    """Every mutant's status: the previous full run's (`names`: all its mutants' names) with `found` over it.
+    Only the group's own mutants count: a --functions glob wider than the group's functions (every
+    method of a class) also reruns functions the group leaves out, and those are not its score."""
     statuses = {name: previous.get("not_killed", {}).get(name, "killed") for name in names}
-    return statuses | found
+    return statuses | {name: status for name, status in found.items() if name in statuses}
 
 
 def now_utc() -> str:

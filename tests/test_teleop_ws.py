@@ -668,7 +668,7 @@ def test_a_console_that_stops_reading_is_a_slow_console_after_the_send_timeout(a
     session = teleop_ws._Session(Stalled(app), runtime, app.state.shared_state)  # type: ignore[arg-type]
 
     async def send() -> None:  # the outer bound only ends a send that never times out by itself
-        await asyncio.wait_for(session.send({"type": "pong"}), timeout=30.0)
+        await asyncio.wait_for(session.send({"type": "pong"}), timeout=5.0)
 
     with pytest.raises(teleop_ws.SlowConsole):
         asyncio.run(send())
