@@ -87,7 +87,11 @@ GROUPS = (
            "tests/test_server_api.py::test_transit_delay_refuses_non_finite_stamps_and_keeps_checking"),
           tuple(f"server.routes.teleop_ws.{f}__mutmut_*" for f in (
               "x__first_error", "xǁTransitDelayǁ__init__", "xǁTransitDelayǁdelay_ms", "xǁ_Sessionǁ__init__",
-              "xǁ_Sessionǁsend", "xǁ_Sessionǁ_drive_allowed", "xǁ_Sessionǁhandle", "xǁ_Sessionǁclose"))
+              "xǁ_Sessionǁsend", "xǁ_Sessionǁ_drive_allowed", "xǁ_Sessionǁhandle", "xǁ_Sessionǁclose",
+              # Reached from handle: the e-stop reset (its reply and audit), the e-stop's sender and
+              # the lease label credited with it, the driving edges' audit. Not state_loop (telemetry).
+              "xǁ_Sessionǁ_reset_estop", "xǁ_Sessionǁ_own_lease_label", "xǁ_Sessionǁ_audit_motion",
+              "xǁ_Sessionǁsender"))
           + ("server.routes.api.x_http_error__mutmut_*", "server.routes.api.x__estop_reason__mutmut_*")),
     # The routes themselves (decorated: bench/mutmut_decorated.py): auth, refusals, state changes,
     # the live-points stream, the teleop socket's route. Not here: render.py (its bounds are

@@ -672,3 +672,78 @@ def test_a_console_that_stops_reading_is_a_slow_console_after_the_send_timeout(a
 
     with pytest.raises(teleop_ws.SlowConsole):
         asyncio.run(send())
+
+
+def reset_records(caplog: pytest.LogCaptureFixture) -> list[tuple[str, str, str | None, str, str]]:
+    """(outcome, holder, client, message) of each estop.reset audit record so far, with its action."""
+    return [(r.audit, r.outcome, r.holder, r.client, r.getMessage()) for r in caplog.records
+            if r.name == "rf.audit" and r.audit == "estop.reset"]
+
+
+def test_an_estop_reset_is_answered_audited_and_credited_for_each_sender(app_of, caplog) -> None:
+    """The reset's reply ({"type": "estop_reset", "ok", "error"?}), its audit record (credited to
+    the sender's own lease label, or none) and the sender named in the arbiter's estop_reset event:
+    with no lease, by a socket not holding it, by the holder, and by a socket whose lease is gone."""
+    caplog.set_level(logging.INFO, logger="rf.audit")
+    app, runtime, link = app_of()
+    events = []
+    runtime.arbiter.events.subscribe(events.append)
+    driver, _ = session_of(app, runtime)
+    watcher, _ = session_of(app, runtime)
+
+    def resets() -> list[str]:
+        return [e.data["sender"] for e in events if e.kind == "estop_reset"]
+
+    # Not latched, no lease: answered ok (nothing to unlatch), audited ok, no reset event.
+    assert handled(watcher, {"type": "estop_reset"}) == [{"type": "estop_reset", "ok": True}]
+    assert reset_records(caplog) == [("estop.reset", "ok", None, "unknown", "estop.reset ok by - from unknown")]
+    assert resets() == []
+    caplog.clear()
+    # A lease held by another socket: refused naming the holder, still latched, audited with the refusal.
+    handled(driver, {"type": "acquire", "holder": "desk"})
+    runtime.arbiter.estop("operator")
+    refusal = "the drive lease is held by 'desk', not by this client: only the driver may reset the e-stop"
+    assert handled(watcher, {"type": "estop_reset"}) == [{"type": "estop_reset", "ok": False, "error": refusal}]
+    assert runtime.arbiter.state().estop and resets() == []
+    assert reset_records(caplog) == [("estop.reset", f"refused: {refusal}", None, "unknown",
+                                      f"estop.reset refused: {refusal} by - from unknown")]
+    caplog.clear()
+    # The holder: unlatched, credited to its lease label, the event names the socket and the label.
+    assert handled(driver, {"type": "estop_reset"}) == [{"type": "estop_reset", "ok": True}]
+    assert not runtime.arbiter.state().estop and resets() == ["teleop unknown desk"]
+    assert reset_records(caplog) == [("estop.reset", "ok", "desk", "unknown", "estop.reset ok by desk from unknown")]
+    caplog.clear()
+    # Released: the same socket (its label kept) holds nothing now, so nothing is credited to "desk".
+    handled(driver, {"type": "release"})
+    runtime.arbiter.estop("operator")
+    assert handled(driver, {"type": "estop_reset"}) == [{"type": "estop_reset", "ok": True}]
+    assert resets() == ["teleop unknown desk", "teleop unknown"]
+    assert reset_records(caplog) == [("estop.reset", "ok", None, "unknown", "estop.reset ok by - from unknown")]
+
+
+def test_a_lease_label_is_credited_only_while_its_lease_is_live(app_of, caplog) -> None:
+    """A session that asked for "desk" but whose lease another socket has since taken (its own
+    lease released by the arbiter, its lease_id stale) is credited with nothing."""
+    caplog.set_level(logging.INFO, logger="rf.audit")
+    app, runtime, link = app_of()
+    first, _ = session_of(app, runtime)
+    handled(first, {"type": "acquire", "holder": "desk"})
+    runtime.arbiter.release_lease(first.lease_id)  # gone from under it (as by the lease timeout)
+    second, _ = session_of(app, runtime)
+    handled(second, {"type": "acquire", "holder": "other"})
+    assert first.lease_id is not None and first.holder == "desk"  # the session still names it
+    assert first._own_lease_label() is None and second._own_lease_label() == "other"
+    assert first.sender == "teleop unknown" and second.sender == "teleop unknown other"
+
+
+def test_without_the_token_an_open_viewing_socket_may_not_reset_the_estop(app_of, caplog) -> None:
+    """It passes the viewing check, so the reset itself refuses it: no reset, the refusal audited."""
+    caplog.set_level(logging.INFO, logger="rf.audit")
+    app, runtime, link = app_of(guarded=True, server={"open_viewing": True})
+    runtime.arbiter.estop("operator")
+    viewer, _ = session_of(app, runtime)
+    refusal = "a valid ?token= is required to reset the e-stop"
+    assert handled(viewer, {"type": "estop_reset"}) == [{"type": "estop_reset", "ok": False, "error": refusal}]
+    assert runtime.arbiter.state().estop
+    assert reset_records(caplog) == [("estop.reset", f"refused: {refusal}", None, "unknown",
+                                      f"estop.reset refused: {refusal} by - from unknown")]
