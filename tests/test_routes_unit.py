@@ -395,7 +395,10 @@ def test_a_camera_change_is_refused_while_locked_and_needs_a_connected_view(view
     refused(client.put("/api/v1/camera", json={"mode": lock, "console_tag": "abcdefgh12"}), 404, none_here)
 
 
-def test_session_shows_the_replay_when_the_link_replays_a_recording(tmp_path) -> None:
+@pytest.fixture
+def replaying(tmp_path):
+    """(client, link, path): the app over a ReplayLink (not started: no player thread moves its
+    position) of a 2 s recording of odometry written here."""
     from rf.links.base import Odometry
     from rf.links.replay import ReplayLink, ReplayLinkConfig
     from rf.record.config import RecordConfig
@@ -418,12 +421,17 @@ def test_session_shows_the_replay_when_the_link_replays_a_recording(tmp_path) ->
     runtime = Runtime(config, link=link, with_viewer=False)
     try:
         with local_test_client(create_app(runtime, AuthPolicy(None, loopback=True), manage_runtime=False)) as client:
-            session = client.get("/api/v1/session").json()
-        assert session["replay"] == link.state() and session["replay"]["file"] == str(path)
-        assert session["replay"]["duration_s"] == pytest.approx(2.0) and session["recording"]["recording"] is False
+            yield client, link, path
     finally:
         runtime.arbiter.close()
         link.close()
+
+
+def test_session_shows_the_replay_when_the_link_replays_a_recording(replaying) -> None:
+    client, link, path = replaying
+    session = client.get("/api/v1/session").json()
+    assert session["replay"] == link.state() and session["replay"]["file"] == str(path)
+    assert session["replay"]["duration_s"] == pytest.approx(2.0) and session["recording"]["recording"] is False
 
 
 class TaggedViews:
@@ -676,44 +684,20 @@ def test_the_replay_routes_refuse_with_409_when_the_link_is_not_a_replay(rig) ->
         refused(client.post(f"/api/v1/replay/{path}", json=body), 409, not_replaying)
 
 
-def test_the_replay_routes_pause_seek_and_rate_the_link_and_show_its_state(tmp_path) -> None:
-    from rf.links.base import Odometry
-    from rf.links.replay import ReplayLink, ReplayLinkConfig
-    from rf.record.config import RecordConfig
-    from rf.record.recorder import SessionRecorder
-
-    path = tmp_path / "drive.mcap"
-    now_s = [100.0]  # each sample received at its own stamp: a 2 s recording
-    recorder = SessionRecorder(path, RecordConfig(), vtf.SE3.identity(), vtf.SE3.identity(), clock=lambda: now_s[0])
-    recorder.start(thread=False)
-    for i in range(5):
-        now_s[0] = 100.0 + 0.5 * i
-        recorder.on_odometry(Odometry(now_s[0], vtf.SE3.from_translation(np.array([0.1 * i, 0.0, 0.0]))))
-    recorder.write_pending()
-    recorder.close()
-    link = ReplayLink(ReplayLinkConfig(file=path))  # not started: no player thread moves its position
-    config = parse_config({
-        "link": {"type": "sim", "maze": "maze.yaml", "camera": {"enabled": False}}, "scene": {"enabled": False},
-        "record": {"dir": str(tmp_path / "recordings")},
-    }, REPO / "configs")
-    runtime = Runtime(config, link=link, with_viewer=False)
+def test_the_replay_routes_pause_seek_and_rate_the_link_and_show_its_state(replaying) -> None:
+    client, link, path = replaying
 
     def taken(r) -> dict:
         assert r.status_code == 200, r.text
         assert r.json() == link.state()
         return r.json()
 
-    try:
-        with local_test_client(create_app(runtime, AuthPolicy(None, loopback=True), manage_runtime=False)) as client:
-            start = taken(client.get("/api/v1/replay"))
-            assert (start["file"], start["position_s"], start["rate"], start["paused"]) == (str(path), 0.0, 1.0, False)
-            assert taken(client.post("/api/v1/replay/pause", json={"paused": True}))["paused"] is True
-            assert taken(client.post("/api/v1/replay/pause", json={"paused": False}))["paused"] is False
-            assert taken(client.post("/api/v1/replay/seek", json={"position_s": 1.5}))["position_s"] == pytest.approx(1.5)
-            assert taken(client.post("/api/v1/replay/rate", json={"rate": 4.0}))["rate"] == 4.0
-            beyond = client.post("/api/v1/replay/seek", json={"position_s": 3.0})  # past the 2 s recording
-            refused(beyond, 422, "position_s must be in [0, 2.000], not 3.0")
-            assert link.state()["position_s"] == pytest.approx(1.5)
-    finally:
-        runtime.arbiter.close()
-        link.close()
+    start = taken(client.get("/api/v1/replay"))
+    assert (start["file"], start["position_s"], start["rate"], start["paused"]) == (str(path), 0.0, 1.0, False)
+    assert taken(client.post("/api/v1/replay/pause", json={"paused": True}))["paused"] is True
+    assert taken(client.post("/api/v1/replay/pause", json={"paused": False}))["paused"] is False
+    assert taken(client.post("/api/v1/replay/seek", json={"position_s": 1.5}))["position_s"] == pytest.approx(1.5)
+    assert taken(client.post("/api/v1/replay/rate", json={"rate": 4.0}))["rate"] == 4.0
+    beyond = client.post("/api/v1/replay/seek", json={"position_s": 3.0})  # past the 2 s recording
+    refused(beyond, 422, "position_s must be in [0, 2.000], not 3.0")
+    assert link.state()["position_s"] == pytest.approx(1.5)
