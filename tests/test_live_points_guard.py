@@ -117,6 +117,45 @@ def test_a_message_is_deflated_only_when_asked_and_decodes_the_same() -> None:
         np.testing.assert_array_equal(a, b)
 
 
+@pytest.mark.parametrize("deflate", [False, True])
+def test_only_a_deflated_streams_bytes_a_point_are_learnt_from_its_messages(deflate: bool) -> None:
+    """A raw stream (a loopback page's) costs the packet's BYTES_PER_POINT a point and a header:
+    its plans keep BYTES_PER_POINT, whatever the header adds to a small cloud (200 points: +0.1 B).
+    A deflated one's plans follow what its messages have cost. (The plans use it once the link
+    limits the stream.)"""
+    import asyncio
+
+    from rf.fusion.view_budget import SAMPLE_WEIGHT, ViewBudget
+    from server.routes.live_points import _Client
+
+    class Socket:  # what `_Client` uses of a WebSocket: its scope (no pacing here) and send_bytes
+        scope: dict = {}
+
+        def __init__(self) -> None:
+            self.sent: list[bytes] = []
+            self.sent_one = asyncio.Event()
+
+        async def send_bytes(self, message: bytes) -> None:
+            self.sent.append(message)
+            self.sent_one.set()
+
+    async def one_cloud() -> tuple[ViewBudget, bytes]:
+        socket = Socket()
+        budget = ViewBudget(100.0, RATE_HZ, RATE_HZ, 100, BYTES_PER_POINT)
+        client = _Client(socket, 1000, lambda: False, budget, 1.5, 0.05, deflate=deflate)  # type: ignore[arg-type]
+        client.on_cloud(small_cloud(new=False))
+        sender = asyncio.create_task(client.send_loop())
+        await asyncio.wait_for(socket.sent_one.wait(), 5.0)
+        sender.cancel()
+        return budget, socket.sent[0]
+
+    budget, message = asyncio.run(one_cloud())
+    if deflate:
+        assert budget.bytes_per_point == pytest.approx(BYTES_PER_POINT + SAMPLE_WEIGHT * (len(message) / 200 - BYTES_PER_POINT))
+    else:
+        assert len(message) > 200 * BYTES_PER_POINT and budget.bytes_per_point == BYTES_PER_POINT
+
+
 def test_new_points_are_highlighted_only_when_asked() -> None:
     from rf.fusion.live_cloud import HIGHLIGHT_RGB
     from server.routes.live_points import cloud_message

@@ -350,6 +350,38 @@ def test_a_failing_handler_stops_the_robot_and_closes_with_1011(rig, monkeypatch
     assert runtime.arbiter.lease_holder is None and link.sent[-1].is_zero
 
 
+def test_a_console_not_reading_its_replies_is_closed_with_1008_and_its_robot_stopped(app_of, monkeypatch,
+                                                                                    caplog) -> None:
+    """A reply whose send outlasts SEND_TIMEOUT_S (the console's buffer full: here the ASGI send of
+    the pong never returns) ends the connection as the state stream does: the robot stopped, the
+    lease released, a warning, and the close frame 1008 "not reading" (not 1011, not none)."""
+    from starlette.websockets import WebSocketDisconnect
+
+    from server.routes import teleop_ws
+
+    monkeypatch.setattr(teleop_ws, "SEND_TIMEOUT_S", 0.2)
+    app, runtime, link = app_of()
+
+    async def stalling_pongs(scope, receive, send):
+        async def stalling_send(message) -> None:
+            if message["type"] == "websocket.send" and '"pong"' in (message.get("text") or ""):
+                await asyncio.Event().wait()  # never drains (cancelled by the session's timeout)
+            await send(message)
+
+        await app(scope, receive, stalling_send)
+
+    with local_test_client(stalling_pongs) as client, holding_the_lease(client) as (console, _):
+        console.joy(1)
+        console.send({"type": "ping", "seq": 2})
+        with pytest.raises(WebSocketDisconnect) as closed:
+            for _ in range(100):  # the state stream's messages until the close
+                console.ws.receive_json()
+        assert (closed.value.code, closed.value.reason) == (1008, "not reading")
+    assert runtime.arbiter.lease_holder is None and link.sent[-1].is_zero
+    assert [(r.levelname, r.getMessage()) for r in caplog.records if r.name == teleop_ws.log.name] == [
+        ("WARNING", "a console stopped reading its replies for 0 s: disconnected")]
+
+
 def test_a_robot_not_served_is_an_error_and_the_close_code_4404_in_either_form(rig) -> None:
     from starlette.websockets import WebSocketDisconnect
 

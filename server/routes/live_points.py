@@ -84,7 +84,7 @@ class _Client:
         self.pacing = pacing_of(websocket)  # the connection paced to the link budget (server.pacing)
         self._near_m, self._far_voxel_start_m = near_m, far_voxel_start_m
         self.fresh = asyncio.Event()
-        self.latest: tuple[int, LiveCloud] | None = None
+        self.latest: tuple[int, LiveCloud] | None = None  # (seq, cloud), the newest not yet sent
         self._loop = asyncio.get_running_loop()
         self._count = 0
 
@@ -98,9 +98,7 @@ class _Client:
         while True:
             await self.fresh.wait()
             self.fresh.clear()
-            if self.latest is None:
-                continue
-            seq, cloud = self.latest
+            seq, cloud = self.latest  # set before `fresh` is (on_cloud)
             plan = self.link_budget.plan(min(len(cloud), self.budget))
             link = LinkThinning(plan.max_points, self._near_m, self._far_voxel_start_m)
             message, n = await asyncio.to_thread(cloud_message, cloud, self.budget, seq, self.highlight_changes(), link,

@@ -282,7 +282,8 @@ async def teleop(websocket: WebSocket) -> None:
     session = _Session(websocket, runtime, websocket.app.state.shared_states[runtime.name])
     # Telemetry (the robot's pose, its camera's frame stats, the study) is viewing: token or open viewing.
     state_task = asyncio.create_task(session.state_loop()) if session.may_view else None
-    failed = False
+    # The close frame the server ends the connection with, when it is the one ending it on an open socket.
+    ending: tuple[int, str] | None = None
     try:
         while True:
             try:
@@ -291,22 +292,25 @@ async def teleop(websocket: WebSocket) -> None:
                 await session.send({"type": "error", "error": str(exc)})
                 continue
             await session.handle(text, time.perf_counter())
-    except (WebSocketDisconnect, SlowConsole):
+    except WebSocketDisconnect:
         pass
+    except SlowConsole:  # a reply's send timed out: as the state stream does, say why
+        log.warning("a console stopped reading its replies for %.0f s: disconnected", SEND_TIMEOUT_S)
+        ending = (1008, "not reading")
     except RuntimeError:
         # Not a failure: the state stream closed it (a console that stopped reading), or the client
         # went away between two receives (starlette then raises its WebSocketDisconnected, a RuntimeError).
         gone = WebSocketState.DISCONNECTED in (websocket.client_state, websocket.application_state)
         if not (session.closed_by_server or gone):
             log.exception("teleop websocket failed")
-            failed = True
+            ending = (1011, "server error")
     except Exception:
         log.exception("teleop websocket failed")
-        failed = True
+        ending = (1011, "server error")
     finally:
         await asyncio.to_thread(session.close)  # zero and release before anything else
         if state_task is not None:
             state_task.cancel()
-    if failed:  # tell the console the server gave up on it (1011) rather than leave it waiting
+    if ending is not None:  # tell the console the server gave up on it, rather than leave it waiting
         with contextlib.suppress(Exception):
-            await websocket.close(code=1011)
+            await websocket.close(code=ending[0], reason=ending[1])
