@@ -66,6 +66,8 @@ class Group:
     # stats; "forkserver" from a server that only collected the tests (for tests that start
     # something not fork-safe: foxglove-sdk's runtime threads, once started, are gone in a fork).
     process_isolation: str = "fork"
+    # Test runs at once, where not --max-children: more than the cores for tests that mostly wait.
+    max_children: int | None = None
 
 
 GROUPS = (
@@ -135,7 +137,9 @@ GROUPS = (
            "tests/test_localise_changes.py::test_extra_box_config_errors_name_the_problem",
            "tests/test_localise.py::test_delta_at_and_apply_at_are_inverse"),
           ("rf.localise.localiser.*", "rf.localise.planar.*", "rf.localise.planar_gicp.*", "rf.localise.changes.*")),
-    Group("opencr", ("rf/links/opencr.py",), ("tests/test_opencr.py",), ("rf.links.opencr.*",)),
+    # Its tests mostly wait on the board's real-time replies and periods (19 s of wall clock for 5.5 s
+    # of CPU): four at once on the 2 cores.
+    Group("opencr", ("rf/links/opencr.py",), ("tests/test_opencr.py",), ("rf.links.opencr.*",), max_children=4),
     # The writer (what each listener writes, what is dropped, flushes and stats, failures,
     # close()); not channels.py/reader.py/export.py (encoding and decoding: tests/test_record.py's
     # session round trip, a minute a run), cli.py or config.py. Of test_recorder_behind.py, not
@@ -341,7 +345,8 @@ def main() -> int:
         full = by_name[name]
         group = dataclasses.replace(full, functions=tuple(args.functions.split(","))) if args.functions else full
         previous = results.get(name)
-        result, found = run_group(group, args.tree.resolve(), root, args.max_children, run=not args.no_run)
+        result, found = run_group(group, args.tree.resolve(), root, group.max_children or args.max_children,
+                                  run=not args.no_run)
         if args.functions:
             # Some functions rerun: merged onto the group's last full run, if it scored this source.
             if previous is None or "not_killed" not in previous or previous.get("files_sha") != result["files_sha"]:
