@@ -47,13 +47,19 @@ COPIED = ("rf", "server", "tests", "configs", "web", "bench", "pyproject.toml")
 DO_NOT_MUTATE_PATTERNS = (r"^\s*log\.(debug|info|warning|exception)\(", r"description=")
 # mutmut ends a mutant's run after (its tests' stats-run seconds + 1) × this, in wall-clock seconds
 # (twice that in CPU seconds). Its default, 15, let a mutant that deadlocks the OpenCR link's I/O
-# thread hold a worker for over two minutes; 5 is still five times the slowest selection's own time
-# (a timeout counts as killed, so it must not cut a slow-but-passing run short on a loaded machine).
-TIMEOUT_MULTIPLIER = 5.0
+# thread hold a worker for over two minutes. A timeout counts as killed, so it must not cut a
+# slow-but-passing run short: with 3 every group leaves the same survivors as with 5 (which took
+# 12 s of each live-points mutant whose test then waits for a cloud that never comes).
+TIMEOUT_MULTIPLIER = 3.0
 # mutmut's exit-code meanings (mutmut.stats.status_by_exit_code), grouped for the score. "segfault"
 # is a test run that died of SIGSEGV (the mutant crashed it: None handed to small_gicp's C++) or of
 # SIGKILL (the runner's kill after the CPU limit): either way the selected tests did not pass.
 KILLED = {"killed", "timeout", "caught by type check", "segfault"}
+# tests/support.py's wait_for bound where a test names none (5 s for a loaded CI machine). Here the
+# only load is the run's own children, and the waits are for threads in the test's process that
+# answer in milliseconds; a mutant that breaks what a test waits for costs the whole bound (most of
+# the OpenCR link's and the recorder's kills took the 5 s).
+TEST_WAIT_S = 2.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -106,7 +112,8 @@ GROUPS = (
     # which pick each call's robot (the default one, or the fleet's named one: 404 naming the served
     # ones). Of recording.py, the recording and replay routes and _replay (409 unless replaying).
     # robots.py: the robots listing and the per-robot routes' 404 (server.fleet's robots).
-    Group("routes", ("server/routes/*",),
+    Group("routes", tuple(f"server/routes/{m}.py" for m in (
+              "api", "robots", "recording", "study", "live_points", "teleop_ws", "session")),
           ("tests/test_routes_unit.py", "tests/test_token_rules.py", "tests/test_live_points_guard.py",
            "tests/test_teleop_ws.py"),
           tuple(f"server.routes.api.x_{f}__mutmut_*" for f in (
@@ -138,8 +145,8 @@ GROUPS = (
            "tests/test_localise.py::test_delta_at_and_apply_at_are_inverse"),
           ("rf.localise.localiser.*", "rf.localise.planar.*", "rf.localise.planar_gicp.*", "rf.localise.changes.*")),
     # Its tests mostly wait on the board's real-time replies and periods (19 s of wall clock for 5.5 s
-    # of CPU): four at once on the 2 cores.
-    Group("opencr", ("rf/links/opencr.py",), ("tests/test_opencr.py",), ("rf.links.opencr.*",), max_children=4),
+    # of CPU): six at once on the 2 cores.
+    Group("opencr", ("rf/links/opencr.py",), ("tests/test_opencr.py",), ("rf.links.opencr.*",), max_children=6),
     # The writer (what each listener writes, what is dropped, flushes and stats, failures,
     # close()); not channels.py/reader.py/export.py (encoding and decoding: tests/test_record.py's
     # session round trip, a minute a run), cli.py or config.py. Of test_recorder_behind.py, not
@@ -211,7 +218,8 @@ def stage(group: Group, tree: pathlib.Path, root: pathlib.Path) -> pathlib.Path:
 
 
 def mutmut(where: pathlib.Path, *args: str, log: pathlib.Path | None = None) -> subprocess.CompletedProcess:
-    env = {k: v for k, v in os.environ.items() if k != "CI"} | {"PYTHONDONTWRITEBYTECODE": "1"}
+    env = {k: v for k, v in os.environ.items() if k != "CI"} | {"PYTHONDONTWRITEBYTECODE": "1",
+                                                                 "RF_TEST_WAIT_S": str(TEST_WAIT_S)}
     out = open(log, "w", encoding="utf-8") if log else subprocess.PIPE
     try:
         return subprocess.run([sys.executable, str(REPO / "bench" / "mutmut_decorated.py"), *args], cwd=where, env=env, text=True,

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import os
 import time
 from typing import Callable, Iterator, TypeVar
 
@@ -17,10 +18,17 @@ from rf.sim.config import SimLinkConfig
 from rf.sim.link import SimLink
 
 T = TypeVar("T")
+# A wait_for's bound where its caller names none: ample, on a loaded CI machine, for what threads of
+# this process (or a board on a pty) do in milliseconds. The mutation bench sets it lower
+# (bench/mutation.py: there a test that waits in vain, for what a mutant broke, costs its bound).
+DEFAULT_WAIT_S = float(os.environ.get("RF_TEST_WAIT_S", "5"))
 
 
-def wait_for(predicate: Callable[[], T], timeout_s: float = 5.0, what: str = "condition", poll_s: float = 0.01) -> T:
-    """Poll until `predicate()` is truthy and return its value; AssertionError naming `what` on timeout."""
+def wait_for(predicate: Callable[[], T], timeout_s: float | None = None, what: str = "condition",
+             poll_s: float = 0.01) -> T:
+    """Poll until `predicate()` is truthy and return its value; AssertionError naming `what` on
+    timeout (`timeout_s`, DEFAULT_WAIT_S if None)."""
+    timeout_s = DEFAULT_WAIT_S if timeout_s is None else timeout_s
     deadline = time.monotonic() + timeout_s
     while True:
         value = predicate()

@@ -41,12 +41,13 @@ class Console:
         self.ws.send_text(message if isinstance(message, str) else json.dumps(message))
 
     def reply(self) -> dict:
-        # The state stream (20 Hz) keeps arriving: 40 of them without a reply is 2 s of silence.
-        for _ in range(40):
+        # The state stream (20 Hz) keeps arriving: 20 of them without a reply is 1 s of silence. (A
+        # bound in messages, not seconds: a loaded machine slows the stream with the replies.)
+        for _ in range(20):
             message = self.ws.receive_json()
             if message["type"] != "state":
                 return message
-        raise AssertionError("no reply within 40 state messages (2 s)")
+        raise AssertionError("no reply within 20 state messages (1 s)")
 
     def acquire(self, holder: str = "desk") -> dict:
         self.send({"type": "acquire", "holder": holder})
@@ -326,7 +327,7 @@ def test_rest_estop_takes_its_reason_from_any_body(rig, body: str | None, reason
 
 # A RuntimeError (starlette's for a socket gone, here a bug) and any other exception: both a failure.
 @pytest.mark.parametrize("error", [RuntimeError, ValueError])
-def test_a_failing_handler_stops_the_robot_and_closes_with_1011(rig, monkeypatch, error) -> None:
+def test_a_failing_handler_stops_the_robot_and_closes_with_1011_server_error(rig, monkeypatch, error) -> None:
     from starlette.websockets import WebSocketDisconnect
 
     from server.routes import teleop_ws
@@ -346,7 +347,7 @@ def test_a_failing_handler_stops_the_robot_and_closes_with_1011(rig, monkeypatch
         with pytest.raises(WebSocketDisconnect) as closed:
             for _ in range(40):
                 console.ws.receive_json()
-        assert closed.value.code == 1011
+        assert (closed.value.code, closed.value.reason) == (1011, "server error")
     assert runtime.arbiter.lease_holder is None and link.sent[-1].is_zero
 
 
