@@ -39,3 +39,31 @@ def _root_logging_restored():
     yield
     root.handlers[:] = handlers
     root.setLevel(level)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _bounded_test_websocket_receives():
+    """Under the mutation bench (RF_TEST_WAIT_S set, as tests/support.py's bound): a receive on
+    Starlette's in-process test websocket waits at most that long, then fails the test. There a
+    mutant that sends nothing (no state stream, no close frame) would hold its test until mutmut's
+    own timeout, several times longer. Other runs keep Starlette's unbounded receive."""
+    wait_s = os.environ.get("RF_TEST_WAIT_S")
+    if wait_s is None:
+        yield
+        return
+    import anyio
+    from starlette.testclient import WebSocketTestSession
+
+    def receive(self: WebSocketTestSession):
+        async def within():
+            with anyio.fail_after(float(wait_s)):
+                return await self._send_rx.receive()  # what WebSocketTestSession.receive awaits, unbounded
+
+        try:
+            return self.portal.call(within)
+        except TimeoutError:
+            raise AssertionError(f"no message on the test websocket within {wait_s} s") from None
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(WebSocketTestSession, "receive", receive)
+        yield

@@ -22,7 +22,7 @@ from server.app import create_app
 from server.auth import AuthPolicy
 from server.routes.live_points import MAX_POINT_BUDGET, parse_budget
 from server.runtime import Runtime
-from support import RecordingLink, wait_for
+from support import DEFAULT_WAIT_S, RecordingLink, wait_for
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
 POINTS = 20_000
@@ -145,7 +145,9 @@ def test_only_a_deflated_streams_bytes_a_point_are_learnt_from_its_messages(defl
         client = _Client(socket, 1000, lambda: False, budget, 1.5, 0.05, deflate=deflate)  # type: ignore[arg-type]
         client.on_cloud(small_cloud(new=False))
         sender = asyncio.create_task(client.send_loop())
-        await asyncio.wait_for(socket.sent_one.wait(), 5.0)
+        sent = asyncio.create_task(socket.sent_one.wait())
+        await asyncio.wait({sender, sent}, timeout=DEFAULT_WAIT_S, return_when=asyncio.FIRST_COMPLETED)
+        assert sent.done(), sender.exception() if sender.done() else "no cloud sent"
         sender.cancel()
         return budget, socket.sent[0]
 
