@@ -93,9 +93,16 @@ def test_a_trial_start_drops_the_simulators_backlog_and_keeps_its_clock() -> Non
     link.start()
     try:
         wait_for(lambda: link.lag_s() > 0.5, 10.0, "the simulator to fall behind")
-        before_s = link.now_s()
-        assert link.drop_backlog() > 0.5
-        assert link.lag_s() < 0.1 and abs(link.now_s() - before_s) < 0.05  # no jump in its clock
+        before_s, wall_before_s = link.now_s(), time.monotonic()
+        dropped_s = link.drop_backlog()
+        lag_after_s, after_s = link.lag_s(), link.now_s()
+        # The simulator keeps running meanwhile, at most as fast as the wall clock (slow_step holds
+        # it to half), so both bounds are the wall time this window took, measured, not a guess
+        # that a loaded machine overruns; a backlog kept or a clock moved by it is 0.5 s or more.
+        window_s = time.monotonic() - wall_before_s + 0.01
+        assert dropped_s > 0.5
+        assert lag_after_s <= window_s  # the lag counts from the drop
+        assert before_s <= after_s <= before_s + window_s  # no jump in its clock, either way
     finally:
         link.close()
 
