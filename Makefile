@@ -57,7 +57,7 @@ bench:
 	$(PY) -m pip install --quiet -c constraints.txt -e '.[test,bench]'
 	@for script in bench/bench_*.py; do echo "== $$script"; $(PY) $$script || exit 1; done
 
-# Mutation testing of the safety core (not in CI: the eleven groups take about an hour on 2 cores; --groups runs some); writes bench/results/mutation.json.
+# Mutation testing of the safety core (not in CI: the eleven groups take about 25 minutes on 2 idle cores; --groups runs some); writes bench/results/mutation.json.
 mutate:
 	$(PY) -m pip install --quiet -e '.[test,mutate]'
 	$(PY) bench/mutation.py

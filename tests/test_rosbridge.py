@@ -531,11 +531,11 @@ def test_close_while_the_robot_is_away_is_prompt(open_link) -> None:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    link = open_link(f"ws://127.0.0.1:{port}", reconnect_min_s=2.0, reconnect_max_s=2.0)
+    link = open_link(f"ws://127.0.0.1:{port}", reconnect_min_s=10.0, reconnect_max_s=10.0)
     wait_for(lambda: link.status.state is LinkState.DISCONNECTED)
     t0 = time.monotonic()
-    link.close()  # in the middle of a 2 s backoff
-    assert time.monotonic() - t0 < 1.5  # did not sit out the backoff
+    link.close()  # in the middle of a 10 s backoff: a close that sat it out is far past the bound
+    assert time.monotonic() - t0 < 5.0  # did not sit out the backoff (a loaded machine's join fits)
     assert link.status.state is LinkState.CLOSED
     assert not link._thread.is_alive()
 
