@@ -832,20 +832,23 @@ def test_the_estop_is_reset_in_the_headset_by_holding_b_then_pressing_a(xr, esto
         hold(page, "right", "a_button", 0.5)
         time.sleep(0.5)
         assert estop_reset_messages == [] and runtime.arbiter.state().estop
-        # B for 2 s, then the trigger instead of A: cancelled.
+        # B for 2 s, then the trigger instead of A: cancelled, so A pressed right after does nothing
+        # (without the cancel it would still be inside the RESET_CONFIRM_MS window).
         controller(page, "right", b_button=1)
-        wait_banner(page, "RESET E-STOP?", timeout_ms=10_000)
+        wait_banner(page, "RESET E-STOP?", "press A to confirm", timeout_ms=10_000)
+        # The picture is taken here, not in the confirm that resets below: on a loaded machine a
+        # screenshot of software WebGL can outlast RESET_CONFIRM_MS, and the A after it would miss.
+        xr_shot(page, tmp_path / "xr_estop_reset_confirm.png")
         controller(page, "right", b_button=0)
         controller(page, "left", trigger=1)
+        hold(page, "right", "a_button", 0.5)
         page.wait_for_function("() => window.rfxr.headBanner.text.startsWith('E-STOP LATCHED')", timeout=10_000)
         controller(page, "left", trigger=0)
-        hold(page, "right", "a_button", 0.5)
         assert estop_reset_messages == [] and runtime.arbiter.state().estop
         # B for 2 s, then A: reset; the stick forward and the trigger held through it.
         controller(page, "left", stick=(0, -1), trigger=1)
         controller(page, "right", b_button=1)
         wait_banner(page, "RESET E-STOP?", "press A to confirm", timeout_ms=10_000)
-        xr_shot(page, tmp_path / "xr_estop_reset_confirm.png")
         controller(page, "right", b_button=0)
         hold(page, "right", "a_button", 1.0)
         wait_for(lambda: not runtime.arbiter.state().estop, 10, "the e-stop to be reset from the headset")

@@ -180,9 +180,11 @@ def test_frames_carry_the_robots_mount_and_fuse_into_points(robots, links) -> No
     cloud = pipeline.fuse(frame)
     assert len(cloud.points_world) > 2000
     assert 0.05 < float(np.median(cloud.points_world[:, 0])) < 5.0  # in front of the robot
-    uplink = link.uplink()
+    # Mbit/s needs 0.2 s of bytes in the meter's window. On a loaded machine the robot's process can
+    # stall while the link decodes frames that came before (seen at a load of 8: 1.5 Hz and no
+    # Mbit/s yet), so the figures are awaited, not sampled once.
+    uplink = wait_for(lambda: (u := link.uplink()).frame_rate_hz and u.mbps and u, 5.0, "the uplink's rates")
     assert uplink.transport == "zenoh compressedDepth rvl (16UC1) + jpeg colour"
-    assert uplink.frame_rate_hz and uplink.mbps
     # The robot sends a battery state a second (its first before the link listened): three frames
     # can come sooner (CI: none yet).
     wait_for(lambda: batteries, 5.0, "a battery state")
