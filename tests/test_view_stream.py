@@ -14,7 +14,7 @@ import pytest
 from peers import viser_viewer
 from peers.viser_viewer import Received
 from rf.config import parse_config
-from rf.fusion.view_budget import VISER_BYTES_PER_POINT
+from rf.fusion.view_budget import LINK_SHARE, VISER_BYTES_PER_POINT
 from server.auth import AuthPolicy
 from server.runtime import Runtime
 from server.threaded import ThreadedServer, free_port
@@ -113,7 +113,11 @@ def test_the_relay_reports_sends_to_the_views_budget_and_rest_reads_it(served) -
     asyncio.run(watch(served, 3.0, on_open=look))
     report = seen["report"].json()["views"][0]
     assert report["delivered_mbps"] > 0.1  # the relay's sends reached this view's budget
-    assert report["ceiling_mbps"] is None and report["budget_mbps"] is None  # loopback: unlimited
+    assert report["ceiling_mbps"] is None and report["override_mbps"] is None  # loopback: no ceiling
+    # Its budget is then the link's alone: unlimited while the link has room, or LINK_SHARE of what
+    # its sends measured (at a load of 5 on 2 cores this test's client read slowly enough for that).
+    link_mbps = report["link_mbps"]
+    assert report["budget_mbps"] == (None if link_mbps is None else pytest.approx(LINK_SHARE * link_mbps))
     assert report["points_per_frame"] > 0 and report["rate_hz"] > 1.0
     assert seen["set"].status_code == 200
     after = seen["after"].json()["views"][0]
