@@ -43,11 +43,12 @@ def _root_logging_restored():
 
 @pytest.fixture(scope="session", autouse=True)
 def _bounded_test_websocket_receives():
-    """Under the mutation bench (RF_TEST_WAIT_S set, as tests/support.py's bound): a receive on
-    Starlette's in-process test websocket waits at most that long, then fails the test. There a
-    mutant that sends nothing (no state stream, no close frame) would hold its test until mutmut's
-    own timeout, several times longer. Other runs keep Starlette's unbounded receive."""
-    wait_s = os.environ.get("RF_TEST_WAIT_S")
+    """Under the mutation bench (tests/support.py's BENCH_WAIT_S set): a receive on Starlette's
+    in-process test websocket waits at most that long, then fails the test. There a mutant that
+    sends nothing (no state stream, no close frame) would hold its test until mutmut's own timeout,
+    several times longer. Other runs keep Starlette's unbounded receive."""
+    from support import BENCH_WAIT_S as wait_s
+
     if wait_s is None:
         yield
         return
@@ -56,7 +57,7 @@ def _bounded_test_websocket_receives():
 
     def receive(self: WebSocketTestSession):
         async def within():
-            with anyio.fail_after(float(wait_s)):
+            with anyio.fail_after(wait_s):
                 return await self._send_rx.receive()  # what WebSocketTestSession.receive awaits, unbounded
 
         try:

@@ -18,10 +18,12 @@ from rf.sim.config import SimLinkConfig
 from rf.sim.link import SimLink
 
 T = TypeVar("T")
+# The mutation bench's shorter bound on waits (bench/mutation.py sets RF_TEST_WAIT_S: there a test
+# that waits in vain, for what a mutant broke, costs its bound); None in every other run.
+BENCH_WAIT_S = float(os.environ["RF_TEST_WAIT_S"]) if "RF_TEST_WAIT_S" in os.environ else None
 # A wait_for's bound where its caller names none: ample, on a loaded CI machine, for what threads of
-# this process (or a board on a pty) do in milliseconds. The mutation bench sets it lower
-# (bench/mutation.py: there a test that waits in vain, for what a mutant broke, costs its bound).
-DEFAULT_WAIT_S = float(os.environ.get("RF_TEST_WAIT_S", "5"))
+# this process (or a board on a pty) do in milliseconds.
+DEFAULT_WAIT_S = 5.0 if BENCH_WAIT_S is None else BENCH_WAIT_S
 
 
 def wait_for(predicate: Callable[[], T], timeout_s: float | None = None, what: str = "condition",
