@@ -99,7 +99,9 @@ def enter_vr(page) -> None:
         page.locator("#enter-vr").click(no_wait_after=True)
     page.wait_for_function("() => window.rfxr.session && window.rfxr.sessionMode === 'immersive-vr'", timeout=30_000)
     frames = page.evaluate("() => window.rfxr.xrFrames")
-    page.wait_for_function(f"() => window.rfxr.xrFrames > {frames + 3}", timeout=30_000)
+    # The emulated headset's picture trails the page's state by several frames: after 3, the reset
+    # gesture's confirm banner was still pictured as the hold half a second before it.
+    page.wait_for_function(f"() => window.rfxr.xrFrames > {frames + SHOT_SETTLE_FRAMES}", timeout=30_000)
 
 
 def controller(page, hand: str, *, stick: tuple[float, float] | None = None, **buttons: float) -> None:
@@ -157,11 +159,16 @@ def press_trigger_again(page) -> None:
     time.sleep(1.0)
 
 
+SHOT_SETTLE_FRAMES = 15
+
+
 def xr_shot(page, path: pathlib.Path) -> np.ndarray:
     """(H, W, 3) RGB of the page while the emulated session fills it with the XR framebuffer
     (also kept under $RF_XR_SHOTS by its file name when that is set)."""
     frames = page.evaluate("() => window.rfxr.xrFrames")
-    page.wait_for_function(f"() => window.rfxr.xrFrames > {frames + 3}", timeout=30_000)
+    # The emulated headset's picture trails the page's state by several frames: after 3, the reset
+    # gesture's confirm banner was still pictured as the hold half a second before it.
+    page.wait_for_function(f"() => window.rfxr.xrFrames > {frames + SHOT_SETTLE_FRAMES}", timeout=30_000)
     page.screenshot(path=str(path))
     if SHOTS:
         pathlib.Path(SHOTS).mkdir(parents=True, exist_ok=True)
