@@ -99,9 +99,7 @@ def enter_vr(page) -> None:
         page.locator("#enter-vr").click(no_wait_after=True)
     page.wait_for_function("() => window.rfxr.session && window.rfxr.sessionMode === 'immersive-vr'", timeout=30_000)
     frames = page.evaluate("() => window.rfxr.xrFrames")
-    # The emulated headset's picture trails the page's state by several frames: after 3, the reset
-    # gesture's confirm banner was still pictured as the hold half a second before it.
-    page.wait_for_function(f"() => window.rfxr.xrFrames > {frames + SHOT_SETTLE_FRAMES}", timeout=30_000)
+    page.wait_for_function(f"() => window.rfxr.xrFrames > {frames + 3}", timeout=30_000)
 
 
 def controller(page, hand: str, *, stick: tuple[float, float] | None = None, **buttons: float) -> None:
@@ -159,16 +157,14 @@ def press_trigger_again(page) -> None:
     time.sleep(1.0)
 
 
-SHOT_SETTLE_FRAMES = 15
-
-
-def xr_shot(page, path: pathlib.Path) -> np.ndarray:
+def xr_shot(page, path: pathlib.Path, settle_frames: int = 3) -> np.ndarray:
     """(H, W, 3) RGB of the page while the emulated session fills it with the XR framebuffer
-    (also kept under $RF_XR_SHOTS by its file name when that is set)."""
+    (also kept under $RF_XR_SHOTS by its file name when that is set), `settle_frames` XR frames
+    from now. The emulated headset's picture trails the page's state by several frames: a state
+    that has just changed needs more than 3 (after 3, the reset gesture's confirm banner was still
+    pictured as the hold half a second before it)."""
     frames = page.evaluate("() => window.rfxr.xrFrames")
-    # The emulated headset's picture trails the page's state by several frames: after 3, the reset
-    # gesture's confirm banner was still pictured as the hold half a second before it.
-    page.wait_for_function(f"() => window.rfxr.xrFrames > {frames + SHOT_SETTLE_FRAMES}", timeout=30_000)
+    page.wait_for_function(f"() => window.rfxr.xrFrames > {frames + settle_frames}", timeout=30_000)
     page.screenshot(path=str(path))
     if SHOTS:
         pathlib.Path(SHOTS).mkdir(parents=True, exist_ok=True)
@@ -845,7 +841,7 @@ def test_the_estop_is_reset_in_the_headset_by_holding_b_then_pressing_a(xr, esto
         wait_banner(page, "RESET E-STOP?", "press A to confirm", timeout_ms=10_000)
         # The picture is taken here, not in the confirm that resets below: on a loaded machine a
         # screenshot of software WebGL can outlast RESET_CONFIRM_MS, and the A after it would miss.
-        xr_shot(page, tmp_path / "xr_estop_reset_confirm.png")
+        xr_shot(page, tmp_path / "xr_estop_reset_confirm.png", settle_frames=15)
         controller(page, "right", b_button=0)
         controller(page, "left", trigger=1)
         hold(page, "right", "a_button", 0.5)
